@@ -1,0 +1,7 @@
+# xcal_lidar: time, frames, ephemerides, the campaign file, the decoders and the measurement
+# models (the ray-traced model reaches the DTM only through lidar::SurfaceIntersector).
+file(GLOB XCAL_LIDAR_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cpp)
+add_library(xcal_lidar ${XCAL_LIDAR_SOURCES})
+target_link_libraries(xcal_lidar
+  PUBLIC Eigen3::Eigen
+  PRIVATE TBB::tbb PkgConfig::TOMLPP HDF5::HDF5 fmt::fmt opencv_core opencv_imgproc)

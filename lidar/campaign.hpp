@@ -1,0 +1,104 @@
+// The campaign file (SPEC section 4) read into typed structs. Every rule is checked on reading:
+// unknown keys, missing keys or files, wrong types, bad units, non-unit quaternions each throw
+// InputError naming the file, the key and the line.
+#pragma once
+
+#include <optional>
+#include <string>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "lidar/frames.hpp"
+
+namespace xcal::lidar {
+
+enum class InstrumentKind { kScanning, kFlash };
+
+/// drift(t) = a (t - t_ref)^2 + b (t - t_ref) + c: the clock's offset from spacecraft time.
+struct ClockModel {
+  double a = 0.0;
+  double b = 0.0;
+  double c = 0.0;
+  double t_ref_s = 0.0;
+  double drift_s(double t_tdb_s) const;
+  /// drift(t + dt) - drift(t), formed without adding dt into t.
+  double delta_s(double t_tdb_s, double dt_s) const;
+};
+
+/// The instrument requirement: |error| <= fixed_m + fraction_of_range * range, at `sigma`.
+struct Requirement {
+  double fixed_m = 0.10;
+  double fraction_of_range = 0.01;
+  double sigma = 3.0;
+};
+
+struct InstrumentConfig {
+  std::string name;
+  InstrumentKind kind = InstrumentKind::kScanning;
+  Eigen::Vector4d mount_q_L_to_S = Eigen::Vector4d(1, 0, 0, 0);
+  Eigen::Vector3d lever_arm_m = Eigen::Vector3d::Zero();  ///< L origin in S
+  double range_bias_m = 0.0;                              ///< a-priori bias
+  Eigen::Vector2d boresight_mdeg = Eigen::Vector2d::Zero();  ///< a-priori correction (dx, dy)
+  ClockModel clock;
+  Requirement requirement;
+  // Flash only (ignored, and refused in the file, for scanning instruments).
+  int array_width_px = 128;
+  int array_height_px = 128;
+  Eigen::Vector2d principal_point_px = Eigen::Vector2d(63.5, 63.5);
+  double ifov_rad = 0.818e-3;
+  double intensity_threshold_dn = 500.0;
+};
+
+struct DtmConfig {
+  std::string path;  ///< absolute (resolved against the campaign folder)
+  double units_to_m = 1.0;  ///< "m" -> 1, "km" -> 1000
+  std::string units = "m";
+};
+
+struct BodyConfig {
+  std::string name;
+  std::string ephemeris_path;  ///< absolute; body centre of mass wrt SSB, N frame
+  BodyRotationModel rotation;
+  Eigen::Vector3d shape_frame_ypr_mdeg = Eigen::Vector3d::Zero();  ///< T_B^A, 3-2-1
+  Eigen::Vector3d cf_offset_m = Eigen::Vector3d::Zero();            ///< R_CF, B frame
+  double shape_scale = 1.0;                                         ///< sigma
+  std::vector<DtmConfig> dtms;  ///< priority order: the first a ray hits wins
+};
+
+struct SpacecraftConfig {
+  std::string ephemeris_path;  ///< absolute; s/c centre of mass wrt body centre of mass, N
+  std::string attitude_path;   ///< absolute; q_S_to_N
+};
+
+struct ScanConfig {
+  std::string id;
+  std::string instrument;               ///< name of an [[instrument]]
+  std::vector<std::string> l2_paths;    ///< scanning: OLA Level 2 files, absolute, in order
+  std::string frames_path;              ///< flash: HDF5 frames, absolute
+  std::optional<std::string> telemetry_path;  ///< flash, optional
+};
+
+struct Campaign {
+  std::string path;  ///< the campaign.toml read
+  std::string directory;  ///< its folder (paths in the file are relative to it)
+  std::string name;
+  BodyConfig body;
+  SpacecraftConfig spacecraft;
+  std::vector<InstrumentConfig> instruments;
+  std::vector<ScanConfig> scans;
+
+  /// The instrument called `name`; throws std::out_of_range when there is none.
+  const InstrumentConfig& instrument(const std::string& name) const;
+};
+
+/// Reads and checks a campaign.toml. Epoch-valued keys (clock t_ref) accept TDB seconds or UTC
+/// strings. Relative paths are resolved against the file's folder and must exist.
+/// Throws InputError("campaign.toml", "key K (line L)", what is wrong).
+Campaign load_campaign(const std::string& path);
+
+/// Writes a campaign back as TOML (paths written relative to `directory_for_paths`), whole or
+/// not at all. What load_campaign reads back equals `campaign` (the simulator uses it).
+void write_campaign(const std::string& path, const Campaign& campaign);
+
+}  // namespace xcal::lidar

@@ -1,0 +1,26 @@
+// Errors of the project: bad input names the file and the line, record, byte or dataset.
+#pragma once
+
+#include <stdexcept>
+#include <string>
+
+namespace xcal::lidar {
+
+/// Bad input (a file, a key, a record). what() reads "PATH:WHERE: MESSAGE" (WHERE is e.g.
+/// "line 12", "record 7", "byte 1302", "dataset /range_m", "key body.pole_ra_deg (line 9)").
+/// The CLI prints what() on one line and exits with status 2.
+class InputError : public std::runtime_error {
+ public:
+  InputError(std::string path, std::string where, const std::string& message)
+      : std::runtime_error(path + (where.empty() ? "" : ":" + where) + ": " + message),
+        path_(std::move(path)),
+        where_(std::move(where)) {}
+  const std::string& path() const { return path_; }
+  const std::string& where() const { return where_; }
+
+ private:
+  std::string path_;
+  std::string where_;
+};
+
+}  // namespace xcal::lidar

@@ -1,0 +1,55 @@
+// One shot table for both kinds of LIDAR: what the decoders produce and the models consume.
+// Structure of arrays, about 52 bytes a shot, so a 3.24-million-shot OLA scan stays lean.
+#pragma once
+
+#include <array>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "lidar/campaign.hpp"
+
+namespace xcal::lidar {
+
+/// Why a shot is not used. Every shot read has exactly one status; kept + rejected == read.
+enum class ShotStatus : std::uint8_t {
+  kValid = 0,
+  kNoReturn,           ///< flash NaN range; OLA flag 2
+  kMissing,            ///< OLA flag 3
+  kBadValue,           ///< negative, infinite or otherwise impossible range or angle
+  kTruncated,          ///< partial OLA record at the end of a file
+  kOutsideEphemeris,   ///< epoch outside the ephemeris or attitude span
+  kOffDtm,             ///< the ray misses every DTM
+  kNotConverged,       ///< light-time iteration did not converge
+  kOutlier5m,          ///< more than 5 m from the terrain
+  kStatistical,        ///< statistical outlier (k nearest neighbours, n sigma)
+  kBelowThreshold,     ///< flash return below the intensity threshold (where a step uses it)
+  kCount
+};
+
+/// Stable snake_case names used in report.json ("no_return", "off_dtm", "outlier_5m", ...).
+const char* shot_status_name(ShotStatus status);
+constexpr std::size_t kShotStatusCount = static_cast<std::size_t>(ShotStatus::kCount);
+
+struct ShotTable {
+  std::string instrument;
+  InstrumentKind kind = InstrumentKind::kScanning;
+  std::vector<double> t_emit_tdb_s;     ///< emission epoch (TDB s past J2000)
+  std::vector<double> range_m;          ///< observed range; NaN where there is no return
+  std::vector<Eigen::Vector3d> los_L;   ///< unit line of sight, L frame (nominal mounting)
+  std::vector<float> intensity_dn;      ///< flash intensity; OLA intensity_trr
+  std::vector<std::uint32_t> index;     ///< flash: frame index; OLA: record index in the scan
+  std::vector<std::uint16_t> pixel;     ///< flash: row * W + col in the window; OLA: 0
+  std::vector<ShotStatus> status;
+
+  std::size_t size() const { return t_emit_tdb_s.size(); }
+  void reserve(std::size_t n);
+  void push_back(double t_emit_tdb_s, double range_m, const Eigen::Vector3d& los_L,
+                 float intensity_dn, std::uint32_t index, std::uint16_t pixel, ShotStatus status);
+  /// Counts per status (indexed by ShotStatus).
+  std::array<std::size_t, kShotStatusCount> count_by_status() const;
+};
+
+}  // namespace xcal::lidar

@@ -1,0 +1,23 @@
+# xcal_pipelines: simulate, run and the report; the xcal executable; benchmarks and fuzzers.
+file(GLOB XCAL_PIPE_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cpp)
+list(REMOVE_ITEM XCAL_PIPE_SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/main.cpp)
+if(NOT XCAL_PIPE_SOURCES)
+  # Until the module has sources of its own.
+  file(WRITE ${CMAKE_CURRENT_BINARY_DIR}/empty.cpp "")
+  set(XCAL_PIPE_SOURCES ${CMAKE_CURRENT_BINARY_DIR}/empty.cpp)
+endif()
+add_library(xcal_pipelines ${XCAL_PIPE_SOURCES})
+target_link_libraries(xcal_pipelines
+  PUBLIC xcal_registration xcal_dtm xcal_lidar Eigen3::Eigen
+  PRIVATE TBB::tbb fmt::fmt nlohmann_json::nlohmann_json PkgConfig::TOMLPP
+          opencv_core opencv_imgproc opencv_imgcodecs)
+
+add_executable(xcal main.cpp)
+target_link_libraries(xcal PRIVATE xcal_pipelines CLI11::CLI11 fmt::fmt TBB::tbb)
+
+if(XCAL_BUILD_BENCHMARKS)
+  add_subdirectory(bench)
+endif()
+if(XCAL_FUZZ)
+  add_subdirectory(fuzz)
+endif()

@@ -1,0 +1,17 @@
+# One Google Benchmark program per subject: bench_<name>.cpp -> xcal_bench_<name>.
+# PCL (peer of the ICP benchmark) is searched here only, so that the library build never needs it.
+find_package(benchmark REQUIRED)
+find_package(PCL QUIET COMPONENTS common kdtree search filters features registration)
+file(GLOB XCAL_BENCH_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/bench_*.cpp)
+foreach(src ${XCAL_BENCH_SOURCES})
+  get_filename_component(name ${src} NAME_WE)
+  string(REPLACE "bench_" "" subject ${name})
+  add_executable(xcal_bench_${subject} ${src})
+  target_link_libraries(xcal_bench_${subject} PRIVATE xcal_pipelines benchmark::benchmark
+                        TBB::tbb fmt::fmt embree)
+endforeach()
+if(TARGET xcal_bench_icp AND PCL_FOUND)
+  target_include_directories(xcal_bench_icp SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
+  target_link_libraries(xcal_bench_icp PRIVATE ${PCL_LIBRARIES})
+  target_compile_definitions(xcal_bench_icp PRIVATE XCAL_HAVE_PCL=1)
+endif()

@@ -1,0 +1,17 @@
+# One test program per module (tests/<module>/*_test.cpp), so that the suite links few binaries.
+# Tests find fixtures and the shared data through these definitions.
+set(XCAL_TEST_DEFS XCAL_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+    XCAL_SHARED_DATA_DIR="${PROJECT_SOURCE_DIR}/../shared/data"
+    XCAL_BINARY_DIR="${PROJECT_BINARY_DIR}")
+foreach(module lidar dtm registration pipelines)
+  file(GLOB sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/${module}/*_test.cpp)
+  if(sources)
+    add_executable(xcal_${module}_tests ${sources})
+    # Each module's tests link that module only, so one module's breakage stays its own.
+    target_link_libraries(xcal_${module}_tests PRIVATE xcal_${module} GTest::gtest
+                          GTest::gtest_main TBB::tbb fmt::fmt nlohmann_json::nlohmann_json)
+    target_compile_definitions(xcal_${module}_tests PRIVATE ${XCAL_TEST_DEFS})
+    gtest_discover_tests(xcal_${module}_tests DISCOVERY_TIMEOUT 120
+                         PROPERTIES ENVIRONMENT "XCAL_EXE=$<TARGET_FILE:xcal>")
+  endif()
+endforeach()
