@@ -1,0 +1,78 @@
+// Range jumps of a flash LIDAR (GNC-2: +2.9 m, about 19.3 ns of round-trip time, over whole
+// frames): per-frame offsets of the range residuals from a detrended baseline, classified with
+// a two-component Gaussian mixture (baseline vs baseline + jump) fitted by EM. SPEC section 9,
+// report.json range_jumps. Method and defaults: docs/statistics.md.
+#pragma once
+
+#include <cstddef>
+#include <limits>
+#include <string>
+#include <vector>
+
+#include "registration/savitzky_golay.hpp"
+
+namespace xcal::registration {
+
+/// Detector settings. Metres.
+struct RangeJumpOptions {
+  /// Prior jump size: seeds the jump component of the mixture. The detector is not tied to it:
+  /// EM is also seeded from the data (the mean offset of the frames beyond
+  /// seed_threshold_sigma), so jumps of other sizes are found (tests: 1.5-5 m at 0.5 m jitter).
+  /// Its sign picks the side searched unless two_sided. Must be finite and != 0.
+  double expected_jump_m = 2.9;
+  bool two_sided = false;  ///< also search jumps of the opposite sign
+  /// Baseline: Savitzky-Golay through the frames not (yet) classified as jumps; the first
+  /// round uses a running median of baseline.window frames instead (robust to the jumps).
+  SavitzkyGolayOptions baseline = {};
+  /// The jump component must sit at least this many noise SDs from the baseline component.
+  double min_separation_sigma = 3.0;
+  /// A frame is a jump frame when its posterior probability of the jump component exceeds
+  /// this. In (0, 1).
+  double posterior_threshold = 0.5;
+  std::size_t min_jump_frames = 3;  ///< fewer classified jump frames: no jumps (>= 1)
+  /// BIC(one Gaussian) - BIC(mixture) must exceed this (Kass & Raftery 1995: > 10 is "very
+  /// strong" evidence). >= 0.
+  double min_bic_improvement = 10.0;
+  double seed_threshold_sigma = 3.0;  ///< data seed: offsets beyond this many robust SDs (> 0)
+  int max_rounds = 6;                 ///< baseline / classification rounds (>= 1)
+  int max_em_iterations = 500;        ///< (>= 1)
+  double em_tolerance = 1e-10;        ///< on the change of mean log-likelihood (> 0)
+  /// One message per broken rule (the baseline's included), e.g. "posterior_threshold = 1.2:
+  /// must be in (0, 1)".
+  std::vector<std::string> validate() const;
+};
+
+struct RangeJumpResult {
+  std::vector<std::size_t> frames;  ///< 0-based indices into the input series, increasing
+  std::vector<char> is_jump;        ///< per input sample (0 where there is no data)
+  std::size_t count = 0;            ///< frames.size()
+  double fraction = 0.0;            ///< count / frames with data
+  /// Mean offset of the jump frames minus that of the baseline frames; NaN when none found.
+  double size_m = std::numeric_limits<double>::quiet_NaN();
+  /// Standard error of size_m: sqrt(sd_jump^2 / n_jump + sd_base^2 / n_base); NaN when none.
+  double size_sigma_m = std::numeric_limits<double>::quiet_NaN();
+  double jump_sd_m = std::numeric_limits<double>::quiet_NaN();   ///< spread of the jump offsets
+  double noise_sd_m = std::numeric_limits<double>::quiet_NaN();  ///< SD of baseline offsets
+  double bic_improvement = std::numeric_limits<double>::quiet_NaN();  ///< BIC(1) - BIC(2)
+  std::vector<double> offset_m;  ///< per input sample: residual minus baseline (NaN: no data)
+  int rounds = 0;
+  std::string status;   ///< "ok" (with or without jumps) or "failed" (too few frames)
+  std::string message;  ///< why jumps were, or were not, found
+};
+
+/// Finds the frames of a residual series (one value per frame, metres, NaN where a frame has no
+/// valid return; t strictly increasing where finite, seconds) that carry a range jump. Pass the
+/// series indexed like the frames in the scan's file so that `frames` are file frame indices.
+/// Round r: offsets d = y - baseline (running median in round 0, Savitzky-Golay with the current
+/// jump frames excluded after), then EM on d for a mixture with tied variance,
+/// p(d) = (1 - pi) N(mu0, s^2) + pi N(mu1, s^2), seeded from expected_jump_m and from the data.
+/// The mixture is accepted only when |mu1 - mu0| >= min_separation_sigma s, at least
+/// min_jump_frames frames are classified as jumps, and BIC improves by min_bic_improvement
+/// over one Gaussian; otherwise no jumps (status "ok", count 0). Rounds stop when the jump set
+/// no longer changes. Throws std::invalid_argument when the sizes differ, t is not strictly
+/// increasing, or options.validate() is not empty.
+RangeJumpResult detect_range_jumps(const std::vector<double>& t,
+                                   const std::vector<double>& frame_residual_m,
+                                   const RangeJumpOptions& options = {});
+
+}  // namespace xcal::registration
