@@ -1,0 +1,1185 @@
+#!/usr/bin/python3
+"""Figures and the self-contained HTML calibration report of an `xcal run` output folder.
+
+Usage: report.py OUT
+
+Reads OUT/report.json (SPEC section 9 plus the extras in docs/outputs.md) and the per-scan
+tables under OUT/scans/<id>/, writes OUT/figures/*.png and OUT/report.html (figures embedded
+as base64 PNG, CSS inline, no external resources). Every file is written to a temporary name
+and renamed. Missing optional tables, failed scans and null values never stop the report: the
+affected figure or cell says what is missing. Exit status 0 when report.html was written; 2 with
+one line on stderr when OUT/report.json is missing or not an xcal report; 1 on an internal error.
+"""
+import base64
+import datetime
+import html
+import io
+import json
+import math
+import os
+import re
+import sys
+import tempfile
+import time
+
+MAX_SCATTER_POINTS = 50000  # per plotted cloud/scatter; the tables keep everything
+FIG_DPI = 110
+INSTRUMENT_COLOURS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b"]
+JUMP_COLOUR = "#d62728"
+
+
+class ReportInputError(Exception):
+    """report.json is missing or is not an xcal report: exit 2."""
+
+
+class Unavailable(Exception):
+    """A figure cannot be drawn (missing table or column); the message says why."""
+
+
+# ----------------------------------------------------------------------------------------------
+# Values that may be null, missing, NaN or of the wrong type.
+
+def num(x):
+    """A finite float, or None (null, missing, NaN, Infinity, bool, string)."""
+    if isinstance(x, bool) or x is None:
+        return None
+    if isinstance(x, (int, float)):
+        x = float(x)
+        return x if math.isfinite(x) else None
+    return None
+
+
+def get(d, *keys):
+    """Nested lookup that returns None instead of raising."""
+    for k in keys:
+        if isinstance(d, dict):
+            d = d.get(k)
+        elif isinstance(d, list) and isinstance(k, int) and -len(d) <= k < len(d):
+            d = d[k]
+        else:
+            return None
+    return d
+
+
+def vec(x, n):
+    """A list of n values (each a float or None) from a JSON array that may be short or null."""
+    if not isinstance(x, list):
+        return [None] * n
+    return [num(x[i]) if i < len(x) else None for i in range(n)]
+
+
+DASH = "\u2014"
+
+
+def fmt(x, nd=3, unit=""):
+    v = num(x)
+    if v is None:
+        return DASH
+    if v != 0 and (abs(v) >= 1e6 or abs(v) < 10 ** (-nd)):
+        s = "%.*g" % (max(nd, 2), v)
+    else:
+        s = "%.*f" % (nd, v)
+    return s + (" " + unit if unit else "")
+
+
+def fmt_int(x):
+    v = num(x)
+    return DASH if v is None else "{:,}".format(int(round(v)))
+
+
+def fmt_pm(v, s, nd=3):
+    if num(v) is None:
+        return DASH
+    if num(s) is None:
+        return fmt(v, nd) + " \u00b1 " + DASH
+    return fmt(v, nd) + " \u00b1 " + fmt(s, nd)
+
+
+def esc(x):
+    return html.escape("" if x is None else str(x), quote=True)
+
+
+def badge(ok):
+    if ok is True:
+        return '<span class="badge pass">PASS</span>'
+    if ok is False:
+        return '<span class="badge fail">FAIL</span>'
+    return '<span class="badge na">n/a</span>'
+
+
+def safe_name(s):
+    return re.sub(r"[^A-Za-z0-9._-]", "_", str(s)) or "scan"
+
+
+def abbreviate_frames(frames, max_runs=8):
+    """[3, 4, 5, 9, 20, 21] -> '3-5, 9, 20-21'; long lists keep the first and last runs."""
+    vals = sorted({int(v) for v in frames if num(v) is not None})
+    if not vals:
+        return DASH
+    runs = []
+    start = prev = vals[0]
+    for v in vals[1:]:
+        if v == prev + 1:
+            prev = v
+            continue
+        runs.append((start, prev))
+        start = prev = v
+    runs.append((start, prev))
+    txt = ["%d" % a if a == b else "%d\u2013%d" % (a, b) for a, b in runs]
+    if len(txt) > max_runs:
+        txt = txt[:max_runs - 2] + ["\u2026"] + txt[-2:]
+    return ", ".join(txt) + " (%d frames)" % len(vals)
+
+
+# ----------------------------------------------------------------------------------------------
+# Tables.
+
+def read_csv(path, text_columns=()):
+    """A CSV of docs/outputs.md: '#' comment lines, a header, numbers; an empty field or 'nan'
+    is NaN. Returns {column: numpy array}; text_columns stay strings."""
+    import numpy as np
+
+    if not os.path.isfile(path):
+        raise Unavailable("table %s is missing" % os.path.basename(path))
+    with open(path, "r", encoding="utf-8", errors="replace") as f:
+        lines = [ln for ln in f.read().splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    if not lines:
+        raise Unavailable("table %s is empty (no header)" % os.path.basename(path))
+    header = [h.strip() for h in lines[0].split(",")]
+    body = lines[1:]
+    if not body:
+        return {h: np.empty(0, dtype=(str if h in text_columns else float)) for h in header}
+    text = "\n".join(body)
+    if ",," in text or ",\n" in text or text.endswith(",") or text.startswith(",") \
+            or "\n," in text:
+        text = re.sub(r"(^|,)(?=,|$)", r"\1nan", text, flags=re.M)
+    num_idx = [i for i, h in enumerate(header) if h not in text_columns]
+    out = {}
+    try:
+        if num_idx:
+            a = np.loadtxt(io.StringIO(text), delimiter=",", usecols=num_idx, ndmin=2,
+                           dtype=float)
+            for j, i in enumerate(num_idx):
+                out[header[i]] = a[:, j]
+        for i, h in enumerate(header):
+            if h in text_columns:
+                out[h] = np.char.strip(np.loadtxt(io.StringIO(text), delimiter=",",
+                                                  usecols=[i], dtype=str, ndmin=1))
+    except ValueError as e:
+        raise Unavailable("table %s could not be read: %s" % (os.path.basename(path),
+                                                              str(e).splitlines()[0]))
+    return out
+
+
+def need(table, name, *cols):
+    for c in cols:
+        if c not in table:
+            raise Unavailable("%s has no column '%s'" % (name, c))
+
+
+def table_path(out_dir, scan, key, default_name):
+    """The scan's table `key` from its "tables" object, else the default location."""
+    rel = get(scan, "tables", key)
+    if isinstance(rel, str) and rel:
+        p = rel if os.path.isabs(rel) else os.path.join(out_dir, rel)
+        if os.path.exists(p):
+            return p
+    p = os.path.join(out_dir, "scans", str(scan.get("id", "")), default_name)
+    return p if os.path.exists(p) else None
+
+
+def decimate(n, max_n, seed=0):
+    """Indices of at most max_n of n items, in order, reproducible."""
+    import numpy as np
+
+    if n <= max_n:
+        return np.arange(n)
+    return np.sort(np.random.default_rng(seed).choice(n, max_n, replace=False))
+
+
+def robust_limits(*arrays, lo=0.2, hi=99.8, pad=0.08):
+    import numpy as np
+
+    v = np.concatenate([np.asarray(a, float).ravel() for a in arrays if a is not None])
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return None
+    a, b = np.percentile(v, [lo, hi])
+    if b <= a:
+        a, b = a - 0.5, b + 0.5
+    span = b - a
+    return a - pad * span, b + pad * span
+
+
+def bins_from(scan, json_key, out_dir, table_key, csv_name):
+    """Bins {lo, hi, n, median, mean, sd, p05, p95} from report.json, else from the CSV."""
+    b = scan.get(json_key)
+    if isinstance(b, list) and b:
+        return [x for x in b if isinstance(x, dict)], "report.json"
+    p = table_path(out_dir, scan, table_key, csv_name)
+    if p:
+        try:
+            t = read_csv(p)
+            need(t, csv_name, "lo", "hi", "median")
+            keys = [k for k in ("lo", "hi", "n", "median", "mean", "sd", "p05", "p95") if k in t]
+            rows = [{k: float(t[k][i]) for k in keys} for i in range(len(t["lo"]))]
+            return rows, csv_name
+        except Unavailable:
+            pass
+    return None, None
+
+
+def computed_bins(x, y, nbins=12):
+    import numpy as np
+
+    ok = np.isfinite(x) & np.isfinite(y)
+    x, y = x[ok], y[ok]
+    if x.size < 10:
+        return []
+    edges = np.unique(np.percentile(x, np.linspace(0, 100, nbins + 1)))
+    rows = []
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        sel = (x >= lo) & ((x < hi) | (hi == edges[-1]))
+        v = y[sel]
+        if v.size:
+            rows.append({"lo": lo, "hi": hi, "n": v.size, "median": float(np.median(v)),
+                         "mean": float(v.mean()), "sd": float(v.std())})
+    return rows
+
+
+# ----------------------------------------------------------------------------------------------
+# Figures.
+
+def mpl():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plt.rcParams.update({
+        "font.size": 11, "axes.titlesize": 12.5, "axes.labelsize": 11.5, "legend.fontsize": 10,
+        "xtick.labelsize": 10, "ytick.labelsize": 10, "axes.grid": True, "grid.alpha": 0.3,
+        "figure.dpi": FIG_DPI, "savefig.dpi": FIG_DPI, "axes.titleweight": "bold",
+    })
+    return plt
+
+
+def finish(fig, figures_dir, name):
+    """Saves the figure (temporary name, then rename) and returns its PNG bytes."""
+    plt = mpl()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", bbox_inches="tight", facecolor="white")
+    plt.close(fig)
+    data = buf.getvalue()
+    path = os.path.join(figures_dir, name)
+    tmp = os.path.join(figures_dir, "." + name + ".tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+    os.replace(tmp, path)
+    return data
+
+
+def scan_label(scan):
+    return "%s (%s)" % (scan.get("id", "?"), scan.get("instrument", "?"))
+
+
+def time_axis(scan, t):
+    import numpy as np
+
+    t0 = num(scan.get("t_start_tdb_s"))
+    if t0 is None:
+        fin = t[np.isfinite(t)]
+        t0 = float(fin.min()) if fin.size else 0.0
+    utc = scan.get("utc_start")
+    label = "time since start (s)"
+    if isinstance(utc, str) and utc:
+        label = "time since %s UTC (s)" % utc
+    else:
+        label = "time since TDB %.3f s (s)" % t0
+    return t - t0, label
+
+
+def legend_proxies(ax):
+    """Legend handles of readable size for tiny scatter markers and large bin markers."""
+    import matplotlib.collections as mc
+    import matplotlib.lines as ml
+    import matplotlib.patches as mp
+
+    handles, labels = ax.get_legend_handles_labels()
+    out = []
+    for h, lab in zip(handles, labels):
+        if isinstance(h, mc.PathCollection):
+            fc = h.get_facecolor()
+            colour = fc[0] if len(fc) else "k"
+            out.append(ml.Line2D([], [], ls="", marker="o", ms=6, color=colour[:3], label=lab))
+        elif isinstance(h, ml.Line2D) and h.get_marker() not in (None, "", "None"):
+            out.append(ml.Line2D([], [], ls=h.get_linestyle(), lw=h.get_linewidth(),
+                                 marker=h.get_marker(), ms=6, color=h.get_color(),
+                                 mec=h.get_markeredgecolor(), label=lab))
+        elif isinstance(h, (mp.Patch, ml.Line2D)):
+            out.append(h)
+        else:  # errorbar containers and the like
+            out.append(ml.Line2D([], [], color="k", marker="_", ms=12, mew=1.4, ls="-", lw=1.4,
+                                 label=lab))
+    return out
+
+
+def stats_box(ax, lines):
+    ax.text(0.01, 0.98, "\n".join(lines), transform=ax.transAxes, va="top", ha="left",
+            fontsize=10.5, family="monospace",
+            bbox=dict(boxstyle="round", facecolor="white", alpha=0.85, edgecolor="#999"))
+
+
+def fig_prefit(ctx, scan):
+    import numpy as np
+
+    plt = mpl()
+    p = table_path(ctx.out_dir, scan, "prefit", "prefit.csv")
+    if not p:
+        raise Unavailable("prefit.csv was not written for this scan")
+    t = read_csv(p)
+    need(t, "prefit.csv", "t_tdb_s", "residual_m")
+    tt, tlabel = time_axis(scan, t["t_tdb_s"])
+    r = t["residual_m"]
+    jump = t.get("jump", np.zeros_like(r))
+    jump = np.nan_to_num(jump) > 0.5
+    flash = scan.get("kind") == "flash"
+    fig, ax = plt.subplots(figsize=(11, 4.2))
+    mean = num(get(scan, "prefit", "mean_m"))
+    sd = num(get(scan, "prefit", "sd_m"))
+    fin = np.isfinite(r)
+    if mean is None and fin.any():
+        mean = float(np.mean(r[fin]))
+    if sd is None and fin.any():
+        sd = float(np.std(r[fin]))
+    note = ""
+    if flash:
+        ax.plot(tt, r, "-", color="#7f9fbf", lw=0.6, zorder=1)
+        ax.plot(tt[~jump], r[~jump], ".", ms=3, color="#1f4e79", label="frame", zorder=2)
+        if jump.any():
+            ax.plot(tt[jump], r[jump], "o", ms=4, color=JUMP_COLOUR,
+                    label="range-jump frame (%d)" % jump.sum(), zorder=3)
+        what = "per frame, un-filtered telemetry channel"
+    else:
+        idx = decimate(r.size, MAX_SCATTER_POINTS, 1)
+        if idx.size < r.size:
+            note = " (%s of %s shots plotted)" % (fmt_int(idx.size), fmt_int(r.size))
+        ax.scatter(tt[idx], r[idx], s=1.5, c="#1f4e79", alpha=0.35, lw=0, rasterized=True,
+                   label="shot")
+        what = "per shot"
+    if mean is not None:
+        ax.axhline(mean, color="k", lw=1.2, label="mean")
+        if sd is not None:
+            ax.axhspan(mean - sd, mean + sd, color="#f0a000", alpha=0.18, label="mean \u00b1 SD")
+    lim = robust_limits(r)
+    if lim:
+        ax.set_ylim(*lim)
+        n_out = int(np.sum(fin & ((r < lim[0]) | (r > lim[1]))))
+        if n_out:
+            note += " (%d outside the plotted range)" % n_out
+    n = num(get(scan, "prefit", "n"))
+    lines = ["mean %s m" % fmt(mean, 3), "SD   %s m" % fmt(sd, 3),
+             "n    %s" % fmt_int(n if n is not None else int(fin.sum()))]
+    stats_box(ax, lines)
+    ax.set_xlabel(tlabel)
+    ax.set_ylabel("pre-fit residual O\u2212C (m)")
+    ax.set_title("%s: pre-fit range residuals, %s" % (scan_label(scan), what))
+    ax.legend(handles=legend_proxies(ax), loc="upper center", bbox_to_anchor=(0.5, -0.17),
+              ncol=5, frameon=False)
+    data = finish(fig, ctx.figures_dir, "%s_prefit.png" % safe_name(scan.get("id")))
+    cap = ("Pre-fit (ray-traced O\u2212C) range residuals of %s against time, %s; mean and SD "
+           "annotated%s." % (esc(scan_label(scan)), what, esc(note)))
+    if flash:
+        cap += " Frames with a detected range jump in red."
+    return data, "%s: pre-fit residuals against time" % scan_label(scan), cap
+
+
+def fig_cloud(ctx, scan):
+    import numpy as np
+    from matplotlib.colors import TwoSlopeNorm  # noqa: F401  (import check)
+
+    plt = mpl()
+    p = table_path(ctx.out_dir, scan, "registered", "registered.csv")
+    if not p:
+        raise Unavailable("registered.csv was not written for this scan")
+    t = read_csv(p)
+    need(t, "registered.csv", "map_e_m", "map_n_m", "point_to_plane_m")
+    e, n, d = t["map_e_m"], t["map_n_m"], t["point_to_plane_m"]
+    ok = np.isfinite(e) & np.isfinite(n) & np.isfinite(d)
+    e, n, d = e[ok], n[ok], d[ok]
+    if e.size == 0:
+        raise Unavailable("registered.csv has no points")
+    idx = decimate(e.size, MAX_SCATTER_POINTS, 2)
+    e, n, d = e[idx], n[idx], d[idx]
+    order = np.argsort(np.abs(d))  # the largest distances on top
+    e, n, d = e[order], n[order], d[order]
+    vlim = float(np.percentile(np.abs(d), 95)) or 1e-3
+    fig, ax = plt.subplots(figsize=(8.6, 7.2))
+    note = ""
+    hs = table_path(ctx.out_dir, scan, "hillshade", "hillshade.png")
+    mp = table_path(ctx.out_dir, scan, "map", "map.json")
+    ext = None
+    if hs and mp:
+        try:
+            with open(mp) as f:
+                m = json.load(f)
+            ext = [num(m.get(k)) for k in ("e_min_m", "e_max_m", "n_min_m", "n_max_m")]
+            if None in ext:
+                raise ValueError("map.json lacks an extent key")
+            import matplotlib.image as mpimg
+
+            img = mpimg.imread(hs)
+            if img.ndim == 2:
+                ax.imshow(img, cmap="gray", extent=ext, origin="upper", interpolation="bilinear",
+                          vmin=0, vmax=1 if img.dtype.kind == "f" else 255, zorder=0)
+            else:
+                ax.imshow(img, extent=ext, origin="upper", interpolation="bilinear", zorder=0)
+        except Exception as ex:  # a bad hillshade loses the background, not the figure
+            note = " Hillshade not shown: %s." % ex
+            ext = None
+    elif hs or mp:
+        note = " Hillshade not shown: %s is missing." % ("map.json" if hs else "hillshade.png")
+    else:
+        note = " No hillshade was written for this scan."
+    sz = 3.0 if e.size < 20000 else (1.5 if e.size < 40000 else 1.0)
+    sc = ax.scatter(e, n, c=d, s=sz, cmap="RdBu_r", vmin=-vlim, vmax=vlim, lw=0,
+                    rasterized=True, zorder=1)
+    cb = fig.colorbar(sc, ax=ax, shrink=0.85, pad=0.02, extend="both")
+    cb.set_label("point-to-plane distance (m)")
+    # Show at least 3:4 of the longer side across, so a narrow footprint keeps its context.
+    se, sn = max(np.ptp(e), 1.0) * 1.06, max(np.ptp(n), 1.0) * 1.06
+    se, sn = max(se, 0.75 * sn), max(sn, 0.75 * se)
+    ce, cn = 0.5 * (e.min() + e.max()), 0.5 * (n.min() + n.max())
+    ax.set_xlim(ce - se / 2, ce + se / 2)
+    ax.set_ylim(cn - sn / 2, cn + sn / 2)
+    ax.set_aspect("equal")
+    ax.grid(False)
+    ax.set_xlabel("map east (m)")
+    ax.set_ylabel("map north (m)")
+    med = num(get(scan, "registration", "median_abs_point_to_plane_m"))
+    ax.set_title("%s: registered cloud, point-to-plane distance\nmedian |d| %s m, colour "
+                 "limits \u00b1%s m (95th percentile)"
+                 % (scan_label(scan), fmt(med if med is not None else np.median(np.abs(d)), 3),
+                    fmt(vlim, 3)), fontsize=12)
+    data = finish(fig, ctx.figures_dir, "%s_cloud.png" % safe_name(scan.get("id")))
+    plotted = ""
+    if int(ok.sum()) > idx.size:
+        plotted = " %s of %s points plotted." % (fmt_int(idx.size), fmt_int(ok.sum()))
+    cap = ("Registered point cloud of %s over the DTM hillshade (north up), coloured by the "
+           "signed point-to-plane distance to the DTM; colour limits are symmetric at the 95th "
+           "percentile of |distance|.%s%s" % (esc(scan_label(scan)), esc(plotted), esc(note)))
+    return data, "%s: registered cloud coloured by point-to-plane distance" % scan_label(scan), cap
+
+
+def residual_samples(ctx, scan):
+    """Per-sample residuals for the intensity/range figures: valid pixels (flash, post-fit
+    residual when written) or used shots (scanning, pre-fit residual)."""
+    import numpy as np
+
+    if scan.get("kind") == "flash":
+        p = table_path(ctx.out_dir, scan, "pixels", "pixels.csv")
+        if not p:
+            raise Unavailable("pixels.csv was not written for this scan")
+        t = read_csv(p, text_columns=("status",))
+        need(t, "pixels.csv", "intensity_dn", "range_m")
+        res = None
+        which = ""
+        for col, w in (("postfit_residual_m", "post-fit"), ("prefit_residual_m", "pre-fit")):
+            if col in t and np.isfinite(t[col]).any():
+                res, which = t[col], w
+                break
+        if res is None:
+            raise Unavailable("pixels.csv has no residual values")
+        valid = np.isfinite(res)
+        if "status" in t and t["status"].size:
+            valid &= t["status"] == "valid"
+        jump = np.nan_to_num(t.get("jump", np.zeros_like(res))) > 0.5
+        return dict(res=res[valid], inten=t["intensity_dn"][valid], rng=t["range_m"][valid],
+                    jump=jump[valid], which=which, what="valid pixels", unit="pixels",
+                    n_excluded=int((~valid).sum()))
+    p = table_path(ctx.out_dir, scan, "prefit", "prefit.csv")
+    if not p:
+        raise Unavailable("prefit.csv was not written for this scan")
+    t = read_csv(p)
+    need(t, "prefit.csv", "residual_m", "intensity_dn", "range_m")
+    res = t["residual_m"]
+    ok = np.isfinite(res)
+    jump = np.nan_to_num(t.get("jump", np.zeros_like(res))) > 0.5
+    return dict(res=res[ok], inten=t["intensity_dn"][ok], rng=t["range_m"][ok], jump=jump[ok],
+                which="pre-fit", what="used shots", unit="shots", n_excluded=0)
+
+
+def fig_vs(ctx, scan, samples, axis):
+    import numpy as np
+
+    plt = mpl()
+    if axis == "intensity":
+        x_all, xlabel = samples["inten"], "intensity (DN)"
+        bins, src = bins_from(scan, "residuals_vs_intensity", ctx.out_dir, "intensity_bins",
+                              "intensity_bins.csv")
+        fig_no, short = "Fig. 12", "intensity"
+    else:
+        x_all, xlabel = samples["rng"], "range to the surface (m)"
+        bins, src = bins_from(scan, "residuals_vs_range", ctx.out_dir, "range_bins",
+                              "range_bins.csv")
+        fig_no, short = "Fig. 13", "range"
+    y_all = samples["res"]
+    j_all = samples["jump"]
+    ok = np.isfinite(x_all) & np.isfinite(y_all)
+    x, y, j = x_all[ok], y_all[ok], j_all[ok]
+    if x.size == 0:
+        raise Unavailable("no %s with a finite residual and %s" % (samples["what"], short))
+    if not bins:
+        bins, src = computed_bins(x[~j], y[~j]), "computed here from the plotted samples"
+    idx = decimate(x.size, MAX_SCATTER_POINTS, 3)
+    xs, ys, js = x[idx], y[idx], j[idx]
+    fig, ax = plt.subplots(figsize=(10, 4.6))
+    ax.scatter(xs[~js], ys[~js], s=2, c="#555555", alpha=0.25, lw=0, rasterized=True,
+               label=samples["what"])
+    if js.any():
+        ax.scatter(xs[js], ys[js], s=4, c=JUMP_COLOUR, alpha=0.6, lw=0, rasterized=True,
+                   label="%s in range-jump frames" % samples["unit"])
+    note = ""
+    if bins:
+        mids, med, sd = [], [], []
+        for b in bins:
+            lo, hi, m = num(b.get("lo")), num(b.get("hi")), num(b.get("median"))
+            if lo is None or hi is None or m is None:
+                continue
+            mids.append(0.5 * (lo + hi))
+            med.append(m)
+            s = num(b.get("sd"))
+            sd.append(s if s is not None else float("nan"))
+        if mids:
+            mids, med, sd = np.array(mids), np.array(med), np.array(sd)
+            ax.plot(mids, med, "o-", color="#f0a000", mec="k", lw=2, ms=6, label="bin median",
+                    zorder=5)
+            ax.errorbar(mids, med, yerr=sd, fmt="none", ecolor="k", elinewidth=1.4, capsize=4,
+                        zorder=4, label="\u00b1 SD")
+        note = " Bins from %s." % src
+    lim = robust_limits(y)
+    if lim:
+        ax.set_ylim(*lim)
+        n_out = int(np.sum((y < lim[0]) | (y > lim[1])))
+        if n_out:
+            note += " %s samples outside the plotted range." % fmt_int(n_out)
+    if idx.size < x.size:
+        note += " %s of %s plotted." % (fmt_int(idx.size), fmt_int(x.size))
+    if samples["n_excluded"]:
+        note += (" %s rows with another status (no_return, outliers, ...) left out."
+                 % fmt_int(samples["n_excluded"]))
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("%s residual (m)" % samples["which"])
+    ax.set_title("%s: %s residuals against %s" % (scan_label(scan), samples["which"], short))
+    ax.legend(handles=legend_proxies(ax), loc="upper center", bbox_to_anchor=(0.5, -0.15),
+              ncol=5, frameon=False)
+    data = finish(fig, ctx.figures_dir, "%s_%s.png" % (safe_name(scan.get("id")), short))
+    cap = ("%s residuals of the %s of %s against %s (cf. the paper's %s), bin medians with "
+           "\u00b1 1 SD.%s" % (samples["which"].capitalize(), samples["what"],
+                               esc(scan_label(scan)), xlabel, fig_no, esc(note)))
+    if scan.get("kind") == "flash":
+        cap += " Pixels of frames with a detected range jump in red."
+    return data, "%s: residuals against %s" % (scan_label(scan), short), cap
+
+
+def fig_comparison(ctx):
+    import numpy as np
+
+    plt = mpl()
+    scans = ctx.scans
+    insts = instrument_order(ctx)
+    if not scans:
+        raise Unavailable("the report lists no scans")
+    colours = {n: INSTRUMENT_COLOURS[i % len(INSTRUMENT_COLOURS)] for i, n in enumerate(insts)}
+    xs, labels, groups = [], [], {}
+    x = 0
+    by_inst = {}
+    for name in insts:
+        mine = [s for s in scans if s.get("instrument") == name]
+        if not mine:
+            continue
+        start = x
+        for s in mine:
+            xs.append((x, s))
+            lab = str(s.get("id", "?"))
+            if s.get("status") != "ok":
+                lab += "\n(%s)" % s.get("status", "?")
+            labels.append((x, lab))
+            x += 1
+        groups[name] = (start, x - 1)
+        by_inst[name] = mine
+        x += 0.8
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.8))
+    quantities = [("range bias (m)", lambda c: (num(get(c, "range_bias_m")),
+                                                num(get(c, "range_bias_sigma_m")))),
+                  ("boresight dx (mdeg)", lambda c: (vec(get(c, "boresight_mdeg"), 2)[0],
+                                                     vec(get(c, "boresight_sigma_mdeg"), 2)[0])),
+                  ("boresight dy (mdeg)", lambda c: (vec(get(c, "boresight_mdeg"), 2)[1],
+                                                     vec(get(c, "boresight_sigma_mdeg"), 2)[1]))]
+    inst_rows = {str(get(i, "name")): i for i in ctx.instruments if isinstance(i, dict)}
+    truth = ctx.truth_instruments
+    for k, (ax, (qlabel, pick)) in enumerate(zip(axes, quantities)):
+        for name, (a, b) in groups.items():
+            iv, isg = pick(inst_rows.get(name))
+            if iv is not None:
+                ax.hlines(iv, a - 0.35, b + 0.35, color=colours[name], lw=1.5, zorder=2)
+                if isg is not None and isg > 0:
+                    ax.fill_between([a - 0.35, b + 0.35], iv - isg, iv + isg,
+                                    color=colours[name], alpha=0.15, lw=0, zorder=1)
+            tv = truth_value(truth.get(name), k)
+            if tv is not None:
+                ax.hlines(tv, a - 0.4, b + 0.4, color="k", lw=1.2, linestyles="--", zorder=3,
+                          label="truth" if name == next(iter(groups)) else None)
+        for xi, s in xs:
+            v, sg = pick(s.get("calibration"))
+            if v is None:
+                continue
+            ax.errorbar([xi], [v], yerr=[sg if sg is not None else 0.0], fmt="o", ms=6,
+                        color=colours[s.get("instrument")], capsize=4, elinewidth=1.5, zorder=4)
+        ax.set_xticks([p for p, _ in labels])
+        ax.set_xticklabels([l for _, l in labels], rotation=40, ha="right", fontsize=9.5)
+        ax.set_ylabel(qlabel)
+        ax.set_title(qlabel.split(" (")[0])
+        ax.axhline(0, color="#888", lw=0.8, zorder=0)
+    handles = [plt.Line2D([], [], color=colours[n], marker="o", lw=1.5, label=n) for n in groups]
+    if truth:
+        handles.append(plt.Line2D([], [], color="k", ls="--", label="truth"))
+    fig.suptitle("Per-scan calibration by instrument (points \u00b1 1\u03c3; line and band: "
+                 "instrument estimate \u00b1 1\u03c3)", y=0.995, fontsize=12.5, fontweight="bold")
+    fig.legend(handles=handles, loc="upper center", ncol=len(handles), frameon=False,
+               bbox_to_anchor=(0.5, 0.95))
+    fig.tight_layout(rect=(0, 0, 1, 0.88))
+    data = finish(fig, ctx.figures_dir, "comparison.png")
+    cap = ("Range bias and the two boresight angles per scan with 1\u03c3 error bars, grouped by "
+           "instrument; the horizontal line and band are the instrument's combined estimate "
+           "\u00b1 1\u03c3.")
+    if truth:
+        cap += " Dashed: the simulator's truth."
+    return data, "GNC-1, GNC-2 and OLA side by side: range bias and boresight per scan", cap
+
+
+def truth_value(t, k):
+    """Truth of quantity k (0 bias, 1 dx, 2 dy) from a truth_comparison instrument entry."""
+    if not isinstance(t, dict):
+        return None
+    if k == 0:
+        v = t.get("range_bias_m")
+        return num(v.get("truth")) if isinstance(v, dict) else None
+    v = t.get("boresight_mdeg")
+    return vec(v.get("truth"), 2)[k - 1] if isinstance(v, dict) else None
+
+
+def instrument_order(ctx):
+    names = []
+    for i in ctx.instruments:
+        n = get(i, "name")
+        if isinstance(n, str) and n not in names:
+            names.append(n)
+    for s in ctx.scans:
+        n = s.get("instrument")
+        if isinstance(n, str) and n not in names:
+            names.append(n)
+    # Flash instruments first, in name order, then the scanning reference.
+    kind = {}
+    for s in ctx.scans:
+        kind.setdefault(s.get("instrument"), s.get("kind"))
+    return sorted(names, key=lambda n: (kind.get(n) == "scanning", n))
+
+
+# ----------------------------------------------------------------------------------------------
+# HTML.
+
+CSS = """
+*{box-sizing:border-box}
+body{font-family:"DejaVu Sans",Helvetica,Arial,sans-serif;color:#1a1a1a;margin:0;
+ background:#f4f5f7;line-height:1.4;font-size:15px}
+main{max-width:1180px;margin:0 auto;padding:24px 28px 60px;background:#fff}
+h1{font-size:26px;margin:0 0 6px}
+h2{font-size:21px;border-bottom:2px solid #1f4e79;padding-bottom:4px;margin-top:36px;
+ color:#1f4e79}
+h3{font-size:17px;margin:26px 0 8px}
+.meta{color:#444;font-size:14px}
+.meta td{padding:1px 14px 1px 0}
+table.t{border-collapse:collapse;margin:8px 0 14px;font-size:13.5px;width:auto}
+table.t th,table.t td{border:1px solid #c8ccd2;padding:4px 8px;text-align:right;
+ vertical-align:top}
+table.t th{background:#e8edf3;text-align:center}
+table.t td.l,table.t th.l{text-align:left}
+table.t tr:nth-child(even) td{background:#fafbfc}
+.badge{display:inline-block;padding:1px 8px;border-radius:9px;font-weight:bold;font-size:12px;
+ color:#fff}
+.pass{background:#2e7d32}.fail{background:#c62828}.na{background:#8a8f96}
+.failed{border-left:5px solid #c62828;background:#fdecea;padding:8px 12px;margin:8px 0}
+.missing{border:1px dashed #aab;background:#f7f7fa;color:#555;padding:10px 12px;margin:10px 0;
+ font-size:14px}
+figure{margin:14px 0 22px;page-break-inside:avoid;break-inside:avoid}
+figure img{max-width:100%;height:auto;display:block;border:1px solid #e2e4e8}
+figcaption{font-size:13px;color:#333;margin-top:4px}
+nav ul{columns:2;font-size:14px}
+.note{font-size:13px;color:#555}
+.bar{display:inline-block;height:10px;background:#1f4e79;vertical-align:middle}
+code{font-size:13px}
+section.scan{page-break-before:auto}
+@media print{body{background:#fff;font-size:11pt}main{max-width:none;padding:0}
+ h2{page-break-after:avoid}nav{display:none}table.t{font-size:9pt}
+ .badge{-webkit-print-color-adjust:exact;print-color-adjust:exact}
+ section.scan{page-break-before:always}}
+"""
+
+
+class Ctx:
+    def __init__(self, out_dir, report):
+        self.out_dir = out_dir
+        self.figures_dir = os.path.join(out_dir, "figures")
+        self.report = report
+        self.scans = [s for s in report.get("scans", []) if isinstance(s, dict)]
+        inst = report.get("instruments")
+        self.instruments = [i for i in inst if isinstance(i, dict)] if isinstance(inst, list) \
+            else []
+        tc = report.get("truth_comparison")
+        ti = tc.get("instruments") if isinstance(tc, dict) else None
+        if isinstance(tc, dict) and ti is None:
+            ti = {k: v for k, v in tc.items() if isinstance(v, dict) and k != "scans"}
+        if isinstance(ti, list):
+            ti = {str(get(x, "name")): x for x in ti if isinstance(x, dict)}
+        self.truth_instruments = ti if isinstance(ti, dict) else {}
+        self.warnings = []
+        self.n_figures = 0
+
+
+def img_html(data, alt, cap, scan_id, kind):
+    b64 = base64.b64encode(data).decode("ascii")
+    return ('<figure><img src="data:image/png;base64,%s" alt="%s" data-scan="%s" '
+            'data-figure="%s"><figcaption>%s</figcaption></figure>'
+            % (b64, esc(alt), esc(scan_id), esc(kind), cap))
+
+
+def missing_html(what, why, scan_id, kind):
+    return ('<div class="missing" data-scan="%s" data-figure="%s"><b>%s</b>: not available '
+            '(%s).</div>' % (esc(scan_id), esc(kind), esc(what), esc(why)))
+
+
+def figure(ctx, fn, what, scan_id, kind, *args):
+    try:
+        data, alt, cap = fn(ctx, *args)
+        ctx.n_figures += 1
+        return img_html(data, alt, cap, scan_id, kind)
+    except Unavailable as ex:
+        return missing_html(what, str(ex), scan_id, kind)
+    except Exception as ex:  # a broken figure must not lose the report
+        ctx.warnings.append("%s %s: %s: %s" % (scan_id, kind, type(ex).__name__, ex))
+        return missing_html(what, "could not be drawn: %s: %s" % (type(ex).__name__, ex),
+                            scan_id, kind)
+
+
+def table(headers, rows, left=(0,)):
+    h = "".join('<th class="l">%s</th>' % esc(x) if i in left else "<th>%s</th>" % esc(x)
+                for i, x in enumerate(headers))
+    body = []
+    for r in rows:
+        body.append("<tr>" + "".join(
+            '<td class="l">%s</td>' % c if i in left else "<td>%s</td>" % c
+            for i, c in enumerate(r)) + "</tr>")
+    return '<table class="t"><thead><tr>%s</tr></thead><tbody>%s</tbody></table>' % (
+        h, "".join(body))
+
+
+def status_cell(s):
+    st = s.get("status")
+    if st == "ok":
+        return '<span class="badge pass">ok</span>'
+    return '<span class="badge fail">%s</span>' % esc(st if st else "unknown")
+
+
+def scan_id_cell(s):
+    sid = str(s.get("id", "?"))
+    return '<a href="#scan-%s">%s</a>' % (esc(safe_name(sid)), esc(sid))
+
+
+def duration(s):
+    a, b = num(s.get("t_start_tdb_s")), num(s.get("t_end_tdb_s"))
+    return fmt(b - a, 1) if a is not None and b is not None else DASH
+
+
+def section_overview(ctx):
+    rows = []
+    for s in ctx.scans:
+        rts = s.get("range_to_surface_m")
+        rows.append([scan_id_cell(s), esc(s.get("instrument")), esc(s.get("kind")),
+                     status_cell(s), esc(s.get("utc_start") or DASH), duration(s),
+                     fmt_int(s.get("n_shots")), fmt_int(s.get("n_used")),
+                     "%s \u2013 %s" % (fmt(get(rts, "min"), 1), fmt(get(rts, "max"), 1))])
+    out = ["<h2 id='overview'>Scans</h2>",
+           table(["scan", "instrument", "kind", "status", "start (UTC)", "duration (s)",
+                  "shots read", "shots used", "range to surface (m)"], rows, left=(0, 1, 2, 4))]
+    failed = [s for s in ctx.scans if s.get("status") != "ok"]
+    for s in failed:
+        out.append('<div class="failed"><b>%s</b> (%s): %s: %s</div>' % (
+            esc(s.get("id")), esc(s.get("instrument")), esc(s.get("status") or "unknown status"),
+            esc(s.get("reason") or "no reason given")))
+    return "\n".join(out)
+
+
+def section_requirement(ctx):
+    rows = []
+    for s in ctx.scans:
+        req = s.get("requirement") if isinstance(s.get("requirement"), dict) else {}
+        sg = num(get(s, "precision", "sg_sd_m"))
+        rows.append([scan_id_cell(s), esc(s.get("instrument")),
+                     fmt(req.get("limit_3sigma_m"), 3),
+                     fmt(get(s, "calibration", "range_bias_m"), 3),
+                     badge(req.get("mean_error_ok")),
+                     fmt(3 * sg if sg is not None else None, 3),
+                     badge(req.get("variation_ok"))])
+    return ("<h2 id='requirement'>Requirement check</h2>"
+            "<p class='note'>Limit (3\u03c3) = fixed + fraction \u00d7 mean range to the "
+            "surface. Mean error: |range bias| against the limit; variation: 3 \u00d7 "
+            "SG-detrended SD against the limit.</p>" +
+            table(["scan", "instrument", "limit 3\u03c3 (m)", "range bias (m)", "mean error",
+                   "3 \u00d7 sg_sd (m)", "variation"], rows, left=(0, 1)))
+
+
+def section_calibration(ctx):
+    rows = []
+    for s in ctx.scans:
+        c = s.get("calibration")
+        bo, bos = vec(get(c, "boresight_mdeg"), 2), vec(get(c, "boresight_sigma_mdeg"), 2)
+        tc = get(c, "trajectory_correction_m")
+        rows.append([scan_id_cell(s), esc(s.get("instrument")),
+                     fmt_pm(get(c, "range_bias_m"), get(c, "range_bias_sigma_m"), 3),
+                     fmt_pm(bo[0], bos[0], 2), fmt_pm(bo[1], bos[1], 2),
+                     ", ".join(fmt(v, 3) for v in vec(tc, 3)) if isinstance(tc, list) else DASH])
+    out = ["<h2 id='calibration'>Range bias and boresight</h2>",
+           "<h3>Per scan</h3>",
+           "<p class='note'>Totals to apply to the nominal mounting (a-priori included). OLA is "
+           "the reference: its values are the a-priori ones, with its measured trajectory "
+           "correction.</p>",
+           table(["scan", "instrument", "range bias \u00b1 1\u03c3 (m)",
+                  "boresight dx \u00b1 1\u03c3 (mdeg)", "boresight dy \u00b1 1\u03c3 (mdeg)",
+                  "trajectory correction (m)"], rows, left=(0, 1))]
+    rows = []
+    for i in ctx.instruments:
+        bo, bos = vec(i.get("boresight_mdeg"), 2), vec(i.get("boresight_sigma_mdeg"), 2)
+        n_scans = sum(1 for s in ctx.scans if s.get("instrument") == i.get("name"))
+        n_ok = sum(1 for s in ctx.scans if s.get("instrument") == i.get("name")
+                   and s.get("status") == "ok")
+        rows.append([esc(i.get("name")), "%d / %d" % (n_ok, n_scans),
+                     fmt_pm(i.get("range_bias_m"), i.get("range_bias_sigma_m"), 3),
+                     fmt_pm(bo[0], bos[0], 2), fmt_pm(bo[1], bos[1], 2),
+                     fmt(i.get("sg_sd_m_max"), 3), fmt_int(get(i, "range_jumps", "count")),
+                     fmt(get(i, "range_jumps", "size_m"), 3)])
+    out.append("<h3 id='comparison'>GNC-1 vs GNC-2 vs OLA</h3>")
+    out.append(figure(ctx, lambda c: fig_comparison(c), "Instrument comparison figure",
+                      "campaign", "comparison"))
+    out.append(table(["instrument", "scans ok / total", "range bias \u00b1 1\u03c3 (m)",
+                      "boresight dx \u00b1 1\u03c3 (mdeg)", "boresight dy \u00b1 1\u03c3 (mdeg)",
+                      "max sg_sd (m)", "range jumps", "jump size (m)"], rows, left=(0,)))
+    return "\n".join(out)
+
+
+def section_registration(ctx):
+    rows = []
+    for s in ctx.scans:
+        r = s.get("registration")
+        wd = get(r, "weak_directions")
+        wd_txt = DASH
+        if isinstance(wd, list) and wd:
+            wd_txt = "; ".join("(" + ", ".join(fmt(v, 2) for v in vec(w, 3)) + ")" for w in wd)
+        elif isinstance(wd, list):
+            wd_txt = "none"
+        conv = get(r, "converged")
+        rows.append([scan_id_cell(s),
+                     ", ".join(fmt(v, 3) for v in vec(get(r, "translation_m"), 3)),
+                     ", ".join(fmt(v, 2) for v in vec(get(r, "rotation_mdeg"), 3)),
+                     fmt_int(get(r, "iterations")),
+                     badge(conv).replace("PASS", "yes").replace("FAIL", "no"),
+                     fmt(get(r, "median_abs_point_to_plane_m"), 3), esc(wd_txt)])
+    return ("<h2 id='registration'>Registration to the DTM</h2>" +
+            table(["scan", "translation (m)", "rotation (mdeg)", "iterations", "converged",
+                   "median |point-to-plane| (m)", "weak directions"], rows, left=(0, 6)))
+
+
+def section_precision(ctx):
+    rows = []
+    for s in ctx.scans:
+        pr = s.get("precision")
+        n = get(pr, "n")
+        if num(n) is None:
+            n = get(s, "prefit", "n") if s.get("kind") == "flash" else s.get("n_used")
+        rows.append([scan_id_cell(s), esc(s.get("instrument")),
+                     fmt(get(s, "prefit", "mean_m"), 3), fmt(get(s, "prefit", "sd_m"), 3),
+                     fmt(get(pr, "sg_sd_m"), 3), fmt_int(get(pr, "sg_window")),
+                     fmt_int(get(pr, "sg_order")), fmt_int(n)])
+    return ("<h2 id='precision'>Precision (Table 3)</h2>"
+            "<p class='note'>sg_sd: SD of the pre-fit residuals after removing their "
+            "Savitzky-Golay smoothing, detected jump frames left out; n: frames (flash) or shots "
+            "(scanning) used.</p>" +
+            table(["scan", "instrument", "pre-fit mean (m)", "pre-fit SD (m)", "sg_sd (m)",
+                   "SG window", "SG order", "n"], rows, left=(0, 1)))
+
+
+def section_jumps(ctx):
+    rows = []
+    for s in ctx.scans:
+        j = s.get("range_jumps")
+        fr = j.get("frames") if isinstance(j, dict) else None
+        frac = num(get(j, "fraction"))
+        rows.append([scan_id_cell(s), esc(s.get("instrument")), fmt_int(get(j, "count")),
+                     fmt(100 * frac, 2) if frac is not None else DASH,
+                     fmt_pm(get(j, "size_m"), get(j, "size_sigma_m"), 3),
+                     esc(abbreviate_frames(fr) if isinstance(fr, list) else DASH)])
+    return ("<h2 id='jumps'>Range jumps</h2>" +
+            table(["scan", "instrument", "count", "fraction (%)", "size \u00b1 1\u03c3 (m)",
+                   "frames (0-based)"], rows, left=(0, 1, 5)))
+
+
+def section_rejected(ctx):
+    reasons = []
+    for s in ctx.scans:
+        r = s.get("rejected")
+        if isinstance(r, dict):
+            for k in r:
+                if k not in reasons:
+                    reasons.append(k)
+    rows = []
+    for s in ctx.scans:
+        r = s.get("rejected") if isinstance(s.get("rejected"), dict) else {}
+        vals = [num(r.get(k)) for k in reasons]
+        tot = sum(v for v in vals if v is not None)
+        n_shots, n_used = num(s.get("n_shots")), num(s.get("n_used"))
+        if n_shots is None or n_used is None:
+            acc = DASH
+        elif abs(n_used + tot - n_shots) < 0.5:
+            acc = "yes"
+        else:
+            acc = "no (%+d)" % int(round(n_used + tot - n_shots))
+        rows.append([scan_id_cell(s), fmt_int(n_shots), fmt_int(n_used)] +
+                    [fmt_int(v) for v in vals] + [fmt_int(tot), acc])
+    return ("<h2 id='rejected'>Rejected shots</h2>"
+            "<p class='note'>Flash scans count pixel samples (frames \u00d7 window pixels). "
+            "Last column: whether used + rejected = read.</p>" +
+            table(["scan", "read", "used"] + [r.replace("_", " ") for r in reasons] +
+                  ["rejected", "accounted"], rows, left=(0,)))
+
+
+def section_truth(ctx):
+    tc = ctx.report.get("truth_comparison")
+    if tc is None:
+        return ""
+    out = ["<h2 id='truth'>Comparison with the simulator's truth</h2>"]
+    rows = []
+
+    def cell(v, nd):
+        if isinstance(v, list):
+            return ", ".join(fmt(x, nd) for x in v)
+        if isinstance(v, (dict, str)):
+            return esc(json.dumps(v) if isinstance(v, dict) else v)
+        return fmt(v, nd)
+
+    def add(group, entries):
+        for name, qs in entries.items():
+            if not isinstance(qs, dict):
+                continue
+            for q, v in qs.items():
+                if q == "name":
+                    continue
+                nd = 2 if "mdeg" in q else 3
+                if isinstance(v, dict) and any(k in v for k in ("estimate", "truth", "error")):
+                    rows.append([esc(group), esc(name), esc(q), cell(v.get("estimate"), nd),
+                                 cell(v.get("truth"), nd), cell(v.get("error"), nd)])
+                else:
+                    rows.append([esc(group), esc(name), esc(q), cell(v, nd), DASH, DASH])
+
+    if ctx.truth_instruments:
+        add("instrument", ctx.truth_instruments)
+    sc = tc.get("scans") if isinstance(tc, dict) else None
+    if isinstance(sc, list):
+        sc = {str(get(x, "id")): x for x in sc if isinstance(x, dict)}
+    if isinstance(sc, dict):
+        add("scan", sc)
+    if not rows:
+        out.append("<p class='note'>truth_comparison is present but holds no entries in the "
+                   "expected form.</p>")
+    else:
+        out.append(table(["", "name", "quantity", "estimate", "truth", "error"], rows,
+                         left=(0, 1, 2)))
+    return "\n".join(out)
+
+
+def section_stages(ctx):
+    st = ctx.report.get("stages_s")
+    if not isinstance(st, dict) or not st:
+        return ("<h2 id='stages'>Stage timings</h2><p class='note'>No stage timings in "
+                "report.json.</p>")
+    vals = [(k, num(v)) for k, v in st.items()]
+    tot = sum(v for _, v in vals if v is not None)
+    rows = []
+    for k, v in vals:
+        share = 100 * v / tot if v is not None and tot > 0 else None
+        bar = '<span class="bar" style="width:%dpx"></span>' % int(round(2 * share)) \
+            if share is not None else ""
+        rows.append([esc(k), fmt(v, 2), fmt(share, 1), bar])
+    rows.append(["<b>total</b>", "<b>%s</b>" % fmt(tot, 2), "100.0", ""])
+    return ("<h2 id='stages'>Stage timings</h2>" +
+            table(["stage", "seconds", "share (%)", ""], rows, left=(0, 3)))
+
+
+def section_scan(ctx, s):
+    sid = str(s.get("id", "?"))
+    out = ["<section class='scan'><h3 id='scan-%s'>%s: %s (%s) %s</h3>" % (
+        esc(safe_name(sid)), esc(sid), esc(s.get("instrument")), esc(s.get("kind")),
+        status_cell(s))]
+    if s.get("status") != "ok":
+        out.append('<div class="failed"><b>Calibration %s</b>: %s</div>' % (
+            esc(s.get("status") or "status unknown"), esc(s.get("reason") or "no reason given")))
+    c = s.get("calibration")
+    bo, bos = vec(get(c, "boresight_mdeg"), 2), vec(get(c, "boresight_sigma_mdeg"), 2)
+    out.append("<table class='meta'><tr><td>start %s UTC</td><td>duration %s s</td>"
+               "<td>shots used %s of %s</td><td>pre-fit %s m (mean) / %s m (SD)</td></tr>"
+               "<tr><td>sg_sd %s m</td><td>bias %s m</td><td>boresight %s / %s mdeg</td>"
+               "<td>jumps %s</td></tr></table>" % (
+                   esc(s.get("utc_start") or DASH), duration(s), fmt_int(s.get("n_used")),
+                   fmt_int(s.get("n_shots")), fmt(get(s, "prefit", "mean_m"), 3),
+                   fmt(get(s, "prefit", "sd_m"), 3), fmt(get(s, "precision", "sg_sd_m"), 3),
+                   fmt_pm(get(c, "range_bias_m"), get(c, "range_bias_sigma_m"), 3),
+                   fmt_pm(bo[0], bos[0], 2), fmt_pm(bo[1], bos[1], 2),
+                   fmt_int(get(s, "range_jumps", "count"))))
+    out.append(figure(ctx, fig_prefit, "Pre-fit residuals against time", sid, "prefit", s))
+    out.append(figure(ctx, fig_cloud, "Registered cloud over the hillshade", sid, "cloud", s))
+    samples = None
+    why = None
+    try:
+        samples = residual_samples(ctx, s)
+    except Unavailable as ex:
+        why = str(ex)
+    except Exception as ex:
+        why = "could not be read: %s: %s" % (type(ex).__name__, ex)
+        ctx.warnings.append("%s residual samples: %s" % (sid, why))
+    for axis, what in (("intensity", "Residuals against intensity"),
+                       ("range", "Residuals against range")):
+        if samples is None:
+            out.append(missing_html(what, why, sid, axis))
+        else:
+            out.append(figure(ctx, fig_vs, what, sid, axis, s, samples, axis))
+    out.append("</section>")
+    return "\n".join(out)
+
+
+def build_html(ctx):
+    r = ctx.report
+    camp = r.get("campaign") if isinstance(r.get("campaign"), str) else "(unnamed campaign)"
+    now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC")
+    meta = [("campaign", esc(camp)), ("report generated", now),
+            ("xcal version", esc(r.get("xcal_version") or "unknown"))]
+    if isinstance(r.get("generated_utc"), str):
+        meta.append(("run finished", esc(r["generated_utc"])))
+    meta.append(("report.json", "format %s, version %s" % (esc(r.get("format")),
+                                                           esc(r.get("version")))))
+    n_ok = sum(1 for s in ctx.scans if s.get("status") == "ok")
+    meta.append(("scans", "%d (%d ok, %d not ok)" % (len(ctx.scans), n_ok, len(ctx.scans) - n_ok)))
+    meta_html = "<table class='meta'>" + "".join(
+        "<tr><td><b>%s</b></td><td>%s</td></tr>" % (k, v) for k, v in meta) + "</table>"
+    parts = []
+    sections = [section_overview, section_requirement, section_calibration, section_precision,
+                section_jumps, section_rejected, section_registration, section_truth]
+    for fn in sections:
+        try:
+            parts.append(fn(ctx))
+        except Exception as ex:  # one broken section must not lose the rest
+            ctx.warnings.append("%s: %s: %s" % (fn.__name__, type(ex).__name__, ex))
+            parts.append('<div class="missing">Section %s could not be written: %s</div>'
+                         % (esc(fn.__name__), esc(ex)))
+    parts.append("<h2 id='scans'>Per-scan figures</h2>")
+    for s in ctx.scans:
+        try:
+            parts.append(section_scan(ctx, s))
+        except Exception as ex:
+            ctx.warnings.append("scan %s: %s: %s" % (s.get("id"), type(ex).__name__, ex))
+            parts.append('<div class="missing">Scan %s could not be written: %s</div>'
+                         % (esc(s.get("id")), esc(ex)))
+    parts.append(section_stages(ctx))
+    nav = ["<nav><ul>"]
+    for anchor, title in (("overview", "Scans"), ("requirement", "Requirement check"),
+                          ("calibration", "Range bias and boresight"),
+                          ("comparison", "GNC-1 vs GNC-2 vs OLA"),
+                          ("precision", "Precision (Table 3)"), ("jumps", "Range jumps"),
+                          ("rejected", "Rejected shots"), ("registration", "Registration"),
+                          ("truth", "Truth comparison"), ("scans", "Per-scan figures"),
+                          ("stages", "Stage timings")):
+        if anchor == "truth" and r.get("truth_comparison") is None:
+            continue
+        nav.append("<li><a href='#%s'>%s</a></li>" % (anchor, title))
+    nav.append("<li>scans: " + ", ".join(scan_id_cell(s) for s in ctx.scans) + "</li></ul></nav>")
+    warn = ""
+    if ctx.warnings:
+        warn = ("<div class='missing'><b>Report warnings</b><ul>" +
+                "".join("<li>%s</li>" % esc(w) for w in ctx.warnings) + "</ul></div>")
+    return ("<!DOCTYPE html>\n<html lang='en'><head><meta charset='utf-8'>"
+            "<meta name='viewport' content='width=device-width, initial-scale=1'>"
+            "<title>xcal report: %s</title><style>%s</style></head><body><main>"
+            "<h1>xcal calibration report: %s</h1>%s%s%s%s"
+            "<p class='note'>Generated by scripts/report.py from report.json and the tables "
+            "under scans/; the figures are also in figures/.</p></main></body></html>\n"
+            % (esc(camp), CSS, esc(camp), meta_html, "".join(nav), warn, "\n".join(parts)))
+
+
+def load_report(out_dir):
+    path = os.path.join(out_dir, "report.json")
+    if not os.path.isfile(path):
+        raise ReportInputError("%s is missing" % path)
+    try:
+        with open(path, "r", encoding="utf-8") as f:
+            rep = json.load(f)
+    except (OSError, UnicodeDecodeError) as ex:
+        raise ReportInputError("%s cannot be read: %s" % (path, ex))
+    except json.JSONDecodeError as ex:
+        raise ReportInputError("%s is not valid JSON: line %d column %d: %s"
+                               % (path, ex.lineno, ex.colno, ex.msg))
+    if not isinstance(rep, dict):
+        raise ReportInputError("%s: top level is not a JSON object" % path)
+    if rep.get("format") != "xcal-report":
+        raise ReportInputError("%s: \"format\" is %s, expected \"xcal-report\""
+                               % (path, json.dumps(rep.get("format"))))
+    if not isinstance(rep.get("scans"), list):
+        raise ReportInputError("%s: \"scans\" is missing or not a list" % path)
+    return rep
+
+
+def main(argv):
+    if len(argv) != 2 or argv[1] in ("-h", "--help"):
+        print("usage: report.py OUT  (reads OUT/report.json, writes OUT/report.html and "
+              "OUT/figures/)", file=sys.stderr)
+        return 2
+    out_dir = argv[1]
+    t0 = time.time()
+    try:
+        report = load_report(out_dir)
+    except ReportInputError as ex:
+        print("report.py: %s" % ex, file=sys.stderr)
+        return 2
+    if not os.environ.get("MPLCONFIGDIR"):
+        home = os.path.expanduser("~")
+        if not os.access(home, os.W_OK):
+            os.environ["MPLCONFIGDIR"] = tempfile.mkdtemp(prefix="xcal-mpl-")
+    ctx = Ctx(out_dir, report)
+    os.makedirs(ctx.figures_dir, exist_ok=True)
+    doc = build_html(ctx)
+    path = os.path.join(out_dir, "report.html")
+    tmp = os.path.join(out_dir, ".report.html.tmp")
+    with open(tmp, "w", encoding="utf-8") as f:
+        f.write(doc)
+    os.replace(tmp, path)
+    for w in ctx.warnings:
+        print("report.py: warning: %s" % w, file=sys.stderr)
+    print("report.py: wrote %s (%d figures, %.1f s)" % (path, ctx.n_figures, time.time() - t0))
+    return 0
+
+
+if __name__ == "__main__":
+    try:
+        sys.exit(main(sys.argv))
+    except KeyboardInterrupt:
+        sys.exit(130)
+    except Exception as ex:  # internal failure: one line, status 1
+        print("report.py: internal error: %s: %s" % (type(ex).__name__, ex), file=sys.stderr)
+        sys.exit(1)
