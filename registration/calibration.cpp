@@ -1,0 +1,282 @@
+// Robust grouped GLS (see calibration.hpp). The frame-common jitter makes the pixels of a frame
+// correlated; treating them as independent would make the sigmas too small and let the jitter
+// leak into the boresight (SPEC section 3, advice). Per group the covariance is
+// C_g = D_g + s^2 1 1^T, whose inverse is D^-1 - gamma (D^-1 1)(D^-1 1)^T with
+// gamma = s^2 / (1 + s^2 1^T D^-1 1) (Sherman-Morrison).
+// GCC 12 reports a false maybe-uninitialized inside Eigen's self-adjoint products; the region
+// covers Eigen's headers only.
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#include "registration/calibration.hpp"
+
+#include <Eigen/Eigenvalues>
+#include <algorithm>
+#include <cmath>
+#include <map>
+#include <sstream>
+#include <stdexcept>
+#pragma GCC diagnostic pop
+
+namespace xcal::registration {
+namespace {
+
+constexpr double kMadToSd = 1.482602218505602;
+
+double median_of(std::vector<double> v) {
+  if (v.empty()) return std::nan("");
+  const std::size_t mid = v.size() / 2;
+  std::nth_element(v.begin(), v.begin() + mid, v.end());
+  double m = v[mid];
+  if (v.size() % 2 == 0) {
+    m = 0.5 * (m + *std::max_element(v.begin(), v.begin() + mid));
+  }
+  return m;
+}
+
+// Maps arbitrary non-negative ids to 0..k-1 in ascending id order (deterministic).
+std::vector<int> dense_ids(const std::vector<int>& ids, std::size_t n, std::vector<int>* distinct) {
+  std::vector<int> out(n, 0);
+  distinct->clear();
+  if (ids.empty()) {
+    distinct->push_back(0);
+    return out;
+  }
+  std::map<int, int> index;
+  for (int id : ids) index.emplace(id, 0);
+  int k = 0;
+  for (auto& [id, i] : index) {
+    i = k++;
+    distinct->push_back(id);
+  }
+  for (std::size_t i = 0; i < n; ++i) out[i] = index.at(ids[i]);
+  return out;
+}
+
+}  // namespace
+
+const char* lsq_status_name(LsqStatus status) {
+  switch (status) {
+    case LsqStatus::kConverged:
+      return "converged";
+    case LsqStatus::kMaxIterations:
+      return "max_iterations";
+    case LsqStatus::kTooFewObservations:
+      return "too_few_observations";
+    case LsqStatus::kDegenerate:
+      return "degenerate";
+  }
+  return "unknown";
+}
+
+std::vector<std::string> GroupedLsqOptions::validate() const {
+  std::vector<std::string> errors;
+  if (max_iterations < 1) {
+    errors.push_back("max_iterations = " + std::to_string(max_iterations) + ": must be >= 1");
+  }
+  if (!(huber_k > 0.0)) errors.push_back("huber_k = " + std::to_string(huber_k) + ": must be > 0");
+  if (!(tolerance > 0.0)) {
+    errors.push_back("tolerance = " + std::to_string(tolerance) + ": must be > 0");
+  }
+  if (!(weak_condition > 1.0)) {
+    errors.push_back("weak_condition = " + std::to_string(weak_condition) + ": must be > 1");
+  }
+  return errors;
+}
+
+GroupedLsqResult solve_grouped_lsq(const GroupedLsqProblem& problem,
+                                   const GroupedLsqOptions& options) {
+  const auto errors = options.validate();
+  if (!errors.empty()) {
+    std::string all;
+    for (const auto& e : errors) all += (all.empty() ? "" : "; ") + e;
+    throw std::invalid_argument("GroupedLsqOptions: " + all);
+  }
+  const std::size_t n = static_cast<std::size_t>(problem.r.size());
+  const int p = static_cast<int>(problem.J.cols());
+  if (static_cast<std::size_t>(problem.J.rows()) != n ||
+      (!problem.group.empty() && problem.group.size() != n) ||
+      (!problem.noise_class.empty() && problem.noise_class.size() != n)) {
+    throw std::invalid_argument("solve_grouped_lsq: J, r, group and noise_class sizes differ");
+  }
+
+  GroupedLsqResult result;
+  result.x = Eigen::VectorXd::Zero(p);
+  result.covariance = Eigen::MatrixXd::Zero(p, p);
+  result.weights = Eigen::VectorXd::Ones(static_cast<Eigen::Index>(n));
+  result.postfit_m = problem.r;
+  result.num_used = n;
+  if (n < static_cast<std::size_t>(p) + 2) {
+    result.status = LsqStatus::kTooFewObservations;
+    result.message =
+        "only " + std::to_string(n) + " observations for " + std::to_string(p) + " parameters";
+    return result;
+  }
+
+  // Groups: each observation its own group when none are given.
+  std::vector<int> group_of(n);
+  if (problem.group.empty()) {
+    for (std::size_t i = 0; i < n; ++i) group_of[i] = static_cast<int>(i);
+    result.group_ids.clear();
+  } else {
+    group_of = dense_ids(problem.group, n, &result.group_ids);
+  }
+  const int num_groups =
+      problem.group.empty() ? static_cast<int>(n) : static_cast<int>(result.group_ids.size());
+  std::vector<std::vector<std::size_t>> members(static_cast<std::size_t>(num_groups));
+  for (std::size_t i = 0; i < n; ++i) members[static_cast<std::size_t>(group_of[i])].push_back(i);
+  std::vector<int> class_ids;
+  const std::vector<int> class_of = dense_ids(problem.noise_class, n, &class_ids);
+  const std::size_t num_classes = class_ids.size();
+
+  const bool grouped = !problem.group.empty() && options.estimate_group_variance;
+  // Start: class SDs from the raw residual spread, no group variance, unit weights.
+  std::vector<double> sigma_c(num_classes, 1.0);
+  {
+    std::vector<std::vector<double>> by_class(num_classes);
+    for (std::size_t i = 0; i < n; ++i)
+      by_class[static_cast<std::size_t>(class_of[i])].push_back(problem.r[i]);
+    for (std::size_t c = 0; c < num_classes; ++c) {
+      const double med = median_of(by_class[c]);
+      std::vector<double> dev;
+      for (double v : by_class[c]) dev.push_back(std::abs(v - med));
+      sigma_c[c] = std::max(1e-9, kMadToSd * median_of(dev));
+    }
+  }
+  double sigma_g2 = 0.0;
+  Eigen::VectorXd w = Eigen::VectorXd::Ones(static_cast<Eigen::Index>(n));
+  Eigen::VectorXd x = Eigen::VectorXd::Zero(p);
+  Eigen::MatrixXd info(p, p);
+  std::vector<double> gamma(static_cast<std::size_t>(num_groups), 0.0);
+  std::vector<double> offset(static_cast<std::size_t>(num_groups), 0.0);
+  Eigen::VectorXd e(static_cast<Eigen::Index>(n));
+
+  result.status = LsqStatus::kMaxIterations;
+  for (int iter = 1; iter <= options.max_iterations; ++iter) {
+    info.setZero();
+    Eigen::VectorXd rhs = Eigen::VectorXd::Zero(p);
+    for (int g = 0; g < num_groups; ++g) {
+      double a = 0.0, s_r = 0.0;
+      Eigen::VectorXd s_J = Eigen::VectorXd::Zero(p);
+      for (std::size_t i : members[static_cast<std::size_t>(g)]) {
+        if (w[i] <= 0.0) continue;
+        const double s = sigma_c[static_cast<std::size_t>(class_of[i])];
+        const double inv_d = w[i] / (s * s);
+        const auto Ji = problem.J.row(static_cast<Eigen::Index>(i)).transpose();
+        info.noalias() += inv_d * Ji * Ji.transpose();
+        rhs.noalias() += inv_d * problem.r[i] * Ji;
+        a += inv_d;
+        s_J += inv_d * Ji;
+        s_r += inv_d * problem.r[i];
+      }
+      const double gam = grouped ? sigma_g2 / (1.0 + sigma_g2 * a) : 0.0;
+      gamma[static_cast<std::size_t>(g)] = gam;
+      if (gam > 0.0) {
+        info.noalias() -= gam * s_J * s_J.transpose();
+        rhs.noalias() -= gam * s_r * s_J;
+      }
+    }
+    Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> eig(info);
+    const double lmax = eig.eigenvalues().maxCoeff();
+    const double lmin = eig.eigenvalues().minCoeff();
+    if (!(lmax > 0.0) || !(lmin > lmax / options.weak_condition)) {
+      result.status = LsqStatus::kDegenerate;
+      std::ostringstream msg;
+      msg << "the data do not constrain every parameter (information eigenvalues " << lmin << " .. "
+          << lmax << ")";
+      int weakest = 0;
+      eig.eigenvalues().minCoeff(&weakest);
+      msg << "; weakest combination:";
+      for (int k = 0; k < p; ++k) {
+        msg << " "
+            << (k < static_cast<int>(problem.parameter_names.size())
+                    ? problem.parameter_names[static_cast<std::size_t>(k)]
+                    : "p" + std::to_string(k))
+            << "=" << eig.eigenvectors()(k, weakest);
+      }
+      result.message = msg.str();
+      result.iterations = iter;
+      return result;
+    }
+    const Eigen::MatrixXd cov = eig.eigenvectors() * eig.eigenvalues().cwiseInverse().asDiagonal() *
+                                eig.eigenvectors().transpose();
+    const Eigen::VectorXd x_new = cov * rhs;
+    double max_step = 0.0;
+    for (int k = 0; k < p; ++k) {
+      max_step = std::max(max_step, std::abs(x_new[k] - x[k]) / std::sqrt(cov(k, k)));
+    }
+    x = x_new;
+    result.covariance = cov;
+    result.iterations = iter;
+
+    // Residuals, group offsets (BLUP), standardised pixel-level residuals.
+    e = problem.r - problem.J * x;
+    std::vector<double> group_mean(static_cast<std::size_t>(num_groups), 0.0);
+    std::vector<double> group_var(static_cast<std::size_t>(num_groups), 0.0);
+    for (int g = 0; g < num_groups; ++g) {
+      double a = 0.0, s_e = 0.0;
+      for (std::size_t i : members[static_cast<std::size_t>(g)]) {
+        if (w[i] <= 0.0) continue;
+        const double s = sigma_c[static_cast<std::size_t>(class_of[i])];
+        const double inv_d = w[i] / (s * s);
+        a += inv_d;
+        s_e += inv_d * e[i];
+      }
+      offset[static_cast<std::size_t>(g)] = gamma[static_cast<std::size_t>(g)] * s_e;
+      group_mean[static_cast<std::size_t>(g)] = a > 0.0 ? s_e / a : 0.0;
+      group_var[static_cast<std::size_t>(g)] = a > 0.0 ? 1.0 / a : 0.0;
+    }
+    std::vector<std::vector<double>> u_by_class(num_classes);
+    std::vector<double> u(n);
+    for (std::size_t i = 0; i < n; ++i) {
+      const std::size_t g = static_cast<std::size_t>(group_of[i]);
+      const double s = sigma_c[static_cast<std::size_t>(class_of[i])];
+      // Leverage of the group offset on this observation: d offset / d e_i = gamma / d_i.
+      const double h = grouped ? std::min(0.95, gamma[g] * w[i] / (s * s)) : 0.0;
+      u[i] = (e[i] - offset[g]) / std::sqrt(1.0 - h);
+      u_by_class[static_cast<std::size_t>(class_of[i])].push_back(std::abs(u[i]));
+    }
+    for (std::size_t c = 0; c < num_classes; ++c) {
+      if (!u_by_class[c].empty()) sigma_c[c] = std::max(1e-9, kMadToSd * median_of(u_by_class[c]));
+    }
+    if (grouped) {
+      // Moment estimate of the group variance from the weighted group means (robust: median of
+      // the squared means minus their noise share, scaled to a Gaussian variance).
+      std::vector<double> excess;
+      std::vector<double> abs_mean;
+      for (int g = 0; g < num_groups; ++g) {
+        if (members[static_cast<std::size_t>(g)].size() < 2) continue;
+        abs_mean.push_back(std::abs(group_mean[static_cast<std::size_t>(g)]));
+        excess.push_back(group_var[static_cast<std::size_t>(g)]);
+      }
+      if (!abs_mean.empty()) {
+        const double total = std::pow(kMadToSd * median_of(abs_mean), 2);
+        sigma_g2 = std::max(0.0, total - median_of(excess));
+      }
+    }
+    for (std::size_t i = 0; i < n; ++i) {
+      const double s = sigma_c[static_cast<std::size_t>(class_of[i])];
+      const double z = std::abs(u[i]) / s;
+      w[i] = z <= options.huber_k ? 1.0 : options.huber_k / z;
+    }
+    if (iter >= 4 && max_step < options.tolerance) {
+      result.status = LsqStatus::kConverged;
+      break;
+    }
+  }
+  result.x = x;
+  result.sigma_group_m = std::sqrt(sigma_g2);
+  result.sigma_class_m = sigma_c;
+  result.weights = w;
+  result.postfit_m = e;
+  if (!problem.group.empty()) result.group_offset_m = offset;
+  std::ostringstream msg;
+  msg << lsq_status_name(result.status) << " after " << result.iterations << " iterations; " << n
+      << " observations";
+  if (!problem.group.empty()) {
+    msg << " in " << num_groups << " groups, group SD " << result.sigma_group_m << " m";
+  }
+  result.message = msg.str();
+  return result;
+}
+
+}  // namespace xcal::registration

@@ -1,0 +1,61 @@
+// Estimation of calibration parameters from ray-traced line-of-sight residuals: a robust,
+// grouped generalised least squares that knows the pixels of a flash frame share a jitter
+// (SPEC section 3, advice for the estimators). Used for the flash range bias and boresight
+// (parameters: bias, dx, dy) and for the OLA trajectory correction (parameters: position offset
+// and rate). Pure maths on plain arrays; the pipeline forms the residuals and partials.
+#pragma once
+
+#include <Eigen/Core>
+#include <string>
+#include <vector>
+
+namespace xcal::registration {
+
+/// r = J x + j_g + e: r the O - C residuals (m), J their partials (N x p), j_g a random offset
+/// shared by every observation of group g (variance sigma_group^2: the flash frame-common
+/// jitter), e independent noise whose SD depends on the observation's noise class (for example
+/// an intensity bin), estimated from the data.
+struct GroupedLsqProblem {
+  Eigen::MatrixXd J;             ///< N x p partial derivatives of the computed range
+  Eigen::VectorXd r;             ///< N residuals, observed minus computed, metres
+  std::vector<int> group;        ///< N group ids (>= 0), or empty: every observation its own
+  std::vector<int> noise_class;  ///< N class ids (>= 0), or empty: one class
+  std::vector<std::string> parameter_names;  ///< p names, for messages
+};
+
+struct GroupedLsqOptions {
+  int max_iterations = 30;              ///< reweighting passes; each re-estimates the noise model
+  double huber_k = 1.5;                 ///< Huber threshold in units of the class SD (robustness to
+                                        ///< the outliers skewed above the surface)
+  bool estimate_group_variance = true;  ///< false: sigma_group = 0 (independent observations)
+  double tolerance = 1e-4;       ///< stop when every parameter moves by < tolerance x its sigma
+  double weak_condition = 1e10;  ///< information condition number above which -> degenerate
+  std::vector<std::string> validate() const;
+};
+
+enum class LsqStatus { kConverged, kMaxIterations, kTooFewObservations, kDegenerate };
+const char* lsq_status_name(LsqStatus status);
+
+struct GroupedLsqResult {
+  Eigen::VectorXd x;                  ///< p estimated corrections
+  Eigen::MatrixXd covariance;         ///< p x p formal covariance (GLS with the fitted noise model)
+  double sigma_group_m = 0.0;         ///< estimated SD of the group-common offset
+  std::vector<double> sigma_class_m;  ///< estimated SD of e per noise class
+  Eigen::VectorXd weights;            ///< final Huber weights per observation (0..1)
+  Eigen::VectorXd postfit_m;          ///< r - J x per observation
+  std::vector<int> group_ids;         ///< distinct groups, ascending
+  std::vector<double> group_offset_m;  ///< BLUP of j_g for each of group_ids
+  std::size_t num_used = 0;
+  int iterations = 0;
+  LsqStatus status = LsqStatus::kMaxIterations;
+  std::string message;
+};
+
+/// Solves the grouped robust GLS by iteratively reweighted least squares. Per group the
+/// covariance D + sigma_group^2 1 1^T is inverted in closed form (Sherman-Morrison), so the cost
+/// is linear in N. Deterministic (single pass in input order). Throws std::invalid_argument on
+/// invalid options or inconsistent sizes.
+GroupedLsqResult solve_grouped_lsq(const GroupedLsqProblem& problem,
+                                   const GroupedLsqOptions& options = {});
+
+}  // namespace xcal::registration

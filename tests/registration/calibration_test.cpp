@@ -1,0 +1,136 @@
+// Tests of the grouped robust GLS against simulated truths with known noise structure.
+#include "registration/calibration.hpp"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <random>
+
+namespace xcal::registration {
+namespace {
+
+struct Synthetic {
+  GroupedLsqProblem problem;
+  Eigen::Vector3d truth;
+};
+
+// Flash-like: frames of 36 pixels sharing a jitter; pixel noise by intensity class; partials that
+// vary from frame to frame (terrain slope) and within a frame (roughness); outliers skewed to
+// shorter ranges (negative residuals), as the GNC LIDAR's.
+Synthetic make_flash_like(std::uint64_t seed, int frames, double jitter_sd_m,
+                          double outlier_fraction) {
+  std::mt19937_64 rng(seed);
+  std::normal_distribution<double> gauss(0.0, 1.0);
+  std::uniform_real_distribution<double> uni(0.0, 1.0);
+  std::exponential_distribution<double> expo(1.0 / 3.0);
+  const double class_sd[3] = {0.3, 0.6, 1.5};
+  Synthetic s;
+  s.truth = Eigen::Vector3d(0.42, 2.0e-4, -1.5e-4);  // bias m, dx rad, dy rad
+  const int pixels = 36;
+  const int n = frames * pixels;
+  s.problem.J.resize(n, 3);
+  s.problem.r.resize(n);
+  s.problem.group.resize(static_cast<std::size_t>(n));
+  s.problem.noise_class.resize(static_cast<std::size_t>(n));
+  s.problem.parameter_names = {"bias", "dx", "dy"};
+  int i = 0;
+  for (int f = 0; f < frames; ++f) {
+    const double jitter = jitter_sd_m * gauss(rng);
+    const double slope_x = 150.0 * gauss(rng), slope_y = 150.0 * gauss(rng);  // m/rad
+    for (int p = 0; p < pixels; ++p, ++i) {
+      const double jx = slope_x + 200.0 * gauss(rng);
+      const double jy = slope_y + 200.0 * gauss(rng);
+      const int c = p % 3;
+      double noise = class_sd[c] * gauss(rng);
+      if (uni(rng) < outlier_fraction) noise -= expo(rng);
+      s.problem.J.row(i) << 1.0, jx, jy;
+      s.problem.r[i] = s.truth[0] + jx * s.truth[1] + jy * s.truth[2] + jitter + noise;
+      s.problem.group[static_cast<std::size_t>(i)] = 1000 + f;
+      s.problem.noise_class[static_cast<std::size_t>(i)] = c;
+    }
+  }
+  return s;
+}
+
+TEST(GroupedLsq, RecoversBiasAndBoresightWithinFourSigmaUnderFrameJitter) {
+  const Synthetic s = make_flash_like(7, 600, 0.45, 0.02);
+  const GroupedLsqResult res = solve_grouped_lsq(s.problem);
+  ASSERT_EQ(res.status, LsqStatus::kConverged) << res.message;
+  for (int k = 0; k < 3; ++k) {
+    const double sigma = std::sqrt(res.covariance(k, k));
+    EXPECT_LT(std::abs(res.x[k] - s.truth[k]), 4.0 * sigma) << "parameter " << k;
+  }
+  // Bias precision is bounded by jitter / sqrt(frames) = 0.45 / sqrt(600) = 1.8 cm.
+  EXPECT_GT(std::sqrt(res.covariance(0, 0)), 0.8 * 0.45 / std::sqrt(600.0));
+  EXPECT_NEAR(res.sigma_group_m, 0.45, 0.06);
+  ASSERT_EQ(res.sigma_class_m.size(), 3u);
+  EXPECT_NEAR(res.sigma_class_m[0], 0.3, 0.04);
+  EXPECT_NEAR(res.sigma_class_m[2], 1.5, 0.15);
+}
+
+TEST(GroupedLsq, FormalSigmasMatchTheScatterOverSeeds) {
+  // Over many realisations the normalised errors must have unit spread: the sigmas are neither
+  // too small (jitter treated as independent) nor inflated.
+  const int trials = 40;
+  double sum_sq[3] = {0, 0, 0};
+  for (int t = 0; t < trials; ++t) {
+    const Synthetic s = make_flash_like(100 + static_cast<std::uint64_t>(t), 200, 0.45, 0.0);
+    const GroupedLsqResult res = solve_grouped_lsq(s.problem);
+    for (int k = 0; k < 3; ++k) {
+      const double z = (res.x[k] - s.truth[k]) / std::sqrt(res.covariance(k, k));
+      sum_sq[k] += z * z;
+    }
+  }
+  for (int k = 0; k < 3; ++k) {
+    const double rms = std::sqrt(sum_sq[k] / trials);
+    EXPECT_GT(rms, 0.65) << "parameter " << k;
+    EXPECT_LT(rms, 1.45) << "parameter " << k;
+  }
+}
+
+TEST(GroupedLsq, IgnoringTheGroupsUnderestimatesTheBiasSigma) {
+  const Synthetic s = make_flash_like(11, 300, 0.45, 0.0);
+  GroupedLsqOptions independent;
+  independent.estimate_group_variance = false;
+  const GroupedLsqResult grouped = solve_grouped_lsq(s.problem);
+  const GroupedLsqResult naive = solve_grouped_lsq(s.problem, independent);
+  EXPECT_GT(std::sqrt(grouped.covariance(0, 0)), 3.0 * std::sqrt(naive.covariance(0, 0)));
+}
+
+TEST(GroupedLsq, SolvesUngroupedLinearProblemExactlyWithoutNoise) {
+  std::mt19937_64 rng(3);
+  std::normal_distribution<double> gauss(0.0, 1.0);
+  const int n = 500;
+  GroupedLsqProblem problem;
+  problem.J.resize(n, 6);
+  problem.r.resize(n);
+  Eigen::VectorXd truth(6);
+  truth << 0.3, -0.2, 0.1, 1e-4, -2e-4, 3e-4;
+  for (int i = 0; i < n; ++i) {
+    for (int k = 0; k < 6; ++k) problem.J(i, k) = gauss(rng) * (k < 3 ? 1.0 : 300.0);
+    problem.r[i] = problem.J.row(i).dot(truth) + 1e-6 * gauss(rng);
+  }
+  const GroupedLsqResult res = solve_grouped_lsq(problem);
+  for (int k = 0; k < 6; ++k) EXPECT_NEAR(res.x[k], truth[k], 1e-6 / (k < 3 ? 1.0 : 300.0) * 20);
+}
+
+TEST(GroupedLsq, ReportsDegenerateWhenAParameterIsUnobservable) {
+  Synthetic s = make_flash_like(5, 50, 0.45, 0.0);
+  s.problem.J.col(2).setZero();  // dy unobservable (flat terrain at nadir)
+  const GroupedLsqResult res = solve_grouped_lsq(s.problem);
+  EXPECT_EQ(res.status, LsqStatus::kDegenerate);
+  EXPECT_NE(res.message.find("dy"), std::string::npos) << res.message;
+}
+
+TEST(GroupedLsq, RejectsInvalidOptionsNamingTheRule) {
+  GroupedLsqOptions options;
+  options.huber_k = -1.0;
+  options.max_iterations = 0;
+  const auto errors = options.validate();
+  ASSERT_EQ(errors.size(), 2u);
+  EXPECT_NE(errors[0].find("max_iterations"), std::string::npos);
+  EXPECT_NE(errors[1].find("huber_k"), std::string::npos);
+}
+
+}  // namespace
+}  // namespace xcal::registration
