@@ -5,14 +5,13 @@
 // directions of the answer. The equations are in docs/registration.md.
 #pragma once
 
+#include <Eigen/Core>
+#include <Eigen/Geometry>
 #include <cstddef>
 #include <limits>
 #include <memory>
 #include <string>
 #include <vector>
-
-#include <Eigen/Core>
-#include <Eigen/Geometry>
 
 #include "dtm/voxel_dtm.hpp"
 
@@ -88,10 +87,10 @@ double default_tuning_k(Estimator estimator);
 struct IcpOptions {
   Estimator estimator = Estimator::kL1;  ///< Babin et al. 2019; L1 needs no scale.
   double weight_floor_m = 0.02;          ///< L1 weight is 1 / max(|r|, floor). > 0.
-  double scale_m = 0.0;   ///< fixed residual scale s; 0: 1.4826 MAD of current residuals. >= 0
-  double tuning_k = 0.0;  ///< k in units of s; 0: default_tuning_k(estimator). >= 0
-  int max_iterations = 50;               ///< correspondence searches. >= 1
-  int reweighting_passes = 2;            ///< IRLS solves per correspondence search. >= 1
+  double scale_m = 0.0;        ///< fixed residual scale s; 0: 1.4826 MAD of current residuals. >= 0
+  double tuning_k = 0.0;       ///< k in units of s; 0: default_tuning_k(estimator). >= 0
+  int max_iterations = 50;     ///< correspondence searches. >= 1
+  int reweighting_passes = 2;  ///< IRLS solves per correspondence search. >= 1
   double max_correspondence_m = 5.0;     ///< no pair beyond this Euclidean distance. > 0
   double translation_tol_m = 1e-4;       ///< converged when one iteration moves less. > 0
   double rotation_tol_rad = 1e-6;        ///< ... and turns less than this. > 0
@@ -129,13 +128,13 @@ struct IcpResult {
   std::vector<Vector6d> weak_directions;
   std::vector<double> weak_ratios;  ///< relative information of each weak direction
   Termination termination = Termination::kMaxIterations;
-  std::string message;  ///< Why it stopped, in words a user can act on.
-  int iterations = 0;   ///< correspondence searches done
-  std::size_t num_correspondences = 0;  ///< pairs within max_correspondence_m, last iteration
-  double residual_scale_m = 0.0;        ///< s: 1.4826 MAD of the final residuals (or fixed)
+  std::string message;                       ///< Why it stopped, in words a user can act on.
+  int iterations = 0;                        ///< correspondence searches done
+  std::size_t num_correspondences = 0;       ///< pairs within max_correspondence_m, last iteration
+  double residual_scale_m = 0.0;             ///< s: 1.4826 MAD of the final residuals (or fixed)
   double median_abs_point_to_plane_m = 0.0;  ///< of the final pairs
-  std::size_t num_above = 0;            ///< final pairs with residual > 0 (outside the surface)
-  std::size_t num_below = 0;            ///< final pairs with residual < 0
+  std::size_t num_above = 0;  ///< final pairs with residual > 0 (outside the surface)
+  std::size_t num_below = 0;  ///< final pairs with residual < 0
   /// Per input point: signed point-to-plane n . (T p - q) at the final transform, NaN for
   /// points without a correspondence (or not finite).
   std::vector<double> residuals_m;

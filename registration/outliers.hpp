@@ -4,11 +4,10 @@
 // kept + removed == input.
 #pragma once
 
+#include <Eigen/Core>
 #include <cstddef>
 #include <string>
 #include <vector>
-
-#include <Eigen/Core>
 
 #include "lidar/shots.hpp"
 #include "registration/icp.hpp"
@@ -30,11 +29,11 @@ struct OutlierOptions {
 struct OutlierResult {
   /// Per input point: kValid (kept), kOutlier5m, kStatistical, or kBadValue (not finite).
   std::vector<lidar::ShotStatus> status;
-  std::size_t num_far = 0;          ///< kOutlier5m
-  std::size_t num_statistical = 0;  ///< kStatistical
-  std::size_t num_bad = 0;          ///< kBadValue: a coordinate not finite
-  std::size_t num_kept = 0;         ///< kValid; num_kept + num_far + num_statistical + num_bad
-                                    ///< == input size
+  std::size_t num_far = 0;               ///< kOutlier5m
+  std::size_t num_statistical = 0;       ///< kStatistical
+  std::size_t num_bad = 0;               ///< kBadValue: a coordinate not finite
+  std::size_t num_kept = 0;              ///< kValid; num_kept + num_far + num_statistical + num_bad
+                                         ///< == input size
   double statistical_threshold_m = 0.0;  ///< mean + n sigma of the mean k-NN distances used
 };
 

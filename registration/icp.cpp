@@ -1,0 +1,614 @@
+// PlaneTarget (nanoflann KD-tree over the centred target points) and the robust point-to-plane
+// ICP: IRLS in double with the small-angle linearisation about the current estimate, applied
+// through the exponential map; normal equations reduced over fixed chunks in a fixed order so
+// that the answer does not depend on the thread count. Equations: docs/registration.md.
+#include "registration/icp.hpp"
+
+#include <fmt/format.h>
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
+#include <tbb/partitioner.h>
+
+#include <Eigen/Eigenvalues>
+#include <algorithm>
+#include <cmath>
+#include <nanoflann.hpp>
+#include <stdexcept>
+
+namespace xcal::registration {
+namespace {
+
+constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
+/// 1.4826 MAD estimates the standard deviation of Gaussian residuals.
+constexpr double kMadToSigma = 1.4826;
+/// Points per chunk of every parallel loop: fixed, so that the partial sums (and therefore the
+/// rounding of their total) are the same whatever the number of threads.
+constexpr std::size_t kChunk = 4096;
+/// 2 phi(0): the expected derivative of sign(u) under a unit Gaussian (L1 sandwich).
+constexpr double kTwoPhi0 = 0.79788456080286536;
+
+struct CloudAdaptor {
+  const std::vector<Eigen::Vector3d>* points = nullptr;
+  std::size_t kdtree_get_point_count() const { return points->size(); }
+  double kdtree_get_pt(std::size_t index, std::size_t dim) const { return (*points)[index][dim]; }
+  template <class Box>
+  bool kdtree_get_bbox(Box&) const {
+    return false;
+  }
+};
+
+using KdTree =
+    nanoflann::KDTreeSingleIndexAdaptor<nanoflann::L2_Simple_Adaptor<double, CloudAdaptor>,
+                                        CloudAdaptor, 3, std::size_t>;
+
+bool finite(const Eigen::Vector3d& v) { return v.allFinite(); }
+
+template <class Body>
+void for_each_chunk(std::size_t n, const Body& body) {
+  const std::size_t num_chunks = (n + kChunk - 1) / kChunk;
+  tbb::parallel_for(
+      tbb::blocked_range<std::size_t>(0, num_chunks, 1),
+      [&](const tbb::blocked_range<std::size_t>& range) {
+        for (std::size_t c = range.begin(); c != range.end(); ++c) {
+          body(c, c * kChunk, std::min(n, (c + 1) * kChunk));
+        }
+      },
+      tbb::simple_partitioner());
+}
+
+std::string join(const std::vector<std::string>& items, const char* separator) {
+  std::string out;
+  for (std::size_t i = 0; i < items.size(); ++i) out += (i ? separator : "") + items[i];
+  return out;
+}
+
+}  // namespace
+
+// ---------------------------------------------------------------------------------------------
+// PlaneTarget
+
+struct PlaneTarget::Impl {
+  Eigen::Vector3d centroid_A = Eigen::Vector3d::Zero();
+  std::vector<Eigen::Vector3d> points_A;
+  std::vector<Eigen::Vector3d> normals_A;
+  std::vector<Eigen::Vector3d> centred;
+  CloudAdaptor adaptor;
+  std::unique_ptr<KdTree> tree;
+};
+
+PlaneTarget::PlaneTarget(const dtm::VoxelDtm& target) : impl_(std::make_unique<Impl>()) {
+  if (target.points_A.size() != target.normals_A.size()) {
+    throw std::invalid_argument(fmt::format("PlaneTarget: {} points but {} normals",
+                                            target.points_A.size(), target.normals_A.size()));
+  }
+  const std::size_t n = target.points_A.size();
+  Eigen::Vector3d sum = Eigen::Vector3d::Zero();
+  for (std::size_t i = 0; i < n; ++i) {
+    if (!finite(target.points_A[i]) || !finite(target.normals_A[i])) {
+      throw std::invalid_argument(fmt::format("PlaneTarget: point or normal {} is not finite", i));
+    }
+    sum += target.points_A[i];
+  }
+  impl_->points_A = target.points_A;
+  impl_->normals_A = target.normals_A;
+  if (n == 0) return;
+  impl_->centroid_A = sum / static_cast<double>(n);
+  impl_->centred.resize(n);
+  for (std::size_t i = 0; i < n; ++i) impl_->centred[i] = target.points_A[i] - impl_->centroid_A;
+  impl_->adaptor.points = &impl_->centred;
+  // Leaf size 16: measured fastest single-nearest query on 2 M voxel points (bench_icp).
+  impl_->tree =
+      std::make_unique<KdTree>(3, impl_->adaptor, nanoflann::KDTreeSingleIndexAdaptorParams(16));
+}
+
+PlaneTarget::~PlaneTarget() = default;
+PlaneTarget::PlaneTarget(PlaneTarget&&) noexcept = default;
+PlaneTarget& PlaneTarget::operator=(PlaneTarget&&) noexcept = default;
+
+PlaneTarget::Neighbour PlaneTarget::nearest_centred(const Eigen::Vector3d& point_centred_m) const {
+  Neighbour out;
+  if (!impl_->tree || !finite(point_centred_m)) return out;
+  std::size_t index = kNoIndex;
+  double distance_sq = 0.0;
+  nanoflann::KNNResultSet<double, std::size_t> result(1);
+  result.init(&index, &distance_sq);
+  impl_->tree->findNeighbors(result, point_centred_m.data(), nanoflann::SearchParams());
+  if (result.size() == 0) return out;
+  out.index = index;
+  out.distance_m = std::sqrt(distance_sq);
+  return out;
+}
+
+PlaneTarget::Neighbour PlaneTarget::nearest(const Eigen::Vector3d& point_A) const {
+  return nearest_centred(point_A - impl_->centroid_A);
+}
+
+double PlaneTarget::point_to_plane_m(const Eigen::Vector3d& point_A, std::size_t index) const {
+  return impl_->normals_A[index].dot((point_A - impl_->centroid_A) - impl_->centred[index]);
+}
+
+std::size_t PlaneTarget::size() const { return impl_->points_A.size(); }
+const Eigen::Vector3d& PlaneTarget::centroid_A() const { return impl_->centroid_A; }
+const std::vector<Eigen::Vector3d>& PlaneTarget::points_A() const { return impl_->points_A; }
+const std::vector<Eigen::Vector3d>& PlaneTarget::normals_A() const { return impl_->normals_A; }
+const Eigen::Vector3d& PlaneTarget::point_centred(std::size_t index) const {
+  return impl_->centred[index];
+}
+
+std::vector<double> point_to_plane_distances(const std::vector<Eigen::Vector3d>& points_A,
+                                             const PlaneTarget& target) {
+  std::vector<double> out(points_A.size(), kNaN);
+  for_each_chunk(points_A.size(), [&](std::size_t, std::size_t begin, std::size_t end) {
+    for (std::size_t i = begin; i < end; ++i) {
+      const Eigen::Vector3d centred = points_A[i] - target.centroid_A();
+      const PlaneTarget::Neighbour nn = target.nearest_centred(centred);
+      if (nn.index == PlaneTarget::kNoIndex) continue;
+      out[i] = target.normals_A()[nn.index].dot(centred - target.point_centred(nn.index));
+    }
+  });
+  return out;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Options and names
+
+const char* estimator_name(Estimator estimator) {
+  switch (estimator) {
+    case Estimator::kL1:
+      return "l1";
+    case Estimator::kHuber:
+      return "huber";
+    case Estimator::kCauchy:
+      return "cauchy";
+    case Estimator::kGemanMcClure:
+      return "geman_mcclure";
+    case Estimator::kWelsch:
+      return "welsch";
+    case Estimator::kTukey:
+      return "tukey";
+  }
+  return "unknown";
+}
+
+double default_tuning_k(Estimator estimator) {
+  // 95 % asymptotic efficiency under Gaussian residuals (computed by numerical integration of
+  // E[psi']^2 / E[psi^2]; the Geman-McClure value is ours, the others the textbook ones).
+  switch (estimator) {
+    case Estimator::kL1:
+      return 0.0;
+    case Estimator::kHuber:
+      return 1.345;
+    case Estimator::kCauchy:
+      return 2.3849;
+    case Estimator::kGemanMcClure:
+      return 3.787;
+    case Estimator::kWelsch:
+      return 2.9846;
+    case Estimator::kTukey:
+      return 4.6851;
+  }
+  return 0.0;
+}
+
+const char* termination_name(Termination termination) {
+  switch (termination) {
+    case Termination::kConverged:
+      return "converged";
+    case Termination::kMaxIterations:
+      return "max_iterations";
+    case Termination::kTooFewPoints:
+      return "too_few_points";
+    case Termination::kDegenerate:
+      return "degenerate";
+  }
+  return "unknown";
+}
+
+std::vector<std::string> IcpOptions::validate() const {
+  std::vector<std::string> errors;
+  auto positive = [&](const char* name, double value) {
+    if (!(value > 0.0) || !std::isfinite(value)) {
+      errors.push_back(fmt::format("{} = {}: must be > 0 and finite", name, value));
+    }
+  };
+  positive("weight_floor_m", weight_floor_m);
+  positive("max_correspondence_m", max_correspondence_m);
+  positive("translation_tol_m", translation_tol_m);
+  positive("rotation_tol_rad", rotation_tol_rad);
+  if (!(scale_m >= 0.0) || !std::isfinite(scale_m)) {
+    errors.push_back(fmt::format("scale_m = {}: must be >= 0 (0: robust estimate)", scale_m));
+  }
+  if (!(tuning_k >= 0.0) || !std::isfinite(tuning_k)) {
+    errors.push_back(fmt::format("tuning_k = {}: must be >= 0 (0: the default)", tuning_k));
+  }
+  if (max_iterations < 1) {
+    errors.push_back(fmt::format("max_iterations = {}: must be >= 1", max_iterations));
+  }
+  if (reweighting_passes < 1) {
+    errors.push_back(fmt::format("reweighting_passes = {}: must be >= 1", reweighting_passes));
+  }
+  if (min_correspondences < 6) {
+    errors.push_back(
+        fmt::format("min_correspondences = {}: must be >= 6 (6 unknowns)", min_correspondences));
+  }
+  if (!(weak_ratio > 0.0 && weak_ratio < 1.0)) {
+    errors.push_back(fmt::format("weak_ratio = {}: must be in (0, 1)", weak_ratio));
+  }
+  if (!(degenerate_ratio > 0.0 && degenerate_ratio <= weak_ratio)) {
+    errors.push_back(fmt::format("degenerate_ratio = {}: must be in (0, weak_ratio = {}]",
+                                 degenerate_ratio, weak_ratio));
+  }
+  const int e = static_cast<int>(estimator);
+  if (e < 0 || e > static_cast<int>(Estimator::kTukey)) {
+    errors.push_back(fmt::format("estimator = {}: not an Estimator", e));
+  }
+  return errors;
+}
+
+// ---------------------------------------------------------------------------------------------
+// ICP
+
+namespace {
+
+/// IRLS weight w(r) = psi(r) / r and psi'(r) of one residual (raw units; see Estimator).
+struct RobustFunction {
+  Estimator estimator;
+  double floor_m;
+  double ks_m;  ///< k s: the scale of u = r / (k s); unused by L1
+  double s_m;   ///< s, for the L1 sandwich
+
+  double weight(double r) const {
+    if (estimator == Estimator::kL1) return 1.0 / std::max(std::abs(r), floor_m);
+    const double u = r / ks_m;
+    const double u2 = u * u;
+    switch (estimator) {
+      case Estimator::kHuber:
+        return std::abs(u) <= 1.0 ? 1.0 : 1.0 / std::abs(u);
+      case Estimator::kCauchy:
+        return 1.0 / (1.0 + u2);
+      case Estimator::kGemanMcClure:
+        return 1.0 / ((1.0 + u2) * (1.0 + u2));
+      case Estimator::kWelsch:
+        return std::exp(-u2);
+      case Estimator::kTukey:
+        return u2 < 1.0 ? (1.0 - u2) * (1.0 - u2) : 0.0;
+      default:
+        return 0.0;
+    }
+  }
+  /// d psi / d r, with psi(r) = w(r) r; for L1 the Gaussian expectation 2 phi(0) / s of the
+  /// derivative of sign(r) (its derivative is a delta), the usual L1 asymptotics.
+  double psi_prime(double r) const {
+    if (estimator == Estimator::kL1) return kTwoPhi0 / s_m;
+    const double u = r / ks_m;
+    const double u2 = u * u;
+    switch (estimator) {
+      case Estimator::kHuber:
+        return std::abs(u) <= 1.0 ? 1.0 : 0.0;
+      case Estimator::kCauchy:
+        return (1.0 - u2) / ((1.0 + u2) * (1.0 + u2));
+      case Estimator::kGemanMcClure:
+        return (1.0 - 3.0 * u2) / std::pow(1.0 + u2, 3);
+      case Estimator::kWelsch:
+        return std::exp(-u2) * (1.0 - 2.0 * u2);
+      case Estimator::kTukey:
+        return u2 < 1.0 ? (1.0 - u2) * (1.0 - 5.0 * u2) : 0.0;
+      default:
+        return 0.0;
+    }
+  }
+  double psi(double r) const {
+    if (estimator == Estimator::kL1) return r / std::max(std::abs(r), floor_m);
+    return weight(r) * r;
+  }
+};
+
+struct Partial {
+  Matrix6d H = Matrix6d::Zero();
+  Vector6d g = Vector6d::Zero();
+  Matrix6d B = Matrix6d::Zero();
+  std::size_t count = 0;
+};
+
+double median_in_place(std::vector<double>& values) {
+  if (values.empty()) return kNaN;
+  const std::size_t mid = values.size() / 2;
+  std::nth_element(values.begin(), values.begin() + mid, values.end());
+  double m = values[mid];
+  if (values.size() % 2 == 0) {
+    m = 0.5 * (m + *std::max_element(values.begin(), values.begin() + mid));
+  }
+  return m;
+}
+
+/// Pseudo-inverse of a symmetric positive semi-definite matrix, dropping eigenvalues below
+/// `relative` times the largest.
+Matrix6d pseudo_inverse(const Matrix6d& m, double relative) {
+  Eigen::SelfAdjointEigenSolver<Matrix6d> eig(0.5 * (m + m.transpose()));
+  const double max_ev = eig.eigenvalues().maxCoeff();
+  Matrix6d out = Matrix6d::Zero();
+  if (!(max_ev > 0.0)) return out;
+  for (int k = 0; k < 6; ++k) {
+    const double ev = eig.eigenvalues()(k);
+    if (ev > relative * max_ev) {
+      out += eig.eigenvectors().col(k) * eig.eigenvectors().col(k).transpose() / ev;
+    }
+  }
+  return out;
+}
+
+std::string vec3(const Eigen::Vector3d& v) {
+  return fmt::format("({:.2f},{:.2f},{:.2f})", v.x(), v.y(), v.z());
+}
+
+/// A direction of the scaled parameter space [dt; L w] in words.
+std::string describe_direction(const Vector6d& v_scaled) {
+  const Eigen::Vector3d t = v_scaled.head<3>();
+  const Eigen::Vector3d w = v_scaled.tail<3>();
+  if (t.norm() >= 0.9) return "translation along " + vec3(t.normalized());
+  if (w.norm() >= 0.9) return "rotation about " + vec3(w.normalized());
+  return "translation along " + vec3(t.normalized()) + " coupled with rotation about " +
+         vec3(w.normalized());
+}
+
+}  // namespace
+
+IcpResult align(const std::vector<Eigen::Vector3d>& scan_points_A, const PlaneTarget& target,
+                const Eigen::Isometry3d& T_target_from_scan_initial, const IcpOptions& options) {
+  const std::vector<std::string> errors = options.validate();
+  if (!errors.empty()) throw std::invalid_argument("IcpOptions: " + join(errors, "; "));
+
+  const std::size_t n = scan_points_A.size();
+  IcpResult result;
+  result.T_target_from_scan = T_target_from_scan_initial;
+  result.residuals_m.assign(n, kNaN);
+
+  // Scan centred on its own centroid (scan frame): p~ = p - c_s. The state is R and
+  // m = R c_s + t - c_t, the aligned centroid in the centred target frame, so that the
+  // left update about the aligned centroid is simply R <- exp(w) R, m <- m + dt.
+  Eigen::Vector3d sum = Eigen::Vector3d::Zero();
+  std::size_t num_finite = 0;
+  for (const Eigen::Vector3d& p : scan_points_A) {
+    if (finite(p)) {
+      sum += p;
+      ++num_finite;
+    }
+  }
+  if (num_finite < options.min_correspondences || target.empty()) {
+    result.termination = Termination::kTooFewPoints;
+    result.message = fmt::format(
+        "too few points: {} finite scan points and {} target points (need at least {} pairs)",
+        num_finite, target.size(), options.min_correspondences);
+    return result;
+  }
+  const Eigen::Vector3d c_scan = sum / static_cast<double>(num_finite);
+  std::vector<Eigen::Vector3d> p_centred(n);
+  double sum_r2 = 0.0;
+  for (std::size_t i = 0; i < n; ++i) {
+    p_centred[i] = scan_points_A[i] - c_scan;
+    if (finite(p_centred[i])) sum_r2 += p_centred[i].squaredNorm();
+  }
+  // Rotations are scaled by the scan's RMS radius L, so that all six unknowns are metres of
+  // displacement: conditioning of the solve and the weak-direction test both use this.
+  const double L = std::max(std::sqrt(sum_r2 / static_cast<double>(num_finite)), 1e-3);
+
+  Eigen::Matrix3d R = T_target_from_scan_initial.linear();
+  Eigen::Vector3d m = T_target_from_scan_initial * c_scan - target.centroid_A();
+
+  const RobustFunction base{options.estimator, options.weight_floor_m, 0.0, 0.0};
+  const double k = options.tuning_k > 0.0 ? options.tuning_k : default_tuning_k(options.estimator);
+  const std::size_t num_chunks = (n + kChunk - 1) / kChunk;
+  std::vector<std::size_t> pair(n, PlaneTarget::kNoIndex);
+  std::vector<double> r(n, kNaN);
+  std::vector<Partial> partial(num_chunks);
+  std::vector<double> abs_r;
+  abs_r.reserve(n);
+
+  const auto& normals = target.normals_A();
+  auto search = [&]() {
+    std::vector<std::size_t> counts(num_chunks, 0);
+    for_each_chunk(n, [&](std::size_t c, std::size_t begin, std::size_t end) {
+      std::size_t count = 0;
+      for (std::size_t i = begin; i < end; ++i) {
+        pair[i] = PlaneTarget::kNoIndex;
+        if (!finite(p_centred[i])) continue;
+        const PlaneTarget::Neighbour nn = target.nearest_centred(R * p_centred[i] + m);
+        if (nn.index != PlaneTarget::kNoIndex && nn.distance_m <= options.max_correspondence_m) {
+          pair[i] = nn.index;
+          ++count;
+        }
+      }
+      counts[c] = count;
+    });
+    std::size_t total = 0;
+    for (std::size_t c : counts) total += c;
+    return total;
+  };
+  // Residuals r = n . (R p~ + m - q~) of the current pairs, and the scale s.
+  auto residuals = [&]() {
+    for_each_chunk(n, [&](std::size_t, std::size_t begin, std::size_t end) {
+      for (std::size_t i = begin; i < end; ++i) {
+        const std::size_t j = pair[i];
+        r[i] = j == PlaneTarget::kNoIndex
+                   ? kNaN
+                   : normals[j].dot(R * p_centred[i] + m - target.point_centred(j));
+      }
+    });
+    abs_r.clear();
+    for (std::size_t i = 0; i < n; ++i) {
+      if (pair[i] != PlaneTarget::kNoIndex) abs_r.push_back(std::abs(r[i]));
+    }
+    const double mad = median_in_place(abs_r);
+    const double s = options.scale_m > 0.0 ? options.scale_m : kMadToSigma * mad;
+    // A perfect fit (s = 0) would make u infinite: keep the scale above the L1 floor's tiny
+    // fraction so that weights stay finite and the result stays exact.
+    RobustFunction f = base;
+    f.s_m = std::max(s, 1e-6 * options.weight_floor_m);
+    f.ks_m = k * f.s_m;
+    return std::make_pair(f, mad);
+  };
+  // Chunked normal equations in the scaled unknowns x = [dt; L w]: J = [n, (a x n) / L],
+  // a = R p~ (the point about the aligned centroid); H = sum w J J^T, g = sum w J r.
+  auto accumulate = [&](const RobustFunction& f, bool sandwich) {
+    for_each_chunk(n, [&](std::size_t c, std::size_t begin, std::size_t end) {
+      Partial part;
+      for (std::size_t i = begin; i < end; ++i) {
+        const std::size_t j = pair[i];
+        if (j == PlaneTarget::kNoIndex) continue;
+        Vector6d J;
+        J.head<3>() = normals[j];
+        J.tail<3>() = (R * p_centred[i]).cross(normals[j]) / L;
+        const double w = sandwich ? f.psi_prime(r[i]) : f.weight(r[i]);
+        part.H.selfadjointView<Eigen::Upper>().rankUpdate(J, w);
+        if (sandwich) {
+          const double psi = f.psi(r[i]);
+          part.B.selfadjointView<Eigen::Upper>().rankUpdate(J, psi * psi);
+        } else {
+          part.g += w * r[i] * J;
+        }
+        ++part.count;
+      }
+      partial[c] = part;
+    });
+    Partial total;
+    for (const Partial& part : partial) {  // fixed order: thread-count independent
+      total.H += part.H;
+      total.g += part.g;
+      total.B += part.B;
+      total.count += part.count;
+    }
+    total.H = total.H.selfadjointView<Eigen::Upper>();
+    total.B = total.B.selfadjointView<Eigen::Upper>();
+    return total;
+  };
+
+  bool converged = false;
+  bool too_few = false;
+  for (int iteration = 0; iteration < options.max_iterations; ++iteration) {
+    result.num_correspondences = search();
+    result.iterations = iteration + 1;
+    if (result.num_correspondences < options.min_correspondences) {
+      too_few = true;
+      break;
+    }
+    Eigen::Vector3d step_t = Eigen::Vector3d::Zero();
+    double step_w = 0.0;
+    for (int pass = 0; pass < options.reweighting_passes; ++pass) {
+      const RobustFunction f = residuals().first;
+      const Partial total = accumulate(f, false);
+      // Solve H x = -g on the observable subspace only: an unobservable direction (a flat
+      // plane's in-plane translation) stays at the initial guess instead of drifting.
+      Eigen::SelfAdjointEigenSolver<Matrix6d> eig(total.H);
+      const double max_ev = eig.eigenvalues().maxCoeff();
+      if (!(max_ev > 0.0)) break;
+      Vector6d x = Vector6d::Zero();
+      for (int e = 0; e < 6; ++e) {
+        const double ev = eig.eigenvalues()(e);
+        if (ev > options.degenerate_ratio * max_ev) {
+          const Vector6d v = eig.eigenvectors().col(e);
+          x -= v * (v.dot(total.g) / ev);
+        }
+      }
+      const Eigen::Vector3d dt = x.head<3>();
+      const Eigen::Vector3d w = x.tail<3>() / L;
+      // Exponential map: a proper rotation whatever the step.
+      const double angle = w.norm();
+      const Eigen::Matrix3d dR = angle > 0.0
+                                     ? Eigen::AngleAxisd(angle, w / angle).toRotationMatrix()
+                                     : Eigen::Matrix3d::Identity();
+      R = dR * R;
+      m += dt;
+      step_t += dt;
+      step_w += angle;
+    }
+    if (step_t.norm() < options.translation_tol_m && step_w < options.rotation_tol_rad) {
+      converged = true;
+      break;
+    }
+  }
+
+  // Final state: pairs, residuals and statistics at the final transform.
+  Eigen::Quaterniond q(R);
+  q.normalize();
+  R = q.toRotationMatrix();
+  result.T_target_from_scan.linear() = R;
+  result.T_target_from_scan.translation() = m + target.centroid_A() - R * c_scan;
+  result.scan_centroid_target_m = m + target.centroid_A();
+  if (!too_few) result.num_correspondences = search();
+  if (result.num_correspondences < options.min_correspondences) {
+    result.termination = Termination::kTooFewPoints;
+    result.message = fmt::format(
+        "too few points: {} of {} scan points paired within {} m of the target after {} "
+        "iterations (need {}); check the initial transform and the target's extent",
+        result.num_correspondences, n, options.max_correspondence_m, result.iterations,
+        options.min_correspondences);
+    return result;
+  }
+  const auto [f, mad] = residuals();
+  result.residual_scale_m = f.s_m;
+  result.median_abs_point_to_plane_m = mad;
+  for (std::size_t i = 0; i < n; ++i) {
+    if (pair[i] == PlaneTarget::kNoIndex) continue;
+    result.residuals_m[i] = r[i];
+    if (r[i] > 0.0) ++result.num_above;
+    if (r[i] < 0.0) ++result.num_below;
+  }
+
+  // Sandwich covariance of an M-estimator in the scaled unknowns:
+  // C = A^-1 B A^-1, A = sum psi'(r) J J^T, B = sum psi(r)^2 J J^T; information = A B^-1 A.
+  const Partial sums = accumulate(f, true);
+  const Matrix6d info_scaled = sums.H * pseudo_inverse(sums.B, 1e-12) * sums.H;
+  Eigen::SelfAdjointEigenSolver<Matrix6d> eig(0.5 * (info_scaled + info_scaled.transpose()));
+  const double max_ev = eig.eigenvalues().maxCoeff();
+  const Matrix6d cov_scaled = pseudo_inverse(info_scaled, options.degenerate_ratio);
+  Vector6d unscale;  // x = S^-1 x_scaled with S = diag(1, 1, 1, L, L, L)
+  unscale << 1.0, 1.0, 1.0, 1.0 / L, 1.0 / L, 1.0 / L;
+  result.covariance = unscale.asDiagonal() * cov_scaled * unscale.asDiagonal();
+  result.information =
+      unscale.cwiseInverse().asDiagonal() * info_scaled * unscale.cwiseInverse().asDiagonal();
+
+  bool degenerate = !(max_ev > 0.0);
+  std::vector<std::string> weak_words;
+  for (int e = 0; e < 6 && max_ev > 0.0; ++e) {  // eigenvalues ascending: weakest first
+    const double ratio = eig.eigenvalues()(e) / max_ev;
+    if (ratio >= options.weak_ratio) break;
+    const Vector6d v_scaled = eig.eigenvectors().col(e);
+    // Sign convention: the largest component positive, so that reports read the same.
+    Eigen::Index largest = 0;
+    v_scaled.cwiseAbs().maxCoeff(&largest);
+    const Vector6d v_s = v_scaled(largest) < 0.0 ? Vector6d(-v_scaled) : v_scaled;
+    result.weak_directions.push_back((unscale.asDiagonal() * v_s).normalized());
+    result.weak_ratios.push_back(std::max(ratio, 0.0));
+    if (ratio < options.degenerate_ratio) degenerate = true;
+    weak_words.push_back(
+        fmt::format("{} {} (relative information {:.1e})", describe_direction(v_s),
+                    ratio < options.degenerate_ratio ? "unobservable" : "weakly constrained",
+                    std::max(ratio, 0.0)));
+  }
+
+  const std::string summary = fmt::format(
+      "{} of {} points paired within {} m, median |point-to-plane| {:.3f} m, scale {:.3f} m "
+      "({}), {} above / {} below the surface",
+      result.num_correspondences, n, options.max_correspondence_m, mad, f.s_m,
+      estimator_name(options.estimator), result.num_above, result.num_below);
+  const std::string weak = weak_words.empty() ? "" : "; " + join(weak_words, "; ");
+  if (degenerate) {
+    result.termination = Termination::kDegenerate;
+    result.message = fmt::format(
+        "degenerate after {} iterations: the terrain does not constrain every direction (those "
+        "listed stay at the initial guess, their covariance is not meaningful); {}{}",
+        result.iterations, summary, weak);
+  } else if (converged) {
+    result.termination = Termination::kConverged;
+    result.message =
+        fmt::format("converged after {} iterations: {}{}", result.iterations, summary, weak);
+  } else {
+    result.termination = Termination::kMaxIterations;
+    result.message = fmt::format(
+        "not converged after {} iterations (last step above {} m / {} rad): {}{}",
+        result.iterations, options.translation_tol_m, options.rotation_tol_rad, summary, weak);
+  }
+  return result;
+}
+
+}  // namespace xcal::registration
