@@ -7,6 +7,9 @@ if(NOT XCAL_DTM_SOURCES)
   set(XCAL_DTM_SOURCES ${CMAKE_CURRENT_BINARY_DIR}/empty.cpp)
 endif()
 add_library(xcal_dtm ${XCAL_DTM_SOURCES})
+# CGAL is header-only here (Simple_cartesian<double> needs no exact arithmetic; gmp/mpfr are
+# linked for the headers' references). Its headers stay out of the public ones.
+target_compile_definitions(xcal_dtm PRIVATE CGAL_DISABLE_ROUNDING_MATH_CHECK)
 target_link_libraries(xcal_dtm
   PUBLIC xcal_lidar Eigen3::Eigen
   PRIVATE embree TBB::tbb fmt::fmt gmp mpfr)

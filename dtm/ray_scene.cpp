@@ -1,0 +1,297 @@
+// RayScene: Embree 3 (float, robust) finds the facet, double precision (Moller-Trumbore with the
+// double ray origin) gives the distance. When the float hit lands on a neighbour of the true
+// facet (float vertices and origins are off by ~1e-5 m at 1 km), the facets around the hit
+// facet's corners are tried in double and the one the ray really crosses is returned.
+#include "dtm/ray_scene.hpp"
+
+#include <embree3/rtcore.h>
+
+#include <Eigen/Geometry>
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
+
+#include <cmath>
+#include <limits>
+#include <stdexcept>
+
+namespace xcal::dtm {
+
+bool intersect_triangle_plane(const Eigen::Vector3d& origin, const Eigen::Vector3d& direction,
+                              const Eigen::Vector3d& a, const Eigen::Vector3d& b,
+                              const Eigen::Vector3d& c, double* distance,
+                              Eigen::Vector2d* barycentric_uv) {
+  // Moller and Trumbore (1997), "Fast, minimum storage ray-triangle intersection", eqs. 4-5.
+  const Eigen::Vector3d e1 = b - a, e2 = c - a;
+  const Eigen::Vector3d p = direction.cross(e2);
+  const double det = e1.dot(p);
+  if (!(std::abs(det) > 0.0) || !std::isfinite(det)) return false;
+  const double inv = 1.0 / det;
+  const Eigen::Vector3d s = origin - a;
+  const Eigen::Vector3d q = s.cross(e1);
+  *distance = e2.dot(q) * inv;
+  (*barycentric_uv) << s.dot(p) * inv, direction.dot(q) * inv;
+  return std::isfinite(*distance);
+}
+
+namespace {
+
+/// How far (in barycentric units) a point is outside the triangle; <= 0 inside.
+double outside_by(const Eigen::Vector2d& uv) {
+  return std::max({-uv.x(), -uv.y(), uv.x() + uv.y() - 1.0});
+}
+
+struct MeshScene {
+  RTCScene scene = nullptr;
+  Eigen::Vector3d centre_m = Eigen::Vector3d::Zero();
+  std::vector<float> vertices_f;  // relative to centre_m, padded for Embree's 16-byte loads
+  // Facets around each vertex (compressed rows), for the neighbour search of the refinement.
+  std::vector<std::uint32_t> vertex_facet_begin;
+  std::vector<std::uint32_t> vertex_facets;
+};
+
+}  // namespace
+
+std::vector<std::string> RaySceneOptions::validate() const {
+  std::vector<std::string> errors;
+  if (!(facet_tolerance >= 0.0 && facet_tolerance < 0.1))
+    errors.push_back("facet_tolerance = " + std::to_string(facet_tolerance) +
+                     ": must be in [0, 0.1)");
+  return errors;
+}
+
+struct RayScene::Impl {
+  RaySceneOptions options;
+  RTCDevice device = nullptr;
+  std::vector<TriangleMesh> meshes;
+  std::vector<MeshScene> scenes;
+
+  ~Impl() {
+    for (auto& s : scenes)
+      if (s.scene != nullptr) rtcReleaseScene(s.scene);
+    if (device != nullptr) rtcReleaseDevice(device);
+  }
+
+  void check_device(const char* what) const {
+    const RTCError e = rtcGetDeviceError(device);
+    if (e != RTC_ERROR_NONE)
+      throw std::runtime_error(std::string("RayScene: Embree error ") + std::to_string(e) + " in " +
+                               what);
+  }
+
+  /// The refined hit on mesh m for a ray whose Embree hit is facet f at float distance t_f.
+  /// Returns false only when the double distance is not positive for every candidate.
+  bool refine(int m, std::uint32_t f, const Eigen::Vector3d& o, const Eigen::Vector3d& d,
+              lidar::SurfaceHit* hit) const {
+    const TriangleMesh& mesh = meshes[m];
+    const MeshScene& ms = scenes[m];
+    auto plane_hit = [&](std::uint32_t facet, double* t, double* out) {
+      const auto& tri = mesh.facets[facet];
+      Eigen::Vector2d uv;
+      if (!intersect_triangle_plane(o, d, mesh.vertices_m[tri[0]], mesh.vertices_m[tri[1]],
+                                    mesh.vertices_m[tri[2]], t, &uv))
+        return false;
+      *out = outside_by(uv);
+      return true;
+    };
+    double best_t = 0.0, best_out = std::numeric_limits<double>::infinity();
+    std::uint32_t best = f;
+    bool found = false;
+    double t = 0.0, out = 0.0;
+    if (plane_hit(f, &t, &out) && t > 0.0) {
+      best_t = t;
+      best_out = out;
+      found = true;
+    }
+    if (!found || best_out > 0.0) {
+      // The true crossing is on a facet sharing a corner with f: take the nearest one that
+      // contains the hit; failing that, the one the ray misses by the least.
+      for (std::uint32_t corner : mesh.facets[f]) {
+        for (std::uint32_t k = ms.vertex_facet_begin[corner]; k < ms.vertex_facet_begin[corner + 1];
+             ++k) {
+          const std::uint32_t g = ms.vertex_facets[k];
+          if (g == f || !plane_hit(g, &t, &out) || !(t > 0.0)) continue;
+          const bool inside = out <= 0.0, best_inside = best_out <= 0.0;
+          const bool better = !found || (inside && !best_inside) ||
+                              (inside && best_inside && t < best_t) ||
+                              (!inside && !best_inside && out < best_out);
+          if (better) {
+            best = g;
+            best_t = t;
+            best_out = out;
+            found = true;
+          }
+        }
+      }
+    }
+    if (!found) return false;
+    const auto& tri = mesh.facets[best];
+    const Eigen::Vector3d& a = mesh.vertices_m[tri[0]];
+    const Eigen::Vector3d n = (mesh.vertices_m[tri[1]] - a).cross(mesh.vertices_m[tri[2]] - a);
+    hit->distance_m = best_t;
+    hit->point_A = o + best_t * d;
+    const double nn = n.norm();
+    hit->normal_A = nn > 0.0 ? Eigen::Vector3d(n / nn) : Eigen::Vector3d::Zero();
+    hit->mesh = m;
+    hit->facet = best;
+    return true;
+  }
+
+  bool trace(int m, const Eigen::Vector3d& o, const Eigen::Vector3d& d,
+             lidar::SurfaceHit* hit) const {
+    const MeshScene& ms = scenes[m];
+    const Eigen::Vector3d rel = o - ms.centre_m;
+    float tnear = 0.0f;
+    // A float hit whose double distance is not positive (origin on the surface) is skipped by
+    // tracing on from just beyond it.
+    for (int attempt = 0; attempt < 4; ++attempt) {
+      RTCIntersectContext context;
+      rtcInitIntersectContext(&context);
+      RTCRayHit rh;
+      rh.ray.org_x = static_cast<float>(rel.x());
+      rh.ray.org_y = static_cast<float>(rel.y());
+      rh.ray.org_z = static_cast<float>(rel.z());
+      rh.ray.dir_x = static_cast<float>(d.x());
+      rh.ray.dir_y = static_cast<float>(d.y());
+      rh.ray.dir_z = static_cast<float>(d.z());
+      rh.ray.tnear = tnear;
+      rh.ray.tfar = std::numeric_limits<float>::infinity();
+      rh.ray.time = 0.0f;
+      rh.ray.mask = 0xFFFFFFFFu;
+      rh.ray.id = 0;
+      rh.ray.flags = 0;
+      rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
+      rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+      rtcIntersect1(ms.scene, &context, &rh);
+      if (rh.hit.geomID == RTC_INVALID_GEOMETRY_ID) return false;
+      if (refine(m, rh.hit.primID, o, d, hit)) return true;
+      tnear = std::nextafter(rh.ray.tfar, std::numeric_limits<float>::infinity()) * 1.000001f;
+    }
+    return false;
+  }
+};
+
+RayScene::RayScene(std::vector<TriangleMesh> meshes, const RaySceneOptions& options)
+    : impl_(std::make_unique<Impl>()) {
+  const auto errors = options.validate();
+  if (!errors.empty()) throw std::invalid_argument("RaySceneOptions: " + errors.front());
+  if (meshes.empty()) throw std::invalid_argument("RayScene: no mesh");
+  for (std::size_t m = 0; m < meshes.size(); ++m) {
+    const TriangleMesh& mesh = meshes[m];
+    const std::string name = "RayScene: mesh " + std::to_string(m) + " (" + mesh.source + ")";
+    if (mesh.facets.empty() || mesh.vertices_m.empty())
+      throw std::invalid_argument(name + " is empty");
+    if (mesh.vertices_m.size() >= std::numeric_limits<std::uint32_t>::max())
+      throw std::invalid_argument(name + " has too many vertices for 32-bit indices");
+    for (const auto& v : mesh.vertices_m)
+      if (!v.allFinite()) throw std::invalid_argument(name + " has a non-finite vertex");
+    for (const auto& f : mesh.facets)
+      for (std::uint32_t c : f)
+        if (c >= mesh.vertices_m.size())
+          throw std::invalid_argument(name + ": facet index " + std::to_string(c) +
+                                      " out of range");
+  }
+  Impl& im = *impl_;
+  im.options = options;
+  im.meshes = std::move(meshes);
+  im.device = rtcNewDevice("verbose=0");
+  if (im.device == nullptr) throw std::runtime_error("RayScene: rtcNewDevice failed");
+  im.scenes.resize(im.meshes.size());
+  for (std::size_t m = 0; m < im.meshes.size(); ++m) {
+    const TriangleMesh& mesh = im.meshes[m];
+    MeshScene& ms = im.scenes[m];
+    Eigen::AlignedBox3d box;
+    for (const auto& v : mesh.vertices_m) box.extend(v);
+    ms.centre_m = box.center();
+    const std::size_t nv = mesh.vertices_m.size();
+    ms.vertices_f.resize(3 * nv + 1);  // +1: the last vertex is read with a 16-byte load
+    tbb::parallel_for(tbb::blocked_range<std::size_t>(0, nv, 1 << 16),
+                      [&](const tbb::blocked_range<std::size_t>& r) {
+                        for (std::size_t i = r.begin(); i < r.end(); ++i) {
+                          const Eigen::Vector3d rel = mesh.vertices_m[i] - ms.centre_m;
+                          for (int k = 0; k < 3; ++k)
+                            ms.vertices_f[3 * i + k] = static_cast<float>(rel[k]);
+                        }
+                      });
+    // Vertex -> facets, compressed rows.
+    ms.vertex_facet_begin.assign(nv + 1, 0);
+    for (const auto& f : mesh.facets)
+      for (std::uint32_t c : f) ++ms.vertex_facet_begin[c + 1];
+    for (std::size_t i = 0; i < nv; ++i) ms.vertex_facet_begin[i + 1] += ms.vertex_facet_begin[i];
+    ms.vertex_facets.resize(3 * mesh.facets.size());
+    std::vector<std::uint32_t> fill(ms.vertex_facet_begin.begin(), ms.vertex_facet_begin.end() - 1);
+    for (std::size_t f = 0; f < mesh.facets.size(); ++f)
+      for (std::uint32_t c : mesh.facets[f])
+        ms.vertex_facets[fill[c]++] = static_cast<std::uint32_t>(f);
+
+    ms.scene = rtcNewScene(im.device);
+    int flags = RTC_SCENE_FLAG_ROBUST;
+    if (mesh.facets.size() > options.compact_above_facets) flags |= RTC_SCENE_FLAG_COMPACT;
+    rtcSetSceneFlags(ms.scene, static_cast<RTCSceneFlags>(flags));
+    rtcSetSceneBuildQuality(ms.scene, RTC_BUILD_QUALITY_MEDIUM);
+    RTCGeometry geom = rtcNewGeometry(im.device, RTC_GEOMETRY_TYPE_TRIANGLE);
+    rtcSetSharedGeometryBuffer(geom, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT3,
+                               ms.vertices_f.data(), 0, 3 * sizeof(float), nv);
+    // The mesh's own facet array is the index buffer (std::array<uint32_t, 3> is packed).
+    static_assert(sizeof(std::array<std::uint32_t, 3>) == 3 * sizeof(std::uint32_t));
+    rtcSetSharedGeometryBuffer(geom, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3, mesh.facets.data(),
+                               0, 3 * sizeof(std::uint32_t), mesh.facets.size());
+    rtcCommitGeometry(geom);
+    rtcAttachGeometry(ms.scene, geom);
+    rtcReleaseGeometry(geom);
+    rtcCommitScene(ms.scene);
+    im.check_device("building the scene");
+  }
+}
+
+RayScene::~RayScene() = default;
+
+bool RayScene::intersect(const Eigen::Vector3d& origin_A, const Eigen::Vector3d& direction_A,
+                         lidar::SurfaceHit* hit) const {
+  for (std::size_t m = 0; m < impl_->meshes.size(); ++m)
+    if (impl_->trace(static_cast<int>(m), origin_A, direction_A, hit)) return true;
+  return false;
+}
+
+bool RayScene::intersect_facet(const Eigen::Vector3d& origin_A, const Eigen::Vector3d& direction_A,
+                               int mesh, std::uint32_t facet, lidar::SurfaceHit* hit) const {
+  if (mesh < 0 || static_cast<std::size_t>(mesh) >= impl_->meshes.size()) return false;
+  const TriangleMesh& me = impl_->meshes[mesh];
+  if (facet >= me.facets.size()) return false;
+  const auto& tri = me.facets[facet];
+  const Eigen::Vector3d& a = me.vertices_m[tri[0]];
+  const Eigen::Vector3d& b = me.vertices_m[tri[1]];
+  const Eigen::Vector3d& c = me.vertices_m[tri[2]];
+  double t = 0.0;
+  Eigen::Vector2d uv;
+  if (!intersect_triangle_plane(origin_A, direction_A, a, b, c, &t, &uv)) return false;
+  if (!(t > 0.0) || outside_by(uv) > impl_->options.facet_tolerance) return false;
+  const Eigen::Vector3d n = (b - a).cross(c - a);
+  hit->distance_m = t;
+  hit->point_A = origin_A + t * direction_A;
+  hit->normal_A = n.normalized();
+  hit->mesh = mesh;
+  hit->facet = facet;
+  return true;
+}
+
+void RayScene::intersect_many(const std::vector<Eigen::Vector3d>& origins_A,
+                              const std::vector<Eigen::Vector3d>& directions_A,
+                              std::vector<lidar::SurfaceHit>* hits,
+                              std::vector<char>* hit_flags) const {
+  if (origins_A.size() != directions_A.size())
+    throw std::invalid_argument("intersect_many: origins and directions differ in size");
+  const std::size_t n = origins_A.size();
+  hits->assign(n, lidar::SurfaceHit{});
+  hit_flags->assign(n, 0);
+  tbb::parallel_for(tbb::blocked_range<std::size_t>(0, n, 256),
+                    [&](const tbb::blocked_range<std::size_t>& r) {
+                      for (std::size_t i = r.begin(); i < r.end(); ++i)
+                        (*hit_flags)[i] = intersect(origins_A[i], directions_A[i], &(*hits)[i]);
+                    });
+}
+
+std::size_t RayScene::num_meshes() const { return impl_->meshes.size(); }
+
+const TriangleMesh& RayScene::mesh(int index) const { return impl_->meshes.at(index); }
+
+}  // namespace xcal::dtm
