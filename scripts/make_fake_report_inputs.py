@@ -228,7 +228,7 @@ def flash_scan(out, rng, scan_id, instrument, t0, n_frames, bias_m, bore_mdeg, j
     scan = {
         "id": scan_id, "instrument": instrument, "kind": "flash", "status": "ok",
         "n_shots": n_px, "n_used": n_valid,
-        "rejected": {"no_return": n_px - n_frames * npx, "off_dtm": int(rng.integers(0, 20)),
+        "rejected": {"no_return": n_px - n_frames * npx, "off_dtm": 0,
                      "outlier_5m": int(outlier.sum()), "statistical": int(stat_rej.sum())},
         "range_to_surface_m": {"min": float(rng_m.min()), "max": float(rng_m.max())},
         "prefit": {"mean_m": float(np.nanmean(frame_res)), "sd_m": float(np.nanstd(frame_res)),
@@ -400,9 +400,11 @@ def main():
             "tables": {}, "t_start_tdb_s": T0_TDB_S + 3000.0, "t_end_tdb_s": None,
             "utc_start": None,
         })
+    instruments = [instrument_summary(n, scans) for n in ("GNC-1", "GNC-2", "OLA")]
+    if a.edge:
         scans[1]["calibration"]["boresight_sigma_mdeg"] = [None, 0.4]
         scans[1]["range_jumps"]["size_m"] = None
-    instruments = [instrument_summary(n, scans) for n in ("GNC-1", "GNC-2", "OLA")]
+        instruments[0]["range_bias_sigma_m"] = None
     report = {"format": "xcal-report", "version": 1, "campaign": "fake-orbital-b",
               "xcal_version": "0.1.0", "generated_utc": "2026-12-13T09:00:00Z",
               "scans": scans, "instruments": instruments}

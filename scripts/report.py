@@ -142,14 +142,27 @@ def read_csv(path, text_columns=()):
     if not os.path.isfile(path):
         raise Unavailable("table %s is missing" % os.path.basename(path))
     with open(path, "r", encoding="utf-8", errors="replace") as f:
-        lines = [ln for ln in f.read().splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
-    if not lines:
+        raw = f.read()
+    # The header is the first non-comment line; comment lines further down are rare, so the
+    # body is only split into lines when it has one.
+    pos = 0
+    header = None
+    while pos < len(raw):
+        end = raw.find("\n", pos)
+        end = len(raw) if end < 0 else end
+        ln = raw[pos:end].strip()
+        pos = end + 1
+        if ln and not ln.startswith("#"):
+            header = [h.strip() for h in ln.split(",")]
+            break
+    if header is None:
         raise Unavailable("table %s is empty (no header)" % os.path.basename(path))
-    header = [h.strip() for h in lines[0].split(",")]
-    body = lines[1:]
-    if not body:
+    text = raw[pos:].replace("\r", "")
+    if "#" in text:
+        text = "\n".join(ln for ln in text.split("\n") if not ln.lstrip().startswith("#"))
+    text = text.strip("\n")
+    if not text.strip():
         return {h: np.empty(0, dtype=(str if h in text_columns else float)) for h in header}
-    text = "\n".join(body)
     if ",," in text or ",\n" in text or text.endswith(",") or text.startswith(",") \
             or "\n," in text:
         text = re.sub(r"(^|,)(?=,|$)", r"\1nan", text, flags=re.M)
@@ -647,8 +660,8 @@ def fig_comparison(ctx):
     fig.suptitle("Per-scan calibration by instrument (points \u00b1 1\u03c3; line and band: "
                  "instrument estimate \u00b1 1\u03c3)", y=0.995, fontsize=12.5, fontweight="bold")
     fig.legend(handles=handles, loc="upper center", ncol=len(handles), frameon=False,
-               bbox_to_anchor=(0.5, 0.95))
-    fig.tight_layout(rect=(0, 0, 1, 0.88))
+               bbox_to_anchor=(0.5, 0.955))
+    fig.tight_layout(rect=(0, 0, 1, 0.91))
     data = finish(fig, ctx.figures_dir, "comparison.png")
     cap = ("Range bias and the two boresight angles per scan with 1\u03c3 error bars, grouped by "
            "instrument; the horizontal line and band are the instrument's combined estimate "
@@ -808,7 +821,8 @@ def section_overview(ctx):
         rows.append([scan_id_cell(s), esc(s.get("instrument")), esc(s.get("kind")),
                      status_cell(s), esc(s.get("utc_start") or DASH), duration(s),
                      fmt_int(s.get("n_shots")), fmt_int(s.get("n_used")),
-                     "%s \u2013 %s" % (fmt(get(rts, "min"), 1), fmt(get(rts, "max"), 1))])
+                     DASH if num(get(rts, "min")) is None and num(get(rts, "max")) is None
+                     else "%s \u2013 %s" % (fmt(get(rts, "min"), 1), fmt(get(rts, "max"), 1))])
     out = ["<h2 id='overview'>Scans</h2>",
            table(["scan", "instrument", "kind", "status", "start (UTC)", "duration (s)",
                   "shots read", "shots used", "range to surface (m)"], rows, left=(0, 1, 2, 4))]
