@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
 # Checks an `xcal run` output folder's report.html: renders it headless with Chromium to
-# OUT/report_screenshot.png, then checks (with /usr/bin/python3) that the HTML holds every
-# expected figure of every scan (an embedded PNG <img> with data-scan, data-figure and an alt text
-# naming the scan; a figure whose source table exists must be an image, not a placeholder), the
-# campaign comparison figure (a scan whose status is not "ok" may show a placeholder instead),
-# the reason of every failed scan, no external resource, and that the
-# screenshot is not blank. Exit 0 when all checks pass; 1 with one message per failed check.
+# OUT/report_screenshot.png, then checks (with /usr/bin/python3) that
+#  - every scan of report.json has its four figures (prefit, cloud, intensity, range) as embedded
+#    PNG <img> tags with data-scan, data-figure and an alt text naming the scan; a figure may be a
+#    "not available" note only when its source table is absent or the scan's status is not "ok";
+#  - the GNC-1/GNC-2/OLA comparison figure is there, and the reason of every failed scan;
+#  - nothing is loaded from outside the file (no src/href other than data: and #anchors);
+#  - the screenshot is not blank.
+# Exit 0 when all checks pass; 1 with one line per failed check on stderr; 2 on usage.
 #
 # Usage: scripts/check_report.sh OUT      (env: SCREEN_W=1400 SCREEN_H=6000, CHROMIUM=...)
 set -euo pipefail
@@ -102,10 +104,16 @@ except Exception as ex:
     scans = []
 
 
-def exists(scan, key, name):
-    rel = (scan.get("tables") or {}).get(key) if isinstance(scan.get("tables"), dict) else None
-    cands = [os.path.join(out, rel)] if isinstance(rel, str) and rel else []
-    cands.append(os.path.join(out, "scans", str(scan.get("id")), name))
+def exists(scan, keys, name):
+    """Same lookup as report.py: "tables" paths relative to the scan folder or OUT, else the
+    default OUT/scans/<id>/<name>."""
+    tables = scan.get("tables") if isinstance(scan.get("tables"), dict) else {}
+    scan_dir = os.path.join(out, "scans", str(scan.get("id")))
+    cands = [os.path.join(scan_dir, name)]
+    for k in keys:
+        rel = tables.get(k)
+        if isinstance(rel, str) and rel:
+            cands += [os.path.join(scan_dir, rel), os.path.join(out, rel)]
     return any(os.path.isfile(c) for c in cands)
 
 
@@ -113,9 +121,9 @@ n_expected = 0
 for s in scans:
     sid = str(s.get("id"))
     flash = s.get("kind") == "flash"
-    source = {"prefit": exists(s, "prefit", "prefit.csv"),
-              "cloud": exists(s, "registered", "registered.csv")}
-    samples = exists(s, "pixels", "pixels.csv") if flash else source["prefit"]
+    source = {"prefit": exists(s, ["prefit"], "prefit.csv"),
+              "cloud": exists(s, ["registered_csv", "registered"], "registered.csv")}
+    samples = exists(s, ["pixels"], "pixels.csv") if flash else source["prefit"]
     source["intensity"] = source["range"] = samples
     for kind, have_table in source.items():
         key = (sid, kind)

@@ -163,7 +163,7 @@ def flash_scan(out, rng, scan_id, instrument, t0, n_frames, bias_m, bore_mdeg, j
               ["t_tdb_s", "frame", "range_m", "residual_m", "intensity_dn", "jump"],
               [t, np.arange(n_frames), rng_m + frame_res, frame_res, frame_int, jump],
               ["%.6f", "%d", "%.4f", "%.4f", "%.1f", "%d"])
-    tables = {"prefit": "scans/%s/prefit.csv" % scan_id}
+    tables = {"prefit": "prefit.csv"}
     ok = ~np.isnan(frame_res)
     good = ok & (jump == 0)
 
@@ -191,7 +191,7 @@ def flash_scan(out, rng, scan_id, instrument, t0, n_frames, bias_m, bore_mdeg, j
                    "prefit_residual_m", "postfit_residual_m", "jump", "status"],
                   cols_all, ["%.6f", "%d", "%d", "%d", "%.4f", "%.1f", "%.4f", "%.4f", "%d",
                              "s"])
-        tables["pixels"] = "scans/%s/pixels.csv" % scan_id
+        tables["pixels"] = "pixels.csv"
         valid = status == "valid"
         vx = inten[valid]
         vy = post[valid]
@@ -200,8 +200,8 @@ def flash_scan(out, rng, scan_id, instrument, t0, n_frames, bias_m, bore_mdeg, j
         rb = bins_of(vr, vy, np.linspace(np.floor(vr.min()), np.ceil(vr.max()), 9))
         write_bins(os.path.join(scan_dir, "intensity_bins.csv"), ib)
         write_bins(os.path.join(scan_dir, "range_bins.csv"), rb)
-        tables["intensity_bins"] = "scans/%s/intensity_bins.csv" % scan_id
-        tables["range_bins"] = "scans/%s/range_bins.csv" % scan_id
+        tables["intensity_bins"] = "intensity_bins.csv"
+        tables["range_bins"] = "range_bins.csv"
     else:
         ib = rb = None
 
@@ -215,8 +215,8 @@ def flash_scan(out, rng, scan_id, instrument, t0, n_frames, bias_m, bore_mdeg, j
     write_registered(out, scan_dir, scan_id, e, nn, p2p, tables)
     if write_map:
         write_hillshade(scan_dir, rng, e.min() - 3, e.max() + 3, nn.min() - 3, nn.max() + 3)
-        tables["hillshade"] = "scans/%s/hillshade.png" % scan_id
-        tables["map"] = "scans/%s/map.json" % scan_id
+        tables["hillshade"] = "hillshade.png"
+        tables["map"] = "map.json"
 
     gres = frame_res[good]
     sg_sd = float(np.std(gres - np.convolve(gres, np.ones(51) / 51, "same")) * 0.98)
@@ -238,8 +238,11 @@ def flash_scan(out, rng, scan_id, instrument, t0, n_frames, bias_m, bore_mdeg, j
                          "rotation_mdeg": rng.normal(0, 2, 3).round(3).tolist(),
                          "iterations": int(rng.integers(6, 20)), "converged": True,
                          "weak_directions": [[0.0, 0.0, 1.0]] if jump_m else [],
-                         "median_abs_point_to_plane_m": float(np.median(np.abs(p2p)))},
+                         "median_abs_point_to_plane_m": float(np.median(np.abs(p2p))),
+                         "termination": "converged", "message": "translation step below tol"},
         "calibration": {"range_bias_m": bias_m + rng.normal(0, 0.01),
+                        "frame_jitter_sd_m": 0.25, "fit": "converged after 7 iterations",
+                        "trajectory_from": "OLA scans before and after",
                         "range_bias_sigma_m": 0.012,
                         "boresight_mdeg": (np.array(bore_mdeg) + rng.normal(0, 0.3, 2)).tolist(),
                         "boresight_sigma_mdeg": [0.35, 0.41]},
@@ -265,14 +268,14 @@ def write_registered(out, scan_dir, scan_id, e, nn, p2p, tables):
     write_csv(os.path.join(scan_dir, "registered.csv"),
               ["x_A_m", "y_A_m", "z_A_m", "map_e_m", "map_n_m", "point_to_plane_m"],
               [x, y, z, e, nn, p2p], ["%.4f"] * 6)
-    tables["registered"] = "scans/%s/registered.csv" % scan_id
+    tables["registered_csv"] = "registered.csv"
     # A tiny valid binary PLY so that the file exists (not read by the report).
     with open(os.path.join(scan_dir, "registered.ply"), "wb") as f:
         f.write(b"ply\nformat binary_little_endian 1.0\nelement vertex %d\n"
                 b"property double x\nproperty double y\nproperty double z\nend_header\n"
                 % len(x))
         f.write(np.column_stack([x, y, z]).astype("<f8").tobytes())
-    tables["registered_ply"] = "scans/%s/registered.ply" % scan_id
+    tables["registered_ply"] = "registered.ply"
 
 
 def ola_scan(out, rng, scan_id, t0, n_shots):
@@ -295,20 +298,20 @@ def ola_scan(out, rng, scan_id, t0, n_shots):
               ["t_tdb_s", "frame", "range_m", "residual_m", "intensity_dn", "jump"],
               [t, np.arange(n_shots), rng_m, res, inten, np.zeros(n_shots)],
               ["%.6f", "%d", "%.4f", "%.5f", "%.1f", "%d"])
-    tables = {"prefit": "scans/%s/prefit.csv" % scan_id}
+    tables = {"prefit": "prefit.csv"}
     e = rng_m * np.radians(az)
     nn = rng_m * np.radians(el)
     p2p = rng.normal(0, 0.025, n_shots) + 0.3 * bad * rng.normal(0, 1, n_shots)
     write_registered(out, scan_dir, scan_id, e, nn, p2p, tables)
     write_hillshade(scan_dir, rng, e.min(), e.max(), nn.min(), nn.max())
-    tables["hillshade"] = "scans/%s/hillshade.png" % scan_id
-    tables["map"] = "scans/%s/map.json" % scan_id
+    tables["hillshade"] = "hillshade.png"
+    tables["map"] = "map.json"
     ib = bins_of(inten, res, np.arange(0, 2100, 200))
     rb = bins_of(rng_m, res, np.linspace(np.floor(rng_m.min()), np.ceil(rng_m.max()), 9))
     write_bins(os.path.join(scan_dir, "intensity_bins.csv"), ib)
     write_bins(os.path.join(scan_dir, "range_bins.csv"), rb)
-    tables["intensity_bins"] = "scans/%s/intensity_bins.csv" % scan_id
-    tables["range_bins"] = "scans/%s/range_bins.csv" % scan_id
+    tables["intensity_bins"] = "intensity_bins.csv"
+    tables["range_bins"] = "range_bins.csv"
     n_read = int(n_shots * 1.04)
     mean_range = float(rng_m.mean())
     limit = 0.10 + 0.01 * mean_range
@@ -409,8 +412,10 @@ def main():
               "xcal_version": "0.1.0", "generated_utc": "2026-12-13T09:00:00Z",
               "scans": scans, "instruments": instruments}
     if not a.edge:
-        report["stages_s"] = {"decode": 1.21, "project": 0.84, "prefit": 3.52,
-                              "register": 6.40, "estimate": 2.11, "write_tables": 1.30}
+        report["stages_s"] = {"decode": 1.21, "prefit": 3.52, "trajectory": 0.84,
+                              "registration": 6.40, "estimation": 2.11, "outputs": 1.30,
+                              "total_before_report": 15.5}
+        report["warnings"] = ["OLA-02: 12 shots off the DTM (fake warning)"]
         tc = {}
         for inst in instruments:
             n = inst["name"]
@@ -421,7 +426,10 @@ def main():
                 "boresight_mdeg": {"estimate": inst["boresight_mdeg"], "truth": tbo,
                                    "error": [e - t for e, t in zip(inst["boresight_mdeg"], tbo)]},
             }
-        report["truth_comparison"] = {"instruments": tc}
+        report["truth_comparison"] = {
+            "instruments": tc,
+            "scans": {sc["id"]: {"noise_sd_m": sc["precision"]["sg_sd_m"] / 0.98,
+                                 "sg_sd_m": sc["precision"]["sg_sd_m"]} for sc in scans}}
     tmp = os.path.join(a.out, "report.json.tmp")
     with open(tmp, "w") as f:
         json.dump(report, f, indent=1, allow_nan=False)

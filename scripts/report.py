@@ -190,15 +190,26 @@ def need(table, name, *cols):
             raise Unavailable("%s has no column '%s'" % (name, c))
 
 
+TABLE_KEYS = {  # the "tables" keys that name a file; the first is the documented one
+    "registered": ("registered_csv", "registered"),
+}
+
+
 def table_path(out_dir, scan, key, default_name):
-    """The scan's table `key` from its "tables" object, else the default location."""
-    rel = get(scan, "tables", key)
-    if isinstance(rel, str) and rel:
-        p = rel if os.path.isabs(rel) else os.path.join(out_dir, rel)
-        if os.path.exists(p):
-            return p
-    p = os.path.join(out_dir, "scans", str(scan.get("id", "")), default_name)
-    return p if os.path.exists(p) else None
+    """The scan's table `key` from its "tables" object (a path relative to the scan's folder
+    OUT/scans/<id>/, or to OUT, or absolute), else the default OUT/scans/<id>/<default_name>."""
+    scan_dir = os.path.join(out_dir, "scans", str(scan.get("id", "")))
+    for k in TABLE_KEYS.get(key, (key,)):
+        rel = get(scan, "tables", k)
+        if not isinstance(rel, str) or not rel:
+            continue
+        cands = [rel] if os.path.isabs(rel) else [os.path.join(scan_dir, rel),
+                                                  os.path.join(out_dir, rel)]
+        for p in cands:
+            if os.path.isfile(p):
+                return p
+    p = os.path.join(scan_dir, default_name)
+    return p if os.path.isfile(p) else None
 
 
 def decimate(n, max_n, seed=0):
@@ -874,10 +885,16 @@ def section_calibration(ctx):
     rows = []
     for i in ctx.instruments:
         bo, bos = vec(i.get("boresight_mdeg"), 2), vec(i.get("boresight_sigma_mdeg"), 2)
-        n_scans = sum(1 for s in ctx.scans if s.get("instrument") == i.get("name"))
-        n_ok = sum(1 for s in ctx.scans if s.get("instrument") == i.get("name")
-                   and s.get("status") == "ok")
+        n_scans = num(i.get("n_scans"))
+        if n_scans is None:
+            n_scans = sum(1 for s in ctx.scans if s.get("instrument") == i.get("name"))
+        n_ok = num(i.get("n_scans_ok"))
+        if n_ok is None:
+            n_ok = sum(1 for s in ctx.scans if s.get("instrument") == i.get("name")
+                       and s.get("status") == "ok")
+        chi = i.get("chi2_per_dof")
         rows.append([esc(i.get("name")), "%d / %d" % (n_ok, n_scans),
+                     ", ".join(fmt(v, 2) for v in vec(chi, 3)) if isinstance(chi, list) else DASH,
                      fmt_pm(i.get("range_bias_m"), i.get("range_bias_sigma_m"), 3),
                      fmt_pm(bo[0], bos[0], 2), fmt_pm(bo[1], bos[1], 2),
                      fmt(i.get("sg_sd_m_max"), 3), fmt_int(get(i, "range_jumps", "count")),
@@ -885,7 +902,8 @@ def section_calibration(ctx):
     out.append("<h3 id='comparison'>GNC-1 vs GNC-2 vs OLA</h3>")
     out.append(figure(ctx, lambda c: fig_comparison(c), "Instrument comparison figure",
                       "campaign", "comparison"))
-    out.append(table(["instrument", "scans ok / total", "range bias \u00b1 1\u03c3 (m)",
+    out.append(table(["instrument", "scans ok / total", "\u03c7\u00b2/dof (bias, dx, dy)",
+                      "range bias \u00b1 1\u03c3 (m)",
                       "boresight dx \u00b1 1\u03c3 (mdeg)", "boresight dy \u00b1 1\u03c3 (mdeg)",
                       "max sg_sd (m)", "range jumps", "jump size (m)"], rows, left=(0,)))
     return "\n".join(out)
@@ -977,32 +995,64 @@ def section_rejected(ctx):
 
 
 def section_truth(ctx):
+    """truth_comparison: {"instruments": {name: {quantity: {estimate, truth, error}}},
+    "scans": {id: {"noise_sd_m": truth, "sg_sd_m": estimate} or {quantity: {...}}}}."""
     tc = ctx.report.get("truth_comparison")
     if tc is None:
         return ""
     out = ["<h2 id='truth'>Comparison with the simulator's truth</h2>"]
     rows = []
+    inst_rows = {str(get(i, "name")): i for i in ctx.instruments}
 
     def cell(v, nd):
         if isinstance(v, list):
             return ", ".join(fmt(x, nd) for x in v)
-        if isinstance(v, (dict, str)):
-            return esc(json.dumps(v) if isinstance(v, dict) else v)
+        if isinstance(v, dict):
+            return esc(json.dumps(v))
+        if isinstance(v, str):
+            return esc(v)
         return fmt(v, nd)
+
+    def sigmas_of(name, q):
+        i = inst_rows.get(name)
+        if q == "range_bias_m":
+            return [num(get(i, "range_bias_sigma_m"))]
+        if q == "boresight_mdeg":
+            return vec(get(i, "boresight_sigma_mdeg"), 2)
+        return []
+
+    def in_sigma(err, sig):
+        errs = err if isinstance(err, list) else [err]
+        vals = []
+        for k, e in enumerate(errs):
+            e = num(e)
+            s_ = sig[k] if k < len(sig) else None
+            vals.append(fmt(e / s_, 1) if e is not None and s_ else DASH)
+        return ", ".join(vals) if vals else DASH
 
     def add(group, entries):
         for name, qs in entries.items():
             if not isinstance(qs, dict):
+                continue
+            if "noise_sd_m" in qs and "sg_sd_m" in qs and not isinstance(qs.get("sg_sd_m"), dict):
+                est, tru = num(qs.get("sg_sd_m")), num(qs.get("noise_sd_m"))
+                ratio = fmt(est / tru, 3) if est is not None and tru else DASH
+                rows.append([esc(group), esc(name), "sg_sd_m vs noise_sd_m (ratio %s)" % ratio,
+                             fmt(est, 3), fmt(tru, 3),
+                             fmt(est - tru, 3) if est is not None and tru is not None else DASH,
+                             DASH])
                 continue
             for q, v in qs.items():
                 if q == "name":
                     continue
                 nd = 2 if "mdeg" in q else 3
                 if isinstance(v, dict) and any(k in v for k in ("estimate", "truth", "error")):
+                    sig = sigmas_of(name, q) if group == "instrument" else []
                     rows.append([esc(group), esc(name), esc(q), cell(v.get("estimate"), nd),
-                                 cell(v.get("truth"), nd), cell(v.get("error"), nd)])
+                                 cell(v.get("truth"), nd), cell(v.get("error"), nd),
+                                 in_sigma(v.get("error"), sig)])
                 else:
-                    rows.append([esc(group), esc(name), esc(q), cell(v, nd), DASH, DASH])
+                    rows.append([esc(group), esc(name), esc(q), cell(v, nd), DASH, DASH, DASH])
 
     if ctx.truth_instruments:
         add("instrument", ctx.truth_instruments)
@@ -1015,8 +1065,11 @@ def section_truth(ctx):
         out.append("<p class='note'>truth_comparison is present but holds no entries in the "
                    "expected form.</p>")
     else:
-        out.append(table(["", "name", "quantity", "estimate", "truth", "error"], rows,
-                         left=(0, 1, 2)))
+        out.append("<p class='note'>error = estimate \u2212 truth; error/\u03c3 uses the "
+                   "instrument's combined 1\u03c3. For precision, Savitzky-Golay detrending "
+                   "of white noise gives about 0.98 of its SD.</p>")
+        out.append(table(["", "name", "quantity", "estimate", "truth", "error",
+                          "error / \u03c3"], rows, left=(0, 1, 2)))
     return "\n".join(out)
 
 
@@ -1025,7 +1078,8 @@ def section_stages(ctx):
     if not isinstance(st, dict) or not st:
         return ("<h2 id='stages'>Stage timings</h2><p class='note'>No stage timings in "
                 "report.json.</p>")
-    vals = [(k, num(v)) for k, v in st.items()]
+    vals = [(k, num(v)) for k, v in st.items() if not str(k).startswith("total")]
+    totals = [(k, num(v)) for k, v in st.items() if str(k).startswith("total")]
     tot = sum(v for _, v in vals if v is not None)
     rows = []
     for k, v in vals:
@@ -1033,7 +1087,9 @@ def section_stages(ctx):
         bar = '<span class="bar" style="width:%dpx"></span>' % int(round(2 * share)) \
             if share is not None else ""
         rows.append([esc(k), fmt(v, 2), fmt(share, 1), bar])
-    rows.append(["<b>total</b>", "<b>%s</b>" % fmt(tot, 2), "100.0", ""])
+    rows.append(["<b>sum of the stages</b>", "<b>%s</b>" % fmt(tot, 2), "100.0", ""])
+    for k, v in totals:
+        rows.append([esc(k), fmt(v, 2), "", ""])
     return ("<h2 id='stages'>Stage timings</h2>" +
             table(["stage", "seconds", "share (%)", ""], rows, left=(0, 3)))
 
@@ -1058,6 +1114,10 @@ def section_scan(ctx, s):
                    fmt_pm(get(c, "range_bias_m"), get(c, "range_bias_sigma_m"), 3),
                    fmt_pm(bo[0], bos[0], 2), fmt_pm(bo[1], bos[1], 2),
                    fmt_int(get(s, "range_jumps", "count"))))
+    notes = scan_notes(s)
+    if notes:
+        out.append("<ul class='notes'>" + "".join("<li><b>%s</b>: %s</li>" % (esc(k), esc(v))
+                                                 for k, v in notes) + "</ul>")
     out.append(figure(ctx, fig_prefit, "Pre-fit residuals against time", sid, "prefit", s))
     out.append(figure(ctx, fig_cloud, "Registered cloud over the hillshade", sid, "cloud", s))
     samples = None
@@ -1079,6 +1139,36 @@ def section_scan(ctx, s):
     return "\n".join(out)
 
 
+def scan_notes(s):
+    """The pipeline's own words about a scan (messages, fit summaries), where it wrote them."""
+    notes = []
+    for label, path in (("pre-fit channel", ("prefit", "channel")),
+                        ("registration", ("registration", "termination")),
+                        ("registration message", ("registration", "message")),
+                        ("precision", ("precision", "message")),
+                        ("range jumps", ("range_jumps", "message")),
+                        ("calibration fit", ("calibration", "fit")),
+                        ("trajectory from", ("calibration", "trajectory_from")),
+                        ("trajectory fit", ("calibration", "trajectory_fit"))):
+        v = get(s, *path)
+        if isinstance(v, str) and v.strip():
+            notes.append((label, v.strip()))
+    fj = num(get(s, "calibration", "frame_jitter_sd_m"))
+    if fj is not None:
+        notes.append(("frame-common jitter SD", fmt(fj, 3, "m")))
+    tcs = get(s, "calibration", "trajectory_correction_sigma_m")
+    if isinstance(tcs, list):
+        notes.append(("trajectory correction 1\u03c3", ", ".join(fmt(v, 3) for v in vec(tcs, 3))
+                      + " m" + (" (%s frame)" % get(s, "calibration", "trajectory_correction_frame")
+                                if isinstance(get(s, "calibration", "trajectory_correction_frame"),
+                                              str) else "")))
+    tcr = get(s, "calibration", "trajectory_correction_rate_m_s")
+    if isinstance(tcr, list):
+        notes.append(("trajectory correction rate",
+                      ", ".join(fmt(v, 6) for v in vec(tcr, 3)) + " m/s"))
+    return notes
+
+
 def build_html(ctx):
     r = ctx.report
     camp = r.get("campaign") if isinstance(r.get("campaign"), str) else "(unnamed campaign)"
@@ -1087,6 +1177,12 @@ def build_html(ctx):
             ("xcal version", esc(r.get("xcal_version") or "unknown"))]
     if isinstance(r.get("generated_utc"), str):
         meta.append(("run finished", esc(r["generated_utc"])))
+    if isinstance(r.get("body"), str):
+        meta.append(("body", esc(r["body"])))
+    if isinstance(r.get("campaign_path"), str):
+        meta.append(("campaign file", "<code>%s</code>" % esc(r["campaign_path"])))
+    if isinstance(get(r, "model", "aberration"), str):
+        meta.append(("aberration model", esc(get(r, "model", "aberration"))))
     meta.append(("report.json", "format %s, version %s" % (esc(r.get("format")),
                                                            esc(r.get("version")))))
     n_ok = sum(1 for s in ctx.scans if s.get("status") == "ok")
@@ -1124,9 +1220,19 @@ def build_html(ctx):
             continue
         nav.append("<li><a href='#%s'>%s</a></li>" % (anchor, title))
     nav.append("<li>scans: " + ", ".join(scan_id_cell(s) for s in ctx.scans) + "</li></ul></nav>")
-    warn = ""
+    run_msgs = ""
+    for key, title, cls in (("errors", "Errors reported by xcal run", "failed"),
+                            ("warnings", "Warnings reported by xcal run", "missing")):
+        v = r.get(key)
+        if isinstance(v, list) and v:
+            items = v[:50]
+            more = "<li>\u2026 and %d more (see report.json)</li>" % (len(v) - 50) \
+                if len(v) > 50 else ""
+            run_msgs += ("<div class='%s'><b>%s</b><ul>%s%s</ul></div>"
+                         % (cls, title, "".join("<li>%s</li>" % esc(x) for x in items), more))
+    warn = run_msgs
     if ctx.warnings:
-        warn = ("<div class='missing'><b>Report warnings</b><ul>" +
+        warn += ("<div class='missing'><b>Report warnings</b><ul>" +
                 "".join("<li>%s</li>" % esc(w) for w in ctx.warnings) + "</ul></div>")
     return ("<!DOCTYPE html>\n<html lang='en'><head><meta charset='utf-8'>"
             "<meta name='viewport' content='width=device-width, initial-scale=1'>"
