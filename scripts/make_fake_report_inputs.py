@@ -10,7 +10,8 @@ range jump on GNC-2 frames, few-cm OLA noise) but are not computed by any model.
 
 Usage: make_fake_report_inputs.py OUT [--seed N] [--edge]
   --edge  also exercises the awkward cases: a failed scan with a reason, null values, a scan
-          without hillshade or pixel tables, no truth comparison and no stage timings.
+          without hillshade or pixel tables, no truth comparison and no stage timings, and
+          empty CSV fields for NaN (the default writes `nan`, as the C++ pipeline does).
 """
 import argparse
 import json
@@ -23,6 +24,7 @@ import numpy as np
 C_M_S = 299792458.0
 T0_TDB_S = 6.1563e8  # 2019-07-06 or so
 BIN_KEYS = ("lo", "hi", "n", "median", "mean", "sd", "p05", "p95")
+NAN_TOKEN = "nan"  # what C++ iostreams write; --edge writes empty fields instead
 
 
 def utc_from_tdb(t_tdb_s):
@@ -35,7 +37,7 @@ def utc_from_tdb(t_tdb_s):
 
 
 def write_csv(path, header, columns, fmts):
-    """Columns are equal-length arrays; NaN floats are written as empty fields."""
+    """Columns are equal-length arrays; NaN floats are written as NAN_TOKEN."""
     n = len(columns[0])
     parts = []
     for col, fmt in zip(columns, fmts):
@@ -44,7 +46,7 @@ def write_csv(path, header, columns, fmts):
         else:
             a = np.asarray(col, dtype=float)
             s = np.char.mod(fmt, a)
-            s[~np.isfinite(a)] = ""
+            s[np.isnan(a)] = NAN_TOKEN
             parts.append(s)
     lines = [",".join(row) for row in zip(*parts)] if n else []
     tmp = path + ".tmp"
@@ -306,11 +308,8 @@ def ola_scan(out, rng, scan_id, t0, n_shots):
     write_hillshade(scan_dir, rng, e.min(), e.max(), nn.min(), nn.max())
     tables["hillshade"] = "hillshade.png"
     tables["map"] = "map.json"
-    ib = bins_of(inten, res, np.arange(0, 2100, 200))
-    rb = bins_of(rng_m, res, np.linspace(np.floor(rng_m.min()), np.ceil(rng_m.max()), 9))
-    write_bins(os.path.join(scan_dir, "intensity_bins.csv"), ib)
+    rb = bins_of(rng_m, res, np.arange(np.floor(rng_m.min() / 5) * 5, rng_m.max() + 5, 5))
     write_bins(os.path.join(scan_dir, "range_bins.csv"), rb)
-    tables["intensity_bins"] = "intensity_bins.csv"
     tables["range_bins"] = "range_bins.csv"
     n_read = int(n_shots * 1.04)
     mean_range = float(rng_m.mean())
@@ -338,7 +337,7 @@ def ola_scan(out, rng, scan_id, t0, n_shots):
         "tables": tables,
         "t_start_tdb_s": float(t[0]), "t_end_tdb_s": float(t[-1]),
         "utc_start": utc_from_tdb(t[0]),
-        "residuals_vs_intensity": ib, "residuals_vs_range": rb,
+        "residuals_vs_range": rb,
     }
 
 
@@ -377,6 +376,9 @@ def main():
     ap.add_argument("--frames", type=int, default=900)
     ap.add_argument("--ola-shots", type=int, default=100000)
     a = ap.parse_args()
+    global NAN_TOKEN
+    if a.edge:
+        NAN_TOKEN = ""
     rng = np.random.default_rng(a.seed)
     os.makedirs(os.path.join(a.out, "scans"), exist_ok=True)
     truth = {"GNC-1": (0.42, [4.1, -2.7], 0.0), "GNC-2": (-0.35, [-3.0, 5.2], 2.9)}

@@ -16,6 +16,7 @@ import html
 import io
 import json
 import math
+import numbers
 import os
 import re
 import sys
@@ -43,7 +44,7 @@ def num(x):
     """A finite float, or None (null, missing, NaN, Infinity, bool, string)."""
     if isinstance(x, bool) or x is None:
         return None
-    if isinstance(x, (int, float)):
+    if isinstance(x, numbers.Real):  # numpy scalars included
         x = float(x)
         return x if math.isfinite(x) else None
     return None
