@@ -35,7 +35,7 @@ struct RangeJumpOptions {
   double min_bic_improvement = 10.0;
   double seed_threshold_sigma = 3.0;  ///< data seed: offsets beyond this many robust SDs (> 0)
   int max_rounds = 6;                 ///< baseline / classification rounds (>= 1)
-  int max_em_iterations = 500;        ///< (>= 1)
+  int max_em_iterations = 200;        ///< (>= 1); a fit still moving after them is rejected
   double em_tolerance = 1e-10;        ///< on the change of mean log-likelihood (> 0)
   /// One message per broken rule (the baseline's included), e.g. "posterior_threshold = 1.2:
   /// must be in (0, 1)".
@@ -47,12 +47,17 @@ struct RangeJumpResult {
   std::vector<char> is_jump;        ///< per input sample (0 where there is no data)
   std::size_t count = 0;            ///< frames.size()
   double fraction = 0.0;            ///< count / frames with data
-  /// Mean offset of the jump frames minus that of the baseline frames; NaN when none found.
+  /// mu1 - mu0 of the fitted mixture: the posterior-weighted mean offset of the jump frames
+  /// minus that of the baseline frames (unbiased by the decision threshold); NaN when none.
   double size_m = std::numeric_limits<double>::quiet_NaN();
-  /// Standard error of size_m: sqrt(sd_jump^2 / n_jump + sd_base^2 / n_base); NaN when none.
+  /// Standard error of size_m: s sqrt(1 / n1 + 1 / n0), n1 = pi N and n0 = (1 - pi) N the
+  /// mixture's frame counts, s its noise SD; NaN when none found.
   double size_sigma_m = std::numeric_limits<double>::quiet_NaN();
-  double jump_sd_m = std::numeric_limits<double>::quiet_NaN();   ///< spread of the jump offsets
-  double noise_sd_m = std::numeric_limits<double>::quiet_NaN();  ///< SD of baseline offsets
+  /// SD (ddof 0) of the offsets of the frames classified as jumps: larger than noise_sd_m when
+  /// the jump size varies from frame to frame. NaN when none found.
+  double jump_sd_m = std::numeric_limits<double>::quiet_NaN();
+  /// The mixture's tied SD s; without jumps the SD of all offsets.
+  double noise_sd_m = std::numeric_limits<double>::quiet_NaN();
   double bic_improvement = std::numeric_limits<double>::quiet_NaN();  ///< BIC(1) - BIC(2)
   std::vector<double> offset_m;  ///< per input sample: residual minus baseline (NaN: no data)
   int rounds = 0;

@@ -21,17 +21,48 @@ void throw_if_invalid(const SavitzkyGolayOptions& options) {
   throw std::invalid_argument(all);
 }
 
-// Value at x = 0 of the least-squares polynomial of `order` through (x_j, y_j). The abscissae are
-// scaled to [-1, 1] first so that the Vandermonde matrix stays well conditioned; Householder QR
-// then solves the least-squares problem to about machine precision.
+// Value at x = 0 of the least-squares polynomial of `order` through (x_j, y_j). The abscissae
+// are centred on their mean and scaled to [-1, 1] first, so that the monomial Gram matrix stays
+// well conditioned (below about 1e3 up to order 5); then the normal equations, in fixed-size
+// storage (no allocation: this runs once per sample), solved by Cholesky, lose at most about
+// 1e-13 relative. Higher orders take Householder QR of the Vandermonde matrix.
 double local_fit_at_zero(const double* x, const double* y, int n, int order) {
+  double centre = 0.0;
+  for (int j = 0; j < n; ++j) centre += x[j];
+  centre /= n;
   double scale = 0.0;
-  for (int j = 0; j < n; ++j) scale = std::max(scale, std::abs(x[j]));
+  for (int j = 0; j < n; ++j) scale = std::max(scale, std::abs(x[j] - centre));
   if (scale == 0.0) scale = 1.0;
+  const double u0 = -centre / scale;  // where x = 0 lands
+  constexpr int kMaxNormalOrder = 5;
+  if (order <= kMaxNormalOrder) {
+    using Mat = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, kMaxNormalOrder + 1,
+                              kMaxNormalOrder + 1>;
+    using Vec = Eigen::Matrix<double, Eigen::Dynamic, 1, 0, kMaxNormalOrder + 1, 1>;
+    double moments[2 * kMaxNormalOrder + 1] = {};
+    Vec b = Vec::Zero(order + 1);
+    for (int j = 0; j < n; ++j) {
+      const double u = (x[j] - centre) / scale;
+      double p = 1.0;
+      for (int k = 0; k <= 2 * order; ++k) {
+        moments[k] += p;
+        if (k <= order) b(k) += p * y[j];
+        p *= u;
+      }
+    }
+    Mat G(order + 1, order + 1);
+    for (int r = 0; r <= order; ++r) {
+      for (int c = 0; c <= order; ++c) G(r, c) = moments[r + c];
+    }
+    const Vec coef = G.llt().solve(b);
+    double value = 0.0;
+    for (int k = order; k >= 0; --k) value = value * u0 + coef(k);  // Horner
+    return value;
+  }
   Eigen::MatrixXd A(n, order + 1);
   Eigen::VectorXd b(n);
   for (int j = 0; j < n; ++j) {
-    const double u = x[j] / scale;
+    const double u = (x[j] - centre) / scale;
     double p = 1.0;
     for (int c = 0; c <= order; ++c) {
       A(j, c) = p;
@@ -39,7 +70,10 @@ double local_fit_at_zero(const double* x, const double* y, int n, int order) {
     }
     b(j) = y[j];
   }
-  return A.householderQr().solve(b)(0);
+  const Eigen::VectorXd coef = A.householderQr().solve(b);
+  double value = 0.0;
+  for (int k = order; k >= 0; --k) value = value * u0 + coef(k);
+  return value;
 }
 
 // Samples with data: finite t and y.
