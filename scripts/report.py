@@ -261,12 +261,16 @@ def computed_bins(x, y, nbins=12):
     x, y = x[ok], y[ok]
     if x.size < 10:
         return []
-    edges = np.unique(np.percentile(x, np.linspace(0, 100, nbins + 1)))
+    # Equal-width bins over the central 99 % of x; bins with fewer than 10 samples are dropped.
+    a, b = np.percentile(x, [0.5, 99.5])
+    if b <= a:
+        a, b = a - 0.5, b + 0.5
+    edges = np.linspace(a, b, nbins + 1)
     rows = []
     for lo, hi in zip(edges[:-1], edges[1:]):
         sel = (x >= lo) & ((x < hi) | (hi == edges[-1]))
         v = y[sel]
-        if v.size:
+        if v.size >= 10:
             rows.append({"lo": lo, "hi": hi, "n": v.size, "median": float(np.median(v)),
                          "mean": float(v.mean()), "sd": float(v.std())})
     return rows
@@ -490,9 +494,10 @@ def fig_cloud(ctx, scan):
     plotted = ""
     if int(ok.sum()) > idx.size:
         plotted = " %s of %s points plotted." % (fmt_int(idx.size), fmt_int(ok.sum()))
-    cap = ("Registered point cloud of %s over the DTM hillshade (north up), coloured by the "
-           "signed point-to-plane distance to the DTM; colour limits are symmetric at the 95th "
-           "percentile of |distance|.%s%s" % (esc(scan_label(scan)), esc(plotted), esc(note)))
+    cap = ("Registered point cloud of %s%s (north up), coloured by the signed point-to-plane "
+           "distance to the DTM; colour limits are symmetric at the 95th percentile of "
+           "|distance|.%s%s" % (esc(scan_label(scan)), " over the DTM hillshade" if ext else "",
+                                esc(plotted), esc(note)))
     return data, "%s: registered cloud coloured by point-to-plane distance" % scan_label(scan), cap
 
 
@@ -581,7 +586,7 @@ def fig_vs(ctx, scan, samples, axis):
                     zorder=5)
             ax.errorbar(mids, med, yerr=sd, fmt="none", ecolor="k", elinewidth=1.4, capsize=4,
                         zorder=4, label="\u00b1 SD")
-        note = " Bins from %s." % src
+        note = (" Bins %s." if src.startswith("computed") else " Bins from %s.") % src
     lim = robust_limits(y)
     if lim:
         ax.set_ylim(*lim)
