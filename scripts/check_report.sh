@@ -63,7 +63,8 @@ class Collect(html.parser.HTMLParser):
                 continue
             if v and not v.startswith("data:") and not v.startswith("#"):
                 self.external.append("%s %s=%s" % (tag, k, v[:60]))
-        if tag in ("script", "link", "iframe", "object", "embed") and (a.get("src") or a.get("href")):
+        if tag in ("script", "link", "iframe", "object", "embed") and \
+                (a.get("src") or a.get("href")):
             self.external.append(tag)
 
 

@@ -425,7 +425,6 @@ def fig_prefit(ctx, scan):
 
 def fig_cloud(ctx, scan):
     import numpy as np
-    from matplotlib.colors import TwoSlopeNorm  # noqa: F401  (import check)
 
     plt = mpl()
     p = table_path(ctx.out_dir, scan, "registered", "registered.csv")
@@ -613,8 +612,6 @@ def fig_vs(ctx, scan, samples, axis):
 
 
 def fig_comparison(ctx):
-    import numpy as np
-
     plt = mpl()
     scans = ctx.scans
     insts = instrument_order(ctx)
