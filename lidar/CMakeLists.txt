@@ -5,3 +5,6 @@ add_library(xcal_lidar ${XCAL_LIDAR_SOURCES})
 target_link_libraries(xcal_lidar
   PUBLIC Eigen3::Eigen
   PRIVATE TBB::tbb PkgConfig::TOMLPP HDF5::HDF5 fmt::fmt opencv_core opencv_imgproc)
+# HDF5 also as a usage requirement: the lidar tests and the flash fuzzer write h5py-like files
+# (variable-length strings, other integer widths) with the HDF5 C API themselves.
+target_link_libraries(xcal_lidar INTERFACE HDF5::HDF5)
