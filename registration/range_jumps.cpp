@@ -4,6 +4,7 @@
 
 #include <fmt/format.h>
 
+#include <Eigen/Dense>
 #include <algorithm>
 #include <cmath>
 #include <stdexcept>
@@ -213,6 +214,31 @@ Classification classify(const std::vector<double>& d, const RangeJumpOptions& op
   return out;
 }
 
+// Standard error of mu1 - mu0 from the empirical information of the mixture (Meilijson 1989):
+// the sum of outer products of the per-frame scores of the observed-data log-likelihood, which
+// for a mixture are the posterior-weighted complete-data scores. Unlike s sqrt(1/n1 + 1/n0)
+// it knows that overlapping components share frames (at 0.8 m jitter it is about 1.3x larger).
+double size_standard_error(const std::vector<double>& d, const Mixture& m) {
+  Eigen::Matrix4d info = Eigen::Matrix4d::Zero();  // (mu0, mu1, s, pi)
+  const double s2 = m.s * m.s;
+  for (std::size_t i = 0; i < d.size(); ++i) {
+    const double r = m.posterior[i];
+    const double e0 = d[i] - m.mu0;
+    const double e1 = d[i] - m.mu1;
+    Eigen::Vector4d g;
+    g(0) = (1.0 - r) * e0 / s2;
+    g(1) = r * e1 / s2;
+    g(2) = ((1.0 - r) * e0 * e0 + r * e1 * e1) / (s2 * m.s) - 1.0 / m.s;
+    g(3) = r / m.pi - (1.0 - r) / (1.0 - m.pi);
+    info += g * g.transpose();
+  }
+  const Eigen::Vector4d a(-1.0, 1.0, 0.0, 0.0);
+  const Eigen::LDLT<Eigen::Matrix4d> ldlt(info);
+  if (ldlt.info() != Eigen::Success) return kNaN;
+  const double var = a.dot(ldlt.solve(a));
+  return var > 0.0 ? std::sqrt(var) : kNaN;
+}
+
 }  // namespace
 
 std::vector<std::string> RangeJumpOptions::validate() const {
@@ -228,6 +254,12 @@ std::vector<std::string> RangeJumpOptions::validate() const {
   if (!(posterior_threshold > 0.0 && posterior_threshold < 1.0)) {
     problems.push_back(
         fmt::format("posterior_threshold = {}: must be in (0, 1)", posterior_threshold));
+  }
+  if (!(baseline_exclusion_posterior > 0.0 &&
+        baseline_exclusion_posterior <= posterior_threshold)) {
+    problems.push_back(
+        fmt::format("baseline_exclusion_posterior = {}: must be in (0, posterior_threshold = {}]",
+                    baseline_exclusion_posterior, posterior_threshold));
   }
   if (min_jump_frames < 1) {
     problems.push_back(fmt::format("min_jump_frames = {}: must be >= 1", min_jump_frames));
@@ -287,28 +319,34 @@ RangeJumpResult detect_range_jumps(const std::vector<double>& t,
     return out;
   }
   std::vector<double> baseline = running_median(y, data, options.baseline.window);
-  std::vector<char> jumps(y.size(), 0);
+  std::vector<char> excluded(y.size(), 0);
   std::vector<double> d(data.size());
   Classification c;
   bool settled = false;
   for (int round = 0; round < options.max_rounds; ++round) {
     out.rounds = round + 1;
-    if (round > 0) baseline = savitzky_golay_baseline(t, y, jumps, options.baseline);
+    if (round > 0) baseline = savitzky_golay_baseline(t, y, excluded, options.baseline);
     for (std::size_t k = 0; k < data.size(); ++k) d[k] = y[data[k]] - baseline[data[k]];
     c = classify(d, options);
+    // Frames that may be jumps leave the next baseline: a missed jump frame inside the fit
+    // would lift the baseline under its neighbours (by h0 x 2.9 m = 0.13 m each) and hide them.
     std::vector<char> next(y.size(), 0);
-    for (std::size_t k = 0; k < data.size(); ++k) next[data[k]] = c.is_jump[k];
+    for (std::size_t k = 0; k < data.size(); ++k) {
+      next[data[k]] =
+          c.found ? c.mixture.posterior[k] > options.baseline_exclusion_posterior : char{0};
+    }
     // Round 0's running median is only the seed: at least one Savitzky-Golay round follows.
-    if (round > 0 && next == jumps) {
+    if (round > 0 && next == excluded) {
       settled = true;
       break;
     }
-    jumps = std::move(next);
+    excluded = std::move(next);
   }
   for (std::size_t k = 0; k < data.size(); ++k) out.offset_m[data[k]] = d[k];
   const std::string rounds_note =
       settled ? fmt::format("{} rounds", out.rounds)
-              : fmt::format("jump set still changing after {} rounds (max_rounds)", out.rounds);
+              : fmt::format("baseline exclusions still changing after {} rounds (max_rounds)",
+                            out.rounds);
   out.status = "ok";
   if (!c.found) {
     out.noise_sd_m = mean_sd(d).sd;
@@ -329,9 +367,7 @@ RangeJumpResult detect_range_jumps(const std::vector<double>& t,
   // The mixture means, not the hard-classified means: a threshold truncates both components
   // and would bias the size away from the baseline (by 0.3 m at 0.8 m jitter).
   out.size_m = m.mu1 - m.mu0;
-  const double n1 = m.pi * static_cast<double>(data.size());
-  const double n0 = static_cast<double>(data.size()) - n1;
-  out.size_sigma_m = m.s * std::sqrt(1.0 / n1 + 1.0 / n0);
+  out.size_sigma_m = size_standard_error(d, m);
   out.jump_sd_m = mean_sd(jump_offsets).sd;
   out.noise_sd_m = m.s;
   out.bic_improvement = c.bic_improvement;

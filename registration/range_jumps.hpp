@@ -29,6 +29,10 @@ struct RangeJumpOptions {
   /// A frame is a jump frame when its posterior probability of the jump component exceeds
   /// this. In (0, 1).
   double posterior_threshold = 0.5;
+  /// Frames whose jump posterior exceeds this are left out of the next round's baseline (more
+  /// than are called jumps: a missed jump frame inside the fit lifts the baseline under its
+  /// neighbours). In (0, posterior_threshold].
+  double baseline_exclusion_posterior = 0.1;
   std::size_t min_jump_frames = 3;  ///< fewer classified jump frames: no jumps (>= 1)
   /// BIC(one Gaussian) - BIC(mixture) must exceed this (Kass & Raftery 1995: > 10 is "very
   /// strong" evidence). >= 0.
@@ -50,8 +54,9 @@ struct RangeJumpResult {
   /// mu1 - mu0 of the fitted mixture: the posterior-weighted mean offset of the jump frames
   /// minus that of the baseline frames (unbiased by the decision threshold); NaN when none.
   double size_m = std::numeric_limits<double>::quiet_NaN();
-  /// Standard error of size_m: s sqrt(1 / n1 + 1 / n0), n1 = pi N and n0 = (1 - pi) N the
-  /// mixture's frame counts, s its noise SD; NaN when none found.
+  /// Standard error of size_m from the mixture's empirical information (outer products of the
+  /// per-frame scores, Meilijson 1989): accounts for frames the two components share; NaN when
+  /// none found.
   double size_sigma_m = std::numeric_limits<double>::quiet_NaN();
   /// SD (ddof 0) of the offsets of the frames classified as jumps: larger than noise_sd_m when
   /// the jump size varies from frame to frame. NaN when none found.

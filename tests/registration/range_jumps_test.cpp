@@ -127,6 +127,7 @@ TEST(DetectRangeJumps, StillWorksAtPointEightMetreJitter) {
     f1_sum += sc.f1;
     EXPECT_GE(sc.f1, 0.75) << "seed " << seed << ": " << r.message;
     EXPECT_NEAR(r.size_m, 2.9, 0.3) << "seed " << seed;
+    EXPECT_LT(std::abs(r.size_m - 2.9), 4.0 * r.size_sigma_m) << "seed " << seed;
   }
   RecordProperty("mean_f1_0p8m", std::to_string(f1_sum / 3.0));
 }
