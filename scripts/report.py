@@ -853,16 +853,18 @@ def section_requirement(ctx):
     for s in ctx.scans:
         req = s.get("requirement") if isinstance(s.get("requirement"), dict) else {}
         sg = num(get(s, "precision", "sg_sd_m"))
+        # A scan that was not calibrated has no verdict, whatever flags it carries.
+        evaluated = s.get("status") == "ok" and num(req.get("limit_3sigma_m")) is not None
         rows.append([scan_id_cell(s), esc(s.get("instrument")),
                      fmt(req.get("limit_3sigma_m"), 3),
                      fmt(get(s, "calibration", "range_bias_m"), 3),
-                     badge(req.get("mean_error_ok")),
+                     badge(req.get("mean_error_ok") if evaluated else None),
                      fmt(3 * sg if sg is not None else None, 3),
-                     badge(req.get("variation_ok"))])
+                     badge(req.get("variation_ok") if evaluated else None)])
     return ("<h2 id='requirement'>Requirement check</h2>"
             "<p class='note'>Limit (3\u03c3) = fixed + fraction \u00d7 mean range to the "
             "surface. Mean error: |range bias| against the limit; variation: 3 \u00d7 "
-            "SG-detrended SD against the limit.</p>" +
+            "SG-detrended SD against the limit; n/a: the scan was not calibrated.</p>" +
             table(["scan", "instrument", "limit 3\u03c3 (m)", "range bias (m)", "mean error",
                    "3 \u00d7 sg_sd (m)", "variation"], rows, left=(0, 1)))
 
@@ -919,7 +921,8 @@ def section_registration(ctx):
         wd = get(r, "weak_directions")
         wd_txt = DASH
         if isinstance(wd, list) and wd:
-            wd_txt = "; ".join("(" + ", ".join(fmt(v, 2) for v in vec(w, 3)) + ")" for w in wd)
+            wd_txt = "; ".join("(" + ", ".join(fmt(v, 2) for v in vec(w, len(w))) + ")"
+                               for w in wd if isinstance(w, list))
         elif isinstance(wd, list):
             wd_txt = "none"
         conv = get(r, "converged")
