@@ -97,7 +97,7 @@ struct Campaign {
 /// Throws InputError("campaign.toml", "key K (line L)", what is wrong).
 Campaign load_campaign(const std::string& path);
 
-/// Writes a campaign back as TOML (paths written relative to `directory_for_paths`), whole or
+/// Writes a campaign back as TOML (paths written relative to the folder of `path`), whole or
 /// not at all. What load_campaign reads back equals `campaign` (the simulator uses it).
 void write_campaign(const std::string& path, const Campaign& campaign);
 
