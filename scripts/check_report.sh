@@ -143,7 +143,8 @@ for s in scans:
         import html as h
         if isinstance(reason, str) and reason and h.escape(reason, quote=True) not in text:
             errors.append("failed scan %s: its reason is not in the report" % sid)
-if ("campaign", "comparison") not in imgs:
+if ("campaign", "comparison") not in imgs and (scans or ("campaign", "comparison")
+                                                not in placeholders):
     errors.append("the GNC-1/GNC-2/OLA comparison figure is missing")
 
 # The screenshot must show something: enough non-background pixels and some contrast.
