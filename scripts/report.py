@@ -1193,6 +1193,25 @@ def build_html(ctx):
                                                            esc(r.get("version")))))
     n_ok = sum(1 for s in ctx.scans if s.get("status") == "ok")
     meta.append(("scans", "%d (%d ok, %d not ok)" % (len(ctx.scans), n_ok, len(ctx.scans) - n_ok)))
+    for i in ctx.instruments:  # results at a glance
+        name = i.get("name")
+        bo, bos = vec(i.get("boresight_mdeg"), 2), vec(i.get("boresight_sigma_mdeg"), 2)
+        mine = [s for s in ctx.scans if s.get("instrument") == name and s.get("status") == "ok"]
+        verdicts = [get(s, "requirement", k) for s in mine for k in ("mean_error_ok",
+                                                                     "variation_ok")]
+        if mine and all(v is True for v in verdicts):
+            verdict = badge(True) + " requirement met (%d calibrated scan%s)" % (
+                len(mine), "" if len(mine) == 1 else "s")
+        elif any(v is False for v in verdicts):
+            verdict = badge(False) + " requirement not met by %d of %d calibrated scans" % (
+                sum(1 for s in mine if False in (get(s, "requirement", "mean_error_ok"),
+                                                 get(s, "requirement", "variation_ok"))),
+                len(mine))
+        else:
+            verdict = badge(None)
+        meta.append((esc(name), "bias %s m; boresight %s / %s mdeg; %s" % (
+            fmt_pm(i.get("range_bias_m"), i.get("range_bias_sigma_m"), 3),
+            fmt_pm(bo[0], bos[0], 2), fmt_pm(bo[1], bos[1], 2), verdict)))
     meta_html = "<table class='meta'>" + "".join(
         "<tr><td><b>%s</b></td><td>%s</td></tr>" % (k, v) for k, v in meta) + "</table>"
     parts = []
