@@ -792,8 +792,10 @@ def figure(ctx, fn, what, scan_id, kind, *args):
         ctx.n_figures += 1
         return img_html(data, alt, cap, scan_id, kind)
     except Unavailable as ex:
+        mpl().close("all")
         return missing_html(what, str(ex), scan_id, kind)
     except Exception as ex:  # a broken figure must not lose the report
+        mpl().close("all")
         ctx.warnings.append("%s %s: %s: %s" % (scan_id, kind, type(ex).__name__, ex))
         return missing_html(what, "could not be drawn: %s: %s" % (type(ex).__name__, ex),
                             scan_id, kind)
