@@ -135,9 +135,26 @@ def abbreviate_frames(frames, max_runs=8):
 # ----------------------------------------------------------------------------------------------
 # Tables.
 
+_CSV_CACHE = {}
+
+
 def read_csv(path, text_columns=()):
     """A CSV of docs/outputs.md: '#' comment lines, a header, numbers; an empty field or 'nan'
-    is NaN. Returns {column: numpy array}; text_columns stay strings."""
+    is NaN. Returns {column: numpy array}; text_columns stay strings. Each file is read once
+    (several figures share a table); callers must not modify the arrays."""
+    key = (os.path.abspath(path), tuple(text_columns))
+    if key not in _CSV_CACHE:
+        try:
+            _CSV_CACHE[key] = _read_csv(path, text_columns)
+        except Unavailable as ex:
+            _CSV_CACHE[key] = ex
+    v = _CSV_CACHE[key]
+    if isinstance(v, Exception):
+        raise v
+    return v
+
+
+def _read_csv(path, text_columns):
     import numpy as np
 
     if not os.path.isfile(path):
@@ -297,7 +314,8 @@ def finish(fig, figures_dir, name):
     """Saves the figure (temporary name, then rename) and returns its PNG bytes."""
     plt = mpl()
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", bbox_inches="tight", facecolor="white")
+    fig.savefig(buf, format="png", bbox_inches="tight", facecolor="white",
+                pil_kwargs={"compress_level": 3})  # zlib 6 costs more CPU for ~2 % smaller
     plt.close(fig)
     data = buf.getvalue()
     path = os.path.join(figures_dir, name)
@@ -1144,6 +1162,7 @@ def section_scan(ctx, s):
         else:
             out.append(figure(ctx, fig_vs, what, sid, axis, s, samples, axis))
     out.append("</section>")
+    _CSV_CACHE.clear()  # the next scan reads other tables; keep the memory flat
     return "\n".join(out)
 
 
