@@ -11,6 +11,9 @@ target_link_libraries(xcal_pipelines
   PUBLIC xcal_registration xcal_dtm xcal_lidar Eigen3::Eigen
   PRIVATE TBB::tbb fmt::fmt nlohmann_json::nlohmann_json PkgConfig::TOMLPP
           opencv_core opencv_imgproc opencv_imgcodecs)
+# report.html's figures come from scripts/report.py; XCAL_SCRIPTS_DIR in the environment
+# overrides this (an installed xcal).
+target_compile_definitions(xcal_pipelines PRIVATE XCAL_SCRIPTS_DIR="${PROJECT_SOURCE_DIR}/scripts")
 
 add_executable(xcal main.cpp)
 target_link_libraries(xcal PRIVATE xcal_pipelines CLI11::CLI11 fmt::fmt TBB::tbb)

@@ -1,12 +1,76 @@
-// The xcal executable: `xcal simulate` and `xcal run` (SPEC sections 8-9).
+// The xcal executable: `xcal simulate` writes a campaign with its truth (SPEC section 8);
+// `xcal run` calibrates a campaign (SPEC section 9). Exit status: 0 done, 2 bad input (the
+// message names the file and the line, record or dataset), 1 internal failure.
+#include <unistd.h>
+
 #include <CLI/CLI.hpp>
 #include <cstdio>
+#include <exception>
 #include <string>
+
+#include "lidar/errors.hpp"
+#include "pipelines/run.hpp"
+#include "pipelines/simulate.hpp"
+
+namespace {
+
+int report_options(const std::vector<std::string>& errors) {
+  for (const auto& e : errors) std::fprintf(stderr, "xcal: %s\n", e.c_str());
+  return 2;
+}
+
+}  // namespace
 
 int main(int argc, char** argv) {
   CLI::App app{"xcal: cross-calibration of spacecraft LIDARs around small bodies"};
   app.set_version_flag("--version", std::string("xcal ") + XCAL_VERSION);
   app.require_subcommand(1);
-  CLI11_PARSE(app, argc, argv);
-  return 0;
+
+  xcal::pipelines::SimulateOptions sim;
+  sim.progress = ::isatty(2);
+  auto* simulate = app.add_subcommand("simulate", "write a simulated campaign and its truth");
+  simulate->add_option("--preset", sim.preset, "quick | orbital-b")->capture_default_str();
+  simulate->add_option("--seed", sim.seed, "random seed")->capture_default_str();
+  simulate->add_option("--out", sim.out_dir, "output folder (created)")->required();
+
+  xcal::pipelines::RunOptions run;
+  auto* run_cmd = app.add_subcommand("run", "calibrate a campaign");
+  run_cmd->add_option("campaign", run.campaign_path, "campaign.toml")->required();
+  run_cmd->add_option("--out", run.out_dir, "output folder (created)")->required();
+  run_cmd->add_option("--threads", run.threads, "worker threads (0: all cores)")
+      ->capture_default_str();
+  run_cmd->add_option("--truth", run.truth_path,
+                      "truth.json of a simulated campaign, compared in the report");
+  run_cmd->add_flag(
+      "--no-figures", [&](std::int64_t) { run.figures = false; },
+      "skip the matplotlib figures (report.html has tables only)");
+
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    const int rc = app.exit(e);
+    return rc == 0 ? 0 : 2;
+  }
+
+  try {
+    if (*simulate) {
+      if (auto errors = sim.validate(); !errors.empty()) return report_options(errors);
+      const auto summary = xcal::pipelines::simulate_campaign(sim);
+      std::printf("%s\n", summary.campaign_path.c_str());
+      return 0;
+    }
+    if (auto errors = run.validate(); !errors.empty()) return report_options(errors);
+    const auto summary = xcal::pipelines::run_campaign(run);
+    std::printf("%s", summary.summary_table.c_str());
+    for (const auto& w : summary.warnings) std::fprintf(stderr, "xcal: warning: %s\n", w.c_str());
+    for (const auto& e : summary.errors) std::fprintf(stderr, "xcal: error: %s\n", e.c_str());
+    std::printf("%s\n", summary.report_html.c_str());
+    return summary.exit_status;
+  } catch (const xcal::lidar::InputError& e) {
+    std::fprintf(stderr, "xcal: error: %s\n", e.what());
+    return 2;
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "xcal: internal failure: %s\n", e.what());
+    return 1;
+  }
 }
