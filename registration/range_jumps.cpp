@@ -304,10 +304,9 @@ RangeJumpResult detect_range_jumps(const std::vector<double>& t,
   double previous_t = -std::numeric_limits<double>::infinity();
   for (std::size_t i = 0; i < t.size(); ++i) {
     if (!std::isfinite(t[i])) continue;
-    if (!(t[i] > previous_t)) {
+    if (t[i] < previous_t) {
       throw std::invalid_argument(fmt::format(
-          "detect_range_jumps: t[{}] = {:.17g}: the finite t must be strictly increasing", i,
-          t[i]));
+          "detect_range_jumps: t[{}] = {:.17g}: the finite t must be non-decreasing", i, t[i]));
     }
     previous_t = t[i];
   }

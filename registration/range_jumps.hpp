@@ -71,16 +71,18 @@ struct RangeJumpResult {
 };
 
 /// Finds the frames of a residual series (one value per frame, metres, NaN where a frame has no
-/// valid return; t strictly increasing where finite, seconds) that carry a range jump. Pass the
+/// valid return; t non-decreasing where finite, seconds) that carry a range jump. Pass the
 /// series indexed like the frames in the scan's file so that `frames` are file frame indices.
-/// Round r: offsets d = y - baseline (running median in round 0, Savitzky-Golay with the current
-/// jump frames excluded after), then EM on d for a mixture with tied variance,
+/// Round r: offsets d = y - baseline (running median in round 0, after it Savitzky-Golay with
+/// the frames of jump posterior > baseline_exclusion_posterior excluded), then EM on d for a
+/// mixture with tied variance,
 /// p(d) = (1 - pi) N(mu0, s^2) + pi N(mu1, s^2), seeded from expected_jump_m and from the data.
 /// The mixture is accepted only when |mu1 - mu0| >= min_separation_sigma s, at least
 /// min_jump_frames frames are classified as jumps, and BIC improves by min_bic_improvement
-/// over one Gaussian; otherwise no jumps (status "ok", count 0). Rounds stop when the jump set
-/// no longer changes. Throws std::invalid_argument when the sizes differ, t is not strictly
-/// increasing, or options.validate() is not empty.
+/// over one Gaussian; otherwise no jumps (status "ok", count 0). Rounds stop when the baseline
+/// exclusions no longer change (the message says so when max_rounds stopped them instead).
+/// Throws std::invalid_argument when the sizes differ, t decreases somewhere, or
+/// options.validate() is not empty.
 RangeJumpResult detect_range_jumps(const std::vector<double>& t,
                                    const std::vector<double>& frame_residual_m,
                                    const RangeJumpOptions& options = {});

@@ -2,6 +2,8 @@
 #include "registration/savitzky_golay.hpp"
 
 #include <fmt/format.h>
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
 
 #include <Eigen/Dense>
 #include <algorithm>
@@ -27,6 +29,10 @@ void throw_if_invalid(const SavitzkyGolayOptions& options) {
 // storage (no allocation: this runs once per sample), solved by Cholesky, lose at most about
 // 1e-13 relative. Higher orders take Householder QR of the Vandermonde matrix.
 double local_fit_at_zero(const double* x, const double* y, int n, int order) {
+  // Repeated epochs (ties) carry less information: at most distinct - 1 for the order.
+  int distinct = n > 0 ? 1 : 0;
+  for (int j = 1; j < n; ++j) distinct += x[j] > x[j - 1];
+  order = std::min(order, distinct - 1);
   double centre = 0.0;
   for (int j = 0; j < n; ++j) centre += x[j];
   centre /= n;
@@ -100,10 +106,10 @@ void check_time_axis(const std::vector<double>& t, const std::vector<double>& y,
   std::size_t previous_index = 0;
   for (std::size_t i = 0; i < t.size(); ++i) {
     if (!std::isfinite(t[i])) continue;
-    if (!(t[i] > previous)) {
+    if (t[i] < previous) {
       throw std::invalid_argument(fmt::format(
-          "Savitzky-Golay: t[{}] = {:.17g} is not after t[{}] = {:.17g}: the finite t must be "
-          "strictly increasing",
+          "Savitzky-Golay: t[{}] = {:.17g} is before t[{}] = {:.17g}: the finite t must be "
+          "non-decreasing",
           i, t[i], previous_index, previous));
     }
     previous = t[i];
@@ -112,7 +118,7 @@ void check_time_axis(const std::vector<double>& t, const std::vector<double>& y,
 }
 
 // Half-open ranges [begin, end) into the data-index list, split where a step exceeds
-// max_gap_factor x the median step.
+// max_gap_factor x the median positive step.
 std::vector<std::pair<std::size_t, std::size_t>> split_segments(
     const std::vector<double>& t, const std::vector<std::size_t>& data, double max_gap_factor) {
   std::vector<std::pair<std::size_t, std::size_t>> segments;
@@ -120,9 +126,15 @@ std::vector<std::pair<std::size_t, std::size_t>> split_segments(
   std::vector<double> steps;
   steps.reserve(data.size());
   for (std::size_t k = 1; k < data.size(); ++k) steps.push_back(t[data[k]] - t[data[k - 1]]);
-  double median_step = 0.0;
-  if (!steps.empty()) {
-    std::vector<double> sorted = steps;
+  // The median of the positive steps (ties, repeated epochs, say nothing about the cadence);
+  // with none, nothing splits.
+  double median_step = std::numeric_limits<double>::infinity();
+  std::vector<double> sorted;
+  sorted.reserve(steps.size());
+  for (double s : steps) {
+    if (s > 0.0) sorted.push_back(s);
+  }
+  if (!sorted.empty()) {
     const std::size_t mid = sorted.size() / 2;
     std::nth_element(sorted.begin(), sorted.begin() + static_cast<std::ptrdiff_t>(mid),
                      sorted.end());
@@ -161,8 +173,6 @@ BaselineFit fit_baseline(const std::vector<double>& t, const std::vector<double>
   const auto segments = split_segments(t, data, options.max_gap_factor);
   const auto window = static_cast<std::size_t>(options.window);
   const std::size_t half = window / 2;
-  std::vector<double> x;
-  std::vector<double> v;
   std::vector<std::size_t> fit;  // data positions of the non-excluded samples of the segment
   for (const auto& [begin, end] : segments) {
     fit.clear();
@@ -175,21 +185,30 @@ BaselineFit fit_baseline(const std::vector<double>& t, const std::vector<double>
     const std::size_t w = std::min(window, m);
     // A short segment allows only order m - 1 (an interpolating polynomial at most).
     const int order = static_cast<int>(std::min<std::size_t>(options.order, w - 1));
-    x.resize(w);
-    v.resize(w);
-    std::size_t before = 0;  // non-excluded samples before sample k in the segment
-    for (std::size_t k = begin; k < end; ++k) {
-      while (before < m && fit[before] < k) ++before;
-      // Centred on k (k itself at position `half` when it is not excluded), clamped at the ends.
-      const std::size_t start = std::min(before >= half ? before - half : std::size_t{0}, m - w);
-      const double t_k = t[data[k]];
-      for (std::size_t j = 0; j < w; ++j) {
-        const std::size_t i = data[fit[start + j]];
-        x[j] = t[i] - t_k;
-        v[j] = y[i];
-      }
-      out.value[data[k]] = local_fit_at_zero(x.data(), v.data(), static_cast<int>(w), order);
-    }
+    // Every sample's fit is independent of the others: parallel and still deterministic.
+    tbb::parallel_for(tbb::blocked_range<std::size_t>(begin, end, 512),
+                      [&](const tbb::blocked_range<std::size_t>& range) {
+                        std::vector<double> x(w);
+                        std::vector<double> v(w);
+                        // Non-excluded samples before sample k in the segment.
+                        auto before = static_cast<std::size_t>(
+                            std::lower_bound(fit.begin(), fit.end(), range.begin()) - fit.begin());
+                        for (std::size_t k = range.begin(); k < range.end(); ++k) {
+                          while (before < m && fit[before] < k) ++before;
+                          // Centred on k (k itself at position `half` when it is not excluded),
+                          // clamped at the ends.
+                          const std::size_t start =
+                              std::min(before >= half ? before - half : std::size_t{0}, m - w);
+                          const double t_k = t[data[k]];
+                          for (std::size_t j = 0; j < w; ++j) {
+                            const std::size_t i = data[fit[start + j]];
+                            x[j] = t[i] - t_k;
+                            v[j] = y[i];
+                          }
+                          out.value[data[k]] =
+                              local_fit_at_zero(x.data(), v.data(), static_cast<int>(w), order);
+                        }
+                      });
   }
   return out;
 }

@@ -42,12 +42,14 @@ std::vector<double> savitzky_golay_smooth(const std::vector<double>& y, int wind
 /// Smooths samples on an uneven time axis, with gaps and missing values. A sample "has data"
 /// when t and y are finite; samples without data are skipped and are NaN in the output.
 /// Segments are split where the step between consecutive samples with data exceeds
-/// max_gap_factor times the median step. In each segment of n samples, sample k is the value
-/// at t_k of the least-squares polynomial on the actual t of the `window` samples centred on k
-/// (clamped to the first / last `window` samples of the segment at its ends); a segment with
-/// n < window is fitted with one polynomial of order min(order, n - 1).
-/// Throws std::invalid_argument when t and y differ in size, the finite t are not strictly
-/// increasing, or options.validate() is not empty.
+/// max_gap_factor times the median positive step. In each segment of n samples, sample k is
+/// the value at t_k of the least-squares polynomial on the actual t of the `window` samples
+/// centred on k (clamped to the first / last `window` samples of the segment at its ends); a
+/// segment with n < window is fitted with one polynomial of order min(order, n - 1). Repeated
+/// epochs (ties) are allowed; a window with fewer than order + 1 distinct t is fitted with
+/// order (distinct - 1). Runs in parallel (TBB); the result does not depend on the threads.
+/// Throws std::invalid_argument when t and y differ in size, the finite t decrease somewhere,
+/// or options.validate() is not empty.
 std::vector<double> savitzky_golay_smooth(const std::vector<double>& t,
                                           const std::vector<double>& y,
                                           const SavitzkyGolayOptions& options = {});

@@ -4,6 +4,7 @@
 #include "registration/savitzky_golay.hpp"
 
 #include <gtest/gtest.h>
+#include <tbb/global_control.h>
 
 #include <cmath>
 #include <fstream>
@@ -152,6 +153,39 @@ TEST(SavitzkyGolaySmooth, ReproducesCubicOnJitteredAxisAtRealEpochs) {
   const std::vector<double> s = savitzky_golay_smooth(t, y, {});
   const double scale = max_abs(y);
   for (int i = 0; i < n; ++i) ASSERT_NEAR(s[i], y[i], kPolyRelTol * scale) << i;
+}
+
+TEST(SavitzkyGolaySmooth, AllowsRepeatedEpochsAndStillReproducesACubic) {
+  std::vector<double> t, y;
+  for (int i = 0; i < 200; ++i) {
+    t.push_back(0.1 * (i / 2));  // every epoch twice
+    y.push_back(cubic(t.back(), 10.0));
+  }
+  const std::vector<double> s = savitzky_golay_smooth(t, y, {});
+  for (std::size_t i = 0; i < t.size(); ++i) ASSERT_NEAR(s[i], y[i], kPolyRelTol * 10.0) << i;
+  // A window with two distinct epochs allows a line at most: the mean at each epoch.
+  const std::vector<double> s2 = savitzky_golay_smooth({0.0, 0.0, 1.0, 1.0}, {1, 3, 5, 9}, {});
+  EXPECT_NEAR(s2[0], 2.0, kReferenceTol);
+  EXPECT_NEAR(s2[3], 7.0, kReferenceTol);
+}
+
+TEST(SavitzkyGolaySmooth, DoesNotDependOnTheThreadCount) {
+  std::mt19937_64 rng(13);
+  std::normal_distribution<double> noise(0.0, 1.0);
+  const int n = 50000;
+  std::vector<double> t(n), y(n);
+  for (int i = 0; i < n; ++i) {
+    t[i] = 6.2e8 + 1e-4 * i;  // OLA-like 10 kHz
+    y[i] = noise(rng);
+  }
+  const std::vector<double> parallel = savitzky_golay_smooth(t, y, {});
+  std::vector<double> serial;
+  {
+    tbb::global_control one(tbb::global_control::max_allowed_parallelism, 1);
+    serial = savitzky_golay_smooth(t, y, {});
+  }
+  ASSERT_EQ(serial.size(), parallel.size());
+  for (int i = 0; i < n; ++i) ASSERT_EQ(serial[i], parallel[i]) << i;  // bitwise
 }
 
 TEST(SavitzkyGolaySmooth, SplitsAtGapsSoEachSideKeepsItsOwnCubic) {
