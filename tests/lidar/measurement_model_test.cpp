@@ -19,9 +19,14 @@ namespace xcal::lidar {
 namespace {
 
 constexpr double kC = kSpeedOfLight_m_s;
-constexpr double kLightTimeTol_s = 1e-12;                       // SPEC: both legs to 1e-12 s
-constexpr double kRangeTol_m = 0.5 * kC * 2 * kLightTimeTol_s;  // both legs' tolerance, 0.3 mm
+constexpr double kLightTimeTol_s = 1e-12;  // SPEC: both legs to 1e-12 s
 constexpr double kMillimetre = 1e-3;
+// What the closed forms and the model reach in double arithmetic (observed ~1e-18 s and
+// ~4e-10 m): far inside the spec's 1e-12 s, and tight enough to catch a dropped term of
+// order v/c (1e-4 relative, 2e-10 s).
+constexpr double kClosedFormTol_s = 1e-16;
+constexpr double kClosedFormPointTol_m = 1e-8;
+constexpr double kClosedFormRangeTol_m = 0.5 * kC * 2 * kClosedFormTol_s;
 constexpr double kBennuRate_deg_day = 2010.489449;
 
 // ------------------------------------------------------------------------------------------
@@ -303,10 +308,10 @@ TEST(ComputeRange, SphereMatchesClosedFormLightTimes) {
       ASSERT_EQ(r.status, ShotStatus::kValid);
       const Truth t =
           sphere_truth(s, shot_geometry(s, g, t_e, los, model), s.shape_scale * radius_A, c0);
-      EXPECT_NEAR(r.tau_down_s, t.tau_d_s, kLightTimeTol_s);
-      EXPECT_NEAR(r.tau_up_s, t.tau_u_s, kLightTimeTol_s);
-      EXPECT_NEAR(r.range_m, 0.5 * kC * (t.tau_d_s + t.tau_u_s), kRangeTol_m);
-      EXPECT_LT((r.point_A - to_A(s, t.S, t.tau_d_s)).norm(), 2 * kC * kLightTimeTol_s);
+      EXPECT_NEAR(r.tau_down_s, t.tau_d_s, kClosedFormTol_s);
+      EXPECT_NEAR(r.tau_up_s, t.tau_u_s, kClosedFormTol_s);
+      EXPECT_NEAR(r.range_m, 0.5 * kC * (t.tau_d_s + t.tau_u_s), kClosedFormRangeTol_m);
+      EXPECT_LT((r.point_A - to_A(s, t.S, t.tau_d_s)).norm(), kClosedFormPointTol_m);
       EXPECT_GT(r.tau_down_s, 2.0e-6);  // ranges near 700 m
       EXPECT_LT(r.tau_down_s, 2.6e-6);
     }
@@ -330,12 +335,12 @@ TEST(ComputeRange, RotatingSphereAboutItsCentreMatchesClosedForm) {
     ASSERT_EQ(r.status, ShotStatus::kValid);
     const Truth t = sphere_truth(s, shot_geometry(s, g, t_e, los, Aberration::kRelativistic), 250.0,
                                  Eigen::Vector3d::Zero());
-    EXPECT_NEAR(r.tau_down_s, t.tau_d_s, kLightTimeTol_s);
-    EXPECT_NEAR(r.tau_up_s, t.tau_u_s, kLightTimeTol_s);
+    EXPECT_NEAR(r.tau_down_s, t.tau_d_s, kClosedFormTol_s);
+    EXPECT_NEAR(r.tau_up_s, t.tau_u_s, kClosedFormTol_s);
     // The A-frame point is the truth turned by the rotation at t_i.
     const Eigen::Vector3d S_A =
         T_B_from_N(s.rotation, t_e, t.tau_d_s) * (t.S - t.tau_d_s * s.body_v_m_s);
-    EXPECT_LT((r.point_A - S_A).norm(), 2 * kC * kLightTimeTol_s);
+    EXPECT_LT((r.point_A - S_A).norm(), kClosedFormPointTol_m);
   }
 }
 
@@ -368,10 +373,10 @@ TEST(ComputeRange, TiltedPlaneMatchesClosedFormLightTimes) {
       const RangeResult r = compute_range(w, g, plane, t_e, los, options);
       ASSERT_EQ(r.status, ShotStatus::kValid);
       const Truth t = plane_truth(s, shot_geometry(s, g, t_e, los, model), n_N, d_N);
-      EXPECT_NEAR(r.tau_down_s, t.tau_d_s, kLightTimeTol_s);
-      EXPECT_NEAR(r.tau_up_s, t.tau_u_s, kLightTimeTol_s);
-      EXPECT_NEAR(r.range_m, 0.5 * kC * (t.tau_d_s + t.tau_u_s), kRangeTol_m);
-      EXPECT_LT((r.point_A - to_A(s, t.S, t.tau_d_s)).norm(), 2 * kC * kLightTimeTol_s);
+      EXPECT_NEAR(r.tau_down_s, t.tau_d_s, kClosedFormTol_s);
+      EXPECT_NEAR(r.tau_up_s, t.tau_u_s, kClosedFormTol_s);
+      EXPECT_NEAR(r.range_m, 0.5 * kC * (t.tau_d_s + t.tau_u_s), kClosedFormRangeTol_m);
+      EXPECT_LT((r.point_A - to_A(s, t.S, t.tau_d_s)).norm(), kClosedFormPointTol_m);
       EXPECT_LT((r.normal_A - n_A).norm(), 1e-12);
     }
   }
@@ -514,8 +519,8 @@ TEST(ProjectRange, MatchesClosedFormDownLegForStraightLineMotion) {
     const double range = 0.5 * kC * (t.tau_d_s + t.tau_u_s);
     const ProjectionResult p = project_range(w, g, t_e, los, range);
     ASSERT_EQ(p.status, ShotStatus::kValid);
-    EXPECT_NEAR(p.tau_down_s, t.tau_d_s, kLightTimeTol_s);
-    EXPECT_LT((p.point_A - to_A(s, t.S, t.tau_d_s)).norm(), kC * kLightTimeTol_s);
+    EXPECT_NEAR(p.tau_down_s, t.tau_d_s, kClosedFormTol_s);
+    EXPECT_LT((p.point_A - to_A(s, t.S, t.tau_d_s)).norm(), kClosedFormPointTol_m);
     EXPECT_EQ(p.iterations, 1);  // no clock drift: one step
   }
 }
@@ -682,9 +687,10 @@ TEST(ComputeRange, BoresightPartialsMatchFiniteDifferences) {
                  compute_range(w, minus, *surface, t_e, los).range_m) /
                 (2 * kStep_rad);
       }
-      // Truncation (curvature, h^2) and the light-time convergence noise (~1e-8 m / h).
-      const double tol_x = 1e-4 * std::abs(fd[0]) + 2e-3;
-      const double tol_y = 1e-4 * std::abs(fd[1]) + 2e-3;
+      // Truncation (curvature, h^2 ~ 1e-10 relative) and round-off (~1e-11 m / h); observed
+      // agreement ~3e-7 m/rad. Tight enough to see a dropped v/c term (1e-4 relative).
+      const double tol_x = 1e-6 * std::abs(fd[0]) + 1e-5;
+      const double tol_y = 1e-6 * std::abs(fd[1]) + 1e-5;
       EXPECT_NEAR(r.d_range_d_dx_m_per_rad, fd[0], tol_x);
       EXPECT_NEAR(r.d_range_d_dy_m_per_rad, fd[1], tol_y);
       // Not a trivially small partial: tens to hundreds of metres per radian.
