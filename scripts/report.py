@@ -496,8 +496,12 @@ def fig_cloud(ctx, scan):
     se, sn = max(np.ptp(e), 1.0) * 1.06, max(np.ptp(n), 1.0) * 1.06
     se, sn = max(se, 0.75 * sn), max(sn, 0.75 * se)
     ce, cn = 0.5 * (e.min() + e.max()), 0.5 * (n.min() + n.max())
-    ax.set_xlim(ce - se / 2, ce + se / 2)
-    ax.set_ylim(cn - sn / 2, cn + sn / 2)
+    xlim, ylim = [ce - se / 2, ce + se / 2], [cn - sn / 2, cn + sn / 2]
+    if ext:  # but not beyond the hillshade where the points do not need it
+        xlim = [max(xlim[0], min(ext[0], e.min())), min(xlim[1], max(ext[1], e.max()))]
+        ylim = [max(ylim[0], min(ext[2], n.min())), min(ylim[1], max(ext[3], n.max()))]
+    ax.set_xlim(*xlim)
+    ax.set_ylim(*ylim)
     ax.set_aspect("equal")
     ax.grid(False)
     ax.set_xlabel("map east (m)")
@@ -537,13 +541,29 @@ def residual_samples(ctx, scan):
                 break
         if res is None:
             raise Unavailable("pixels.csv has no residual values")
+        jump = np.nan_to_num(t.get("jump", np.zeros_like(res))) > 0.5
+        note = ""
+        pre = t.get("prefit_residual_m")
+        if which == "post-fit" and pre is not None:
+            # Jump frames are left out of the fit, so their pixels have no post-fit residual:
+            # show them as pre-fit residuals moved by the median pre-fit - post-fit offset, so
+            # that the jump itself stays visible (the paper's Fig. 12).
+            both = np.isfinite(res) & np.isfinite(pre)
+            fill = ~np.isfinite(res) & np.isfinite(pre) & jump
+            if both.any() and fill.any():
+                res = res.copy()
+                offset = float(np.median(pre[both] - res[both]))
+                res[fill] = pre[fill] - offset
+                note = (" Range-jump frames have no post-fit residual: their pixels show the "
+                        "pre-fit residual minus the median pre-fit \u2212 post-fit offset "
+                        "(%s m)." % fmt(offset, 3))
         valid = np.isfinite(res)
         if "status" in t and t["status"].size:
             valid &= t["status"] == "valid"
-        jump = np.nan_to_num(t.get("jump", np.zeros_like(res))) > 0.5
-        return dict(res=res[valid], inten=t["intensity_dn"][valid], rng=t["range_m"][valid],
+        rng = surface_range(t["range_m"], pre)
+        return dict(res=res[valid], inten=t["intensity_dn"][valid], rng=rng[valid],
                     jump=jump[valid], which=which, what="valid pixels", unit="pixels",
-                    n_excluded=int((~valid).sum()))
+                    n_excluded=int((~valid).sum()), note=note)
     p = table_path(ctx.out_dir, scan, "prefit", "prefit.csv")
     if not p:
         raise Unavailable("prefit.csv was not written for this scan")
@@ -552,8 +572,27 @@ def residual_samples(ctx, scan):
     res = t["residual_m"]
     ok = np.isfinite(res)
     jump = np.nan_to_num(t.get("jump", np.zeros_like(res))) > 0.5
-    return dict(res=res[ok], inten=t["intensity_dn"][ok], rng=t["range_m"][ok], jump=jump[ok],
+    rng = surface_range(t["range_m"], res)
+    return dict(res=res[ok], inten=t["intensity_dn"][ok], rng=rng[ok], jump=jump[ok],
                 which="pre-fit", what="used shots", unit="shots", n_excluded=0)
+
+
+def surface_range(observed_m, prefit_residual_m):
+    """The ray-traced range to the surface: observed range minus its pre-fit O - C (plotting
+    residuals against the observed range would put the noise on both axes); the observed range
+    where no pre-fit residual exists."""
+    import numpy as np
+
+    if prefit_residual_m is None:
+        return observed_m
+    computed = observed_m - prefit_residual_m
+    return np.where(np.isfinite(computed), computed, observed_m)
+
+
+def usable_bins(bins):
+    return sum(1 for b in bins or [] if num(b.get("median")) is not None
+               and num(b.get("lo")) is not None and num(b.get("hi")) is not None
+               and (num(b.get("n")) is None or num(b.get("n")) > 0))
 
 
 def fig_vs(ctx, scan, samples, axis):
@@ -566,7 +605,7 @@ def fig_vs(ctx, scan, samples, axis):
                               "intensity_bins.csv")
         fig_no, short = "Fig. 12", "intensity"
     else:
-        x_all, xlabel = samples["rng"], "range to the surface (m)"
+        x_all, xlabel = samples["rng"], "ray-traced range to the surface (m)"
         bins, src = bins_from(scan, "residuals_vs_range", ctx.out_dir, "range_bins",
                               "range_bins.csv")
         fig_no, short = "Fig. 13", "range"
@@ -576,8 +615,9 @@ def fig_vs(ctx, scan, samples, axis):
     x, y, j = x_all[ok], y_all[ok], j_all[ok]
     if x.size == 0:
         raise Unavailable("no %s with a finite residual and %s" % (samples["what"], short))
-    if not bins:
-        bins, src = computed_bins(x[~j], y[~j]), "computed here from the plotted samples"
+    if usable_bins(bins) < 4:  # too coarse to show a trend: finer bins of the same samples
+        coarse = " (%s has %d usable bins)" % (src, usable_bins(bins)) if bins else ""
+        bins, src = computed_bins(x[~j], y[~j]), "computed here from the plotted samples" + coarse
     idx = decimate(x.size, MAX_SCATTER_POINTS, 3)
     xs, ys, js = x[idx], y[idx], j[idx]
     fig, ax = plt.subplots(figsize=(10, 4.6))
@@ -612,6 +652,7 @@ def fig_vs(ctx, scan, samples, axis):
             note += " %s samples outside the plotted range." % fmt_int(n_out)
     if idx.size < x.size:
         note += " %s of %s plotted." % (fmt_int(idx.size), fmt_int(x.size))
+    note += samples.get("note", "")
     if samples["n_excluded"]:
         note += (" %s rows with another status (no_return, outliers, ...) left out."
                  % fmt_int(samples["n_excluded"]))
