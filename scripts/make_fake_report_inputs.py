@@ -150,7 +150,8 @@ def flash_scan(out, rng, scan_id, instrument, t0, n_frames, bias_m, bore_mdeg, j
     outlier = rng.random((n_frames, npx)) < 0.012
     noise[outlier] -= rng.uniform(5, 25, outlier.sum())  # skewed above the surface
     pre = bias_m + jitter[:, None] + terrain + noise + jump_m * jump[:, None]
-    post = pre - bias_m - terrain * 0.3 - jump_m * jump[:, None]
+    post = pre - bias_m - terrain * 0.3
+    post[jump == 1, :] = np.nan  # like run.cpp: jump frames are left out of the fit
     status = np.full((n_frames, npx), "valid", dtype="<U16")
     status[outlier] = "outlier_5m"
     stat_rej = (~outlier) & (np.abs(noise) > 3.5 * sd) & (rng.random((n_frames, npx)) < 0.5)
@@ -194,7 +195,7 @@ def flash_scan(out, rng, scan_id, instrument, t0, n_frames, bias_m, bore_mdeg, j
                   cols_all, ["%.6f", "%d", "%d", "%d", "%.4f", "%.1f", "%.4f", "%.4f", "%d",
                              "s"])
         tables["pixels"] = "pixels.csv"
-        valid = status == "valid"
+        valid = (status == "valid") & np.isfinite(post)
         vx = inten[valid]
         vy = post[valid]
         vr = (rng_m[:, None] + pre)[valid]
@@ -213,7 +214,7 @@ def flash_scan(out, rng, scan_id, instrument, t0, n_frames, bias_m, bore_mdeg, j
     px_idx = np.nonzero(valid_px)[1]
     e = (cols[px_idx] - 15.5) * 0.57 + rng.normal(0, 0.2, fr_idx.size) + 8 * np.sin(fr_idx / 300)
     nn = (rows[px_idx] - 15.5) * 0.57 + (fr_idx - n_frames / 2) * 0.05
-    p2p = post[valid_px] * 0.8 + rng.normal(0, 0.05, fr_idx.size)
+    p2p = np.nan_to_num(post[valid_px]) * 0.8 + rng.normal(0, 0.05, fr_idx.size)
     write_registered(out, scan_dir, scan_id, e, nn, p2p, tables)
     if write_map:
         write_hillshade(scan_dir, rng, e.min() - 3, e.max() + 3, nn.min() - 3, nn.max() + 3)
