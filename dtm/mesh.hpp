@@ -2,6 +2,7 @@
 #pragma once
 
 #include <Eigen/Core>
+#include <Eigen/Geometry>  // cross(), AlignedBox: every mesh routine uses them
 #include <array>
 #include <cstdint>
 #include <string>

@@ -6,6 +6,7 @@
 #include <tbb/parallel_reduce.h>
 #include <tbb/parallel_sort.h>
 
+#include <Eigen/Geometry>
 #include <algorithm>
 #include <cstring>
 #include <sstream>

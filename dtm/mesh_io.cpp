@@ -3,6 +3,7 @@
 // binary PLY record by record with memcpy, so that a 40-million-facet model loads in seconds.
 #include "dtm/mesh_io.hpp"
 
+#include <Eigen/Geometry>
 #include <algorithm>
 #include <cctype>
 #include <charconv>

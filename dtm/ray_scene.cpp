@@ -5,11 +5,10 @@
 #include "dtm/ray_scene.hpp"
 
 #include <embree3/rtcore.h>
-
-#include <Eigen/Geometry>
 #include <tbb/blocked_range.h>
 #include <tbb/parallel_for.h>
 
+#include <Eigen/Geometry>
 #include <cmath>
 #include <limits>
 #include <stdexcept>

@@ -1,0 +1,289 @@
+// RayScene (Embree + double refinement) against the CGAL double reference on the real Bennu
+// model and a rough synthetic tile, rays through vertices and edges of closed meshes, the
+// priority rule, intersect_facet, and thread-count independence of intersect_many.
+#include "dtm/ray_scene.hpp"
+
+#include <gtest/gtest.h>
+#include <tbb/blocked_range.h>
+#include <tbb/global_control.h>
+#include <tbb/parallel_for.h>
+
+#include <cstring>
+#include <random>
+
+#include "dtm/cgal_reference.hpp"
+#include "dtm/mesh_io.hpp"
+#include "tests/dtm/test_meshes.hpp"
+
+namespace xcal::dtm {
+namespace {
+
+constexpr double kAgree_m = 1e-6;  // Embree path vs CGAL reference, the contract
+constexpr double kExactRel = 1e-12;
+
+struct Comparison {
+  std::size_t rays = 0, hits = 0, flag_mismatches = 0, mesh_mismatches = 0;
+  double max_diff_m = 0.0;
+};
+
+Comparison compare_with_cgal(const std::vector<TriangleMesh>& meshes,
+                             const std::vector<Eigen::Vector3d>& origins,
+                             const std::vector<Eigen::Vector3d>& dirs) {
+  const RayScene scene(meshes);
+  const CgalReference ref(meshes);
+  std::vector<lidar::SurfaceHit> hits;
+  std::vector<char> flags;
+  scene.intersect_many(origins, dirs, &hits, &flags);
+  const std::size_t n = origins.size();
+  std::vector<lidar::SurfaceHit> ref_hits(n);
+  std::vector<char> ref_flags(n);
+  tbb::parallel_for(tbb::blocked_range<std::size_t>(0, n, 1024),
+                    [&](const tbb::blocked_range<std::size_t>& r) {
+                      for (std::size_t i = r.begin(); i < r.end(); ++i)
+                        ref_flags[i] = ref.intersect(origins[i], dirs[i], &ref_hits[i]);
+                    });
+  Comparison c;
+  c.rays = n;
+  for (std::size_t i = 0; i < n; ++i) {
+    if (flags[i] != ref_flags[i]) {
+      ++c.flag_mismatches;
+      continue;
+    }
+    if (!flags[i]) continue;
+    ++c.hits;
+    if (hits[i].mesh != ref_hits[i].mesh) ++c.mesh_mismatches;
+    c.max_diff_m = std::max(c.max_diff_m, std::abs(hits[i].distance_m - ref_hits[i].distance_m));
+  }
+  return c;
+}
+
+Eigen::Vector3d random_unit(std::mt19937_64& rng) {
+  std::normal_distribution<double> g;
+  return Eigen::Vector3d(g(rng), g(rng), g(rng)).normalized();
+}
+
+TEST(RayScene, AgreesWithCgalOnTheBennuModelForAMillionRandomRays) {
+  const std::string path = testing::shared_data(testing::kBennuOla);
+  if (!testing::file_exists(path)) GTEST_SKIP() << "shared shape model absent: " << path;
+  const TriangleMesh bennu = read_mesh(path, 1000.0);
+  std::mt19937_64 rng(20190601);
+  std::uniform_real_distribution<double> range(700.0, 1200.0), aim(0.0, 300.0);
+  const std::size_t n = 1'000'000;
+  std::vector<Eigen::Vector3d> origins(n), dirs(n);
+  for (std::size_t i = 0; i < n; ++i) {
+    origins[i] = range(rng) * random_unit(rng);
+    const Eigen::Vector3d target = aim(rng) * random_unit(rng);
+    dirs[i] = (target - origins[i]).normalized();
+  }
+  const Comparison c = compare_with_cgal({bennu}, origins, dirs);
+  std::printf("  Bennu: %zu rays, %zu hits, max |Embree - CGAL| = %.3g m\n", c.rays, c.hits,
+              c.max_diff_m);
+  EXPECT_GT(c.hits, n / 2);
+  EXPECT_EQ(c.flag_mismatches, 0u);
+  EXPECT_LE(c.max_diff_m, kAgree_m);
+}
+
+TEST(RayScene, AgreesWithCgalOnARoughTenCentimetreTile) {
+  // 400 x 400 cells of 10 cm (40 m), +-1.5 m fractal relief, 300 m from the origin.
+  const Eigen::Vector3d offset(180.0, -150.0, 190.0);
+  const TriangleMesh tile = testing::make_rough_tile(400, 400, 0.10, 1.5, 7, offset);
+  std::mt19937_64 rng(42);
+  std::uniform_real_distribution<double> u(-19.0, 19.0), tilt(-0.6, 0.6);
+  const std::size_t n = 300'000;
+  std::vector<Eigen::Vector3d> origins(n), dirs(n);
+  for (std::size_t i = 0; i < n; ++i) {
+    const Eigen::Vector3d target = offset + Eigen::Vector3d(u(rng), u(rng), 0.0);
+    dirs[i] = Eigen::Vector3d(tilt(rng), tilt(rng), -1.0).normalized();
+    origins[i] = target - 700.0 * dirs[i];
+  }
+  const Comparison c = compare_with_cgal({tile}, origins, dirs);
+  std::printf("  tile: %zu rays, %zu hits, max |Embree - CGAL| = %.3g m\n", c.rays, c.hits,
+              c.max_diff_m);
+  EXPECT_GT(c.hits, n * 9 / 10);
+  EXPECT_EQ(c.flag_mismatches, 0u);
+  EXPECT_LE(c.max_diff_m, kAgree_m);
+}
+
+TEST(RayScene, RaysThroughIcosphereVerticesAndEdgesNeverMiss) {
+  const double r = 250.0;
+  const TriangleMesh ico = testing::make_icosphere(3, r);
+  const RayScene scene({ico});
+  std::mt19937_64 rng(3);
+  std::uniform_real_distribution<double> lambda(0.0, 1.0), dist(10.0, 1000.0);
+  std::size_t misses = 0, rays = 0;
+  double worst = 0.0;
+  auto shoot = [&](const Eigen::Vector3d& p, const Eigen::Vector3d& support_normal) {
+    // Origins on the outer side of the supporting plane at p, so p is the first hit.
+    Eigen::Vector3d w;
+    do w = random_unit(rng);
+    while (w.dot(support_normal) < 0.3);
+    const Eigen::Vector3d o = p + dist(rng) * w;
+    const Eigen::Vector3d d = (p - o).normalized();
+    lidar::SurfaceHit hit;
+    ++rays;
+    if (!scene.intersect(o, d, &hit)) {
+      ++misses;
+      return;
+    }
+    worst = std::max(worst, std::abs(hit.distance_m - (p - o).norm()) / (p - o).norm());
+  };
+  for (const auto& v : ico.vertices_m)
+    for (int k = 0; k < 4; ++k) shoot(v, v.normalized());
+  for (const auto& f : ico.facets) {
+    for (int e = 0; e < 3; ++e) {
+      const Eigen::Vector3d& a = ico.vertices_m[f[e]];
+      const Eigen::Vector3d& b = ico.vertices_m[f[(e + 1) % 3]];
+      shoot(a + lambda(rng) * (b - a), (a + b).normalized());
+      shoot(0.5 * (a + b), (a + b).normalized());
+    }
+  }
+  EXPECT_EQ(misses, 0u) << "of " << rays;
+  EXPECT_LE(worst, 1e-9);
+}
+
+TEST(RayScene, RaysAtCubeCornersAlongAndAcrossEdgesNeverMiss) {
+  const TriangleMesh cube = testing::make_cube(1.0);
+  const RayScene scene({cube});
+  lidar::SurfaceHit hit;
+  std::size_t misses = 0;
+  double worst = 0.0;
+  for (const auto& c : cube.vertices_m) {
+    // Straight at a corner from its octant, and grazing along each of its three edges.
+    for (const Eigen::Vector3d& w :
+         {Eigen::Vector3d(c.x() * 2, c.y() * 3, c.z() * 5), Eigen::Vector3d(c.x(), c.y(), c.z()),
+          Eigen::Vector3d(c.x() * 4, 0, 0), Eigen::Vector3d(0, c.y() * 4, 0),
+          Eigen::Vector3d(0, 0, c.z() * 4)}) {
+      const Eigen::Vector3d o = c + w;
+      if (!scene.intersect(o, -w.normalized(), &hit)) {
+        ++misses;
+        continue;
+      }
+      worst = std::max(worst, std::abs(hit.distance_m - w.norm()));
+    }
+  }
+  // Across the middle of each edge, from the quadrant outside both faces.
+  for (int axis = 0; axis < 3; ++axis) {
+    for (int s1 : {-1, 1}) {
+      for (int s2 : {-1, 1}) {
+        Eigen::Vector3d p = Eigen::Vector3d::Zero(), w = Eigen::Vector3d::Zero();
+        p[(axis + 1) % 3] = s1;
+        p[(axis + 2) % 3] = s2;
+        p[axis] = 0.25;
+        w[(axis + 1) % 3] = s1 * 3.0;
+        w[(axis + 2) % 3] = s2 * 7.0;
+        w[axis] = 0.5;
+        if (!scene.intersect(p + w, -w.normalized(), &hit)) {
+          ++misses;
+          continue;
+        }
+        worst = std::max(worst, std::abs(hit.distance_m - w.norm()));
+      }
+    }
+  }
+  EXPECT_EQ(misses, 0u);
+  EXPECT_LE(worst, 1e-12);
+  // Through the centre of the top face along its diagonal edge between the two triangles.
+  ASSERT_TRUE(scene.intersect({0.0, 0.0, 3.0}, {0.0, 0.0, -1.0}, &hit));
+  EXPECT_NEAR(hit.distance_m, 2.0, 1e-15);
+}
+
+TEST(RayScene, FirstListedMeshWinsEvenWhenTheSecondIsNearer) {
+  const RayScene scene({testing::make_cube(1.0), testing::make_icosphere(2, 10.0)});
+  ASSERT_EQ(scene.num_meshes(), 2u);
+  lidar::SurfaceHit hit;
+  ASSERT_TRUE(scene.intersect({0.0, 0.3, 50.0}, {0.0, 0.0, -1.0}, &hit));
+  EXPECT_EQ(hit.mesh, 0);
+  EXPECT_NEAR(hit.distance_m, 49.0, 49.0 * kExactRel);
+  ASSERT_TRUE(scene.intersect({5.0, 0.0, 50.0}, {0.0, 0.0, -1.0}, &hit));
+  EXPECT_EQ(hit.mesh, 1);
+  EXPECT_LT(hit.distance_m, 45.0);
+  const RayScene swapped({testing::make_icosphere(2, 10.0), testing::make_cube(1.0)});
+  ASSERT_TRUE(swapped.intersect({0.0, 0.3, 50.0}, {0.0, 0.0, -1.0}, &hit));
+  EXPECT_EQ(hit.mesh, 0);
+  EXPECT_LT(hit.distance_m, 41.0);
+  EXPECT_FALSE(swapped.intersect({20.0, 0.0, 50.0}, {0.0, 0.0, -1.0}, &hit));
+}
+
+TEST(RayScene, IntersectFacetAgreesWithIntersectAndRejectsOtherFacets) {
+  const TriangleMesh ico = testing::make_icosphere(4, 245.0);
+  const RayScene scene({ico});
+  std::mt19937_64 rng(11);
+  std::size_t checked = 0;
+  for (int i = 0; i < 2000; ++i) {
+    const Eigen::Vector3d o = 900.0 * random_unit(rng);
+    const Eigen::Vector3d d = (100.0 * random_unit(rng) - o).normalized();
+    lidar::SurfaceHit hit, on, other;
+    if (!scene.intersect(o, d, &hit)) continue;
+    ASSERT_TRUE(scene.intersect_facet(o, d, hit.mesh, hit.facet, &on));
+    EXPECT_NEAR(on.distance_m, hit.distance_m, hit.distance_m * kExactRel);
+    EXPECT_EQ(on.facet, hit.facet);
+    EXPECT_NEAR((on.normal_A - hit.normal_A).norm(), 0.0, kExactRel);
+    // The antipodal side's facets are hit by the plane far outside them.
+    const std::uint32_t far = (hit.facet + static_cast<std::uint32_t>(ico.num_facets()) / 2) %
+                              static_cast<std::uint32_t>(ico.num_facets());
+    const Eigen::Vector3d fc = ico.vertices_m[ico.facets[far][0]];
+    if ((fc - hit.point_A).norm() > 50.0) {
+      EXPECT_FALSE(scene.intersect_facet(o, d, 0, far, &other));
+    }
+    ++checked;
+  }
+  EXPECT_GT(checked, 1000u);
+  lidar::SurfaceHit h;
+  EXPECT_FALSE(scene.intersect_facet({0, 0, 900}, {0, 0, -1}, 1, 0, &h));  // no such mesh
+}
+
+TEST(RayScene, IntersectManyIsBitwiseIndependentOfThreadCount) {
+  const TriangleMesh tile = testing::make_rough_tile(128, 128, 0.10, 0.5, 5);
+  const RayScene scene({tile});
+  std::mt19937_64 rng(9);
+  std::uniform_real_distribution<double> u(-6.0, 6.0);
+  std::vector<Eigen::Vector3d> origins, dirs;
+  for (int i = 0; i < 20000; ++i) {
+    dirs.push_back(Eigen::Vector3d(u(rng) * 0.05, u(rng) * 0.05, -1.0).normalized());
+    origins.push_back(Eigen::Vector3d(u(rng), u(rng), 0.0) - 500.0 * dirs.back());
+  }
+  std::vector<lidar::SurfaceHit> h1, h2;
+  std::vector<char> f1, f2;
+  {
+    tbb::global_control one(tbb::global_control::max_allowed_parallelism, 1);
+    scene.intersect_many(origins, dirs, &h1, &f1);
+  }
+  {
+    tbb::global_control two(tbb::global_control::max_allowed_parallelism, 2);
+    scene.intersect_many(origins, dirs, &h2, &f2);
+  }
+  ASSERT_EQ(f1, f2);
+  for (std::size_t i = 0; i < h1.size(); ++i) {
+    ASSERT_EQ(std::memcmp(&h1[i].distance_m, &h2[i].distance_m, sizeof(double)), 0);
+    ASSERT_EQ(h1[i].facet, h2[i].facet);
+    lidar::SurfaceHit single;
+    if (i % 97 == 0 && f1[i]) {
+      ASSERT_TRUE(scene.intersect(origins[i], dirs[i], &single));
+      ASSERT_EQ(single.distance_m, h1[i].distance_m);
+    }
+  }
+}
+
+TEST(RayScene, RejectsEmptyAndBrokenMeshes) {
+  EXPECT_THROW(RayScene(std::vector<TriangleMesh>{}), std::invalid_argument);
+  TriangleMesh broken = testing::make_cube(1.0);
+  broken.facets[0][1] = 100;
+  EXPECT_THROW(RayScene({broken}), std::invalid_argument);
+  RaySceneOptions bad;
+  bad.facet_tolerance = -1.0;
+  EXPECT_FALSE(bad.validate().empty());
+}
+
+TEST(IntersectTrianglePlane, GivesTheClosedFormDistanceAndBarycentrics) {
+  double t = 0.0;
+  Eigen::Vector2d uv;
+  ASSERT_TRUE(intersect_triangle_plane({0.25, 0.5, 2.0}, {0, 0, -1}, {0, 0, 0}, {1, 0, 0},
+                                       {0, 1, 0}, &t, &uv));
+  EXPECT_EQ(t, 2.0);
+  EXPECT_EQ(uv, Eigen::Vector2d(0.25, 0.5));
+  EXPECT_FALSE(
+      intersect_triangle_plane({0, 0, 1}, {1, 0, 0}, {0, 0, 0}, {1, 0, 0}, {0, 1, 0}, &t, &uv));
+}
+
+}  // namespace
+}  // namespace xcal::dtm
