@@ -1,0 +1,302 @@
+// DTM ray tracing benchmark: RayScene (Embree + double refinement) against raw Embree
+// rtcIntersect1 and the CGAL AABB tree on the same mesh and rays (the Bennu OLA v14 model when
+// the shared data are present, else a noisy sphere of similar size; also a 2M-facet synthetic
+// sphere), then the scale test: a 40-million-facet global mesh written to binary PLY, loaded,
+// built and traced. XCAL_BENCH_DTM_FACETS overrides the 40 million (quick runs).
+#include <benchmark/benchmark.h>
+#include <embree3/rtcore.h>
+#include <sys/resource.h>
+
+#include <Eigen/Geometry>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "dtm/cgal_reference.hpp"
+#include "dtm/mesh_io.hpp"
+#include "dtm/ray_scene.hpp"
+
+namespace {
+
+using xcal::dtm::TriangleMesh;
+using Clock = std::chrono::steady_clock;
+
+double seconds_since(Clock::time_point t0) {
+  return std::chrono::duration<double>(Clock::now() - t0).count();
+}
+
+double peak_gb() {
+  rusage u{};
+  getrusage(RUSAGE_SELF, &u);
+  return u.ru_maxrss / 1024.0 / 1024.0;  // ru_maxrss is in KiB on Linux
+}
+
+/// Closed latitude-longitude sphere of radius ~r with smooth relief; 2 nlon (nlat - 1) facets.
+TriangleMesh make_sphere(int nlat, int nlon, double r) {
+  TriangleMesh m;
+  m.vertices_m.reserve(static_cast<std::size_t>(nlat - 1) * nlon + 2);
+  auto radius = [&](double th, double ph) {
+    return r * (1.0 + 0.03 * std::sin(7 * th) * std::cos(5 * ph) +
+                0.002 * std::sin(97 * th + 3) * std::sin(89 * ph));
+  };
+  m.vertices_m.emplace_back(0, 0, radius(0, 0));
+  for (int j = 1; j < nlat; ++j) {
+    const double th = M_PI * j / nlat;
+    for (int i = 0; i < nlon; ++i) {
+      const double ph = 2 * M_PI * i / nlon, rr = radius(th, ph);
+      m.vertices_m.emplace_back(rr * std::sin(th) * std::cos(ph), rr * std::sin(th) * std::sin(ph),
+                                rr * std::cos(th));
+    }
+  }
+  m.vertices_m.emplace_back(0, 0, -radius(M_PI, 0));
+  const auto ring = [&](int j, int i) {
+    return static_cast<std::uint32_t>(1 + (j - 1) * nlon + (i % nlon));
+  };
+  const std::uint32_t south = static_cast<std::uint32_t>(m.vertices_m.size() - 1);
+  m.facets.reserve(2 * static_cast<std::size_t>(nlon) * (nlat - 1));
+  for (int i = 0; i < nlon; ++i) m.facets.push_back({0, ring(1, i), ring(1, i + 1)});
+  for (int j = 1; j + 1 < nlat; ++j) {
+    for (int i = 0; i < nlon; ++i) {
+      m.facets.push_back({ring(j, i), ring(j + 1, i), ring(j + 1, i + 1)});
+      m.facets.push_back({ring(j, i), ring(j + 1, i + 1), ring(j, i + 1)});
+    }
+  }
+  for (int i = 0; i < nlon; ++i)
+    m.facets.push_back({south, ring(nlat - 1, i + 1), ring(nlat - 1, i)});
+  return m;
+}
+
+struct Rays {
+  std::vector<Eigen::Vector3d> origins, dirs;
+};
+
+Rays make_rays(std::size_t n, double aim_m, std::uint64_t seed) {
+  std::mt19937_64 rng(seed);
+  std::normal_distribution<double> g;
+  std::uniform_real_distribution<double> range(700.0, 1200.0), aim(0.0, aim_m);
+  auto unit = [&] { return Eigen::Vector3d(g(rng), g(rng), g(rng)).normalized(); };
+  Rays r;
+  for (std::size_t i = 0; i < n; ++i) {
+    r.origins.push_back(range(rng) * unit());
+    r.dirs.push_back((aim(rng) * unit() - r.origins.back()).normalized());
+  }
+  return r;
+}
+
+/// The peer: one Embree scene of the same float geometry, single rays, no refinement.
+class RawEmbree {
+ public:
+  explicit RawEmbree(const TriangleMesh& mesh) {
+    Eigen::AlignedBox3d box;
+    for (const auto& v : mesh.vertices_m) box.extend(v);
+    centre_ = box.center();
+    vertices_.resize(3 * mesh.num_vertices() + 1);
+    for (std::size_t i = 0; i < mesh.num_vertices(); ++i)
+      for (int k = 0; k < 3; ++k)
+        vertices_[3 * i + k] = static_cast<float>(mesh.vertices_m[i][k] - centre_[k]);
+    device_ = rtcNewDevice("verbose=0");
+    scene_ = rtcNewScene(device_);
+    rtcSetSceneFlags(scene_, RTC_SCENE_FLAG_ROBUST);
+    RTCGeometry geom = rtcNewGeometry(device_, RTC_GEOMETRY_TYPE_TRIANGLE);
+    rtcSetSharedGeometryBuffer(geom, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT3, vertices_.data(),
+                               0, 12, mesh.num_vertices());
+    rtcSetSharedGeometryBuffer(geom, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3, mesh.facets.data(),
+                               0, 12, mesh.num_facets());
+    rtcCommitGeometry(geom);
+    rtcAttachGeometry(scene_, geom);
+    rtcReleaseGeometry(geom);
+    rtcCommitScene(scene_);
+  }
+  ~RawEmbree() {
+    rtcReleaseScene(scene_);
+    rtcReleaseDevice(device_);
+  }
+  bool intersect(const Eigen::Vector3d& o, const Eigen::Vector3d& d, float* t) const {
+    RTCIntersectContext ctx;
+    rtcInitIntersectContext(&ctx);
+    RTCRayHit rh;
+    const Eigen::Vector3d rel = o - centre_;
+    rh.ray.org_x = float(rel.x());
+    rh.ray.org_y = float(rel.y());
+    rh.ray.org_z = float(rel.z());
+    rh.ray.dir_x = float(d.x());
+    rh.ray.dir_y = float(d.y());
+    rh.ray.dir_z = float(d.z());
+    rh.ray.tnear = 0.0f;
+    rh.ray.tfar = INFINITY;
+    rh.ray.time = 0.0f;
+    rh.ray.mask = 0xFFFFFFFFu;
+    rh.ray.id = 0;
+    rh.ray.flags = 0;
+    rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
+    rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+    rtcIntersect1(scene_, &ctx, &rh);
+    *t = rh.ray.tfar;
+    return rh.hit.geomID != RTC_INVALID_GEOMETRY_ID;
+  }
+
+ private:
+  Eigen::Vector3d centre_;
+  std::vector<float> vertices_;
+  RTCDevice device_ = nullptr;
+  RTCScene scene_ = nullptr;
+};
+
+struct Subject {
+  std::string name;
+  TriangleMesh mesh;
+  Rays rays;
+  std::unique_ptr<xcal::dtm::RayScene> scene;
+  std::unique_ptr<RawEmbree> raw;
+  std::unique_ptr<xcal::dtm::CgalReference> cgal;
+};
+
+std::vector<Subject>& subjects() {
+  static std::vector<Subject> s;
+  return s;
+}
+
+void add_subject(const std::string& name, TriangleMesh mesh, std::size_t num_rays) {
+  Subject s;
+  s.name = name;
+  s.rays = make_rays(num_rays, 300.0, 7);
+  s.raw = std::make_unique<RawEmbree>(mesh);
+  s.cgal = std::make_unique<xcal::dtm::CgalReference>(std::vector<TriangleMesh>{mesh});
+  s.scene = std::make_unique<xcal::dtm::RayScene>(std::vector<TriangleMesh>{mesh});
+  s.mesh = std::move(mesh);
+  subjects().push_back(std::move(s));
+}
+
+template <typename F>
+void run_rays(benchmark::State& state, const Subject& s, F trace) {
+  std::size_t i = 0, hits = 0;
+  const std::size_t n = s.rays.origins.size();
+  for (auto _ : state) {
+    hits += trace(s.rays.origins[i], s.rays.dirs[i]);
+    if (++i == n) i = 0;
+  }
+  benchmark::DoNotOptimize(hits);
+  state.SetItemsProcessed(state.iterations());
+}
+
+void BM_RayScene(benchmark::State& state) {
+  const Subject& s = subjects()[state.range(0)];
+  xcal::lidar::SurfaceHit hit;
+  run_rays(state, s, [&](const auto& o, const auto& d) { return s.scene->intersect(o, d, &hit); });
+  state.SetLabel(s.name);
+}
+void BM_RawEmbree(benchmark::State& state) {
+  const Subject& s = subjects()[state.range(0)];
+  float t;
+  run_rays(state, s, [&](const auto& o, const auto& d) { return s.raw->intersect(o, d, &t); });
+  state.SetLabel(s.name);
+}
+void BM_CgalAabbTree(benchmark::State& state) {
+  const Subject& s = subjects()[state.range(0)];
+  xcal::lidar::SurfaceHit hit;
+  run_rays(state, s, [&](const auto& o, const auto& d) { return s.cgal->intersect(o, d, &hit); });
+  state.SetLabel(s.name);
+}
+
+/// Single-thread rays per second over all of a subject's rays (for the summary line).
+template <typename F>
+double rate(const Subject& s, F trace) {
+  const auto t0 = Clock::now();
+  std::size_t hits = 0;
+  for (std::size_t i = 0; i < s.rays.origins.size(); ++i)
+    hits += trace(s.rays.origins[i], s.rays.dirs[i]);
+  benchmark::DoNotOptimize(hits);
+  return s.rays.origins.size() / seconds_since(t0);
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  const char* src = std::getenv("XCAL_SOURCE_DIR");
+  const std::string bennu =
+      std::string(src ? src : ".") + "/../shared/data/bennu_g_12570mm_alt_obj_0000n00000_v014.obj";
+  std::string main_name = "bennu_v14";
+  TriangleMesh main_mesh;
+  if (std::filesystem::exists(bennu)) {
+    main_mesh = xcal::dtm::read_mesh(bennu, 1000.0);
+  } else {
+    main_name = "sphere_12k";
+    main_mesh = make_sphere(64, 97, 245.0);
+  }
+  add_subject(main_name, std::move(main_mesh), 100000);
+  add_subject("sphere_2m", make_sphere(1000, 1000, 245.0), 100000);
+
+  for (int k = 0; k < 2; ++k) {
+    benchmark::RegisterBenchmark("RayScene", BM_RayScene)->Arg(k);
+    benchmark::RegisterBenchmark("RawEmbree", BM_RawEmbree)->Arg(k);
+    benchmark::RegisterBenchmark("CgalAabbTree", BM_CgalAabbTree)->Arg(k);
+  }
+  benchmark::Initialize(&argc, argv);
+  benchmark::RunSpecifiedBenchmarks();
+
+  // Summary ratios on the main subject, same rays, one thread each.
+  const Subject& s = subjects()[0];
+  xcal::lidar::SurfaceHit hit;
+  float t;
+  const double r_scene =
+      rate(s, [&](const auto& o, const auto& d) { return s.scene->intersect(o, d, &hit); });
+  const double r_raw =
+      rate(s, [&](const auto& o, const auto& d) { return s.raw->intersect(o, d, &t); });
+  const double r_cgal =
+      rate(s, [&](const auto& o, const auto& d) { return s.cgal->intersect(o, d, &hit); });
+  const Subject& big = subjects()[1];
+  const double b_scene =
+      rate(big, [&](const auto& o, const auto& d) { return big.scene->intersect(o, d, &hit); });
+  const double b_raw =
+      rate(big, [&](const auto& o, const auto& d) { return big.raw->intersect(o, d, &t); });
+  std::printf("%s: RayScene %.0f rays/s, raw Embree %.0f, CGAL %.0f\n", s.name.c_str(), r_scene,
+              r_raw, r_cgal);
+  std::printf("%s: RayScene %.0f rays/s, raw Embree %.0f\n", big.name.c_str(), b_scene, b_raw);
+  subjects().clear();
+
+  // Scale: a global mesh of ~40 million facets through binary PLY.
+  const char* env = std::getenv("XCAL_BENCH_DTM_FACETS");
+  const double facets = env ? std::atof(env) : 40e6;
+  const int nlat = std::max(8, static_cast<int>(std::sqrt(facets / 2.0 / 1.25)));
+  const int nlon = std::max(8, static_cast<int>(facets / 2.0 / (nlat - 1)));
+  const auto dir =
+      std::filesystem::temp_directory_path() / ("xcal_bench_dtm_" + std::to_string(::getpid()));
+  std::filesystem::create_directories(dir);
+  const std::string ply = (dir / "global.ply").string();
+  std::size_t num_facets = 0;
+  {
+    const auto t0 = Clock::now();
+    const TriangleMesh big_mesh = make_sphere(nlat, nlon, 245.0);
+    num_facets = big_mesh.num_facets();
+    xcal::dtm::write_ply(ply, big_mesh);
+    std::printf("scale: generated and wrote %zu facets (%.2f GB) in %.1f s\n", num_facets,
+                std::filesystem::file_size(ply) / 1e9, seconds_since(t0));
+  }
+  auto t0 = Clock::now();
+  TriangleMesh loaded = xcal::dtm::read_mesh(ply, 1.0);
+  const double load_s = seconds_since(t0);
+  std::filesystem::remove_all(dir);
+  t0 = Clock::now();
+  const xcal::dtm::RayScene scene(std::vector<TriangleMesh>{std::move(loaded)});
+  const double build_s = seconds_since(t0);
+  const Rays rays = make_rays(20000, 200.0, 99);
+  std::size_t hits = 0;
+  t0 = Clock::now();
+  for (std::size_t i = 0; i < rays.origins.size(); ++i)
+    hits += scene.intersect(rays.origins[i], rays.dirs[i], &hit);
+  const double trace_rate = rays.origins.size() / seconds_since(t0);
+  std::printf("scale: %zu facets, load %.1f s, build %.1f s, %zu/%zu rays hit, %.0f rays/s\n",
+              num_facets, load_s, build_s, hits, rays.origins.size(), trace_rate);
+  std::printf(
+      "bench dtm: vs_raw_embree=%.3f vs_cgal=%.1f rays_per_s=%.0f raw_embree_rays_per_s=%.0f "
+      "cgal_rays_per_s=%.0f vs_raw_embree_2m=%.3f facets_scale=%zu load_40m_s=%.2f "
+      "build_40m_s=%.2f peak_gb=%.2f\n",
+      r_scene / r_raw, r_scene / r_cgal, r_scene, r_raw, r_cgal, b_scene / b_raw, num_facets,
+      load_s, build_s, peak_gb());
+  return 0;
+}
