@@ -176,6 +176,18 @@ Classification classify(const std::vector<double>& d, const RangeJumpOptions& op
     std::size_t n_jump = 0;
     for (double p : fit.posterior) n_jump += p > options.posterior_threshold;
     const double separation = fit.mu1 - fit.mu0;
+    // Jumps are one-sided, noise tails are not: the frames as far from mu0 on the other side
+    // estimate how many of the classified frames are tail noise (a heavy-tailed series without
+    // jumps fills both sides alike; with jumps the mirror holds a few per cent of them).
+    const double side = separation >= 0.0 ? 1.0 : -1.0;
+    double reach = std::numeric_limits<double>::infinity();
+    for (std::size_t i = 0; i < d.size(); ++i) {
+      if (fit.posterior[i] > options.posterior_threshold) {
+        reach = std::min(reach, side * (d[i] - fit.mu0));
+      }
+    }
+    std::size_t n_mirror = 0;
+    for (double v : d) n_mirror += -side * (v - fit.mu0) >= reach;
     const double bic_two = -2.0 * fit.log_likelihood + 4.0 * std::log(n);
     const double improvement = bic_one - bic_two;
     if (fit.collapsed) {
@@ -189,6 +201,11 @@ Classification classify(const std::vector<double>& d, const RangeJumpOptions& op
                            options.min_separation_sigma, fit.s);
     } else if (n_jump < options.min_jump_frames) {
       reject = fmt::format("{} frames classified, fewer than {}", n_jump, options.min_jump_frames);
+    } else if (static_cast<double>(n_mirror) >
+               (1.0 - options.min_excess_over_mirror) * static_cast<double>(n_jump)) {
+      reject = fmt::format(
+          "{} frames classified but {} as far on the other side: heavy-tailed noise, not jumps",
+          n_jump, n_mirror);
     } else if (!(improvement > options.min_bic_improvement)) {
       reject =
           fmt::format("BIC improvement {:.1f} <= {}", improvement, options.min_bic_improvement);
@@ -260,6 +277,10 @@ std::vector<std::string> RangeJumpOptions::validate() const {
     problems.push_back(
         fmt::format("baseline_exclusion_posterior = {}: must be in (0, posterior_threshold = {}]",
                     baseline_exclusion_posterior, posterior_threshold));
+  }
+  if (!(min_excess_over_mirror >= 0.0 && min_excess_over_mirror <= 1.0)) {
+    problems.push_back(
+        fmt::format("min_excess_over_mirror = {}: must be in [0, 1]", min_excess_over_mirror));
   }
   if (min_jump_frames < 1) {
     problems.push_back(fmt::format("min_jump_frames = {}: must be >= 1", min_jump_frames));

@@ -33,6 +33,11 @@ struct RangeJumpOptions {
   /// than are called jumps: a missed jump frame inside the fit lifts the baseline under its
   /// neighbours). In (0, posterior_threshold].
   double baseline_exclusion_posterior = 0.1;
+  /// Jumps are one-sided, noise tails symmetric: with n classified frames and m frames as far
+  /// from the baseline on the other side (the mirror), (n - m) / n must be at least this (the
+  /// mirror estimates the false alarms: at least this precision). Rejects heavy-tailed noise
+  /// (Student t, 4 dof: 0.4-0.8 % of frames flagged without it). In [0, 1].
+  double min_excess_over_mirror = 0.5;
   std::size_t min_jump_frames = 3;  ///< fewer classified jump frames: no jumps (>= 1)
   /// BIC(one Gaussian) - BIC(mixture) must exceed this (Kass & Raftery 1995: > 10 is "very
   /// strong" evidence). >= 0.
@@ -78,7 +83,8 @@ struct RangeJumpResult {
 /// mixture with tied variance,
 /// p(d) = (1 - pi) N(mu0, s^2) + pi N(mu1, s^2), seeded from expected_jump_m and from the data.
 /// The mixture is accepted only when |mu1 - mu0| >= min_separation_sigma s, at least
-/// min_jump_frames frames are classified as jumps, and BIC improves by min_bic_improvement
+/// min_jump_frames frames are classified as jumps, few enough frames sit as far on the other
+/// side (min_excess_over_mirror), and BIC improves by min_bic_improvement
 /// over one Gaussian; otherwise no jumps (status "ok", count 0). Rounds stop when the baseline
 /// exclusions no longer change (the message says so when max_rounds stopped them instead).
 /// Throws std::invalid_argument when the sizes differ, t decreases somewhere, or

@@ -112,6 +112,32 @@ TEST(DetectRangeJumps, FlagsAtMostOnePercentWithoutJumps) {
   }
 }
 
+TEST(DetectRangeJumps, TellsHeavyTailedNoiseFromJumps) {
+  // Student t with 4 dof (SD 0.5 m): its tails pass for a jump component in a Gaussian
+  // mixture; the mirror test (jumps are one-sided) rejects them, and still accepts real jumps.
+  for (std::uint64_t seed : {61u, 62u, 63u}) {
+    std::mt19937_64 rng(seed);
+    std::student_t_distribution<double> student(4.0);
+    Series s;
+    const int n = 7200;
+    for (int i = 0; i < n; ++i) {
+      s.t_s.push_back(0.1 * i);
+      s.residual_m.push_back(0.5 * std::sin(0.1 * i / 60.0) + 0.5 / std::sqrt(2.0) * student(rng));
+    }
+    const RangeJumpResult none = detect_range_jumps(s.t_s, s.residual_m, {});
+    EXPECT_EQ(none.count, 0u) << "seed " << seed << ": " << none.message;
+    for (int i = 100; i < n; i += 37) {  // 2.7 % of frames
+      s.residual_m[i] += 2.9;
+      s.jump_frames.insert(i);
+    }
+    // The tails beyond the decision boundary still become false alarms (F1 about 0.89), and
+    // the Gaussian mixture's size is low by 0.1 m: heavy tails cost, but do not break it.
+    const RangeJumpResult r = detect_range_jumps(s.t_s, s.residual_m, {});
+    EXPECT_GE(score(r, s.jump_frames).f1, 0.85) << "seed " << seed << ": " << r.message;
+    EXPECT_NEAR(r.size_m, 2.9, 2 * kSizeTol_m) << r.message;
+  }
+}
+
 TEST(DetectRangeJumps, StillWorksAtPointEightMetreJitter) {
   // Separation 2.9 / 0.81 = 3.6 SDs: recall drops (jump frames with negative noise look like
   // baseline frames); the mixture's size stays unbiased.
