@@ -1,0 +1,337 @@
+// Benchmark of the measurement models against their ray tracer: raw Embree rtcIntersect1 on the
+// same mesh and the same rays (each shot's first ray), dtm::RayScene::intersect (Embree plus the
+// double refinement), the ray-traced model compute_range (two light-time legs, aberration, ~1
+// cast per shot), the projection model project_range, and the TBB batch. Single-thread rates are
+// compared (the ratio must stay >= 0.5); the batch shows the all-threads rate.
+// The subject: a synthetic rough terrain tile (0.3 m facets, ~318k facets, boulders and
+// roughness) under an OLA-like +-4 deg raster from 700 m, with Bennu's SSB motion (28 km/s) and
+// rotation, at realistic magnitudes (SSB 1.5e11 m, ET 6.2e8 s).
+// Last line: `bench models: vs_raw_embree=R casts_per_shot=C shots_per_s=S ...`.
+#include <benchmark/benchmark.h>
+#include <embree3/rtcore.h>
+#include <sys/resource.h>
+#include <tbb/global_control.h>
+#include <tbb/info.h>
+
+#include <cmath>
+#include <cstdio>
+#include <limits>
+#include <map>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "dtm/mesh.hpp"
+#include "dtm/ray_scene.hpp"
+#include "lidar/frames.hpp"
+#include "lidar/measurement_model.hpp"
+#include "lidar/time.hpp"
+
+namespace {
+
+using namespace xcal;
+
+constexpr double kT0_s = 6.2e8;
+constexpr double kBodyRadius_m = 245.0;
+constexpr double kSpacing_m = 0.3;
+constexpr int kGrid = 400;  // vertices per side: 2 * 399^2 = 318402 facets, 120 m x 120 m
+constexpr int kShots = 20000;
+constexpr double kOrbitRadius_m = kBodyRadius_m + 700.0;
+
+// Deterministic hash noise in [-1, 1].
+double hash_noise(int i, int j) {
+  std::uint64_t x = static_cast<std::uint64_t>(i) * 0x9E3779B97F4A7C15ull ^
+                    static_cast<std::uint64_t>(j) * 0xC2B2AE3D27D4EB4Full;
+  x ^= x >> 31;
+  x *= 0xBF58476D1CE4E5B9ull;
+  x ^= x >> 29;
+  return static_cast<double>(x >> 11) / static_cast<double>(1ull << 52) - 1.0;
+}
+
+// A tile on the sphere of radius 245 m around direction n_A: curvature, swells, boulders and
+// per-vertex roughness.
+dtm::TriangleMesh terrain_tile(const Eigen::Vector3d& n_A) {
+  const Eigen::Vector3d e1 = n_A.unitOrthogonal();
+  const Eigen::Vector3d e2 = n_A.cross(e1);
+  struct Bump {
+    double x, y, r, h;
+  };
+  std::vector<Bump> boulders;
+  for (int k = 0; k < 300; ++k) {
+    boulders.push_back({55.0 * hash_noise(k, 1), 55.0 * hash_noise(k, 2),
+                        0.6 + 2.0 * std::abs(hash_noise(k, 3)),
+                        0.5 + 2.5 * std::abs(hash_noise(k, 4))});
+  }
+  dtm::TriangleMesh mesh;
+  mesh.source = "synthetic tile";
+  mesh.vertices_m.reserve(kGrid * kGrid);
+  const double half = 0.5 * (kGrid - 1) * kSpacing_m;
+  for (int i = 0; i < kGrid; ++i) {
+    for (int j = 0; j < kGrid; ++j) {
+      const double x = i * kSpacing_m - half, y = j * kSpacing_m - half;
+      double h = 0.8 * std::sin(0.11 * x + 0.7) * std::cos(0.09 * y) +
+                 0.25 * std::sin(0.9 * x + 1.3 * y) + 0.04 * hash_noise(i, j);
+      for (const Bump& b : boulders) {
+        const double s2 = ((x - b.x) * (x - b.x) + (y - b.y) * (y - b.y)) / (b.r * b.r);
+        if (s2 < 1.0) h = std::max(h, b.h * std::pow(1.0 - s2, 0.75));
+      }
+      const double drop = (x * x + y * y) / (2.0 * kBodyRadius_m);
+      mesh.vertices_m.push_back((kBodyRadius_m + h - drop) * n_A + x * e1 + y * e2);
+    }
+  }
+  for (int i = 0; i + 1 < kGrid; ++i) {
+    for (int j = 0; j + 1 < kGrid; ++j) {
+      const auto v = [](int a, int b) { return static_cast<std::uint32_t>(a * kGrid + b); };
+      // Counter-clockwise seen from outside (+n_A): e1 x e2 = n_A.
+      mesh.facets.push_back({v(i, j), v(i + 1, j), v(i + 1, j + 1)});
+      mesh.facets.push_back({v(i, j), v(i + 1, j + 1), v(i, j + 1)});
+    }
+  }
+  return mesh;
+}
+
+struct Setup {
+  lidar::World world;
+  lidar::InstrumentGeometry instrument;
+  std::vector<double> t_e;
+  std::vector<Eigen::Vector3d> los_L;
+  std::vector<Eigen::Vector3d> ray_origin_A, ray_direction_A;  // each shot's first ray
+  std::vector<double> model_range_m;
+  std::unique_ptr<dtm::RayScene> scene;
+  RTCDevice device = nullptr;
+  RTCScene raw = nullptr;
+  Eigen::Vector3d centre_A = Eigen::Vector3d::Zero();  // raw Embree geometry is relative to it
+  std::size_t facets = 0;
+  double casts_per_shot = 0.0, iterations_per_shot = 0.0, valid_fraction = 0.0;
+};
+
+Setup* g_setup = nullptr;
+
+void build_setup(Setup* s) {
+  lidar::BodyRotationModel rotation;
+  rotation.pole_ra_deg = 86.6388;
+  rotation.pole_dec_deg = -65.1086;
+  rotation.pm_w0_deg = 89.6456;
+  rotation.pm_rate_deg_day = 2010.489449;
+  const Eigen::Matrix3d T_A_from_B = lidar::T_A_from_B(Eigen::Vector3d(0.0, 24.7, -5.2));
+  const Eigen::Vector3d n_A = Eigen::Vector3d(0.3, -0.5, 0.81).normalized();
+  const Eigen::Matrix3d T_N_from_A = (T_A_from_B * lidar::T_B_from_N(rotation, kT0_s)).transpose();
+  // Spacecraft above the tile centre at t0, drifting at orbital speed (~0.06 m/s).
+  const Eigen::Vector3d sc_N = kOrbitRadius_m * (T_N_from_A * n_A);
+  const Eigen::Vector3d sc_v = 0.06 * sc_N.unitOrthogonal();
+  const Eigen::Vector3d body_p0(1.2e11, -8.0e10, -3.5e10), body_v(-1.5e4, 2.2e4, 8.0e3);
+  std::vector<lidar::StateSample> body, sc;
+  for (double dt : {-60.0, 0.0, 60.0}) {
+    body.push_back({kT0_s + dt, body_p0 + dt * body_v, body_v});
+    sc.push_back({kT0_s + dt, sc_N + dt * sc_v, sc_v});
+  }
+  const Eigen::Vector3d z = -sc_N.normalized(), x = z.unitOrthogonal();
+  Eigen::Matrix3d R_N_from_S;
+  R_N_from_S << x, z.cross(x), z;
+  const Eigen::Vector4d q = lidar::wxyz_from_rotation(R_N_from_S);
+  s->world.body.ephemeris_ssb = lidar::EphemerisTable(body);
+  s->world.body.rotation = rotation;
+  s->world.body.T_A_from_B = T_A_from_B;
+  s->world.spacecraft.ephemeris_body = lidar::EphemerisTable(sc);
+  s->world.spacecraft.attitude = lidar::AttitudeTable({{kT0_s - 60.0, q}, {kT0_s + 60.0, q}});
+  s->instrument.lever_arm_S_m = Eigen::Vector3d(-0.60, 0.30, 1.50);
+  s->instrument.boresight_rad = Eigen::Vector2d(1e-4, -2e-4);
+
+  // OLA-like raster, +-4 deg, 10 kHz.
+  for (int i = 0; i < kShots; ++i) {
+    const double az = 0.07 * std::sin(0.0031 * i), el = 0.07 * (2.0 * ((i % 200) / 199.0) - 1.0);
+    s->t_e.push_back(kT0_s + 1e-4 * i);
+    s->los_L.push_back(lidar::scanning_los_L(az, el));
+  }
+  // Each shot's first ray (body posed at t_e), as the model's first cast sees it.
+  for (int i = 0; i < kShots; ++i) {
+    const double t = s->t_e[i];
+    const Eigen::Matrix3d R_NS = s->world.spacecraft.attitude.R_N_from_S(t);
+    const Eigen::Vector3d r_L =
+        s->world.spacecraft.ephemeris_body.state(t).position_m + R_NS * s->instrument.lever_arm_S_m;
+    const Eigen::Vector3d V_L = s->world.body.ephemeris_ssb.state(t).velocity_m_s +
+                                s->world.spacecraft.ephemeris_body.state(t).velocity_m_s;
+    const Eigen::Vector3d los = lidar::apply_boresight(s->los_L[i], s->instrument.boresight_rad.x(),
+                                                       s->instrument.boresight_rad.y());
+    const Eigen::Vector3d u = lidar::aberrate(R_NS * s->instrument.R_S_from_L * los, V_L,
+                                              lidar::Aberration::kRelativistic);
+    const Eigen::Matrix3d T_A_N = T_A_from_B * lidar::T_B_from_N(rotation, t);
+    s->ray_origin_A.push_back(T_A_N * r_L);
+    s->ray_direction_A.push_back(T_A_N * u);
+  }
+
+  dtm::TriangleMesh mesh = terrain_tile(n_A);
+  s->facets = mesh.facets.size();
+  // The raw peer: one Embree scene of the same mesh with RayScene's flags (robust, medium
+  // build), geometry relative to the same centre (the bounding-box centre).
+  Eigen::AlignedBox3d box;
+  for (const auto& v : mesh.vertices_m) box.extend(v);
+  const Eigen::Vector3d centre = box.center();
+  s->device = rtcNewDevice("verbose=0");
+  s->raw = rtcNewScene(s->device);
+  rtcSetSceneFlags(s->raw, RTC_SCENE_FLAG_ROBUST);
+  rtcSetSceneBuildQuality(s->raw, RTC_BUILD_QUALITY_MEDIUM);
+  RTCGeometry geom = rtcNewGeometry(s->device, RTC_GEOMETRY_TYPE_TRIANGLE);
+  auto* vb = static_cast<float*>(rtcSetNewGeometryBuffer(geom, RTC_BUFFER_TYPE_VERTEX, 0,
+                                                         RTC_FORMAT_FLOAT3, 3 * sizeof(float),
+                                                         mesh.vertices_m.size()));
+  for (std::size_t i = 0; i < mesh.vertices_m.size(); ++i) {
+    const Eigen::Vector3d r = mesh.vertices_m[i] - centre;
+    vb[3 * i] = static_cast<float>(r.x());
+    vb[3 * i + 1] = static_cast<float>(r.y());
+    vb[3 * i + 2] = static_cast<float>(r.z());
+  }
+  auto* ib = static_cast<std::uint32_t*>(
+      rtcSetNewGeometryBuffer(geom, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3,
+                              3 * sizeof(std::uint32_t), mesh.facets.size()));
+  for (std::size_t f = 0; f < mesh.facets.size(); ++f) {
+    for (int k = 0; k < 3; ++k) ib[3 * f + k] = mesh.facets[f][k];
+  }
+  rtcCommitGeometry(geom);
+  rtcAttachGeometry(s->raw, geom);
+  rtcReleaseGeometry(geom);
+  rtcCommitScene(s->raw);
+  s->centre_A = centre;
+  std::vector<dtm::TriangleMesh> meshes;
+  meshes.push_back(std::move(mesh));
+  s->scene = std::make_unique<dtm::RayScene>(std::move(meshes));
+
+  // One batch pass: the ranges for the projection peer and the per-shot statistics.
+  const auto results = lidar::compute_ranges(s->world, s->instrument, *s->scene, s->t_e, s->los_L);
+  long casts = 0, iterations = 0, valid = 0;
+  for (const auto& r : results) {
+    s->model_range_m.push_back(r.range_m);
+    if (r.status != lidar::ShotStatus::kValid) continue;
+    ++valid;
+    casts += r.casts;
+    iterations += r.iterations;
+  }
+  s->casts_per_shot = valid ? static_cast<double>(casts) / valid : NAN;
+  s->iterations_per_shot = valid ? static_cast<double>(iterations) / valid : NAN;
+  s->valid_fraction = static_cast<double>(valid) / kShots;
+}
+
+void BM_RawEmbreeIntersect1(benchmark::State& state) {
+  const Setup& s = *g_setup;
+  std::size_t i = 0;
+  for (auto _ : state) {
+    const Eigen::Vector3d o = s.ray_origin_A[i] - s.centre_A;
+    const Eigen::Vector3d& d = s.ray_direction_A[i];
+    RTCIntersectContext context;
+    rtcInitIntersectContext(&context);
+    RTCRayHit rh;
+    rh.ray.org_x = static_cast<float>(o.x());
+    rh.ray.org_y = static_cast<float>(o.y());
+    rh.ray.org_z = static_cast<float>(o.z());
+    rh.ray.dir_x = static_cast<float>(d.x());
+    rh.ray.dir_y = static_cast<float>(d.y());
+    rh.ray.dir_z = static_cast<float>(d.z());
+    rh.ray.tnear = 0.0f;
+    rh.ray.tfar = std::numeric_limits<float>::infinity();
+    rh.ray.time = 0.0f;
+    rh.ray.mask = 0xFFFFFFFFu;
+    rh.ray.id = 0;
+    rh.ray.flags = 0;
+    rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
+    rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+    rtcIntersect1(s.raw, &context, &rh);
+    benchmark::DoNotOptimize(rh.ray.tfar);
+    if (++i == s.t_e.size()) i = 0;
+  }
+  state.SetItemsProcessed(state.iterations());
+}
+
+void BM_RaySceneIntersect(benchmark::State& state) {
+  const Setup& s = *g_setup;
+  std::size_t i = 0;
+  lidar::SurfaceHit hit;
+  for (auto _ : state) {
+    benchmark::DoNotOptimize(s.scene->intersect(s.ray_origin_A[i], s.ray_direction_A[i], &hit));
+    benchmark::DoNotOptimize(hit.distance_m);
+    if (++i == s.t_e.size()) i = 0;
+  }
+  state.SetItemsProcessed(state.iterations());
+}
+
+void BM_ComputeRange(benchmark::State& state) {
+  const Setup& s = *g_setup;
+  std::size_t i = 0;
+  for (auto _ : state) {
+    const lidar::RangeResult r =
+        lidar::compute_range(s.world, s.instrument, *s.scene, s.t_e[i], s.los_L[i]);
+    benchmark::DoNotOptimize(r.range_m);
+    if (++i == s.t_e.size()) i = 0;
+  }
+  state.SetItemsProcessed(state.iterations());
+}
+
+void BM_ProjectRange(benchmark::State& state) {
+  const Setup& s = *g_setup;
+  std::size_t i = 0;
+  for (auto _ : state) {
+    const lidar::ProjectionResult p =
+        lidar::project_range(s.world, s.instrument, s.t_e[i], s.los_L[i], s.model_range_m[i]);
+    benchmark::DoNotOptimize(p.point_A);
+    if (++i == s.t_e.size()) i = 0;
+  }
+  state.SetItemsProcessed(state.iterations());
+}
+
+void BM_ComputeRangesBatchAllThreads(benchmark::State& state) {
+  const Setup& s = *g_setup;
+  for (auto _ : state) {
+    auto results = lidar::compute_ranges(s.world, s.instrument, *s.scene, s.t_e, s.los_L);
+    benchmark::DoNotOptimize(results.data());
+  }
+  state.SetItemsProcessed(state.iterations() * static_cast<std::int64_t>(s.t_e.size()));
+}
+
+BENCHMARK(BM_RawEmbreeIntersect1);
+BENCHMARK(BM_RaySceneIntersect);
+BENCHMARK(BM_ComputeRange);
+BENCHMARK(BM_ProjectRange);
+BENCHMARK(BM_ComputeRangesBatchAllThreads)->Unit(benchmark::kMillisecond);
+
+// Keeps each run's items_per_second for the summary line.
+class CapturingReporter : public benchmark::ConsoleReporter {
+ public:
+  void ReportRuns(const std::vector<Run>& runs) override {
+    ConsoleReporter::ReportRuns(runs);
+    for (const Run& run : runs) {
+      const auto it = run.counters.find("items_per_second");
+      if (it != run.counters.end()) rate[run.benchmark_name()] = it->second.value;
+    }
+  }
+  std::map<std::string, double> rate;
+};
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  benchmark::Initialize(&argc, argv);
+  Setup setup;
+  build_setup(&setup);
+  g_setup = &setup;
+  CapturingReporter reporter;
+  benchmark::RunSpecifiedBenchmarks(&reporter);
+  benchmark::Shutdown();
+
+  const double raw = reporter.rate["BM_RawEmbreeIntersect1"];
+  const double scene = reporter.rate["BM_RaySceneIntersect"];
+  const double model = reporter.rate["BM_ComputeRange"];
+  const double projection = reporter.rate["BM_ProjectRange"];
+  const double batch = reporter.rate["BM_ComputeRangesBatchAllThreads"];
+  rusage usage{};
+  getrusage(RUSAGE_SELF, &usage);
+  rtcReleaseScene(setup.raw);
+  rtcReleaseDevice(setup.device);
+  std::printf(
+      "bench models: vs_raw_embree=%.3f casts_per_shot=%.3f shots_per_s=%.0f "
+      "iterations_per_shot=%.2f raw_embree_rays_per_s=%.0f rayscene_rays_per_s=%.0f "
+      "vs_rayscene=%.3f projections_per_s=%.0f batch_shots_per_s=%.0f threads=%d "
+      "valid_fraction=%.4f facets=%zu peak_rss_mb=%.1f\n",
+      raw > 0 ? model / raw : NAN, setup.casts_per_shot, model, setup.iterations_per_shot, raw,
+      scene, scene > 0 ? model / scene : NAN, projection, batch, tbb::info::default_concurrency(),
+      setup.valid_fraction, setup.facets, usage.ru_maxrss / 1024.0);
+  return 0;
+}
