@@ -12,3 +12,6 @@ foreach(src ${XCAL_FUZZ_SOURCES})
   target_link_options(xcal_fuzz_${subject} PRIVATE -fsanitize=fuzzer,address)
   target_link_libraries(xcal_fuzz_${subject} PRIVATE xcal_lidar)
 endforeach()
+# Coverage feedback and ASan inside the decoders themselves, not only in the harnesses (this
+# build folder exists for fuzzing only: scripts/fuzz.sh configures it with XCAL_FUZZ=ON).
+target_compile_options(xcal_lidar PRIVATE -fsanitize=fuzzer-no-link,address -fno-omit-frame-pointer)

@@ -1,0 +1,48 @@
+#!/usr/bin/env bash
+# Fuzzes the LIDAR decoders with libFuzzer + AddressSanitizer: scripts/fuzz.sh [ITER].
+# Configures a separate clang build (build-fuzz: -DXCAL_FUZZ=ON, no tests, no benchmarks),
+# builds xcal_fuzz_ola_l2, xcal_fuzz_flash_frames and xcal_fuzz_telemetry, makes each one's seed
+# corpus (the fuzzer itself writes valid files of the current formats), and runs each with
+# -runs=ITER. Any crash, sanitizer report or escaped exception fails the script (exit 1); the
+# input that did it is kept under build-fuzz/artifacts/.
+# The stated bar: 20000 iterations (the default ITER) of every fuzzer without a crash.
+# Without clang++ it says so and exits 0.
+set -uo pipefail
+root=$(cd "$(dirname "$0")/.." && pwd)
+iter=${1:-20000}
+build=${FUZZ_BUILD_DIR:-$root/build-fuzz}
+if ! command -v clang++ >/dev/null 2>&1 || ! command -v clang >/dev/null 2>&1; then
+  echo "fuzz.sh: clang/clang++ not found: fuzzers not built, nothing run"
+  exit 0
+fi
+generator=()
+command -v ninja >/dev/null 2>&1 && generator=(-G Ninja)
+if [ ! -f "$build/CMakeCache.txt" ]; then
+  cmake -S "$root" -B "$build" "${generator[@]}" -DCMAKE_BUILD_TYPE=RelWithDebInfo \
+    -DCMAKE_C_COMPILER=clang -DCMAKE_CXX_COMPILER=clang++ -DXCAL_FUZZ=ON \
+    -DXCAL_BUILD_TESTS=OFF -DXCAL_BUILD_BENCHMARKS=OFF >/dev/null || exit 1
+fi
+names=(ola_l2 flash_frames telemetry)
+targets=()
+for n in "${names[@]}"; do targets+=("xcal_fuzz_$n"); done
+cmake --build "$build" --parallel "${JOBS:-2}" --target "${targets[@]}" || exit 1
+status=0
+mkdir -p "$build/artifacts"
+for n in "${names[@]}"; do
+  exe="$build/pipelines/fuzz/xcal_fuzz_$n"
+  seeds="$build/corpus/$n-seeds"
+  work="$build/corpus/$n"
+  rm -rf "$seeds" && mkdir -p "$seeds" "$work"
+  XCAL_FUZZ_MAKE_SEEDS="$seeds" "$exe" >/dev/null 2>&1 || { echo "fuzz.sh: $n: seeds failed"; status=1; continue; }
+  echo "== fuzz $n: $iter runs from $(ls "$seeds" | wc -l) seeds"
+  if "$exe" "$work" "$seeds" -runs="$iter" -timeout=20 -rss_limit_mb=3072 \
+      -artifact_prefix="$build/artifacts/$n-" -print_final_stats=1 >"$build/fuzz_$n.log" 2>&1; then
+    grep -E "stat::number_of_executed_units|stat::peak_rss_mb" "$build/fuzz_$n.log" | tr '\n' ' '
+    echo "-> ok"
+  else
+    echo "fuzz.sh: $n FAILED (log $build/fuzz_$n.log):"
+    grep -E "ERROR|SUMMARY|deadly|Test unit written" "$build/fuzz_$n.log" | head -5
+    status=1
+  fi
+done
+exit $status
