@@ -28,6 +28,10 @@ for n in "${names[@]}"; do targets+=("xcal_fuzz_$n"); done
 cmake --build "$build" --parallel "${JOBS:-2}" --target "${targets[@]}" || exit 1
 status=0
 mkdir -p "$build/artifacts"
+# HDF5 1.10 leaks small blocks on some of its own error paths (malformed files); leaks in xcal's
+# code are still reported.
+printf 'leak:libhdf5_serial.so\nleak:libhdf5.so\n' >"$build/lsan.supp"
+export LSAN_OPTIONS="suppressions=$build/lsan.supp:print_suppressions=0"
 for n in "${names[@]}"; do
   exe="$build/pipelines/fuzz/xcal_fuzz_$n"
   seeds="$build/corpus/$n-seeds"
