@@ -151,6 +151,15 @@ double tdb_minus_tt_s(double tt_s) {
 }
 
 double utc_to_tdb_s(const UtcEpoch& utc) {
+  // Fields out of range would silently shift the epoch (month 13 is not next January here).
+  if (utc.month < 1 || utc.month > 12 || utc.day < 1 ||
+      utc.day > days_in_month(utc.year, utc.month) || utc.hour < 0 || utc.hour > 23 ||
+      utc.minute < 0 || utc.minute > 59 || !(utc.second >= 0.0) || !(utc.second < 61.0)) {
+    throw std::invalid_argument("utc_to_tdb_s: not a valid UTC epoch: " + std::to_string(utc.year) +
+                                "-" + std::to_string(utc.month) + "-" + std::to_string(utc.day) +
+                                " " + std::to_string(utc.hour) + ":" + std::to_string(utc.minute) +
+                                ":" + std::to_string(utc.second));
+  }
   const int dat = static_cast<int>(tai_minus_utc_s(utc));
   // Integer seconds of TAI past J2000 and the fraction apart; a leap second (second = 60) is
   // counted from its own day, where TAI - UTC still has the old value.
@@ -163,7 +172,11 @@ double utc_to_tdb_s(const UtcEpoch& utc) {
 }
 
 UtcEpoch tdb_s_to_utc(double t_tdb_s) {
-  if (!std::isfinite(t_tdb_s)) throw std::invalid_argument("tdb_s_to_utc: epoch is not finite");
+  // Beyond +-1e15 s (3e7 years) whole seconds no longer fit the integer arithmetic below.
+  if (!std::isfinite(t_tdb_s) || std::abs(t_tdb_s) > 1e15) {
+    throw std::invalid_argument("tdb_s_to_utc: epoch " + std::to_string(t_tdb_s) +
+                                " is not finite or beyond 1e15 s");
+  }
   // TT = TDB - (TDB - TT)(TT): a fixed point, contracting by 3e-10 per step.
   double tdb_tt = tdb_minus_tt_s(t_tdb_s);
   for (int i = 0; i < 3; ++i) tdb_tt = tdb_minus_tt_s(t_tdb_s - tdb_tt);

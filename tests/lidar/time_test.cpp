@@ -151,6 +151,15 @@ TEST(Time, FormatRoundsWithCarry) {
   EXPECT_EQ(format_utc(utc(2019, 7, 6, 12, 0, 1.5), 0), "2019-07-06T12:00:02");
 }
 
+TEST(Time, InvalidEpochFieldsThrow) {
+  EXPECT_THROW(utc_to_tdb_s(utc(2019, 13, 1, 0, 0, 0)), std::invalid_argument);
+  EXPECT_THROW(utc_to_tdb_s(utc(2019, 2, 29, 0, 0, 0)), std::invalid_argument);
+  EXPECT_THROW(utc_to_tdb_s(utc(2019, 7, 6, 24, 0, 0)), std::invalid_argument);
+  EXPECT_THROW(utc_to_tdb_s(utc(2019, 7, 6, 12, 0, -0.5)), std::invalid_argument);
+  EXPECT_THROW(tdb_s_to_utc(std::nan("")), std::invalid_argument);
+  EXPECT_THROW(tdb_s_to_utc(1e300), std::invalid_argument);
+}
+
 TEST(Time, BeforeTheTableThrows) {
   EXPECT_THROW(utc_to_tdb_s(utc(1970, 1, 1, 0, 0, 0)), std::out_of_range);
   EXPECT_THROW(tdb_s_to_utc(-1e9), std::out_of_range);
