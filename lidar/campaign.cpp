@@ -629,6 +629,11 @@ void write_campaign(const std::string& path, const Campaign& campaign) {
       throw std::invalid_argument("write_campaign: DTM " + d.path + " has units \"" + d.units +
                                   "\" (must be \"m\" or \"km\")");
     }
+    if (d.units_to_m != (d.units == "m" ? 1.0 : 1000.0)) {
+      throw std::invalid_argument("write_campaign: DTM " + d.path + " has units \"" + d.units +
+                                  "\" but units_to_m = " + fmt17(d.units_to_m) +
+                                  " (the file can only say \"m\" or \"km\")");
+    }
     out << "[[body.dtm]]\npath = " << relative_path(d.path, folder)
         << "\nunits = " << toml_string(d.units) << "\n\n";
   }

@@ -218,6 +218,14 @@ TEST(Campaign, WriteThenLoadGivesTheSameCampaign) {
   EXPECT_FALSE(fs::exists(out + ".tmp-" + std::to_string(::getpid())));
 }
 
+TEST(Campaign, WriterRefusesWhatTheFileCannotSay) {
+  Campaign c = load_campaign(kFull + "/campaign.toml");
+  c.body.dtms[0].units_to_m = 0.001;  // "mm" is not a unit the file knows
+  const std::string out = (temp_dir() / "refused.toml").string();
+  EXPECT_THROW(write_campaign(out, c), std::invalid_argument);
+  EXPECT_FALSE(fs::exists(out));  // whole or not at all
+}
+
 struct BadCase {
   const char* file;  // fixtures/bad_campaigns/<file>.toml
   const char* key;
