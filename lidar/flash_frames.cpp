@@ -365,7 +365,8 @@ FlashFrames read_flash_frames(const std::string& path) {
                      "shape " + shape_string(range.dims) + " does not match " + std::to_string(n) +
                          " frames of /t_emit_tdb_s");
   }
-  if (h < 1 || w < 1 || h * w > kMaxPixelsPerFrame) {
+  if (h < 1 || w < 1 || h > kMaxPixelsPerFrame || w > kMaxPixelsPerFrame ||
+      h * w > kMaxPixelsPerFrame) {
     throw InputError(path, dataset_where("range_m"),
                      "frame size " + std::to_string(h) + " x " + std::to_string(w) +
                          ": must be at least 1 x 1 and at most 65536 pixels");

@@ -71,6 +71,8 @@ std::vector<TelemetryRow> read_telemetry_csv(const std::string& path) {
   static const char* kColumns[3] = {"t_emit_tdb_s", "range_unfiltered_m", "range_filtered_m"};
   while (std::getline(in, line)) {
     ++line_no;
+    // A UTF-8 byte-order mark (spreadsheet exports) is not part of the header.
+    if (line_no == 1 && line.rfind("\xEF\xBB\xBF", 0) == 0) line.erase(0, 3);
     const std::string t = trim(line);
     if (t.empty() || t[0] == '#') continue;
     const std::string where = "line " + std::to_string(line_no);

@@ -143,6 +143,9 @@ TEST(Telemetry, ErrorsNameTheFileAndPhysicalLine) {
     EXPECT_NE(msg.find(path + c.expect), std::string::npos) << c.name << ": " << msg;
   }
   EXPECT_NE(error_of(dir.file("absent.csv")).find("cannot open"), std::string::npos);
+  // A byte-order mark before the header is tolerated.
+  const std::string bom = dir.write("bom.csv", "\xEF\xBB\xBF" + head.substr(11) + "1.0,700,nan\n");
+  EXPECT_EQ(error_of(bom), "no error");
 }
 
 TEST(Telemetry, FilteredChannelIsTheTrailingMeanSkippingNaN) {
