@@ -22,7 +22,8 @@ if [ ! -f "$build/CMakeCache.txt" ]; then
     -DCMAKE_C_COMPILER=clang -DCMAKE_CXX_COMPILER=clang++ -DXCAL_FUZZ=ON \
     -DXCAL_BUILD_TESTS=OFF -DXCAL_BUILD_BENCHMARKS=OFF >/dev/null || exit 1
 fi
-names=(ola_l2 flash_frames telemetry)
+# FUZZ_TARGETS="ola_l2 telemetry" runs a subset.
+read -r -a names <<<"${FUZZ_TARGETS:-ola_l2 flash_frames telemetry}"
 targets=()
 for n in "${names[@]}"; do targets+=("xcal_fuzz_$n"); done
 cmake --build "$build" --parallel "${JOBS:-2}" --target "${targets[@]}" || exit 1
@@ -32,6 +33,10 @@ mkdir -p "$build/artifacts"
 # code are still reported.
 printf 'leak:libhdf5_serial.so\nleak:libhdf5.so\n' >"$build/lsan.supp"
 export LSAN_OPTIONS="suppressions=$build/lsan.supp:print_suppressions=0"
+# A damaged HDF5 header can make libhdf5 ask malloc for absurd sizes (e.g. 8e18 bytes); glibc
+# then returns NULL and HDF5 reports an error (xcal: InputError), which is what we want to test,
+# whereas ASan by default aborts. Allocations xcal itself makes are bounded before they happen.
+export ASAN_OPTIONS="allocator_may_return_null=1${ASAN_OPTIONS:+:$ASAN_OPTIONS}"
 for n in "${names[@]}"; do
   exe="$build/pipelines/fuzz/xcal_fuzz_$n"
   seeds="$build/corpus/$n-seeds"
