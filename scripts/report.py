@@ -791,6 +791,7 @@ table.t th,table.t td{border:1px solid #c8ccd2;padding:4px 8px;text-align:right;
  vertical-align:top}
 table.t th{background:#e8edf3;text-align:center}
 table.t td.l,table.t th.l{text-align:left}
+table.t td:first-child{white-space:nowrap}
 table.t tr:nth-child(even) td{background:#fafbfc}
 .badge{display:inline-block;padding:1px 8px;border-radius:9px;font-weight:bold;font-size:12px;
  color:#fff}
