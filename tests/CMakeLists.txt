@@ -11,6 +11,9 @@ foreach(module lidar dtm registration pipelines)
     target_link_libraries(xcal_${module}_tests PRIVATE xcal_${module} GTest::gtest
                           GTest::gtest_main TBB::tbb fmt::fmt nlohmann_json::nlohmann_json)
     target_compile_definitions(xcal_${module}_tests PRIVATE ${XCAL_TEST_DEFS})
+    if(module STREQUAL "pipelines")
+      add_dependencies(xcal_pipelines_tests xcal)  # the end-to-end tests run the executable
+    endif()
     gtest_discover_tests(xcal_${module}_tests DISCOVERY_TIMEOUT 120
                          PROPERTIES ENVIRONMENT "XCAL_EXE=$<TARGET_FILE:xcal>")
   endif()

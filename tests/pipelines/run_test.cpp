@@ -1,0 +1,239 @@
+// End-to-end: `xcal simulate --preset quick` then `xcal run`, the report's numbers against
+// truth.json (issue: biases within 5 cm, boresights within 2 mdeg, SG SD within 20%, GNC-2 jump
+// size within 0.15 m, jump-frame F1 >= 0.9, <= 1% false jump frames on GNC-1), every key of
+// SPEC section 9; and the CLI's exit statuses and messages on bad campaigns.
+#include <gtest/gtest.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <set>
+#include <string>
+
+namespace {
+
+namespace fs = std::filesystem;
+using json = nlohmann::json;
+
+std::string xcal_exe() {
+  const char* env = std::getenv("XCAL_EXE");
+  return env ? env : std::string(XCAL_BINARY_DIR) + "/pipelines/xcal";
+}
+
+struct Command {
+  int status = -1;
+  std::string output;  // stdout and stderr
+};
+
+Command run(const std::string& args) {
+  Command c;
+  const std::string cmd = "'" + xcal_exe() + "' " + args + " 2>&1";
+  FILE* pipe = ::popen(cmd.c_str(), "r");
+  if (!pipe) return c;
+  char buf[4096];
+  while (std::fgets(buf, sizeof buf, pipe)) c.output += buf;
+  const int rc = ::pclose(pipe);
+  c.status = WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
+  return c;
+}
+
+json read_json(const std::string& path) {
+  std::ifstream in(path);
+  return json::parse(in);
+}
+
+class QuickCampaign : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    root_ = fs::temp_directory_path() / ("xcal_e2e_" + std::to_string(::getpid()));
+    fs::create_directories(root_);
+    const Command sim =
+        run("simulate --preset quick --seed 7 --out '" + (root_ / "campaign").string() + "'");
+    sim_status_ = sim.status;
+    sim_output_ = sim.output;
+    if (sim.status != 0) return;
+    const Command r = run("run '" + (root_ / "campaign/campaign.toml").string() + "' --out '" +
+                          (root_ / "out").string() + "' --threads 2");
+    run_status_ = r.status;
+    run_output_ = r.output;
+  }
+  static void TearDownTestSuite() {
+    if (!std::getenv("XCAL_KEEP_TEST_OUTPUT")) fs::remove_all(root_);
+  }
+  void SetUp() override {
+    ASSERT_EQ(sim_status_, 0) << sim_output_;
+    ASSERT_EQ(run_status_, 0) << run_output_;
+    report_ = read_json((root_ / "out/report.json").string());
+    truth_ = read_json((root_ / "campaign/truth.json").string());
+  }
+  const json& scan(const std::string& id) const {
+    for (const auto& s : report_["scans"]) {
+      if (s["id"] == id) return s;
+    }
+    static const json none;
+    return none;
+  }
+  const json& instrument(const std::string& name) const {
+    for (const auto& s : report_["instruments"]) {
+      if (s["name"] == name) return s;
+    }
+    static const json none;
+    return none;
+  }
+  static inline fs::path root_;
+  static inline int sim_status_ = -1, run_status_ = -1;
+  static inline std::string sim_output_, run_output_;
+  json report_, truth_;
+};
+
+TEST_F(QuickCampaign, ReportHasEveryKeyOfTheSpec) {
+  EXPECT_EQ(report_["format"], "xcal-report");
+  EXPECT_EQ(report_["version"], 1);
+  ASSERT_TRUE(report_.contains("campaign"));
+  ASSERT_FALSE(report_["scans"].empty());
+  for (const auto& s : report_["scans"]) {
+    for (const char* k : {"id", "instrument", "kind", "status", "n_shots", "n_used", "rejected",
+                          "range_to_surface_m", "prefit", "precision", "registration",
+                          "calibration", "range_jumps", "requirement"}) {
+      EXPECT_TRUE(s.contains(k)) << s["id"] << " lacks " << k;
+    }
+    for (const char* k : {"no_return", "off_dtm", "outlier_5m", "statistical"}) {
+      EXPECT_TRUE(s["rejected"].contains(k)) << k;
+    }
+    for (const char* k : {"translation_m", "rotation_mdeg", "iterations", "converged",
+                          "weak_directions", "median_abs_point_to_plane_m"}) {
+      EXPECT_TRUE(s["registration"].contains(k)) << k;
+    }
+    for (const char* k :
+         {"range_bias_m", "range_bias_sigma_m", "boresight_mdeg", "boresight_sigma_mdeg"}) {
+      EXPECT_TRUE(s["calibration"].contains(k)) << k;
+    }
+    for (const char* k : {"count", "fraction", "size_m", "size_sigma_m", "frames"}) {
+      EXPECT_TRUE(s["range_jumps"].contains(k)) << k;
+    }
+    for (const char* k : {"limit_3sigma_m", "mean_error_ok", "variation_ok"}) {
+      EXPECT_TRUE(s["requirement"].contains(k)) << k;
+    }
+    EXPECT_EQ(s["precision"]["sg_window"], 51);
+    EXPECT_EQ(s["precision"]["sg_order"], 3);
+    if (s["kind"] == "scanning") {
+      EXPECT_TRUE(s["calibration"].contains("trajectory_correction_m"));
+    }
+    // kept + rejected == read
+    std::size_t rejected = 0;
+    for (const auto& [k, v] : s["rejected"].items()) rejected += v.get<std::size_t>();
+    EXPECT_EQ(rejected + s["n_used"].get<std::size_t>(), s["n_shots"].get<std::size_t>())
+        << s["id"];
+  }
+  std::set<std::string> names;
+  for (const auto& i : report_["instruments"]) names.insert(i["name"]);
+  EXPECT_TRUE(names.count("OLA") && names.count("GNC-1") && names.count("GNC-2"));
+  EXPECT_TRUE(fs::exists(root_ / "out/report.html"));
+}
+
+TEST_F(QuickCampaign, RecoversBiasAndBoresightOfEachFlashLidar) {
+  for (const char* name : {"GNC-1", "GNC-2"}) {
+    const json& est = instrument(name);
+    const json& tru = truth_["instruments"][name];
+    ASSERT_TRUE(est["range_bias_m"].is_number()) << name;
+    const double bias_err = est["range_bias_m"].get<double>() - tru["range_bias_m"].get<double>();
+    EXPECT_LT(std::abs(bias_err), 0.05) << name;
+    EXPECT_LT(std::abs(bias_err), 4.0 * est["range_bias_sigma_m"].get<double>()) << name;
+    for (int a = 0; a < 2; ++a) {
+      const double err =
+          est["boresight_mdeg"][a].get<double>() - tru["boresight_mdeg"][a].get<double>();
+      EXPECT_LT(std::abs(err), 2.0) << name << " axis " << a;
+      EXPECT_LT(std::abs(err), 4.0 * est["boresight_sigma_mdeg"][a].get<double>())
+          << name << " axis " << a;
+    }
+  }
+}
+
+TEST_F(QuickCampaign, PrecisionMatchesTheInjectedNoise) {
+  for (const auto& [id, t] : truth_["scans"].items()) {
+    const json& s = scan(id);
+    ASSERT_FALSE(s.is_null()) << id;
+    ASSERT_TRUE(s["precision"]["sg_sd_m"].is_number()) << id;
+    const double sd = s["precision"]["sg_sd_m"].get<double>();
+    const double truth_sd = t["noise_sd_m"].get<double>();
+    EXPECT_NEAR(sd / truth_sd, 1.0, 0.2) << id << " sg_sd " << sd << " truth " << truth_sd;
+  }
+}
+
+TEST_F(QuickCampaign, DetectsTheRangeJumpsOfGnc2AndNoneOnGnc1) {
+  for (const auto& [id, t] : truth_["scans"].items()) {
+    const json& s = scan(id);
+    if (s["kind"] != "flash") continue;
+    std::set<std::size_t> truth_frames, found;
+    if (t.contains("jump_frames")) {
+      for (const auto& f : t["jump_frames"]) truth_frames.insert(f.get<std::size_t>());
+    }
+    for (const auto& f : s["range_jumps"]["frames"]) found.insert(f.get<std::size_t>());
+    std::size_t tp = 0;
+    for (auto f : found) tp += truth_frames.count(f);
+    const std::size_t n_frames = s["n_frames"].get<std::size_t>();
+    if (truth_frames.empty()) {
+      EXPECT_LE(found.size(), n_frames / 100) << id << ": false jump frames";
+      continue;
+    }
+    const double precision = found.empty() ? 0.0 : double(tp) / found.size();
+    const double recall = double(tp) / truth_frames.size();
+    const double f1 = precision + recall > 0 ? 2 * precision * recall / (precision + recall) : 0;
+    EXPECT_GE(f1, 0.9) << id;
+    const double jump_m = truth_["instruments"][s["instrument"].get<std::string>()]["jump_m"];
+    ASSERT_TRUE(s["range_jumps"]["size_m"].is_number()) << id;
+    EXPECT_NEAR(s["range_jumps"]["size_m"].get<double>(), jump_m, 0.15) << id;
+  }
+}
+
+TEST_F(QuickCampaign, WritesTheTablesBehindEveryFigure) {
+  for (const auto& s : report_["scans"]) {
+    if (s["status"] != "ok") continue;
+    const fs::path dir = root_ / "out/scans" / s["id"].get<std::string>();
+    EXPECT_TRUE(fs::exists(dir / "prefit.csv")) << dir;
+    EXPECT_TRUE(fs::exists(dir / "registered.csv")) << dir;
+    EXPECT_TRUE(fs::exists(dir / "registered.ply")) << dir;
+    EXPECT_TRUE(fs::exists(dir / "hillshade.png")) << dir;
+    if (s["kind"] == "flash") {
+      EXPECT_TRUE(fs::exists(dir / "pixels.csv")) << dir;
+    }
+  }
+  // Nothing half-written is left behind.
+  for (const auto& e : fs::recursive_directory_iterator(root_ / "out")) {
+    EXPECT_EQ(e.path().string().find(".tmp"), std::string::npos) << e.path();
+  }
+}
+
+TEST(XcalCli, RefusesEveryBadCampaignFixtureWithExitStatus2AndTheFileInTheMessage) {
+  const fs::path dir = fs::path(XCAL_SOURCE_DIR) / "fixtures/bad_campaigns";
+  ASSERT_TRUE(fs::exists(dir));
+  int count = 0;
+  for (const auto& e : fs::directory_iterator(dir)) {
+    if (e.path().extension() != ".toml") continue;
+    ++count;
+    const fs::path out = fs::temp_directory_path() / ("xcal_bad_" + std::to_string(::getpid()));
+    const Command c = run("run '" + e.path().string() + "' --out '" + out.string() + "'");
+    EXPECT_EQ(c.status, 2) << e.path() << ": " << c.output;
+    EXPECT_NE(c.output.find(e.path().filename().string()), std::string::npos)
+        << e.path() << ": " << c.output;
+    EXPECT_NE(c.output.find("line"), std::string::npos) << e.path() << ": " << c.output;
+    EXPECT_FALSE(fs::exists(out / "report.json")) << e.path();
+    fs::remove_all(out);
+  }
+  EXPECT_GE(count, 10);
+}
+
+TEST(XcalCli, PrintsVersionAndRejectsUnknownSubcommands) {
+  const Command v = run("--version");
+  EXPECT_EQ(v.status, 0);
+  EXPECT_NE(v.output.find("xcal "), std::string::npos);
+  const Command bad = run("frobnicate");
+  EXPECT_EQ(bad.status, 2) << bad.output;
+}
+
+}  // namespace
