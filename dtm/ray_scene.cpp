@@ -79,8 +79,8 @@ struct RayScene::Impl {
 
   /// The refined hit on mesh m for a ray whose Embree hit is facet f at float distance t_f.
   /// Returns false only when the double distance is not positive for every candidate.
-  bool refine(int m, std::uint32_t f, const Eigen::Vector3d& o, const Eigen::Vector3d& d,
-              lidar::SurfaceHit* hit) const {
+  bool refine(int m, std::uint32_t f, double t_f, const Eigen::Vector3d& o,
+              const Eigen::Vector3d& d, lidar::SurfaceHit* hit, double* outside) const {
     const TriangleMesh& mesh = meshes[m];
     const MeshScene& ms = scenes[m];
     auto plane_hit = [&](std::uint32_t facet, double* t, double* out) {
@@ -102,13 +102,18 @@ struct RayScene::Impl {
       found = true;
     }
     if (!found || best_out > 0.0) {
-      // The true crossing is on a facet sharing a corner with f: take the nearest one that
-      // contains the hit; failing that, the one the ray misses by the least.
+      // The true crossing is on a facet sharing a corner with f, at about the float distance
+      // (Embree's error is ~1e-7 of the coordinates; the window is far wider, and far narrower
+      // than the distance to any other crossing of a corner's facets, such as the far side of
+      // a small body seen through a vertex). Nearest containing facet wins; failing that, the
+      // one the ray misses by the least.
+      const double window = 1e-3 + 1e-5 * std::abs(t_f);
       for (std::uint32_t corner : mesh.facets[f]) {
         for (std::uint32_t k = ms.vertex_facet_begin[corner]; k < ms.vertex_facet_begin[corner + 1];
              ++k) {
           const std::uint32_t g = ms.vertex_facets[k];
-          if (g == f || !plane_hit(g, &t, &out) || !(t > 0.0)) continue;
+          if (g == f || !plane_hit(g, &t, &out) || !(t > 0.0) || std::abs(t - t_f) > window)
+            continue;
           const bool inside = out <= 0.0, best_inside = best_out <= 0.0;
           const bool better = !found || (inside && !best_inside) ||
                               (inside && best_inside && t < best_t) ||
@@ -123,6 +128,7 @@ struct RayScene::Impl {
       }
     }
     if (!found) return false;
+    *outside = best_out;
     const auto& tri = mesh.facets[best];
     const Eigen::Vector3d& a = mesh.vertices_m[tri[0]];
     const Eigen::Vector3d n = (mesh.vertices_m[tri[1]] - a).cross(mesh.vertices_m[tri[2]] - a);
@@ -135,35 +141,79 @@ struct RayScene::Impl {
     return true;
   }
 
+  /// One Embree ray from the double origin; false on a miss.
+  bool embree_ray(const MeshScene& ms, const Eigen::Vector3d& o, const Eigen::Vector3d& d,
+                  float tnear, std::uint32_t* facet, float* t) const {
+    const Eigen::Vector3d rel = o - ms.centre_m;
+    RTCIntersectContext context;
+    rtcInitIntersectContext(&context);
+    RTCRayHit rh;
+    rh.ray.org_x = static_cast<float>(rel.x());
+    rh.ray.org_y = static_cast<float>(rel.y());
+    rh.ray.org_z = static_cast<float>(rel.z());
+    rh.ray.dir_x = static_cast<float>(d.x());
+    rh.ray.dir_y = static_cast<float>(d.y());
+    rh.ray.dir_z = static_cast<float>(d.z());
+    rh.ray.tnear = tnear;
+    rh.ray.tfar = std::numeric_limits<float>::infinity();
+    rh.ray.time = 0.0f;
+    rh.ray.mask = 0xFFFFFFFFu;
+    rh.ray.id = 0;
+    rh.ray.flags = 0;
+    rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
+    rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+    rtcIntersect1(ms.scene, &context, &rh);
+    if (rh.hit.geomID == RTC_INVALID_GEOMETRY_ID) return false;
+    *facet = rh.hit.primID;
+    *t = rh.ray.tfar;
+    return true;
+  }
+
+  /// Embree's float test can let a ray aimed exactly at a vertex slip through the fan of
+  /// facets around it (seen on icospheres even with RTC_SCENE_FLAG_ROBUST): the ray then misses
+  /// or hits a back face. In those two cases three rays turned by 1e-6 rad (about 1 mm at
+  /// 1 km) around the original are traced; a front-face hit of one of them names a facet next
+  /// to the true crossing, and the original ray is refined in double on that neighbourhood.
+  bool recover(int m, const Eigen::Vector3d& o, const Eigen::Vector3d& d,
+               lidar::SurfaceHit* hit) const {
+    const MeshScene& ms = scenes[m];
+    const Eigen::Vector3d e1 = d.unitOrthogonal(), e2 = d.cross(e1);
+    constexpr double kTurn = 1e-6;
+    bool found = false;
+    for (int k = 0; k < 3; ++k) {
+      const double a = 2.0 * M_PI * k / 3.0;
+      const Eigen::Vector3d dk = (d + kTurn * (std::cos(a) * e1 + std::sin(a) * e2)).normalized();
+      std::uint32_t facet;
+      float t;
+      if (!embree_ray(ms, o, dk, 0.0f, &facet, &t)) continue;
+      lidar::SurfaceHit h;
+      double out = 0.0;
+      if (!refine(m, facet, t, o, d, &h, &out) || out > 1e-9 || h.normal_A.dot(d) >= 0.0) continue;
+      if (!found || h.distance_m < hit->distance_m) *hit = h;
+      found = true;
+    }
+    return found;
+  }
+
   bool trace(int m, const Eigen::Vector3d& o, const Eigen::Vector3d& d,
              lidar::SurfaceHit* hit) const {
     const MeshScene& ms = scenes[m];
-    const Eigen::Vector3d rel = o - ms.centre_m;
     float tnear = 0.0f;
     // A float hit whose double distance is not positive (origin on the surface) is skipped by
     // tracing on from just beyond it.
     for (int attempt = 0; attempt < 4; ++attempt) {
-      RTCIntersectContext context;
-      rtcInitIntersectContext(&context);
-      RTCRayHit rh;
-      rh.ray.org_x = static_cast<float>(rel.x());
-      rh.ray.org_y = static_cast<float>(rel.y());
-      rh.ray.org_z = static_cast<float>(rel.z());
-      rh.ray.dir_x = static_cast<float>(d.x());
-      rh.ray.dir_y = static_cast<float>(d.y());
-      rh.ray.dir_z = static_cast<float>(d.z());
-      rh.ray.tnear = tnear;
-      rh.ray.tfar = std::numeric_limits<float>::infinity();
-      rh.ray.time = 0.0f;
-      rh.ray.mask = 0xFFFFFFFFu;
-      rh.ray.id = 0;
-      rh.ray.flags = 0;
-      rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
-      rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
-      rtcIntersect1(ms.scene, &context, &rh);
-      if (rh.hit.geomID == RTC_INVALID_GEOMETRY_ID) return false;
-      if (refine(m, rh.hit.primID, o, d, hit)) return true;
-      tnear = std::nextafter(rh.ray.tfar, std::numeric_limits<float>::infinity()) * 1.000001f;
+      std::uint32_t facet;
+      float t;
+      if (!embree_ray(ms, o, d, tnear, &facet, &t)) return attempt == 0 && recover(m, o, d, hit);
+      double out = 0.0;
+      if (refine(m, facet, t, o, d, hit, &out)) {
+        if (hit->normal_A.dot(d) > 0.0) {
+          lidar::SurfaceHit front;
+          if (recover(m, o, d, &front) && front.distance_m < hit->distance_m) *hit = front;
+        }
+        return true;
+      }
+      tnear = std::nextafter(t, std::numeric_limits<float>::infinity()) * 1.000001f;
     }
     return false;
   }

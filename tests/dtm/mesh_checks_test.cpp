@@ -33,7 +33,7 @@ TEST(CheckMesh, IcosphereVolumeBelowSphereAndConverging) {
   const double d2 = 1.0 - r2.volume_m3 / sphere, d4 = 1.0 - r4.volume_m3 / sphere;
   EXPECT_GT(d4, 0.0);
   EXPECT_NEAR(d2 / d4, 16.0, 1.0);
-  EXPECT_LT(d4, 1e-3);
+  EXPECT_LT(d4, 2.5e-3);  // 5120 facets
 }
 
 TEST(CheckMesh, FlippedCubeHasNegativeVolumeAndIsNotOutward) {

@@ -49,10 +49,12 @@ TEST(VoxelizeMesh, PlaneTileGivesPointsOnThePlaneWithThePlaneNormal) {
   }
   EXPECT_LE(worst_plane, kOnPlane_m);
   EXPECT_LE(worst_normal, kNormal);
-  // Occupied voxels ~ area / voxel^2 times the plane's voxel-crossing factor (1 to 1.7).
-  const double area = 50 * 0.23 * 50 * 0.23 / normal.z();
-  EXPECT_GT(dtm.size(), area / 0.01);
-  EXPECT_LT(dtm.size(), 1.8 * area / 0.01);
+  // A plane crosses about area (|nx| + |ny| + |nz|) / voxel^2 voxels (the ROI clips the tile to
+  // 10 m x 10 m); sampling at voxel / 3 misses only corner slivers, so at least 90% of them.
+  const double area = 100.0 / normal.z();
+  const double crossed = area * normal.cwiseAbs().sum() / 0.01;
+  EXPECT_GT(dtm.size(), 0.9 * crossed);
+  EXPECT_LE(dtm.size(), crossed * 1.01);
 }
 
 TEST(VoxelizeMesh, FarOffsetRegionWithKeysBeyond32BitsAtOneCentimetre) {
