@@ -1,8 +1,9 @@
 // Benchmark of the measurement models against their ray tracer: raw Embree rtcIntersect1 on the
 // same mesh and the same rays (each shot's first ray), dtm::RayScene::intersect (Embree plus the
 // double refinement), the ray-traced model compute_range (two light-time legs, aberration, ~1
-// cast per shot), the projection model project_range, and the TBB batch. Single-thread rates are
-// compared (the ratio must stay >= 0.5); the batch shows the all-threads rate.
+// cast per shot) one shot at a time and as the batch compute_ranges (one thread, and all
+// threads), and the projection model project_range. Single-thread rates are compared: the
+// batch's shots per second over raw Embree's rays per second must stay >= 0.5.
 // The subject: a synthetic rough terrain tile (0.3 m facets, ~318k facets, boulders and
 // roughness) under an OLA-like +-4 deg raster from 700 m, with Bennu's SSB motion (28 km/s) and
 // rotation, at realistic magnitudes (SSB 1.5e11 m, ET 6.2e8 s).
@@ -12,6 +13,7 @@
 #include <sys/resource.h>
 #include <tbb/global_control.h>
 #include <tbb/info.h>
+#include <tbb/task_arena.h>
 
 #include <cmath>
 #include <cstdio>
@@ -103,6 +105,7 @@ struct Setup {
   Eigen::Vector3d centre_A = Eigen::Vector3d::Zero();  // raw Embree geometry is relative to it
   std::size_t facets = 0;
   double casts_per_shot = 0.0, iterations_per_shot = 0.0, valid_fraction = 0.0;
+  double single_casts_per_shot = 0.0;
 };
 
 Setup* g_setup = nullptr;
@@ -209,6 +212,13 @@ void build_setup(Setup* s) {
   s->casts_per_shot = valid ? static_cast<double>(casts) / valid : NAN;
   s->iterations_per_shot = valid ? static_cast<double>(iterations) / valid : NAN;
   s->valid_fraction = static_cast<double>(valid) / kShots;
+  // Casts per shot of single, unhinted shots (every shot starts from its own first guess).
+  long single_casts = 0;
+  for (int i = 0; i < kShots; i += 10) {
+    const auto r = lidar::compute_range(s->world, s->instrument, *s->scene, s->t_e[i], s->los_L[i]);
+    if (r.status == lidar::ShotStatus::kValid) single_casts += r.casts;
+  }
+  s->single_casts_per_shot = static_cast<double>(single_casts) / (valid / 10.0);
 }
 
 void BM_RawEmbreeIntersect1(benchmark::State& state) {
@@ -277,7 +287,21 @@ void BM_ProjectRange(benchmark::State& state) {
   state.SetItemsProcessed(state.iterations());
 }
 
-void BM_ComputeRangesBatchAllThreads(benchmark::State& state) {
+// The production path: the batch (each shot starts from its predecessor's light time), on one
+// thread so that it compares with the single-thread peers.
+void BM_ComputeRangesOneThread(benchmark::State& state) {
+  const Setup& s = *g_setup;
+  tbb::task_arena one(1);
+  for (auto _ : state) {
+    one.execute([&] {
+      auto results = lidar::compute_ranges(s.world, s.instrument, *s.scene, s.t_e, s.los_L);
+      benchmark::DoNotOptimize(results.data());
+    });
+  }
+  state.SetItemsProcessed(state.iterations() * static_cast<std::int64_t>(s.t_e.size()));
+}
+
+void BM_ComputeRangesAllThreads(benchmark::State& state) {
   const Setup& s = *g_setup;
   for (auto _ : state) {
     auto results = lidar::compute_ranges(s.world, s.instrument, *s.scene, s.t_e, s.los_L);
@@ -289,8 +313,9 @@ void BM_ComputeRangesBatchAllThreads(benchmark::State& state) {
 BENCHMARK(BM_RawEmbreeIntersect1);
 BENCHMARK(BM_RaySceneIntersect);
 BENCHMARK(BM_ComputeRange);
+BENCHMARK(BM_ComputeRangesOneThread)->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_ComputeRangesAllThreads)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_ProjectRange);
-BENCHMARK(BM_ComputeRangesBatchAllThreads)->Unit(benchmark::kMillisecond);
 
 // Keeps each run's items_per_second for the summary line.
 class CapturingReporter : public benchmark::ConsoleReporter {
@@ -318,20 +343,25 @@ int main(int argc, char** argv) {
 
   const double raw = reporter.rate["BM_RawEmbreeIntersect1"];
   const double scene = reporter.rate["BM_RaySceneIntersect"];
-  const double model = reporter.rate["BM_ComputeRange"];
+  const double single = reporter.rate["BM_ComputeRange"];
+  const double model = reporter.rate["BM_ComputeRangesOneThread"];
+  const double batch = reporter.rate["BM_ComputeRangesAllThreads/real_time"];
   const double projection = reporter.rate["BM_ProjectRange"];
-  const double batch = reporter.rate["BM_ComputeRangesBatchAllThreads"];
   rusage usage{};
   getrusage(RUSAGE_SELF, &usage);
   rtcReleaseScene(setup.raw);
   rtcReleaseDevice(setup.device);
+  // vs_raw_embree: the model's shots per second (batch, one thread) over raw rtcIntersect1 rays
+  // per second (one thread), same mesh, same rays.
   std::printf(
       "bench models: vs_raw_embree=%.3f casts_per_shot=%.3f shots_per_s=%.0f "
       "iterations_per_shot=%.2f raw_embree_rays_per_s=%.0f rayscene_rays_per_s=%.0f "
-      "vs_rayscene=%.3f projections_per_s=%.0f batch_shots_per_s=%.0f threads=%d "
-      "valid_fraction=%.4f facets=%zu peak_rss_mb=%.1f\n",
+      "vs_rayscene=%.3f single_shot_per_s=%.0f single_shot_vs_raw_embree=%.3f "
+      "single_shot_casts=%.3f batch_all_threads_shots_per_s=%.0f threads=%d "
+      "projections_per_s=%.0f valid_fraction=%.4f facets=%zu peak_rss_mb=%.1f\n",
       raw > 0 ? model / raw : NAN, setup.casts_per_shot, model, setup.iterations_per_shot, raw,
-      scene, scene > 0 ? model / scene : NAN, projection, batch, tbb::info::default_concurrency(),
+      scene, scene > 0 ? model / scene : NAN, single, raw > 0 ? single / raw : NAN,
+      setup.single_casts_per_shot, batch, tbb::info::default_concurrency(), projection,
       setup.valid_fraction, setup.facets, usage.ru_maxrss / 1024.0);
   return 0;
 }

@@ -626,7 +626,9 @@ TEST(ComputeRanges, ShotTableKeepsRejectedStatusesAndModelsTheRest) {
   EXPECT_EQ(points[1].status, ShotStatus::kNoReturn);
   EXPECT_EQ(points[3].status, ShotStatus::kOutsideEphemeris);
   const RangeResult single = compute_range(w, g, sphere, s.t0_s + 0.2, los[2]);
-  EXPECT_EQ(ranges[2].range_m, single.range_m);
+  // The batch starts each shot from its predecessor's light time: the same fixed point, to
+  // far below the tolerance.
+  EXPECT_NEAR(ranges[2].range_m, single.range_m, 1e-8);
   EXPECT_THROW(compute_ranges(w, g, sphere, std::vector<double>{1.0, 2.0}, los),
                std::invalid_argument);
 }
