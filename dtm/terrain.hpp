@@ -22,7 +22,7 @@ struct TerrainOptions {
   /// Fibonacci sample of 20000 directions). Must be in (10, 10000).
   double mean_radius_m = 245.0;
   /// Top shape: r0 (1 + c20 P2(sin lat) + c40 P4(sin lat)). c20 < 0 flattens the poles.
-  double c20 = -0.05;
+  double c20 = -0.06;
   double c40 = 0.02;
   /// Equatorial ridge: a Gaussian in latitude (height, 1-sigma width). Height >= 0, width > 0.
   double ridge_height_m = 6.0;
