@@ -1,0 +1,389 @@
+// The whole pipeline, end to end: `xcal run` on the paper's Orbital B campaign (`xcal simulate
+// --preset orbital-b`, five 12-minute periods of GNC-1 and of GNC-2 with their full-rate OLA
+// scans) and, for comparison, on the quick preset. Each run is a child process (the real
+// executable, as a user runs it): wall time, the child's peak memory (wait4 ru_maxrss, the
+// largest of xcal and any helper it waited for) and report.json's "stages_s".
+// Targets (issue): orbital-b under 120 s and 8 GB.
+// The campaigns are simulated once into a cache, $XCAL_BENCH_CACHE (default BUILD/bench-cache),
+// and reused while CACHE/NAME/campaign.toml exists (simulated into NAME.partial, then renamed).
+// The executable: $XCAL_EXE, else BUILD/pipelines/xcal (BUILD: two folders above this program).
+// Other settings: XCAL_BENCH_SEED (1), XCAL_BENCH_THREADS (xcal's default: all cores),
+// XCAL_BENCH_NO_FIGURES=1 (pass --no-figures), XCAL_BENCH_SIM_TIMEOUT_S (3600),
+// XCAL_BENCH_RUN_TIMEOUT_S (1800), XCAL_BENCH_SKIP_ORBITAL_B=1 (quick only).
+// A simulation or run that fails or times out is said so; no number is made up for it.
+// Last line: `bench run: orbital_b_s=S peak_gb=G quick_s=Q ...`.
+#include <benchmark/benchmark.h>
+#include <fcntl.h>
+#include <signal.h>
+#include <sys/resource.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cstdint>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <string>
+#include <thread>
+#include <utility>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+namespace {
+
+namespace fs = std::filesystem;
+using json = nlohmann::json;
+using Clock = std::chrono::steady_clock;
+
+double env_double(const char* name, double fallback) {
+  const char* v = std::getenv(name);
+  return v && *v ? std::atof(v) : fallback;
+}
+
+bool env_flag(const char* name) {
+  const char* v = std::getenv(name);
+  return v && *v && std::string(v) != "0";
+}
+
+// The build folder: this program is BUILD/pipelines/bench/xcal_bench_run.
+fs::path build_dir() {
+  std::error_code ec;
+  const fs::path self = fs::read_symlink("/proc/self/exe", ec);
+  if (ec) return fs::current_path();
+  return self.parent_path().parent_path().parent_path();
+}
+
+std::string xcal_exe() {
+  const char* env = std::getenv("XCAL_EXE");
+  return env && *env ? env : (build_dir() / "pipelines" / "xcal").string();
+}
+
+fs::path cache_dir() {
+  const char* env = std::getenv("XCAL_BENCH_CACHE");
+  return env && *env ? fs::path(env) : build_dir() / "bench-cache";
+}
+
+double load_avg_1min() {
+  double load = 0.0;
+  std::ifstream("/proc/loadavg") >> load;
+  return load;
+}
+
+/// One child process: its exit, wall time and peak resident memory.
+struct ChildRun {
+  bool started = false;
+  bool timed_out = false;
+  int exit_status = -1;  ///< -1 when killed by a signal (see signal)
+  int signal = 0;
+  double wall_s = 0.0;
+  double peak_gb = 0.0;  ///< wait4 ru_maxrss (kB) / 1e6
+  std::string log_path;  ///< stdout and stderr
+  bool ok() const { return started && !timed_out && exit_status == 0; }
+  std::string what() const {
+    if (!started) return "could not start";
+    if (timed_out) return "timed out after " + std::to_string(wall_s) + " s (killed)";
+    if (signal) return "killed by signal " + std::to_string(signal);
+    return "exit status " + std::to_string(exit_status);
+  }
+};
+
+/// Runs argv (argv[0] the executable) with stdout+stderr into log_path; kills it (SIGKILL to
+/// its process group) after timeout_s.
+ChildRun run_child(const std::vector<std::string>& argv, const std::string& log_path,
+                   double timeout_s) {
+  ChildRun r;
+  r.log_path = log_path;
+  std::vector<char*> args;
+  for (const auto& a : argv) args.push_back(const_cast<char*>(a.c_str()));
+  args.push_back(nullptr);
+  const auto t0 = Clock::now();
+  const pid_t pid = ::fork();
+  if (pid < 0) return r;
+  if (pid == 0) {
+    ::setpgid(0, 0);
+    const int fd = ::open(log_path.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+    if (fd >= 0) {
+      ::dup2(fd, 1);
+      ::dup2(fd, 2);
+      ::close(fd);
+    }
+    ::execv(args[0], args.data());
+    std::perror("execv");
+    ::_exit(127);
+  }
+  r.started = true;
+  int status = 0;
+  rusage ru{};
+  for (;;) {
+    const pid_t w = ::wait4(pid, &status, WNOHANG, &ru);
+    if (w == pid) break;
+    if (w < 0) {
+      r.started = false;
+      return r;
+    }
+    const double elapsed = std::chrono::duration<double>(Clock::now() - t0).count();
+    if (!r.timed_out && elapsed > timeout_s) {
+      r.timed_out = true;
+      ::kill(-pid, SIGKILL);
+      ::kill(pid, SIGKILL);
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  r.wall_s = std::chrono::duration<double>(Clock::now() - t0).count();
+  r.peak_gb = static_cast<double>(ru.ru_maxrss) / 1e6;  // kB -> GB
+  if (WIFEXITED(status)) r.exit_status = WEXITSTATUS(status);
+  if (WIFSIGNALED(status)) r.signal = WTERMSIG(status);
+  return r;
+}
+
+std::string tail_of(const std::string& path, std::size_t lines) {
+  std::ifstream in(path);
+  std::vector<std::string> all;
+  std::string line;
+  while (std::getline(in, line)) all.push_back(line);
+  std::string s;
+  for (std::size_t i = all.size() > lines ? all.size() - lines : 0; i < all.size(); ++i) {
+    s += "    | " + all[i] + "\n";
+  }
+  return s;
+}
+
+std::uintmax_t folder_bytes(const fs::path& dir) {
+  std::uintmax_t n = 0;
+  std::error_code ec;
+  for (const auto& e : fs::recursive_directory_iterator(dir, ec)) {
+    if (e.is_regular_file(ec)) n += e.file_size(ec);
+  }
+  return n;
+}
+
+/// A preset's campaign, simulated into the cache when missing.
+struct Campaign {
+  std::string preset;
+  fs::path toml;
+  bool ok = false;
+  bool reused = false;
+  std::string message;  ///< why it is missing
+  double simulate_s = 0.0;
+};
+
+Campaign ensure_campaign(const std::string& preset) {
+  Campaign c;
+  c.preset = preset;
+  const fs::path dir = cache_dir() / preset;
+  c.toml = dir / "campaign.toml";
+  std::error_code ec;
+  if (fs::exists(c.toml, ec)) {
+    c.ok = c.reused = true;
+    std::printf("setup: %s: reusing %s (%.2f GB)\n", preset.c_str(), c.toml.c_str(),
+                folder_bytes(dir) / 1e9);
+    return c;
+  }
+  const fs::path partial = cache_dir() / (preset + ".partial");
+  fs::remove_all(partial, ec);
+  fs::create_directories(cache_dir(), ec);
+  const std::string seed = std::to_string(static_cast<long long>(env_double("XCAL_BENCH_SEED", 1)));
+  const double timeout_s = env_double("XCAL_BENCH_SIM_TIMEOUT_S", 3600);
+  std::printf("setup: %s: simulating into %s (seed %s, limit %.0f s) ...\n", preset.c_str(),
+              dir.c_str(), seed.c_str(), timeout_s);
+  std::fflush(stdout);
+  const ChildRun sim = run_child({xcal_exe(), "simulate", "--preset", preset, "--seed", seed,
+                                  "--out", partial.string()},
+                                 (cache_dir() / (preset + ".simulate.log")).string(), timeout_s);
+  c.simulate_s = sim.wall_s;
+  if (!sim.ok() || !fs::exists(partial / "campaign.toml", ec)) {
+    c.message = "xcal simulate --preset " + preset + " failed: " + sim.what() + " after " +
+                std::to_string(sim.wall_s) + " s (log " + sim.log_path + ")";
+    std::printf("setup: %s\n%s", c.message.c_str(), tail_of(sim.log_path, 10).c_str());
+    fs::remove_all(partial, ec);
+    return c;
+  }
+  fs::rename(partial, dir, ec);
+  if (ec) {
+    c.message = "cannot rename " + partial.string() + " to " + dir.string() + ": " + ec.message();
+    std::printf("setup: %s\n", c.message.c_str());
+    return c;
+  }
+  c.ok = true;
+  std::printf("setup: %s: simulated in %.1f s (peak %.2f GB, %.2f GB written)\n", preset.c_str(),
+              sim.wall_s, sim.peak_gb, folder_bytes(dir) / 1e9);
+  return c;
+}
+
+/// One `xcal run` and what its report says.
+struct RunResult {
+  bool attempted = false;
+  bool ok = false;      ///< exit 0 and report.json read
+  std::string message;  ///< why not
+  ChildRun child;
+  std::vector<std::pair<std::string, double>> stages_s;
+  int scans = 0, scans_ok = 0;
+  std::vector<std::string> failed;  ///< "ID: reason"
+};
+
+std::map<std::string, RunResult> g_results;
+std::map<std::string, Campaign> g_campaigns;
+
+RunResult run_xcal(const Campaign& c) {
+  RunResult r;
+  r.attempted = true;
+  if (!c.ok) {
+    r.message = c.message;
+    return r;
+  }
+  const fs::path out = cache_dir() / "runs" / c.preset;
+  std::error_code ec;
+  fs::remove_all(out, ec);
+  fs::create_directories(out.parent_path(), ec);
+  std::vector<std::string> argv{xcal_exe(), "run", c.toml.string(), "--out", out.string()};
+  if (const char* t = std::getenv("XCAL_BENCH_THREADS"); t && *t) {
+    argv.push_back("--threads");
+    argv.push_back(t);
+  }
+  if (env_flag("XCAL_BENCH_NO_FIGURES")) argv.push_back("--no-figures");
+  r.child = run_child(argv, (cache_dir() / "runs" / (c.preset + ".log")).string(),
+                      env_double("XCAL_BENCH_RUN_TIMEOUT_S", 1800));
+  if (!r.child.ok()) {
+    r.message = "xcal run on " + c.preset + ": " + r.child.what() + " (log " + r.child.log_path +
+                ")\n" + tail_of(r.child.log_path, 10);
+    return r;
+  }
+  std::ifstream in(out / "report.json");
+  const json report = json::parse(in, nullptr, /*allow_exceptions=*/false);
+  if (report.is_discarded() || !report.is_object()) {
+    r.message = "xcal run on " + c.preset + ": no readable " + (out / "report.json").string();
+    return r;
+  }
+  if (report.contains("stages_s") && report["stages_s"].is_object()) {
+    for (const auto& [k, v] : report["stages_s"].items()) {
+      if (v.is_number()) r.stages_s.emplace_back(k, v.get<double>());
+    }
+  }
+  if (report.contains("scans") && report["scans"].is_array()) {
+    for (const auto& s : report["scans"]) {
+      ++r.scans;
+      if (s.value("status", "") == "ok") {
+        ++r.scans_ok;
+      } else {
+        r.failed.push_back(s.value("id", "?") + ": " +
+                           (s.contains("reason") && s["reason"].is_string()
+                                ? s["reason"].get<std::string>()
+                                : std::string("(no reason)")));
+      }
+    }
+  }
+  r.ok = true;
+  return r;
+}
+
+void BM_XcalRun(benchmark::State& state, std::string preset) {
+  for (auto _ : state) {
+    RunResult r = run_xcal(g_campaigns[preset]);
+    if (!r.ok) {
+      g_results[preset] = r;
+      state.SkipWithError(r.message.c_str());
+      break;
+    }
+    state.SetIterationTime(r.child.wall_s);
+    state.counters["peak_gb"] = r.child.peak_gb;
+    state.counters["scans_ok"] = r.scans_ok;
+    state.counters["scans"] = r.scans;
+    g_results[preset] = r;
+  }
+}
+
+void print_stages(const std::string& preset) {
+  const auto it = g_results.find(preset);
+  if (it == g_results.end() || !it->second.attempted) return;
+  const RunResult& r = it->second;
+  if (!r.ok) {
+    std::printf("%s: NOT MEASURED: %s\n", preset.c_str(), r.message.c_str());
+    return;
+  }
+  std::printf("%s: wall %.1f s, peak %.2f GB, %d of %d scans ok\n", preset.c_str(),
+              r.child.wall_s, r.child.peak_gb, r.scans_ok, r.scans);
+  std::vector<std::pair<std::string, double>> stages = r.stages_s;
+  std::sort(stages.begin(), stages.end(),
+            [](const auto& a, const auto& b) { return a.second > b.second; });
+  for (const auto& [name, s] : stages) {
+    std::printf("  stage %-22s %8.2f s\n", name.c_str(), s);
+  }
+  for (const auto& f : r.failed) std::printf("  failed scan %s\n", f.c_str());
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  benchmark::Initialize(&argc, argv);
+  std::printf("xcal: %s\ncache: %s\nload average (1 min) at start: %.1f\n", xcal_exe().c_str(),
+              cache_dir().c_str(), load_avg_1min());
+  if (::access(xcal_exe().c_str(), X_OK) != 0) {
+    std::printf("bench run: orbital_b_s=none peak_gb=none quick_s=none "
+                "error=\"no executable %s (set XCAL_EXE)\"\n",
+                xcal_exe().c_str());
+    return 1;
+  }
+  const bool want_orbital = !env_flag("XCAL_BENCH_SKIP_ORBITAL_B");
+  g_campaigns["quick"] = ensure_campaign("quick");
+  if (want_orbital) g_campaigns["orbital-b"] = ensure_campaign("orbital-b");
+
+  benchmark::RegisterBenchmark("xcal_run/quick", BM_XcalRun, std::string("quick"))
+      ->Iterations(1)
+      ->UseManualTime()
+      ->Unit(benchmark::kSecond);
+  if (want_orbital) {
+    benchmark::RegisterBenchmark("xcal_run/orbital-b", BM_XcalRun, std::string("orbital-b"))
+        ->Iterations(1)
+        ->UseManualTime()
+        ->Unit(benchmark::kSecond);
+  }
+  benchmark::RunSpecifiedBenchmarks();
+  benchmark::Shutdown();
+
+  print_stages("quick");
+  print_stages("orbital-b");
+
+  // The last line: numbers only for what was measured.
+  auto number = [](const std::string& preset, bool time) -> std::string {
+    const auto it = g_results.find(preset);
+    if (it == g_results.end() || !it->second.ok) return "none";
+    char buf[64];
+    std::snprintf(buf, sizeof buf, time ? "%.1f" : "%.2f",
+                  time ? it->second.child.wall_s : it->second.child.peak_gb);
+    return buf;
+  };
+  std::string note;
+  const auto ob = g_results.find("orbital-b");
+  if (!want_orbital) {
+    note = " note=\"orbital-b skipped (XCAL_BENCH_SKIP_ORBITAL_B)\"";
+  } else if (ob == g_results.end() || !ob->second.ok) {
+    std::string why = ob == g_results.end() ? std::string("not run") : ob->second.message;
+    why = why.substr(0, why.find('\n'));
+    std::replace(why.begin(), why.end(), '"', '\'');
+    note = " note=\"orbital-b not measured: " + why + "\"";
+  } else {
+    const bool met = ob->second.child.wall_s < 120.0 && ob->second.child.peak_gb < 8.0;
+    note = std::string(" targets_120s_8gb=") + (met ? "met" : "missed");
+    note += " orbital_b_scans_ok=" + std::to_string(ob->second.scans_ok) + "/" +
+            std::to_string(ob->second.scans);
+  }
+  const auto& ocamp = g_campaigns["orbital-b"];
+  if (want_orbital && ocamp.ok && !ocamp.reused) {
+    char buf[64];
+    std::snprintf(buf, sizeof buf, " orbital_b_simulate_s=%.1f", ocamp.simulate_s);
+    note += buf;
+  }
+  std::printf("bench run: orbital_b_s=%s peak_gb=%s quick_s=%s quick_peak_gb=%s "
+              "load_avg_1min=%.1f%s\n",
+              number("orbital-b", true).c_str(), number("orbital-b", false).c_str(),
+              number("quick", true).c_str(), number("quick", false).c_str(), load_avg_1min(),
+              note.c_str());
+  const bool all_ok = g_results.count("quick") && g_results["quick"].ok &&
+                      (!want_orbital || (ob != g_results.end() && ob->second.ok));
+  return all_ok ? 0 : 1;
+}
