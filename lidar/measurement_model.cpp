@@ -102,7 +102,18 @@ class Spin {
   Eigen::Matrix3d T_B_from_N_at(double tau) const {
     if (!constant_pole_) return T_B_from_N(*model_, t_e_, tau);
     if (tau == 0.0 || w_dot_rad_s_ == 0.0) return T_B_from_N_e_;
-    return R3(w_dot_rad_s_ * tau) * T_B_from_N_e_;
+    const double a = w_dot_rad_s_ * tau;
+    if (std::abs(a) > 1e-4) return R3(a) * T_B_from_N_e_;
+    // Over a light time the turn is ~1e-9 rad: the series to a^4 is exact to double rounding
+    // (next terms a^5 / 120, a^6 / 720 < 1e-22) and needs no trigonometry.
+    const double a2 = a * a;
+    const double c = 1.0 - 0.5 * a2 * (1.0 - a2 / 12.0);
+    const double s = a * (1.0 - a2 / 6.0);
+    Eigen::Matrix3d out;
+    out.row(0) = c * T_B_from_N_e_.row(0) + s * T_B_from_N_e_.row(1);
+    out.row(1) = -s * T_B_from_N_e_.row(0) + c * T_B_from_N_e_.row(1);
+    out.row(2) = T_B_from_N_e_.row(2);
+    return out;
   }
   Eigen::Vector3d omega_N(double tau) const {
     // Constant pole: the spin is Wdot about the pole, B's +Z, i.e. row 2 of T_B_from_N.
