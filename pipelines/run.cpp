@@ -218,7 +218,10 @@ json failed_scan(const lidar::ScanConfig& scan, const lidar::InstrumentConfig& i
 
 json registration_json(const registration::IcpResult& icp) {
   json j;
-  const Eigen::Vector3d t = icp.T_target_from_scan.translation();
+  // The translation of the scan's centroid (the rotation turns about it), not of the A origin
+  // 250 m away, whose motion a tiny rotation would dominate.
+  const Eigen::Vector3d c = icp.scan_centroid_target_m;
+  const Eigen::Vector3d t = icp.T_target_from_scan * c - c;
   const Eigen::AngleAxisd aa(icp.T_target_from_scan.rotation());
   const Eigen::Vector3d rv = aa.angle() * aa.axis() * kRadToMdeg;
   j["translation_m"] = {num(t.x()), num(t.y()), num(t.z())};
@@ -399,14 +402,13 @@ void write_registered(const std::string& dir, const std::vector<Eigen::Vector3d>
   write_hillshade(dir, map, en, scene, tables);
 }
 
-// The registration target of a region: the voxelised DTM (first mesh in priority order that
-// covers it) plus the OLA clouds inside it.
-dtm::VoxelDtm build_target(const dtm::RayScene& scene, const Eigen::AlignedBox3d& roi,
+// The registration target of a region: the voxelised DTM of the mesh that most of the scan's
+// rays hit (the priority rule already chose it per shot), plus the OLA clouds inside the region.
+dtm::VoxelDtm build_target(const dtm::RayScene& scene, int mesh, const Eigen::AlignedBox3d& roi,
                            const std::vector<const OlaCloud*>& clouds) {
   dtm::VoxelDtm target;
-  for (std::size_t m = 0; m < scene.num_meshes(); ++m) {
-    target = dtm::voxelize_mesh(scene.mesh(static_cast<int>(m)), roi);
-    if (target.size() > 100) break;
+  if (mesh >= 0 && static_cast<std::size_t>(mesh) < scene.num_meshes()) {
+    target = dtm::voxelize_mesh(scene.mesh(mesh), roi);
   }
   for (const OlaCloud* c : clouds) {
     std::vector<Eigen::Vector3d> p, n;
@@ -419,6 +421,23 @@ dtm::VoxelDtm build_target(const dtm::RayScene& scene, const Eigen::AlignedBox3d
     if (!p.empty()) dtm::merge_cloud(&target, p, n);
   }
   return target;
+}
+
+// The mesh hit most often (ties: the higher priority, i.e. the lower index).
+int dominant_mesh(const std::vector<lidar::RangeResult>& rr) {
+  std::map<int, std::size_t> count;
+  for (const auto& r : rr) {
+    if (r.status == ShotStatus::kValid) ++count[r.mesh];
+  }
+  int best = -1;
+  std::size_t best_n = 0;
+  for (const auto& [m, n] : count) {
+    if (n > best_n) {
+      best = m;
+      best_n = n;
+    }
+  }
+  return best;
 }
 
 Eigen::AlignedBox3d bounding_box(const std::vector<Eigen::Vector3d>& pts, double margin_m) {
@@ -551,37 +570,66 @@ ScanReport process_scanning(const Context& ctx, const lidar::ScanConfig& scan,
   const double t_mid = 0.5 * (t_begin + t_end);
   const std::size_t stride = std::max<std::size_t>(
       1, used.size() / std::max<std::size_t>(1, ctx.options.max_ola_fit_shots));
-  registration::GroupedLsqProblem lsq;
-  const std::size_t nfit = (used.size() + stride - 1) / stride;
-  lsq.J.resize(static_cast<Eigen::Index>(nfit), 6);
-  lsq.r.resize(static_cast<Eigen::Index>(nfit));
-  lsq.parameter_names = {"c0_x", "c0_y", "c0_z", "c1_x", "c1_y", "c1_z"};
-  const double dt_scale = std::max(1.0, 0.5 * (t_end - t_begin));
-  for (std::size_t i = 0, row = 0; i < used.size(); i += stride, ++row) {
-    const std::size_t k = used[i];
-    const Eigen::Matrix3d RNA = R_N_from_A(*ctx.world, t[k]);
-    const Eigen::Vector3d n_N = RNA * rr[k].normal_A;
-    const Eigen::Vector3d u_N =
-        ctx.world->spacecraft.attitude.R_N_from_S(t[k]) * geom.R_S_from_L * los[k];
-    const double nu = n_N.dot(u_N);
-    const Eigen::Vector3d Jc =
-        std::abs(nu) > 1e-3 ? Eigen::Vector3d(-n_N / nu) : Eigen::Vector3d::Zero();
-    const double dt = (t[k] - t_mid) / dt_scale;
-    lsq.J.row(static_cast<Eigen::Index>(row)) << Jc.transpose(), dt * Jc.transpose();
-    lsq.r[static_cast<Eigen::Index>(row)] = resid[i];
+  // Gauss-Newton: the partials come from the DTM's facet normals, noisy at the facet scale,
+  // so one linear step underestimates the lateral offset (errors in the regressors); re-tracing
+  // with the corrected trajectory and solving again converges to the consistent solution.
+  std::vector<std::size_t> fit_rows;  // indices into used
+  for (std::size_t i = 0; i < used.size(); i += stride) fit_rows.push_back(i);
+  std::vector<double> t_fit(fit_rows.size());
+  std::vector<Eigen::Vector3d> los_fit(fit_rows.size());
+  for (std::size_t r = 0; r < fit_rows.size(); ++r) {
+    t_fit[r] = t[used[fit_rows[r]]];
+    los_fit[r] = los[used[fit_rows[r]]];
   }
-  const registration::GroupedLsqResult fit = registration::solve_grouped_lsq(lsq);
+  std::vector<lidar::RangeResult> rr_fit(fit_rows.size());
+  for (std::size_t r = 0; r < fit_rows.size(); ++r) rr_fit[r] = rr[used[fit_rows[r]]];
+  const double dt_scale = std::max(1.0, 0.5 * (t_end - t_begin));
   TrajectoryAnchor anchor;
   anchor.scan_id = scan.id;
   anchor.t_begin_s = t_begin;
   anchor.t_end_s = t_end;
   anchor.t_mid_s = t_mid;
+  registration::GroupedLsqResult fit;
+  int gauss_newton = 0;
+  for (; gauss_newton < 6; ++gauss_newton) {
+    registration::GroupedLsqProblem lsq;
+    lsq.J.resize(static_cast<Eigen::Index>(fit_rows.size()), 6);
+    lsq.r.resize(static_cast<Eigen::Index>(fit_rows.size()));
+    lsq.parameter_names = {"c0_x", "c0_y", "c0_z", "c1_x", "c1_y", "c1_z"};
+    std::size_t row = 0;
+    for (std::size_t r = 0; r < fit_rows.size(); ++r) {
+      if (rr_fit[r].status != ShotStatus::kValid) continue;
+      const std::size_t k = used[fit_rows[r]];
+      const Eigen::Matrix3d RNA = R_N_from_A(*ctx.world, t[k]);
+      const Eigen::Vector3d n_N = RNA * rr_fit[r].normal_A;
+      const Eigen::Vector3d u_N =
+          ctx.world->spacecraft.attitude.R_N_from_S(t[k]) * geom.R_S_from_L * los[k];
+      const double nu = n_N.dot(u_N);
+      const double res = rho[k] - rr_fit[r].range_m;
+      if (std::abs(nu) < 1e-3 || std::abs(res) > 5.0) continue;
+      const Eigen::Vector3d Jc = -n_N / nu;
+      const double dt = (t[k] - t_mid) / dt_scale;
+      lsq.J.row(static_cast<Eigen::Index>(row)) << Jc.transpose(), dt * Jc.transpose();
+      lsq.r[static_cast<Eigen::Index>(row)] = res;
+      ++row;
+    }
+    lsq.J.conservativeResize(static_cast<Eigen::Index>(row), 6);
+    lsq.r.conservativeResize(static_cast<Eigen::Index>(row));
+    fit = registration::solve_grouped_lsq(lsq);
+    if (fit.status != registration::LsqStatus::kConverged &&
+        fit.status != registration::LsqStatus::kMaxIterations) {
+      break;
+    }
+    anchor.c0_m += fit.x.head<3>();
+    anchor.c1_m_s += fit.x.tail<3>() / dt_scale;
+    anchor.covariance = fit.covariance;
+    if (fit.x.head<3>().norm() < 2e-4 && fit.x.tail<3>().norm() < 2e-4) break;
+    const lidar::World world_k = corrected_world(*ctx.world, {anchor});
+    rr_fit = lidar::compute_ranges(world_k, geom, *ctx.scene, t_fit, los_fit, ctx.model);
+  }
   const bool traj_ok = fit.status == registration::LsqStatus::kConverged ||
                        fit.status == registration::LsqStatus::kMaxIterations;
   if (traj_ok) {
-    anchor.c0_m = fit.x.head<3>();
-    anchor.c1_m_s = fit.x.tail<3>() / dt_scale;
-    anchor.covariance = fit.covariance;
     anchors->push_back(anchor);
   } else {
     warnings->push_back(scan.id + ": trajectory correction not estimated: " + fit.message);
@@ -618,7 +666,10 @@ ScanReport process_scanning(const Context& ctx, const lidar::ScanConfig& scan,
   std::vector<Eigen::Vector3d> reg_pts;
   for (std::size_t i = 0; i < cloud.points_A.size(); i += reg_stride)
     reg_pts.push_back(cloud.points_A[i]);
-  const dtm::VoxelDtm target = build_target(*ctx.scene, bounding_box(reg_pts, 5.0), {});
+  auto t_sub = Clock::now();
+  const dtm::VoxelDtm target =
+      build_target(*ctx.scene, dominant_mesh(rr), bounding_box(reg_pts, 5.0), {});
+  ctx.stage("registration_target", t_sub);
   registration::IcpResult icp;
   std::vector<double> p2p;
   if (target.size() >= 100) {
@@ -702,7 +753,7 @@ ScanReport process_scanning(const Context& ctx, const lidar::ScanConfig& scan,
   } else {
     cal["trajectory_correction_m"] = {nullptr, nullptr, nullptr};
   }
-  cal["trajectory_fit"] = fit.message;
+  cal["trajectory_fit"] = fit.message + fmt::format("; {} Gauss-Newton steps", gauss_newton + 1);
   j["calibration"] = cal;
   j["range_jumps"] = {{"count", 0},
                       {"fraction", 0.0},
@@ -890,7 +941,10 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
   for (const auto& c : clouds) {
     if (c.t_end_s >= t_begin - 3600.0 && c.t_begin_s <= t_end + 3600.0) near_clouds.push_back(&c);
   }
-  const dtm::VoxelDtm target = build_target(*ctx.scene, bounding_box(pts, 10.0), near_clouds);
+  auto t_sub = Clock::now();
+  const dtm::VoxelDtm target =
+      build_target(*ctx.scene, dominant_mesh(rr), bounding_box(pts, 10.0), near_clouds);
+  ctx.stage("registration_target", t_sub);
   if (target.size() < 100 || pts.size() < 100) {
     rep.j = failed_scan(scan, inst,
                         fmt::format("degenerate: {} projected returns, {} DTM voxels under them",
@@ -900,7 +954,9 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
     return rep;
   }
   const registration::PlaneTarget plane(target);
+  t_sub = Clock::now();
   const registration::OutlierResult outl = registration::remove_outliers(pts, plane);
+  ctx.stage("outliers", t_sub);
   std::vector<std::size_t> kept;  // indices into onmodel
   std::vector<Eigen::Vector3d> kept_pts;
   for (std::size_t i = 0; i < onmodel.size(); ++i) {
@@ -911,7 +967,9 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
       counts.reject(outl.status[i]);
     }
   }
+  t_sub = Clock::now();
   registration::IcpResult icp = registration::align(kept_pts, plane, Eigen::Isometry3d::Identity());
+  ctx.stage("icp", t_sub);
   std::vector<Eigen::Vector3d> moved(kept_pts.size());
   for (std::size_t i = 0; i < kept_pts.size(); ++i) moved[i] = icp.T_target_from_scan * kept_pts[i];
   const std::vector<double> p2p = registration::point_to_plane_distances(moved, plane);
@@ -931,7 +989,8 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
   // Pass 0 linearises about the a-priori geometry; pass 1 about the updated boresight (the
   // bias enters linearly, so it stays at its a-priori value in the re-trace).
   lidar::InstrumentGeometry g = geom0;
-  for (int pass = 0; pass < 2; ++pass) {
+  const int kMaxPasses = 5;
+  for (int pass = 0; pass < kMaxPasses; ++pass) {
     registration::GroupedLsqProblem prob;
     prob.J.resize(static_cast<Eigen::Index>(gls_rows.size()), 3);
     prob.r.resize(static_cast<Eigen::Index>(gls_rows.size()));
@@ -967,7 +1026,9 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
     for (std::size_t r = 0; r < rows_ok.size(); ++r) {
       postfit_pixel[rows_ok[r]] = fit.postfit_m[static_cast<Eigen::Index>(r)];
     }
-    if (pass == 0) {
+    // Converged when the boresight step is below 0.02 mdeg (a tenth of a typical sigma).
+    if (fit.x.tail<2>().norm() * kRadToMdeg < 0.02) break;
+    if (pass + 1 < kMaxPasses) {
       g.boresight_rad = geom.boresight_rad;
       std::vector<double> ts;
       std::vector<Eigen::Vector3d> ls;
@@ -1315,10 +1376,10 @@ RunSummary run_campaign(const RunOptions& options) {
       ji["boresight_sigma_mdeg"] = {nullptr, nullptr};
     }
     ji["sg_sd_m_max"] = sg.empty() ? json(nullptr) : json(*std::max_element(sg.begin(), sg.end()));
-    const auto cj = registration::combine_estimates(jsize, jsig);
-    ji["range_jumps"] = {{"count", jumps},
-                         {"size_m", num(jsize.empty() ? kNaN : cj.value)},
-                         {"size_sigma_m", num(jsize.empty() ? kNaN : cj.sigma)}};
+    registration::WeightedMean cj;
+    if (!jsize.empty()) cj = registration::combine_estimates(jsize, jsig);
+    ji["range_jumps"] = {
+        {"count", jumps}, {"size_m", num(cj.value)}, {"size_sigma_m", num(cj.sigma)}};
     ji["n_scans"] = nscans;
     ji["n_scans_ok"] = b.size();
     instruments.push_back(ji);
