@@ -90,7 +90,7 @@ struct IcpOptions {
   double scale_m = 0.0;        ///< fixed residual scale s; 0: 1.4826 MAD of current residuals. >= 0
   double tuning_k = 0.0;       ///< k in units of s; 0: default_tuning_k(estimator). >= 0
   int max_iterations = 50;     ///< correspondence searches. >= 1
-  int reweighting_passes = 2;  ///< IRLS solves per correspondence search. >= 1
+  int reweighting_passes = 8;  ///< IRLS solves per correspondence search. >= 1
   double max_correspondence_m = 5.0;     ///< no pair beyond this Euclidean distance. > 0
   double translation_tol_m = 1e-4;       ///< converged when one iteration moves less. > 0
   double rotation_tol_rad = 1e-6;        ///< ... and turns less than this. > 0
