@@ -6,6 +6,7 @@
 #include <benchmark/benchmark.h>
 #include <embree3/rtcore.h>
 #include <sys/resource.h>
+#include <unistd.h>
 
 #include <Eigen/Geometry>
 #include <chrono>
