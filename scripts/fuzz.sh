@@ -7,6 +7,11 @@
 # input that did it is kept under build-fuzz/artifacts/.
 # The stated bar: 20000 iterations (the default ITER) of every fuzzer without a crash.
 # Without clang++ it says so and exits 0.
+# Known (2026-12, Debian libhdf5 1.10.8): the flash fuzzer finds, within some 10^3-10^4 runs,
+# heap-buffer-overflow reads inside libhdf5 itself (H5Aexists -> H5O__msg_iterate_real on a
+# damaged object header), before any xcal code sees the data; so flash_frames does not yet
+# pass the bar. ola_l2 and telemetry pass 20000 runs. A crash whose stack has no xcal frame
+# is HDF5's; the input is kept under build-fuzz/artifacts/ for an upstream report.
 set -uo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 iter=${1:-20000}
