@@ -14,4 +14,6 @@ if(TARGET xcal_bench_icp AND PCL_FOUND)
   target_include_directories(xcal_bench_icp SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
   target_link_libraries(xcal_bench_icp PRIVATE ${PCL_LIBRARIES})
   target_compile_definitions(xcal_bench_icp PRIVATE XCAL_HAVE_PCL=1)
+  # PCL 1.13's float Eigen code trips GCC 12's -Warray-bounds inside its own headers.
+  target_compile_options(xcal_bench_icp PRIVATE -Wno-array-bounds)
 endif()
