@@ -351,6 +351,40 @@ std::string describe_direction(const Vector6d& v_scaled) {
          vec3(w.normalized());
 }
 
+/// Point indices in Morton (Z-curve) order of 0.5 m cells: consecutive KD-tree queries then
+/// walk the same branches, which keeps the tree in cache (several times faster on scans
+/// stored in random order). A fixed permutation, so the chunking stays thread-independent.
+std::vector<std::size_t> spatial_order(const std::vector<Eigen::Vector3d>& points) {
+  constexpr double kCell_m = 0.5;
+  Eigen::Vector3d lo = Eigen::Vector3d::Constant(std::numeric_limits<double>::infinity());
+  for (const Eigen::Vector3d& p : points) {
+    if (finite(p)) lo = lo.cwiseMin(p);
+  }
+  auto spread = [](std::uint64_t v) {  // 21 bits -> every third bit of 63
+    v &= 0x1fffff;
+    v = (v | v << 32) & 0x1f00000000ffffULL;
+    v = (v | v << 16) & 0x1f0000ff0000ffULL;
+    v = (v | v << 8) & 0x100f00f00f00f00fULL;
+    v = (v | v << 4) & 0x10c30c30c30c30c3ULL;
+    v = (v | v << 2) & 0x1249249249249249ULL;
+    return v;
+  };
+  std::vector<std::pair<std::uint64_t, std::size_t>> keyed(points.size());
+  for (std::size_t i = 0; i < points.size(); ++i) {
+    std::uint64_t key = std::numeric_limits<std::uint64_t>::max();
+    if (finite(points[i])) {
+      const Eigen::Vector3d q = ((points[i] - lo) / kCell_m).cwiseMin(2097151.0);
+      key = spread(std::uint64_t(q.x())) | spread(std::uint64_t(q.y())) << 1 |
+            spread(std::uint64_t(q.z())) << 2;
+    }
+    keyed[i] = {key, i};
+  }
+  std::sort(keyed.begin(), keyed.end());
+  std::vector<std::size_t> order(points.size());
+  for (std::size_t i = 0; i < points.size(); ++i) order[i] = keyed[i].second;
+  return order;
+}
+
 }  // namespace
 
 IcpResult align(const std::vector<Eigen::Vector3d>& scan_points_A, const PlaneTarget& target,
@@ -392,6 +426,8 @@ IcpResult align(const std::vector<Eigen::Vector3d>& scan_points_A, const PlaneTa
   // displacement: conditioning of the solve and the weak-direction test both use this.
   const double L = std::max(std::sqrt(sum_r2 / static_cast<double>(num_finite)), 1e-3);
 
+  const std::vector<std::size_t> order = spatial_order(p_centred);
+
   Eigen::Matrix3d R = T_target_from_scan_initial.linear();
   Eigen::Vector3d m = T_target_from_scan_initial * c_scan - target.centroid_A();
 
@@ -409,7 +445,8 @@ IcpResult align(const std::vector<Eigen::Vector3d>& scan_points_A, const PlaneTa
     std::vector<std::size_t> counts(num_chunks, 0);
     for_each_chunk(n, [&](std::size_t c, std::size_t begin, std::size_t end) {
       std::size_t count = 0;
-      for (std::size_t i = begin; i < end; ++i) {
+      for (std::size_t o = begin; o < end; ++o) {
+        const std::size_t i = order[o];
         pair[i] = PlaneTarget::kNoIndex;
         if (!finite(p_centred[i])) continue;
         const PlaneTarget::Neighbour nn = target.nearest_centred(R * p_centred[i] + m);
@@ -427,7 +464,8 @@ IcpResult align(const std::vector<Eigen::Vector3d>& scan_points_A, const PlaneTa
   // Residuals r = n . (R p~ + m - q~) of the current pairs, and the scale s.
   auto residuals = [&]() {
     for_each_chunk(n, [&](std::size_t, std::size_t begin, std::size_t end) {
-      for (std::size_t i = begin; i < end; ++i) {
+      for (std::size_t o = begin; o < end; ++o) {
+        const std::size_t i = order[o];
         const std::size_t j = pair[i];
         r[i] = j == PlaneTarget::kNoIndex
                    ? kNaN
@@ -452,7 +490,8 @@ IcpResult align(const std::vector<Eigen::Vector3d>& scan_points_A, const PlaneTa
   auto accumulate = [&](const RobustFunction& f, bool sandwich) {
     for_each_chunk(n, [&](std::size_t c, std::size_t begin, std::size_t end) {
       Partial part;
-      for (std::size_t i = begin; i < end; ++i) {
+      for (std::size_t o = begin; o < end; ++o) {
+        const std::size_t i = order[o];
         const std::size_t j = pair[i];
         if (j == PlaneTarget::kNoIndex) continue;
         Vector6d J;

@@ -8,6 +8,7 @@
 #include <benchmark/benchmark.h>
 #include <fmt/format.h>
 #include <sys/resource.h>
+#include <time.h>
 
 #include <chrono>
 #include <cmath>
@@ -144,8 +145,15 @@ double seconds_since(std::chrono::steady_clock::time_point t0) {
   return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
 }
 
+/// Process CPU seconds (all threads): on a shared, loaded machine the wall clock is unreliable.
+double cpu_s() {
+  timespec ts{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
+  return double(ts.tv_sec) + 1e-9 * double(ts.tv_nsec);
+}
+
 struct Outcome {
-  double build_s = 0, align_s = 0, error_m = 0, nn_per_s = 0;
+  double build_s = 0, align_s = 0, align_cpu_s = 0, error_m = 0, nn_per_s = 0;
   int iterations = 0;
   std::string status;
 };
@@ -161,9 +169,11 @@ void BM_XcalIcp(benchmark::State& state) {
     options.max_iterations = kMaxIterations;
     options.max_correspondence_m = kMaxCorrespondence_m;
     t0 = std::chrono::steady_clock::now();
+    const double c0 = cpu_s();
     const reg::IcpResult result =
         reg::align(w.scan_points, target, Eigen::Isometry3d::Identity(), options);
     g_xcal.align_s = seconds_since(t0);
+    g_xcal.align_cpu_s = cpu_s() - c0;
     g_xcal.iterations = result.iterations;
     g_xcal.error_m = pose_error_m(result.T_target_from_scan);
     g_xcal.status = reg::termination_name(result.termination);
@@ -231,8 +241,10 @@ void BM_PclIcpWithNormals(benchmark::State& state) {
     icp.setTransformationRotationEpsilon(std::cos(1e-6));
     Cloud aligned;
     t0 = std::chrono::steady_clock::now();
+    const double c0 = cpu_s();
     icp.align(aligned);
     g_pcl.align_s = seconds_since(t0);
+    g_pcl.align_cpu_s = cpu_s() - c0;
     const Eigen::Matrix4d Tc = icp.getFinalTransformation().cast<double>();
     Eigen::Isometry3d T_centred(Tc);
     // Back to the A frame: T = Translate(c) T_centred Translate(-c).
@@ -274,16 +286,19 @@ int main(int argc, char** argv) {
   rusage usage{};
   getrusage(RUSAGE_SELF, &usage);
   const double peak_mb = double(usage.ru_maxrss) / 1024.0;
-  std::printf("%-8s %10s %10s %6s %10s %12s %s\n", "", "build_s", "align_s", "iter", "error_mm",
-              "nn_per_s", "status");
-  std::printf("%-8s %10.3f %10.3f %6d %10.2f %12.0f %s\n", "xcal", g_xcal.build_s, g_xcal.align_s,
-              g_xcal.iterations, 1e3 * g_xcal.error_m, g_xcal.nn_per_s, g_xcal.status.c_str());
+  std::printf("%-8s %10s %10s %12s %6s %10s %12s %s\n", "", "build_s", "align_s", "align_cpu_s",
+              "iter", "error_mm", "nn_per_s", "status");
+  std::printf("%-8s %10.3f %10.3f %12.3f %6d %10.2f %12.0f %s\n", "xcal", g_xcal.build_s,
+              g_xcal.align_s, g_xcal.align_cpu_s, g_xcal.iterations, 1e3 * g_xcal.error_m,
+              g_xcal.nn_per_s, g_xcal.status.c_str());
 #ifdef XCAL_HAVE_PCL
-  std::printf("%-8s %10.3f %10.3f %6d %10.2f %12.0f %s\n", "pcl", g_pcl.build_s, g_pcl.align_s,
-              g_pcl.iterations, 1e3 * g_pcl.error_m, g_pcl.nn_per_s, g_pcl.status.c_str());
+  std::printf("%-8s %10.3f %10.3f %12.3f %6d %10.2f %12.0f %s\n", "pcl", g_pcl.build_s,
+              g_pcl.align_s, g_pcl.align_cpu_s, g_pcl.iterations, 1e3 * g_pcl.error_m,
+              g_pcl.nn_per_s, g_pcl.status.c_str());
   const double speed = g_pcl.align_s / g_xcal.align_s;
   const double speed_total = (g_pcl.build_s + g_pcl.align_s) / (g_xcal.build_s + g_xcal.align_s);
   const double error_ratio = g_xcal.error_m / g_pcl.error_m;
+  const double cpu_ratio = g_pcl.align_cpu_s / g_xcal.align_cpu_s;
   std::printf("align time ratio pcl/xcal %.2f (with tree builds %.2f); error xcal/pcl %.3f\n",
               speed, speed_total, error_ratio);
   std::printf(
