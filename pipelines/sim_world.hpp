@@ -25,7 +25,7 @@ struct SimPreset {
   // Schedule: cycles of OLA, GNC, OLA, ..., OLA per day (OLA starts every ola_period_s).
   int days = 2;                   ///< day 0 GNC-1, day 1 GNC-2
   double day_offset_s = 86400.0;  ///< second day starts this much after the first
-  int gnc_periods_per_day = 1;
+  int gnc_periods_per_day = 5;
   double ola_period_s = 1074.0;   ///< start to start (17.9 min)
   double ola_duration_s = 324.0;  ///< lasing (5.4 min)
   double ola_rate_hz = 10000.0;

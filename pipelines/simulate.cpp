@@ -393,6 +393,54 @@ std::vector<Eigen::Vector3d> footprint_points(const SimulationTruth& truth, cons
   return points;
 }
 
+// Tiles merged into one mesh, earlier tiles first: a later tile's facets whose three corners lie
+// inside an earlier tile are dropped (the earlier, finer or equal, tile covers them; slivers of
+// overlap remain along the edges, never gaps). One mesh, because a ray tracer returns the
+// nearest hit within a mesh but the first *mesh* in priority order: separate tiles spread over
+// the body would let a ray that exits through a far-side tile (a back-face hit) win over the
+// near-side surface of a later tile.
+dtm::TriangleMesh merge_tiles(std::vector<dtm::TriangleMesh> meshes,
+                              const std::vector<dtm::TileSpec>& specs, const std::string& name) {
+  auto inside = [](const dtm::TileSpec& t, const Eigen::Vector3d& p) {
+    if (p.normalized().dot(t.centre_dir_A) <= 0.2) return false;
+    const Eigen::Vector2d xy = dtm::tile_coordinates(t, p);
+    return std::abs(xy.x()) <= t.half_u_m && std::abs(xy.y()) <= t.half_v_m;
+  };
+  dtm::TriangleMesh out;
+  out.source = name;
+  for (std::size_t m = 0; m < meshes.size(); ++m) {
+    const dtm::TriangleMesh& mesh = meshes[m];
+    std::vector<char> covered(mesh.vertices_m.size(), 0);
+    tbb::parallel_for(tbb::blocked_range<std::size_t>(0, mesh.vertices_m.size(), 4096),
+                      [&](const tbb::blocked_range<std::size_t>& r) {
+                        for (std::size_t v = r.begin(); v != r.end(); ++v)
+                          for (std::size_t e = 0; e < m && !covered[v]; ++e)
+                            covered[v] = inside(specs[e], mesh.vertices_m[v]) ? 1 : 0;
+                      });
+    const auto base = static_cast<std::uint32_t>(out.vertices_m.size());
+    out.vertices_m.insert(out.vertices_m.end(), mesh.vertices_m.begin(), mesh.vertices_m.end());
+    for (const auto& f : mesh.facets) {
+      if (covered[f[0]] && covered[f[1]] && covered[f[2]]) continue;
+      out.facets.push_back({f[0] + base, f[1] + base, f[2] + base});
+    }
+    meshes[m] = dtm::TriangleMesh();  // release as we go
+  }
+  // Drop the vertices no facet uses (keeps the PLY lean and the mesh checks clean).
+  std::vector<std::uint32_t> remap(out.vertices_m.size(), UINT32_MAX);
+  std::vector<Eigen::Vector3d> kept;
+  kept.reserve(out.vertices_m.size());
+  for (auto& f : out.facets)
+    for (auto& v : f) {
+      if (remap[v] == UINT32_MAX) {
+        remap[v] = static_cast<std::uint32_t>(kept.size());
+        kept.push_back(out.vertices_m[v]);
+      }
+      v = remap[v];
+    }
+  out.vertices_m = std::move(kept);
+  return out;
+}
+
 struct TerrainProducts {
   std::vector<lidar::DtmConfig> dtms;  // campaign DTM list, priority order
   std::uint64_t bytes = 0;
@@ -449,18 +497,22 @@ TerrainProducts build_terrain(SimulationTruth* truth, const std::string& out_dir
   }
   close_group();
 
-  // Campaign DTM: written and dropped (the truth keeps only what it needs).
+  // Campaign DTM: all tiles merged into one mesh (written and dropped), then the global OBJ.
   const std::string dtm_dir = out_dir + "/dtm";
   std::vector<dtm::TileSpec> campaign_tiles = gnc_campaign;
   campaign_tiles.insert(campaign_tiles.end(), ola_campaign.begin(), ola_campaign.end());
-  for (std::size_t i = 0; i < campaign_tiles.size(); ++i) {
-    progress->stage("campaign DTM " + campaign_tiles[i].name);
-    const dtm::TriangleMesh mesh = dtm::make_tile_mesh(
-        terrain, campaign_tiles[i], preset.campaign_dtm_error_m, mix(truth->seed, 0xD7A, i));
-    const std::string path = dtm_dir + "/" + campaign_tiles[i].name + ".ply";
-    dtm::write_ply(path, mesh);
+  {
+    std::vector<dtm::TriangleMesh> meshes;
+    for (std::size_t i = 0; i < campaign_tiles.size(); ++i) {
+      progress->stage("campaign DTM " + campaign_tiles[i].name);
+      meshes.push_back(dtm::make_tile_mesh(terrain, campaign_tiles[i], preset.campaign_dtm_error_m,
+                                           mix(truth->seed, 0xD7A, i)));
+    }
+    const dtm::TriangleMesh tiles = merge_tiles(std::move(meshes), campaign_tiles, "tiles");
+    const std::string path = dtm_dir + "/tiles.ply";
+    dtm::write_ply(path, tiles);
     products.bytes += file_bytes(path);
-    products.campaign_facets += mesh.num_facets();
+    products.campaign_facets += tiles.num_facets();
     products.dtms.push_back({path, 1.0, "m"});
   }
   {
@@ -477,11 +529,12 @@ TerrainProducts build_terrain(SimulationTruth* truth, const std::string& out_dir
   }
   truth->campaign_tiles = campaign_tiles;
 
-  // Truth scene: GNC strips (fine), OLA regions (grid shifted half a cell), truth global.
-  std::vector<dtm::TriangleMesh> truth_meshes;
+  // Truth scene: GNC strips (fine) and OLA regions (grid shifted half a cell) merged into one
+  // mesh, then the truth global mesh.
+  std::vector<dtm::TriangleMesh> tile_meshes;
   for (const auto& t : gnc_truth) {
     progress->stage("truth terrain " + t.name);
-    truth_meshes.push_back(dtm::make_tile_mesh(terrain, t));
+    tile_meshes.push_back(dtm::make_tile_mesh(terrain, t));
     truth->truth_tiles.push_back(t);
   }
   for (auto t : ola_campaign) {
@@ -489,9 +542,11 @@ TerrainProducts build_terrain(SimulationTruth* truth, const std::string& out_dir
     t.spacing_m = preset.truth_ola_spacing_m;
     t.shift_u_m = t.shift_v_m = 0.5 * t.spacing_m;
     progress->stage("truth terrain " + t.name);
-    truth_meshes.push_back(dtm::make_tile_mesh(terrain, t));
+    tile_meshes.push_back(dtm::make_tile_mesh(terrain, t));
     truth->truth_tiles.push_back(t);
   }
+  std::vector<dtm::TriangleMesh> truth_meshes;
+  truth_meshes.push_back(merge_tiles(std::move(tile_meshes), truth->truth_tiles, "truth tiles"));
   truth_meshes.push_back(std::move(truth_global));
   for (const auto& m : truth_meshes) products.truth_facets += m.num_facets();
   progress->stage("truth ray scene");

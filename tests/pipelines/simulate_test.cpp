@@ -236,6 +236,12 @@ TEST_F(SimulateQuick, OdTrajectoryDiffersFromTheTruthSmoothlyByAtMostHalfAMetre)
     EXPECT_GE(s["min_range_m"].get<double>(), 645.0);
     EXPECT_LE(s["max_range_m"].get<double>(), 740.0);
   }
+  // OLA's raster corners (7 deg off nadir) reach further; no shot hits the body's far side.
+  for (const char* id : {"OLA-01", "OLA-02", "OLA-03"}) {
+    const json& s = (*truth_json_)["scans"][id];
+    EXPECT_GE(s["min_range_m"].get<double>(), 645.0);
+    EXPECT_LE(s["max_range_m"].get<double>(), 780.0);
+  }
 }
 
 TEST_F(SimulateQuick, NoiselessShotsProjectOntoTheTruthTerrainWithin1mm) {
