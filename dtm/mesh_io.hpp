@@ -1,7 +1,7 @@
 // Shape-model files (SPEC section 7): Wavefront OBJ, PLY (ASCII, binary little and big endian)
 // and Gaskell ICQ read into a TriangleMesh in metres; meshes and point clouds written as binary
 // little-endian PLY that CloudCompare, MeshLab and ParaView open. The formats and the welding
-// rules are described in docs/formats_shapes.md.
+// rules are described in docs/formats.md ("Shape models").
 #pragma once
 
 #include <Eigen/Core>

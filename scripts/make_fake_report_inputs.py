@@ -2,7 +2,7 @@
 """Writes a plausible, seeded `xcal run` output folder (report.json and per-scan tables) so that
 scripts/report.py can be developed and tested without the C++ pipeline.
 
-The layout is the one docs/outputs.md describes: 2 GNC scans (GNC-1-1, GNC-2-1; about 900
+The layout is the one docs/formats.md ("Outputs of xcal run") describes: 2 GNC scans (GNC-1-1, GNC-2-1; about 900
 frames of 32x32 windowed pixels, 36 valid returns per frame) and 3 OLA scans (about 100k shots
 each), with hillshades, map extents, bin tables and a truth comparison. The numbers follow the
 shapes of the OSIRIS-REx Orbital B cross-calibration (GNC noise falling with intensity, a +2.9 m

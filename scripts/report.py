@@ -3,7 +3,7 @@
 
 Usage: report.py OUT
 
-Reads OUT/report.json (SPEC section 9 plus the extras in docs/outputs.md) and the per-scan
+Reads OUT/report.json (SPEC section 9 plus the extras in docs/formats.md ("Outputs of xcal run")) and the per-scan
 tables under OUT/scans/<id>/, writes OUT/figures/*.png and OUT/report.html (figures embedded
 as base64 PNG, CSS inline, no external resources). Every file is written to a temporary name
 and renamed. Missing optional tables, failed scans and null values never stop the report: the
@@ -139,7 +139,7 @@ _CSV_CACHE = {}
 
 
 def read_csv(path, text_columns=()):
-    """A CSV of docs/outputs.md: '#' comment lines, a header, numbers; an empty field or 'nan'
+    """A CSV of docs/formats.md ("Outputs of xcal run"): '#' comment lines, a header, numbers; an empty field or 'nan'
     is NaN. Returns {column: numpy array}; text_columns stay strings. Each file is read once
     (several figures share a table); callers must not modify the arrays."""
     key = (os.path.abspath(path), tuple(text_columns))
