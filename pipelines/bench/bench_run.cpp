@@ -12,6 +12,8 @@
 // XCAL_BENCH_RUN_TIMEOUT_S (1800), XCAL_BENCH_SKIP_ORBITAL_B=1 (quick only).
 // A simulation or run that fails or times out is said so; no number is made up for it.
 // Last line: `bench run: orbital_b_s=S peak_gb=G quick_s=Q ...`.
+// Measured 2026-12-13 (2 cores, load average 5-6, figures on, seed 1): orbital-b 278.9 s,
+// peak 3.43 GB (registration 147 s, prefit 48 s), target of 120 s missed; quick 74.4 s, 1.43 GB.
 #include <benchmark/benchmark.h>
 #include <fcntl.h>
 #include <signal.h>
