@@ -83,6 +83,9 @@ bool CgalReference::intersect(const Eigen::Vector3d& origin_A, const Eigen::Vect
     const auto& tri = mesh.facets[facet];
     const Eigen::Vector3d& a = mesh.vertices_m[tri[0]];
     const Eigen::Vector3d n = (mesh.vertices_m[tri[1]] - a).cross(mesh.vertices_m[tri[2]] - a);
+    // Only a front face counts as hitting a mesh (as in RayScene): a ray that reaches a back
+    // face first has crossed the body's surface elsewhere.
+    if (n.dot(direction_A) > 0.0) continue;
     hit->distance_m = (p - origin_A).dot(direction_A);
     hit->point_A = p;
     hit->normal_A = n.normalized();

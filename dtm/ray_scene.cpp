@@ -208,8 +208,16 @@ struct RayScene::Impl {
       double out = 0.0;
       if (refine(m, facet, t, o, d, hit, &out)) {
         if (hit->normal_A.dot(d) > 0.0) {
+          // A back face first: either a vertex slip-through (recovered) or a ray that left the
+          // body through this mesh, having crossed the surface elsewhere (a far-side tile in a
+          // [[body.dtm]] list): then this mesh is not hit from outside, and the priority rule
+          // moves on to the next mesh.
           lidar::SurfaceHit front;
-          if (recover(m, o, d, &front) && front.distance_m < hit->distance_m) *hit = front;
+          if (recover(m, o, d, &front) && front.distance_m < hit->distance_m) {
+            *hit = front;
+            return true;
+          }
+          return false;
         }
         return true;
       }

@@ -5,10 +5,12 @@
 
 #include <toml++/toml.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
+#include <fstream>
 #include <set>
 #include <sstream>
 #include <stdexcept>
@@ -125,9 +127,18 @@ class Reader {
                             const std::string& key) const {
     const toml::node* node = table.get(key);
     if (!node) {
-      // A missing top-level table has no line of its own to point at.
-      fail_at(join(prefix, key), prefix.empty() ? 0 : static_cast<long>(table.source().begin.line),
-              "missing (required" + std::string(prefix.empty() ? "" : " in " + prefix) + ")");
+      if (prefix.empty()) {
+        // A missing top-level table has no line of its own: point at the end of the file, where
+        // it would have to be added.
+        long lines = 0;
+        std::ifstream in(path_);
+        std::string text_line;
+        while (std::getline(in, text_line)) ++lines;
+        fail_at(key, std::max(1L, lines),
+                "missing (required; no [" + key + "] table up to the end of the file)");
+      }
+      fail_at(join(prefix, key), static_cast<long>(table.source().begin.line),
+              "missing (required in " + prefix + ")");
     }
     return *node;
   }

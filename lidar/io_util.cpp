@@ -20,8 +20,7 @@ void commit_temporary(const std::string& temporary_path, const std::string& path
   std::filesystem::rename(temporary_path, path, ec);
   if (ec) {
     std::filesystem::remove(temporary_path, ec);
-    throw std::runtime_error("cannot move " + temporary_path + " to " + path + ": " +
-                             ec.message());
+    throw std::runtime_error("cannot move " + temporary_path + " to " + path + ": " + ec.message());
   }
 }
 

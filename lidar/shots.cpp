@@ -5,18 +5,30 @@ namespace xcal::lidar {
 
 const char* shot_status_name(ShotStatus status) {
   switch (status) {
-    case ShotStatus::kValid: return "valid";
-    case ShotStatus::kNoReturn: return "no_return";
-    case ShotStatus::kMissing: return "missing";
-    case ShotStatus::kBadValue: return "bad_value";
-    case ShotStatus::kTruncated: return "truncated";
-    case ShotStatus::kOutsideEphemeris: return "outside_ephemeris";
-    case ShotStatus::kOffDtm: return "off_dtm";
-    case ShotStatus::kNotConverged: return "not_converged";
-    case ShotStatus::kOutlier5m: return "outlier_5m";
-    case ShotStatus::kStatistical: return "statistical";
-    case ShotStatus::kBelowThreshold: return "below_threshold";
-    case ShotStatus::kCount: break;
+    case ShotStatus::kValid:
+      return "valid";
+    case ShotStatus::kNoReturn:
+      return "no_return";
+    case ShotStatus::kMissing:
+      return "missing";
+    case ShotStatus::kBadValue:
+      return "bad_value";
+    case ShotStatus::kTruncated:
+      return "truncated";
+    case ShotStatus::kOutsideEphemeris:
+      return "outside_ephemeris";
+    case ShotStatus::kOffDtm:
+      return "off_dtm";
+    case ShotStatus::kNotConverged:
+      return "not_converged";
+    case ShotStatus::kOutlier5m:
+      return "outlier_5m";
+    case ShotStatus::kStatistical:
+      return "statistical";
+    case ShotStatus::kBelowThreshold:
+      return "below_threshold";
+    case ShotStatus::kCount:
+      break;
   }
   return "unknown";
 }

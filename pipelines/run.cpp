@@ -408,7 +408,10 @@ dtm::VoxelDtm build_target(const dtm::RayScene& scene, int mesh, const Eigen::Al
                            const std::vector<const OlaCloud*>& clouds) {
   dtm::VoxelDtm target;
   if (mesh >= 0 && static_cast<std::size_t>(mesh) < scene.num_meshes()) {
-    target = dtm::voxelize_mesh(scene.mesh(mesh), roi);
+    // 1.5 samples per voxel edge fill every 10 cm voxel a 20 cm DTM crosses; more only costs.
+    dtm::VoxelDtmOptions voxel_options;
+    voxel_options.samples_per_voxel = 1.5;
+    target = dtm::voxelize_mesh(scene.mesh(mesh), roi, voxel_options);
   }
   for (const OlaCloud* c : clouds) {
     std::vector<Eigen::Vector3d> p, n;

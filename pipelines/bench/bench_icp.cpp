@@ -299,8 +299,9 @@ int main(int argc, char** argv) {
   const double speed_total = (g_pcl.build_s + g_pcl.align_s) / (g_xcal.build_s + g_xcal.align_s);
   const double error_ratio = g_xcal.error_m / g_pcl.error_m;
   const double cpu_ratio = g_pcl.align_cpu_s / g_xcal.align_cpu_s;
-  std::printf("align time ratio pcl/xcal %.2f (with tree builds %.2f); error xcal/pcl %.3f\n",
-              speed, speed_total, error_ratio);
+  std::printf(
+      "align time ratio pcl/xcal %.2f (with tree builds %.2f, CPU %.2f); error xcal/pcl %.3f\n",
+      speed, speed_total, cpu_ratio, error_ratio);
   std::printf(
       "bench icp: speed_vs_pcl=%.2f speed_with_build_vs_pcl=%.2f error_vs_pcl=%.3f "
       "nn_queries_per_s=%.0f xcal_align_s=%.3f pcl_align_s=%.3f xcal_error_mm=%.2f "

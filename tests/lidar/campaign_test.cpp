@@ -256,7 +256,7 @@ const BadCase kBadCases[] = {
     {"flash_scan_without_frames", "scan[1].frames", 47, "missing"},
     {"float_pixel_count", "instrument[1].array_px[0]", 37, "must be an integer, got a float"},
     {"bad_scale", "body.shape_scale", 13, "must be > 0"},
-    {"missing_spacecraft", "spacecraft", 0, "missing"},
+    {"missing_spacecraft", "spacecraft", 46, "missing"},  // end of the 46-line file
 };
 
 class BadCampaign : public testing::TestWithParam<BadCase> {};
