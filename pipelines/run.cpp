@@ -909,6 +909,15 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
       counts.reject(shots.status[i]);
     }
   }
+  if (valid.size() < 100) {
+    rep.j = failed_scan(scan, inst,
+                        fmt::format("no returns: {} of {} pixel samples have a valid range "
+                                    "(the frames are empty)",
+                                    valid.size(), shots.size()));
+    rep.j["n_shots"] = counts.n_shots;
+    rep.j["rejected"] = counts.to_json();
+    return rep;
+  }
   std::vector<double> tp(valid.size()), rp(valid.size());
   std::vector<Eigen::Vector3d> lp(valid.size());
   for (std::size_t k = 0; k < valid.size(); ++k) {
@@ -971,7 +980,13 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
     }
   }
   t_sub = Clock::now();
-  registration::IcpResult icp = registration::align(kept_pts, plane, Eigen::Isometry3d::Identity());
+  // A flash scan is a narrow strip of metre-noise points: its rotation about the strip is weakly
+  // constrained and the ICP may creep along it; 30 searches bound the cost, and the result says
+  // whether it converged and which directions are weak.
+  registration::IcpOptions icp_options;
+  icp_options.max_iterations = 30;
+  registration::IcpResult icp =
+      registration::align(kept_pts, plane, Eigen::Isometry3d::Identity(), icp_options);
   ctx.stage("icp", t_sub);
   std::vector<Eigen::Vector3d> moved(kept_pts.size());
   for (std::size_t i = 0; i < kept_pts.size(); ++i) moved[i] = icp.T_target_from_scan * kept_pts[i];
