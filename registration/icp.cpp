@@ -12,8 +12,9 @@
 #include <Eigen/Eigenvalues>
 #include <algorithm>
 #include <cmath>
-#include <nanoflann.hpp>
 #include <stdexcept>
+
+#include "registration/kdtree.hpp"
 
 namespace xcal::registration {
 namespace {
@@ -27,19 +28,8 @@ constexpr std::size_t kChunk = 4096;
 /// 2 phi(0): the expected derivative of sign(u) under a unit Gaussian (L1 sandwich).
 constexpr double kTwoPhi0 = 0.79788456080286536;
 
-struct CloudAdaptor {
-  const std::vector<Eigen::Vector3d>* points = nullptr;
-  std::size_t kdtree_get_point_count() const { return points->size(); }
-  double kdtree_get_pt(std::size_t index, std::size_t dim) const { return (*points)[index][dim]; }
-  template <class Box>
-  bool kdtree_get_bbox(Box&) const {
-    return false;
-  }
-};
-
-using KdTree =
-    nanoflann::KDTreeSingleIndexAdaptor<nanoflann::L2_Simple_Adaptor<double, CloudAdaptor>,
-                                        CloudAdaptor, 3, std::size_t>;
+using detail::CloudAdaptor;
+using detail::KdTree;
 
 bool finite(const Eigen::Vector3d& v) { return v.allFinite(); }
 

@@ -10,27 +10,17 @@
 
 #include <algorithm>
 #include <cmath>
-#include <nanoflann.hpp>
 #include <stdexcept>
+
+#include "registration/kdtree.hpp"
 
 namespace xcal::registration {
 namespace {
 
 constexpr std::size_t kChunk = 4096;
 
-struct CloudAdaptor {
-  const std::vector<Eigen::Vector3d>* points = nullptr;
-  std::size_t kdtree_get_point_count() const { return points->size(); }
-  double kdtree_get_pt(std::size_t index, std::size_t dim) const { return (*points)[index][dim]; }
-  template <class Box>
-  bool kdtree_get_bbox(Box&) const {
-    return false;
-  }
-};
-
-using KdTree =
-    nanoflann::KDTreeSingleIndexAdaptor<nanoflann::L2_Simple_Adaptor<double, CloudAdaptor>,
-                                        CloudAdaptor, 3, std::size_t>;
+using detail::CloudAdaptor;
+using detail::KdTree;
 
 template <class Body>
 void for_each_chunk(std::size_t n, const Body& body) {
