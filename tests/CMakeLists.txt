@@ -12,9 +12,12 @@ foreach(module lidar dtm registration pipelines)
                           GTest::gtest_main TBB::tbb fmt::fmt nlohmann_json::nlohmann_json)
     target_compile_definitions(xcal_${module}_tests PRIVATE ${XCAL_TEST_DEFS})
     if(module STREQUAL "pipelines")
-      add_dependencies(xcal_pipelines_tests xcal)  # the end-to-end tests run the executable
+      # The end-to-end tests run the executable (found through XCAL_EXE).
+      add_dependencies(xcal_pipelines_tests xcal)
+      gtest_discover_tests(xcal_${module}_tests DISCOVERY_TIMEOUT 120
+                           PROPERTIES ENVIRONMENT "XCAL_EXE=$<TARGET_FILE:xcal>")
+    else()
+      gtest_discover_tests(xcal_${module}_tests DISCOVERY_TIMEOUT 120)
     endif()
-    gtest_discover_tests(xcal_${module}_tests DISCOVERY_TIMEOUT 120
-                         PROPERTIES ENVIRONMENT "XCAL_EXE=$<TARGET_FILE:xcal>")
   endif()
 endforeach()
