@@ -164,6 +164,19 @@ struct Counts {
   }
 };
 
+// The indices of the decoded shots with a range; every other shot is counted by its reason.
+std::vector<std::size_t> valid_shots(const lidar::ShotTable& shots, Counts* counts) {
+  std::vector<std::size_t> valid;
+  for (std::size_t i = 0; i < shots.size(); ++i) {
+    if (shots.status[i] == ShotStatus::kValid) {
+      valid.push_back(i);
+    } else {
+      counts->reject(shots.status[i]);
+    }
+  }
+  return valid;
+}
+
 // An OLA cloud kept for the registration targets of the flash scans it brackets.
 struct OlaCloud {
   double t_begin_s = 0.0, t_end_s = 0.0;
@@ -500,14 +513,7 @@ ScanReport process_scanning(const Context& ctx, const lidar::ScanConfig& scan,
   counts.n_shots = shots.size();
   const lidar::InstrumentGeometry geom = lidar::instrument_geometry(inst);
 
-  std::vector<std::size_t> valid;
-  for (std::size_t i = 0; i < shots.size(); ++i) {
-    if (shots.status[i] == ShotStatus::kValid) {
-      valid.push_back(i);
-    } else {
-      counts.reject(shots.status[i]);
-    }
-  }
+  const std::vector<std::size_t> valid = valid_shots(shots, &counts);
   if (valid.size() < 100) {
     rep.j = failed_scan(
         scan, inst,
@@ -901,14 +907,7 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
 
   // Raw pixels: ray-traced residuals with partials (corrected trajectory, a-priori geometry).
   t0 = Clock::now();
-  std::vector<std::size_t> valid;
-  for (std::size_t i = 0; i < shots.size(); ++i) {
-    if (shots.status[i] == ShotStatus::kValid) {
-      valid.push_back(i);
-    } else {
-      counts.reject(shots.status[i]);
-    }
-  }
+  const std::vector<std::size_t> valid = valid_shots(shots, &counts);
   if (valid.size() < 100) {
     rep.j = failed_scan(scan, inst,
                         fmt::format("no returns: {} of {} pixel samples have a valid range "
