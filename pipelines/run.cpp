@@ -195,17 +195,19 @@ struct ScanReport {
   std::string summary_line;
 };
 
+// A scan that could not be calibrated: every key of SPEC section 9, null where no value exists,
+// with the shots read and rejected so far.
 json failed_scan(const lidar::ScanConfig& scan, const lidar::InstrumentConfig& inst,
-                 const std::string& reason) {
+                 const std::string& reason, const Counts& counts = Counts{}) {
   json j;
   j["id"] = scan.id;
   j["instrument"] = scan.instrument;
   j["kind"] = inst.kind == lidar::InstrumentKind::kFlash ? "flash" : "scanning";
   j["status"] = "failed";
   j["reason"] = reason;
-  j["n_shots"] = 0;
+  j["n_shots"] = counts.n_shots;
   j["n_used"] = 0;
-  j["rejected"] = Counts{}.to_json();
+  j["rejected"] = counts.to_json();
   j["range_to_surface_m"] = {{"min", nullptr}, {"max", nullptr}};
   j["prefit"] = {{"mean_m", nullptr}, {"sd_m", nullptr}};
   j["precision"] = {{"sg_sd_m", nullptr}, {"sg_window", 51}, {"sg_order", 3}};
@@ -517,9 +519,7 @@ ScanReport process_scanning(const Context& ctx, const lidar::ScanConfig& scan,
   if (valid.size() < 100) {
     rep.j = failed_scan(
         scan, inst,
-        fmt::format("too few valid returns ({} of {} shots)", valid.size(), shots.size()));
-    rep.j["n_shots"] = counts.n_shots;
-    rep.j["rejected"] = counts.to_json();
+        fmt::format("too few valid returns ({} of {} shots)", valid.size(), shots.size()), counts);
     return rep;
   }
   ctx.progress.say(fmt::format("{}: ray tracing {} OLA shots", scan.id, valid.size()));
@@ -559,9 +559,8 @@ ScanReport process_scanning(const Context& ctx, const lidar::ScanConfig& scan,
   if (used.size() < 100) {
     rep.j = failed_scan(
         scan, inst,
-        fmt::format("too few shots on the DTM ({} of {} valid)", used.size(), valid.size()));
-    rep.j["n_shots"] = counts.n_shots;
-    rep.j["rejected"] = counts.to_json();
+        fmt::format("too few shots on the DTM ({} of {} valid)", used.size(), valid.size()),
+        counts);
     return rep;
   }
   const double mean_range = range_sum / used.size();
@@ -856,19 +855,12 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
   for (double r : tel_resid) n_tel += std::isfinite(r);
   ctx.stage("prefit", t0);
   if (n_tel < 60) {
-    std::size_t valid = 0;
-    for (auto s : shots.status) valid += s == ShotStatus::kValid;
+    const std::size_t valid = valid_shots(shots, &counts).size();
     rep.j = failed_scan(scan, inst,
                         fmt::format("too few frames with returns on the DTM ({} of {} frames; "
                                     "{} valid pixel returns)",
-                                    n_tel, nf, valid));
-    Counts c;
-    c.n_shots = shots.size();
-    for (auto s : shots.status) {
-      if (s != ShotStatus::kValid) c.reject(s);
-    }
-    rep.j["n_shots"] = c.n_shots;
-    rep.j["rejected"] = c.to_json();
+                                    n_tel, nf, valid),
+                        counts);
     return rep;
   }
   // Range jumps and precision from the frame series.
@@ -912,9 +904,8 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
     rep.j = failed_scan(scan, inst,
                         fmt::format("no returns: {} of {} pixel samples have a valid range "
                                     "(the frames are empty)",
-                                    valid.size(), shots.size()));
-    rep.j["n_shots"] = counts.n_shots;
-    rep.j["rejected"] = counts.to_json();
+                                    valid.size(), shots.size()),
+                        counts);
     return rep;
   }
   std::vector<double> tp(valid.size()), rp(valid.size());
@@ -959,9 +950,8 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
   if (target.size() < 100 || pts.size() < 100) {
     rep.j = failed_scan(scan, inst,
                         fmt::format("degenerate: {} projected returns, {} DTM voxels under them",
-                                    pts.size(), target.size()));
-    rep.j["n_shots"] = counts.n_shots;
-    rep.j["rejected"] = counts.to_json();
+                                    pts.size(), target.size()),
+                        counts);
     return rep;
   }
   const registration::PlaneTarget plane(target);
