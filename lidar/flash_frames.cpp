@@ -5,6 +5,7 @@
 #include <hdf5.h>
 #include <tbb/blocked_range.h>
 #include <tbb/parallel_for.h>
+#include <tbb/partitioner.h>
 
 #include <algorithm>
 #include <cmath>
@@ -31,6 +32,11 @@ constexpr std::int64_t kVersion = 1;
 /// hostile header asking for an absurd allocation; a 12-minute 10 Hz 32x32 scan is 7.4e6.
 constexpr std::uint64_t kMaxPixelSamples = std::uint64_t{1} << 28;
 constexpr std::size_t kMaxPixelsPerFrame = 65536;  // ShotTable::pixel is 16-bit
+/// flash_to_shots: frames per task (64 frames of 32x32 are 3.3 MB of shots; a 12-minute scan
+/// makes some 200 tasks) and window-origin line-of-sight tables kept per task (a window that
+/// hops between a few positions does not recompute its tables every frame).
+constexpr std::size_t kFramesPerShotChunk = 64;
+constexpr std::size_t kLosTablesPerChunk = 4;
 
 // The Debian HDF5 is built without thread safety: every HDF5 call of this file holds it.
 std::mutex& hdf5_mutex() {
@@ -218,6 +224,8 @@ void read_dataset(const std::string& path, const std::string& name, OpenDataset&
                   std::vector<T>& out) {
   std::uint64_t count = 1;
   for (hsize_t d : ds.dims) count *= d;
+  out.reserve(count);
+  advise_huge_pages(out.data(), out.capacity() * sizeof(T));  // before HDF5 first touches it
   out.resize(count);
   if (count == 0) return;
   if (H5Dread(ds.dataset.get(), mem_type, H5S_ALL, H5S_ALL, H5P_DEFAULT, out.data()) < 0) {
@@ -487,6 +495,10 @@ ShotTable flash_to_shots(const FlashFrames& frames, const InstrumentConfig& inst
   const std::size_t n = frames.num_frames();
   const std::size_t per_frame = frames.pixels_per_frame();
   const std::size_t total = n * per_frame;
+  // One allocation per column, advised into huge pages before the resize first touches it:
+  // the page faults of a fresh 376 MB table, not the arithmetic, were the cost of this function
+  // (see advise_huge_pages).
+  shots.reserve(total);
   shots.t_emit_tdb_s.resize(total);
   shots.range_m.resize(total);
   shots.los_L.resize(total);
@@ -500,43 +512,68 @@ ShotTable flash_to_shots(const FlashFrames& frames, const InstrumentConfig& inst
   const double cy = instrument.principal_point_px.y();
   const double ifov = instrument.ifov_rad;
 
-  // Frames in blocks; inside a block the lines of sight are reused while the window origin
-  // stays put (the usual case), so flash_los_L runs H*W times per origin, not per frame. Each
-  // shot is written by one task: the table does not depend on the thread count.
-  tbb::parallel_for(tbb::blocked_range<std::size_t>(0, n, 64),
-                    [&](const tbb::blocked_range<std::size_t>& block) {
-                      std::vector<Eigen::Vector3d> los(per_frame);
-                      std::array<std::int32_t, 2> los_origin{};
-                      bool have_los = false;
-                      for (std::size_t k = block.begin(); k != block.end(); ++k) {
-                        const auto& origin = frames.window_origin_px[k];
-                        if (!have_los || origin != los_origin) {
-                          for (int r = 0; r < h; ++r) {
-                            for (int c = 0; c < w; ++c) {
-                              los[static_cast<std::size_t>(r) * w + c] =
-                                  flash_los_L(static_cast<double>(origin[0]) + c,
-                                              static_cast<double>(origin[1]) + r, cx, cy, ifov);
-                            }
-                          }
-                          los_origin = origin;
-                          have_los = true;
-                        }
-                        const std::size_t base = k * per_frame;
-                        for (std::size_t p = 0; p < per_frame; ++p) {
-                          const std::size_t i = base + p;
-                          const float range = frames.range_m[i];
-                          shots.t_emit_tdb_s[i] = frames.t_emit_tdb_s[k];
-                          shots.range_m[i] = static_cast<double>(range);
-                          shots.los_L[i] = los[p];
-                          shots.intensity_dn[i] = static_cast<float>(frames.intensity_dn[i]);
-                          shots.index[i] = static_cast<std::uint32_t>(k);
-                          shots.pixel[i] = static_cast<std::uint16_t>(p);
-                          shots.status[i] = std::isnan(range)        ? ShotStatus::kNoReturn
-                                            : is_valid_return(range) ? ShotStatus::kValid
-                                                                     : ShotStatus::kBadValue;
-                        }
-                      }
-                    });
+  // Fixed chunks of frames (simple_partitioner: the split depends on n only). The line of
+  // sight of a pixel depends on the window origin alone, so each chunk keeps the H x W tables
+  // of the last few origins it met and runs flash_los_L (two tans, a normalisation) once per
+  // pixel of a new origin instead of once per shot; the table entries are flash_los_L's own
+  // results, so the shots are bit-identical to calling it per shot. Each shot is written by
+  // one task: the table does not depend on the thread count.
+  tbb::parallel_for(
+      tbb::blocked_range<std::size_t>(0, n, kFramesPerShotChunk),
+      [&](const tbb::blocked_range<std::size_t>& chunk) {
+        std::array<std::array<std::int32_t, 2>, kLosTablesPerChunk> table_origin{};
+        std::vector<Eigen::Vector3d> tables;  // kLosTablesPerChunk x per_frame, filled lazily
+        std::size_t tables_used = 0, next_slot = 0;
+        for (std::size_t k = chunk.begin(); k != chunk.end(); ++k) {
+          const auto& origin = frames.window_origin_px[k];
+          std::size_t slot = 0;
+          while (slot < tables_used && table_origin[slot] != origin) ++slot;
+          if (slot == tables_used) {  // a new origin: compute its table, replacing the oldest
+            if (tables_used < kLosTablesPerChunk) {
+              ++tables_used;
+              tables.resize(tables_used * per_frame);
+            } else {
+              slot = next_slot;
+              next_slot = (next_slot + 1) % kLosTablesPerChunk;
+            }
+            Eigen::Vector3d* table = tables.data() + slot * per_frame;
+            for (int r = 0; r < h; ++r) {
+              for (int c = 0; c < w; ++c) {
+                table[static_cast<std::size_t>(r) * w + c] =
+                    flash_los_L(static_cast<double>(origin[0]) + c,
+                                static_cast<double>(origin[1]) + r, cx, cy, ifov);
+              }
+            }
+            table_origin[slot] = origin;
+          }
+          const Eigen::Vector3d* los = tables.data() + slot * per_frame;
+          const std::size_t base = k * per_frame;
+          const double t_emit = frames.t_emit_tdb_s[k];
+          const auto frame_index = static_cast<std::uint32_t>(k);
+          const float* range_in = frames.range_m.data() + base;
+          const std::uint16_t* intensity_in = frames.intensity_dn.data() + base;
+          double* t_out = shots.t_emit_tdb_s.data() + base;
+          double* range_out = shots.range_m.data() + base;
+          Eigen::Vector3d* los_out = shots.los_L.data() + base;
+          float* intensity_out = shots.intensity_dn.data() + base;
+          std::uint32_t* index_out = shots.index.data() + base;
+          std::uint16_t* pixel_out = shots.pixel.data() + base;
+          ShotStatus* status_out = shots.status.data() + base;
+          for (std::size_t p = 0; p < per_frame; ++p) {
+            const float range = range_in[p];
+            t_out[p] = t_emit;
+            range_out[p] = static_cast<double>(range);
+            los_out[p] = los[p];
+            intensity_out[p] = static_cast<float>(intensity_in[p]);
+            index_out[p] = frame_index;
+            pixel_out[p] = static_cast<std::uint16_t>(p);
+            status_out[p] = std::isnan(range)        ? ShotStatus::kNoReturn
+                            : is_valid_return(range) ? ShotStatus::kValid
+                                                     : ShotStatus::kBadValue;
+          }
+        }
+      },
+      tbb::simple_partitioner());
   return shots;
 }
 

@@ -1,7 +1,41 @@
 // The shot table's small helpers.
 #include "lidar/shots.hpp"
 
+#if defined(__linux__)
+#include <sys/mman.h>
+#include <unistd.h>
+#endif
+
+#include <cstdint>
+
 namespace xcal::lidar {
+namespace {
+
+/// Below this a buffer has few 4 KiB pages and the madvise call is not worth making.
+constexpr std::size_t kHugePageAdviceBytes = std::size_t{8} << 20;
+
+template <typename T>
+void advise_column(const std::vector<T>& column) {
+  advise_huge_pages(column.data(), column.capacity() * sizeof(T));
+}
+
+}  // namespace
+
+void advise_huge_pages(const void* data, std::size_t bytes) {
+#if defined(__linux__) && defined(MADV_HUGEPAGE)
+  if (data == nullptr || bytes < kHugePageAdviceBytes) return;
+  const long page_bytes = ::sysconf(_SC_PAGESIZE);
+  if (page_bytes <= 0) return;
+  const auto page = static_cast<std::uintptr_t>(page_bytes);
+  const auto begin = reinterpret_cast<std::uintptr_t>(data);
+  const std::uintptr_t first = (begin + page - 1) / page * page;  // whole pages inside only
+  const std::uintptr_t last = (begin + bytes) / page * page;
+  if (last > first) ::madvise(reinterpret_cast<void*>(first), last - first, MADV_HUGEPAGE);
+#else
+  (void)data;
+  (void)bytes;
+#endif
+}
 
 const char* shot_status_name(ShotStatus status) {
   switch (status) {
@@ -41,6 +75,13 @@ void ShotTable::reserve(std::size_t n) {
   index.reserve(n);
   pixel.reserve(n);
   status.reserve(n);
+  advise_column(t_emit_tdb_s);
+  advise_column(range_m);
+  advise_column(los_L);
+  advise_column(intensity_dn);
+  advise_column(index);
+  advise_column(pixel);
+  advise_column(status);
 }
 
 void ShotTable::push_back(double t, double range, const Eigen::Vector3d& los, float intensity,

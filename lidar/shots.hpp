@@ -2,12 +2,11 @@
 // Structure of arrays, about 52 bytes a shot, so a 3.24-million-shot OLA scan stays lean.
 #pragma once
 
+#include <Eigen/Core>
 #include <array>
 #include <cstdint>
 #include <string>
 #include <vector>
-
-#include <Eigen/Core>
 
 #include "lidar/campaign.hpp"
 
@@ -16,18 +15,26 @@ namespace xcal::lidar {
 /// Why a shot is not used. Every shot read has exactly one status; kept + rejected == read.
 enum class ShotStatus : std::uint8_t {
   kValid = 0,
-  kNoReturn,           ///< flash NaN range; OLA flag 2
-  kMissing,            ///< OLA flag 3
-  kBadValue,           ///< negative, infinite or otherwise impossible range or angle
-  kTruncated,          ///< partial OLA record at the end of a file
-  kOutsideEphemeris,   ///< epoch outside the ephemeris or attitude span
-  kOffDtm,             ///< the ray misses every DTM
-  kNotConverged,       ///< light-time iteration did not converge
-  kOutlier5m,          ///< more than 5 m from the terrain
-  kStatistical,        ///< statistical outlier (k nearest neighbours, n sigma)
-  kBelowThreshold,     ///< flash return below the intensity threshold (where a step uses it)
+  kNoReturn,          ///< flash NaN range; OLA flag 2
+  kMissing,           ///< OLA flag 3
+  kBadValue,          ///< negative, infinite or otherwise impossible range or angle
+  kTruncated,         ///< partial OLA record at the end of a file
+  kOutsideEphemeris,  ///< epoch outside the ephemeris or attitude span
+  kOffDtm,            ///< the ray misses every DTM
+  kNotConverged,      ///< light-time iteration did not converge
+  kOutlier5m,         ///< more than 5 m from the terrain
+  kStatistical,       ///< statistical outlier (k nearest neighbours, n sigma)
+  kBelowThreshold,    ///< flash return below the intensity threshold (where a step uses it)
   kCount
 };
+
+/// Asks Linux to back an allocated buffer that nothing has touched yet with transparent huge
+/// pages (2 MiB); buffers under 8 MiB and other systems are left alone. Why: on this project's
+/// VM (2026-12) the first touch of fresh 4 KiB pages costs about 4 ns a byte (1.5 s for a
+/// 376 MB flash shot table, more than all the decoding), with 2 MiB pages 0.1 ns once the
+/// memory is warm; where THP is in "madvise" mode only an madvise gets them. A hint: a refusal
+/// or another kernel setting changes the speed, never the contents.
+void advise_huge_pages(const void* data, std::size_t bytes);
 
 /// Stable snake_case names used in report.json ("no_return", "off_dtm", "outlier_5m", ...).
 const char* shot_status_name(ShotStatus status);
@@ -36,15 +43,18 @@ constexpr std::size_t kShotStatusCount = static_cast<std::size_t>(ShotStatus::kC
 struct ShotTable {
   std::string instrument;
   InstrumentKind kind = InstrumentKind::kScanning;
-  std::vector<double> t_emit_tdb_s;     ///< emission epoch (TDB s past J2000)
-  std::vector<double> range_m;          ///< observed range; NaN where there is no return
-  std::vector<Eigen::Vector3d> los_L;   ///< unit line of sight, L frame (nominal mounting)
-  std::vector<float> intensity_dn;      ///< flash intensity; OLA intensity_trr
-  std::vector<std::uint32_t> index;     ///< flash: frame index; OLA: record index in the scan
-  std::vector<std::uint16_t> pixel;     ///< flash: row * W + col in the window; OLA: 0
+  std::vector<double> t_emit_tdb_s;    ///< emission epoch (TDB s past J2000)
+  std::vector<double> range_m;         ///< observed range; NaN where there is no return
+  std::vector<Eigen::Vector3d> los_L;  ///< unit line of sight, L frame (nominal mounting)
+  std::vector<float> intensity_dn;     ///< flash intensity; OLA intensity_trr
+  std::vector<std::uint32_t> index;    ///< flash: frame index; OLA: record index in the scan
+  std::vector<std::uint16_t> pixel;    ///< flash: row * W + col in the window; OLA: 0
   std::vector<ShotStatus> status;
 
   std::size_t size() const { return t_emit_tdb_s.size(); }
+  /// Reserves n shots in every column. On Linux, large columns are advised into transparent
+  /// huge pages before anything touches them: reserve before the first resize or push_back of
+  /// a big table (a hint; the contents never depend on it).
   void reserve(std::size_t n);
   void push_back(double t_emit_tdb_s, double range_m, const Eigen::Vector3d& los_L,
                  float intensity_dn, std::uint32_t index, std::uint16_t pixel, ShotStatus status);

@@ -39,6 +39,8 @@ struct Results {
   std::size_t ola_shots = 0, flash_shots = 0, naive_records = 0;
   double table_bytes_per_shot = 0, rss_bytes_per_shot = 0, flash_bytes_per_shot = 0;
   double naive_bytes_per_record = 0;
+  double flash_read_s = 0, flash_raw_read_s = 0;  // read_flash_frames alone
+  double flash_repeat_s = 0, flash_repeat_read_s = 0;
 } g;
 
 std::string g_dir, g_ola, g_flash, g_flash_raw;
@@ -178,7 +180,16 @@ void BM_OlaNaiveRecordByRecord(benchmark::State& state) {
   state.counters["bytes_per_record"] = g.naive_bytes_per_record;
 }
 
-void flash_decode(benchmark::State& state, const std::string& path, double& seconds) {
+/// The shot table's heap bytes (its columns' capacities).
+std::size_t table_bytes(const ShotTable& s) {
+  return s.t_emit_tdb_s.capacity() * sizeof(double) + s.range_m.capacity() * sizeof(double) +
+         s.los_L.capacity() * sizeof(Eigen::Vector3d) + s.intensity_dn.capacity() * sizeof(float) +
+         s.index.capacity() * sizeof(std::uint32_t) + s.pixel.capacity() * sizeof(std::uint16_t) +
+         s.status.capacity() * sizeof(ShotStatus);
+}
+
+void flash_decode(benchmark::State& state, const std::string& path, double& seconds,
+                  double& read_seconds) {
   InstrumentConfig gnc;
   gnc.name = "GNC-1";
   gnc.kind = InstrumentKind::kFlash;
@@ -190,14 +201,23 @@ void flash_decode(benchmark::State& state, const std::string& path, double& seco
     seconds = seconds_since(t0);
     state.counters["read_s"] = read_s;
     state.counters["to_shots_s"] = seconds - read_s;
+    read_seconds = read_s;
     g.flash_shots = shots.size();
+    g.flash_bytes_per_shot = static_cast<double>(table_bytes(shots)) / shots.size();
     benchmark::DoNotOptimize(shots.range_m.data());
   }
   state.SetItemsProcessed(static_cast<int64_t>(state.iterations() * g.flash_shots));
 }
-void BM_FlashDeflate4(benchmark::State& state) { flash_decode(state, g_flash, g.flash_s); }
+void BM_FlashDeflate4(benchmark::State& state) {
+  flash_decode(state, g_flash, g.flash_s, g.flash_read_s);
+}
+// The same file again: the first call pays for memory this process never touched (on a VM that
+// can dominate, see lidar::advise_huge_pages); a repeat measures the decoder on warm memory.
+void BM_FlashDeflate4Repeat(benchmark::State& state) {
+  flash_decode(state, g_flash, g.flash_repeat_s, g.flash_repeat_read_s);
+}
 void BM_FlashUncompressed(benchmark::State& state) {
-  flash_decode(state, g_flash_raw, g.flash_raw_s);
+  flash_decode(state, g_flash_raw, g.flash_raw_s, g.flash_raw_read_s);
 }
 
 }  // namespace
@@ -236,6 +256,9 @@ int main(int argc, char** argv) {
   benchmark::RegisterBenchmark("flash/read+shots_deflate4", BM_FlashDeflate4)
       ->Iterations(1)
       ->Unit(benchmark::kMillisecond);
+  benchmark::RegisterBenchmark("flash/read+shots_deflate4_repeat", BM_FlashDeflate4Repeat)
+      ->Iterations(1)
+      ->Unit(benchmark::kMillisecond);
   benchmark::RegisterBenchmark("flash/read+shots_uncompressed", BM_FlashUncompressed)
       ->Iterations(1)
       ->Unit(benchmark::kMillisecond);
@@ -254,10 +277,14 @@ int main(int argc, char** argv) {
       "bench decoders: ola_shots_per_s=%.3g flash_shots_per_s=%.3g bytes_per_shot=%.1f "
       "ola_s=%.3f ola_1thread_s=%.3f ola_parallel_speedup=%.2f naive_shots_per_s=%.3g "
       "xcal_over_naive=%.1f naive_bytes_per_record=%.0f rss_bytes_per_shot=%.1f flash_s=%.3f "
-      "flash_uncompressed_s=%.3f peak_rss_mb=%.0f load_avg_1min=%.1f\n",
+      "flash_read_s=%.3f flash_to_shots_ns_per_shot=%.0f flash_repeat_s=%.3f "
+      "flash_repeat_to_shots_ns_per_shot=%.0f flash_bytes_per_shot=%.1f flash_uncompressed_s=%.3f "
+      "peak_rss_mb=%.0f load_avg_1min=%.1f\n",
       ola_rate, flash_rate, g.table_bytes_per_shot, g.ola_s, g.ola_1thread_s,
       g.ola_1thread_s / g.ola_s, g.naive_records / g.naive_s,
       ola_rate / (g.naive_records / g.naive_s), g.naive_bytes_per_record, g.rss_bytes_per_shot,
-      g.flash_s, g.flash_raw_s, max_rss_kb() / 1024.0, load_1min);
+      g.flash_s, g.flash_read_s, 1e9 * (g.flash_s - g.flash_read_s) / g.flash_shots,
+      g.flash_repeat_s, 1e9 * (g.flash_repeat_s - g.flash_repeat_read_s) / g.flash_shots,
+      g.flash_bytes_per_shot, g.flash_raw_s, max_rss_kb() / 1024.0, load_1min);
   return 0;
 }

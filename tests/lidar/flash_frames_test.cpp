@@ -4,6 +4,7 @@
 
 #include <gtest/gtest.h>
 #include <hdf5.h>
+#include <tbb/task_arena.h>
 #include <unistd.h>
 
 #include <cmath>
@@ -14,6 +15,7 @@
 #include <random>
 
 #include "lidar/errors.hpp"
+#include "lidar/frames.hpp"
 
 namespace xcal::lidar {
 namespace {
@@ -421,6 +423,39 @@ TEST(FlashFrames, WindowOriginPerFrameGivesTheFormulaLineOfSight) {
   // Columns run along +X, rows along +Y.
   EXPECT_GT(shots.los_L[1 * 1024 + 31].x(), shots.los_L[1 * 1024 + 0].x());
   EXPECT_GT(shots.los_L[1 * 1024 + 31 * 32].y(), shots.los_L[1 * 1024].y());
+}
+
+// flash_to_shots keeps a few line-of-sight tables per task: a window hopping among more
+// origins than that (tables evicted and recomputed) and one task or several must still give
+// exactly flash_los_L's value for every shot.
+TEST(FlashFrames, HoppingWindowGivesExactlyTheFormulaOnAnyThreadCount) {
+  FlashFrames frames = make_frames(300, 8, 5, 21);
+  for (std::size_t k = 0; k < frames.num_frames(); ++k) {
+    const int hop = static_cast<int>((k * 7 + k / 13) % 9);  // nine origins, irregular order
+    frames.window_origin_px[k] = {10 * hop - 20, 95 - 3 * hop};
+  }
+  InstrumentConfig gnc;
+  gnc.principal_point_px = {63.5, 62.25};
+  gnc.ifov_rad = 0.818e-3;
+  ShotTable one, many;
+  tbb::task_arena(1).execute([&] { one = flash_to_shots(frames, gnc); });
+  tbb::task_arena(4).execute([&] { many = flash_to_shots(frames, gnc); });
+  ASSERT_EQ(one.size(), 300u * 40u);
+  ASSERT_EQ(many.size(), one.size());
+  std::size_t wrong = 0, differing = 0;
+  for (std::size_t i = 0; i < one.size(); ++i) {
+    const std::size_t k = i / 40, row = (i % 40) / 5, col = i % 5;
+    const Eigen::Vector3d expect = flash_los_L(
+        frames.window_origin_px[k][0] + static_cast<double>(col),
+        frames.window_origin_px[k][1] + static_cast<double>(row), 63.5, 62.25, 0.818e-3);
+    if (one.los_L[i] != expect || one.index[i] != k || one.pixel[i] != row * 5 + col) ++wrong;
+    if (many.los_L[i] != one.los_L[i] || many.status[i] != one.status[i] ||
+        many.t_emit_tdb_s[i] != one.t_emit_tdb_s[i] || many.index[i] != one.index[i]) {
+      ++differing;
+    }
+  }
+  EXPECT_EQ(wrong, 0u);
+  EXPECT_EQ(differing, 0u);
 }
 
 TEST(FlashFrames, UnfilteredChannelEqualsHandComputation) {
