@@ -33,7 +33,7 @@ struct TerrainOptions {
   double irregularity_rms_m = 4.0;
   /// Fractal roughness: octaves of 3D gradient noise with wavelengths max/2^k down to
   /// min_wavelength_m, RMS of the octave of wavelength L = roughness_rms_1m_m * (L / 1 m)^H.
-  double roughness_rms_1m_m = 0.05;
+  double roughness_rms_1m_m = 0.03;
   double roughness_hurst = 0.8;  ///< H in (0, 1.5]
   double roughness_max_wavelength_m = 32.0;
   double roughness_min_wavelength_m = 0.1;  ///< about twice the finest mesh spacing used

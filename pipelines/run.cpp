@@ -420,11 +420,13 @@ void write_registered(const std::string& dir, const std::vector<Eigen::Vector3d>
 // The registration target of a region: the voxelised DTM of the mesh that most of the scan's
 // rays hit (the priority rule already chose it per shot), plus the OLA clouds inside the region.
 dtm::VoxelDtm build_target(const dtm::RayScene& scene, int mesh, const Eigen::AlignedBox3d& roi,
-                           const std::vector<const OlaCloud*>& clouds) {
+                           const std::vector<const OlaCloud*>& clouds, double voxel_m = 0.10) {
   dtm::VoxelDtm target;
+  target.voxel_m = voxel_m;
   if (mesh >= 0 && static_cast<std::size_t>(mesh) < scene.num_meshes()) {
-    // 1.5 samples per voxel edge fill every 10 cm voxel a 20 cm DTM crosses; more only costs.
+    // 1.5 samples per voxel edge fill every voxel a 20 cm DTM crosses; more only costs.
     dtm::VoxelDtmOptions voxel_options;
+    voxel_options.voxel_m = voxel_m;
     voxel_options.samples_per_voxel = 1.5;
     target = dtm::voxelize_mesh(scene.mesh(mesh), roi, voxel_options);
   }
@@ -569,7 +571,7 @@ ScanReport process_scanning(const Context& ctx, const lidar::ScanConfig& scan,
   for (std::size_t i = 0; i < used.size(); ++i) t_used[i] = t[used[i]];
   // OLA shots of one scan line are 0.1 ms apart: the SG window runs over shot order, with
   // gaps (no-return runs) splitting segments.
-  const registration::DetrendedPrecision prec =
+  const registration::DetrendedPrecision prec_apriori =
       registration::sg_detrended_sd(t_used, resid, std::vector<char>(resid.size(), 0));
 
   // Trajectory correction: r = J c with J = -n/(n.u) for a position offset c(t) = c0 + c1 dt.
@@ -649,6 +651,36 @@ ScanReport process_scanning(const Context& ctx, const lidar::ScanConfig& scan,
   const lidar::World world_c =
       corrected_world(*ctx.world, traj_ok ? std::vector<TrajectoryAnchor>{anchor}
                                           : std::vector<TrajectoryAnchor>{});
+  // Precision after the trajectory correction. With the a-priori trajectory the terrain's
+  // facet-to-facet slopes turn its 0.1-0.5 m error into shot-to-shot range scatter (dr = -n.c /
+  // n.u varies with n at the DTM's 20 cm scale, far below the SG window's ~1 m at 10 kHz), which
+  // is not the instrument's; re-tracing with the corrected trajectory removes it (docs/
+  // pipeline.md, "OLA precision"). Without a correction the a-priori residuals are used.
+  std::vector<double> resid_c = resid;
+  std::vector<double> t_c = t_used;
+  registration::DetrendedPrecision prec = prec_apriori;
+  if (traj_ok) {
+    std::vector<Eigen::Vector3d> los_used(used.size());
+    for (std::size_t i = 0; i < used.size(); ++i) los_used[i] = los[used[i]];
+    const std::vector<lidar::RangeResult> rr_c =
+        lidar::compute_ranges(world_c, geom, *ctx.scene, t_used, los_used, ctx.model);
+    resid_c.clear();
+    t_c.clear();
+    for (std::size_t i = 0; i < used.size(); ++i) {
+      const double r = rho[used[i]] - rr_c[i].range_m;
+      resid_c.push_back(rr_c[i].status == ShotStatus::kValid && std::abs(r) <= 5.0 ? r : kNaN);
+      if (std::isfinite(resid_c.back())) t_c.push_back(t_used[i]);
+    }
+    std::vector<double> finite;
+    finite.reserve(t_c.size());
+    for (double r : resid_c)
+      if (std::isfinite(r)) finite.push_back(r);
+    if (finite.size() >= 100) {
+      prec = registration::sg_detrended_sd(t_c, finite, std::vector<char>(finite.size(), 0));
+    }
+  }
+  ctx.stage("precision", t0);
+  t0 = Clock::now();
   const std::size_t cloud_stride = std::max<std::size_t>(1, used.size() / 200000);
   std::vector<double> tc, rc;
   std::vector<Eigen::Vector3d> lc, nc;
@@ -675,8 +707,11 @@ ScanReport process_scanning(const Context& ctx, const lidar::ScanConfig& scan,
   for (std::size_t i = 0; i < cloud.points_A.size(); i += reg_stride)
     reg_pts.push_back(cloud.points_A[i]);
   auto t_sub = Clock::now();
+  // The check needs no 10 cm grid (that is the flash targets' resolution): a scan's whole
+  // raster at 25 cm voxels costs a sixteenth of the facet samples, and 20000 points on it
+  // measure an offset to well under a centimetre.
   const dtm::VoxelDtm target =
-      build_target(*ctx.scene, dominant_mesh(rr), bounding_box(reg_pts, 5.0), {});
+      build_target(*ctx.scene, dominant_mesh(rr), bounding_box(reg_pts, 5.0), {}, 0.25);
   ctx.stage("registration_target", t_sub);
   registration::IcpResult icp;
   std::vector<double> p2p;
@@ -702,13 +737,15 @@ ScanReport process_scanning(const Context& ctx, const lidar::ScanConfig& scan,
       1, used.size() / std::max<std::size_t>(1, ctx.options.max_ola_prefit_rows));
   std::vector<std::size_t> rows;
   for (std::size_t i = 0; i < used.size(); i += pre_stride) rows.push_back(i);
-  write_csv(dir + "/prefit.csv", "t_tdb_s,frame,range_m,residual_m,intensity_dn,jump", rows.size(),
+  write_csv(dir + "/prefit.csv",
+            "t_tdb_s,frame,range_m,residual_m,intensity_dn,jump,residual_corrected_m", rows.size(),
             [&](std::ostream& o, std::size_t r) {
               const std::size_t i = rows[r];
               const std::size_t k = used[i];
               o << std::setprecision(16) << t[k] << "," << shots.index[valid[k]] << ","
                 << std::setprecision(10) << rho[k] << "," << resid[i] << ","
-                << shots.intensity_dn[valid[k]] << ",0";
+                << shots.intensity_dn[valid[k]] << ",0,";
+              if (std::isfinite(resid_c[i])) o << resid_c[i];
             });
   tables["prefit"] = "prefit.csv";
   write_registered(dir, reg_pts, p2p, *ctx.scene, &tables);
@@ -720,7 +757,7 @@ ScanReport process_scanning(const Context& ctx, const lidar::ScanConfig& scan,
   std::vector<double> range_edges;
   for (double e = std::floor(range_min / 5) * 5; e <= range_max + 5; e += 5)
     range_edges.push_back(e);
-  const auto range_bins = registration::binned_stats(rng, resid, range_edges);
+  const auto range_bins = registration::binned_stats(rng, resid_c, range_edges);
   write_bins_csv(dir + "/range_bins.csv", range_bins);
   tables["range_bins"] = "range_bins.csv";
   ctx.stage("outputs", t0);
@@ -742,7 +779,9 @@ ScanReport process_scanning(const Context& ctx, const lidar::ScanConfig& scan,
                     {"sg_window", prec.window ? prec.window : 51},
                     {"sg_order", prec.order ? prec.order : 3},
                     {"n", prec.n},
-                    {"message", prec.message}};
+                    {"message", prec.message},
+                    {"trajectory_corrected", traj_ok},
+                    {"apriori_sg_sd_m", num(prec_apriori.sd_m)}};
   j["registration"] = registration_json(icp);
   json cal;
   cal["range_bias_m"] = geom.range_bias_m;
@@ -917,6 +956,15 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
   }
   ctx.progress.say(
       fmt::format("{}: ray tracing {} pixels of {} frames", scan.id, valid.size(), nf));
+  // The detected jump frames' ranges less the telemetry's jump estimate, for the cloud, the
+  // outlier filter and the fit: uncorrected, a jump frame's points lie 2.9 m under the terrain
+  // and the statistical filter strips the longest fifth of them, which biased the jump size
+  // measured on what was left by -0.25 m. The fit then refines the size (a parameter).
+  const bool have_jumps = jumps.count > 0 && std::isfinite(jumps.size_m);
+  const double jump0_m = have_jumps ? jumps.size_m : 0.0;
+  std::vector<double> rp_fit = rp;
+  for (std::size_t k = 0; k < valid.size(); ++k)
+    if (is_jump[shots.index[valid[k]]]) rp_fit[k] -= jump0_m;
   lidar::InstrumentGeometry geom = geom0;
   std::vector<lidar::RangeResult> rr =
       lidar::compute_ranges(world_c, geom, *ctx.scene, tp, lp, ctx.model);
@@ -924,7 +972,7 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
 
   // Projected cloud, outliers (5 m from the terrain, statistical), registration.
   t0 = Clock::now();
-  const auto proj = lidar::project_ranges(world_c, geom, tp, lp, rp, ctx.model);
+  const auto proj = lidar::project_ranges(world_c, geom, tp, lp, rp_fit, ctx.model);
   std::vector<std::size_t> onmodel;  // indices into valid with a ray-traced and projected point
   std::vector<Eigen::Vector3d> pts;
   for (std::size_t k = 0; k < valid.size(); ++k) {
@@ -982,8 +1030,10 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
   const std::vector<double> p2p = registration::point_to_plane_distances(moved, plane);
   ctx.stage("registration", t0);
 
-  // Range bias and boresight: grouped robust GLS on the line-of-sight residuals, jump frames
-  // left out; two outer passes re-trace with the updated boresight (the model is nonlinear).
+  // Range bias, boresight and the jump size: grouped robust GLS on the line-of-sight
+  // residuals, a jump parameter on the detected jump frames (their frame-common jitter is
+  // modelled like every frame's); outer passes re-trace with the updated boresight (the model
+  // is nonlinear).
   t0 = Clock::now();
   registration::GroupedLsqResult fit;
   std::vector<double> prefit_pixel(valid.size(), kNaN), postfit_pixel(valid.size(), kNaN);
@@ -991,19 +1041,21 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
   for (std::size_t i : kept) {
     const std::size_t k = onmodel[i];
     prefit_pixel[k] = rp[k] - rr[k].range_m;
-    if (!is_jump[shots.index[valid[k]]]) gls_rows.push_back(k);
+    gls_rows.push_back(k);
   }
+  const Eigen::Index np = have_jumps ? 4 : 3;
   // Pass 0 linearises about the a-priori geometry; pass 1 about the updated boresight (the
   // bias enters linearly, so it stays at its a-priori value in the re-trace).
   lidar::InstrumentGeometry g = geom0;
   const int kMaxPasses = 5;
   for (int pass = 0; pass < kMaxPasses; ++pass) {
     registration::GroupedLsqProblem prob;
-    prob.J.resize(static_cast<Eigen::Index>(gls_rows.size()), 3);
+    prob.J.resize(static_cast<Eigen::Index>(gls_rows.size()), np);
     prob.r.resize(static_cast<Eigen::Index>(gls_rows.size()));
     prob.group.resize(gls_rows.size());
     prob.noise_class.resize(gls_rows.size());
     prob.parameter_names = {"range_bias", "boresight_dx", "boresight_dy"};
+    if (have_jumps) prob.parameter_names.push_back("range_jump");
     std::size_t row = 0;
     std::vector<std::size_t> rows_ok;
     for (std::size_t k : gls_rows) {
@@ -1011,15 +1063,18 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
           !std::isfinite(rr[k].d_range_d_dy_m_per_rad)) {
         continue;
       }
-      prob.J.row(static_cast<Eigen::Index>(row)) << 1.0, rr[k].d_range_d_dx_m_per_rad,
-          rr[k].d_range_d_dy_m_per_rad;
-      prob.r[static_cast<Eigen::Index>(row)] = rp[k] - rr[k].range_m;
+      const auto ri = static_cast<Eigen::Index>(row);
+      prob.J(ri, 0) = 1.0;
+      prob.J(ri, 1) = rr[k].d_range_d_dx_m_per_rad;
+      prob.J(ri, 2) = rr[k].d_range_d_dy_m_per_rad;
+      if (have_jumps) prob.J(ri, 3) = is_jump[shots.index[valid[k]]] ? 1.0 : 0.0;
+      prob.r[ri] = rp_fit[k] - rr[k].range_m;
       prob.group[row] = static_cast<int>(shots.index[valid[k]]);
       prob.noise_class[row] = intensity_class(shots.intensity_dn[valid[k]]);
       rows_ok.push_back(k);
       ++row;
     }
-    prob.J.conservativeResize(static_cast<Eigen::Index>(row), 3);
+    prob.J.conservativeResize(static_cast<Eigen::Index>(row), np);
     prob.r.conservativeResize(static_cast<Eigen::Index>(row));
     prob.group.resize(row);
     prob.noise_class.resize(row);
@@ -1029,12 +1084,12 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
       break;
     }
     geom.range_bias_m = g.range_bias_m + fit.x[0];
-    geom.boresight_rad = g.boresight_rad + fit.x.tail<2>();
+    geom.boresight_rad = g.boresight_rad + fit.x.segment<2>(1);
     for (std::size_t r = 0; r < rows_ok.size(); ++r) {
       postfit_pixel[rows_ok[r]] = fit.postfit_m[static_cast<Eigen::Index>(r)];
     }
     // Converged when the boresight step is below 0.02 mdeg (a tenth of a typical sigma).
-    if (fit.x.tail<2>().norm() * kRadToMdeg < 0.02) break;
+    if (fit.x.segment<2>(1).norm() * kRadToMdeg < 0.02) break;
     if (pass + 1 < kMaxPasses) {
       g.boresight_rad = geom.boresight_rad;
       std::vector<double> ts;
@@ -1051,10 +1106,13 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
   const bool fit_ok = fit.status == registration::LsqStatus::kConverged ||
                       fit.status == registration::LsqStatus::kMaxIterations;
   counts.n_used = fit_ok ? fit.num_used : 0;
-  if (jumps.count > 0) {
-    std::size_t in_jump = 0;
-    for (std::size_t i : kept) in_jump += is_jump[shots.index[valid[onmodel[i]]]] != 0;
-    counts.rejected["range_jump"] += in_jump;
+  // The jump size: the telemetry's estimate plus the fit's refinement on the pixels; the
+  // telemetry's alone when the fit failed.
+  double jump_size_m = have_jumps ? jumps.size_m : kNaN;
+  double jump_sigma_m = have_jumps ? jumps.size_sigma_m : kNaN;
+  if (have_jumps && fit_ok && fit.x.size() == 4 && std::isfinite(fit.covariance(3, 3))) {
+    jump_size_m = jump0_m + fit.x[3];
+    jump_sigma_m = std::sqrt(fit.covariance(3, 3));
   }
   // n_used + rejected == n_shots: pixels kept but not in the fit (no partial) are counted too.
   {
@@ -1174,8 +1232,10 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
   for (std::size_t f : jumps.frames) jf.push_back(f);
   j["range_jumps"] = {{"count", jumps.count},
                       {"fraction", num(jumps.fraction)},
-                      {"size_m", num(jumps.count ? jumps.size_m : kNaN)},
-                      {"size_sigma_m", num(jumps.count ? jumps.size_sigma_m : kNaN)},
+                      {"size_m", num(jumps.count ? jump_size_m : kNaN)},
+                      {"size_sigma_m", num(jumps.count ? jump_sigma_m : kNaN)},
+                      {"telemetry_size_m", num(jumps.count ? jumps.size_m : kNaN)},
+                      {"telemetry_size_sigma_m", num(jumps.count ? jumps.size_sigma_m : kNaN)},
                       {"frames", jf},
                       {"message", jumps.message}};
   j["requirement"] = {{"limit_3sigma_m", num(req.limit_3sigma_m)},
@@ -1196,8 +1256,8 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
   rep.boresight_sigma_mdeg = bore_sigma_mdeg;
   rep.sg_sd_m = prec.sd_m;
   rep.jump_count = jumps.count;
-  rep.jump_size_m = jumps.size_m;
-  rep.jump_size_sigma_m = jumps.size_sigma_m;
+  rep.jump_size_m = jump_size_m;
+  rep.jump_size_sigma_m = jump_sigma_m;
   rep.summary_line = fmt::format(
       "{:<10} {:<7} {:<6} bias {:+.3f} +- {:.3f} m  boresight [{:+.2f} {:+.2f}] +- [{:.2f} {:.2f}] "
       "mdeg  sg_sd {:.3f} m  jumps {}",

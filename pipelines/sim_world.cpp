@@ -34,12 +34,14 @@ SimPreset sim_preset(const std::string& name) {
   if (name == "quick") {
     p.days = 1;  // GNC-1 then GNC-2 in one short cycle: OLA, GNC-1, OLA, GNC-2, OLA
     p.gnc_periods_per_day = 2;
-    p.ola_period_s = 150.0;
+    p.ola_period_s = 225.0;
     p.ola_duration_s = 45.0;
     p.ola_rate_hz = 1000.0;
     p.ola_line_s = 0.5;
     p.gnc_gap_s = 15.0;
-    p.gnc_duration_s = 75.0;
+    // 150 s (1500 frames) gives GNC-2 some 50 jump frames: the jump size then has a formal
+    // sigma near 0.06 m (frame jitter 0.45 m / sqrt(frames)), well inside the 0.15 m.
+    p.gnc_duration_s = 150.0;
     p.ola_records_per_file = 1e9;
     p.truth_global_cells = 160;
     p.campaign_global_cells = 80;

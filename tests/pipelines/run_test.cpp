@@ -161,17 +161,10 @@ TEST_F(QuickCampaign, PrecisionMatchesTheInjectedNoise) {
     ASSERT_TRUE(s["precision"]["sg_sd_m"].is_number()) << id;
     const double sd = s["precision"]["sg_sd_m"].get<double>();
     const double truth_sd = t["noise_sd_m"].get<double>();
-    if (s["kind"] == "flash") {
-      EXPECT_NEAR(sd / truth_sd, 1.0, 0.2) << id << " sg_sd " << sd << " truth " << truth_sd;
-    } else {
-      // Known gap (see the notes of the calibration issue): the quick preset decimates OLA to
-      // 1 kHz, so consecutive shots are ~0.5 m apart and the DTM-versus-truth mismatch (two
-      // 20-25 cm interpolants of rough terrain) is not smooth over 51 shots: the SG-detrended SD
-      // of OLA's residuals is 1.6-1.8x its 3 cm noise. Asserted here: never below the noise
-      // (0.98 x on white noise) and within a factor 2.
-      EXPECT_GT(sd / truth_sd, 0.9) << id << " sg_sd " << sd << " truth " << truth_sd;
-      EXPECT_LT(sd / truth_sd, 2.0) << id << " sg_sd " << sd << " truth " << truth_sd;
-    }
+    // Flash: the telemetry channel, jump frames left out. OLA: after its trajectory correction;
+    // the 20-25 cm DTM's mismatch to the finer truth (about 1.6 cm RMS, OLA-like vertex error
+    // included) adds in quadrature to the 3 cm noise, some 15 %.
+    EXPECT_NEAR(sd / truth_sd, 1.0, 0.2) << id << " sg_sd " << sd << " truth " << truth_sd;
   }
 }
 
