@@ -168,7 +168,7 @@ TEST_F(SimulateQuick, CampaignReadsBackThroughTheProjectReaders) {
     if (ins.kind == lidar::InstrumentKind::kFlash) {
       const lidar::FlashFrames f = lidar::read_flash_frames(s.frames_path);
       EXPECT_TRUE(f.validate().empty());
-      EXPECT_EQ(f.num_frames(), 750u);
+      EXPECT_EQ(f.num_frames(), 1500u);  // 150 s at 10 Hz
       EXPECT_EQ(f.height, 32);
       EXPECT_EQ(f.doe_mode.front(), 2);
       ASSERT_TRUE(s.telemetry_path.has_value());
@@ -281,7 +281,13 @@ TEST_F(SimulateQuick, FlashTelemetryResidualGivesTheTruthBiasNoiseAndJumps) {
     const lidar::ScanConfig& s = scan(id);
     const json& st = (*truth_json_)["scans"][id];
     const json& it = (*truth_json_)["instruments"][s.instrument];
-    const double bias = it["range_bias_m"], noise_sd = st["noise_sd_m"];
+    const double noise_sd = st["noise_sd_m"];
+    // The channel's expected offset: the bias plus the mean outlier displacement (a fraction of
+    // the pixels moved toward the spacecraft by an exponential of the given mean), which the
+    // channel's mean over pixels carries.
+    const json& nm = (*truth_json_)["noise_model"]["flash"];
+    const double bias = it["range_bias_m"].get<double>() -
+                        nm["outlier_fraction"].get<double>() * nm["outlier_mean_m"].get<double>();
     const double jump_m = s.instrument == "GNC-2" ? it["jump_m"].get<double>() : 0.0;
     std::set<int> jumps;
     for (int f : st["jump_frames"]) jumps.insert(f);
