@@ -2,7 +2,10 @@
 // truth.json (issue: biases within 5 cm, boresights within 2 mdeg, SG SD within 20%, GNC-2 jump
 // size within 0.15 m, jump-frame F1 >= 0.9, <= 1% false jump frames on GNC-1), every key of
 // SPEC section 9; and the CLI's exit statuses and messages on bad campaigns.
+#include <fcntl.h>
 #include <gtest/gtest.h>
+#include <sys/file.h>
+#include <sys/stat.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -47,23 +50,39 @@ json read_json(const std::string& path) {
   return json::parse(in);
 }
 
+// ctest runs every test in its own process: the campaign and its run are made once per build
+// of the executable (under the build folder, keyed by the executable's size and mtime, behind
+// a file lock so that parallel tests wait for the first) and reused by the others.
 class QuickCampaign : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
-    root_ = fs::temp_directory_path() / ("xcal_e2e_" + std::to_string(::getpid()));
-    fs::create_directories(root_);
-    const Command sim =
-        run("simulate --preset quick --seed 7 --out '" + (root_ / "campaign").string() + "'");
-    sim_status_ = sim.status;
-    sim_output_ = sim.output;
-    if (sim.status != 0) return;
-    const Command r = run("run '" + (root_ / "campaign/campaign.toml").string() + "' --out '" +
-                          (root_ / "out").string() + "' --threads 2");
-    run_status_ = r.status;
-    run_output_ = r.output;
-  }
-  static void TearDownTestSuite() {
-    if (!std::getenv("XCAL_KEEP_TEST_OUTPUT")) fs::remove_all(root_);
+    root_ = fs::path(XCAL_BINARY_DIR) / "test-e2e-quick-seed7";
+    fs::create_directories(root_.parent_path());
+    const int lock = ::open((root_.string() + ".lock").c_str(), O_CREAT | O_RDWR, 0644);
+    if (lock >= 0) ::flock(lock, LOCK_EX);
+    struct stat st {};
+    ::stat(xcal_exe().c_str(), &st);
+    const std::string key = std::to_string(st.st_size) + " " + std::to_string(st.st_mtime);
+    std::string done;
+    std::getline(std::ifstream(root_ / "done"), done);
+    if (done == key) {
+      sim_status_ = run_status_ = 0;
+    } else {
+      fs::remove_all(root_);
+      fs::create_directories(root_);
+      const Command sim =
+          run("simulate --preset quick --seed 7 --out '" + (root_ / "campaign").string() + "'");
+      sim_status_ = sim.status;
+      sim_output_ = sim.output;
+      if (sim.status == 0) {
+        const Command r = run("run '" + (root_ / "campaign/campaign.toml").string() + "' --out '" +
+                              (root_ / "out").string() + "' --threads 2");
+        run_status_ = r.status;
+        run_output_ = r.output;
+        if (r.status == 0) std::ofstream(root_ / "done") << key << "\n";
+      }
+    }
+    if (lock >= 0) ::close(lock);
   }
   void SetUp() override {
     ASSERT_EQ(sim_status_, 0) << sim_output_;
@@ -210,6 +229,26 @@ TEST_F(QuickCampaign, WritesTheTablesBehindEveryFigure) {
   for (const auto& e : fs::recursive_directory_iterator(root_ / "out")) {
     EXPECT_EQ(e.path().string().find(".tmp"), std::string::npos) << e.path();
   }
+}
+
+// The report as a user sees it: rendered headless (Chromium) to a PNG by
+// scripts/check_report.sh, which checks that every scan has its four figures as embedded,
+// labelled images, the GNC-1/GNC-2/OLA comparison is there, nothing is loaded from outside the
+// file and the rendering is not blank.
+TEST_F(QuickCampaign, ReportHtmlRendersHeadlessWithEveryFigure) {
+  if (!fs::exists("/usr/bin/chromium")) GTEST_SKIP() << "no /usr/bin/chromium to render with";
+  if (std::system("/usr/bin/python3 -c 'import matplotlib' >/dev/null 2>&1") != 0)
+    GTEST_SKIP() << "no Debian matplotlib: report.html has no figures to check";
+  const std::string cmd = "'" + std::string(XCAL_SOURCE_DIR) + "/scripts/check_report.sh' '" +
+                          (root_ / "out").string() + "' 2>&1";
+  FILE* pipe = ::popen(cmd.c_str(), "r");
+  ASSERT_NE(pipe, nullptr);
+  std::string output;
+  char buf[4096];
+  while (std::fgets(buf, sizeof buf, pipe)) output += buf;
+  const int rc = ::pclose(pipe);
+  EXPECT_TRUE(WIFEXITED(rc) && WEXITSTATUS(rc) == 0) << output;
+  EXPECT_GT(fs::file_size(root_ / "out/report_screenshot.png"), 10000u);
 }
 
 TEST(XcalCli, RefusesEveryBadCampaignFixtureWithExitStatus2AndTheFileInTheMessage) {
