@@ -32,6 +32,11 @@ constexpr std::int64_t kVersion = 1;
 /// hostile header asking for an absurd allocation; a 12-minute 10 Hz 32x32 scan is 7.4e6.
 constexpr std::uint64_t kMaxPixelSamples = std::uint64_t{1} << 28;
 constexpr std::size_t kMaxPixelsPerFrame = 65536;  // ShotTable::pixel is 16-bit
+/// Largest N the reader accepts (116 hours at 10 Hz; a scan is one ranging period, a 12-minute
+/// one has 7200 frames). Why: the per-frame arrays cost 19 bytes a frame whatever H x W is, so
+/// the pixel-sample limit alone let a 3 kB file of unwritten 1 x 1 frames (N = 2^28) make the
+/// reader allocate 6.7 GB before it looked at the epochs (libFuzzer: out-of-memory at 3 GB).
+constexpr std::uint64_t kMaxFrames = std::uint64_t{1} << 22;
 /// flash_to_shots: frames per task (64 frames of 32x32 are 3.3 MB of shots; a 12-minute scan
 /// makes some 200 tasks) and window-origin line-of-sight tables kept per task (a window that
 /// hops between a few positions does not recompute its tables every frame).
@@ -368,6 +373,11 @@ FlashFrames read_flash_frames(const std::string& path) {
 
   const hsize_t h = range.dims[1];
   const hsize_t w = range.dims[2];
+  if (n > kMaxFrames) {
+    throw InputError(
+        path, dataset_where("t_emit_tdb_s"),
+        std::to_string(n) + " frames exceed the reader's limit of " + std::to_string(kMaxFrames));
+  }
   if (range.dims[0] != n) {
     throw InputError(path, dataset_where("range_m"),
                      "shape " + shape_string(range.dims) + " does not match " + std::to_string(n) +
@@ -399,18 +409,9 @@ FlashFrames read_flash_frames(const std::string& path) {
 
   out.height = static_cast<int>(h);
   out.width = static_cast<int>(w);
+  // The epochs first, and checked at once: a file with bad epochs is refused before the reader
+  // allocates and reads its pixels (up to 1.5 GB).
   read_dataset(path, "t_emit_tdb_s", t, H5T_NATIVE_DOUBLE, out.t_emit_tdb_s);
-  read_dataset(path, "range_m", range, H5T_NATIVE_FLOAT, out.range_m);
-  read_dataset(path, "intensity_dn", intensity, H5T_NATIVE_UINT16, out.intensity_dn);
-  std::vector<std::int32_t> origin_flat;
-  read_dataset(path, "window_origin_px", origin, H5T_NATIVE_INT32, origin_flat);
-  read_dataset(path, "gain", gain, H5T_NATIVE_INT16, out.gain);
-  read_dataset(path, "doe_mode", doe, H5T_NATIVE_UINT8, out.doe_mode);
-  out.window_origin_px.resize(n);
-  for (hsize_t k = 0; k < n; ++k) {
-    out.window_origin_px[k] = {origin_flat[2 * k], origin_flat[2 * k + 1]};
-  }
-
   for (hsize_t k = 0; k < n; ++k) {
     const double tk = out.t_emit_tdb_s[k];
     if (!std::isfinite(tk)) {
@@ -424,6 +425,16 @@ FlashFrames read_flash_frames(const std::string& path) {
                     out.t_emit_tdb_s[k - 1]);
       throw InputError(path, dataset_where("t_emit_tdb_s"), buf);
     }
+  }
+  read_dataset(path, "range_m", range, H5T_NATIVE_FLOAT, out.range_m);
+  read_dataset(path, "intensity_dn", intensity, H5T_NATIVE_UINT16, out.intensity_dn);
+  std::vector<std::int32_t> origin_flat;
+  read_dataset(path, "window_origin_px", origin, H5T_NATIVE_INT32, origin_flat);
+  read_dataset(path, "gain", gain, H5T_NATIVE_INT16, out.gain);
+  read_dataset(path, "doe_mode", doe, H5T_NATIVE_UINT8, out.doe_mode);
+  out.window_origin_px.resize(n);
+  for (hsize_t k = 0; k < n; ++k) {
+    out.window_origin_px[k] = {origin_flat[2 * k], origin_flat[2 * k + 1]};
   }
   return out;
 }

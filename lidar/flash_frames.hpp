@@ -39,8 +39,9 @@ struct FlashFrames {
 /// attributes of any width and sign, chunked/compressed (deflate, shuffle) or contiguous
 /// datasets, any float/integer storage width (converted by HDF5). Throws InputError(path,
 /// "dataset /NAME" or "attribute NAME", ...) for a non-HDF5 or truncated file, a wrong format
-/// or version, a missing dataset, a wrong rank, type class or shape, and a non-finite or
-/// non-increasing epoch (the message names the frame). Bad pixel values are not errors.
+/// or version, a missing dataset, a wrong rank, type class or shape, more than 2^22 frames or
+/// 2^28 pixel samples, and a non-finite or non-increasing epoch (the message names the frame;
+/// the epochs are checked before the pixels are read). Bad pixel values are not errors.
 /// HDF5 calls of this module are serialised by one mutex (the Debian HDF5 is not thread-safe).
 FlashFrames read_flash_frames(const std::string& path);
 

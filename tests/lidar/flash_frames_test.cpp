@@ -360,6 +360,86 @@ TEST(FlashFrames, NonIncreasingEpochNamesTheFrame) {
   EXPECT_FALSE(fs::exists(dir.file("w.h5")));
 }
 
+/// A tiny file declaring N frames of H x W whose datasets are chunked and never written (HDF5
+/// returns fill values, 0): its header alone decides what the reader allocates. With
+/// `range_external`, range_m's raw data live in a file that does not exist.
+void write_unwritten_frames(const std::string& path, hsize_t n, hsize_t h, hsize_t w,
+                            bool range_external = false) {
+  Variation v;
+  hid_t file = H5Fcreate(path.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, H5P_DEFAULT);
+  ASSERT_GE(file, 0);
+  put_string_attr(file, "format", "xcal-flash-frames", v);
+  {
+    hid_t space = H5Screate(H5S_SCALAR);
+    hid_t attr = H5Acreate2(file, "version", H5T_STD_I32LE, space, H5P_DEFAULT, H5P_DEFAULT);
+    const std::int32_t one = 1;
+    H5Awrite(attr, H5T_NATIVE_INT32, &one);
+    H5Aclose(attr);
+    H5Sclose(space);
+  }
+  put_string_attr(file, "instrument", "GNC-1", v);
+  const struct {
+    const char* name;
+    hid_t type;
+    std::vector<hsize_t> dims;
+  } datasets[] = {{"t_emit_tdb_s", H5T_IEEE_F64LE, {n}},
+                  {"range_m", H5T_IEEE_F32LE, {n, h, w}},
+                  {"intensity_dn", H5T_STD_U16LE, {n, h, w}},
+                  {"window_origin_px", H5T_STD_I32LE, {n, 2}},
+                  {"gain", H5T_STD_I16LE, {n}},
+                  {"doe_mode", H5T_STD_U8LE, {n}}};
+  for (const auto& d : datasets) {
+    const int rank = static_cast<int>(d.dims.size());
+    hid_t dcpl = H5Pcreate(H5P_DATASET_CREATE);
+    std::vector<hsize_t> max_dims(d.dims.size(), H5S_UNLIMITED);
+    if (range_external && std::string(d.name) == "range_m") {
+      max_dims = d.dims;
+      H5Pset_external(dcpl, (path + ".missing.raw").c_str(), 0, n * h * w * 4);
+    } else {
+      std::vector<hsize_t> chunk(d.dims.size(), 1);
+      chunk[0] = 4096;
+      H5Pset_chunk(dcpl, rank, chunk.data());
+    }
+    hid_t space = H5Screate_simple(rank, d.dims.data(), max_dims.data());
+    hid_t ds = H5Dcreate2(file, d.name, d.type, space, H5P_DEFAULT, dcpl, H5P_DEFAULT);
+    ASSERT_GE(ds, 0) << d.name;
+    H5Dclose(ds);
+    H5Sclose(space);
+    H5Pclose(dcpl);
+  }
+  H5Fclose(file);
+}
+
+// Found with the fuzzers' huge extents (libFuzzer out-of-memory at 3 GB): a 3 kB file of 2^28
+// unwritten 1 x 1 frames passed the pixel-sample limit, and the reader allocated its per-frame
+// arrays (6.7 GB) before it looked at the epochs. Now the frame count has a limit of its own,
+// checked before any allocation.
+TEST(FlashFrames, HugeFrameCountIsRefusedBeforeAnyAllocation) {
+  TempDir dir;
+  for (hsize_t n : {hsize_t{1} << 28, (hsize_t{1} << 22) + 1}) {
+    const std::string path = dir.file("frames_" + std::to_string(n) + ".h5");
+    write_unwritten_frames(path, n, 1, 1);
+    ASSERT_LT(fs::file_size(path), 64u << 10);
+    const std::string msg = error_of(path);
+    EXPECT_NE(msg.find("dataset /t_emit_tdb_s: " + std::to_string(n) +
+                       " frames exceed the reader's limit of 4194304"),
+              std::string::npos)
+        << msg;
+  }
+}
+
+// The epochs are read and checked before the pixels: with range_m unreadable (its external raw
+// file is missing), the error is still the epochs'.
+TEST(FlashFrames, EpochsAreCheckedBeforeThePixelsAreRead) {
+  TempDir dir;
+  const std::string path = dir.file("fill.h5");
+  write_unwritten_frames(path, 1u << 22, 1, 1, /*range_external=*/true);
+  const std::string msg = error_of(path);
+  EXPECT_NE(msg.find("dataset /t_emit_tdb_s: frame 1: epoch 0 is not after frame 0's 0"),
+            std::string::npos)
+      << msg;
+}
+
 TEST(FlashFrames, WrongFormatOrVersionIsNamed) {
   TempDir dir;
   const FlashFrames frames = make_frames(2, 32, 32, 5);
