@@ -28,4 +28,26 @@ Eigen::Vector3d aberrate(const Eigen::Vector3d& u_N, const Eigen::Vector3d& V_L_
 Eigen::Matrix3d aberrate_jacobian(const Eigen::Vector3d& u_N, const Eigen::Vector3d& V_L_m_s,
                                   Aberration model);
 
+/// aberrate() and aberrate_jacobian() at one (u_N, V_L_m_s), with the boost formed once and the
+/// Jacobian applied to vectors instead of formed: for a caller that needs the direction and then
+/// the Jacobian's action on a few vectors (the measurement model, once per shot). The two free
+/// functions above are this class. Precondition: |u_N| = 1 (to rounding: aberrate() normalises
+/// its argument first, this class does not), |V| < c (std::invalid_argument otherwise).
+class AberrationAt {
+ public:
+  AberrationAt(const Eigen::Vector3d& u_N, const Eigen::Vector3d& V_L_m_s, Aberration model);
+  /// aberrate(u_N, V_L_m_s, model).
+  const Eigen::Vector3d& direction() const { return direction_; }
+  /// aberrate_jacobian(u_N, V_L_m_s, model) * du_N.
+  Eigen::Vector3d jacobian_times(const Eigen::Vector3d& du_N) const;
+
+ private:
+  Aberration model_;
+  Eigen::Vector3d u_;          // the unit input
+  Eigen::Vector3d direction_;  // the unit output (relativistic: p / E, unit to rounding)
+  Eigen::Vector3d beta_ = Eigen::Vector3d::Zero();
+  double gamma_ = 1.0, k_ = 0.5;  // relativistic: gamma and gamma^2 / (1 + gamma)
+  double inv_scale_ = 1.0;        // relativistic 1 / E; Newtonian 1 / |u + V / c|
+};
+
 }  // namespace xcal::lidar

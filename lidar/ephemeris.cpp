@@ -36,15 +36,31 @@ void check_times(const std::vector<double>& t, const char* what) {
   }
 }
 
+// The interval k (0 <= k <= n - 2) starting at the last sample at or before t (the one
+// upper_bound finds; 0 before the first sample), searched from hint: a time-ordered sequence of
+// calls given the previous answer steps at most a few samples. The answer does not depend on
+// the hint.
+template <typename Sample>
+std::size_t interval_of(const std::vector<Sample>& samples, double t, std::size_t hint) {
+  const std::size_t last = samples.size() - 2;
+  std::size_t k = std::min(hint, last);
+  if (samples[k].t_tdb_s <= t) {
+    for (int step = 0; step < 4 && k < last && samples[k + 1].t_tdb_s <= t; ++step) ++k;
+    if (k == last || t < samples[k + 1].t_tdb_s) return k;
+  }
+  const auto it = std::upper_bound(samples.begin(), samples.end(), t,
+                                   [](double value, const Sample& x) { return value < x.t_tdb_s; });
+  k = it == samples.begin() ? 0 : static_cast<std::size_t>(it - samples.begin()) - 1;
+  return std::min(k, last);
+}
+
 // Interval k (0 <= k <= n - 2) holding t + dt and its local coordinate s = (t - t_k) + dt, found
 // without forming t + dt: start from t's interval and step while s leaves [0, h_k].
 template <typename Sample>
-std::size_t locate(const std::vector<Sample>& samples, double t, double dt, double* s_out) {
+std::size_t locate(const std::vector<Sample>& samples, double t, double dt, double* s_out,
+                   std::size_t hint = 0) {
   const std::size_t n = samples.size();
-  const auto it = std::upper_bound(samples.begin(), samples.end(), t,
-                                   [](double value, const Sample& x) { return value < x.t_tdb_s; });
-  std::size_t k = it == samples.begin() ? 0 : static_cast<std::size_t>(it - samples.begin()) - 1;
-  if (k > n - 2) k = n - 2;
+  std::size_t k = interval_of(samples, t, hint);
   double s = (t - samples[k].t_tdb_s) + dt;
   while (s < 0.0 && k > 0) {
     --k;
@@ -108,6 +124,11 @@ bool EphemerisTable::covers(double t_tdb_s, double dt_s) const {
          (t_tdb_s - samples_.back().t_tdb_s) + dt_s <= 0.0;
 }
 
+std::size_t EphemerisTable::interval(double t_tdb_s, std::size_t hint) const {
+  if (samples_.size() < 2) throw std::logic_error("EphemerisTable: empty table");
+  return interval_of(samples_, t_tdb_s, hint);
+}
+
 State EphemerisTable::state(double t_tdb_s, double dt_s) const {
   if (!covers(t_tdb_s, dt_s)) {
     throw std::out_of_range("EphemerisTable::state: epoch outside the table's span");
@@ -149,15 +170,26 @@ Eigen::Vector3d EphemerisTable::displacement(double t_tdb_s, double dt_a_s, doub
 // AttitudeTable
 
 namespace {
-// Slerp from q0 to q1 (same hemisphere) at fraction f; near-parallel quaternions fall back to
-// the normalised linear blend, which is slerp to O(angle^3).
-Eigen::Vector4d slerp(const Eigen::Vector4d& q0, const Eigen::Vector4d& q1, double f) {
-  const double dot = std::clamp(q0.dot(q1), -1.0, 1.0);
-  const double theta = std::acos(dot);
+// Slerp from q0 to q1 (same hemisphere, q0 . q1 = cos theta) at fraction f; near-parallel
+// quaternions fall back to the normalised linear blend, which is slerp to O(angle^3).
+Eigen::Vector4d slerp(const Eigen::Vector4d& q0, const Eigen::Vector4d& q1, double theta,
+                      double f) {
   if (theta < 1e-8) return ((1.0 - f) * q0 + f * q1).normalized();
   const double sin_theta = std::sin(theta);
   return ((std::sin((1.0 - f) * theta) / sin_theta) * q0 + (std::sin(f * theta) / sin_theta) * q1)
       .normalized();
+}
+
+// The constant S-frame rate of slerp from q0 to q1 over h seconds: q0^-1 q1 = (cos theta,
+// sin theta a) turns by 2 theta about a. The half-angle is taken by atan2 of the sine and cosine
+// parts, which is accurate at every angle (acos loses digits near 0, where the rate matters).
+Eigen::Vector3d slerp_rate_S(const Eigen::Vector4d& q0, const Eigen::Vector4d& q1, double h) {
+  const Eigen::Vector3d v0 = q0.tail<3>(), v1 = q1.tail<3>();
+  const Eigen::Vector3d sin_axis = q0[0] * v1 - q1[0] * v0 - v0.cross(v1);
+  const double sin_half = sin_axis.norm();
+  if (!(sin_half > 0.0)) return Eigen::Vector3d::Zero();
+  const double half = std::atan2(sin_half, q0.dot(q1));
+  return (2.0 * half / (h * sin_half)) * sin_axis;
 }
 }  // namespace
 
@@ -177,6 +209,13 @@ AttitudeTable::AttitudeTable(std::vector<AttitudeSample> samples) : samples_(std
       samples_[i].q_wxyz = -samples_[i].q_wxyz;
     }
   }
+  arcs_.resize(samples_.size() - 1);
+  for (std::size_t k = 0; k + 1 < samples_.size(); ++k) {
+    const Eigen::Vector4d& q0 = samples_[k].q_wxyz;
+    const Eigen::Vector4d& q1 = samples_[k + 1].q_wxyz;
+    arcs_[k].theta_rad = std::acos(std::clamp(q0.dot(q1), -1.0, 1.0));
+    arcs_[k].omega_S_rad_s = slerp_rate_S(q0, q1, samples_[k + 1].t_tdb_s - samples_[k].t_tdb_s);
+  }
 }
 
 double AttitudeTable::t_begin_s() const {
@@ -195,6 +234,11 @@ bool AttitudeTable::covers(double t_tdb_s, double dt_s) const {
          (t_tdb_s - samples_.back().t_tdb_s) + dt_s <= 0.0;
 }
 
+std::size_t AttitudeTable::interval(double t_tdb_s, std::size_t hint) const {
+  if (samples_.size() < 2) throw std::logic_error("AttitudeTable: empty table");
+  return interval_of(samples_, t_tdb_s, hint);
+}
+
 Eigen::Vector4d AttitudeTable::q_S_to_N(double t_tdb_s, double dt_s) const {
   if (!covers(t_tdb_s, dt_s)) {
     throw std::out_of_range("AttitudeTable: epoch outside the table's span");
@@ -203,11 +247,28 @@ Eigen::Vector4d AttitudeTable::q_S_to_N(double t_tdb_s, double dt_s) const {
   const std::size_t k = locate(samples_, t_tdb_s, dt_s, &s);
   const double h = samples_[k + 1].t_tdb_s - samples_[k].t_tdb_s;
   const double f = std::clamp(s / h, 0.0, 1.0);
-  return slerp(samples_[k].q_wxyz, samples_[k + 1].q_wxyz, f);
+  return slerp(samples_[k].q_wxyz, samples_[k + 1].q_wxyz, arcs_[k].theta_rad, f);
 }
 
 Eigen::Matrix3d AttitudeTable::R_N_from_S(double t_tdb_s, double dt_s) const {
   return rotation_from_wxyz(q_S_to_N(t_tdb_s, dt_s));
+}
+
+AttitudeState AttitudeTable::state(double t_tdb_s, std::size_t hint) const {
+  if (!covers(t_tdb_s)) throw std::out_of_range("AttitudeTable: epoch outside the table's span");
+  // The same interval, s and f as q_S_to_N(t_tdb_s, 0), so the rotation is bitwise the same.
+  double s = 0.0;
+  const std::size_t k = locate(samples_, t_tdb_s, 0.0, &s, hint);
+  const double h = samples_[k + 1].t_tdb_s - samples_[k].t_tdb_s;
+  const double f = std::clamp(s / h, 0.0, 1.0);
+  AttitudeState out;
+  out.R_N_from_S =
+      rotation_from_wxyz(slerp(samples_[k].q_wxyz, samples_[k + 1].q_wxyz, arcs_[k].theta_rad, f));
+  out.omega_S_rad_s = arcs_[k].omega_S_rad_s;
+  out.interval = k;
+  out.s_s = s;
+  out.h_s = h;
+  return out;
 }
 
 // ---------------------------------------------------------------------------------------------

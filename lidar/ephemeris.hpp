@@ -4,10 +4,10 @@
 // as a difference of two absolute (SSB, ~1.5e11 m) positions.
 #pragma once
 
+#include <Eigen/Core>
+#include <cstddef>
 #include <string>
 #include <vector>
-
-#include <Eigen/Core>
 
 namespace xcal::lidar {
 
@@ -35,6 +35,11 @@ class EphemerisTable {
   double t_end_s() const;
   /// True when t_tdb_s + dt_s lies in [t_begin, t_end] (dt_s kept apart from t_tdb_s).
   bool covers(double t_tdb_s, double dt_s = 0.0) const;
+  /// The interval k (samples k and k + 1) that state(t_tdb_s) evaluates: the last sample at or
+  /// before t_tdb_s, at most n - 2. The search starts at `hint` (any value: the answer does not
+  /// depend on it), so a time-ordered sequence of calls, each given the previous answer, takes
+  /// O(1) per call instead of a binary search.
+  std::size_t interval(double t_tdb_s, std::size_t hint = 0) const;
 
   /// State at t_tdb_s + dt_s. Precondition: covers(t_tdb_s, dt_s).
   State state(double t_tdb_s, double dt_s = 0.0) const;
@@ -51,6 +56,18 @@ struct AttitudeSample {
   Eigen::Vector4d q_wxyz = Eigen::Vector4d(1, 0, 0, 0);  ///< q_S_to_N
 };
 
+/// The attitude at one epoch with the rate its table interval turns at.
+struct AttitudeState {
+  Eigen::Matrix3d R_N_from_S = Eigen::Matrix3d::Identity();
+  /// Slerp turns at a constant rate between two samples (q(f) = q_k (q_k^-1 q_k+1)^f), so
+  /// R_N_from_S(t + dt) = R_N_from_S(t) exp([omega_S_rad_s dt]x) while t + dt stays in the
+  /// interval: S axes, rad/s.
+  Eigen::Vector3d omega_S_rad_s = Eigen::Vector3d::Zero();
+  std::size_t interval = 0;  ///< k: the samples k and k + 1
+  double s_s = 0.0;          ///< t - t_k
+  double h_s = 0.0;          ///< t_k+1 - t_k
+};
+
 /// Spherical linear interpolation of q_S_to_N with sign continuity enforced at construction
 /// (each sample's sign flipped, if need be, to the hemisphere of its predecessor).
 class AttitudeTable {
@@ -62,13 +79,25 @@ class AttitudeTable {
   double t_begin_s() const;
   double t_end_s() const;
   bool covers(double t_tdb_s, double dt_s = 0.0) const;
+  /// As EphemerisTable::interval: the interval R_N_from_S(t_tdb_s) uses, searched from `hint`.
+  std::size_t interval(double t_tdb_s, std::size_t hint = 0) const;
 
   /// T_N^S... the rotation S -> N (v_N = R v_S) at t_tdb_s + dt_s.
   Eigen::Matrix3d R_N_from_S(double t_tdb_s, double dt_s = 0.0) const;
   Eigen::Vector4d q_S_to_N(double t_tdb_s, double dt_s = 0.0) const;
+  /// R_N_from_S(t_tdb_s) (bitwise) with its interval's rate, the interval searched from `hint`
+  /// (see EphemerisTable::interval). Throws std::out_of_range unless covers(t_tdb_s).
+  AttitudeState state(double t_tdb_s, std::size_t hint = 0) const;
 
  private:
+  // Per interval, computed at construction: the slerp half-angle theta (q_k . q_k+1 = cos
+  // theta) and the rate.
+  struct Arc {
+    double theta_rad = 0.0;
+    Eigen::Vector3d omega_S_rad_s = Eigen::Vector3d::Zero();
+  };
   std::vector<AttitudeSample> samples_;
+  std::vector<Arc> arcs_;
 };
 
 /// Readers: `t_tdb_s,x_m,y_m,z_m,vx_m_s,vy_m_s,vz_m_s` and `t_tdb_s,qw,qx,qy,qz`. `#` starts a

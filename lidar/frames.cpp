@@ -94,6 +94,18 @@ Eigen::Matrix3d T_B_from_N(const BodyRotationModel& model, double t_tdb_s, doubl
   return R3(a.w_rad) * R1(kPi / 2 - a.dec_rad) * R3(kPi / 2 + a.ra_rad);
 }
 
+double prime_meridian_rad(const BodyRotationModel& model, double t_tdb_s, double dt_s) {
+  // iau_angles' W alone (the pole angles' divisions are not needed).
+  return wrap_deg(model.pm_w0_deg +
+                  angle_deg(model.pm_rate_deg_day, kSecondsPerDay, t_tdb_s, dt_s)) *
+         kDegToRad;
+}
+
+Eigen::Matrix3d T_E_from_N(const BodyRotationModel& model, double t_tdb_s, double dt_s) {
+  const EulerAngles a = iau_angles(model, t_tdb_s, dt_s);
+  return R1(kPi / 2 - a.dec_rad) * R3(kPi / 2 + a.ra_rad);
+}
+
 Eigen::Vector3d body_angular_velocity_N(const BodyRotationModel& model, double t_tdb_s,
                                         double dt_s) {
   // Frame rotations compose their rates along the axes they turn about: R3(phi) about N's z,

@@ -42,6 +42,14 @@ struct BodyRotationModel {
 /// precision; W is reduced modulo 360 deg before the trigonometry.
 Eigen::Matrix3d T_B_from_N(const BodyRotationModel& model, double t_tdb_s, double dt_s = 0.0);
 
+/// The two factors of T_B_from_N = R3(W) T_E_from_N, for callers that evaluate many epochs:
+/// W (rad, in [0, 2 pi]), the prime meridian angle, reduced as T_B_from_N reduces it, and
+/// T_E_from_N = R1(90 deg - dec) R3(90 deg + ra), N to the body's equator frame E (+X at the
+/// ascending node of the body's equator on the N equator, +Z the pole). With constant pole
+/// angles T_E_from_N does not move, and each epoch needs only W's sine and cosine.
+double prime_meridian_rad(const BodyRotationModel& model, double t_tdb_s, double dt_s = 0.0);
+Eigen::Matrix3d T_E_from_N(const BodyRotationModel& model, double t_tdb_s, double dt_s = 0.0);
+
 /// The body's angular velocity (rad/s), N frame, at t_tdb_s + dt_s.
 Eigen::Vector3d body_angular_velocity_N(const BodyRotationModel& model, double t_tdb_s,
                                         double dt_s = 0.0);
@@ -54,8 +62,7 @@ Eigen::Vector3d scanning_los_L(double azimuth_rad, double elevation_rad);
 
 /// Flash pixel line of sight: u = u0 + col, v = v0 + row;
 /// u_L = normalize(tan((u - cx) i), tan((v - cy) i), 1).
-Eigen::Vector3d flash_los_L(double u_px, double v_px, double cx_px, double cy_px,
-                            double ifov_rad);
+Eigen::Vector3d flash_los_L(double u_px, double v_px, double cx_px, double cy_px, double ifov_rad);
 
 /// Boresight correction Rx(dx) Ry(dy) applied to a line of sight (dx, dy in rad).
 Eigen::Vector3d apply_boresight(const Eigen::Vector3d& los_L, double dx_rad, double dy_rad);

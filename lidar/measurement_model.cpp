@@ -22,6 +22,7 @@ namespace xcal::lidar {
 namespace {
 
 constexpr double kC = kSpeedOfLight_m_s;
+constexpr double kInvC = 1.0 / kSpeedOfLight_m_s;
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 // Batches run in fixed chunks of consecutive shots (boundaries by index, so independent of the
 // thread count); inside a chunk each shot starts its down leg from the previous shot's tau_d.
@@ -39,76 +40,186 @@ void throw_if_invalid(const ModelOptions& options, const World& world) {
   throw std::invalid_argument(message);
 }
 
-// An ephemeris near t_e: the cubic Hermite polynomial of the interval holding t_e (the same
-// basis as EphemerisTable), so that a light-time iteration evaluates a polynomial instead of
-// searching the table each time. Offsets are kept apart from t_e: p(s_e + tau) - p(s_e) is
-// formed from the increments. An offset that leaves the interval (a knot within microseconds of
-// t_e) is handed to the table itself.
+// What every shot of one call shares: the world, the instrument, the options, and what they fix
+// for the whole batch: the shape frame's scale and offset, the boresight rotations of eq. 4
+// (Ry(dy), and R_S_from_L Rx(dx) as one matrix), and, when the pole angles have no rates, the
+// pole matrix T_E_from_N of eq. 6: then T_B_from_N(t) = R3(W(t)) T_E_from_N, and a shot's pose
+// needs only W's sine and cosine.
+struct Batch {
+  Batch(const World& world_in, const InstrumentGeometry& instrument_in,
+        const ModelOptions& options_in)
+      : world(world_in), instrument(instrument_in), options(options_in) {
+    sigma = world.body.shape_scale;
+    inv_scale = 1.0 / sigma;
+    sigma_over_c = sigma * kInvC;
+    cf_A = inv_scale * (world.body.T_A_from_B * world.body.cf_offset_B_m);
+    Ry_dy = Ry(instrument.boresight_rad.y());
+    R_S_from_L_dx = instrument.R_S_from_L * Rx(instrument.boresight_rad.x());
+    const BodyRotationModel& rotation = world.body.rotation;
+    constant_pole = rotation.pole_ra_rate_deg_cy == 0.0 && rotation.pole_dec_rate_deg_cy == 0.0;
+    w_dot_rad_s = rotation.pm_rate_deg_day * kDegToRad / kSecondsPerDay;
+    if (constant_pole) {
+      // Without pole rates the angles are the constants themselves at every epoch.
+      T_E_from_N_pole = T_E_from_N(rotation, 0.0);
+      // The spin is Wdot about the pole, B's (and E's) +Z.
+      omega_N = w_dot_rad_s * T_E_from_N_pole.row(2).transpose();
+    }
+  }
+
+  const World& world;
+  const InstrumentGeometry& instrument;
+  const ModelOptions& options;
+  double sigma, inv_scale, sigma_over_c;
+  Eigen::Vector3d cf_A;
+  Eigen::Matrix3d Ry_dy;          // Ry(dy)
+  Eigen::Matrix3d R_S_from_L_dx;  // R_S_from_L Rx(dx)
+  bool constant_pole;
+  double w_dot_rad_s;
+  Eigen::Matrix3d T_E_from_N_pole = Eigen::Matrix3d::Identity();  // when constant_pole
+  Eigen::Vector3d omega_N = Eigen::Vector3d::Zero();              // when constant_pole
+};
+
+constexpr std::size_t kNoInterval = std::numeric_limits<std::size_t>::max();
+
+// One interval of an ephemeris as the cubic p(s) = p_k + s (c1 + s (c2 + s c3)) in s = t - t_k
+// (the EphemerisTable basis).
+struct Cubic {
+  std::size_t k = kNoInterval;
+  double t_k = 0.0, h = 0.0;
+  Eigen::Vector3d c1, c2, c3;
+  const Eigen::Vector3d* p_k = nullptr;
+};
+
+// Where the previous shot of a chunk found each table. The shots of a batch are in time order,
+// so each table search starts there (a step or none instead of a binary search), and an
+// ephemeris interval's cubic is formed once for all the shots that fall in it (a 10 kHz scan
+// has thousands per interval). Neither changes any result: the interval found does not depend
+// on where the search starts. The chunk's prime meridian reference (see Spin) changes W by
+// rounding only. A cursor lives for one chunk, whose boundaries are fixed by index.
+struct Cursor {
+  Cubic body, sc;
+  std::size_t attitude = 0;
+  // W's cosine and sine at a reference epoch of the chunk (constant pole only): see Spin.
+  bool have_meridian = false;
+  double meridian_t_s = 0.0, cos_w = 1.0, sin_w = 0.0;
+};
+
+// cos a and sin a for |a| <= 1e-4 by series to a^4: exact to double rounding (the next terms,
+// a^5 / 120 and a^6 / 720, are < 1e-22) and no trigonometry.
+void small_turn(double a, double* c, double* s) {
+  const double a2 = a * a;
+  constexpr double kSixth = 1.0 / 6.0, kTwelfth = 1.0 / 12.0;  // multiplications, not divisions
+  *c = 1.0 - 0.5 * a2 * (1.0 - a2 * kTwelfth);
+  *s = a * (1.0 - a2 * kSixth);
+}
+
+// An ephemeris near t_e: the cubic Hermite polynomial of the interval holding t_e, so that a
+// light-time iteration evaluates a polynomial instead of searching the table each time. Offsets
+// are kept apart from t_e: p(s_e + tau) - p(s_e) is formed from the increments. An offset that
+// leaves the interval (a knot within microseconds of t_e) is handed to the table itself.
 class Track {
  public:
-  Track(const EphemerisTable& table, double t_e) : table_(&table), t_e_(t_e) {
+  Track(const EphemerisTable& table, double t_e, Cubic* cache) : table_(&table), t_e_(t_e) {
     const auto& samples = table.samples();
-    const auto it =
-        std::upper_bound(samples.begin(), samples.end(), t_e,
-                         [](double value, const StateSample& x) { return value < x.t_tdb_s; });
-    std::size_t k = it == samples.begin() ? 0 : static_cast<std::size_t>(it - samples.begin()) - 1;
-    k = std::min(k, samples.size() - 2);
-    const StateSample& a = samples[k];
-    const StateSample& b = samples[k + 1];
-    h_ = b.t_tdb_s - a.t_tdb_s;
-    s_e_ = t_e - a.t_tdb_s;
-    const Eigen::Vector3d dp = b.position_m - a.position_m;
-    c1_ = a.velocity_m_s;
-    c2_ = (3.0 * dp / h_ - 2.0 * a.velocity_m_s - b.velocity_m_s) / h_;
-    c3_ = (-2.0 * dp / h_ + a.velocity_m_s + b.velocity_m_s) / (h_ * h_);
-    p_k_ = &a.position_m;
+    const std::size_t k = table.interval(t_e, cache->k);
+    if (k != cache->k) {
+      const StateSample& a = samples[k];
+      const StateSample& b = samples[k + 1];
+      const double h = b.t_tdb_s - a.t_tdb_s;
+      const Eigen::Vector3d dp = b.position_m - a.position_m;
+      cache->k = k;
+      cache->t_k = a.t_tdb_s;
+      cache->h = h;
+      cache->c1 = a.velocity_m_s;
+      cache->c2 = (3.0 * dp / h - 2.0 * a.velocity_m_s - b.velocity_m_s) / h;
+      cache->c3 = (-2.0 * dp / h + a.velocity_m_s + b.velocity_m_s) / (h * h);
+      cache->p_k = &a.position_m;
+    }
+    c_ = cache;
+    s_e_ = t_e - c_->t_k;
+    // EphemerisTable::covers, term for term.
+    from_begin_s_ = t_e - samples.front().t_tdb_s;
+    from_end_s_ = t_e - samples.back().t_tdb_s;
   }
-  bool covers(double tau) const { return table_->covers(t_e_, tau); }
+  bool covers(double tau) const { return from_begin_s_ + tau >= 0.0 && from_end_s_ + tau <= 0.0; }
   /// P(t_e) for a body-relative table (never used for the SSB table).
   Eigen::Vector3d position_at_emission() const {
-    return *p_k_ + s_e_ * (c1_ + s_e_ * (c2_ + s_e_ * c3_));
+    return *c_->p_k + s_e_ * (c_->c1 + s_e_ * (c_->c2 + s_e_ * c_->c3));
   }
   /// P(t_e + tau) - P(t_e). Precondition: covers(tau).
   Eigen::Vector3d displacement(double tau) const {
     if (!inside(tau)) return table_->displacement(t_e_, 0.0, tau);
-    return tau * (c1_ + c2_ * (2.0 * s_e_ + tau) +
-                  c3_ * (3.0 * s_e_ * s_e_ + 3.0 * s_e_ * tau + tau * tau));
+    return tau * (c_->c1 + c_->c2 * (2.0 * s_e_ + tau) +
+                  c_->c3 * (3.0 * s_e_ * s_e_ + 3.0 * s_e_ * tau + tau * tau));
   }
   /// dP/dt at t_e + tau. Precondition: covers(tau).
   Eigen::Vector3d velocity(double tau) const {
     if (!inside(tau)) return table_->state(t_e_, tau).velocity_m_s;
     const double s = s_e_ + tau;
-    return c1_ + s * (2.0 * c2_ + s * 3.0 * c3_);
+    return c_->c1 + s * (2.0 * c_->c2 + s * 3.0 * c_->c3);
+  }
+  /// t_e + tau lies in t_e's interval, where displacement(tau) = tau (a1 + tau (a2 + tau a3)).
+  bool inside(double tau) const { return s_e_ + tau >= 0.0 && s_e_ + tau <= c_->h; }
+  void increment_coefficients(Eigen::Vector3d* a1, Eigen::Vector3d* a2, Eigen::Vector3d* a3) const {
+    *a1 = c_->c1 + (2.0 * s_e_) * c_->c2 + (3.0 * s_e_ * s_e_) * c_->c3;
+    *a2 = c_->c2 + (3.0 * s_e_) * c_->c3;
+    *a3 = c_->c3;
   }
 
  private:
-  bool inside(double tau) const { return s_e_ + tau >= 0.0 && s_e_ + tau <= h_; }
   const EphemerisTable* table_;
-  double t_e_, s_e_, h_;
-  Eigen::Vector3d c1_, c2_, c3_;
-  const Eigen::Vector3d* p_k_;
+  const Cubic* c_;  // the cursor's: unchanged while this shot lives
+  double t_e_, s_e_;
+  double from_begin_s_, from_end_s_;
 };
 
 // The body's rotation over the light time. With constant pole angles T_B_from_N(t_e + tau) =
 // R3(Wdot tau) T_B_from_N(t_e) exactly (W's increment is taken apart from t_e, as the frames
-// code does); with pole rates the full model is evaluated at (t_e, tau).
+// code does), and T_B_from_N(t_e) = R3(W(t_e)) T_E_from_N with the batch's pole matrix; with
+// pole rates the full model is evaluated at (t_e, tau).
+// W(t_e) itself is W(t_ref) + Wdot (t_e - t_ref) from the chunk's reference epoch t_ref while
+// that turn is below 1e-4 rad (0.25 s at Bennu's 4e-4 rad/s: a 64-shot chunk at 10 kHz spans
+// 6.4 ms), its sine and cosine by series and the sum formulas, so a shot needs neither the
+// reduction of W modulo 360 deg nor a sine: t_e - t_ref is exact (two nearby doubles) and the
+// error is that of the sum formulas, ~1e-16 rad, as for a direct evaluation. Beyond 1e-4 rad
+// (sparse shots) W is evaluated at t_e, which becomes the reference.
 class Spin {
  public:
-  Spin(const BodyRotationModel& model, double t_e)
-      : model_(&model), t_e_(t_e), T_B_from_N_e_(T_B_from_N(model, t_e, 0.0)) {
-    constant_pole_ = model.pole_ra_rate_deg_cy == 0.0 && model.pole_dec_rate_deg_cy == 0.0;
-    w_dot_rad_s_ = model.pm_rate_deg_day * kDegToRad / kSecondsPerDay;
+  Spin(const Batch& batch, double t_e, Cursor* cursor) : batch_(&batch), t_e_(t_e) {
+    const BodyRotationModel& model = batch.world.body.rotation;
+    if (!batch.constant_pole) {
+      T_B_from_N_e_ = T_B_from_N(model, t_e, 0.0);
+      return;
+    }
+    const double turn = batch.w_dot_rad_s * (t_e - cursor->meridian_t_s);
+    double c, s;
+    if (cursor->have_meridian && std::abs(turn) <= 1e-4) {
+      double c_turn, s_turn;
+      small_turn(turn, &c_turn, &s_turn);
+      c = cursor->cos_w * c_turn - cursor->sin_w * s_turn;
+      s = cursor->sin_w * c_turn + cursor->cos_w * s_turn;
+    } else {
+      const double w = prime_meridian_rad(model, t_e);
+      c = std::cos(w);
+      s = std::sin(w);
+      cursor->have_meridian = true;
+      cursor->meridian_t_s = t_e;
+      cursor->cos_w = c;
+      cursor->sin_w = s;
+    }
+    const Eigen::Matrix3d& E = batch.T_E_from_N_pole;
+    T_B_from_N_e_.row(0) = c * E.row(0) + s * E.row(1);
+    T_B_from_N_e_.row(1) = -s * E.row(0) + c * E.row(1);
+    T_B_from_N_e_.row(2) = E.row(2);
   }
   Eigen::Matrix3d T_B_from_N_at(double tau) const {
-    if (!constant_pole_) return T_B_from_N(*model_, t_e_, tau);
-    if (tau == 0.0 || w_dot_rad_s_ == 0.0) return T_B_from_N_e_;
-    const double a = w_dot_rad_s_ * tau;
+    if (!batch_->constant_pole) return T_B_from_N(batch_->world.body.rotation, t_e_, tau);
+    if (tau == 0.0 || batch_->w_dot_rad_s == 0.0) return T_B_from_N_e_;
+    const double a = batch_->w_dot_rad_s * tau;
     if (std::abs(a) > 1e-4) return R3(a) * T_B_from_N_e_;
-    // Over a light time the turn is ~1e-9 rad: the series to a^4 is exact to double rounding
-    // (next terms a^5 / 120, a^6 / 720 < 1e-22) and needs no trigonometry.
-    const double a2 = a * a;
-    const double c = 1.0 - 0.5 * a2 * (1.0 - a2 / 12.0);
-    const double s = a * (1.0 - a2 / 6.0);
+    // Over a light time the turn is ~1e-9 rad: the series.
+    double c, s;
+    small_turn(a, &c, &s);
     Eigen::Matrix3d out;
     out.row(0) = c * T_B_from_N_e_.row(0) + s * T_B_from_N_e_.row(1);
     out.row(1) = -s * T_B_from_N_e_.row(0) + c * T_B_from_N_e_.row(1);
@@ -116,17 +227,15 @@ class Spin {
     return out;
   }
   Eigen::Vector3d omega_N(double tau) const {
-    // Constant pole: the spin is Wdot about the pole, B's +Z, i.e. row 2 of T_B_from_N.
-    if (!constant_pole_) return body_angular_velocity_N(*model_, t_e_, tau);
-    return w_dot_rad_s_ * T_B_from_N_e_.row(2).transpose();
+    if (!batch_->constant_pole)
+      return body_angular_velocity_N(batch_->world.body.rotation, t_e_, tau);
+    return batch_->omega_N;
   }
 
  private:
-  const BodyRotationModel* model_;
+  const Batch* batch_;
   double t_e_;
   Eigen::Matrix3d T_B_from_N_e_;
-  bool constant_pole_;
-  double w_dot_rad_s_;
 };
 
 // The body's pose at t_e + tau: x_A = T_A_from_N (x - D_b) / sigma - T_A_from_B R_CF / sigma.
@@ -137,63 +246,108 @@ struct BodyPose {
 
 // Everything one shot needs, evaluated once at t_e (eqs. 3-4).
 struct Shot {
-  Shot(const World& world, const InstrumentGeometry& instrument, double t_e_in,
-       const Eigen::Vector3d& los_L, Aberration aberration)
-      : world(&world),
-        instrument(&instrument),
+  Shot(const Batch& batch_in, Cursor* cursor, double t_e_in, const Eigen::Vector3d& los_L)
+      : batch(&batch_in),
         t_e(t_e_in),
-        body(world.body.ephemeris_ssb, t_e_in),
-        sc(world.spacecraft.ephemeris_body, t_e_in),
-        spin(world.body.rotation, t_e_in) {
-    inv_scale = 1.0 / world.body.shape_scale;
-    cf_A = inv_scale * (world.body.T_A_from_B * world.body.cf_offset_B_m);
-    const Eigen::Matrix3d R_N_from_S = world.spacecraft.attitude.R_N_from_S(t_e, 0.0);
-    R_N_from_L = R_N_from_S * instrument.R_S_from_L;
-    // L(t_e) - R_b(t_e) and V_L = V_b + V_sc (the attitude-rate term at the lever arm, ~1e-4
-    // m/s, neglected as SPEC section 3 allows).
-    r_L = sc.position_at_emission() + R_N_from_S * instrument.lever_arm_S_m;
+        body(batch_in.world.body.ephemeris_ssb, t_e_in, &cursor->body),
+        sc(batch_in.world.spacecraft.ephemeris_body, t_e_in, &cursor->sc),
+        spin(batch_in, t_e_in, cursor),
+        aberration(fired_N(batch_in, cursor, t_e_in, los_L), velocity_at_emission(),
+                   batch_in.options.aberration) {
+    // L(t_e) - R_b(t_e).
+    sc_e = sc.position_at_emission();
+    r_L = sc_e + lever_N;
+    u = aberration.direction();
+    // Within t_e's intervals L(t_e + dt) - L(t_e) is one cubic in dt (see lidar_position).
+    Eigen::Vector3d b1, b2, b3;
+    body.increment_coefficients(&b1, &b2, &b3);
+    sc.increment_coefficients(&up_a1, &up_a2, &up_a3);
+    up_a1 += b1 + lever_rate_N;
+    up_a2 += b2;
+    up_a3 += b3;
+  }
+
+  // The fired direction R_N_from_S R_S_from_L Rx(dx) Ry(dy) u_L (eq. 4's input, the
+  // instrument's rest frame, N axes; unit to rounding: rotations of a unit vector), with the
+  // attitude at t_e. Runs in the initialiser list, after body, sc and spin.
+  Eigen::Vector3d fired_N(const Batch& b, Cursor* cursor, double t, const Eigen::Vector3d& los_L) {
+    const InstrumentGeometry& instrument = b.instrument;
+    const AttitudeTable& attitude = b.world.spacecraft.attitude;
+    const AttitudeState a = attitude.state(t, cursor->attitude);
+    cursor->attitude = a.interval;
+    R_N_from_S = a.R_N_from_S;
+    lever_N = a.R_N_from_S * instrument.lever_arm_S_m;
+    lever_rate_N = a.R_N_from_S * a.omega_S_rad_s.cross(instrument.lever_arm_S_m);
+    attitude_s = a.s_s;
+    attitude_h = a.h_s;
+    attitude_from_begin_s = t - attitude.samples().front().t_tdb_s;
+    attitude_from_end_s = t - attitude.samples().back().t_tdb_s;
+    Ry_los = b.Ry_dy * los_L.normalized();
+    return R_N_from_S * (b.R_S_from_L_dx * Ry_los);
+  }
+  // V_L = V_b + V_sc at t_e (the attitude-rate term at the lever arm, ~1e-4 m/s, neglected as
+  // SPEC section 3 allows).
+  Eigen::Vector3d velocity_at_emission() {
     V_L = body.velocity(0.0) + sc.velocity(0.0);
-    los_unit_L = los_L.normalized();
-    Rx_dx = Rx(instrument.boresight_rad.x());
-    Ry_los = Ry(instrument.boresight_rad.y()) * los_unit_L;
-    u0_N = (R_N_from_L * (Rx_dx * Ry_los)).normalized();
-    u = aberrate(u0_N, V_L, aberration);
+    return V_L;
   }
 
   BodyPose pose(double tau) const {
     BodyPose p;
     p.D_b = tau == 0.0 ? Eigen::Vector3d::Zero().eval() : body.displacement(tau);
-    p.T_A_from_N = world->body.T_A_from_B * spin.T_B_from_N_at(tau);
+    p.T_A_from_N = batch->world.body.T_A_from_B * spin.T_B_from_N_at(tau);
     return p;
   }
   Eigen::Vector3d to_A(const BodyPose& p, const Eigen::Vector3d& x) const {
-    return inv_scale * (p.T_A_from_N * (x - p.D_b)) - cf_A;
+    return batch->inv_scale * (p.T_A_from_N * (x - p.D_b)) - batch->cf_A;
   }
-  // Every table the lidar position needs covers t_e + dt.
+  // Every table the lidar position needs covers t_e + dt (each table's covers(), term for term).
   bool covers_all(double dt) const {
-    return body.covers(dt) && sc.covers(dt) && world->spacecraft.attitude.covers(t_e, dt);
+    return body.covers(dt) && sc.covers(dt) && attitude_from_begin_s + dt >= 0.0 &&
+           attitude_from_end_s + dt <= 0.0;
   }
-  // L(t_e + dt) - R_b(t_e) (eq. 3) with the attitude R_N_from_S_d evaluated by the caller.
-  Eigen::Vector3d lidar_position(double dt, const Eigen::Matrix3d& R_N_from_S_d) const {
-    return body.displacement(dt) + sc.position_at_emission() + sc.displacement(dt) +
-           R_N_from_S_d * instrument->lever_arm_S_m;
+  // The lever arm R_N_from_S(t_e + dt) R_L in N. Within t_e's attitude interval slerp turns at
+  // the constant rate omega_S, R_N_from_S(t_e + dt) = R_N_from_S(t_e) exp([omega_S dt]x), so no
+  // second attitude evaluation is needed: R_L(t_e) + dt R_N_from_S (omega_S x R_L). Over a
+  // round trip (dt ~ 5 us) the turn itself is small (1e-9 m at 1e-4 rad/s and a 2 m arm, 1e-8 m
+  // at 1e-3 rad/s) and the neglected second-order term, |omega_S dt|^2 |R_L| / 2, is < 3e-15 m
+  // even at 0.01 rad/s: below the rounding of the positions. Past the interval's end the rate
+  // changes, and the table is evaluated.
+  bool attitude_inside(double dt) const {
+    return attitude_s + dt >= 0.0 && attitude_s + dt <= attitude_h;
+  }
+  Eigen::Vector3d lever_arm_N(double dt) const {
+    if (attitude_inside(dt)) return lever_N + dt * lever_rate_N;
+    return batch->world.spacecraft.attitude.R_N_from_S(t_e, dt) * batch->instrument.lever_arm_S_m;
+  }
+  // L(t_e + dt) - R_b(t_e) (eq. 3). While t_e + dt stays in t_e's intervals of both ephemerides
+  // and of the attitude, the two Hermite increments and the lever arm's turn add up to one
+  // cubic, r_L + dt (a1 + dt (a2 + dt a3)), formed once per shot (the same sums as the tracks'
+  // own increments, in another order: equal to double rounding).
+  Eigen::Vector3d lidar_position(double dt) const {
+    if (body.inside(dt) && sc.inside(dt) && attitude_inside(dt)) {
+      return r_L + dt * (up_a1 + dt * (up_a2 + dt * up_a3));
+    }
+    return body.displacement(dt) + sc_e + sc.displacement(dt) + lever_arm_N(dt);
   }
   Eigen::Vector3d lidar_velocity(double dt) const { return body.velocity(dt) + sc.velocity(dt); }
 
-  const World* world;
-  const InstrumentGeometry* instrument;
+  const Batch* batch;
   double t_e;
   Track body, sc;
   Spin spin;
-  double inv_scale;
-  Eigen::Vector3d cf_A;
-  Eigen::Matrix3d R_N_from_L;
-  Eigen::Vector3d r_L, V_L;
-  Eigen::Vector3d los_unit_L;
-  Eigen::Matrix3d Rx_dx;
-  Eigen::Vector3d Ry_los;  // Ry(dy) u_L
-  Eigen::Vector3d u0_N;    // fired direction, instrument rest frame, N axes (eq. 4 input)
-  Eigen::Vector3d u;       // photon direction in the SSB frame (eq. 4)
+  // Set by fired_N and velocity_at_emission while `aberration` is initialised.
+  Eigen::Matrix3d R_N_from_S;
+  Eigen::Vector3d lever_N, lever_rate_N;  // R_N_from_S R_L and its rate, at t_e
+  double attitude_s, attitude_h;          // t_e - t_k and the length of t_e's attitude interval
+  double attitude_from_begin_s, attitude_from_end_s;
+  Eigen::Vector3d V_L;
+  Eigen::Vector3d Ry_los;               // Ry(dy) u_L
+  AberrationAt aberration;              // eq. 4 at (fired direction, V_L)
+  Eigen::Vector3d sc_e;                 // R_sc(t_e)
+  Eigen::Vector3d r_L;                  // L(t_e) - R_b(t_e)
+  Eigen::Vector3d u;                    // photon direction in the SSB frame (eq. 4)
+  Eigen::Vector3d up_a1, up_a2, up_a3;  // L(t_e + dt) - L(t_e) within t_e's intervals
 };
 
 // d drift / dt at t_e + dt.
@@ -228,52 +382,57 @@ bool bad_shot(double t_e, const Eigen::Vector3d& los_L) {
 //     dtau_u (c - w . V_Ld) = dtau_d (w . V_Ld - c w . u) - c tau_d w . du
 //   range, rho = c/2 (tau_d + tau_u + delta_clock) + b:
 //     drho = c/2 (1 + drift'(t_d)) (dtau_d + dtau_u)
-// du = J_aberration R_N_from_L d(Rx(dx) Ry(dy) u_L), with dRx(a)/da v = e_x x (Rx(a) v).
-void boresight_partials(const Shot& shot, const ModelOptions& options, const Eigen::Vector3d& S,
-                        const Eigen::Vector3d& L_d, const BodyPose& pose_i,
-                        const Eigen::Vector3d& normal_A, double tau_d, double tau_u,
-                        RangeResult* r) {
-  const Eigen::Vector3d dlos_ddx = Eigen::Vector3d::UnitX().cross(shot.Rx_dx * shot.Ry_los);
-  const Eigen::Vector3d dlos_ddy = shot.Rx_dx * Eigen::Vector3d::UnitY().cross(shot.Ry_los);
-  const Eigen::Matrix3d J =
-      aberrate_jacobian(shot.u0_N, shot.V_L, options.aberration) * shot.R_N_from_L;
+// du = J_aberration R_N_from_L d(Rx(dx) Ry(dy) u_L), with dRx(a)/da v = e_x x (Rx(a) v) =
+// Rx(a) (e_x x v) (Rx turns about e_x).
+void boresight_partials(const Shot& shot, const Eigen::Vector3d& S, const Eigen::Vector3d& L_d,
+                        const BodyPose& pose_i, const Eigen::Vector3d& normal_A, double tau_d,
+                        double tau_u, RangeResult* r) {
+  const Batch& batch = *shot.batch;
+  // Rx(dx) d(Ry(dy) u_L) for each angle, still to be turned by R_S_from_L Rx(dx).
+  const Eigen::Vector3d dlos_ddx = Eigen::Vector3d::UnitX().cross(shot.Ry_los);
+  const Eigen::Vector3d dlos_ddy = Eigen::Vector3d::UnitY().cross(shot.Ry_los);
 
-  // The facet normal in N axes (a uniform scale does not turn normals).
-  const Eigen::Vector3d n = (pose_i.T_A_from_N.transpose() * normal_A).normalized();
+  // The facet normal in N axes (a uniform scale does not turn normals). dtau_d is homogeneous
+  // of degree 0 in n, so n need not be normalised (T_A_from_N is a rotation anyway).
+  const Eigen::Vector3d n = pose_i.T_A_from_N.transpose() * normal_A;
   const Eigen::Vector3d p_dot =
       shot.body.velocity(tau_d) + shot.spin.omega_N(tau_d).cross(S - pose_i.D_b);
   const double T = tau_d + tau_u;
   const Eigen::Vector3d V_Ld = shot.lidar_velocity(T);
-  const Eigen::Vector3d w = (L_d - S).normalized();
-  const double down_den = kC * n.dot(shot.u) - n.dot(p_dot);
-  const double up_den = kC - w.dot(V_Ld);
-  const double range_factor = 0.5 * kC * (1.0 + clock_rate(shot.instrument->clock, shot.t_e, T));
+  // |L_d - S| = c tau_u: the up leg's last step computed tau_u from this very L_d.
+  const Eigen::Vector3d w = (L_d - S) * (1.0 / (kC * tau_u));
+  const double c_tau_d = kC * tau_d;
+  const double down_factor = -c_tau_d / (kC * n.dot(shot.u) - n.dot(p_dot));
+  const double inv_up_den = 1.0 / (kC - w.dot(V_Ld));
+  const double w_dot_V = w.dot(V_Ld) - kC * w.dot(shot.u);
+  const double range_factor = 0.5 * kC * (1.0 + clock_rate(batch.instrument.clock, shot.t_e, T));
 
   auto partial = [&](const Eigen::Vector3d& dlos) {
-    const Eigen::Vector3d du = J * dlos;
-    const double dtau_d = -kC * tau_d * n.dot(du) / down_den;
-    const double dtau_u =
-        (dtau_d * (w.dot(V_Ld) - kC * w.dot(shot.u)) - kC * tau_d * w.dot(du)) / up_den;
+    const Eigen::Vector3d du =
+        shot.aberration.jacobian_times(shot.R_N_from_S * (batch.R_S_from_L_dx * dlos));
+    const double dtau_d = down_factor * n.dot(du);
+    const double dtau_u = (dtau_d * w_dot_V - c_tau_d * w.dot(du)) * inv_up_den;
     return range_factor * (dtau_d + dtau_u);
   };
   r->d_range_d_dx_m_per_rad = partial(dlos_ddx);
   r->d_range_d_dy_m_per_rad = partial(dlos_ddy);
 }
 
+bool outside_tables(const World& world, double t_e) {
+  return !world.body.ephemeris_ssb.covers(t_e) || !world.spacecraft.ephemeris_body.covers(t_e) ||
+         !world.spacecraft.attitude.covers(t_e);
+}
+
 // The ray-traced model with a first guess for tau_d (NaN: none). Any guess converges to the
 // same fixed point; a good one (the previous shot of a scan) saves an iteration and, because the
 // ray then barely moves, most re-casts.
-RangeResult compute_range_from(const World& world, const InstrumentGeometry& instrument,
+RangeResult compute_range_from(const Batch& batch, Cursor* cursor,
                                const SurfaceIntersector& surface, double t_e,
-                               const Eigen::Vector3d& los_L, const ModelOptions& options,
-                               double tau_guess_s) {
+                               const Eigen::Vector3d& los_L, double tau_guess_s) {
   if (bad_shot(t_e, los_L)) return rejected(ShotStatus::kBadValue);
-  if (!world.body.ephemeris_ssb.covers(t_e) || !world.spacecraft.ephemeris_body.covers(t_e) ||
-      !world.spacecraft.attitude.covers(t_e)) {
-    return rejected(ShotStatus::kOutsideEphemeris);
-  }
-  const Shot shot(world, instrument, t_e, los_L, options.aberration);
-  const double sigma = world.body.shape_scale;
+  if (outside_tables(batch.world, t_e)) return rejected(ShotStatus::kOutsideEphemeris);
+  const ModelOptions& options = batch.options;
+  const Shot shot(batch, cursor, t_e, los_L);
 
   // Down leg (eqs. 5-7): tau_d is the fixed point of tau -> sigma s_A(tau) / c, where s_A is the
   // distance along the photon line to the surface with the body posed at t_e + tau. The map
@@ -282,7 +441,7 @@ RangeResult compute_range_from(const World& world, const InstrumentGeometry& ins
   // moves by ~2 cm when it converges, instead of the ~6.5 cm the body travels in tau_d). After
   // the first cast the same facet's plane is used; a new cast only when the ray leaves it.
   double tau = tau_guess_s;
-  if (!(tau >= 0.0)) tau = std::max(0.0, -shot.r_L.dot(shot.u)) / kC;
+  if (!(tau >= 0.0)) tau = std::max(0.0, -shot.r_L.dot(shot.u)) * kInvC;
   int casts = 0;
   int iterations = 0;
   double tau_d = kNaN;
@@ -306,7 +465,7 @@ RangeResult compute_range_from(const World& world, const InstrumentGeometry& ins
     }
     hit = next;
     have_hit = true;
-    const double tau_next = sigma * hit.distance_m / kC;
+    const double tau_next = hit.distance_m * batch.sigma_over_c;
     if (std::abs(tau_next - tau) < options.tolerance_s) {
       tau_d = tau_next;
       break;
@@ -319,19 +478,17 @@ RangeResult compute_range_from(const World& world, const InstrumentGeometry& ins
   const Eigen::Vector3d S = shot.r_L + (kC * tau_d) * shot.u;
 
   // Up leg (eq. 9): c tau_u = |L(t_e + tau_d + tau_u) - S|, contracting by |V_L| / c ~ 1e-4.
-  // The attitude (only the lever arm's turn depends on it) is evaluated at the first estimate
-  // of t_d; the iterations move t_d by < 1e-9 s, which turns a 2 m lever arm by < 1e-11 m.
+  // The lever arm's turn comes from t_e's attitude and its rate (Shot::lever_arm_N): no second
+  // attitude evaluation.
   double tau_u = tau_d;
   double tau_up = kNaN;
   Eigen::Vector3d L_d;
-  Eigen::Matrix3d R_N_from_S_d;
   for (int k = 0; k < options.max_iterations; ++k) {
     ++iterations;
     const double T = tau_d + tau_u;
     if (!shot.covers_all(T)) return rejected(ShotStatus::kOutsideEphemeris, casts, iterations);
-    if (k == 0) R_N_from_S_d = world.spacecraft.attitude.R_N_from_S(t_e, T);
-    L_d = shot.lidar_position(T, R_N_from_S_d);
-    const double tau_next = (L_d - S).norm() / kC;
+    L_d = shot.lidar_position(T);
+    const double tau_next = (L_d - S).norm() * kInvC;
     if (std::abs(tau_next - tau_u) < options.tolerance_s) {
       tau_up = tau_next;
       break;
@@ -343,6 +500,7 @@ RangeResult compute_range_from(const World& world, const InstrumentGeometry& ins
   if (!shot.covers_all(rtlt)) return rejected(ShotStatus::kOutsideEphemeris, casts, iterations);
 
   // Eqs. 10-11 (SPEC section 2): rho = c/2 (tau_d + tau_u + delta_clock) + b_L.
+  const InstrumentGeometry& instrument = batch.instrument;
   RangeResult r;
   r.status = ShotStatus::kValid;
   r.tau_down_s = tau_d;
@@ -355,65 +513,22 @@ RangeResult compute_range_from(const World& world, const InstrumentGeometry& ins
   r.casts = casts;
   r.iterations = iterations;
   r.d_range_d_bias = 1.0;
-  boresight_partials(shot, options, S, L_d, pose, hit.normal_A, tau_d, tau_up, &r);
+  if (options.compute_partials) {
+    boresight_partials(shot, S, L_d, pose, hit.normal_A, tau_d, tau_up, &r);
+  }
   return r;
 }
 
-// Runs f(i, &previous_tau_d) over [0, n) in fixed chunks of kChunk consecutive indices: chunk
-// boundaries depend on the index only, so results are the same for every thread count.
-template <typename F>
-void for_each_chunk(std::size_t n, F&& f) {
-  const std::size_t chunks = (n + kChunk - 1) / kChunk;
-  tbb::parallel_for(tbb::blocked_range<std::size_t>(0, chunks, 1),
-                    [&](const tbb::blocked_range<std::size_t>& range) {
-                      for (std::size_t c = range.begin(); c != range.end(); ++c) {
-                        double previous_tau_d = kNaN;
-                        const std::size_t end = std::min(n, (c + 1) * kChunk);
-                        for (std::size_t i = c * kChunk; i < end; ++i) f(i, &previous_tau_d);
-                      }
-                    });
-}
-
-}  // namespace
-
-std::vector<std::string> ModelOptions::validate() const {
-  std::vector<std::string> problems;
-  if (aberration != Aberration::kNone && aberration != Aberration::kNewtonian &&
-      aberration != Aberration::kRelativistic) {
-    problems.push_back("aberration = " + std::to_string(static_cast<int>(aberration)) +
-                       ": must be kNone, kNewtonian or kRelativistic");
-  }
-  if (!(tolerance_s > 0.0) || !std::isfinite(tolerance_s)) {
-    problems.push_back("tolerance_s = " + std::to_string(tolerance_s) + ": must be > 0 and finite");
-  }
-  if (max_iterations < 1 || max_iterations > 1000) {
-    problems.push_back("max_iterations = " + std::to_string(max_iterations) +
-                       ": must be in [1, 1000]");
-  }
-  return problems;
-}
-
-RangeResult compute_range(const World& world, const InstrumentGeometry& instrument,
-                          const SurfaceIntersector& surface, double t_emit_tdb_s,
-                          const Eigen::Vector3d& los_L, const ModelOptions& options) {
-  throw_if_invalid(options, world);
-  return compute_range_from(world, instrument, surface, t_emit_tdb_s, los_L, options, kNaN);
-}
-
-ProjectionResult project_range(const World& world, const InstrumentGeometry& instrument,
-                               double t_emit_tdb_s, const Eigen::Vector3d& los_L, double range_m,
-                               const ModelOptions& options) {
-  throw_if_invalid(options, world);
-  const double t_e = t_emit_tdb_s;
+ProjectionResult project_range_from(const Batch& batch, Cursor* cursor, double t_e,
+                                    const Eigen::Vector3d& los_L, double range_m) {
+  const InstrumentGeometry& instrument = batch.instrument;
+  const ModelOptions& options = batch.options;
   if (bad_shot(t_e, los_L) || !std::isfinite(range_m) ||
       !(range_m - instrument.range_bias_m > 0.0)) {
     return rejected_projection(ShotStatus::kBadValue);
   }
-  if (!world.body.ephemeris_ssb.covers(t_e) || !world.spacecraft.ephemeris_body.covers(t_e) ||
-      !world.spacecraft.attitude.covers(t_e)) {
-    return rejected_projection(ShotStatus::kOutsideEphemeris);
-  }
-  const Shot shot(world, instrument, t_e, los_L, options.aberration);
+  if (outside_tables(batch.world, t_e)) return rejected_projection(ShotStatus::kOutsideEphemeris);
+  const Shot shot(batch, cursor, t_e, los_L);
 
   // RTLT = 2 (rho - b_L) / c - delta_clock(t_e, RTLT): delta_clock depends on t_d, so iterate
   // (it contracts by |drift'| ~ 1e-7; one step when the clock has no drift).
@@ -445,8 +560,7 @@ ProjectionResult project_range(const World& world, const InstrumentGeometry& ins
   // RTLT: with A = L_d - r_L, squaring |A - c tau_d u| = c (RTLT - tau_d) leaves a linear
   // equation, tau_d = (c RTLT - |A|)(c RTLT + |A|) / (2 c (c RTLT - A . u)) (exact, factored so
   // that nothing cancels).
-  const Eigen::Vector3d A =
-      shot.lidar_position(rtlt, world.spacecraft.attitude.R_N_from_S(t_e, rtlt)) - shot.r_L;
+  const Eigen::Vector3d A = shot.lidar_position(rtlt) - shot.r_L;
   const double ct = kC * rtlt;
   const double a_norm = A.norm();
   const double denominator = 2.0 * kC * (ct - A.dot(shot.u));
@@ -464,6 +578,61 @@ ProjectionResult project_range(const World& world, const InstrumentGeometry& ins
   return r;
 }
 
+// Runs f(i, &previous_tau_d, &cursor) over [0, n) in fixed chunks of kChunk consecutive indices:
+// chunk boundaries depend on the index only, so results are the same for every thread count.
+template <typename F>
+void for_each_chunk(std::size_t n, F&& f) {
+  const std::size_t chunks = (n + kChunk - 1) / kChunk;
+  tbb::parallel_for(tbb::blocked_range<std::size_t>(0, chunks, 1),
+                    [&](const tbb::blocked_range<std::size_t>& range) {
+                      for (std::size_t c = range.begin(); c != range.end(); ++c) {
+                        double previous_tau_d = kNaN;
+                        Cursor cursor;
+                        const std::size_t end = std::min(n, (c + 1) * kChunk);
+                        for (std::size_t i = c * kChunk; i < end; ++i) {
+                          f(i, &previous_tau_d, &cursor);
+                        }
+                      }
+                    });
+}
+
+}  // namespace
+
+std::vector<std::string> ModelOptions::validate() const {
+  std::vector<std::string> problems;
+  if (aberration != Aberration::kNone && aberration != Aberration::kNewtonian &&
+      aberration != Aberration::kRelativistic) {
+    problems.push_back("aberration = " + std::to_string(static_cast<int>(aberration)) +
+                       ": must be kNone, kNewtonian or kRelativistic");
+  }
+  if (!(tolerance_s > 0.0) || !std::isfinite(tolerance_s)) {
+    problems.push_back("tolerance_s = " + std::to_string(tolerance_s) + ": must be > 0 and finite");
+  }
+  if (max_iterations < 1 || max_iterations > 1000) {
+    problems.push_back("max_iterations = " + std::to_string(max_iterations) +
+                       ": must be in [1, 1000]");
+  }
+  return problems;
+}
+
+RangeResult compute_range(const World& world, const InstrumentGeometry& instrument,
+                          const SurfaceIntersector& surface, double t_emit_tdb_s,
+                          const Eigen::Vector3d& los_L, const ModelOptions& options) {
+  throw_if_invalid(options, world);
+  const Batch batch(world, instrument, options);
+  Cursor cursor;
+  return compute_range_from(batch, &cursor, surface, t_emit_tdb_s, los_L, kNaN);
+}
+
+ProjectionResult project_range(const World& world, const InstrumentGeometry& instrument,
+                               double t_emit_tdb_s, const Eigen::Vector3d& los_L, double range_m,
+                               const ModelOptions& options) {
+  throw_if_invalid(options, world);
+  const Batch batch(world, instrument, options);
+  Cursor cursor;
+  return project_range_from(batch, &cursor, t_emit_tdb_s, los_L, range_m);
+}
+
 std::vector<RangeResult> compute_ranges(const World& world, const InstrumentGeometry& instrument,
                                         const SurfaceIntersector& surface,
                                         const std::vector<double>& t_emit_tdb_s,
@@ -474,10 +643,10 @@ std::vector<RangeResult> compute_ranges(const World& world, const InstrumentGeom
                                 " epochs but " + std::to_string(los_L.size()) + " lines of sight");
   }
   throw_if_invalid(options, world);
+  const Batch batch(world, instrument, options);
   std::vector<RangeResult> out(t_emit_tdb_s.size());
-  for_each_chunk(out.size(), [&](std::size_t i, double* previous_tau_d) {
-    out[i] = compute_range_from(world, instrument, surface, t_emit_tdb_s[i], los_L[i], options,
-                                *previous_tau_d);
+  for_each_chunk(out.size(), [&](std::size_t i, double* previous_tau_d, Cursor* cursor) {
+    out[i] = compute_range_from(batch, cursor, surface, t_emit_tdb_s[i], los_L[i], *previous_tau_d);
     if (out[i].status == ShotStatus::kValid) *previous_tau_d = out[i].tau_down_s;
   });
   return out;
@@ -496,9 +665,10 @@ std::vector<ProjectionResult> project_ranges(const World& world,
                                 " ranges: must be equal");
   }
   throw_if_invalid(options, world);
+  const Batch batch(world, instrument, options);
   std::vector<ProjectionResult> out(t_emit_tdb_s.size());
-  for_each_chunk(out.size(), [&](std::size_t i, double*) {
-    out[i] = project_range(world, instrument, t_emit_tdb_s[i], los_L[i], range_m[i], options);
+  for_each_chunk(out.size(), [&](std::size_t i, double*, Cursor* cursor) {
+    out[i] = project_range_from(batch, cursor, t_emit_tdb_s[i], los_L[i], range_m[i]);
   });
   return out;
 }
@@ -521,14 +691,15 @@ std::vector<RangeResult> compute_ranges(const World& world, const InstrumentGeom
                                         const ModelOptions& options) {
   check_table(shots, "compute_ranges");
   throw_if_invalid(options, world);
+  const Batch batch(world, instrument, options);
   std::vector<RangeResult> out(shots.size());
-  for_each_chunk(out.size(), [&](std::size_t i, double* previous_tau_d) {
+  for_each_chunk(out.size(), [&](std::size_t i, double* previous_tau_d, Cursor* cursor) {
     if (shots.status[i] != ShotStatus::kValid) {
       out[i] = rejected(shots.status[i]);
       return;
     }
-    out[i] = compute_range_from(world, instrument, surface, shots.t_emit_tdb_s[i], shots.los_L[i],
-                                options, *previous_tau_d);
+    out[i] = compute_range_from(batch, cursor, surface, shots.t_emit_tdb_s[i], shots.los_L[i],
+                                *previous_tau_d);
     if (out[i].status == ShotStatus::kValid) *previous_tau_d = out[i].tau_down_s;
   });
   return out;
@@ -539,11 +710,12 @@ std::vector<ProjectionResult> project_ranges(const World& world,
                                              const ShotTable& shots, const ModelOptions& options) {
   check_table(shots, "project_ranges");
   throw_if_invalid(options, world);
+  const Batch batch(world, instrument, options);
   std::vector<ProjectionResult> out(shots.size());
-  for_each_chunk(out.size(), [&](std::size_t i, double*) {
+  for_each_chunk(out.size(), [&](std::size_t i, double*, Cursor* cursor) {
     out[i] = shots.status[i] == ShotStatus::kValid
-                 ? project_range(world, instrument, shots.t_emit_tdb_s[i], shots.los_L[i],
-                                 shots.range_m[i], options)
+                 ? project_range_from(batch, cursor, shots.t_emit_tdb_s[i], shots.los_L[i],
+                                      shots.range_m[i])
                  : rejected_projection(shots.status[i]);
   });
   return out;

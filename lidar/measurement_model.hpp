@@ -29,6 +29,11 @@ struct ModelOptions {
   double tolerance_s = 1e-12;
   /// Iterations allowed per leg before the shot is kNotConverged. Must be in [1, 1000].
   int max_iterations = 10;
+  /// Whether compute_range(s) fills RangeResult's boresight partials (d_range_d_dx/dy). Off,
+  /// they stay NaN and the aberration Jacobian and the perturbation of both legs are skipped;
+  /// everything else (range, light times, intercept, casts, iterations) is bitwise the same.
+  /// The projection model has no partials and ignores it.
+  bool compute_partials = true;
   /// One message per broken rule, e.g. "tolerance_s = -1: must be > 0 and finite".
   std::vector<std::string> validate() const;
 };

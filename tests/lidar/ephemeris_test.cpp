@@ -204,6 +204,50 @@ TEST(Attitude, SignContinuityAvoidsTheLongWayRound) {
   EXPECT_NEAR((mid - Rx(a / 2)).norm(), 0.0, 1e-12);
 }
 
+TEST(Attitude, StateCarriesItsIntervalsRateAndNoHintChangesTheAnswer) {
+  // 3 rad in 10 s about a tilted axis (0.3 rad/s), then 2 rad back in the next 10 s.
+  const Eigen::Vector3d axis = Eigen::Vector3d(0.2, -0.5, 0.8).normalized();
+  const auto q_at = [&](double angle) {
+    const Eigen::Vector3d v = std::sin(angle / 2) * axis;
+    return Eigen::Vector4d(std::cos(angle / 2), v.x(), v.y(), v.z());
+  };
+  const AttitudeTable table({{100.0, q_at(0.0)}, {110.0, q_at(3.0)}, {120.0, q_at(1.0)}});
+  const AttitudeState a = table.state(104.0, 1);
+  EXPECT_EQ(a.interval, 0u);
+  EXPECT_EQ(a.s_s, 4.0);
+  EXPECT_EQ(a.h_s, 10.0);
+  EXPECT_TRUE(a.R_N_from_S == table.R_N_from_S(104.0));  // bitwise
+  EXPECT_LT((a.omega_S_rad_s - 0.3 * axis).norm(), 1e-15);
+  // The rate turns the attitude as slerp does: R(t + dt) = R(t) exp([omega_S dt]x).
+  const Eigen::Matrix3d turned =
+      a.R_N_from_S * Eigen::AngleAxisd(2.0 * a.omega_S_rad_s.norm(), axis).toRotationMatrix();
+  EXPECT_LT((turned - table.R_N_from_S(104.0, 2.0)).norm(), 1e-14);
+  EXPECT_LT((table.state(115.0).omega_S_rad_s + 0.2 * axis).norm(), 1e-15);
+  EXPECT_THROW(table.state(121.0), std::out_of_range);
+  // The interval is that of upper_bound whatever the search starts from.
+  for (const std::size_t hint : {std::size_t{0}, std::size_t{1}, std::size_t{7}, SIZE_MAX}) {
+    EXPECT_EQ(table.interval(100.0, hint), 0u);
+    EXPECT_EQ(table.interval(109.5, hint), 0u);
+    EXPECT_EQ(table.interval(110.0, hint), 1u);
+    EXPECT_EQ(table.interval(120.0, hint), 1u);
+    EXPECT_EQ(table.state(115.0, hint).interval, 1u);
+  }
+}
+
+TEST(Ephemeris, IntervalIsTheSameFromEveryHint) {
+  std::vector<StateSample> samples;
+  for (int k = 0; k < 40; ++k)
+    samples.push_back({10.0 * k, Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero()});
+  const EphemerisTable table(samples);
+  for (const double t : {0.0, 5.0, 10.0, 123.0, 389.0, 390.0}) {
+    const std::size_t expected = std::min<std::size_t>(static_cast<std::size_t>(t / 10.0), 38);
+    for (const std::size_t hint : {std::size_t{0}, std::size_t{11}, std::size_t{12},
+                                   std::size_t{38}, std::size_t{39}, SIZE_MAX}) {
+      EXPECT_EQ(table.interval(t, hint), expected) << "t " << t << " hint " << hint;
+    }
+  }
+}
+
 TEST(Attitude, ConstructorNormalisesAndRefusesZero) {
   const AttitudeTable table(
       {{0.0, Eigen::Vector4d(2, 0, 0, 0)}, {1.0, Eigen::Vector4d(1, 0, 0, 0)}});

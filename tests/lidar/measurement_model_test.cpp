@@ -662,6 +662,50 @@ TEST(ComputeRanges, OneAndTwoThreadsGiveBitwiseEqualResults) {
   }
 }
 
+TEST(ComputeRanges, PartialsOffLeavesThemNaNAndEverythingElseBitwiseEqual) {
+  Scenario s;
+  s.rotation.pm_rate_deg_day = kBennuRate_deg_day;
+  World w = make_world(s);
+  // An attitude turning at 1 mrad/s, so that the lever arm turns over the round trip too.
+  std::vector<AttitudeSample> attitude;
+  for (int k = -4; k <= 4; ++k) {
+    const double dt = 0.25 * s.half_span_s * k;
+    attitude.push_back(
+        {s.t0_s + dt, wxyz_from_rotation(nadir_R_N_from_S(s.sc_p0_m) * Rx(1e-3 * dt))});
+  }
+  w.spacecraft.attitude = AttitudeTable(attitude);
+  InstrumentGeometry g = make_instrument();
+  g.boresight_rad = Eigen::Vector2d(3e-3, -2e-3);
+  const SphereSurface sphere(250.0, 0.05);
+  const auto los = los_fan(2000, 43);
+  std::vector<double> t;
+  for (std::size_t i = 0; i < los.size(); ++i) t.push_back(s.t0_s + 1e-4 * i);
+  ModelOptions off;
+  off.compute_partials = false;
+  const std::vector<RangeResult> with = compute_ranges(w, g, sphere, t, los);
+  const std::vector<RangeResult> without = compute_ranges(w, g, sphere, t, los, off);
+  ASSERT_EQ(with.size(), without.size());
+  const auto same = [](const RangeResult& a, const RangeResult& b) {
+    EXPECT_EQ(a.status, b.status);
+    EXPECT_EQ(std::memcmp(&a.range_m, &b.range_m, sizeof(double)), 0);
+    EXPECT_EQ(std::memcmp(&a.tau_down_s, &b.tau_down_s, sizeof(double)), 0);
+    EXPECT_EQ(std::memcmp(&a.tau_up_s, &b.tau_up_s, sizeof(double)), 0);
+    EXPECT_EQ(std::memcmp(a.point_A.data(), b.point_A.data(), 3 * sizeof(double)), 0);
+    EXPECT_EQ(std::memcmp(a.normal_A.data(), b.normal_A.data(), 3 * sizeof(double)), 0);
+    EXPECT_EQ(a.mesh, b.mesh);
+    EXPECT_EQ(a.facet, b.facet);
+    EXPECT_EQ(a.casts, b.casts);
+    EXPECT_EQ(a.iterations, b.iterations);
+    EXPECT_TRUE(std::isfinite(a.d_range_d_dx_m_per_rad) && std::isfinite(a.d_range_d_dy_m_per_rad));
+    EXPECT_TRUE(std::isnan(b.d_range_d_dx_m_per_rad) && std::isnan(b.d_range_d_dy_m_per_rad));
+  };
+  for (std::size_t i = 0; i < with.size(); ++i) {
+    ASSERT_EQ(with[i].status, ShotStatus::kValid);
+    same(with[i], without[i]);
+  }
+  same(compute_range(w, g, sphere, t[7], los[7]), compute_range(w, g, sphere, t[7], los[7], off));
+}
+
 TEST(ComputeRange, BoresightPartialsMatchFiniteDifferences) {
   Scenario s;
   s.rotation.pole_ra_deg = 86.6388;
