@@ -1,17 +1,26 @@
 #!/usr/bin/env bash
-# Fuzzes the LIDAR decoders with libFuzzer + AddressSanitizer: scripts/fuzz.sh [ITER].
-# Configures a separate clang build (build-fuzz: -DXCAL_FUZZ=ON, no tests, no benchmarks),
-# builds xcal_fuzz_ola_l2, xcal_fuzz_flash_frames and xcal_fuzz_telemetry, makes each one's seed
-# corpus (the fuzzer itself writes valid files of the current formats), and runs each with
-# -runs=ITER. Any crash, sanitizer report or escaped exception fails the script (exit 1); the
-# input that did it is kept under build-fuzz/artifacts/.
-# The stated bar: 20000 iterations (the default ITER) of every fuzzer without a crash.
-# Without clang++ it says so and exits 0.
-# Known (2026-12, Debian libhdf5 1.10.8): the flash fuzzer finds, within some 10^3-10^4 runs,
-# heap-buffer-overflow reads inside libhdf5 itself (H5Aexists -> H5O__msg_iterate_real on a
-# damaged object header), before any xcal code sees the data; so flash_frames does not yet
-# pass the bar. ola_l2 and telemetry pass 20000 runs. A crash whose stack has no xcal frame
-# is HDF5's; the input is kept under build-fuzz/artifacts/ for an upstream report.
+# Fuzzes the decoders with libFuzzer + AddressSanitizer: scripts/fuzz.sh [ITER].
+# Configures a separate clang build (FUZZ_BUILD_DIR, default build-fuzz: -DXCAL_FUZZ=ON, no
+# tests, no benchmarks), builds the fuzzers, makes each one's seed corpus (the fuzzer itself
+# writes inputs of the current formats) and runs each with -runs=ITER. Any crash, sanitizer
+# report, leak in xcal code, escaped exception or broken oracle fails the script (exit 1); the
+# input that did it is kept under $FUZZ_BUILD_DIR/artifacts/.
+#
+# The bar (the default FUZZ_TARGETS): ola_l2 (OLA Level 2 records and PDS4 labels, raw bytes),
+# telemetry (CSV, raw bytes) and flash_structure (structure-aware flash HDF5: the input steers
+# the HDF5 C API into well-formed files with hostile content, see fuzz_flash_structure.cpp),
+# ITER runs each without a finding. scripts/test.sh runs this after ctest with ITER = 2000
+# (about 1.5 min for the clean clang build and 1 min of fuzzing on the 2-core VM); the default
+# ITER here, 20000, is the longer run to make before a release.
+#
+# Not in the bar: flash_frames, raw bytes -> .h5 -> read_flash_frames. It finds, within some
+# 10^3-10^4 runs, heap-buffer-overflow reads inside Debian's libhdf5 1.10.8 itself
+# (H5Aexists -> H5O__msg_iterate_real on a damaged object header), before any xcal code sees
+# data: a pass/fail bar on it would measure libhdf5, and its failures would come at random.
+# Run it on purpose, e.g. FUZZ_TARGETS=flash_frames scripts/fuzz.sh 5000; the script then says
+# for each crash whether its top frame is in libhdf5 (report upstream) or in xcal (fix it).
+#
+# Without clang/clang++ it says so and exits 0.
 set -uo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 iter=${1:-20000}
@@ -28,7 +37,7 @@ if [ ! -f "$build/CMakeCache.txt" ]; then
     -DXCAL_BUILD_TESTS=OFF -DXCAL_BUILD_BENCHMARKS=OFF >/dev/null || exit 1
 fi
 # FUZZ_TARGETS="ola_l2 telemetry" runs a subset.
-read -r -a names <<<"${FUZZ_TARGETS:-ola_l2 flash_frames telemetry}"
+read -r -a names <<<"${FUZZ_TARGETS:-ola_l2 telemetry flash_structure}"
 targets=()
 for n in "${names[@]}"; do targets+=("xcal_fuzz_$n"); done
 cmake --build "$build" --parallel "${JOBS:-2}" --target "${targets[@]}" || exit 1
@@ -42,6 +51,8 @@ export LSAN_OPTIONS="suppressions=$build/lsan.supp:print_suppressions=0"
 # then returns NULL and HDF5 reports an error (xcal: InputError), which is what we want to test,
 # whereas ASan by default aborts. Allocations xcal itself makes are bounded before they happen.
 export ASAN_OPTIONS="allocator_may_return_null=1${ASAN_OPTIONS:+:$ASAN_OPTIONS}"
+# The fuzzers write their inputs to files (the readers take paths): in RAM where possible.
+if [ -z "${TMPDIR:-}" ] && [ -d /dev/shm ] && [ -w /dev/shm ]; then export TMPDIR=/dev/shm; fi
 for n in "${names[@]}"; do
   exe="$build/pipelines/fuzz/xcal_fuzz_$n"
   seeds="$build/corpus/$n-seeds"
@@ -49,13 +60,23 @@ for n in "${names[@]}"; do
   rm -rf "$seeds" && mkdir -p "$seeds" "$work"
   XCAL_FUZZ_MAKE_SEEDS="$seeds" "$exe" >/dev/null 2>&1 || { echo "fuzz.sh: $n: seeds failed"; status=1; continue; }
   echo "== fuzz $n: $iter runs from $(ls "$seeds" | wc -l) seeds"
+  t0=$SECONDS
   if "$exe" "$work" "$seeds" -runs="$iter" -timeout=20 -rss_limit_mb=3072 \
       -artifact_prefix="$build/artifacts/$n-" -print_final_stats=1 >"$build/fuzz_$n.log" 2>&1; then
     grep -E "stat::number_of_executed_units|stat::peak_rss_mb" "$build/fuzz_$n.log" | tr '\n' ' '
-    echo "-> ok"
+    echo "$((SECONDS - t0)) s -> ok"
   else
-    echo "fuzz.sh: $n FAILED (log $build/fuzz_$n.log):"
-    grep -E "ERROR|SUMMARY|deadly|Test unit written" "$build/fuzz_$n.log" | head -5
+    echo "fuzz.sh: $n FAILED after $((SECONDS - t0)) s (log $build/fuzz_$n.log):"
+    grep -E "ERROR|SUMMARY|deadly|fuzz_flash_structure:|Test unit written" "$build/fuzz_$n.log" | head -5
+    # The first stack frame that is neither the sanitizer's nor libFuzzer's (those sit in the
+    # fuzzer binary without a source line): libhdf5 or xcal?
+    top=$(grep -E "^ +#[0-9]+ " "$build/fuzz_$n.log" |
+      grep -v -E "xcal_fuzz_[a-z0-9_]+\+0x|compiler-rt|__sanitizer|__asan" | head -1)
+    case "$top" in
+      *libhdf5*) echo "fuzz.sh: $n: the crash is inside libhdf5 (not xcal code): $top" ;;
+      "") ;;
+      *) echo "fuzz.sh: $n: top frame: $top" ;;
+    esac
     status=1
   fi
 done

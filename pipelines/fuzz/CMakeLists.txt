@@ -10,7 +10,7 @@ foreach(src ${XCAL_FUZZ_SOURCES})
   add_executable(xcal_fuzz_${subject} ${src})
   target_compile_options(xcal_fuzz_${subject} PRIVATE -fsanitize=fuzzer,address)
   target_link_options(xcal_fuzz_${subject} PRIVATE -fsanitize=fuzzer,address)
-  target_link_libraries(xcal_fuzz_${subject} PRIVATE xcal_lidar)
+  target_link_libraries(xcal_fuzz_${subject} PRIVATE xcal_lidar TBB::tbb)
 endforeach()
 # Coverage feedback and ASan inside the decoders themselves, not only in the harnesses (this
 # build folder exists for fuzzing only: scripts/fuzz.sh configures it with XCAL_FUZZ=ON).
