@@ -660,16 +660,33 @@ ScanReport process_scanning(const Context& ctx, const lidar::ScanConfig& scan,
   std::vector<double> t_c = t_used;
   registration::DetrendedPrecision prec = prec_apriori;
   if (traj_ok) {
-    std::vector<Eigen::Vector3d> los_used(used.size());
-    for (std::size_t i = 0; i < used.size(); ++i) los_used[i] = los[used[i]];
+    // Blocks of 2000 consecutive shots (0.2 s at 10 kHz, some 40 SG windows), every k-th, so at
+    // most max_ola_precision_shots are re-traced; a full-rate scan has 3.24 M.
+    constexpr std::size_t kBlock = 2000;
+    const std::size_t blocks = (used.size() + kBlock - 1) / kBlock;
+    const std::size_t keep_blocks =
+        std::max<std::size_t>(1, ctx.options.max_ola_precision_shots / kBlock);
+    const std::size_t block_stride =
+        std::max<std::size_t>(1, (blocks + keep_blocks - 1) / keep_blocks);
+    std::vector<std::size_t> sel;  // indices into used
+    for (std::size_t b = 0; b < blocks; b += block_stride)
+      for (std::size_t i = b * kBlock; i < std::min(used.size(), (b + 1) * kBlock); ++i)
+        sel.push_back(i);
+    std::vector<double> t_sel(sel.size());
+    std::vector<Eigen::Vector3d> los_sel(sel.size());
+    for (std::size_t r = 0; r < sel.size(); ++r) {
+      t_sel[r] = t_used[sel[r]];
+      los_sel[r] = los[used[sel[r]]];
+    }
     const std::vector<lidar::RangeResult> rr_c =
-        lidar::compute_ranges(world_c, geom, *ctx.scene, t_used, los_used, ctx.model);
-    resid_c.clear();
+        lidar::compute_ranges(world_c, geom, *ctx.scene, t_sel, los_sel, ctx.model);
+    resid_c.assign(used.size(), kNaN);
     t_c.clear();
-    for (std::size_t i = 0; i < used.size(); ++i) {
-      const double r = rho[used[i]] - rr_c[i].range_m;
-      resid_c.push_back(rr_c[i].status == ShotStatus::kValid && std::abs(r) <= 5.0 ? r : kNaN);
-      if (std::isfinite(resid_c.back())) t_c.push_back(t_used[i]);
+    for (std::size_t r = 0; r < sel.size(); ++r) {
+      const double v = rho[used[sel[r]]] - rr_c[r].range_m;
+      if (rr_c[r].status != ShotStatus::kValid || std::abs(v) > 5.0) continue;
+      resid_c[sel[r]] = v;
+      t_c.push_back(t_sel[r]);
     }
     std::vector<double> finite;
     finite.reserve(t_c.size());
@@ -993,7 +1010,7 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
   }
   auto t_sub = Clock::now();
   const dtm::VoxelDtm target =
-      build_target(*ctx.scene, dominant_mesh(rr), bounding_box(pts, 10.0), near_clouds);
+      build_target(*ctx.scene, dominant_mesh(rr), bounding_box(pts, 3.0), near_clouds);
   ctx.stage("registration_target", t_sub);
   if (target.size() < 100 || pts.size() < 100) {
     rep.j = failed_scan(scan, inst,
@@ -1022,8 +1039,13 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
   // whether it converged and which directions are weak.
   registration::IcpOptions icp_options;
   icp_options.max_iterations = 30;
+  const std::size_t icp_stride =
+      std::max<std::size_t>(1, (kept_pts.size() + ctx.options.max_flash_icp_points - 1) /
+                                   ctx.options.max_flash_icp_points);
+  std::vector<Eigen::Vector3d> icp_pts;
+  for (std::size_t i = 0; i < kept_pts.size(); i += icp_stride) icp_pts.push_back(kept_pts[i]);
   registration::IcpResult icp =
-      registration::align(kept_pts, plane, Eigen::Isometry3d::Identity(), icp_options);
+      registration::align(icp_pts, plane, Eigen::Isometry3d::Identity(), icp_options);
   ctx.stage("icp", t_sub);
   std::vector<Eigen::Vector3d> moved(kept_pts.size());
   for (std::size_t i = 0; i < kept_pts.size(); ++i) moved[i] = icp.T_target_from_scan * kept_pts[i];
@@ -1318,6 +1340,14 @@ std::vector<std::string> RunOptions::validate() const {
   if (max_ola_fit_shots < 100) {
     errors.push_back("max_ola_fit_shots = " + std::to_string(max_ola_fit_shots) +
                      ": must be >= 100");
+  }
+  if (max_ola_precision_shots < 1000) {
+    errors.push_back("max_ola_precision_shots = " + std::to_string(max_ola_precision_shots) +
+                     ": must be >= 1000");
+  }
+  if (max_flash_icp_points < 1000) {
+    errors.push_back("max_flash_icp_points = " + std::to_string(max_flash_icp_points) +
+                     ": must be >= 1000");
   }
   return errors;
 }

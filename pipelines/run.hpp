@@ -17,6 +17,11 @@ struct RunOptions {
   std::string truth_path;     ///< optional truth.json of a simulated campaign, for comparison
   std::size_t max_ola_prefit_rows = 200000;  ///< OLA rows in prefit.csv (uniform decimation)
   std::size_t max_ola_fit_shots = 120000;    ///< OLA shots in the trajectory fit (decimation)
+  /// OLA shots re-traced for the precision after the trajectory correction: whole blocks of
+  /// consecutive shots (the SG window needs neighbours), evenly spread over the scan. >= 1000.
+  std::size_t max_ola_precision_shots = 400000;
+  /// Flash points in the ICP (uniform decimation; the ICP is reported, not used). >= 1000.
+  std::size_t max_flash_icp_points = 50000;
   std::vector<std::string> validate() const;
 };
 
