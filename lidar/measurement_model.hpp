@@ -54,7 +54,8 @@ struct RangeResult {
   double d_range_d_bias = 1.0;
   /// Partials of range_m with respect to the boresight angles (dx, dy) at the instrument's
   /// current boresight_rad: first-order perturbation of both light-time legs on the plane of
-  /// the hit facet (moving with the body), analytic (see docs/models.md).
+  /// the hit facet (moving with the body), analytic (see docs/models.md). NaN when
+  /// ModelOptions::compute_partials is false.
   double d_range_d_dx_m_per_rad = std::numeric_limits<double>::quiet_NaN();
   double d_range_d_dy_m_per_rad = std::numeric_limits<double>::quiet_NaN();
 };

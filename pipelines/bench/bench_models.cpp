@@ -7,7 +7,14 @@
 // The subject: a synthetic rough terrain tile (0.3 m facets, ~318k facets, boulders and
 // roughness) under an OLA-like +-4 deg raster from 700 m, with Bennu's SSB motion (28 km/s) and
 // rotation, at realistic magnitudes (SSB 1.5e11 m, ET 6.2e8 s).
-// Last line: `bench models: vs_raw_embree=R casts_per_shot=C shots_per_s=S ...`.
+// Last line: `bench models: vs_raw_embree=R casts_per_shot=C shots_per_s=S ...`, ending with the
+// batch without partials (ModelOptions::compute_partials = false).
+// Measured 2026-12-13 (shared 2-core machine, load average 4.0-4.4; raw Embree itself moved
+// between 2.5 and 3.5 M rays/s from run to run): vs_raw_embree 0.34-0.45 (0.27-0.38 before issue
+// #4's per-batch constants, cursors and single attitude evaluation), 0.33-0.50 without partials,
+// batch 1.10-1.17 M shots/s on one thread against RayScene's 1.68-1.86 M rays/s (vs_rayscene
+// 0.63-0.65, was 0.46-0.55). The target of 0.5 is not met: RayScene::intersect alone costs
+// 1.4-1.9 raw Embree rays. See docs/models.md, Performance.
 #include <benchmark/benchmark.h>
 #include <embree3/rtcore.h>
 #include <sys/resource.h>
@@ -301,6 +308,23 @@ void BM_ComputeRangesOneThread(benchmark::State& state) {
   state.SetItemsProcessed(state.iterations() * static_cast<std::int64_t>(s.t_e.size()));
 }
 
+// The same batch without the boresight partials (ModelOptions::compute_partials = false), for
+// callers that need only the ranges (simulation, residuals without an estimator step).
+void BM_ComputeRangesOneThreadNoPartials(benchmark::State& state) {
+  const Setup& s = *g_setup;
+  lidar::ModelOptions options;
+  options.compute_partials = false;
+  tbb::task_arena one(1);
+  for (auto _ : state) {
+    one.execute([&] {
+      auto results =
+          lidar::compute_ranges(s.world, s.instrument, *s.scene, s.t_e, s.los_L, options);
+      benchmark::DoNotOptimize(results.data());
+    });
+  }
+  state.SetItemsProcessed(state.iterations() * static_cast<std::int64_t>(s.t_e.size()));
+}
+
 void BM_ComputeRangesAllThreads(benchmark::State& state) {
   const Setup& s = *g_setup;
   for (auto _ : state) {
@@ -314,6 +338,7 @@ BENCHMARK(BM_RawEmbreeIntersect1);
 BENCHMARK(BM_RaySceneIntersect);
 BENCHMARK(BM_ComputeRange);
 BENCHMARK(BM_ComputeRangesOneThread)->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_ComputeRangesOneThreadNoPartials)->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_ComputeRangesAllThreads)->Unit(benchmark::kMillisecond)->UseRealTime();
 BENCHMARK(BM_ProjectRange);
 
@@ -345,6 +370,7 @@ int main(int argc, char** argv) {
   const double scene = reporter.rate["BM_RaySceneIntersect"];
   const double single = reporter.rate["BM_ComputeRange"];
   const double model = reporter.rate["BM_ComputeRangesOneThread"];
+  const double model_no_partials = reporter.rate["BM_ComputeRangesOneThreadNoPartials"];
   const double batch = reporter.rate["BM_ComputeRangesAllThreads/real_time"];
   const double projection = reporter.rate["BM_ProjectRange"];
   rusage usage{};
@@ -358,10 +384,12 @@ int main(int argc, char** argv) {
       "iterations_per_shot=%.2f raw_embree_rays_per_s=%.0f rayscene_rays_per_s=%.0f "
       "vs_rayscene=%.3f single_shot_per_s=%.0f single_shot_vs_raw_embree=%.3f "
       "single_shot_casts=%.3f batch_all_threads_shots_per_s=%.0f threads=%d "
-      "projections_per_s=%.0f valid_fraction=%.4f facets=%zu peak_rss_mb=%.1f\n",
+      "projections_per_s=%.0f valid_fraction=%.4f facets=%zu peak_rss_mb=%.1f "
+      "no_partials_shots_per_s=%.0f no_partials_vs_raw_embree=%.3f\n",
       raw > 0 ? model / raw : NAN, setup.casts_per_shot, model, setup.iterations_per_shot, raw,
       scene, scene > 0 ? model / scene : NAN, single, raw > 0 ? single / raw : NAN,
       setup.single_casts_per_shot, batch, tbb::info::default_concurrency(), projection,
-      setup.valid_fraction, setup.facets, usage.ru_maxrss / 1024.0);
+      setup.valid_fraction, setup.facets, usage.ru_maxrss / 1024.0, model_no_partials,
+      raw > 0 ? model_no_partials / raw : NAN);
   return 0;
 }
