@@ -1238,6 +1238,53 @@ def scan_notes(s):
     return notes
 
 
+def _scan_section_safe(ctx, s):
+    try:
+        return section_scan(ctx, s)
+    except Exception as ex:
+        ctx.warnings.append("scan %s: %s: %s" % (s.get("id"), type(ex).__name__, ex))
+        return ('<div class="missing">Scan %s could not be written: %s</div>'
+                % (esc(s.get("id")), esc(ex)))
+
+
+_POOL_CTX = None
+
+
+def _scan_section_worker(i):
+    """In a forked worker: one scan's section, and what it added to the context's counters."""
+    ctx = _POOL_CTX
+    n0, w0 = ctx.n_figures, len(ctx.warnings)
+    html = _scan_section_safe(ctx, ctx.scans[i])
+    return html, ctx.n_figures - n0, ctx.warnings[w0:]
+
+
+def scan_sections(ctx):
+    """The per-scan sections in scan order. Scans are independent (their own tables and
+    figures), so with several cores they are drawn by forked workers (XCAL_REPORT_JOBS, default
+    the CPUs we may use, at most 4); the document is the same either way."""
+    jobs = int(os.environ.get("XCAL_REPORT_JOBS", "0") or 0)
+    if jobs <= 0:
+        jobs = min(4, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+                   else (os.cpu_count() or 1))
+    jobs = min(jobs, len(ctx.scans))
+    if jobs > 1:
+        try:
+            import multiprocessing
+            global _POOL_CTX
+            _POOL_CTX = ctx
+            with multiprocessing.get_context("fork").Pool(jobs) as pool:
+                results = pool.map(_scan_section_worker, range(len(ctx.scans)), chunksize=1)
+            out = []
+            for html, nfig, warns in results:
+                out.append(html)
+                ctx.n_figures += nfig
+                ctx.warnings.extend(warns)
+            return out
+        except (ImportError, OSError) as ex:
+            ctx.warnings.append("figures drawn in one process: %s" % ex)
+    return [_scan_section_safe(ctx, s) for s in ctx.scans]
+
+
 def build_html(ctx):
     r = ctx.report
     camp = r.get("campaign") if isinstance(r.get("campaign"), str) else "(unnamed campaign)"
@@ -1288,13 +1335,7 @@ def build_html(ctx):
             parts.append('<div class="missing">Section %s could not be written: %s</div>'
                          % (esc(fn.__name__), esc(ex)))
     parts.append("<h2 id='scans'>Per-scan figures</h2>")
-    for s in ctx.scans:
-        try:
-            parts.append(section_scan(ctx, s))
-        except Exception as ex:
-            ctx.warnings.append("scan %s: %s: %s" % (s.get("id"), type(ex).__name__, ex))
-            parts.append('<div class="missing">Scan %s could not be written: %s</div>'
-                         % (esc(s.get("id")), esc(ex)))
+    parts.extend(scan_sections(ctx))
     parts.append(section_stages(ctx))
     nav = ["<nav><ul>"]
     for anchor, title in (("overview", "Scans"), ("requirement", "Requirement check"),
