@@ -9,9 +9,10 @@
 # The bar (the default FUZZ_TARGETS): ola_l2 (OLA Level 2 records and PDS4 labels, raw bytes),
 # telemetry (CSV, raw bytes) and flash_structure (structure-aware flash HDF5: the input steers
 # the HDF5 C API into well-formed files with hostile content, see fuzz_flash_structure.cpp),
-# ITER runs each without a finding. scripts/test.sh runs this after ctest with ITER = 2000
-# (about 1.5 min for the clean clang build and 1 min of fuzzing on the 2-core VM); the default
-# ITER here, 20000, is the longer run to make before a release.
+# ITER runs each without a finding. scripts/test.sh runs this after ctest with ITER = 10000
+# (measured 2026-12 on the shared 2-core VM, load 4: 2 min 15 s in all, 1.5 min of it the
+# clean clang build, then ola_l2 4 s, telemetry 2 s, flash_structure 42 s); the default ITER
+# here, 20000, is the longer run to make before a release (flash_structure about 2.5 min).
 #
 # Not in the bar: flash_frames, raw bytes -> .h5 -> read_flash_frames. It finds, within some
 # 10^3-10^4 runs, heap-buffer-overflow reads inside Debian's libhdf5 1.10.8 itself
