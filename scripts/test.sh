@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The whole test suite on a fresh Debian machine: install packages, configure, build, ctest,
 # then the decoder fuzzers (scripts/fuzz.sh: its own clang + ASan build, XCAL_FUZZ_RUNS runs of
-# each fuzzer in the bar, default 10000: about 3 min on 2 cores; 0 skips it; without clang it
+# each fuzzer in the bar, default 10000: about 2.5 min on 2 cores; 0 skips it; without clang it
 # says so and passes). A fuzzer finding fails the script like a failed test.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
