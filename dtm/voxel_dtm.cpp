@@ -75,8 +75,91 @@ std::vector<std::string> VoxelDtmOptions::validate() const {
   return errors;
 }
 
+namespace {
+VoxelDtm voxelize_facets(const TriangleMesh& mesh, const std::vector<std::uint32_t>* candidates,
+                         const Eigen::AlignedBox3d& roi_A, const VoxelDtmOptions& options);
+}  // namespace
+
 VoxelDtm voxelize_mesh(const TriangleMesh& mesh, const Eigen::AlignedBox3d& roi_A,
                        const VoxelDtmOptions& options) {
+  return voxelize_facets(mesh, nullptr, roi_A, options);
+}
+
+VoxelDtm voxelize_mesh(const FacetGrid& grid, const Eigen::AlignedBox3d& roi_A,
+                       const VoxelDtmOptions& options) {
+  const std::vector<std::uint32_t> candidates =
+      roi_A.isEmpty() ? std::vector<std::uint32_t>{} : grid.facets_near(roi_A);
+  return voxelize_facets(grid.mesh(), &candidates, roi_A, options);
+}
+
+namespace {
+std::int64_t grid_cell(double x, double cell_m) {
+  return static_cast<std::int64_t>(std::floor(x / cell_m));
+}
+std::uint64_t grid_key(std::int64_t ix, std::int64_t iy, std::int64_t iz) {
+  constexpr std::int64_t kOffset = std::int64_t{1} << 20;
+  return (static_cast<std::uint64_t>(ix + kOffset) << 42) |
+         (static_cast<std::uint64_t>(iy + kOffset) << 21) |
+         static_cast<std::uint64_t>(iz + kOffset);
+}
+}  // namespace
+
+FacetGrid::FacetGrid(const TriangleMesh& mesh, double cell_m) : mesh_(&mesh), cell_m_(cell_m) {
+  if (!(cell_m > 0.0) || !std::isfinite(cell_m))
+    throw std::invalid_argument("FacetGrid: cell_m must be finite and > 0");
+  const std::size_t nf = mesh.facets.size();
+  if (nf >= 0xFFFFFFFFu) throw std::invalid_argument("FacetGrid: more than 2^32 - 1 facets");
+  std::vector<std::pair<std::uint64_t, std::uint32_t>> keyed(nf);
+  std::vector<Eigen::Vector3d> half(nf);
+  tbb::parallel_for(std::size_t{0}, nf, [&](std::size_t f) {
+    const auto& tri = mesh.facets[f];
+    Eigen::AlignedBox3d box(mesh.vertices_m[tri[0]]);
+    box.extend(mesh.vertices_m[tri[1]]);
+    box.extend(mesh.vertices_m[tri[2]]);
+    const Eigen::Vector3d c = box.center();
+    half[f] = 0.5 * box.sizes();
+    const std::int64_t ix = grid_cell(c.x(), cell_m), iy = grid_cell(c.y(), cell_m),
+                       iz = grid_cell(c.z(), cell_m);
+    if (std::llabs(ix) >= (1 << 20) || std::llabs(iy) >= (1 << 20) || std::llabs(iz) >= (1 << 20))
+      throw std::invalid_argument("FacetGrid: facet " + std::to_string(f) +
+                                  " is outside the grid's range (+-2^20 cells)");
+    keyed[f] = {grid_key(ix, iy, iz), static_cast<std::uint32_t>(f)};
+  });
+  for (const auto& h : half) half_extent_max_m_ = half_extent_max_m_.cwiseMax(h);
+  tbb::parallel_sort(keyed.begin(), keyed.end());
+  cell_keys_.resize(nf);
+  cell_facets_.resize(nf);
+  for (std::size_t i = 0; i < nf; ++i) {
+    cell_keys_[i] = keyed[i].first;
+    cell_facets_[i] = keyed[i].second;
+  }
+}
+
+std::vector<std::uint32_t> FacetGrid::facets_near(const Eigen::AlignedBox3d& roi_A) const {
+  std::vector<std::uint32_t> out;
+  if (roi_A.isEmpty() || cell_keys_.empty()) return out;
+  // A facet's box meets the ROI only if its centre lies within the ROI grown by its half-size.
+  const Eigen::Vector3d lo = roi_A.min() - half_extent_max_m_;
+  const Eigen::Vector3d hi = roi_A.max() + half_extent_max_m_;
+  const std::int64_t x0 = grid_cell(lo.x(), cell_m_), x1 = grid_cell(hi.x(), cell_m_);
+  const std::int64_t y0 = grid_cell(lo.y(), cell_m_), y1 = grid_cell(hi.y(), cell_m_);
+  const std::int64_t z0 = grid_cell(lo.z(), cell_m_), z1 = grid_cell(hi.z(), cell_m_);
+  constexpr std::int64_t kLimit = (std::int64_t{1} << 20) - 1;
+  for (std::int64_t ix = std::max(x0, -kLimit); ix <= std::min(x1, kLimit); ++ix)
+    for (std::int64_t iy = std::max(y0, -kLimit); iy <= std::min(y1, kLimit); ++iy) {
+      // Cells of one (ix, iy) column are contiguous in key order: one range per column.
+      const auto b = std::lower_bound(cell_keys_.begin(), cell_keys_.end(),
+                                      grid_key(ix, iy, std::max(z0, -kLimit)));
+      const auto e = std::upper_bound(b, cell_keys_.end(), grid_key(ix, iy, std::min(z1, kLimit)));
+      for (auto it = b; it != e; ++it) out.push_back(cell_facets_[it - cell_keys_.begin()]);
+    }
+  std::sort(out.begin(), out.end());
+  return out;
+}
+
+namespace {
+VoxelDtm voxelize_facets(const TriangleMesh& mesh, const std::vector<std::uint32_t>* candidates,
+                         const Eigen::AlignedBox3d& roi_A, const VoxelDtmOptions& options) {
   const auto errors = options.validate();
   if (!errors.empty()) {
     std::string all;
@@ -91,14 +174,15 @@ VoxelDtm voxelize_mesh(const TriangleMesh& mesh, const Eigen::AlignedBox3d& roi_
         "voxelize_mesh: region of interest outside the voxel key range "
         "(+-2^20 voxels per axis)");
   const double voxel_m = options.voxel_m;
-  const std::size_t nf = mesh.facets.size();
+  const std::size_t nf = candidates ? candidates->size() : mesh.facets.size();
   constexpr std::size_t kBlock = 2048;  // fixed, so the partials' order never depends on threads
   const std::size_t num_blocks = (nf + kBlock - 1) / kBlock;
   std::vector<std::vector<Partial>> block_partials(num_blocks);
   tbb::parallel_for(std::size_t{0}, num_blocks, [&](std::size_t b) {
     std::vector<std::pair<std::uint64_t, Eigen::Vector3d>> samples;
     std::vector<Partial>& out = block_partials[b];
-    for (std::size_t f = b * kBlock; f < std::min(nf, (b + 1) * kBlock); ++f) {
+    for (std::size_t q = b * kBlock; q < std::min(nf, (b + 1) * kBlock); ++q) {
+      const std::size_t f = candidates ? (*candidates)[q] : q;
       const auto& tri = mesh.facets[f];
       const Eigen::Vector3d& a = mesh.vertices_m[tri[0]];
       const Eigen::Vector3d& bb = mesh.vertices_m[tri[1]];
@@ -187,6 +271,8 @@ VoxelDtm voxelize_mesh(const TriangleMesh& mesh, const Eigen::AlignedBox3d& roi_
   dtm.num_from_mesh = dtm.keys.size();
   return dtm;
 }
+
+}  // namespace
 
 void merge_cloud(VoxelDtm* dtm, const std::vector<Eigen::Vector3d>& points_A,
                  const std::vector<Eigen::Vector3d>& normals_A) {

@@ -61,6 +61,30 @@ struct VoxelDtmOptions {
 VoxelDtm voxelize_mesh(const TriangleMesh& mesh, const Eigen::AlignedBox3d& roi_A,
                        const VoxelDtmOptions& options = {});
 
+/// The facets of a mesh binned by bounding-box centre on a coarse grid, so that a region query
+/// visits the facets near it instead of every facet of a 16-million-facet tile (the scan of all
+/// facets cost ~1 s per registration target). Built once per mesh; const queries are safe
+/// concurrently. The mesh must outlive the grid and not change.
+class FacetGrid {
+ public:
+  /// cell_m > 0 (default 4 m: a few hundred cells for a scan's region).
+  explicit FacetGrid(const TriangleMesh& mesh, double cell_m = 4.0);
+  /// Every facet whose bounding box meets roi_A (and possibly a few more), increasing.
+  std::vector<std::uint32_t> facets_near(const Eigen::AlignedBox3d& roi_A) const;
+  const TriangleMesh& mesh() const { return *mesh_; }
+
+ private:
+  const TriangleMesh* mesh_;
+  double cell_m_;
+  Eigen::Vector3d half_extent_max_m_ = Eigen::Vector3d::Zero();  // largest facet box half-size
+  std::vector<std::uint64_t> cell_keys_;                         // sorted, one per facet
+  std::vector<std::uint32_t> cell_facets_;                       // facet of each key
+};
+
+/// voxelize_mesh over the grid's candidate facets for roi_A: the same result, bit for bit.
+VoxelDtm voxelize_mesh(const FacetGrid& grid, const Eigen::AlignedBox3d& roi_A,
+                       const VoxelDtmOptions& options = {});
+
 /// Merges a point cloud (OLA, A frame) with per-point unit normals into the DTM. Per voxel the
 /// cloud contributes the mean of its points and the normalised sum of its normals; a voxel
 /// already occupied becomes the average of its sources with equal weight per source

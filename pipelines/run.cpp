@@ -417,32 +417,6 @@ void write_registered(const std::string& dir, const std::vector<Eigen::Vector3d>
   write_hillshade(dir, map, en, scene, tables);
 }
 
-// The registration target of a region: the voxelised DTM of the mesh that most of the scan's
-// rays hit (the priority rule already chose it per shot), plus the OLA clouds inside the region.
-dtm::VoxelDtm build_target(const dtm::RayScene& scene, int mesh, const Eigen::AlignedBox3d& roi,
-                           const std::vector<const OlaCloud*>& clouds, double voxel_m = 0.10) {
-  dtm::VoxelDtm target;
-  target.voxel_m = voxel_m;
-  if (mesh >= 0 && static_cast<std::size_t>(mesh) < scene.num_meshes()) {
-    // 1.5 samples per voxel edge fill every voxel a 20 cm DTM crosses; more only costs.
-    dtm::VoxelDtmOptions voxel_options;
-    voxel_options.voxel_m = voxel_m;
-    voxel_options.samples_per_voxel = 1.5;
-    target = dtm::voxelize_mesh(scene.mesh(mesh), roi, voxel_options);
-  }
-  for (const OlaCloud* c : clouds) {
-    std::vector<Eigen::Vector3d> p, n;
-    for (std::size_t i = 0; i < c->points_A.size(); ++i) {
-      if (roi.contains(c->points_A[i])) {
-        p.push_back(c->points_A[i]);
-        n.push_back(c->normals_A[i]);
-      }
-    }
-    if (!p.empty()) dtm::merge_cloud(&target, p, n);
-  }
-  return target;
-}
-
 // The mesh hit most often (ties: the higher priority, i.e. the lower index).
 int dominant_mesh(const std::vector<lidar::RangeResult>& rr) {
   std::map<int, std::size_t> count;
@@ -491,7 +465,41 @@ struct Context {
   void stage(const std::string& name, Clock::time_point t0) const {
     (*stages)[name] += seconds_since(t0);
   }
+  // Per mesh, its facets on a coarse grid, built on first use: a registration target then
+  // visits the facets near its region, not all 16 M of a tile. Scans run one after another.
+  mutable std::map<int, std::unique_ptr<dtm::FacetGrid>> facet_grids;
+  const dtm::FacetGrid& facet_grid(int mesh) const {
+    auto& g = facet_grids[mesh];
+    if (!g) g = std::make_unique<dtm::FacetGrid>(scene->mesh(mesh));
+    return *g;
+  }
 };
+
+// The registration target of a region: the voxelised DTM of the mesh that most of the scan's
+// rays hit (the priority rule already chose it per shot), plus the OLA clouds inside the region.
+dtm::VoxelDtm build_target(const Context& ctx, int mesh, const Eigen::AlignedBox3d& roi,
+                           const std::vector<const OlaCloud*>& clouds, double voxel_m = 0.10) {
+  dtm::VoxelDtm target;
+  target.voxel_m = voxel_m;
+  if (mesh >= 0 && static_cast<std::size_t>(mesh) < ctx.scene->num_meshes()) {
+    // 1.5 samples per voxel edge fill every voxel a 20 cm DTM crosses; more only costs.
+    dtm::VoxelDtmOptions voxel_options;
+    voxel_options.voxel_m = voxel_m;
+    voxel_options.samples_per_voxel = 1.5;
+    target = dtm::voxelize_mesh(ctx.facet_grid(mesh), roi, voxel_options);
+  }
+  for (const OlaCloud* c : clouds) {
+    std::vector<Eigen::Vector3d> p, n;
+    for (std::size_t i = 0; i < c->points_A.size(); ++i) {
+      if (roi.contains(c->points_A[i])) {
+        p.push_back(c->points_A[i]);
+        n.push_back(c->normals_A[i]);
+      }
+    }
+    if (!p.empty()) dtm::merge_cloud(&target, p, n);
+  }
+  return target;
+}
 
 std::string scan_dir(const Context& ctx, const std::string& id) {
   const std::string d = ctx.options.out_dir + "/scans/" + id;
@@ -524,6 +532,9 @@ ScanReport process_scanning(const Context& ctx, const lidar::ScanConfig& scan,
         fmt::format("too few valid returns ({} of {} shots)", valid.size(), shots.size()), counts);
     return rep;
   }
+  // OLA's residuals need no boresight partials (its calibration is the reference).
+  lidar::ModelOptions ranges_only = ctx.model;
+  ranges_only.compute_partials = false;
   ctx.progress.say(fmt::format("{}: ray tracing {} OLA shots", scan.id, valid.size()));
   t0 = Clock::now();
   std::vector<double> t(valid.size()), rho(valid.size());
@@ -534,7 +545,7 @@ ScanReport process_scanning(const Context& ctx, const lidar::ScanConfig& scan,
     los[k] = shots.los_L[valid[k]];
   }
   std::vector<lidar::RangeResult> rr =
-      lidar::compute_ranges(*ctx.world, geom, *ctx.scene, t, los, ctx.model);
+      lidar::compute_ranges(*ctx.world, geom, *ctx.scene, t, los, ranges_only);
   ctx.stage("prefit", t0);
 
   // Pre-fit residuals; shots farther than 5 m from the model are outliers.
@@ -635,7 +646,7 @@ ScanReport process_scanning(const Context& ctx, const lidar::ScanConfig& scan,
     anchor.covariance = fit.covariance;
     if (fit.x.head<3>().norm() < 2e-4 && fit.x.tail<3>().norm() < 2e-4) break;
     const lidar::World world_k = corrected_world(*ctx.world, {anchor});
-    rr_fit = lidar::compute_ranges(world_k, geom, *ctx.scene, t_fit, los_fit, ctx.model);
+    rr_fit = lidar::compute_ranges(world_k, geom, *ctx.scene, t_fit, los_fit, ranges_only);
   }
   const bool traj_ok = fit.status == registration::LsqStatus::kConverged ||
                        fit.status == registration::LsqStatus::kMaxIterations;
@@ -679,7 +690,7 @@ ScanReport process_scanning(const Context& ctx, const lidar::ScanConfig& scan,
       los_sel[r] = los[used[sel[r]]];
     }
     const std::vector<lidar::RangeResult> rr_c =
-        lidar::compute_ranges(world_c, geom, *ctx.scene, t_sel, los_sel, ctx.model);
+        lidar::compute_ranges(world_c, geom, *ctx.scene, t_sel, los_sel, ranges_only);
     resid_c.assign(used.size(), kNaN);
     t_c.clear();
     for (std::size_t r = 0; r < sel.size(); ++r) {
@@ -728,7 +739,7 @@ ScanReport process_scanning(const Context& ctx, const lidar::ScanConfig& scan,
   // raster at 25 cm voxels costs a sixteenth of the facet samples, and 20000 points on it
   // measure an offset to well under a centimetre.
   const dtm::VoxelDtm target =
-      build_target(*ctx.scene, dominant_mesh(rr), bounding_box(reg_pts, 5.0), {}, 0.25);
+      build_target(ctx, dominant_mesh(rr), bounding_box(reg_pts, 5.0), {}, 0.25);
   ctx.stage("registration_target", t_sub);
   registration::IcpResult icp;
   std::vector<double> p2p;
@@ -1010,7 +1021,7 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
   }
   auto t_sub = Clock::now();
   const dtm::VoxelDtm target =
-      build_target(*ctx.scene, dominant_mesh(rr), bounding_box(pts, 3.0), near_clouds);
+      build_target(ctx, dominant_mesh(rr), bounding_box(pts, 3.0), near_clouds);
   ctx.stage("registration_target", t_sub);
   if (target.size() < 100 || pts.size() < 100) {
     rep.j = failed_scan(scan, inst,

@@ -5,6 +5,8 @@
 #include <gtest/gtest.h>
 #include <tbb/global_control.h>
 
+#include <Eigen/Geometry>
+#include <algorithm>
 #include <cstring>
 
 #include "tests/dtm/test_meshes.hpp"
@@ -98,6 +100,45 @@ TEST(VoxelizeMesh, OneAndTwoThreadsGiveBitwiseEqualResults) {
   EXPECT_EQ(one.keys, two.keys);
   EXPECT_EQ(std::memcmp(one.points_A.data(), two.points_A.data(), one.size() * 24), 0);
   EXPECT_EQ(std::memcmp(one.normals_A.data(), two.normals_A.data(), one.size() * 24), 0);
+}
+
+TEST(FacetGrid, CandidatesHoldEveryFacetWhoseBoxMeetsTheRegionAndVoxelizeBitwiseAlike) {
+  // A 30 m rough tile tilted out of the axes (so that boxes are not aligned with the grid) and
+  // regions straddling cells, at the edge and wholly outside.
+  TriangleMesh tile = testing::make_rough_tile(300, 300, 0.10, 1.0, 23);
+  const Eigen::Matrix3d R = (Eigen::AngleAxisd(0.4, Eigen::Vector3d::UnitX()) *
+                             Eigen::AngleAxisd(-0.3, Eigen::Vector3d::UnitY()))
+                                .toRotationMatrix();
+  for (auto& v : tile.vertices_m) v = R * v + Eigen::Vector3d(240.0, -3.0, 17.0);
+  const FacetGrid grid(tile, 2.5);
+  const std::vector<Eigen::AlignedBox3d> rois = {
+      {Eigen::Vector3d(230, -10, 10), Eigen::Vector3d(245, 0, 25)},
+      {Eigen::Vector3d(251.3, 8.2, 12.0), Eigen::Vector3d(260, 20, 40)},
+      {Eigen::Vector3d(300, 300, 300), Eigen::Vector3d(310, 310, 310)},
+      {Eigen::Vector3d(239.95, -3.05, 16.95), Eigen::Vector3d(240.05, -2.95, 17.05)}};
+  for (const auto& roi : rois) {
+    const std::vector<std::uint32_t> near = grid.facets_near(roi);
+    EXPECT_TRUE(std::is_sorted(near.begin(), near.end()));
+    std::size_t meeting = 0;
+    for (std::uint32_t f = 0; f < tile.facets.size(); ++f) {
+      Eigen::AlignedBox3d box(tile.vertices_m[tile.facets[f][0]]);
+      box.extend(tile.vertices_m[tile.facets[f][1]]);
+      box.extend(tile.vertices_m[tile.facets[f][2]]);
+      if (!box.intersects(roi)) continue;
+      ++meeting;
+      EXPECT_TRUE(std::binary_search(near.begin(), near.end(), f)) << "facet " << f;
+    }
+    EXPECT_GE(near.size(), meeting);
+    EXPECT_LT(near.size(), tile.facets.size() / 2);  // a superset, but not every facet
+    const VoxelDtm full = voxelize_mesh(tile, roi, {});
+    const VoxelDtm fast = voxelize_mesh(grid, roi, {});
+    ASSERT_EQ(full.size(), fast.size());
+    EXPECT_EQ(full.keys, fast.keys);
+    EXPECT_EQ(std::memcmp(full.points_A.data(), fast.points_A.data(), full.size() * 24), 0);
+    EXPECT_EQ(std::memcmp(full.normals_A.data(), fast.normals_A.data(), full.size() * 24), 0);
+  }
+  EXPECT_GT(voxelize_mesh(grid, rois[0], {}).size(), 10000u);  // the test saw real regions
+  EXPECT_THROW(FacetGrid(tile, 0.0), std::invalid_argument);
 }
 
 TEST(MergeCloud, SharedVoxelsAverageSourcesAndNewVoxelsCountAsCloudOnly) {
