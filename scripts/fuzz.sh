@@ -52,8 +52,13 @@ export LSAN_OPTIONS="suppressions=$build/lsan.supp:print_suppressions=0"
 # then returns NULL and HDF5 reports an error (xcal: InputError), which is what we want to test,
 # whereas ASan by default aborts. Allocations xcal itself makes are bounded before they happen.
 export ASAN_OPTIONS="allocator_may_return_null=1${ASAN_OPTIONS:+:$ASAN_OPTIONS}"
-# The fuzzers write their inputs to files (the readers take paths): in RAM where possible.
-if [ -z "${TMPDIR:-}" ] && [ -d /dev/shm ] && [ -w /dev/shm ]; then export TMPDIR=/dev/shm; fi
+# The fuzzers write their inputs to files (the readers take paths): in RAM where possible, in
+# a folder of this run that goes when the script ends.
+scratch_parent=${TMPDIR:-/tmp}
+if [ -z "${TMPDIR:-}" ] && [ -d /dev/shm ] && [ -w /dev/shm ]; then scratch_parent=/dev/shm; fi
+scratch=$(mktemp -d "$scratch_parent/xcal-fuzz.XXXXXX") || exit 1
+trap 'rm -rf "$scratch"' EXIT
+export TMPDIR=$scratch
 for n in "${names[@]}"; do
   exe="$build/pipelines/fuzz/xcal_fuzz_$n"
   seeds="$build/corpus/$n-seeds"
