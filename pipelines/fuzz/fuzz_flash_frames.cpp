@@ -1,5 +1,8 @@
 // libFuzzer target: bytes -> a temporary .h5 -> read_flash_frames, then the frames -> shots,
 // channel and spot code on whatever was read. Only InputError may escape the reader.
+// Not in the fuzzing bar: on damaged object headers Debian's libhdf5 1.10.8 itself reads out of
+// bounds before xcal sees any data (scripts/fuzz.sh); fuzz_flash_structure.cpp covers xcal's
+// side of the reader with well-formed files instead.
 #include <cmath>
 #include <cstdint>
 #include <filesystem>
