@@ -14,6 +14,10 @@
 // Last line: `bench run: orbital_b_s=S peak_gb=G quick_s=Q ...`.
 // Measured 2026-12-13 (2 cores, load average 5-6, figures on, seed 1): orbital-b 278.9 s,
 // peak 3.43 GB (registration 147 s, prefit 48 s), target of 120 s missed; quick 74.4 s, 1.43 GB.
+// Later the same day, after the voxel/ICP/precision/report changes (xcal run by hand, load
+// 2-3.4, figures on): orbital-b 214 s wall, peak 3.05 GB; stages prefit 41.5 s, registration
+// 47.9 s (of it targets 24.7 s, flash ICP 12.1 s), outputs 19.2 s, trajectory 18.2 s,
+// estimation 11.4 s, dtm 9.3 s, precision 8.2 s, decode 7.2 s; figures ~20 s. Still above 120 s.
 #include <benchmark/benchmark.h>
 #include <fcntl.h>
 #include <signal.h>
