@@ -9,18 +9,24 @@
 #include <tbb/parallel_for.h>
 
 #include <Eigen/Geometry>
+#include <algorithm>
+#include <array>
 #include <cmath>
 #include <limits>
 #include <stdexcept>
 
 namespace xcal::dtm {
 
-bool intersect_triangle_plane(const Eigen::Vector3d& origin, const Eigen::Vector3d& direction,
-                              const Eigen::Vector3d& a, const Eigen::Vector3d& b,
-                              const Eigen::Vector3d& c, double* distance,
-                              Eigen::Vector2d* barycentric_uv) {
-  // Moller and Trumbore (1997), "Fast, minimum storage ray-triangle intersection", eqs. 4-5.
-  const Eigen::Vector3d e1 = b - a, e2 = c - a;
+namespace {
+
+/// Moller and Trumbore (1997), "Fast, minimum storage ray-triangle intersection", eqs. 4-5, on
+/// the corner a and the edges e1 = b - a, e2 = c - a. The one implementation of the arithmetic,
+/// so that the facet copies (edges stored) and the indexed path (edges computed) give the same
+/// bits.
+inline bool plane_hit_from_edges(const Eigen::Vector3d& origin, const Eigen::Vector3d& direction,
+                                 const Eigen::Vector3d& a, const Eigen::Vector3d& e1,
+                                 const Eigen::Vector3d& e2, double* distance,
+                                 Eigen::Vector2d* barycentric_uv) {
   const Eigen::Vector3d p = direction.cross(e2);
   const double det = e1.dot(p);
   if (!(std::abs(det) > 0.0) || !std::isfinite(det)) return false;
@@ -32,6 +38,16 @@ bool intersect_triangle_plane(const Eigen::Vector3d& origin, const Eigen::Vector
   return std::isfinite(*distance);
 }
 
+}  // namespace
+
+bool intersect_triangle_plane(const Eigen::Vector3d& origin, const Eigen::Vector3d& direction,
+                              const Eigen::Vector3d& a, const Eigen::Vector3d& b,
+                              const Eigen::Vector3d& c, double* distance,
+                              Eigen::Vector2d* barycentric_uv) {
+  const Eigen::Vector3d e1 = b - a, e2 = c - a;
+  return plane_hit_from_edges(origin, direction, a, e1, e2, distance, barycentric_uv);
+}
+
 namespace {
 
 /// How far (in barycentric units) a point is outside the triangle; <= 0 inside.
@@ -39,13 +55,39 @@ double outside_by(const Eigen::Vector2d& uv) {
   return std::max({-uv.x(), -uv.y(), uv.x() + uv.y() - 1.0});
 }
 
+/// What the refinement reads of one facet, in double and in one place: the indexed mesh costs a
+/// facet load then three random vertex loads, all cold after Embree's traversal (its BVH leaves
+/// hold their own float copies); a record is two adjacent cache lines (96 bytes, 32-aligned).
+/// The values are the ones the indexed path computes (corner, edges by the same subtraction,
+/// normal by the same cross product and norm), so both paths give the same bits.
+struct alignas(32) FacetRecord {
+  Eigen::Vector3d a_m;          // corner 0
+  Eigen::Vector3d e1_m;         // corner 1 - corner 0
+  Eigen::Vector3d e2_m;         // corner 2 - corner 0
+  Eigen::Vector3d unit_normal;  // e1 x e2 / |e1 x e2|; zero for a degenerate facet
+};
+static_assert(sizeof(FacetRecord) == 96);
+
+/// e1 x e2 normalised as the refinement always did it (zero when the cross product is zero).
+Eigen::Vector3d unit_normal_from_edges(const Eigen::Vector3d& e1, const Eigen::Vector3d& e2) {
+  const Eigen::Vector3d n = e1.cross(e2);
+  const double nn = n.norm();
+  return nn > 0.0 ? Eigen::Vector3d(n / nn) : Eigen::Vector3d::Zero();
+}
+
 struct MeshScene {
   RTCScene scene = nullptr;
   Eigen::Vector3d centre_m = Eigen::Vector3d::Zero();
+  // Largest distance of a vertex from centre_m: rays that pass well clear of this sphere cannot
+  // be hit by the slip-through recovery's turned rays either.
+  double radius_m = 0.0;
   std::vector<float> vertices_f;  // relative to centre_m, padded for Embree's 16-byte loads
   // Facets around each vertex (compressed rows), for the neighbour search of the refinement.
   std::vector<std::uint32_t> vertex_facet_begin;
   std::vector<std::uint32_t> vertex_facets;
+  // One per facet when the mesh has at most RaySceneOptions::facet_copy_max_facets facets, else
+  // empty (the indexed mesh is read).
+  std::vector<FacetRecord> records;
 };
 
 }  // namespace
@@ -55,6 +97,10 @@ std::vector<std::string> RaySceneOptions::validate() const {
   if (!(facet_tolerance >= 0.0 && facet_tolerance < 0.1))
     errors.push_back("facet_tolerance = " + std::to_string(facet_tolerance) +
                      ": must be in [0, 0.1)");
+  if (facet_copy_max_facets > kMaxFacetCopyFacets)
+    errors.push_back("facet_copy_max_facets = " + std::to_string(facet_copy_max_facets) +
+                     ": must be at most " + std::to_string(kMaxFacetCopyFacets) +
+                     " (96 bytes per facet)");
   return errors;
 }
 
@@ -84,11 +130,16 @@ struct RayScene::Impl {
     const TriangleMesh& mesh = meshes[m];
     const MeshScene& ms = scenes[m];
     auto plane_hit = [&](std::uint32_t facet, double* t, double* out) {
-      const auto& tri = mesh.facets[facet];
       Eigen::Vector2d uv;
-      if (!intersect_triangle_plane(o, d, mesh.vertices_m[tri[0]], mesh.vertices_m[tri[1]],
-                                    mesh.vertices_m[tri[2]], t, &uv))
-        return false;
+      if (!ms.records.empty()) {
+        const FacetRecord& r = ms.records[facet];
+        if (!plane_hit_from_edges(o, d, r.a_m, r.e1_m, r.e2_m, t, &uv)) return false;
+      } else {
+        const auto& tri = mesh.facets[facet];
+        if (!intersect_triangle_plane(o, d, mesh.vertices_m[tri[0]], mesh.vertices_m[tri[1]],
+                                      mesh.vertices_m[tri[2]], t, &uv))
+          return false;
+      }
       *out = outside_by(uv);
       return true;
     };
@@ -129,13 +180,16 @@ struct RayScene::Impl {
     }
     if (!found) return false;
     *outside = best_out;
-    const auto& tri = mesh.facets[best];
-    const Eigen::Vector3d& a = mesh.vertices_m[tri[0]];
-    const Eigen::Vector3d n = (mesh.vertices_m[tri[1]] - a).cross(mesh.vertices_m[tri[2]] - a);
+    if (!ms.records.empty()) {
+      hit->normal_A = ms.records[best].unit_normal;
+    } else {
+      const auto& tri = mesh.facets[best];
+      const Eigen::Vector3d& a = mesh.vertices_m[tri[0]];
+      const Eigen::Vector3d e1 = mesh.vertices_m[tri[1]] - a, e2 = mesh.vertices_m[tri[2]] - a;
+      hit->normal_A = unit_normal_from_edges(e1, e2);
+    }
     hit->distance_m = best_t;
     hit->point_A = o + best_t * d;
-    const double nn = n.norm();
-    hit->normal_A = nn > 0.0 ? Eigen::Vector3d(n / nn) : Eigen::Vector3d::Zero();
     hit->mesh = m;
     hit->facet = best;
     return true;
@@ -179,10 +233,19 @@ struct RayScene::Impl {
     const MeshScene& ms = scenes[m];
     const Eigen::Vector3d e1 = d.unitOrthogonal(), e2 = d.cross(e1);
     constexpr double kTurn = 1e-6;
+    // The turn directions at 0, 120 and 240 degrees: six libm calls per recovery otherwise.
+    static const std::array<Eigen::Vector2d, 3> kCosSin = [] {
+      std::array<Eigen::Vector2d, 3> cs;
+      for (int k = 0; k < 3; ++k) {
+        const double a = 2.0 * M_PI * k / 3.0;
+        cs[k] = Eigen::Vector2d(std::cos(a), std::sin(a));
+      }
+      return cs;
+    }();
     bool found = false;
     for (int k = 0; k < 3; ++k) {
-      const double a = 2.0 * M_PI * k / 3.0;
-      const Eigen::Vector3d dk = (d + kTurn * (std::cos(a) * e1 + std::sin(a) * e2)).normalized();
+      const Eigen::Vector3d dk =
+          (d + kTurn * (kCosSin[k].x() * e1 + kCosSin[k].y() * e2)).normalized();
       std::uint32_t facet;
       float t;
       if (!embree_ray(ms, o, dk, 0.0f, &facet, &t)) continue;
@@ -195,6 +258,22 @@ struct RayScene::Impl {
     return found;
   }
 
+  /// True when the ray passes so far outside the mesh's bounding sphere that none of the
+  /// recovery's turned rays can reach a facet, so that recover() would return false without the
+  /// three Embree casts. The turned rays leave the origin within 1e-6 rad of d (plus float
+  /// rounding of direction and origin, ~2e-7 of the distances involved); the margin allows 1e-4
+  /// rad over the farthest point of the sphere, plus 1 cm for the float vertices.
+  static bool clear_of_mesh(const MeshScene& ms, const Eigen::Vector3d& o,
+                            const Eigen::Vector3d& d) {
+    const double dd = d.squaredNorm();
+    if (!(dd > 0.25 && dd < 4.0)) return false;  // far from unit: no shortcut, recover decides
+    const Eigen::Vector3d w = ms.centre_m - o;
+    const double along = std::max(0.0, w.dot(d) / dd);
+    const double miss_m = (w - along * d).norm();
+    const double margin_m = 1e-2 + 1e-4 * (w.norm() + ms.radius_m);
+    return miss_m > ms.radius_m + margin_m;
+  }
+
   bool trace(int m, const Eigen::Vector3d& o, const Eigen::Vector3d& d,
              lidar::SurfaceHit* hit) const {
     const MeshScene& ms = scenes[m];
@@ -204,7 +283,8 @@ struct RayScene::Impl {
     for (int attempt = 0; attempt < 4; ++attempt) {
       std::uint32_t facet;
       float t;
-      if (!embree_ray(ms, o, d, tnear, &facet, &t)) return attempt == 0 && recover(m, o, d, hit);
+      if (!embree_ray(ms, o, d, tnear, &facet, &t))
+        return attempt == 0 && !clear_of_mesh(ms, o, d) && recover(m, o, d, hit);
       double out = 0.0;
       if (refine(m, facet, t, o, d, hit, &out)) {
         if (hit->normal_A.dot(d) > 0.0) {
@@ -259,6 +339,8 @@ RayScene::RayScene(std::vector<TriangleMesh> meshes, const RaySceneOptions& opti
     Eigen::AlignedBox3d box;
     for (const auto& v : mesh.vertices_m) box.extend(v);
     ms.centre_m = box.center();
+    for (const auto& v : mesh.vertices_m)
+      ms.radius_m = std::max(ms.radius_m, (v - ms.centre_m).norm());
     const std::size_t nv = mesh.vertices_m.size();
     ms.vertices_f.resize(3 * nv + 1);  // +1: the last vertex is read with a 16-byte load
     tbb::parallel_for(tbb::blocked_range<std::size_t>(0, nv, 1 << 16),
@@ -279,6 +361,21 @@ RayScene::RayScene(std::vector<TriangleMesh> meshes, const RaySceneOptions& opti
     for (std::size_t f = 0; f < mesh.facets.size(); ++f)
       for (std::uint32_t c : mesh.facets[f])
         ms.vertex_facets[fill[c]++] = static_cast<std::uint32_t>(f);
+
+    if (mesh.facets.size() <= options.facet_copy_max_facets) {
+      ms.records.resize(mesh.facets.size());
+      tbb::parallel_for(tbb::blocked_range<std::size_t>(0, mesh.facets.size(), 1 << 16),
+                        [&](const tbb::blocked_range<std::size_t>& r) {
+                          for (std::size_t f = r.begin(); f < r.end(); ++f) {
+                            const auto& tri = mesh.facets[f];
+                            FacetRecord& rec = ms.records[f];
+                            rec.a_m = mesh.vertices_m[tri[0]];
+                            rec.e1_m = mesh.vertices_m[tri[1]] - rec.a_m;
+                            rec.e2_m = mesh.vertices_m[tri[2]] - rec.a_m;
+                            rec.unit_normal = unit_normal_from_edges(rec.e1_m, rec.e2_m);
+                          }
+                        });
+    }
 
     ms.scene = rtcNewScene(im.device);
     int flags = RTC_SCENE_FLAG_ROBUST;
@@ -314,18 +411,29 @@ bool RayScene::intersect_facet(const Eigen::Vector3d& origin_A, const Eigen::Vec
   if (mesh < 0 || static_cast<std::size_t>(mesh) >= impl_->meshes.size()) return false;
   const TriangleMesh& me = impl_->meshes[mesh];
   if (facet >= me.facets.size()) return false;
-  const auto& tri = me.facets[facet];
-  const Eigen::Vector3d& a = me.vertices_m[tri[0]];
-  const Eigen::Vector3d& b = me.vertices_m[tri[1]];
-  const Eigen::Vector3d& c = me.vertices_m[tri[2]];
+  const MeshScene& ms = impl_->scenes[mesh];
   double t = 0.0;
   Eigen::Vector2d uv;
-  if (!intersect_triangle_plane(origin_A, direction_A, a, b, c, &t, &uv)) return false;
-  if (!(t > 0.0) || outside_by(uv) > impl_->options.facet_tolerance) return false;
-  const Eigen::Vector3d n = (b - a).cross(c - a);
+  if (!ms.records.empty()) {
+    const FacetRecord& r = ms.records[facet];
+    if (!plane_hit_from_edges(origin_A, direction_A, r.a_m, r.e1_m, r.e2_m, &t, &uv)) return false;
+    if (!(t > 0.0) || outside_by(uv) > impl_->options.facet_tolerance) return false;
+    // A zero record normal is a degenerate facet: normalized() then keeps the cross product's
+    // own zeros, as the indexed path does.
+    hit->normal_A = r.unit_normal != Eigen::Vector3d::Zero() ? r.unit_normal
+                                                             : r.e1_m.cross(r.e2_m).normalized();
+  } else {
+    const auto& tri = me.facets[facet];
+    const Eigen::Vector3d& a = me.vertices_m[tri[0]];
+    const Eigen::Vector3d& b = me.vertices_m[tri[1]];
+    const Eigen::Vector3d& c = me.vertices_m[tri[2]];
+    if (!intersect_triangle_plane(origin_A, direction_A, a, b, c, &t, &uv)) return false;
+    if (!(t > 0.0) || outside_by(uv) > impl_->options.facet_tolerance) return false;
+    const Eigen::Vector3d n = (b - a).cross(c - a);
+    hit->normal_A = n.normalized();
+  }
   hit->distance_m = t;
   hit->point_A = origin_A + t * direction_A;
-  hit->normal_A = n.normalized();
   hit->mesh = mesh;
   hit->facet = facet;
   return true;

@@ -14,6 +14,10 @@
 
 namespace xcal::dtm {
 
+/// Upper bound of RaySceneOptions::facet_copy_max_facets (4.8 GB of facet copies): a larger
+/// value is more likely a typo than a plan.
+inline constexpr std::size_t kMaxFacetCopyFacets = 50'000'000;
+
 struct RaySceneOptions {
   /// Meshes with more facets than this are built with RTC_SCENE_FLAG_COMPACT (about half the
   /// memory, somewhat slower rays), so that a 40-million-facet global model fits.
@@ -21,6 +25,12 @@ struct RaySceneOptions {
   /// Barycentric slack of intersect_facet: the ray may leave the facet by this much (in units
   /// of the barycentric coordinates) and still count as on it.
   double facet_tolerance = 1e-9;
+  /// Meshes with at most this many facets get a facet-major double copy of each facet's corner,
+  /// edges and unit normal (96 bytes per facet, 768 MB at the default), read by the refinement
+  /// and intersect_facet instead of the indexed mesh (two adjacent cache lines instead of four
+  /// random loads); larger meshes use the indexed mesh, so that a 40-million-facet global model
+  /// stays within memory. Results are bitwise the same either way. 0 turns the copy off.
+  std::size_t facet_copy_max_facets = 8'000'000;
   std::vector<std::string> validate() const;
 };
 

@@ -266,6 +266,61 @@ TEST(RayScene, IntersectManyIsBitwiseIndependentOfThreadCount) {
   }
 }
 
+bool same_bits(const lidar::SurfaceHit& a, const lidar::SurfaceHit& b) {
+  return std::memcmp(&a.distance_m, &b.distance_m, sizeof(double)) == 0 &&
+         std::memcmp(a.point_A.data(), b.point_A.data(), 3 * sizeof(double)) == 0 &&
+         std::memcmp(a.normal_A.data(), b.normal_A.data(), 3 * sizeof(double)) == 0 &&
+         a.mesh == b.mesh && a.facet == b.facet;
+}
+
+TEST(RayScene, FacetCopiesGiveBitwiseTheSameHitsAsTheIndexedMesh) {
+  // A rough tile 300 m out (grazing, edge and miss rays) before an icosphere (rays at its
+  // vertices exercise the neighbour search and the slip-through recovery), with and without
+  // the facet copies.
+  const Eigen::Vector3d offset(180.0, -150.0, 190.0);
+  const std::vector<TriangleMesh> meshes = {
+      testing::make_rough_tile(128, 128, 0.10, 1.5, 13, offset), testing::make_icosphere(3, 50.0)};
+  RaySceneOptions indexed;
+  indexed.facet_copy_max_facets = 0;
+  const RayScene copied_scene(meshes), indexed_scene(meshes, indexed);
+  std::mt19937_64 rng(17);
+  std::uniform_real_distribution<double> u(-7.0, 7.0), tilt(-1.5, 1.5);
+  std::vector<Eigen::Vector3d> origins, dirs;
+  for (int i = 0; i < 20000; ++i) {
+    const Eigen::Vector3d target = offset + Eigen::Vector3d(u(rng), u(rng), 0.0);
+    dirs.push_back(Eigen::Vector3d(tilt(rng), tilt(rng), -1.0).normalized());
+    origins.push_back(target - 400.0 * dirs.back());
+  }
+  for (const auto& v : meshes[1].vertices_m) {
+    const Eigen::Vector3d o = 3.0 * v + 20.0 * random_unit(rng);
+    origins.push_back(o);
+    dirs.push_back((v - o).normalized());
+  }
+  std::size_t hits = 0, on_facet = 0;
+  for (std::size_t i = 0; i < origins.size(); ++i) {
+    lidar::SurfaceHit a, b;
+    const bool hit_a = copied_scene.intersect(origins[i], dirs[i], &a);
+    const bool hit_b = indexed_scene.intersect(origins[i], dirs[i], &b);
+    ASSERT_EQ(hit_a, hit_b) << "ray " << i;
+    if (!hit_a) continue;
+    ++hits;
+    ASSERT_TRUE(same_bits(a, b)) << "ray " << i;
+    // intersect_facet on the hit facet and on the next one (usually a neighbour, often missed).
+    for (std::uint32_t f : {a.facet, a.facet + 1}) {
+      lidar::SurfaceHit fa, fb;
+      const bool on_a = copied_scene.intersect_facet(origins[i], dirs[i], a.mesh, f, &fa);
+      const bool on_b = indexed_scene.intersect_facet(origins[i], dirs[i], a.mesh, f, &fb);
+      ASSERT_EQ(on_a, on_b) << "ray " << i << " facet " << f;
+      if (on_a) {
+        ++on_facet;
+        ASSERT_TRUE(same_bits(fa, fb)) << "ray " << i << " facet " << f;
+      }
+    }
+  }
+  EXPECT_GT(hits, origins.size() / 2);
+  EXPECT_GT(on_facet, hits);
+}
+
 TEST(RayScene, RejectsEmptyAndBrokenMeshes) {
   EXPECT_THROW(RayScene(std::vector<TriangleMesh>{}), std::invalid_argument);
   TriangleMesh broken = testing::make_cube(1.0);
@@ -274,6 +329,11 @@ TEST(RayScene, RejectsEmptyAndBrokenMeshes) {
   RaySceneOptions bad;
   bad.facet_tolerance = -1.0;
   EXPECT_FALSE(bad.validate().empty());
+  RaySceneOptions huge_copy;
+  huge_copy.facet_copy_max_facets = kMaxFacetCopyFacets + 1;
+  EXPECT_FALSE(huge_copy.validate().empty());
+  EXPECT_THROW(RayScene({testing::make_cube(1.0)}, huge_copy), std::invalid_argument);
+  EXPECT_TRUE(RaySceneOptions{}.validate().empty());
 }
 
 TEST(IntersectTrianglePlane, GivesTheClosedFormDistanceAndBarycentrics) {
