@@ -41,6 +41,11 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   run_cmd->add_option("--truth", run.truth_path,
                       "truth.json of a simulated campaign, compared in the report");
+  run_cmd
+      ->add_option("--estimate-clock", run.estimate_clock,
+                   "flash clock-drift terms to estimate with bias and boresight: none | linear "
+                   "(b) | quadratic (a and b)")
+      ->capture_default_str();
   run_cmd->add_flag(
       "--no-figures", [&](std::int64_t) { run.figures = false; },
       "skip the matplotlib figures (report.html has tables only)");

@@ -1076,12 +1076,41 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
     prefit_pixel[k] = rp[k] - rr[k].range_m;
     gls_rows.push_back(k);
   }
-  const Eigen::Index np = have_jumps ? 4 : 3;
+  // Clock drift (eqs. 8-9): delta_clock = RTLT (b + a (2u + RTLT)), u = t_e - t_ref, so
+  // d rho / d b = c/2 RTLT and d rho / d a = c/2 RTLT (2u + RTLT): a range scale, told from
+  // the bias only by the spread of ranges over the scan (hence only when asked).
+  bool clock_b = ctx.options.estimate_clock != "none";
+  bool clock_a = ctx.options.estimate_clock == "quadratic";
+  const Eigen::Index i_jump = 3;
+  const Eigen::Index i_cb = have_jumps ? 4 : 3;
+  const Eigen::Index i_ca = i_cb + (clock_b ? 1 : 0);
+  Eigen::Index np = i_ca + (clock_a ? 1 : 0);
+  std::string clock_note;
+  // The clock columns in units that make them O(1) like the bias column (a range of ~700 m and
+  // u of hundreds of seconds would otherwise look degenerate to the solver's eigenvalue test).
+  double scale_b = 1.0, scale_a = 1.0;
+  if (clock_b) {
+    double sum = 0.0, umax = 0.0;
+    std::size_t n = 0;
+    for (std::size_t k : gls_rows) {
+      if (rr[k].status != ShotStatus::kValid) continue;
+      sum += rr[k].range_m;
+      umax = std::max(umax, std::abs(2.0 * (tp[k] - geom0.clock.t_ref_s)));
+      ++n;
+    }
+    scale_b = n > 0 && sum > 0.0 ? sum / n : 1.0;
+    scale_a = scale_b * std::max(1.0, umax);
+  }
   // Pass 0 linearises about the a-priori geometry; pass 1 about the updated boresight (the
   // bias enters linearly, so it stays at its a-priori value in the re-trace).
   lidar::InstrumentGeometry g = geom0;
   const int kMaxPasses = 5;
   for (int pass = 0; pass < kMaxPasses; ++pass) {
+    if (pass == 0 && !clock_note.empty()) {
+      // Second attempt without the clock terms.
+      clock_b = clock_a = false;
+      np = have_jumps ? 4 : 3;
+    }
     registration::GroupedLsqProblem prob;
     prob.J.resize(static_cast<Eigen::Index>(gls_rows.size()), np);
     prob.r.resize(static_cast<Eigen::Index>(gls_rows.size()));
@@ -1089,6 +1118,8 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
     prob.noise_class.resize(gls_rows.size());
     prob.parameter_names = {"range_bias", "boresight_dx", "boresight_dy"};
     if (have_jumps) prob.parameter_names.push_back("range_jump");
+    if (clock_b) prob.parameter_names.push_back("clock_b");
+    if (clock_a) prob.parameter_names.push_back("clock_a");
     std::size_t row = 0;
     std::vector<std::size_t> rows_ok;
     for (std::size_t k : gls_rows) {
@@ -1100,7 +1131,13 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
       prob.J(ri, 0) = 1.0;
       prob.J(ri, 1) = rr[k].d_range_d_dx_m_per_rad;
       prob.J(ri, 2) = rr[k].d_range_d_dy_m_per_rad;
-      if (have_jumps) prob.J(ri, 3) = is_jump[shots.index[valid[k]]] ? 1.0 : 0.0;
+      if (have_jumps) prob.J(ri, i_jump) = is_jump[shots.index[valid[k]]] ? 1.0 : 0.0;
+      const double rtlt = rr[k].tau_down_s + rr[k].tau_up_s;
+      if (clock_b) prob.J(ri, i_cb) = 0.5 * lidar::kSpeedOfLight_m_s * rtlt / scale_b;
+      if (clock_a) {
+        const double u = tp[k] - geom0.clock.t_ref_s;
+        prob.J(ri, i_ca) = 0.5 * lidar::kSpeedOfLight_m_s * rtlt * (2.0 * u + rtlt) / scale_a;
+      }
       prob.r[ri] = rp_fit[k] - rr[k].range_m;
       prob.group[row] = static_cast<int>(shots.index[valid[k]]);
       prob.noise_class[row] = intensity_class(shots.intensity_dn[valid[k]]);
@@ -1112,6 +1149,14 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
     prob.group.resize(row);
     prob.noise_class.resize(row);
     fit = registration::solve_grouped_lsq(prob);
+    if (fit.status == registration::LsqStatus::kDegenerate && (clock_b || clock_a) &&
+        clock_note.empty()) {
+      // The drift is a range scale: over one scan's few metres of range spread it is usually
+      // inseparable from the bias. Said in the report, and the scan calibrated without it.
+      clock_note = "not estimable from this scan: " + fit.message;
+      pass = -1;
+      continue;
+    }
     if (fit.status == registration::LsqStatus::kDegenerate ||
         fit.status == registration::LsqStatus::kTooFewObservations) {
       break;
@@ -1143,9 +1188,30 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
   // telemetry's alone when the fit failed.
   double jump_size_m = have_jumps ? jumps.size_m : kNaN;
   double jump_sigma_m = have_jumps ? jumps.size_sigma_m : kNaN;
-  if (have_jumps && fit_ok && fit.x.size() == 4 && std::isfinite(fit.covariance(3, 3))) {
-    jump_size_m = jump0_m + fit.x[3];
-    jump_sigma_m = std::sqrt(fit.covariance(3, 3));
+  if (have_jumps && fit_ok && fit.x.size() == np && std::isfinite(fit.covariance(i_jump, i_jump))) {
+    jump_size_m = jump0_m + fit.x[i_jump];
+    jump_sigma_m = std::sqrt(fit.covariance(i_jump, i_jump));
+  }
+  // The clock: the campaign's terms plus the fit's increments (the model is linear in them, so
+  // the outer passes, which keep the a-priori clock, need no update).
+  json clock_json = {{"estimated", clock_b ? ctx.options.estimate_clock : std::string("none")},
+                     {"asked", ctx.options.estimate_clock},
+                     {"message", clock_note.empty() ? json(nullptr) : json(clock_note)},
+                     {"a", geom0.clock.a},
+                     {"b", geom0.clock.b},
+                     {"c", geom0.clock.c},
+                     {"t_ref", geom0.clock.t_ref_s},
+                     {"a_sigma", nullptr},
+                     {"b_sigma", nullptr}};
+  if (fit_ok && fit.x.size() == np) {
+    if (clock_b) {
+      clock_json["b"] = geom0.clock.b + fit.x[i_cb] / scale_b;
+      clock_json["b_sigma"] = num(std::sqrt(fit.covariance(i_cb, i_cb)) / scale_b);
+    }
+    if (clock_a) {
+      clock_json["a"] = geom0.clock.a + fit.x[i_ca] / scale_a;
+      clock_json["a_sigma"] = num(std::sqrt(fit.covariance(i_ca, i_ca)) / scale_a);
+    }
   }
   // n_used + rejected == n_shots: pixels kept but not in the fit (no partial) are counted too.
   {
@@ -1260,6 +1326,7 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
       {"boresight_sigma_mdeg", {num(bore_sigma_mdeg.x()), num(bore_sigma_mdeg.y())}},
       {"frame_jitter_sd_m", num(fit.sigma_group_m)},
       {"fit", fit.message},
+      {"clock", clock_json},
       {"trajectory_from", bracket}};
   json jf = json::array();
   for (std::size_t f : jumps.frames) jf.push_back(f);
@@ -1355,6 +1422,10 @@ std::vector<std::string> RunOptions::validate() const {
   if (max_ola_precision_shots < 1000) {
     errors.push_back("max_ola_precision_shots = " + std::to_string(max_ola_precision_shots) +
                      ": must be >= 1000");
+  }
+  if (estimate_clock != "none" && estimate_clock != "linear" && estimate_clock != "quadratic") {
+    errors.push_back("estimate_clock = '" + estimate_clock +
+                     "': must be one of none, linear, quadratic");
   }
   if (max_flash_icp_points < 1000) {
     errors.push_back("max_flash_icp_points = " + std::to_string(max_flash_icp_points) +

@@ -20,6 +20,10 @@ struct RunOptions {
   /// OLA shots re-traced for the precision after the trajectory correction: whole blocks of
   /// consecutive shots (the SG window needs neighbours), evenly spread over the scan. >= 1000.
   std::size_t max_ola_precision_shots = 400000;
+  /// Flash clock-drift terms estimated in the GLS with bias and boresight: "none" (the
+  /// campaign's clock is kept), "linear" (b) or "quadratic" (a and b). The offset c is not
+  /// separable from the range bias: drift only enters the range through RTLT (b + 2 a u).
+  std::string estimate_clock = "none";
   /// Flash points in the ICP (uniform decimation; the ICP is reported, not used). >= 1000.
   std::size_t max_flash_icp_points = 50000;
   std::vector<std::string> validate() const;

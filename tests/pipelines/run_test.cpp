@@ -231,6 +231,46 @@ TEST_F(QuickCampaign, WritesTheTablesBehindEveryFigure) {
   }
 }
 
+// Clock drift when asked: it enters the range only as a scale (RTLT (b + 2 a u)), so a scan's
+// few metres of range spread rarely separate it from the bias; then the report says so and the
+// scan is calibrated without it. Either way the answer is honest: an estimate within 4 sigma of
+// the truth, or "not estimable" with the solver's reason, and the bias still recovered.
+TEST_F(QuickCampaign, EstimatesTheClockDriftWhenAskedOrSaysWhyNot) {
+  const fs::path out = root_ / ("out-clock-" + std::to_string(::getpid()));
+  const Command r = run("run '" + (root_ / "campaign/campaign.toml").string() + "' --out '" +
+                        out.string() + "' --no-figures --estimate-clock quadratic");
+  ASSERT_EQ(r.status, 0) << r.output;
+  const json rep = read_json((out / "report.json").string());
+  int flash = 0;
+  for (const auto& s : rep["scans"]) {
+    if (s["kind"] != "flash") continue;
+    ++flash;
+    ASSERT_EQ(s["status"], "ok") << s["id"];
+    const json& c = s["calibration"]["clock"];
+    EXPECT_EQ(c["asked"], "quadratic");
+    const json& tc = truth_["instruments"][s["instrument"].get<std::string>()]["clock"];
+    if (c["estimated"] == "quadratic") {
+      ASSERT_TRUE(c["b_sigma"].is_number() && c["a_sigma"].is_number()) << s["id"];
+      EXPECT_LT(std::abs(c["b"].get<double>() - tc["b"].get<double>()),
+                4.0 * c["b_sigma"].get<double>());
+      EXPECT_LT(std::abs(c["a"].get<double>() - tc["a"].get<double>()),
+                4.0 * c["a_sigma"].get<double>());
+    } else {
+      EXPECT_EQ(c["estimated"], "none") << s["id"];
+      ASSERT_TRUE(c["message"].is_string()) << s["id"];
+      EXPECT_NE(c["message"].get<std::string>().find("not estimable"), std::string::npos);
+      // The a-priori clock is kept (the simulator hands the campaign the true one).
+      EXPECT_EQ(c["b"].get<double>(), tc["b"].get<double>());
+    }
+    const double bias_err =
+        s["calibration"]["range_bias_m"].get<double>() -
+        truth_["instruments"][s["instrument"].get<std::string>()]["range_bias_m"].get<double>();
+    EXPECT_LT(std::abs(bias_err), 0.05) << s["id"];
+  }
+  EXPECT_EQ(flash, 2);
+  fs::remove_all(out);
+}
+
 // The report as a user sees it: rendered headless (Chromium) to a PNG by
 // scripts/check_report.sh, which checks that every scan has its four figures as embedded,
 // labelled images, the GNC-1/GNC-2/OLA comparison is there, nothing is loaded from outside the
