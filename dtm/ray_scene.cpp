@@ -14,6 +14,7 @@
 #include <cmath>
 #include <limits>
 #include <stdexcept>
+#include <utility>
 
 namespace xcal::dtm {
 
@@ -75,12 +76,30 @@ Eigen::Vector3d unit_normal_from_edges(const Eigen::Vector3d& e1, const Eigen::V
   return nn > 0.0 ? Eigen::Vector3d(n / nn) : Eigen::Vector3d::Zero();
 }
 
+/// The 13 directions of a 26-sided discrete oriented polytope (axes, face and body diagonals of
+/// a cube, unit): a bound that hugs a roundish body far closer than its sphere or box.
+const std::array<Eigen::Vector3d, 13>& kDopDirections() {
+  static const std::array<Eigen::Vector3d, 13> dirs = [] {
+    std::array<Eigen::Vector3d, 13> d;
+    int n = 0;
+    for (int x = -1; x <= 1; ++x)
+      for (int y = -1; y <= 1; ++y)
+        for (int z = -1; z <= 1; ++z) {
+          const int first = x != 0 ? x : (y != 0 ? y : z);  // one of each +- pair
+          if (first > 0) d[n++] = Eigen::Vector3d(x, y, z).normalized();
+        }
+    return d;
+  }();
+  return dirs;
+}
+
 struct MeshScene {
   RTCScene scene = nullptr;
   Eigen::Vector3d centre_m = Eigen::Vector3d::Zero();
-  // Largest distance of a vertex from centre_m: rays that pass well clear of this sphere cannot
-  // be hit by the slip-through recovery's turned rays either.
+  // Bounds of the mesh about centre_m, for clear_of_mesh: the largest vertex distance, and the
+  // vertex extent along each of the 13 k-DOP directions (kDopDirections).
   double radius_m = 0.0;
+  std::array<double, 13> dop_lo_m{}, dop_hi_m{};
   std::vector<float> vertices_f;  // relative to centre_m, padded for Embree's 16-byte loads
   // Facets around each vertex (compressed rows), for the neighbour search of the refinement.
   std::vector<std::uint32_t> vertex_facet_begin;
@@ -258,20 +277,39 @@ struct RayScene::Impl {
     return found;
   }
 
-  /// True when the ray passes so far outside the mesh's bounding sphere that none of the
-  /// recovery's turned rays can reach a facet, so that recover() would return false without the
-  /// three Embree casts. The turned rays leave the origin within 1e-6 rad of d (plus float
-  /// rounding of direction and origin, ~2e-7 of the distances involved); the margin allows 1e-4
-  /// rad over the farthest point of the sphere, plus 1 cm for the float vertices.
+  /// True when the ray passes so far outside the mesh's bounds (its sphere or its k-DOP) that
+  /// none of the recovery's turned rays can reach a facet, so that recover() would return false:
+  /// a missed ray is spared the three Embree casts (7% of the bench's rays on Bennu, each ~3x
+  /// a raw ray). The turned rays leave the origin within 1e-6 rad of d (plus float rounding of
+  /// direction and origin, ~2e-7 of the distances involved), so up to the sphere's far side
+  /// they stay within 1e-4 rad x (distance to the centre + radius) + 1 cm of the ray (the 1 cm
+  /// for the float vertices); the bounds are widened by that. Facets lie inside both bounds
+  /// (convex hulls of their vertices).
   static bool clear_of_mesh(const MeshScene& ms, const Eigen::Vector3d& o,
                             const Eigen::Vector3d& d) {
     const double dd = d.squaredNorm();
     if (!(dd > 0.25 && dd < 4.0)) return false;  // far from unit: no shortcut, recover decides
     const Eigen::Vector3d w = ms.centre_m - o;
-    const double along = std::max(0.0, w.dot(d) / dd);
-    const double miss_m = (w - along * d).norm();
     const double margin_m = 1e-2 + 1e-4 * (w.norm() + ms.radius_m);
-    return miss_m > ms.radius_m + margin_m;
+    const double along = std::max(0.0, w.dot(d) / dd);
+    if ((w - along * d).norm() > ms.radius_m + margin_m) return true;
+    // Slabs: the ray's parameter interval inside each widened slab, intersected with s >= 0.
+    const auto& dirs = kDopDirections();
+    double s_min = 0.0, s_max = std::numeric_limits<double>::infinity();
+    for (int i = 0; i < 13; ++i) {
+      const double at = -dirs[i].dot(w), rate = dirs[i].dot(d);
+      const double lo = ms.dop_lo_m[i] - margin_m, hi = ms.dop_hi_m[i] + margin_m;
+      if (rate == 0.0) {
+        if (at < lo || at > hi) return true;
+        continue;
+      }
+      double s0 = (lo - at) / rate, s1 = (hi - at) / rate;
+      if (s0 > s1) std::swap(s0, s1);
+      s_min = std::max(s_min, s0);
+      s_max = std::min(s_max, s1);
+      if (s_max < s_min) return true;
+    }
+    return false;
   }
 
   bool trace(int m, const Eigen::Vector3d& o, const Eigen::Vector3d& d,
@@ -339,8 +377,18 @@ RayScene::RayScene(std::vector<TriangleMesh> meshes, const RaySceneOptions& opti
     Eigen::AlignedBox3d box;
     for (const auto& v : mesh.vertices_m) box.extend(v);
     ms.centre_m = box.center();
-    for (const auto& v : mesh.vertices_m)
-      ms.radius_m = std::max(ms.radius_m, (v - ms.centre_m).norm());
+    const auto& dop_dirs = kDopDirections();
+    ms.dop_lo_m.fill(std::numeric_limits<double>::infinity());
+    ms.dop_hi_m.fill(-std::numeric_limits<double>::infinity());
+    for (const auto& v : mesh.vertices_m) {
+      const Eigen::Vector3d rel = v - ms.centre_m;
+      ms.radius_m = std::max(ms.radius_m, rel.norm());
+      for (int i = 0; i < 13; ++i) {
+        const double along = dop_dirs[i].dot(rel);
+        ms.dop_lo_m[i] = std::min(ms.dop_lo_m[i], along);
+        ms.dop_hi_m[i] = std::max(ms.dop_hi_m[i], along);
+      }
+    }
     const std::size_t nv = mesh.vertices_m.size();
     ms.vertices_f.resize(3 * nv + 1);  // +1: the last vertex is read with a 16-byte load
     tbb::parallel_for(tbb::blocked_range<std::size_t>(0, nv, 1 << 16),
