@@ -9,6 +9,7 @@
 #include <unistd.h>
 
 #include <Eigen/Geometry>
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -16,6 +17,7 @@
 #include <filesystem>
 #include <random>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "dtm/cgal_reference.hpp"
@@ -204,7 +206,7 @@ void BM_CgalAabbTree(benchmark::State& state) {
   state.SetLabel(s.name);
 }
 
-/// Single-thread rays per second over all of a subject's rays (for the summary line).
+/// Single-thread rays per second over all of a subject's rays (one pass).
 template <typename F>
 double rate(const Subject& s, F trace) {
   const auto t0 = Clock::now();
@@ -213,6 +215,20 @@ double rate(const Subject& s, F trace) {
     hits += trace(s.rays.origins[i], s.rays.dirs[i]);
   benchmark::DoNotOptimize(hits);
   return s.rays.origins.size() / seconds_since(t0);
+}
+
+/// The best of `rounds` passes of each tracer, the passes interleaved (a, b, a, b, ...), for the
+/// summary line. One pass of 100k rays lasts 20-100 ms: on the shared machine a single pass of
+/// each gave ratios from 0.59 to 0.91 for the same code (another job's burst lands on one tracer
+/// only); interleaving exposes both to the same load and the best pass is the least disturbed.
+template <typename A, typename B>
+std::pair<double, double> best_rates(const Subject& s, int rounds, A trace_a, B trace_b) {
+  double best_a = 0.0, best_b = 0.0;
+  for (int r = 0; r < rounds; ++r) {
+    best_a = std::max(best_a, rate(s, trace_a));
+    best_b = std::max(best_b, rate(s, trace_b));
+  }
+  return {best_a, best_b};
 }
 
 }  // namespace
@@ -244,17 +260,19 @@ int main(int argc, char** argv) {
   const Subject& s = subjects()[0];
   xcal::lidar::SurfaceHit hit;
   float t;
-  const double r_scene =
-      rate(s, [&](const auto& o, const auto& d) { return s.scene->intersect(o, d, &hit); });
-  const double r_raw =
-      rate(s, [&](const auto& o, const auto& d) { return s.raw->intersect(o, d, &t); });
-  const double r_cgal =
-      rate(s, [&](const auto& o, const auto& d) { return s.cgal->intersect(o, d, &hit); });
+  constexpr int kRounds = 7;
+  const auto [r_scene, r_raw] = best_rates(
+      s, kRounds, [&](const auto& o, const auto& d) { return s.scene->intersect(o, d, &hit); },
+      [&](const auto& o, const auto& d) { return s.raw->intersect(o, d, &t); });
+  double r_cgal = 0.0;
+  for (int r = 0; r < 2; ++r)
+    r_cgal = std::max(r_cgal, rate(s, [&](const auto& o, const auto& d) {
+                        return s.cgal->intersect(o, d, &hit);
+                      }));
   const Subject& big = subjects()[1];
-  const double b_scene =
-      rate(big, [&](const auto& o, const auto& d) { return big.scene->intersect(o, d, &hit); });
-  const double b_raw =
-      rate(big, [&](const auto& o, const auto& d) { return big.raw->intersect(o, d, &t); });
+  const auto [b_scene, b_raw] = best_rates(
+      big, kRounds, [&](const auto& o, const auto& d) { return big.scene->intersect(o, d, &hit); },
+      [&](const auto& o, const auto& d) { return big.raw->intersect(o, d, &t); });
   std::printf("%s: RayScene %.0f rays/s, raw Embree %.0f, CGAL %.0f\n", s.name.c_str(), r_scene,
               r_raw, r_cgal);
   std::printf("%s: RayScene %.0f rays/s, raw Embree %.0f\n", big.name.c_str(), b_scene, b_raw);
