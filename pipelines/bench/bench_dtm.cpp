@@ -14,6 +14,7 @@
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <ctime>
 #include <filesystem>
 #include <random>
 #include <string>
@@ -206,15 +207,22 @@ void BM_CgalAabbTree(benchmark::State& state) {
   state.SetLabel(s.name);
 }
 
-/// Single-thread rays per second over all of a subject's rays (one pass).
+double thread_cpu_s() {
+  timespec ts{};
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+  return ts.tv_sec + 1e-9 * ts.tv_nsec;
+}
+
+/// Single-thread rays per CPU second over all of a subject's rays (one pass). CPU time, not
+/// wall time: on the shared machine a pass is preempted several times.
 template <typename F>
 double rate(const Subject& s, F trace) {
-  const auto t0 = Clock::now();
+  const double t0 = thread_cpu_s();
   std::size_t hits = 0;
   for (std::size_t i = 0; i < s.rays.origins.size(); ++i)
     hits += trace(s.rays.origins[i], s.rays.dirs[i]);
   benchmark::DoNotOptimize(hits);
-  return s.rays.origins.size() / seconds_since(t0);
+  return s.rays.origins.size() / (thread_cpu_s() - t0);
 }
 
 /// The best of `rounds` passes of each tracer, the passes interleaved (a, b, a, b, ...), for the
