@@ -3,6 +3,15 @@
 // the shared data are present, else a noisy sphere of similar size; also a 2M-facet synthetic
 // sphere), then the scale test: a 40-million-facet global mesh written to binary PLY, loaded,
 // built and traced. XCAL_BENCH_DTM_FACETS overrides the 40 million (quick runs).
+// Summary rates: the best of 7 interleaved passes of 100k rays each, on thread CPU time.
+// Measured 2026-12-13 (shared 2-core machine, load average 0.9-1.3; the previous build of
+// RayScene linked into this same bench for the "before" numbers):
+//   bennu_v14 vs_raw_embree 0.644-0.657 before, 0.650-0.720 after issue #3 (facet records,
+//   k-DOP miss shortcut); google-benchmark CPU times 272-297 ns -> 268-272 ns per RayScene
+//   ray against 177-189 ns raw. The 0.70 target is reached in some runs, not reliably.
+//   sphere_2m vs_raw_embree_2m 0.55-0.65 before, 0.67-0.73 after.
+//   40M-facet scale (no records: above facet_copy_max_facets): load 6.3 s, build 14.9 s,
+//   peak 3.92 GB (before: 6.9 s, 14.2 s, 3.92 GB).
 #include <benchmark/benchmark.h>
 #include <embree3/rtcore.h>
 #include <sys/resource.h>
