@@ -482,10 +482,11 @@ dtm::VoxelDtm build_target(const Context& ctx, int mesh, const Eigen::AlignedBox
   dtm::VoxelDtm target;
   target.voxel_m = voxel_m;
   if (mesh >= 0 && static_cast<std::size_t>(mesh) < ctx.scene->num_meshes()) {
-    // 1.5 samples per voxel edge fill every voxel a 20 cm DTM crosses; more only costs.
+    // One sample per voxel edge along a facet's longest side (samples <= 10 cm apart) reaches every
+    // voxel a 20 cm DTM crosses by more than a sliver; 1.5 cost 2.8x the samples for those.
     dtm::VoxelDtmOptions voxel_options;
     voxel_options.voxel_m = voxel_m;
-    voxel_options.samples_per_voxel = 1.5;
+    voxel_options.samples_per_voxel = 1.0;
     target = dtm::voxelize_mesh(ctx.facet_grid(mesh), roi, voxel_options);
   }
   for (const OlaCloud* c : clouds) {

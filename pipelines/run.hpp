@@ -25,7 +25,7 @@ struct RunOptions {
   /// separable from the range bias: drift only enters the range through RTLT (b + 2 a u).
   std::string estimate_clock = "none";
   /// Flash points in the ICP (uniform decimation; the ICP is reported, not used). >= 1000.
-  std::size_t max_flash_icp_points = 50000;
+  std::size_t max_flash_icp_points = 20000;
   std::vector<std::string> validate() const;
 };
 
