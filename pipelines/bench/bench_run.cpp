@@ -18,6 +18,10 @@
 // 2-3.4, figures on): orbital-b 214 s wall, peak 3.05 GB; stages prefit 41.5 s, registration
 // 47.9 s (of it targets 24.7 s, flash ICP 12.1 s), outputs 19.2 s, trajectory 18.2 s,
 // estimation 11.4 s, dtm 9.3 s, precision 8.2 s, decode 7.2 s; figures ~20 s. Still above 120 s.
+// With the RayScene facet records and the cheaper flash targets (bench, load 1.6):
+// `bench run: orbital_b_s=151.9 peak_gb=3.07 quick_s=12.4`; then by hand (load ~1.5) 142.4 s
+// wall, 3.08 GB: pipeline 120.3 s (prefit 23.4, registration 28.8 of it targets 15.6, outputs
+// 15.0, trajectory 11.7, estimation 9.6, dtm 6.7, decode 4.8, precision 4.4) + figures ~22 s.
 #include <benchmark/benchmark.h>
 #include <fcntl.h>
 #include <signal.h>
