@@ -3,7 +3,9 @@
 
 #include <gtest/gtest.h>
 
+#include <cctype>
 #include <cmath>
+#include <string>
 
 #include "dtm/mesh_io.hpp"
 #include "tests/dtm/test_meshes.hpp"
@@ -135,7 +137,17 @@ INSTANTIATE_TEST_SUITE_P(SharedData, RealModels,
                                            RealModel{testing::kBennuSpc, 0.061652, 0.0000005,
                                                      static_cast<std::size_t>(-1)},
                                            RealModel{testing::kApophis, 0.0, 0.0,
-                                                     static_cast<std::size_t>(-1)}));
+                                                     static_cast<std::size_t>(-1)}),
+                         // The file's stem, so that ctest names the model, not its bytes.
+                         [](const ::testing::TestParamInfo<RealModel>& info) {
+                           std::string name = info.param.file;
+                           const auto slash = name.find_last_of('/');
+                           if (slash != std::string::npos) name = name.substr(slash + 1);
+                           name = name.substr(0, name.find('.'));
+                           for (char& c : name)
+                             if (!std::isalnum(static_cast<unsigned char>(c))) c = '_';
+                           return name;
+                         });
 
 }  // namespace
 }  // namespace xcal::dtm
