@@ -183,7 +183,15 @@ def _read_csv(path, text_columns):
         return {h: np.empty(0, dtype=(str if h in text_columns else float)) for h in header}
     if ",," in text or ",\n" in text or text.endswith(",") or text.startswith(",") \
             or "\n," in text:
-        text = re.sub(r"(^|,)(?=,|$)", r"\1nan", text, flags=re.M)
+        # Empty fields to "nan" with C-speed replaces (a regex over a 200 000-row table cost
+        # seconds): line ends, line starts, then runs of commas (non-overlapping, so repeat).
+        text = text.replace(",\n", ",nan\n").replace("\n,", "\nnan,")
+        while ",," in text:
+            text = text.replace(",,", ",nan,")
+        if text.startswith(","):
+            text = "nan" + text
+        if text.endswith(","):
+            text += "nan"
     num_idx = [i for i, h in enumerate(header) if h not in text_columns]
     out = {}
     try:
