@@ -581,10 +581,32 @@ ScanReport process_scanning(const Context& ctx, const lidar::ScanConfig& scan,
   const registration::MeanSd prefit = registration::mean_sd(resid);
   std::vector<double> t_used(used.size());
   for (std::size_t i = 0; i < used.size(); ++i) t_used[i] = t[used[i]];
+  // The shots of the precision statistics: blocks of 2000 consecutive shots (0.2 s at 10 kHz,
+  // some 40 SG windows), every k-th, at most max_ola_precision_shots (a full-rate scan has
+  // 3.24 M; all of them cost 39 M local SG fits on orbital-b for no better a number).
+  std::vector<std::size_t> sel;  // indices into used
+  {
+    constexpr std::size_t kBlock = 2000;
+    const std::size_t blocks = (used.size() + kBlock - 1) / kBlock;
+    const std::size_t keep_blocks =
+        std::max<std::size_t>(1, ctx.options.max_ola_precision_shots / kBlock);
+    const std::size_t block_stride =
+        std::max<std::size_t>(1, (blocks + keep_blocks - 1) / keep_blocks);
+    for (std::size_t b = 0; b < blocks; b += block_stride)
+      for (std::size_t i = b * kBlock; i < std::min(used.size(), (b + 1) * kBlock); ++i)
+        sel.push_back(i);
+  }
   // OLA shots of one scan line are 0.1 ms apart: the SG window runs over shot order, with
-  // gaps (no-return runs) splitting segments.
-  const registration::DetrendedPrecision prec_apriori =
-      registration::sg_detrended_sd(t_used, resid, std::vector<char>(resid.size(), 0));
+  // gaps (no-return runs and the skipped blocks) splitting segments.
+  registration::DetrendedPrecision prec_apriori;
+  {
+    std::vector<double> ts(sel.size()), rs(sel.size());
+    for (std::size_t r = 0; r < sel.size(); ++r) {
+      ts[r] = t_used[sel[r]];
+      rs[r] = resid[sel[r]];
+    }
+    prec_apriori = registration::sg_detrended_sd(ts, rs, std::vector<char>(rs.size(), 0));
+  }
 
   // Trajectory correction: r = J c with J = -n/(n.u) for a position offset c(t) = c0 + c1 dt.
   t0 = Clock::now();
@@ -672,18 +694,6 @@ ScanReport process_scanning(const Context& ctx, const lidar::ScanConfig& scan,
   std::vector<double> t_c = t_used;
   registration::DetrendedPrecision prec = prec_apriori;
   if (traj_ok) {
-    // Blocks of 2000 consecutive shots (0.2 s at 10 kHz, some 40 SG windows), every k-th, so at
-    // most max_ola_precision_shots are re-traced; a full-rate scan has 3.24 M.
-    constexpr std::size_t kBlock = 2000;
-    const std::size_t blocks = (used.size() + kBlock - 1) / kBlock;
-    const std::size_t keep_blocks =
-        std::max<std::size_t>(1, ctx.options.max_ola_precision_shots / kBlock);
-    const std::size_t block_stride =
-        std::max<std::size_t>(1, (blocks + keep_blocks - 1) / keep_blocks);
-    std::vector<std::size_t> sel;  // indices into used
-    for (std::size_t b = 0; b < blocks; b += block_stride)
-      for (std::size_t i = b * kBlock; i < std::min(used.size(), (b + 1) * kBlock); ++i)
-        sel.push_back(i);
     std::vector<double> t_sel(sel.size());
     std::vector<Eigen::Vector3d> los_sel(sel.size());
     for (std::size_t r = 0; r < sel.size(); ++r) {
