@@ -598,14 +598,15 @@ ScanReport process_scanning(const Context& ctx, const lidar::ScanConfig& scan,
   }
   // OLA shots of one scan line are 0.1 ms apart: the SG window runs over shot order, with
   // gaps (no-return runs and the skipped blocks) splitting segments.
+  std::vector<double> t_sel(sel.size());
   registration::DetrendedPrecision prec_apriori;
   {
-    std::vector<double> ts(sel.size()), rs(sel.size());
+    std::vector<double> rs(sel.size());
     for (std::size_t r = 0; r < sel.size(); ++r) {
-      ts[r] = t_used[sel[r]];
+      t_sel[r] = t_used[sel[r]];
       rs[r] = resid[sel[r]];
     }
-    prec_apriori = registration::sg_detrended_sd(ts, rs, std::vector<char>(rs.size(), 0));
+    prec_apriori = registration::sg_detrended_sd(t_sel, rs, std::vector<char>(rs.size(), 0));
   }
 
   // Trajectory correction: r = J c with J = -n/(n.u) for a position offset c(t) = c0 + c1 dt.
@@ -691,31 +692,23 @@ ScanReport process_scanning(const Context& ctx, const lidar::ScanConfig& scan,
   // is not the instrument's; re-tracing with the corrected trajectory removes it (docs/
   // pipeline.md, "OLA precision"). Without a correction the a-priori residuals are used.
   std::vector<double> resid_c = resid;
-  std::vector<double> t_c = t_used;
   registration::DetrendedPrecision prec = prec_apriori;
   if (traj_ok) {
-    std::vector<double> t_sel(sel.size());
     std::vector<Eigen::Vector3d> los_sel(sel.size());
-    for (std::size_t r = 0; r < sel.size(); ++r) {
-      t_sel[r] = t_used[sel[r]];
-      los_sel[r] = los[used[sel[r]]];
-    }
+    for (std::size_t r = 0; r < sel.size(); ++r) los_sel[r] = los[used[sel[r]]];
     const std::vector<lidar::RangeResult> rr_c =
         lidar::compute_ranges(world_c, geom, *ctx.scene, t_sel, los_sel, ranges_only);
     resid_c.assign(used.size(), kNaN);
-    t_c.clear();
+    std::vector<double> t_c, r_c;  // the re-traced shots still on the model, in shot order
     for (std::size_t r = 0; r < sel.size(); ++r) {
       const double v = rho[used[sel[r]]] - rr_c[r].range_m;
       if (rr_c[r].status != ShotStatus::kValid || std::abs(v) > 5.0) continue;
       resid_c[sel[r]] = v;
       t_c.push_back(t_sel[r]);
+      r_c.push_back(v);
     }
-    std::vector<double> finite;
-    finite.reserve(t_c.size());
-    for (double r : resid_c)
-      if (std::isfinite(r)) finite.push_back(r);
-    if (finite.size() >= 100) {
-      prec = registration::sg_detrended_sd(t_c, finite, std::vector<char>(finite.size(), 0));
+    if (r_c.size() >= 100) {
+      prec = registration::sg_detrended_sd(t_c, r_c, std::vector<char>(r_c.size(), 0));
     }
   }
   ctx.stage("precision", t0);
@@ -1117,11 +1110,6 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
   lidar::InstrumentGeometry g = geom0;
   const int kMaxPasses = 5;
   for (int pass = 0; pass < kMaxPasses; ++pass) {
-    if (pass == 0 && !clock_note.empty()) {
-      // Second attempt without the clock terms.
-      clock_b = clock_a = false;
-      np = have_jumps ? 4 : 3;
-    }
     registration::GroupedLsqProblem prob;
     prob.J.resize(static_cast<Eigen::Index>(gls_rows.size()), np);
     prob.r.resize(static_cast<Eigen::Index>(gls_rows.size()));
@@ -1165,7 +1153,9 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
       // The drift is a range scale: over one scan's few metres of range spread it is usually
       // inseparable from the bias. Said in the report, and the scan calibrated without it.
       clock_note = "not estimable from this scan: " + fit.message;
-      pass = -1;
+      clock_b = clock_a = false;
+      np = have_jumps ? 4 : 3;
+      pass = -1;  // start again without the clock columns
       continue;
     }
     if (fit.status == registration::LsqStatus::kDegenerate ||
