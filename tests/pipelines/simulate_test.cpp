@@ -24,6 +24,7 @@
 #include "lidar/telemetry.hpp"
 #include "lidar/world.hpp"
 #include "pipelines/sim_world.hpp"
+#include "registration/statistics.hpp"
 
 namespace xcal::pipelines {
 namespace {
@@ -322,12 +323,8 @@ TEST_F(SimulateQuick, FlashTelemetryResidualGivesTheTruthBiasNoiseAndJumps) {
         residual.push_back(e);
     }
     ASSERT_GT(residual.size(), 600u);
-    double mean = 0.0;
-    for (double e : residual) mean += e;
-    mean /= residual.size();
-    double ss = 0.0;
-    for (double e : residual) ss += (e - mean) * (e - mean);
-    const double sd = std::sqrt(ss / residual.size());
+    const registration::MeanSd stats = registration::mean_sd(residual);
+    const double mean = stats.mean, sd = stats.sd;
     // Bias within 4 sigma of its sampling error (noise / sqrt(frames)).
     EXPECT_NEAR(mean, bias, 4.0 * noise_sd / std::sqrt(residual.size())) << id;
     // The residual is the channel noise itself (float32 ranges: < 0.1 mm each); jump frames
@@ -338,9 +335,7 @@ TEST_F(SimulateQuick, FlashTelemetryResidualGivesTheTruthBiasNoiseAndJumps) {
     if (s.instrument == "GNC-2") {
       // Jump frames: +2.893 m on top of the same bias and noise; 1-8 % of frames.
       ASSERT_FALSE(jump_residual.empty());
-      double jm = 0.0;
-      for (double e : jump_residual) jm += e;
-      jm /= jump_residual.size();
+      const double jm = registration::mean_sd(jump_residual).mean;
       EXPECT_NEAR(jm, bias, 4.0 * noise_sd / std::sqrt(jump_residual.size())) << id;
       const double fraction = jump_residual.size() / n_total;
       EXPECT_GT(fraction, 0.01);
@@ -457,12 +452,8 @@ TEST_F(SimulateQuick, OlaRangesHaveThreeCentimetreNoiseAndConsistentArchiveGeome
     worst_spot_m = std::max(worst_spot_m, (scan.spot_B_m[i].cast<double>() - truth_B).norm());
   }
   ASSERT_GT(e.size(), 2000u);
-  double mean = 0.0;
-  for (double v : e) mean += v;
-  mean /= e.size();
-  double ss = 0.0;
-  for (double v : e) ss += (v - mean) * (v - mean);
-  const double sd = std::sqrt(ss / e.size());
+  const registration::MeanSd stats = registration::mean_sd(e);
+  const double mean = stats.mean, sd = stats.sd;
   constexpr double kOlaSd_m = 0.03;
   EXPECT_NEAR(mean, 0.0, 4.0 * kOlaSd_m / std::sqrt(e.size()));
   EXPECT_NEAR(sd, kOlaSd_m, 4.0 * kOlaSd_m / std::sqrt(2.0 * e.size()));
