@@ -92,18 +92,8 @@ VoxelDtm voxelize_mesh(const FacetGrid& grid, const Eigen::AlignedBox3d& roi_A,
   return voxelize_facets(grid.mesh(), &candidates, roi_A, options);
 }
 
-namespace {
-std::int64_t grid_cell(double x, double cell_m) {
-  return static_cast<std::int64_t>(std::floor(x / cell_m));
-}
-std::uint64_t grid_key(std::int64_t ix, std::int64_t iy, std::int64_t iz) {
-  constexpr std::int64_t kOffset = std::int64_t{1} << 20;
-  return (static_cast<std::uint64_t>(ix + kOffset) << 42) |
-         (static_cast<std::uint64_t>(iy + kOffset) << 21) |
-         static_cast<std::uint64_t>(iz + kOffset);
-}
-}  // namespace
-
+// The grid's cells are voxels of edge cell_m: the same keys (voxel_key, pack), which sort by
+// (ix, iy, iz), so the cells of one (ix, iy) column are one key range.
 FacetGrid::FacetGrid(const TriangleMesh& mesh, double cell_m) : mesh_(&mesh), cell_m_(cell_m) {
   if (!(cell_m > 0.0) || !std::isfinite(cell_m))
     throw std::invalid_argument("FacetGrid: cell_m must be finite and > 0");
@@ -116,14 +106,12 @@ FacetGrid::FacetGrid(const TriangleMesh& mesh, double cell_m) : mesh_(&mesh), ce
     Eigen::AlignedBox3d box(mesh.vertices_m[tri[0]]);
     box.extend(mesh.vertices_m[tri[1]]);
     box.extend(mesh.vertices_m[tri[2]]);
-    const Eigen::Vector3d c = box.center();
     half[f] = 0.5 * box.sizes();
-    const std::int64_t ix = grid_cell(c.x(), cell_m), iy = grid_cell(c.y(), cell_m),
-                       iz = grid_cell(c.z(), cell_m);
-    if (std::llabs(ix) >= (1 << 20) || std::llabs(iy) >= (1 << 20) || std::llabs(iz) >= (1 << 20))
+    std::uint64_t key;
+    if (!voxel_key(box.center(), cell_m, &key))
       throw std::invalid_argument("FacetGrid: facet " + std::to_string(f) +
                                   " is outside the grid's range (+-2^20 cells)");
-    keyed[f] = {grid_key(ix, iy, iz), static_cast<std::uint32_t>(f)};
+    keyed[f] = {key, static_cast<std::uint32_t>(f)};
   });
   for (const auto& h : half) half_extent_max_m_ = half_extent_max_m_.cwiseMax(h);
   tbb::parallel_sort(keyed.begin(), keyed.end());
@@ -141,16 +129,19 @@ std::vector<std::uint32_t> FacetGrid::facets_near(const Eigen::AlignedBox3d& roi
   // A facet's box meets the ROI only if its centre lies within the ROI grown by its half-size.
   const Eigen::Vector3d lo = roi_A.min() - half_extent_max_m_;
   const Eigen::Vector3d hi = roi_A.max() + half_extent_max_m_;
-  const std::int64_t x0 = grid_cell(lo.x(), cell_m_), x1 = grid_cell(hi.x(), cell_m_);
-  const std::int64_t y0 = grid_cell(lo.y(), cell_m_), y1 = grid_cell(hi.y(), cell_m_);
-  const std::int64_t z0 = grid_cell(lo.z(), cell_m_), z1 = grid_cell(hi.z(), cell_m_);
-  constexpr std::int64_t kLimit = (std::int64_t{1} << 20) - 1;
-  for (std::int64_t ix = std::max(x0, -kLimit); ix <= std::min(x1, kLimit); ++ix)
-    for (std::int64_t iy = std::max(y0, -kLimit); iy <= std::min(y1, kLimit); ++iy) {
-      // Cells of one (ix, iy) column are contiguous in key order: one range per column.
-      const auto b = std::lower_bound(cell_keys_.begin(), cell_keys_.end(),
-                                      grid_key(ix, iy, std::max(z0, -kLimit)));
-      const auto e = std::upper_bound(b, cell_keys_.end(), grid_key(ix, iy, std::min(z1, kLimit)));
+  // Cell indices of the grown ROI, clamped to the key range (no facet lies beyond it).
+  const auto cell = [&](double x) {
+    const double i = std::floor(x / cell_m_);
+    return static_cast<std::int64_t>(std::clamp(i, -static_cast<double>(kVoxelIndexLimit),
+                                                static_cast<double>(kVoxelIndexLimit - 1)));
+  };
+  const std::int64_t x0 = cell(lo.x()), x1 = cell(hi.x());
+  const std::int64_t y0 = cell(lo.y()), y1 = cell(hi.y());
+  const std::int64_t z0 = cell(lo.z()), z1 = cell(hi.z());
+  for (std::int64_t ix = x0; ix <= x1; ++ix)
+    for (std::int64_t iy = y0; iy <= y1; ++iy) {
+      const auto b = std::lower_bound(cell_keys_.begin(), cell_keys_.end(), pack(ix, iy, z0));
+      const auto e = std::upper_bound(b, cell_keys_.end(), pack(ix, iy, z1));
       for (auto it = b; it != e; ++it) out.push_back(cell_facets_[it - cell_keys_.begin()]);
     }
   std::sort(out.begin(), out.end());
