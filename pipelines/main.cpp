@@ -5,6 +5,7 @@
 
 #include <CLI/CLI.hpp>
 #include <cstdio>
+#include <cstdlib>
 #include <exception>
 #include <string>
 
@@ -14,6 +15,32 @@
 
 namespace {
 
+// glibc's allocator, tuned for a pipeline that allocates and frees tables of hundreds of MB per
+// scan: transparent huge pages for the heap (hugetlb=1: glibc then madvises what it maps), no
+// mmap per large block (mmap_max=0) and no trimming, so the next scan reuses the memory the last
+// one freed instead of faulting fresh pages in. Measured on orbital-b (2-core VM, 2026-12): 4.3 M
+// page faults and 40 s of system time without it, on 4 scans 1.07 M -> 5 k faults and 50 -> 39 s
+// wall. Tunables are read only at process start, hence the re-exec; XCAL_MALLOC_TUNED (set by
+// the re-exec, or by a user who wants the defaults) or a GLIBC_TUNABLES of the user's own skips
+// it. Neither changes a result: only where memory comes from.
+constexpr const char* kMallocTunables =
+    "glibc.malloc.hugetlb=1:glibc.malloc.mmap_max=0:glibc.malloc.trim_threshold=1099511627776:"
+    "glibc.malloc.top_pad=67108864";
+
+void tune_allocator(char** argv) {
+  if (std::getenv("XCAL_MALLOC_TUNED") != nullptr) {
+    // The tuned process: children (scripts/report.py) get the default allocator back.
+    if (const char* t = std::getenv("GLIBC_TUNABLES"); t && std::string(t) == kMallocTunables)
+      ::unsetenv("GLIBC_TUNABLES");
+    return;
+  }
+  if (std::getenv("GLIBC_TUNABLES") != nullptr) return;
+  ::setenv("XCAL_MALLOC_TUNED", "1", 1);
+  ::setenv("GLIBC_TUNABLES", kMallocTunables, 1);
+  ::execv("/proc/self/exe", argv);
+  ::unsetenv("GLIBC_TUNABLES");  // no /proc or no exec: run untuned, same results
+}
+
 int report_options(const std::vector<std::string>& errors) {
   for (const auto& e : errors) std::fprintf(stderr, "xcal: %s\n", e.c_str());
   return 2;
@@ -22,6 +49,7 @@ int report_options(const std::vector<std::string>& errors) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  tune_allocator(argv);
   CLI::App app{"xcal: cross-calibration of spacecraft LIDARs around small bodies"};
   app.set_version_flag("--version", std::string("xcal ") + XCAL_VERSION);
   app.require_subcommand(1);

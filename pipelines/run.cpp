@@ -13,8 +13,11 @@
 #include "pipelines/run.hpp"
 
 #include <fmt/format.h>
+#include <tbb/blocked_range.h>
 #include <tbb/global_control.h>
 #include <tbb/info.h>
+#include <tbb/parallel_for.h>
+#include <tbb/task_arena.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -28,6 +31,7 @@
 #include <limits>
 #include <map>
 #include <memory>
+#include <mutex>
 #include <nlohmann/json.hpp>
 #include <numeric>
 #include <opencv2/core.hpp>
@@ -79,7 +83,7 @@ double seconds_since(Clock::time_point t0) {
 struct Progress {
   bool on = false;
   void say(const std::string& line) const {
-    if (on) std::fprintf(stderr, "xcal run: %s\n", line.c_str());
+    if (on) std::fprintf(stderr, "xcal run: %s\n", line.c_str());  // one call: whole lines
   }
 };
 
@@ -461,14 +465,22 @@ struct Context {
   lidar::ModelOptions model;
   RunOptions options;
   Progress progress;
+  // Seconds per stage, summed over the scans (two scans may run at once: the sum can exceed
+  // the wall time).
   std::map<std::string, double>* stages = nullptr;
+  mutable std::mutex stages_mutex;
   void stage(const std::string& name, Clock::time_point t0) const {
-    (*stages)[name] += seconds_since(t0);
+    const double s = seconds_since(t0);
+    const std::lock_guard<std::mutex> lock(stages_mutex);
+    (*stages)[name] += s;
   }
   // Per mesh, its facets on a coarse grid, built on first use: a registration target then
-  // visits the facets near its region, not all 16 M of a tile. Scans run one after another.
+  // visits the facets near its region, not all 16 M of a tile. Scans run concurrently: the
+  // first to ask builds it (under the lock; the grid is the same whoever builds it).
+  mutable std::mutex facet_grids_mutex;
   mutable std::map<int, std::unique_ptr<dtm::FacetGrid>> facet_grids;
   const dtm::FacetGrid& facet_grid(int mesh) const {
+    const std::lock_guard<std::mutex> lock(facet_grids_mutex);
     auto& g = facet_grids[mesh];
     if (!g) g = std::make_unique<dtm::FacetGrid>(scene->mesh(mesh));
     return *g;
@@ -1475,26 +1487,47 @@ RunSummary run_campaign(const RunOptions& options) {
   std::vector<TrajectoryAnchor> anchors;
   std::vector<OlaCloud> clouds;
   std::vector<ScanReport> reports(campaign.scans.size());
-  // OLA first (reference, trajectory), in time order of the file; then the flash scans.
+  // OLA first (reference, trajectory), then the flash scans, which use every OLA scan's cloud
+  // and trajectory correction. Within a pass the scans are independent and run concurrently
+  // (a scan has long serial stretches: table building, CSV writing, the trajectory fit), each
+  // isolated so that a thread waiting inside one scan's parallel loops does not start another
+  // scan (at most one scan per thread in memory). Each scan writes only its own outcome; the
+  // outcomes are merged in the campaign's scan order, so nothing depends on which finished first
+  // or on the thread count.
+  struct ScanOutcome {
+    std::vector<TrajectoryAnchor> anchors;
+    std::vector<OlaCloud> clouds;
+    std::vector<std::string> warnings, errors;
+    int exit_status = 0;
+  };
   for (int pass = 0; pass < 2; ++pass) {
+    std::vector<std::size_t> todo;
     for (std::size_t s = 0; s < campaign.scans.size(); ++s) {
+      const bool scanning = campaign.instrument(campaign.scans[s].instrument).kind ==
+                            lidar::InstrumentKind::kScanning;
+      if ((pass == 0) == scanning) todo.push_back(s);
+    }
+    std::vector<ScanOutcome> outcomes(todo.size());
+    auto process = [&](std::size_t i) {
+      const std::size_t s = todo[i];
       const auto& scan = campaign.scans[s];
       const auto& inst = campaign.instrument(scan.instrument);
-      const bool scanning = inst.kind == lidar::InstrumentKind::kScanning;
-      if ((pass == 0) != scanning) continue;
+      ScanOutcome& out = outcomes[i];
       ctx.progress.say(fmt::format("scan {} ({}/{})", scan.id, s + 1, campaign.scans.size()));
       try {
-        reports[s] = scanning
-                         ? process_scanning(ctx, scan, inst, &anchors, &clouds, &summary.warnings)
-                         : process_flash(ctx, scan, inst, anchors, clouds, &summary.warnings);
+        reports[s] =
+            pass == 0 ? process_scanning(ctx, scan, inst, &out.anchors, &out.clouds, &out.warnings)
+                      : process_flash(ctx, scan, inst, anchors, clouds, &out.warnings);
       } catch (const lidar::InputError& e) {
-        summary.errors.push_back(e.what());
-        summary.exit_status = 2;
+        out.errors.push_back(e.what());
+        out.exit_status = 2;
+        reports[s] = ScanReport();
         reports[s].j = failed_scan(scan, inst, std::string("bad input: ") + e.what());
         reports[s].instrument = inst.name;
       } catch (const std::exception& e) {
-        summary.errors.push_back(scan.id + ": internal failure: " + e.what());
-        if (summary.exit_status == 0) summary.exit_status = 1;
+        out.errors.push_back(scan.id + ": internal failure: " + e.what());
+        out.exit_status = 1;
+        reports[s] = ScanReport();
         reports[s].j = failed_scan(scan, inst, std::string("internal failure: ") + e.what());
         reports[s].instrument = inst.name;
       }
@@ -1502,6 +1535,21 @@ RunSummary run_campaign(const RunOptions& options) {
         reports[s].summary_line = fmt::format("{:<10} {:<7} FAILED {}", scan.id, inst.name,
                                               reports[s].j.value("reason", ""));
       }
+    };
+    tbb::parallel_for(
+        tbb::blocked_range<std::size_t>(0, todo.size(), 1),
+        [&](const tbb::blocked_range<std::size_t>& range) {
+          for (std::size_t i = range.begin(); i != range.end(); ++i)
+            tbb::this_task_arena::isolate([&] { process(i); });
+        },
+        tbb::simple_partitioner());
+    for (auto& out : outcomes) {
+      for (auto& a : out.anchors) anchors.push_back(std::move(a));
+      for (auto& c : out.clouds) clouds.push_back(std::move(c));
+      for (auto& w : out.warnings) summary.warnings.push_back(std::move(w));
+      for (auto& e : out.errors) summary.errors.push_back(std::move(e));
+      if (out.exit_status == 2) summary.exit_status = 2;
+      if (out.exit_status == 1 && summary.exit_status == 0) summary.exit_status = 1;
     }
     std::sort(
         anchors.begin(), anchors.end(),
