@@ -193,6 +193,9 @@ def _read_csv(path, text_columns):
         if text.endswith(","):
             text += "nan"
     num_idx = [i for i, h in enumerate(header) if h not in text_columns]
+    fast = _read_csv_fast(text, header, text_columns)
+    if fast is not None:
+        return fast
     out = {}
     try:
         if num_idx:
@@ -207,6 +210,44 @@ def _read_csv(path, text_columns):
     except ValueError as e:
         raise Unavailable("table %s could not be read: %s" % (os.path.basename(path),
                                                               str(e).splitlines()[0]))
+    return out
+
+
+def _read_csv_fast(text, header, text_columns):
+    """The common case at C speed: text columns (if any) last, every other field a number.
+    np.fromstring over the whole body is 3-4x faster than loadtxt on a 250 000-row table (the
+    report reads some 60 of them). Returns None when the table is not of that shape, or when a
+    field does not parse (fromstring stops there): the caller's loadtxt then reads it, or names
+    the bad field."""
+    import numpy as np
+
+    n_text = len([h for h in header if h in text_columns])
+    if any(h in text_columns for h in header[:len(header) - n_text]):
+        return None
+    lines = None
+    texts = {}
+    if n_text:
+        lines = text.split("\n")
+        for h in reversed(header[len(header) - n_text:]):
+            cut = [ln.rfind(",") for ln in lines]
+            if min(cut) < 0:
+                return None
+            texts[h] = np.char.strip(np.array([ln[c + 1:] for ln, c in zip(lines, cut)]))
+            lines = [ln[:c] for ln, c in zip(lines, cut)]
+        body = ",".join(lines)
+        rows = len(lines)
+    else:
+        rows = text.count("\n") + 1
+        body = text.replace("\n", ",")
+    ncol = len(header) - n_text
+    if ncol == 0:
+        return None
+    a = np.fromstring(body, dtype=float, sep=",")
+    if a.size != rows * ncol:
+        return None
+    a = a.reshape(rows, ncol)
+    out = {h: a[:, j] for j, h in enumerate(header[:ncol])}
+    out.update(texts)
     return out
 
 
