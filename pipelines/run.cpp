@@ -264,25 +264,40 @@ json registration_json(const registration::IcpResult& icp) {
   return j;
 }
 
+// A CSV row is formatted into a buffer with fmt ("{:.10g}" is printf's %.10g, what an ostream
+// at setprecision(10) writes): iostream formatting cost ~1 s per flash scan's 0.5 M rows.
+using CsvRow = std::function<void(fmt::memory_buffer&, std::size_t)>;
+
+template <typename... Args>
+void csv_append(fmt::memory_buffer& b, fmt::format_string<Args...> f, Args&&... args) {
+  fmt::format_to(std::back_inserter(b), f, std::forward<Args>(args)...);
+}
+
 // Writes a CSV whole (temporary file, then rename).
 void write_csv(const std::string& path, const std::string& header, std::size_t rows,
-               const std::function<void(std::ostream&, std::size_t)>& row) {
+               const CsvRow& row) {
   lidar::write_file_atomically(path, [&](std::ostream& out) {
-    out << std::setprecision(10);
-    out << header << "\n";
+    fmt::memory_buffer b;
+    b.append(header);
+    b.push_back('\n');
     for (std::size_t i = 0; i < rows; ++i) {
-      row(out, i);
-      out << "\n";
+      row(b, i);
+      b.push_back('\n');
+      if (b.size() > (1u << 20)) {
+        out.write(b.data(), static_cast<std::streamsize>(b.size()));
+        b.clear();
+      }
     }
+    out.write(b.data(), static_cast<std::streamsize>(b.size()));
   });
 }
 
 void write_bins_csv(const std::string& path, const std::vector<registration::BinStat>& bins) {
   write_csv(path, "lo,hi,n,median,mean,sd,p05,p95", bins.size(),
-            [&](std::ostream& o, std::size_t i) {
+            [&](fmt::memory_buffer& o, std::size_t i) {
               const auto& b = bins[i];
-              o << b.lo << "," << b.hi << "," << b.n << "," << b.median << "," << b.mean << ","
-                << b.sd << "," << b.p05 << "," << b.p95;
+              csv_append(o, "{:.10g},{:.10g},{},{:.10g},{:.10g},{:.10g},{:.10g},{:.10g}", b.lo,
+                         b.hi, b.n, b.median, b.mean, b.sd, b.p05, b.p95);
             });
 }
 
@@ -409,10 +424,9 @@ void write_registered(const std::string& dir, const std::vector<Eigen::Vector3d>
   std::vector<Eigen::Vector2d> en(points_A.size());
   for (std::size_t i = 0; i < points_A.size(); ++i) en[i] = map.to_map(points_A[i]);
   write_csv(dir + "/registered.csv", "x_A_m,y_A_m,z_A_m,map_e_m,map_n_m,point_to_plane_m",
-            points_A.size(), [&](std::ostream& o, std::size_t i) {
-              o << std::setprecision(12) << points_A[i].x() << "," << points_A[i].y() << ","
-                << points_A[i].z() << "," << std::setprecision(8) << en[i].x() << "," << en[i].y()
-                << "," << p2p[i];
+            points_A.size(), [&](fmt::memory_buffer& o, std::size_t i) {
+              csv_append(o, "{:.12g},{:.12g},{:.12g},{:.8g},{:.8g},{:.8g}", points_A[i].x(),
+                         points_A[i].y(), points_A[i].z(), en[i].x(), en[i].y(), p2p[i]);
             });
   std::vector<float> scalar(p2p.begin(), p2p.end());
   dtm::write_point_cloud_ply(dir + "/registered.ply", points_A, &scalar, "point_to_plane_m");
@@ -783,13 +797,12 @@ ScanReport process_scanning(const Context& ctx, const lidar::ScanConfig& scan,
   for (std::size_t i = 0; i < used.size(); i += pre_stride) rows.push_back(i);
   write_csv(dir + "/prefit.csv",
             "t_tdb_s,frame,range_m,residual_m,intensity_dn,jump,residual_corrected_m", rows.size(),
-            [&](std::ostream& o, std::size_t r) {
+            [&](fmt::memory_buffer& o, std::size_t r) {
               const std::size_t i = rows[r];
               const std::size_t k = used[i];
-              o << std::setprecision(16) << t[k] << "," << shots.index[valid[k]] << ","
-                << std::setprecision(10) << rho[k] << "," << resid[i] << ","
-                << shots.intensity_dn[valid[k]] << ",0,";
-              if (std::isfinite(resid_c[i])) o << resid_c[i];
+              csv_append(o, "{:.16g},{},{:.10g},{:.10g},{:.10g},0,", t[k], shots.index[valid[k]],
+                         rho[k], resid[i], static_cast<double>(shots.intensity_dn[valid[k]]));
+              if (std::isfinite(resid_c[i])) csv_append(o, "{:.10g}", resid_c[i]);
             });
   tables["prefit"] = "prefit.csv";
   write_registered(dir, reg_pts, p2p, *ctx.scene, &tables);
@@ -1279,10 +1292,9 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
   const std::string dir = scan_dir(ctx, scan.id);
   json tables = json::object();
   write_csv(dir + "/prefit.csv", "t_tdb_s,frame,range_m,residual_m,intensity_dn,jump", nf,
-            [&](std::ostream& o, std::size_t f) {
-              o << std::setprecision(16) << tf[f] << "," << f << "," << std::setprecision(10)
-                << channel[f] << "," << tel_resid[f] << "," << tel_intensity[f] << ","
-                << int(is_jump[f]);
+            [&](fmt::memory_buffer& o, std::size_t f) {
+              csv_append(o, "{:.16g},{},{:.10g},{:.10g},{:.10g},{}", tf[f], f, channel[f],
+                         tel_resid[f], static_cast<double>(tel_intensity[f]), int(is_jump[f]));
             });
   tables["prefit"] = "prefit.csv";
   std::vector<ShotStatus> pixel_status(valid.size(), ShotStatus::kValid);
@@ -1293,14 +1305,14 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
   write_csv(dir + "/pixels.csv",
             "t_tdb_s,frame,row,col,range_m,intensity_dn,prefit_residual_m,postfit_residual_m,"
             "jump,status",
-            valid.size(), [&](std::ostream& o, std::size_t k) {
+            valid.size(), [&](fmt::memory_buffer& o, std::size_t k) {
               const std::size_t i = valid[k];
               const std::uint32_t f = shots.index[i];
-              o << std::setprecision(16) << tp[k] << "," << f << ","
-                << shots.pixel[i] / frames.width << "," << shots.pixel[i] % frames.width << ","
-                << std::setprecision(10) << rp[k] << "," << shots.intensity_dn[i] << ","
-                << prefit_pixel[k] << "," << postfit_pixel[k] << "," << int(is_jump[f]) << ","
-                << lidar::shot_status_name(pixel_status[k]);
+              csv_append(o, "{:.16g},{},{},{},{:.10g},{:.10g},{:.10g},{:.10g},{},{}", tp[k], f,
+                         shots.pixel[i] / frames.width, shots.pixel[i] % frames.width, rp[k],
+                         static_cast<double>(shots.intensity_dn[i]), prefit_pixel[k],
+                         postfit_pixel[k], int(is_jump[f]),
+                         lidar::shot_status_name(pixel_status[k]));
             });
   tables["pixels"] = "pixels.csv";
   write_registered(dir, moved, p2p, *ctx.scene, &tables);
