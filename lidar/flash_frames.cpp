@@ -17,6 +17,7 @@
 #include <opencv2/imgproc.hpp>
 #include <stdexcept>
 #include <system_error>
+#include <unordered_map>
 #include <utility>
 
 #include "lidar/errors.hpp"
@@ -37,11 +38,9 @@ constexpr std::size_t kMaxPixelsPerFrame = 65536;  // ShotTable::pixel is 16-bit
 /// the pixel-sample limit alone let a 3 kB file of unwritten 1 x 1 frames (N = 2^28) make the
 /// reader allocate 6.7 GB before it looked at the epochs (libFuzzer: out-of-memory at 3 GB).
 constexpr std::uint64_t kMaxFrames = std::uint64_t{1} << 22;
-/// flash_to_shots: frames per task (64 frames of 32x32 are 3.3 MB of shots; a 12-minute scan
-/// makes some 200 tasks) and window-origin line-of-sight tables kept per task (a window that
-/// hops between a few positions does not recompute its tables every frame).
+/// flash_to_shots: frames per task (64 frames of 32x32 are 2 MB of shots; a 12-minute scan
+/// makes some 110 tasks).
 constexpr std::size_t kFramesPerShotChunk = 64;
-constexpr std::size_t kLosTablesPerChunk = 4;
 
 // The Debian HDF5 is built without thread safety: every HDF5 call of this file holds it.
 std::mutex& hdf5_mutex() {
@@ -507,12 +506,12 @@ ShotTable flash_to_shots(const FlashFrames& frames, const InstrumentConfig& inst
   const std::size_t per_frame = frames.pixels_per_frame();
   const std::size_t total = n * per_frame;
   // One allocation per column, advised into huge pages before the resize first touches it:
-  // the page faults of a fresh 376 MB table, not the arithmetic, were the cost of this function
-  // (see advise_huge_pages).
-  shots.reserve(total);
+  // the page faults of a fresh table, not the arithmetic, are the cost of this function (see
+  // advise_huge_pages), hence also the shared line-of-sight layout (4 bytes a shot, not 24).
+  shots.reserve(total, LosLayout::kShared);
   shots.t_emit_tdb_s.resize(total);
   shots.range_m.resize(total);
-  shots.los_L.resize(total);
+  shots.los_id.resize(total);
   shots.intensity_dn.resize(total);
   shots.index.resize(total);
   shots.pixel.resize(total);
@@ -523,49 +522,65 @@ ShotTable flash_to_shots(const FlashFrames& frames, const InstrumentConfig& inst
   const double cy = instrument.principal_point_px.y();
   const double ifov = instrument.ifov_rad;
 
-  // Fixed chunks of frames (simple_partitioner: the split depends on n only). The line of
-  // sight of a pixel depends on the window origin alone, so each chunk keeps the H x W tables
-  // of the last few origins it met and runs flash_los_L (two tans, a normalisation) once per
-  // pixel of a new origin instead of once per shot; the table entries are flash_los_L's own
-  // results, so the shots are bit-identical to calling it per shot. Each shot is written by
-  // one task: the table does not depend on the thread count.
+  // The line of sight of a pixel depends on the window origin alone: number the distinct
+  // origins in order of first appearance (serially, so the numbering and the table do not
+  // depend on the thread count; a window usually keeps its origin, hence the first test).
+  std::vector<std::uint32_t> origin_id(n);
+  std::vector<std::array<std::int32_t, 2>> origins;
+  {
+    std::unordered_map<std::uint64_t, std::uint32_t> id_of;
+    for (std::size_t k = 0; k < n; ++k) {
+      const auto& origin = frames.window_origin_px[k];
+      if (k > 0 && origin == frames.window_origin_px[k - 1]) {
+        origin_id[k] = origin_id[k - 1];
+        continue;
+      }
+      const std::uint64_t key = (std::uint64_t{static_cast<std::uint32_t>(origin[0])} << 32) |
+                                static_cast<std::uint32_t>(origin[1]);
+      const auto [it, inserted] = id_of.emplace(key, static_cast<std::uint32_t>(origins.size()));
+      if (inserted) origins.push_back(origin);
+      origin_id[k] = it->second;
+    }
+  }
+  // los_id is 32-bit: at most one table entry per shot, so only a table of more than 2^32
+  // shots with as many distinct pixels could overflow it (the reader refuses 2^28 samples).
+  if (origins.size() * per_frame > std::numeric_limits<std::uint32_t>::max()) {
+    throw std::invalid_argument("flash_to_shots: " + std::to_string(origins.size()) +
+                                " window origins x " + std::to_string(per_frame) +
+                                " pixels: more than 2^32 lines of sight");
+  }
+  // The shared table, H x W entries per origin: flash_los_L's own results, so every shot's
+  // line of sight is bit-identical to calling it per shot.
+  shots.los_table_L.resize(origins.size() * per_frame);
+  tbb::parallel_for(tbb::blocked_range<std::size_t>(0, origins.size()),
+                    [&](const tbb::blocked_range<std::size_t>& ids) {
+                      for (std::size_t id = ids.begin(); id != ids.end(); ++id) {
+                        Eigen::Vector3d* table = shots.los_table_L.data() + id * per_frame;
+                        for (int r = 0; r < h; ++r) {
+                          for (int c = 0; c < w; ++c) {
+                            table[static_cast<std::size_t>(r) * w + c] =
+                                flash_los_L(static_cast<double>(origins[id][0]) + c,
+                                            static_cast<double>(origins[id][1]) + r, cx, cy, ifov);
+                          }
+                        }
+                      }
+                    });
+
+  // Fixed chunks of frames (simple_partitioner: the split depends on n only). Each shot is
+  // written by one task: the table does not depend on the thread count.
   tbb::parallel_for(
       tbb::blocked_range<std::size_t>(0, n, kFramesPerShotChunk),
       [&](const tbb::blocked_range<std::size_t>& chunk) {
-        std::array<std::array<std::int32_t, 2>, kLosTablesPerChunk> table_origin{};
-        std::vector<Eigen::Vector3d> tables;  // kLosTablesPerChunk x per_frame, filled lazily
-        std::size_t tables_used = 0, next_slot = 0;
         for (std::size_t k = chunk.begin(); k != chunk.end(); ++k) {
-          const auto& origin = frames.window_origin_px[k];
-          std::size_t slot = 0;
-          while (slot < tables_used && table_origin[slot] != origin) ++slot;
-          if (slot == tables_used) {  // a new origin: compute its table, replacing the oldest
-            if (tables_used < kLosTablesPerChunk) {
-              ++tables_used;
-              tables.resize(tables_used * per_frame);
-            } else {
-              slot = next_slot;
-              next_slot = (next_slot + 1) % kLosTablesPerChunk;
-            }
-            Eigen::Vector3d* table = tables.data() + slot * per_frame;
-            for (int r = 0; r < h; ++r) {
-              for (int c = 0; c < w; ++c) {
-                table[static_cast<std::size_t>(r) * w + c] =
-                    flash_los_L(static_cast<double>(origin[0]) + c,
-                                static_cast<double>(origin[1]) + r, cx, cy, ifov);
-              }
-            }
-            table_origin[slot] = origin;
-          }
-          const Eigen::Vector3d* los = tables.data() + slot * per_frame;
           const std::size_t base = k * per_frame;
           const double t_emit = frames.t_emit_tdb_s[k];
           const auto frame_index = static_cast<std::uint32_t>(k);
+          const auto los_base = static_cast<std::uint32_t>(origin_id[k] * per_frame);
           const float* range_in = frames.range_m.data() + base;
           const std::uint16_t* intensity_in = frames.intensity_dn.data() + base;
           double* t_out = shots.t_emit_tdb_s.data() + base;
           double* range_out = shots.range_m.data() + base;
-          Eigen::Vector3d* los_out = shots.los_L.data() + base;
+          std::uint32_t* los_id_out = shots.los_id.data() + base;
           float* intensity_out = shots.intensity_dn.data() + base;
           std::uint32_t* index_out = shots.index.data() + base;
           std::uint16_t* pixel_out = shots.pixel.data() + base;
@@ -574,7 +589,7 @@ ShotTable flash_to_shots(const FlashFrames& frames, const InstrumentConfig& inst
             const float range = range_in[p];
             t_out[p] = t_emit;
             range_out[p] = static_cast<double>(range);
-            los_out[p] = los[p];
+            los_id_out[p] = los_base + static_cast<std::uint32_t>(p);
             intensity_out[p] = static_cast<float>(intensity_in[p]);
             index_out[p] = frame_index;
             pixel_out[p] = static_cast<std::uint16_t>(p);

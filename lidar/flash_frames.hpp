@@ -55,11 +55,14 @@ void write_flash_frames(const std::string& path, const FlashFrames& frames, int 
 /// A pixel sample is a valid return when its range is finite and > 0.
 bool is_valid_return(float range_m);
 
-/// One shot per pixel sample, frames x H x W in file order: los_L from flash_los_L at
-/// (u0 + col, v0 + row) with the instrument's principal point and IFOV; NaN range ->
+/// One shot per pixel sample, frames x H x W in file order, lines of sight in the shared layout
+/// (LosLayout::kShared): los(i) is flash_los_L at (u0 + col, v0 + row) with the instrument's
+/// principal point and IFOV, bit for bit; los_table_L holds H x W entries per distinct window
+/// origin, in order of first appearance (the table is 31 bytes a shot); NaN range ->
 /// kNoReturn; negative, zero or infinite range -> kBadValue (range kept as read);
 /// index = frame, pixel = row * W + col; intensity carried for every sample.
-/// Throws std::invalid_argument when frames.validate() is not empty.
+/// Throws std::invalid_argument when frames.validate() is not empty (or, beyond any file the
+/// reader accepts, the table would need more than 2^32 lines of sight).
 ShotTable flash_to_shots(const FlashFrames& frames, const InstrumentConfig& instrument);
 
 /// 8-bit H x W mask of one frame (row-major): 255 where the pixel is a valid return, else 0.

@@ -675,13 +675,9 @@ std::vector<ProjectionResult> project_ranges(const World& world,
 
 namespace {
 void check_table(const ShotTable& shots, const char* who) {
-  const std::size_t n = shots.size();
-  if (shots.los_L.size() != n || shots.range_m.size() != n || shots.status.size() != n) {
-    throw std::invalid_argument(
-        std::string(who) + ": shot table columns of different lengths (t_emit_tdb_s " +
-        std::to_string(n) + ", los_L " + std::to_string(shots.los_L.size()) + ", range_m " +
-        std::to_string(shots.range_m.size()) + ", status " + std::to_string(shots.status.size()) +
-        ")");
+  const std::vector<std::string> errors = shots.validate();
+  if (!errors.empty()) {
+    throw std::invalid_argument(std::string(who) + ": invalid shot table: " + errors.front());
   }
 }
 }  // namespace
@@ -698,7 +694,7 @@ std::vector<RangeResult> compute_ranges(const World& world, const InstrumentGeom
       out[i] = rejected(shots.status[i]);
       return;
     }
-    out[i] = compute_range_from(batch, cursor, surface, shots.t_emit_tdb_s[i], shots.los_L[i],
+    out[i] = compute_range_from(batch, cursor, surface, shots.t_emit_tdb_s[i], shots.los(i),
                                 *previous_tau_d);
     if (out[i].status == ShotStatus::kValid) *previous_tau_d = out[i].tau_down_s;
   });
@@ -714,7 +710,7 @@ std::vector<ProjectionResult> project_ranges(const World& world,
   std::vector<ProjectionResult> out(shots.size());
   for_each_chunk(out.size(), [&](std::size_t i, double*, Cursor* cursor) {
     out[i] = shots.status[i] == ShotStatus::kValid
-                 ? project_range_from(batch, cursor, shots.t_emit_tdb_s[i], shots.los_L[i],
+                 ? project_range_from(batch, cursor, shots.t_emit_tdb_s[i], shots.los(i),
                                       shots.range_m[i])
                  : rejected_projection(shots.status[i]);
   });

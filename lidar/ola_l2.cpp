@@ -599,13 +599,7 @@ std::vector<OlaRecord> read_ola_records(const std::string& path, std::size_t fir
 }
 
 std::size_t OlaScan::memory_bytes() const {
-  std::size_t bytes =
-      shots.t_emit_tdb_s.capacity() * sizeof(double) + shots.range_m.capacity() * sizeof(double) +
-      shots.los_L.capacity() * sizeof(Eigen::Vector3d) +
-      shots.intensity_dn.capacity() * sizeof(float) +
-      shots.index.capacity() * sizeof(std::uint32_t) +
-      shots.pixel.capacity() * sizeof(std::uint16_t) +
-      shots.status.capacity() * sizeof(ShotStatus) + spot_B_m.capacity() * sizeof(Eigen::Vector3f);
+  std::size_t bytes = shots.memory_bytes() + spot_B_m.capacity() * sizeof(Eigen::Vector3f);
   for (const auto& f : files) bytes += sizeof f + f.path.capacity();
   for (const auto& w : warnings) bytes += sizeof w + w.capacity();
   return bytes;

@@ -7,6 +7,8 @@
 #endif
 
 #include <cstdint>
+#include <string>
+#include <vector>
 
 namespace xcal::lidar {
 namespace {
@@ -67,10 +69,60 @@ const char* shot_status_name(ShotStatus status) {
   return "unknown";
 }
 
-void ShotTable::reserve(std::size_t n) {
+std::vector<std::string> ShotTable::validate() const {
+  std::vector<std::string> errors;
+  const std::size_t n = size();
+  const auto check = [&](const char* name, std::size_t entries, std::size_t expected) {
+    if (entries != expected) {
+      errors.push_back(std::string(name) + " has " + std::to_string(entries) +
+                       " entries: must be size() = " + std::to_string(expected));
+    }
+  };
+  check("range_m", range_m.size(), n);
+  check("intensity_dn", intensity_dn.size(), n);
+  check("index", index.size(), n);
+  check("pixel", pixel.size(), n);
+  check("status", status.size(), n);
+  if (los_layout() == LosLayout::kPerShot) {
+    check("los_L", los_L.size(), n);
+    if (!los_table_L.empty()) {
+      errors.push_back("los_table_L has " + std::to_string(los_table_L.size()) +
+                       " entries but los_id is empty: a shared table needs one id per shot");
+    }
+  } else {
+    check("los_id", los_id.size(), n);
+    if (!los_L.empty()) {
+      errors.push_back("los_L has " + std::to_string(los_L.size()) + " entries and los_id " +
+                       std::to_string(los_id.size()) +
+                       ": a table keeps its lines of sight per shot or shared, not both");
+    }
+    for (std::size_t i = 0; i < los_id.size(); ++i) {
+      if (los_id[i] >= los_table_L.size()) {
+        errors.push_back("los_id[" + std::to_string(i) + "] = " + std::to_string(los_id[i]) +
+                         ": must be < los_table_L.size() = " + std::to_string(los_table_L.size()));
+        break;  // one is enough to say the table is broken
+      }
+    }
+  }
+  return errors;
+}
+
+std::size_t ShotTable::memory_bytes() const {
+  return t_emit_tdb_s.capacity() * sizeof(double) + range_m.capacity() * sizeof(double) +
+         los_L.capacity() * sizeof(Eigen::Vector3d) + los_id.capacity() * sizeof(std::uint32_t) +
+         los_table_L.capacity() * sizeof(Eigen::Vector3d) +
+         intensity_dn.capacity() * sizeof(float) + index.capacity() * sizeof(std::uint32_t) +
+         pixel.capacity() * sizeof(std::uint16_t) + status.capacity() * sizeof(ShotStatus);
+}
+
+void ShotTable::reserve(std::size_t n, LosLayout layout) {
   t_emit_tdb_s.reserve(n);
   range_m.reserve(n);
-  los_L.reserve(n);
+  if (layout == LosLayout::kPerShot) {
+    los_L.reserve(n);
+  } else {
+    los_id.reserve(n);
+  }
   intensity_dn.reserve(n);
   index.reserve(n);
   pixel.reserve(n);
@@ -78,6 +130,7 @@ void ShotTable::reserve(std::size_t n) {
   advise_column(t_emit_tdb_s);
   advise_column(range_m);
   advise_column(los_L);
+  advise_column(los_id);
   advise_column(intensity_dn);
   advise_column(index);
   advise_column(pixel);

@@ -14,6 +14,12 @@
 //   has not touched costs 0.7-0.9 s for 376 MB even to a bare memset, on one thread or two
 //   (the host backs guest memory lazily): that is the floor of a cold call, and only fewer
 //   bytes per shot would lower it. Before, 4 KiB page faults cost about as much on every call.
+// - then flash lines of sight shared per window origin (ShotTable::los_id into los_table_L, 4
+//   bytes a shot instead of a 24-byte vector): 51.0 -> 31.0 B/shot (376 -> 228 MB), peak RSS
+//   424 -> 283 MB. Five interleaved runs of the old and new binaries, load 3.4-5.1 (another
+//   user's jobs): first call flash_s 0.67-1.42 s, median 1.04 -> 0.31-0.87 s, median 0.60
+//   (flash_to_shots_ns_per_shot median 114 -> 56); warm repeats 11-26 ns/shot either way; OLA
+//   unchanged (63 B/shot). The next 8 B/shot would be the epoch, also one per frame.
 #include <benchmark/benchmark.h>
 #include <sys/resource.h>
 #include <tbb/global_control.h>
@@ -191,14 +197,6 @@ void BM_OlaNaiveRecordByRecord(benchmark::State& state) {
   state.counters["bytes_per_record"] = g.naive_bytes_per_record;
 }
 
-/// The shot table's heap bytes (its columns' capacities).
-std::size_t table_bytes(const ShotTable& s) {
-  return s.t_emit_tdb_s.capacity() * sizeof(double) + s.range_m.capacity() * sizeof(double) +
-         s.los_L.capacity() * sizeof(Eigen::Vector3d) + s.intensity_dn.capacity() * sizeof(float) +
-         s.index.capacity() * sizeof(std::uint32_t) + s.pixel.capacity() * sizeof(std::uint16_t) +
-         s.status.capacity() * sizeof(ShotStatus);
-}
-
 void flash_decode(benchmark::State& state, const std::string& path, double& seconds,
                   double& read_seconds) {
   InstrumentConfig gnc;
@@ -214,7 +212,7 @@ void flash_decode(benchmark::State& state, const std::string& path, double& seco
     state.counters["to_shots_s"] = seconds - read_s;
     read_seconds = read_s;
     g.flash_shots = shots.size();
-    g.flash_bytes_per_shot = static_cast<double>(table_bytes(shots)) / shots.size();
+    g.flash_bytes_per_shot = static_cast<double>(shots.memory_bytes()) / shots.size();
     benchmark::DoNotOptimize(shots.range_m.data());
   }
   state.SetItemsProcessed(static_cast<int64_t>(state.iterations() * g.flash_shots));

@@ -823,8 +823,8 @@ void exercise(const FlashFrames& frames, FuzzedDataProvider& in, const Plan& pla
   }
   const ShotTable shots = flash_to_shots(frames, gnc);
   const std::size_t total = frames.num_frames() * frames.pixels_per_frame();
-  if (shots.size() != total || shots.los_L.size() != total || shots.status.size() != total) {
-    fail("flash_to_shots: table size is not N*H*W");
+  if (shots.size() != total || !shots.validate().empty()) {
+    fail("flash_to_shots: table size is not N*H*W or its columns disagree");
   }
   std::size_t counted = 0;
   for (std::size_t c : shots.count_by_status()) counted += c;

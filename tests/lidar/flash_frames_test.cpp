@@ -220,7 +220,7 @@ TEST(FlashFrames, RoundTripGivesIdenticalShots) {
   for (std::size_t i = 0; i < a.size(); ++i) {
     const bool same_range =
         (std::isnan(a.range_m[i]) && std::isnan(b.range_m[i])) || a.range_m[i] == b.range_m[i];
-    if (!same_range || a.t_emit_tdb_s[i] != b.t_emit_tdb_s[i] || a.los_L[i] != b.los_L[i] ||
+    if (!same_range || a.t_emit_tdb_s[i] != b.t_emit_tdb_s[i] || a.los(i) != b.los(i) ||
         a.intensity_dn[i] != b.intensity_dn[i] || a.index[i] != b.index[i] ||
         a.pixel[i] != b.pixel[i] || a.status[i] != b.status[i]) {
       ++differing;
@@ -495,19 +495,19 @@ TEST(FlashFrames, WindowOriginPerFrameGivesTheFormulaLineOfSight) {
           Eigen::Vector3d(std::tan((u - 63.5) * 0.818e-3), std::tan((v - 62.25) * 0.818e-3), 1.0)
               .normalized();
       const std::size_t i = k * 1024 + static_cast<std::size_t>(row) * 32 + col;
-      EXPECT_LT((shots.los_L[i] - expect).norm(), kLosTol)
+      EXPECT_LT((shots.los(i) - expect).norm(), kLosTol)
           << "frame " << k << " px " << row << "," << col;
       EXPECT_EQ(shots.pixel[i], row * 32 + col);
     }
   }
   // Columns run along +X, rows along +Y.
-  EXPECT_GT(shots.los_L[1 * 1024 + 31].x(), shots.los_L[1 * 1024 + 0].x());
-  EXPECT_GT(shots.los_L[1 * 1024 + 31 * 32].y(), shots.los_L[1 * 1024].y());
+  EXPECT_GT(shots.los(1 * 1024 + 31).x(), shots.los(1 * 1024 + 0).x());
+  EXPECT_GT(shots.los(1 * 1024 + 31 * 32).y(), shots.los(1 * 1024).y());
 }
 
-// flash_to_shots keeps a few line-of-sight tables per task: a window hopping among more
-// origins than that (tables evicted and recomputed) and one task or several must still give
-// exactly flash_los_L's value for every shot.
+// flash_to_shots shares one line-of-sight table per distinct window origin: a window hopping
+// among nine origins in an irregular order, on one task or several, must still give exactly
+// flash_los_L's value for every shot, the same table, and nine H x W tables, no more.
 TEST(FlashFrames, HoppingWindowGivesExactlyTheFormulaOnAnyThreadCount) {
   FlashFrames frames = make_frames(300, 8, 5, 21);
   for (std::size_t k = 0; k < frames.num_frames(); ++k) {
@@ -528,14 +528,52 @@ TEST(FlashFrames, HoppingWindowGivesExactlyTheFormulaOnAnyThreadCount) {
     const Eigen::Vector3d expect = flash_los_L(
         frames.window_origin_px[k][0] + static_cast<double>(col),
         frames.window_origin_px[k][1] + static_cast<double>(row), 63.5, 62.25, 0.818e-3);
-    if (one.los_L[i] != expect || one.index[i] != k || one.pixel[i] != row * 5 + col) ++wrong;
-    if (many.los_L[i] != one.los_L[i] || many.status[i] != one.status[i] ||
+    if (std::memcmp(one.los(i).data(), expect.data(), sizeof expect) != 0 || one.index[i] != k ||
+        one.pixel[i] != row * 5 + col) {
+      ++wrong;
+    }
+    if (many.los_id[i] != one.los_id[i] || many.status[i] != one.status[i] ||
         many.t_emit_tdb_s[i] != one.t_emit_tdb_s[i] || many.index[i] != one.index[i]) {
       ++differing;
     }
   }
   EXPECT_EQ(wrong, 0u);
   EXPECT_EQ(differing, 0u);
+  EXPECT_EQ(one.los_table_L.size(), 9u * 40u);
+  EXPECT_EQ(many.los_table_L, one.los_table_L);
+  EXPECT_TRUE(one.validate().empty());
+}
+
+// The shared layout's point: a 12-minute-like scan (one window origin, as in flight, plus a
+// few shifts) costs at most 32 bytes a shot, line-of-sight table included, where a line of
+// sight per shot cost 51; every pixel of every frame still gets flash_los_L's bits.
+TEST(FlashFrames, SharedLineOfSightTableIsBitwiseTheFormulaAndUnder32BytesAShot) {
+  FlashFrames frames = make_frames(200, 32, 32, 12);
+  frames.window_origin_px.assign(200, {48, 48});
+  for (std::size_t k = 50; k < 60; ++k) frames.window_origin_px[k] = {47, 48};
+  for (std::size_t k = 120; k < 125; ++k) frames.window_origin_px[k] = {48, 49};
+  InstrumentConfig gnc;
+  gnc.kind = InstrumentKind::kFlash;
+  gnc.principal_point_px = {63.5, 62.25};
+  gnc.ifov_rad = 0.818e-3;
+  const ShotTable shots = flash_to_shots(frames, gnc);
+  ASSERT_EQ(shots.size(), 200u * 1024u);
+  EXPECT_EQ(shots.los_layout(), LosLayout::kShared);
+  EXPECT_TRUE(shots.los_L.empty());
+  EXPECT_EQ(shots.los_table_L.size(), 3u * 1024u);  // three distinct origins
+  EXPECT_TRUE(shots.validate().empty());
+  std::size_t wrong = 0;
+  for (std::size_t i = 0; i < shots.size(); ++i) {
+    const std::size_t k = i / 1024, row = (i % 1024) / 32, col = i % 32;
+    const Eigen::Vector3d expect = flash_los_L(
+        frames.window_origin_px[k][0] + static_cast<double>(col),
+        frames.window_origin_px[k][1] + static_cast<double>(row), 63.5, 62.25, 0.818e-3);
+    if (std::memcmp(shots.los(i).data(), expect.data(), sizeof expect) != 0) ++wrong;
+  }
+  EXPECT_EQ(wrong, 0u);
+  const double bytes_per_shot = static_cast<double>(shots.memory_bytes()) / shots.size();
+  EXPECT_LE(bytes_per_shot, 32.0);
+  EXPECT_GE(bytes_per_shot, 31.0);  // 8 + 8 + 4 + 4 + 4 + 2 + 1, and a small table
 }
 
 TEST(FlashFrames, UnfilteredChannelEqualsHandComputation) {

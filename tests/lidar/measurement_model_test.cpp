@@ -11,8 +11,10 @@
 #include <cmath>
 #include <cstring>
 #include <random>
+#include <string>
 
 #include "lidar/frames.hpp"
+#include "lidar/shots.hpp"
 #include "lidar/time.hpp"
 
 namespace xcal::lidar {
@@ -631,6 +633,58 @@ TEST(ComputeRanges, ShotTableKeepsRejectedStatusesAndModelsTheRest) {
   EXPECT_NEAR(ranges[2].range_m, single.range_m, 1e-8);
   EXPECT_THROW(compute_ranges(w, g, sphere, std::vector<double>{1.0, 2.0}, los),
                std::invalid_argument);
+}
+
+// The shared line-of-sight layout (flash tables) models exactly what the per-shot one does:
+// the batch reads shots.los(i), whatever the layout. A table whose columns disagree, in either
+// layout, is a programming error named in the message.
+TEST(ComputeRanges, SharedLineOfSightTableGivesBitwiseThePerShotResults) {
+  const Scenario s;
+  const World w = make_world(s);
+  const InstrumentGeometry g = make_instrument();
+  const SphereSurface sphere(250.0, 0.5);
+  const auto fan = los_fan(4, 41);
+  ShotTable per_shot, shared;
+  for (std::size_t i = 0; i < 12; ++i) {
+    per_shot.push_back(s.t0_s + 0.1 * static_cast<double>(i / 4), 700.0, fan[i % 4], 800.0f,
+                       static_cast<std::uint32_t>(i / 4), static_cast<std::uint16_t>(i % 4),
+                       ShotStatus::kValid);
+  }
+  shared = per_shot;
+  shared.los_L.clear();
+  shared.los_table_L = fan;
+  for (std::size_t i = 0; i < 12; ++i) shared.los_id.push_back(static_cast<std::uint32_t>(i % 4));
+  ASSERT_TRUE(shared.validate().empty());
+  ASSERT_EQ(shared.los_layout(), LosLayout::kShared);
+  const auto a = compute_ranges(w, g, sphere, per_shot);
+  const auto b = compute_ranges(w, g, sphere, shared);
+  const auto pa = project_ranges(w, g, per_shot);
+  const auto pb = project_ranges(w, g, shared);
+  ASSERT_EQ(a.size(), b.size());
+  for (std::size_t i = 0; i < a.size(); ++i) {
+    ASSERT_EQ(a[i].status, ShotStatus::kValid);
+    EXPECT_EQ(std::memcmp(&a[i].range_m, &b[i].range_m, sizeof(double)), 0);
+    EXPECT_EQ(std::memcmp(pa[i].point_A.data(), pb[i].point_A.data(), 3 * sizeof(double)), 0);
+  }
+
+  ShotTable out_of_table = shared;
+  out_of_table.los_id[7] = 4;
+  try {
+    (void)compute_ranges(w, g, sphere, out_of_table);
+    ADD_FAILURE() << "no exception";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("los_id[7] = 4: must be < los_table_L.size() = 4"),
+              std::string::npos)
+        << e.what();
+  }
+  ShotTable both = shared;
+  both.los_L = per_shot.los_L;
+  EXPECT_THROW(project_ranges(w, g, both), std::invalid_argument);
+  ShotTable short_range = per_shot;
+  short_range.range_m.pop_back();
+  ASSERT_EQ(short_range.validate().size(), 1u);
+  EXPECT_EQ(short_range.validate()[0], "range_m has 11 entries: must be size() = 12");
+  EXPECT_THROW(project_ranges(w, g, short_range), std::invalid_argument);
 }
 
 TEST(ComputeRanges, OneAndTwoThreadsGiveBitwiseEqualResults) {

@@ -205,7 +205,9 @@ TEST(OlaL2, FileRoundTripGivesIdenticalRecordsAndShots) {
               Eigen::Vector3f(static_cast<float>(r.x_m), static_cast<float>(r.y_m),
                               static_cast<float>(r.z_m)));
   }
-  // About 63 bytes a shot (ShotTable 51 + the float spot position 12).
+  // About 63 bytes a shot (ShotTable 51 with a line of sight per shot + the float spot
+  // position 12).
+  EXPECT_EQ(scan.shots.los_layout(), LosLayout::kPerShot);
   EXPECT_LE(static_cast<double>(scan.memory_bytes()) / 1000.0, 64.0);
 }
 

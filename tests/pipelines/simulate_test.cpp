@@ -442,7 +442,7 @@ TEST_F(SimulateQuick, OlaRangesHaveThreeCentimetreNoiseAndConsistentArchiveGeome
   for (std::size_t i = 0; i < scan.shots.size(); i += 17) {
     if (scan.shots.status[i] != lidar::ShotStatus::kValid) continue;
     const auto res = lidar::compute_range(t.truth_world, t.instruments.ola_truth, *t.truth_scene,
-                                          scan.shots.t_emit_tdb_s[i], scan.shots.los_L[i]);
+                                          scan.shots.t_emit_tdb_s[i], scan.shots.los(i));
     ASSERT_EQ(res.status, lidar::ShotStatus::kValid);
     e.push_back(scan.shots.range_m[i] - res.range_m);
     // The archive's spot (B frame, from the OD trajectory, no light time) sits within the OD
