@@ -667,21 +667,32 @@ ScanReport process_scanning(const Context& ctx, const lidar::ScanConfig& scan,
     lsq.J.resize(static_cast<Eigen::Index>(fit_rows.size()), 6);
     lsq.r.resize(static_cast<Eigen::Index>(fit_rows.size()));
     lsq.parameter_names = {"c0_x", "c0_y", "c0_z", "c1_x", "c1_y", "c1_z"};
+    // Rows in parallel (two rotations per shot), then compacted in shot order.
+    std::vector<char> keep(fit_rows.size(), 0);
+    std::vector<Eigen::Vector3d> Jc(fit_rows.size());
+    tbb::parallel_for(
+        tbb::blocked_range<std::size_t>(0, fit_rows.size(), 1024),
+        [&](const tbb::blocked_range<std::size_t>& range) {
+          for (std::size_t r = range.begin(); r != range.end(); ++r) {
+            if (rr_fit[r].status != ShotStatus::kValid) continue;
+            const std::size_t k = used[fit_rows[r]];
+            const Eigen::Vector3d n_N = R_N_from_A(*ctx.world, t[k]) * rr_fit[r].normal_A;
+            const Eigen::Vector3d u_N =
+                ctx.world->spacecraft.attitude.R_N_from_S(t[k]) * geom.R_S_from_L * los[k];
+            const double nu = n_N.dot(u_N);
+            const double res = rho[k] - rr_fit[r].range_m;
+            if (std::abs(nu) < 1e-3 || std::abs(res) > 5.0) continue;
+            Jc[r] = -n_N / nu;
+            keep[r] = 1;
+          }
+        });
     std::size_t row = 0;
     for (std::size_t r = 0; r < fit_rows.size(); ++r) {
-      if (rr_fit[r].status != ShotStatus::kValid) continue;
+      if (!keep[r]) continue;
       const std::size_t k = used[fit_rows[r]];
-      const Eigen::Matrix3d RNA = R_N_from_A(*ctx.world, t[k]);
-      const Eigen::Vector3d n_N = RNA * rr_fit[r].normal_A;
-      const Eigen::Vector3d u_N =
-          ctx.world->spacecraft.attitude.R_N_from_S(t[k]) * geom.R_S_from_L * los[k];
-      const double nu = n_N.dot(u_N);
-      const double res = rho[k] - rr_fit[r].range_m;
-      if (std::abs(nu) < 1e-3 || std::abs(res) > 5.0) continue;
-      const Eigen::Vector3d Jc = -n_N / nu;
       const double dt = (t[k] - t_mid) / dt_scale;
-      lsq.J.row(static_cast<Eigen::Index>(row)) << Jc.transpose(), dt * Jc.transpose();
-      lsq.r[static_cast<Eigen::Index>(row)] = res;
+      lsq.J.row(static_cast<Eigen::Index>(row)) << Jc[r].transpose(), dt * Jc[r].transpose();
+      lsq.r[static_cast<Eigen::Index>(row)] = rho[k] - rr_fit[r].range_m;
       ++row;
     }
     lsq.J.conservativeResize(static_cast<Eigen::Index>(row), 6);
