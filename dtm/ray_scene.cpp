@@ -1,5 +1,5 @@
-// RayScene: Embree 3 (float, robust) finds the facet, double precision (Moller-Trumbore with the
-// double ray origin) gives the distance. When the float hit lands on a neighbour of the true
+// RayScene: Embree 3 (float) finds the facet, double precision (Moller-Trumbore with the double
+// ray origin) gives the distance. When the float hit lands on a neighbour of the true
 // facet (float vertices and origins are off by ~1e-5 m at 1 km), the facets around the hit
 // facet's corners are tried in double and the one the ray really crosses is returned.
 #include "dtm/ray_scene.hpp"
@@ -91,6 +91,24 @@ const std::array<Eigen::Vector3d, 13>& kDopDirections() {
     return d;
   }();
   return dirs;
+}
+
+/// Embree intersection filter that accepts every candidate hit and prefetches its facet's
+/// entry of an array of T (the facet records, else the index triples): the refinement's first
+/// load is a cache miss (the records are not what Embree's traversal reads), and Embree names
+/// the facet only when rtcIntersect1 returns, while the first candidate is known partway through
+/// the traversal, which then hides part of the miss. Measured (load 2.6-2.8): bench_models
+/// interleaved_vs_raw_embree 0.54-0.56 without, 0.57-0.60 with; RayScene alone +2-3% on that
+/// tile (30 MB of records), +0-0.5% on Bennu v14 (1.2 MB, mostly cached).
+template <typename T>
+void prefetch_candidate(const RTCFilterFunctionNArguments* args) {
+  const T* entries = static_cast<const T*>(args->geometryUserPtr);
+  for (unsigned i = 0; i < args->N; ++i) {
+    if (args->valid[i] == 0) continue;
+    const char* p = reinterpret_cast<const char*>(entries + RTCHitN_primID(args->hit, args->N, i));
+    __builtin_prefetch(p);
+    __builtin_prefetch(p + sizeof(T) - 1);
+  }
 }
 
 struct MeshScene {
@@ -218,6 +236,9 @@ struct RayScene::Impl {
   bool embree_ray(const MeshScene& ms, const Eigen::Vector3d& o, const Eigen::Vector3d& d,
                   float tnear, std::uint32_t* facet, float* t) const {
     const Eigen::Vector3d rel = o - ms.centre_m;
+    // rtcInitIntersectContext already sets RTC_INTERSECT_CONTEXT_FLAG_INCOHERENT (it is 0):
+    // Embree 3 reads the coherency flags only in its stream calls (rtcIntersect1M/NM), and
+    // setting them here measured no different. The context and ray fill are a few stores.
     RTCIntersectContext context;
     rtcInitIntersectContext(&context);
     RTCRayHit rh;
@@ -242,11 +263,12 @@ struct RayScene::Impl {
     return true;
   }
 
-  /// Embree's float test can let a ray aimed exactly at a vertex slip through the fan of
-  /// facets around it (seen on icospheres even with RTC_SCENE_FLAG_ROBUST): the ray then misses
-  /// or hits a back face. In those two cases three rays turned by 1e-6 rad (about 1 mm at
-  /// 1 km) around the original are traced; a front-face hit of one of them names a facet next
-  /// to the true crossing, and the original ray is refined in double on that neighbourhood.
+  /// Embree's float test can let a ray aimed exactly at a vertex or along an edge slip through
+  /// the facets around it (seen on icospheres even with RTC_SCENE_FLAG_ROBUST, which RayScene
+  /// does not set): the ray then misses or hits a back face. In those two cases three rays turned
+  /// by 1e-6 rad (about 1 mm at 1 km) around the original are traced; a front-face hit of one of
+  /// them names a facet next to the true crossing, and the original ray is refined in double on
+  /// that neighbourhood.
   bool recover(int m, const Eigen::Vector3d& o, const Eigen::Vector3d& d,
                lidar::SurfaceHit* hit) const {
     const MeshScene& ms = scenes[m];
@@ -426,9 +448,21 @@ RayScene::RayScene(std::vector<TriangleMesh> meshes, const RaySceneOptions& opti
     }
 
     ms.scene = rtcNewScene(im.device);
-    int flags = RTC_SCENE_FLAG_ROBUST;
+    // No RTC_SCENE_FLAG_ROBUST: Embree's exactness is not what the answer rests on. The double
+    // refinement and its neighbour search correct a float hit on the wrong facet, and a ray
+    // that slips through an edge or vertex (which the robust flag did not prevent either)
+    // misses or meets a back face, and is recovered. Without the flag Embree uses its fast
+    // BVH8/Triangle4 kernels instead of the robust Triangle4v ones: 9-16% faster RayScene rays
+    // on Bennu v14, 5% on the bench_models tile (bench_dtm header), and on 1M random Bennu rays
+    // the same hit flags, facets and bits as with the flag.
+    int flags = RTC_SCENE_FLAG_NONE;
     if (mesh.facets.size() > options.compact_above_facets) flags |= RTC_SCENE_FLAG_COMPACT;
     rtcSetSceneFlags(ms.scene, static_cast<RTCSceneFlags>(flags));
+    // MEDIUM, not HIGH: spatial splits (HIGH; Embree 3 uses them only without the robust and
+    // compact flags) built 1.3-1.8x slower (2M facets 3.9 s against 3.0 s, 8M 16.7 s against
+    // 11.4 s) and traced no faster on Bennu v14, the 2M sphere or the bench_models tile (within
+    // 1%, run-to-run noise): DTM facets are compact, near-equilateral triangles, which split
+    // clipping gains little on.
     rtcSetSceneBuildQuality(ms.scene, RTC_BUILD_QUALITY_MEDIUM);
     RTCGeometry geom = rtcNewGeometry(im.device, RTC_GEOMETRY_TYPE_TRIANGLE);
     rtcSetSharedGeometryBuffer(geom, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT3,
@@ -437,6 +471,16 @@ RayScene::RayScene(std::vector<TriangleMesh> meshes, const RaySceneOptions& opti
     static_assert(sizeof(std::array<std::uint32_t, 3>) == 3 * sizeof(std::uint32_t));
     rtcSetSharedGeometryBuffer(geom, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3, mesh.facets.data(),
                                0, 3 * sizeof(std::uint32_t), mesh.facets.size());
+    // Prefetch of what the refinement reads first, at every candidate hit (see
+    // prefetch_candidate). The filter is set on both paths so that with and without records
+    // Embree runs the same code: with a filter it can report the other of two tied candidates.
+    if (!ms.records.empty()) {
+      rtcSetGeometryUserData(geom, ms.records.data());
+      rtcSetGeometryIntersectFilterFunction(geom, prefetch_candidate<FacetRecord>);
+    } else {
+      rtcSetGeometryUserData(geom, const_cast<std::array<std::uint32_t, 3>*>(mesh.facets.data()));
+      rtcSetGeometryIntersectFilterFunction(geom, prefetch_candidate<std::array<std::uint32_t, 3>>);
+    }
     rtcCommitGeometry(geom);
     rtcAttachGeometry(ms.scene, geom);
     rtcReleaseGeometry(geom);

@@ -12,6 +12,22 @@
 //   sphere_2m vs_raw_embree_2m 0.55-0.65 before, 0.67-0.73 after.
 //   40M-facet scale (no records: above facet_copy_max_facets): load 6.3 s, build 14.9 s,
 //   peak 3.92 GB (before: 6.9 s, 14.2 s, 3.92 GB).
+// Two peers since issue #3's second round: vs_raw_embree (the headline) is against the peer
+// above, unchanged (RTC_SCENE_FLAG_ROBUST, Embree's default build quality); the _matched keys
+// are against a peer built as RayScene now builds (no robust flag, medium quality), which shows
+// RayScene's own overhead. Neither peer calls xcal code.
+// Measured 2026-12-13, second round (load average 2.8-3.1; old RayScene, robust and without
+// the candidate prefetch, linked into this same bench for "before", alternate runs):
+//   bennu_v14 vs_raw_embree 0.597-0.610 before, 0.680-0.713 after (RTC_SCENE_FLAG_ROBUST
+//   dropped, candidate prefetch); vs_raw_embree_matched 0.60-0.64 after; vs_cgal 5.0-5.8
+//   before, 5.7-6.4 after. sphere_2m vs_raw_embree_2m 0.67-0.71 before, 0.72-0.76 after
+//   (matched 0.68-0.70). The 0.70 target is met in 3 of 4 runs (0.680 in the fourth); the
+//   vs_cgal >= 10 target cannot be: raw Embree is 7.7-9x CGAL here, so RayScene would have to
+//   beat raw Embree by 10-30%.
+//   Not kept: RTC_BUILD_QUALITY_HIGH (no faster, 1.3-1.8x the build), context coherency
+//   flags (no effect on rtcIntersect1), recovery rays as one rtcIntersect4 packet (noise).
+//   40M-facet scale (compact, no records): load 6.8-9.1 s, build 14.2-22.2 s (the slower with
+//   the machine slower overall: the PLY write took 6.9 s against 4.5 s), peak 3.92 GB.
 #include <benchmark/benchmark.h>
 #include <embree3/rtcore.h>
 #include <sys/resource.h>
@@ -101,10 +117,17 @@ Rays make_rays(std::size_t n, double aim_m, std::uint64_t seed) {
   return r;
 }
 
-/// The peer: one Embree scene of the same float geometry, single rays, no refinement.
+/// The peer: one Embree scene of the same float geometry, single rays, no refinement. Built
+/// with RTC_SCENE_FLAG_ROBUST and Embree's default build quality (MEDIUM) unless told otherwise:
+/// the headline peer, unchanged since issue #3 opened. The matched peer (kRaySceneFlags) is built
+/// as RayScene builds its scenes, so that its ratio shows RayScene's own overhead.
+constexpr RTCSceneFlags kDefaultPeerFlags = RTC_SCENE_FLAG_ROBUST;
+constexpr RTCSceneFlags kRaySceneFlags = RTC_SCENE_FLAG_NONE;  // with RTC_BUILD_QUALITY_MEDIUM
+
 class RawEmbree {
  public:
-  explicit RawEmbree(const TriangleMesh& mesh) {
+  explicit RawEmbree(const TriangleMesh& mesh, RTCSceneFlags flags = kDefaultPeerFlags,
+                     bool medium_quality = false) {
     Eigen::AlignedBox3d box;
     for (const auto& v : mesh.vertices_m) box.extend(v);
     centre_ = box.center();
@@ -114,7 +137,8 @@ class RawEmbree {
         vertices_[3 * i + k] = static_cast<float>(mesh.vertices_m[i][k] - centre_[k]);
     device_ = rtcNewDevice("verbose=0");
     scene_ = rtcNewScene(device_);
-    rtcSetSceneFlags(scene_, RTC_SCENE_FLAG_ROBUST);
+    rtcSetSceneFlags(scene_, flags);
+    if (medium_quality) rtcSetSceneBuildQuality(scene_, RTC_BUILD_QUALITY_MEDIUM);
     RTCGeometry geom = rtcNewGeometry(device_, RTC_GEOMETRY_TYPE_TRIANGLE);
     rtcSetSharedGeometryBuffer(geom, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT3, vertices_.data(),
                                0, 12, mesh.num_vertices());
@@ -166,6 +190,7 @@ struct Subject {
   Rays rays;
   std::unique_ptr<xcal::dtm::RayScene> scene;
   std::unique_ptr<RawEmbree> raw;
+  std::unique_ptr<RawEmbree> raw_matched;  // RayScene's build settings
   std::unique_ptr<xcal::dtm::CgalReference> cgal;
 };
 
@@ -179,6 +204,7 @@ void add_subject(const std::string& name, TriangleMesh mesh, std::size_t num_ray
   s.name = name;
   s.rays = make_rays(num_rays, 300.0, 7);
   s.raw = std::make_unique<RawEmbree>(mesh);
+  s.raw_matched = std::make_unique<RawEmbree>(mesh, kRaySceneFlags, true);
   s.cgal = std::make_unique<xcal::dtm::CgalReference>(std::vector<TriangleMesh>{mesh});
   s.scene = std::make_unique<xcal::dtm::RayScene>(std::vector<TriangleMesh>{mesh});
   s.mesh = std::move(mesh);
@@ -207,6 +233,13 @@ void BM_RawEmbree(benchmark::State& state) {
   const Subject& s = subjects()[state.range(0)];
   float t;
   run_rays(state, s, [&](const auto& o, const auto& d) { return s.raw->intersect(o, d, &t); });
+  state.SetLabel(s.name);
+}
+void BM_RawEmbreeMatched(benchmark::State& state) {
+  const Subject& s = subjects()[state.range(0)];
+  float t;
+  run_rays(state, s,
+           [&](const auto& o, const auto& d) { return s.raw_matched->intersect(o, d, &t); });
   state.SetLabel(s.name);
 }
 void BM_CgalAabbTree(benchmark::State& state) {
@@ -238,14 +271,18 @@ double rate(const Subject& s, F trace) {
 /// summary line. One pass of 100k rays lasts 20-100 ms: on the shared machine a single pass of
 /// each gave ratios from 0.59 to 0.91 for the same code (another job's burst lands on one tracer
 /// only); interleaving exposes both to the same load and the best pass is the least disturbed.
-template <typename A, typename B>
-std::pair<double, double> best_rates(const Subject& s, int rounds, A trace_a, B trace_b) {
-  double best_a = 0.0, best_b = 0.0;
+struct BestRates {
+  double scene = 0.0, raw = 0.0, raw_matched = 0.0;
+};
+template <typename A, typename B, typename C>
+BestRates best_rates(const Subject& s, int rounds, A trace_scene, B trace_raw, C trace_matched) {
+  BestRates best;
   for (int r = 0; r < rounds; ++r) {
-    best_a = std::max(best_a, rate(s, trace_a));
-    best_b = std::max(best_b, rate(s, trace_b));
+    best.scene = std::max(best.scene, rate(s, trace_scene));
+    best.raw = std::max(best.raw, rate(s, trace_raw));
+    best.raw_matched = std::max(best.raw_matched, rate(s, trace_matched));
   }
-  return {best_a, best_b};
+  return best;
 }
 
 }  // namespace
@@ -268,6 +305,7 @@ int main(int argc, char** argv) {
   for (int k = 0; k < 2; ++k) {
     benchmark::RegisterBenchmark("RayScene", BM_RayScene)->Arg(k);
     benchmark::RegisterBenchmark("RawEmbree", BM_RawEmbree)->Arg(k);
+    benchmark::RegisterBenchmark("RawEmbreeMatched", BM_RawEmbreeMatched)->Arg(k);
     benchmark::RegisterBenchmark("CgalAabbTree", BM_CgalAabbTree)->Arg(k);
   }
   benchmark::Initialize(&argc, argv);
@@ -278,21 +316,24 @@ int main(int argc, char** argv) {
   xcal::lidar::SurfaceHit hit;
   float t;
   constexpr int kRounds = 7;
-  const auto [r_scene, r_raw] = best_rates(
+  const BestRates r = best_rates(
       s, kRounds, [&](const auto& o, const auto& d) { return s.scene->intersect(o, d, &hit); },
-      [&](const auto& o, const auto& d) { return s.raw->intersect(o, d, &t); });
+      [&](const auto& o, const auto& d) { return s.raw->intersect(o, d, &t); },
+      [&](const auto& o, const auto& d) { return s.raw_matched->intersect(o, d, &t); });
   double r_cgal = 0.0;
   for (int r = 0; r < 2; ++r)
     r_cgal = std::max(r_cgal, rate(s, [&](const auto& o, const auto& d) {
                         return s.cgal->intersect(o, d, &hit);
                       }));
   const Subject& big = subjects()[1];
-  const auto [b_scene, b_raw] = best_rates(
+  const BestRates b = best_rates(
       big, kRounds, [&](const auto& o, const auto& d) { return big.scene->intersect(o, d, &hit); },
-      [&](const auto& o, const auto& d) { return big.raw->intersect(o, d, &t); });
-  std::printf("%s: RayScene %.0f rays/s, raw Embree %.0f, CGAL %.0f\n", s.name.c_str(), r_scene,
-              r_raw, r_cgal);
-  std::printf("%s: RayScene %.0f rays/s, raw Embree %.0f\n", big.name.c_str(), b_scene, b_raw);
+      [&](const auto& o, const auto& d) { return big.raw->intersect(o, d, &t); },
+      [&](const auto& o, const auto& d) { return big.raw_matched->intersect(o, d, &t); });
+  std::printf("%s: RayScene %.0f rays/s, raw Embree %.0f (matched %.0f), CGAL %.0f\n",
+              s.name.c_str(), r.scene, r.raw, r.raw_matched, r_cgal);
+  std::printf("%s: RayScene %.0f rays/s, raw Embree %.0f (matched %.0f)\n", big.name.c_str(),
+              b.scene, b.raw, b.raw_matched);
   subjects().clear();
 
   // Scale: a global mesh of ~40 million facets through binary PLY.
@@ -328,11 +369,15 @@ int main(int argc, char** argv) {
   const double trace_rate = rays.origins.size() / seconds_since(t0);
   std::printf("scale: %zu facets, load %.1f s, build %.1f s, %zu/%zu rays hit, %.0f rays/s\n",
               num_facets, load_s, build_s, hits, rays.origins.size(), trace_rate);
+  // vs_raw_embree and vs_raw_embree_2m: against the default peer (robust flag, default build
+  // quality); the _matched keys: against the peer built with RayScene's own settings.
   std::printf(
       "bench dtm: vs_raw_embree=%.3f vs_cgal=%.1f rays_per_s=%.0f raw_embree_rays_per_s=%.0f "
-      "cgal_rays_per_s=%.0f vs_raw_embree_2m=%.3f facets_scale=%zu load_40m_s=%.2f "
-      "build_40m_s=%.2f peak_gb=%.2f\n",
-      r_scene / r_raw, r_scene / r_cgal, r_scene, r_raw, r_cgal, b_scene / b_raw, num_facets,
-      load_s, build_s, peak_gb());
+      "cgal_rays_per_s=%.0f vs_raw_embree_2m=%.3f vs_raw_embree_matched=%.3f "
+      "raw_embree_matched_rays_per_s=%.0f vs_raw_embree_2m_matched=%.3f facets_scale=%zu "
+      "load_40m_s=%.2f build_40m_s=%.2f peak_gb=%.2f\n",
+      r.scene / r.raw, r.scene / r_cgal, r.scene, r.raw, r_cgal, b.scene / b.raw,
+      r.scene / r.raw_matched, r.raw_matched, b.scene / b.raw_matched, num_facets, load_s, build_s,
+      peak_gb());
   return 0;
 }

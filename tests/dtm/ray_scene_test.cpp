@@ -11,6 +11,8 @@
 #include <cstdlib>
 #include <cstring>
 #include <random>
+#include <utility>
+#include <vector>
 
 #include "dtm/cgal_reference.hpp"
 #include "dtm/mesh_io.hpp"
@@ -106,10 +108,19 @@ TEST(RayScene, AgreesWithCgalOnARoughTenCentimetreTile) {
   EXPECT_LE(c.max_diff_m, kAgree_m);
 }
 
-TEST(RayScene, RaysThroughIcosphereVerticesAndEdgesNeverMiss) {
+/// The scene options the never-miss tests run under: the default (Embree's fast BVH8 kernels)
+/// and the compact BVH4 layout that meshes above compact_above_facets get (a 40M-facet global
+/// model); neither sets RTC_SCENE_FLAG_ROBUST, so these rays are the recovery's to find.
+std::vector<std::pair<const char*, RaySceneOptions>> never_miss_variants() {
+  RaySceneOptions compact;
+  compact.compact_above_facets = 0;
+  return {{"default", RaySceneOptions{}}, {"compact", compact}};
+}
+
+void rays_through_icosphere_vertices_and_edges_never_miss(const RaySceneOptions& options) {
   const double r = 250.0;
   const TriangleMesh ico = testing::make_icosphere(3, r);
-  const RayScene scene({ico});
+  const RayScene scene({ico}, options);
   std::mt19937_64 rng(3);
   std::uniform_real_distribution<double> lambda(0.0, 1.0), dist(10.0, 1000.0);
   std::size_t misses = 0, rays = 0;
@@ -143,9 +154,16 @@ TEST(RayScene, RaysThroughIcosphereVerticesAndEdgesNeverMiss) {
   EXPECT_LE(worst, 1e-9);
 }
 
-TEST(RayScene, RaysAtCubeCornersAlongAndAcrossEdgesNeverMiss) {
+TEST(RayScene, RaysThroughIcosphereVerticesAndEdgesNeverMiss) {
+  for (const auto& [name, options] : never_miss_variants()) {
+    SCOPED_TRACE(name);
+    rays_through_icosphere_vertices_and_edges_never_miss(options);
+  }
+}
+
+void rays_at_cube_corners_along_and_across_edges_never_miss(const RaySceneOptions& options) {
   const TriangleMesh cube = testing::make_cube(1.0);
-  const RayScene scene({cube});
+  const RayScene scene({cube}, options);
   lidar::SurfaceHit hit;
   std::size_t misses = 0;
   double worst = 0.0;
@@ -187,6 +205,13 @@ TEST(RayScene, RaysAtCubeCornersAlongAndAcrossEdgesNeverMiss) {
   // Through the centre of the top face along its diagonal edge between the two triangles.
   ASSERT_TRUE(scene.intersect({0.0, 0.0, 3.0}, {0.0, 0.0, -1.0}, &hit));
   EXPECT_NEAR(hit.distance_m, 2.0, 1e-15);
+}
+
+TEST(RayScene, RaysAtCubeCornersAlongAndAcrossEdgesNeverMiss) {
+  for (const auto& [name, options] : never_miss_variants()) {
+    SCOPED_TRACE(name);
+    rays_at_cube_corners_along_and_across_edges_never_miss(options);
+  }
 }
 
 TEST(RayScene, FirstListedMeshWinsEvenWhenTheSecondIsNearer) {
