@@ -15,6 +15,21 @@
 // batch 1.10-1.17 M shots/s on one thread against RayScene's 1.68-1.86 M rays/s (vs_rayscene
 // 0.63-0.65, was 0.46-0.55). The target of 0.5 is not met: RayScene::intersect alone costs
 // 1.4-1.9 raw Embree rays. See docs/models.md, Performance.
+// Second round (RayScene without RTC_SCENE_FLAG_ROBUST, with the candidate prefetch; load
+// average 2.9-3.1, old RayScene linked into this same bench for "before", alternate runs):
+// vs_raw_embree 0.37-0.39 before, 0.35-0.41 after (0.35-0.49 over the day's runs; raw Embree
+// at 2.0-3.6 M rays/s from run to run: the separate warm google-benchmark loops are the noise);
+// RayScene alone over raw Embree (rayscene_vs_raw_embree) 0.59-0.62 before, 0.66-0.69 after. The
+// headline peer is unchanged (robust, medium build); vs_raw_embree_matched is against a peer built
+// as RayScene now builds (0.34-0.37 after). The interleaved_ keys give the same ratios from 25
+// interleaved passes (every runner starts from caches the others left, as a long scan over a large
+// DTM does): interleaved_vs_raw_embree 0.49-0.57 before, 0.53-0.57 after (0.53-0.61 over the day's
+// runs), interleaved_rayscene_vs_raw_embree 0.70-0.74 before, 0.74-0.79 after. The 0.5 target
+// is met on the interleaved ratio only, and was there already before this round; on the
+// headline it is not. Profile of the one-thread batch after (perf): Embree ~47 %, RayScene's
+// refinement ~17 % (mostly the stall on the facet record's first load: 30 MB of records for
+// this tile), the model ~25 % (compute_range_from 10 %, poses 4 %, the shot's set-up 3.5 %,
+// slerp 1.6 %, aberration 2.3 %, attitude lookup 1.2 %, intersect_facet 1.5 %).
 #include <benchmark/benchmark.h>
 #include <embree3/rtcore.h>
 #include <sys/resource.h>
@@ -22,8 +37,10 @@
 #include <tbb/info.h>
 #include <tbb/task_arena.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <ctime>
 #include <limits>
 #include <map>
 #include <memory>
@@ -108,7 +125,8 @@ struct Setup {
   std::vector<double> model_range_m;
   std::unique_ptr<dtm::RayScene> scene;
   RTCDevice device = nullptr;
-  RTCScene raw = nullptr;
+  RTCScene raw = nullptr;          // the headline peer: robust flag, medium build (unchanged)
+  RTCScene raw_matched = nullptr;  // built as RayScene builds (no robust flag, medium build)
   Eigen::Vector3d centre_A = Eigen::Vector3d::Zero();  // raw Embree geometry is relative to it
   std::size_t facets = 0;
   double casts_per_shot = 0.0, iterations_per_shot = 0.0, valid_fraction = 0.0;
@@ -172,35 +190,41 @@ void build_setup(Setup* s) {
 
   dtm::TriangleMesh mesh = terrain_tile(n_A);
   s->facets = mesh.facets.size();
-  // The raw peer: one Embree scene of the same mesh with RayScene's flags (robust, medium
-  // build), geometry relative to the same centre (the bounding-box centre).
+  // The raw peers: Embree scenes of the same mesh, geometry relative to the same centre (the
+  // bounding-box centre). The headline peer keeps the flags RayScene had when issue #4 opened
+  // (robust, medium build); the matched peer has RayScene's current ones (no robust flag).
   Eigen::AlignedBox3d box;
   for (const auto& v : mesh.vertices_m) box.extend(v);
   const Eigen::Vector3d centre = box.center();
   s->device = rtcNewDevice("verbose=0");
-  s->raw = rtcNewScene(s->device);
-  rtcSetSceneFlags(s->raw, RTC_SCENE_FLAG_ROBUST);
-  rtcSetSceneBuildQuality(s->raw, RTC_BUILD_QUALITY_MEDIUM);
-  RTCGeometry geom = rtcNewGeometry(s->device, RTC_GEOMETRY_TYPE_TRIANGLE);
-  auto* vb = static_cast<float*>(rtcSetNewGeometryBuffer(geom, RTC_BUFFER_TYPE_VERTEX, 0,
-                                                         RTC_FORMAT_FLOAT3, 3 * sizeof(float),
-                                                         mesh.vertices_m.size()));
-  for (std::size_t i = 0; i < mesh.vertices_m.size(); ++i) {
-    const Eigen::Vector3d r = mesh.vertices_m[i] - centre;
-    vb[3 * i] = static_cast<float>(r.x());
-    vb[3 * i + 1] = static_cast<float>(r.y());
-    vb[3 * i + 2] = static_cast<float>(r.z());
-  }
-  auto* ib = static_cast<std::uint32_t*>(
-      rtcSetNewGeometryBuffer(geom, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3,
-                              3 * sizeof(std::uint32_t), mesh.facets.size()));
-  for (std::size_t f = 0; f < mesh.facets.size(); ++f) {
-    for (int k = 0; k < 3; ++k) ib[3 * f + k] = mesh.facets[f][k];
-  }
-  rtcCommitGeometry(geom);
-  rtcAttachGeometry(s->raw, geom);
-  rtcReleaseGeometry(geom);
-  rtcCommitScene(s->raw);
+  auto raw_scene = [&](RTCSceneFlags flags) {
+    RTCScene scene = rtcNewScene(s->device);
+    rtcSetSceneFlags(scene, flags);
+    rtcSetSceneBuildQuality(scene, RTC_BUILD_QUALITY_MEDIUM);
+    RTCGeometry geom = rtcNewGeometry(s->device, RTC_GEOMETRY_TYPE_TRIANGLE);
+    auto* vb = static_cast<float*>(rtcSetNewGeometryBuffer(geom, RTC_BUFFER_TYPE_VERTEX, 0,
+                                                           RTC_FORMAT_FLOAT3, 3 * sizeof(float),
+                                                           mesh.vertices_m.size()));
+    for (std::size_t i = 0; i < mesh.vertices_m.size(); ++i) {
+      const Eigen::Vector3d r = mesh.vertices_m[i] - centre;
+      vb[3 * i] = static_cast<float>(r.x());
+      vb[3 * i + 1] = static_cast<float>(r.y());
+      vb[3 * i + 2] = static_cast<float>(r.z());
+    }
+    auto* ib = static_cast<std::uint32_t*>(
+        rtcSetNewGeometryBuffer(geom, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3,
+                                3 * sizeof(std::uint32_t), mesh.facets.size()));
+    for (std::size_t f = 0; f < mesh.facets.size(); ++f) {
+      for (int k = 0; k < 3; ++k) ib[3 * f + k] = mesh.facets[f][k];
+    }
+    rtcCommitGeometry(geom);
+    rtcAttachGeometry(scene, geom);
+    rtcReleaseGeometry(geom);
+    rtcCommitScene(scene);
+    return scene;
+  };
+  s->raw = raw_scene(RTC_SCENE_FLAG_ROBUST);
+  s->raw_matched = raw_scene(RTC_SCENE_FLAG_NONE);
   s->centre_A = centre;
   std::vector<dtm::TriangleMesh> meshes;
   meshes.push_back(std::move(mesh));
@@ -226,6 +250,41 @@ void build_setup(Setup* s) {
     if (r.status == lidar::ShotStatus::kValid) single_casts += r.casts;
   }
   s->single_casts_per_shot = static_cast<double>(single_casts) / (valid / 10.0);
+}
+
+// One raw rtcIntersect1 of shot i's first ray on `scene`; the ray's tfar (infinite on a miss).
+float raw_ray(const Setup& s, RTCScene scene, std::size_t i) {
+  const Eigen::Vector3d o = s.ray_origin_A[i] - s.centre_A;
+  const Eigen::Vector3d& d = s.ray_direction_A[i];
+  RTCIntersectContext context;
+  rtcInitIntersectContext(&context);
+  RTCRayHit rh;
+  rh.ray.org_x = static_cast<float>(o.x());
+  rh.ray.org_y = static_cast<float>(o.y());
+  rh.ray.org_z = static_cast<float>(o.z());
+  rh.ray.dir_x = static_cast<float>(d.x());
+  rh.ray.dir_y = static_cast<float>(d.y());
+  rh.ray.dir_z = static_cast<float>(d.z());
+  rh.ray.tnear = 0.0f;
+  rh.ray.tfar = std::numeric_limits<float>::infinity();
+  rh.ray.time = 0.0f;
+  rh.ray.mask = 0xFFFFFFFFu;
+  rh.ray.id = 0;
+  rh.ray.flags = 0;
+  rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
+  rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+  rtcIntersect1(scene, &context, &rh);
+  return rh.ray.tfar;
+}
+
+void BM_RawEmbreeIntersect1Matched(benchmark::State& state) {
+  const Setup& s = *g_setup;
+  std::size_t i = 0;
+  for (auto _ : state) {
+    benchmark::DoNotOptimize(raw_ray(s, s.raw_matched, i));
+    if (++i == s.t_e.size()) i = 0;
+  }
+  state.SetItemsProcessed(state.iterations());
 }
 
 void BM_RawEmbreeIntersect1(benchmark::State& state) {
@@ -335,6 +394,7 @@ void BM_ComputeRangesAllThreads(benchmark::State& state) {
 }
 
 BENCHMARK(BM_RawEmbreeIntersect1);
+BENCHMARK(BM_RawEmbreeIntersect1Matched);
 BENCHMARK(BM_RaySceneIntersect);
 BENCHMARK(BM_ComputeRange);
 BENCHMARK(BM_ComputeRangesOneThread)->Unit(benchmark::kMillisecond);
@@ -355,6 +415,71 @@ class CapturingReporter : public benchmark::ConsoleReporter {
   std::map<std::string, double> rate;
 };
 
+double thread_cpu_s() {
+  timespec ts{};
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+  return ts.tv_sec + 1e-9 * ts.tv_nsec;
+}
+
+// Items per thread-CPU second of one call of f (which handles `items` items).
+template <typename F>
+double pass_rate(std::size_t items, F f) {
+  const double t0 = thread_cpu_s();
+  f();
+  return items / (thread_cpu_s() - t0);
+}
+
+// The summary rates: the best of `rounds` interleaved passes of each tracer over all shots (one
+// thread, thread CPU time), as in bench_dtm: on the shared machine the separate google-benchmark
+// runs above saw raw Embree move by 40% from run to run, and a burst of another job lands on one
+// runner only; interleaving exposes all to the same load and the best pass is the least
+// disturbed.
+struct Interleaved {
+  double raw = 0.0, raw_matched = 0.0, scene = 0.0, model = 0.0, model_no_partials = 0.0;
+};
+
+Interleaved interleaved_rates(const Setup& s, int rounds) {
+  Interleaved best;
+  const std::size_t n = s.t_e.size();
+  lidar::ModelOptions no_partials;
+  no_partials.compute_partials = false;
+  tbb::task_arena one(1);  // the calling thread runs the batch: its CPU time is the batch's
+  for (int r = 0; r < rounds; ++r) {
+    float sink = 0.0f;
+    best.raw = std::max(best.raw, pass_rate(n, [&] {
+                          for (std::size_t i = 0; i < n; ++i) sink += raw_ray(s, s.raw, i);
+                        }));
+    best.raw_matched = std::max(best.raw_matched, pass_rate(n, [&] {
+                                  for (std::size_t i = 0; i < n; ++i)
+                                    sink += raw_ray(s, s.raw_matched, i);
+                                }));
+    best.scene = std::max(best.scene, pass_rate(n, [&] {
+                            lidar::SurfaceHit hit;
+                            for (std::size_t i = 0; i < n; ++i) {
+                              if (s.scene->intersect(s.ray_origin_A[i], s.ray_direction_A[i], &hit))
+                                sink += 1.0f;
+                            }
+                          }));
+    best.model = std::max(best.model, pass_rate(n, [&] {
+                            one.execute([&] {
+                              auto results = lidar::compute_ranges(s.world, s.instrument, *s.scene,
+                                                                   s.t_e, s.los_L);
+                              benchmark::DoNotOptimize(results.data());
+                            });
+                          }));
+    best.model_no_partials = std::max(best.model_no_partials, pass_rate(n, [&] {
+                                        one.execute([&] {
+                                          auto results =
+                                              lidar::compute_ranges(s.world, s.instrument, *s.scene,
+                                                                    s.t_e, s.los_L, no_partials);
+                                          benchmark::DoNotOptimize(results.data());
+                                        });
+                                      }));
+    benchmark::DoNotOptimize(sink);
+  }
+  return best;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -367,29 +492,43 @@ int main(int argc, char** argv) {
   benchmark::Shutdown();
 
   const double raw = reporter.rate["BM_RawEmbreeIntersect1"];
+  const double raw_matched = reporter.rate["BM_RawEmbreeIntersect1Matched"];
   const double scene = reporter.rate["BM_RaySceneIntersect"];
   const double single = reporter.rate["BM_ComputeRange"];
   const double model = reporter.rate["BM_ComputeRangesOneThread"];
   const double model_no_partials = reporter.rate["BM_ComputeRangesOneThreadNoPartials"];
   const double batch = reporter.rate["BM_ComputeRangesAllThreads/real_time"];
   const double projection = reporter.rate["BM_ProjectRange"];
+  const Interleaved best = interleaved_rates(setup, 25);
   rusage usage{};
   getrusage(RUSAGE_SELF, &usage);
   rtcReleaseScene(setup.raw);
+  rtcReleaseScene(setup.raw_matched);
   rtcReleaseDevice(setup.device);
-  // vs_raw_embree: the model's shots per second (batch, one thread) over raw rtcIntersect1 rays
-  // per second (one thread), same mesh, same rays.
+  auto ratio = [](double a, double b) { return b > 0 ? a / b : NAN; };
+  // vs_raw_embree (the headline, method unchanged): the model's shots per second (batch, one
+  // thread) over raw rtcIntersect1 rays per second (one thread) of the headline peer (robust
+  // flag, medium build), same mesh, same rays, from the google-benchmark runs above;
+  // vs_raw_embree_matched: over the peer built as RayScene builds. The interleaved_ keys: the
+  // same ratios from the best of 25 interleaved passes (interleaved_rates), where every pass
+  // starts with caches the other runners left (the google-benchmark loops run warm).
   std::printf(
       "bench models: vs_raw_embree=%.3f casts_per_shot=%.3f shots_per_s=%.0f "
       "iterations_per_shot=%.2f raw_embree_rays_per_s=%.0f rayscene_rays_per_s=%.0f "
       "vs_rayscene=%.3f single_shot_per_s=%.0f single_shot_vs_raw_embree=%.3f "
       "single_shot_casts=%.3f batch_all_threads_shots_per_s=%.0f threads=%d "
       "projections_per_s=%.0f valid_fraction=%.4f facets=%zu peak_rss_mb=%.1f "
+      "vs_raw_embree_matched=%.3f raw_embree_matched_rays_per_s=%.0f "
+      "rayscene_vs_raw_embree=%.3f rayscene_vs_raw_embree_matched=%.3f "
+      "interleaved_vs_raw_embree=%.3f interleaved_vs_raw_embree_matched=%.3f "
+      "interleaved_rayscene_vs_raw_embree=%.3f interleaved_no_partials_vs_raw_embree=%.3f "
       "no_partials_shots_per_s=%.0f no_partials_vs_raw_embree=%.3f\n",
-      raw > 0 ? model / raw : NAN, setup.casts_per_shot, model, setup.iterations_per_shot, raw,
-      scene, scene > 0 ? model / scene : NAN, single, raw > 0 ? single / raw : NAN,
-      setup.single_casts_per_shot, batch, tbb::info::default_concurrency(), projection,
-      setup.valid_fraction, setup.facets, usage.ru_maxrss / 1024.0, model_no_partials,
-      raw > 0 ? model_no_partials / raw : NAN);
+      ratio(model, raw), setup.casts_per_shot, model, setup.iterations_per_shot, raw, scene,
+      ratio(model, scene), single, ratio(single, raw), setup.single_casts_per_shot, batch,
+      tbb::info::default_concurrency(), projection, setup.valid_fraction, setup.facets,
+      usage.ru_maxrss / 1024.0, ratio(model, raw_matched), raw_matched, ratio(scene, raw),
+      ratio(scene, raw_matched), ratio(best.model, best.raw), ratio(best.model, best.raw_matched),
+      ratio(best.scene, best.raw), ratio(best.model_no_partials, best.raw), model_no_partials,
+      ratio(model_no_partials, raw));
   return 0;
 }
