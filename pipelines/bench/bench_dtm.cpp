@@ -28,6 +28,9 @@
 //   flags (no effect on rtcIntersect1), recovery rays as one rtcIntersect4 packet (noise).
 //   40M-facet scale (compact, no records): load 6.8-9.1 s, build 14.2-22.2 s (the slower with
 //   the machine slower overall: the PLY write took 6.9 s against 4.5 s), peak 3.92 GB.
+//   Again at load 0.7-1.0: vs_raw_embree 0.670-0.683 before, 0.741-0.753 after (matched
+//   0.66-0.68), vs_cgal 5.3-5.5 before, 5.8-6.3 after, vs_raw_embree_2m 0.70-0.71 before,
+//   0.72-0.74 after; 40M: load 6.3 s, build 13.4 s, peak 3.92 GB.
 #include <benchmark/benchmark.h>
 #include <embree3/rtcore.h>
 #include <sys/resource.h>

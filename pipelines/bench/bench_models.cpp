@@ -30,6 +30,8 @@
 // refinement ~17 % (mostly the stall on the facet record's first load: 30 MB of records for
 // this tile), the model ~25 % (compute_range_from 10 %, poses 4 %, the shot's set-up 3.5 %,
 // slerp 1.6 %, aberration 2.3 %, attitude lookup 1.2 %, intersect_facet 1.5 %).
+// Again at load 0.2-1.0: vs_raw_embree 0.37-0.42 before, 0.27-0.50 after (raw Embree 2.6-3.7 M
+// rays/s); interleaved_vs_raw_embree 0.56-0.58 before, 0.52-0.63 after.
 #include <benchmark/benchmark.h>
 #include <embree3/rtcore.h>
 #include <sys/resource.h>
