@@ -22,6 +22,11 @@
 // `bench run: orbital_b_s=151.9 peak_gb=3.07 quick_s=12.4`; then by hand (load ~1.5) 142.4 s
 // wall, 3.08 GB: pipeline 120.3 s (prefit 23.4, registration 28.8 of it targets 15.6, outputs
 // 15.0, trajectory 11.7, estimation 9.6, dtm 6.7, decode 4.8, precision 4.4) + figures ~22 s.
+// Then (same day) scans of a pass run concurrently, the glibc malloc tunables (4.3 M -> ~10 k
+// page faults in xcal), CSVs by fmt, report.py's faster CSV reader, RayScene without the robust
+// flag: `bench run: orbital_b_s=83.1 peak_gb=4.44 quick_s=8.7 ... targets_120s_8gb=met`
+// (load 0.7 at start): pipeline 63.0 s + figures ~20 s; stage sums over scans (two at once):
+// registration 36.3 (targets 13.5), prefit 24.8, trajectory 14.4, estimation 12.3.
 #include <benchmark/benchmark.h>
 #include <fcntl.h>
 #include <signal.h>
