@@ -1183,7 +1183,11 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
     prob.r.conservativeResize(static_cast<Eigen::Index>(row));
     prob.group.resize(row);
     prob.noise_class.resize(row);
-    fit = registration::solve_grouped_lsq(prob);
+    // The flash returns short of the surface are a one-sided population (SPEC section 8):
+    // fitted as a mixture component, so that they do not pull the bias toward the spacecraft.
+    registration::GroupedLsqOptions lsq_options;
+    lsq_options.near_side_outliers = true;
+    fit = registration::solve_grouped_lsq(prob, lsq_options);
     if (fit.status == registration::LsqStatus::kDegenerate && (clock_b || clock_a) &&
         clock_note.empty()) {
       // The drift is a range scale: over one scan's few metres of range spread it is usually
@@ -1361,6 +1365,8 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
       {"boresight_mdeg", {num(bore_mdeg.x()), num(bore_mdeg.y())}},
       {"boresight_sigma_mdeg", {num(bore_sigma_mdeg.x()), num(bore_sigma_mdeg.y())}},
       {"frame_jitter_sd_m", num(fit.sigma_group_m)},
+      {"outlier_fraction", num(fit.outlier_fraction)},
+      {"outlier_mean_m", num(fit.outlier_mean_m)},
       {"fit", fit.message},
       {"clock", clock_json},
       {"trajectory_from", bracket}};

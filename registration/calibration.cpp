@@ -12,6 +12,7 @@
 #include <Eigen/Eigenvalues>
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <map>
 #include <sstream>
 #include <stdexcept>
@@ -50,6 +51,97 @@ std::vector<int> dense_ids(const std::vector<int>& ids, std::size_t n, std::vect
   }
   for (std::size_t i = 0; i < n; ++i) out[i] = index.at(ids[i]);
   return out;
+}
+
+// The near-side outlier component (GroupedLsqOptions::near_side_outliers): e = n - X with
+// n ~ N(0, s^2) and X ~ Exp(mean lambda), so v = -e is exponentially modified Gaussian,
+//   g(v) = (1/lambda) exp(s^2 / (2 lambda^2) - v / lambda) Phi(v / s - s / lambda),
+// and the clean component is N(0, s^2). One fraction f and one lambda for every noise class
+// (the displacement is a property of the returns, not of the class's noise level).
+struct NearSideMixture {
+  double f = 0.01;
+  double lambda_m = std::numeric_limits<double>::quiet_NaN();  // set from the first SDs
+
+  // log Phi(x) without underflow for very negative x (Mills ratio asymptote).
+  static double log_Phi(double x) {
+    if (x > -30.0) return std::log(0.5 * std::erfc(-x / std::sqrt(2.0)));
+    return -0.5 * x * x - std::log(-x) - 0.5 * std::log(2.0 * M_PI);
+  }
+  // P(outlier | e) for a residual e of a class with clean SD s. With v = -e and a = v / s -
+  // s / lambda the exponents of g and of the Gaussian combine into a^2 / 2, so the odds are
+  //   g / phi = (f / (1 - f)) (s sqrt(2 pi) / lambda) exp(a^2 / 2) Phi(a)
+  // (one exp and one erfc per observation: this runs on every observation of every pass).
+  double outlier_posterior(double e, double s) const {
+    if (!(f > 0.0)) return 0.0;
+    const double a = -e / s - s / lambda_m;
+    double h;                  // exp(a^2 / 2) Phi(a)
+    if (a > 37.0) return 1.0;  // exp overflows; the odds are astronomically for the outlier
+    if (a > -25.0) {
+      h = std::exp(0.5 * a * a) * 0.5 * std::erfc(-a / std::sqrt(2.0));
+    } else {  // Mills ratio: Phi(a) ~ phi(a) / -a (1 - 1/a^2 + 3/a^4)
+      const double ia2 = 1.0 / (a * a);
+      h = (1.0 - ia2 + 3.0 * ia2 * ia2) / (-a * std::sqrt(2.0 * M_PI));
+    }
+    const double odds = f / (1.0 - f) * (s * std::sqrt(2.0 * M_PI) / lambda_m) * h;
+    return odds / (1.0 + odds);
+  }
+};
+
+// EM for (f, lambda) on the residuals u, run to convergence on per-class histograms of u / s
+// (0.05 s bins over [-12 s, 8 s), each bin represented by the mean of its members, the ends
+// catching the rest): a step costs classes x 400 evaluations instead of one per observation, so
+// the mixture is converged in every reweighting pass (one EM step per pass left the passes
+// chasing a drifting mixture and never converging). M-step for lambda: the posterior mean of X
+// given an outlier, X | v ~ N(v - s^2 / lambda, s^2) truncated to X >= 0.
+void near_side_em(const std::vector<double>& u, const std::vector<int>& class_of,
+                  const std::vector<double>& sigma_c, NearSideMixture* mix) {
+  constexpr double kLo = -12.0, kWidth = 0.05;
+  constexpr int kBins = 400;  // up to kLo + kBins kWidth = 8
+  const std::size_t num_classes = sigma_c.size();
+  std::vector<double> count(num_classes * kBins, 0.0), sum_z(num_classes * kBins, 0.0);
+  double s_sum = 0.0;
+  for (std::size_t i = 0; i < u.size(); ++i) {
+    const std::size_t c = static_cast<std::size_t>(class_of[i]);
+    const double z = u[i] / sigma_c[c];
+    const int b = std::clamp(static_cast<int>(std::floor((z - kLo) / kWidth)), 0, kBins - 1);
+    count[c * kBins + static_cast<std::size_t>(b)] += 1.0;
+    sum_z[c * kBins + static_cast<std::size_t>(b)] += z;
+    s_sum += sigma_c[c];
+  }
+  const double n = static_cast<double>(std::max<std::size_t>(1, u.size()));
+  if (!std::isfinite(mix->lambda_m)) mix->lambda_m = 3.0 * s_sum / n;
+  // Bounds keep the component identifiable: a fraction of at most a half, and a displacement
+  // of at least a tenth of the smallest class SD.
+  double s_min = std::numeric_limits<double>::infinity();
+  for (double s : sigma_c) s_min = std::min(s_min, s);
+  for (int step = 0; step < 100; ++step) {
+    double sum_p = 0.0, sum_px = 0.0;
+    for (std::size_t c = 0; c < num_classes; ++c) {
+      const double s = sigma_c[c];
+      for (std::size_t b = 0; b < kBins; ++b) {
+        const double k = count[c * kBins + b];
+        if (k == 0.0) continue;
+        const double e = s * sum_z[c * kBins + b] / k;
+        const double p = mix->outlier_posterior(e, s);
+        const double mu = -e - s * s / mix->lambda_m;
+        const double a = mu / s;
+        // E[X] = mu + s phi(a) / Phi(a); for very negative a the ratio tends to -a (E[X] -> 0+).
+        const double ratio =
+            a > -30.0
+                ? std::exp(-0.5 * a * a - 0.5 * std::log(2.0 * M_PI) - NearSideMixture::log_Phi(a))
+                : -a;
+        sum_p += k * p;
+        sum_px += k * p * std::max(0.0, mu + s * ratio);
+      }
+    }
+    const double f = std::clamp(sum_p / n, 1e-6, 0.5);
+    const double lambda = sum_p > 0.0 ? std::max(0.1 * s_min, sum_px / sum_p) : mix->lambda_m;
+    const bool settled =
+        std::abs(f - mix->f) <= 1e-5 * f && std::abs(lambda - mix->lambda_m) <= 1e-5 * lambda;
+    mix->f = f;
+    mix->lambda_m = lambda;
+    if (settled) break;
+  }
 }
 
 }  // namespace
@@ -143,6 +235,7 @@ GroupedLsqResult solve_grouped_lsq(const GroupedLsqProblem& problem,
     }
   }
   double sigma_g2 = 0.0;
+  NearSideMixture mix;
   Eigen::VectorXd w = Eigen::VectorXd::Ones(static_cast<Eigen::Index>(n));
   Eigen::VectorXd x = Eigen::VectorXd::Zero(p);
   Eigen::MatrixXd info(p, p);
@@ -253,10 +346,12 @@ GroupedLsqResult solve_grouped_lsq(const GroupedLsqProblem& problem,
         sigma_g2 = std::max(0.0, total - median_of(excess));
       }
     }
+    if (options.near_side_outliers) near_side_em(u, class_of, sigma_c, &mix);
     for (std::size_t i = 0; i < n; ++i) {
       const double s = sigma_c[static_cast<std::size_t>(class_of[i])];
       const double z = std::abs(u[i]) / s;
       w[i] = z <= options.huber_k ? 1.0 : options.huber_k / z;
+      if (options.near_side_outliers) w[i] *= 1.0 - mix.outlier_posterior(u[i], s);
     }
     if (iter >= 4 && max_step < options.tolerance) {
       result.status = LsqStatus::kConverged;
@@ -266,6 +361,10 @@ GroupedLsqResult solve_grouped_lsq(const GroupedLsqProblem& problem,
   result.x = x;
   result.sigma_group_m = std::sqrt(sigma_g2);
   result.sigma_class_m = sigma_c;
+  if (options.near_side_outliers) {
+    result.outlier_fraction = mix.f;
+    result.outlier_mean_m = mix.lambda_m;
+  }
   result.weights = w;
   result.postfit_m = e;
   if (!problem.group.empty()) result.group_offset_m = offset;

@@ -6,6 +6,7 @@
 #pragma once
 
 #include <Eigen/Core>
+#include <limits>
 #include <string>
 #include <vector>
 
@@ -24,9 +25,18 @@ struct GroupedLsqProblem {
 };
 
 struct GroupedLsqOptions {
-  int max_iterations = 30;              ///< reweighting passes; each re-estimates the noise model
-  double huber_k = 1.5;                 ///< Huber threshold in units of the class SD (robustness to
-                                        ///< the outliers skewed above the surface)
+  int max_iterations = 30;  ///< reweighting passes; each re-estimates the noise model
+  double huber_k = 1.5;     ///< Huber threshold in units of the class SD (robustness to
+                            ///< the outliers skewed above the surface)
+  /// Model the outliers on the near side (negative residuals: returns short of the surface, SPEC
+  /// section 8's "outliers skewed above the surface") as a mixture component: e = n - X with
+  /// probability f, X >= 0 exponential of mean lambda, both fitted by EM on the standardised
+  /// residuals, and weight each observation by its posterior probability of being clean (times
+  /// the Huber weight). Why: Huber weights only bound a one-sided outlier's pull, and 3 % of
+  /// near-side outliers at 1.5 m pulled a flash bias by -1.5 to -2 cm (6-8 sigma on orbital-b);
+  /// with the clean posterior the estimating equation is unbiased when the mixture fits
+  /// (E[(1 - p) e] = (1 - f) E_clean[e] = 0). false: Huber alone (the OLA trajectory fit).
+  bool near_side_outliers = false;
   bool estimate_group_variance = true;  ///< false: sigma_group = 0 (independent observations)
   double tolerance = 1e-4;       ///< stop when every parameter moves by < tolerance x its sigma
   double weak_condition = 1e10;  ///< information condition number above which -> degenerate
@@ -41,9 +51,13 @@ struct GroupedLsqResult {
   Eigen::MatrixXd covariance;         ///< p x p formal covariance (GLS with the fitted noise model)
   double sigma_group_m = 0.0;         ///< estimated SD of the group-common offset
   std::vector<double> sigma_class_m;  ///< estimated SD of e per noise class
-  Eigen::VectorXd weights;            ///< final Huber weights per observation (0..1)
-  Eigen::VectorXd postfit_m;          ///< r - J x per observation
-  std::vector<int> group_ids;         ///< distinct groups, ascending
+  /// With near_side_outliers: the fitted outlier fraction f and mean displacement lambda (m,
+  /// toward the instrument); NaN otherwise.
+  double outlier_fraction = std::numeric_limits<double>::quiet_NaN();
+  double outlier_mean_m = std::numeric_limits<double>::quiet_NaN();
+  Eigen::VectorXd weights;             ///< final Huber weights per observation (0..1)
+  Eigen::VectorXd postfit_m;           ///< r - J x per observation
+  std::vector<int> group_ids;          ///< distinct groups, ascending
   std::vector<double> group_offset_m;  ///< BLUP of j_g for each of group_ids
   std::size_t num_used = 0;
   int iterations = 0;

@@ -88,6 +88,41 @@ TEST(GroupedLsq, FormalSigmasMatchTheScatterOverSeeds) {
   }
 }
 
+TEST(GroupedLsq, NearSideMixtureRemovesTheOneSidedOutliersPullOnTheBias) {
+  // 6 % of the pixels short of the surface by Exp(3 m): Huber weights bound each one's pull but
+  // the pulls all point one way; the mixture's clean-posterior weights do not.
+  const Synthetic s = make_flash_like(21, 3000, 0.45, 0.06);
+  GroupedLsqOptions mixture;
+  mixture.near_side_outliers = true;
+  const GroupedLsqResult huber = solve_grouped_lsq(s.problem);
+  const GroupedLsqResult mixed = solve_grouped_lsq(s.problem, mixture);
+  ASSERT_EQ(mixed.status, LsqStatus::kConverged) << mixed.message;
+  const double sigma = std::sqrt(mixed.covariance(0, 0));
+  const double err_huber = huber.x[0] - s.truth[0], err_mixed = mixed.x[0] - s.truth[0];
+  EXPECT_LT(err_huber, -4.0 * sigma) << "the Huber-only bias should be pulled short";
+  EXPECT_LT(std::abs(err_mixed), 3.0 * sigma) << "huber " << err_huber << " m, sigma " << sigma;
+  for (int k = 1; k < 3; ++k) {
+    EXPECT_LT(std::abs(mixed.x[k] - s.truth[k]), 4.0 * std::sqrt(mixed.covariance(k, k)));
+  }
+  // The fitted component is the injected one.
+  EXPECT_NEAR(mixed.outlier_fraction, 0.06, 0.01);
+  EXPECT_NEAR(mixed.outlier_mean_m, 3.0, 0.4);
+  EXPECT_TRUE(std::isnan(huber.outlier_fraction));
+}
+
+TEST(GroupedLsq, NearSideMixtureLeavesCleanDataAlone) {
+  // Without outliers the mixture finds (almost) none and the estimate is the Huber one.
+  const Synthetic s = make_flash_like(23, 600, 0.45, 0.0);
+  GroupedLsqOptions mixture;
+  mixture.near_side_outliers = true;
+  const GroupedLsqResult huber = solve_grouped_lsq(s.problem);
+  const GroupedLsqResult mixed = solve_grouped_lsq(s.problem, mixture);
+  EXPECT_LT(mixed.outlier_fraction, 0.01);
+  EXPECT_NEAR(mixed.x[0], huber.x[0], 0.2 * std::sqrt(huber.covariance(0, 0)));
+  EXPECT_NEAR(std::sqrt(mixed.covariance(0, 0)), std::sqrt(huber.covariance(0, 0)),
+              0.05 * std::sqrt(huber.covariance(0, 0)));
+}
+
 TEST(GroupedLsq, IgnoringTheGroupsUnderestimatesTheBiasSigma) {
   const Synthetic s = make_flash_like(11, 300, 0.45, 0.0);
   GroupedLsqOptions independent;
