@@ -279,45 +279,20 @@ float raw_ray(const Setup& s, RTCScene scene, std::size_t i) {
   return rh.ray.tfar;
 }
 
+// Raw rtcIntersect1 rays of the shots, cycling, on one of the setup's raw scenes.
+void raw_rays(benchmark::State& state, RTCScene Setup::*scene) {
+  const Setup& s = *g_setup;
+  std::size_t i = 0;
+  for (auto _ : state) {
+    benchmark::DoNotOptimize(raw_ray(s, s.*scene, i));
+    if (++i == s.t_e.size()) i = 0;
+  }
+  state.SetItemsProcessed(state.iterations());
+}
 void BM_RawEmbreeIntersect1Matched(benchmark::State& state) {
-  const Setup& s = *g_setup;
-  std::size_t i = 0;
-  for (auto _ : state) {
-    benchmark::DoNotOptimize(raw_ray(s, s.raw_matched, i));
-    if (++i == s.t_e.size()) i = 0;
-  }
-  state.SetItemsProcessed(state.iterations());
+  raw_rays(state, &Setup::raw_matched);
 }
-
-void BM_RawEmbreeIntersect1(benchmark::State& state) {
-  const Setup& s = *g_setup;
-  std::size_t i = 0;
-  for (auto _ : state) {
-    const Eigen::Vector3d o = s.ray_origin_A[i] - s.centre_A;
-    const Eigen::Vector3d& d = s.ray_direction_A[i];
-    RTCIntersectContext context;
-    rtcInitIntersectContext(&context);
-    RTCRayHit rh;
-    rh.ray.org_x = static_cast<float>(o.x());
-    rh.ray.org_y = static_cast<float>(o.y());
-    rh.ray.org_z = static_cast<float>(o.z());
-    rh.ray.dir_x = static_cast<float>(d.x());
-    rh.ray.dir_y = static_cast<float>(d.y());
-    rh.ray.dir_z = static_cast<float>(d.z());
-    rh.ray.tnear = 0.0f;
-    rh.ray.tfar = std::numeric_limits<float>::infinity();
-    rh.ray.time = 0.0f;
-    rh.ray.mask = 0xFFFFFFFFu;
-    rh.ray.id = 0;
-    rh.ray.flags = 0;
-    rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
-    rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
-    rtcIntersect1(s.raw, &context, &rh);
-    benchmark::DoNotOptimize(rh.ray.tfar);
-    if (++i == s.t_e.size()) i = 0;
-  }
-  state.SetItemsProcessed(state.iterations());
-}
+void BM_RawEmbreeIntersect1(benchmark::State& state) { raw_rays(state, &Setup::raw); }
 
 void BM_RaySceneIntersect(benchmark::State& state) {
   const Setup& s = *g_setup;

@@ -5,6 +5,7 @@
 
 #include <cmath>
 #include <random>
+#include <utility>
 
 namespace xcal::registration {
 namespace {
@@ -88,14 +89,18 @@ TEST(GroupedLsq, FormalSigmasMatchTheScatterOverSeeds) {
   }
 }
 
+// The problem solved with Huber weights alone and with the near-side outlier mixture.
+std::pair<GroupedLsqResult, GroupedLsqResult> huber_and_mixture(const GroupedLsqProblem& p) {
+  GroupedLsqOptions mixture;
+  mixture.near_side_outliers = true;
+  return {solve_grouped_lsq(p), solve_grouped_lsq(p, mixture)};
+}
+
 TEST(GroupedLsq, NearSideMixtureRemovesTheOneSidedOutliersPullOnTheBias) {
   // 6 % of the pixels short of the surface by Exp(3 m): Huber weights bound each one's pull but
   // the pulls all point one way; the mixture's clean-posterior weights do not.
   const Synthetic s = make_flash_like(21, 3000, 0.45, 0.06);
-  GroupedLsqOptions mixture;
-  mixture.near_side_outliers = true;
-  const GroupedLsqResult huber = solve_grouped_lsq(s.problem);
-  const GroupedLsqResult mixed = solve_grouped_lsq(s.problem, mixture);
+  const auto [huber, mixed] = huber_and_mixture(s.problem);
   ASSERT_EQ(mixed.status, LsqStatus::kConverged) << mixed.message;
   const double sigma = std::sqrt(mixed.covariance(0, 0));
   const double err_huber = huber.x[0] - s.truth[0], err_mixed = mixed.x[0] - s.truth[0];
@@ -113,10 +118,7 @@ TEST(GroupedLsq, NearSideMixtureRemovesTheOneSidedOutliersPullOnTheBias) {
 TEST(GroupedLsq, NearSideMixtureLeavesCleanDataAlone) {
   // Without outliers the mixture finds (almost) none and the estimate is the Huber one.
   const Synthetic s = make_flash_like(23, 600, 0.45, 0.0);
-  GroupedLsqOptions mixture;
-  mixture.near_side_outliers = true;
-  const GroupedLsqResult huber = solve_grouped_lsq(s.problem);
-  const GroupedLsqResult mixed = solve_grouped_lsq(s.problem, mixture);
+  const auto [huber, mixed] = huber_and_mixture(s.problem);
   EXPECT_LT(mixed.outlier_fraction, 0.01);
   EXPECT_NEAR(mixed.x[0], huber.x[0], 0.2 * std::sqrt(huber.covariance(0, 0)));
   EXPECT_NEAR(std::sqrt(mixed.covariance(0, 0)), std::sqrt(huber.covariance(0, 0)),
