@@ -986,18 +986,23 @@ def section_calibration(ctx):
         c = s.get("calibration")
         bo, bos = vec(get(c, "boresight_mdeg"), 2), vec(get(c, "boresight_sigma_mdeg"), 2)
         tc = get(c, "trajectory_correction_m")
+        of, om = num(get(c, "outlier_fraction")), num(get(c, "outlier_mean_m"))
         rows.append([scan_id_cell(s), esc(s.get("instrument")),
                      fmt_pm(get(c, "range_bias_m"), get(c, "range_bias_sigma_m"), 3),
                      fmt_pm(bo[0], bos[0], 2), fmt_pm(bo[1], bos[1], 2),
-                     ", ".join(fmt(v, 3) for v in vec(tc, 3)) if isinstance(tc, list) else DASH])
+                     ", ".join(fmt(v, 3) for v in vec(tc, 3)) if isinstance(tc, list) else DASH,
+                     "%.1f %% at %s m" % (100.0 * of, fmt(om, 2))
+                     if of is not None and om is not None else DASH])
     out = ["<h2 id='calibration'>Range bias and boresight</h2>",
            "<h3>Per scan</h3>",
            "<p class='note'>Totals to apply to the nominal mounting (a-priori included). OLA is "
            "the reference: its values are the a-priori ones, with its measured trajectory "
-           "correction.</p>",
+           "correction. Near-side outliers: the fraction of the fitted pixels and the mean "
+           "displacement toward the spacecraft of the outlier component the flash fit models "
+           "(after the outlier filter).</p>",
            table(["scan", "instrument", "range bias \u00b1 1\u03c3 (m)",
                   "boresight dx \u00b1 1\u03c3 (mdeg)", "boresight dy \u00b1 1\u03c3 (mdeg)",
-                  "trajectory correction (m)"], rows, left=(0, 1))]
+                  "trajectory correction (m)", "near-side outliers"], rows, left=(0, 1))]
     rows = []
     for i in ctx.instruments:
         bo, bos = vec(i.get("boresight_mdeg"), 2), vec(i.get("boresight_sigma_mdeg"), 2)
