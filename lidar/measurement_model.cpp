@@ -423,6 +423,22 @@ bool outside_tables(const World& world, double t_e) {
          !world.spacecraft.attitude.covers(t_e);
 }
 
+// The light-time legs are fixed points tau = g(tau) of maps that contract by ~1e-4 (|v| / c).
+// From an iterate tau0 with g(tau0) = tau0 + step, Newton's step on g(tau) - tau with the map's
+// slope g' (computed exactly from the geometry, see the callers) gives tau* = tau0 + step / (1 -
+// g') with an error of about g'' step^2 / 2 plus the slope's error times step. g'' is below
+// 1 / s by many orders (accelerations and spin over c), and the slopes are exact to ~1e-6 of
+// themselves (neglected: the lever arm's turn, pole motion within a step): the bound below is
+// 1e-4 of the tolerance, so the result is as converged as the step test's (whose last step
+// leaves an error of g' times the tolerance). With a good first guess (the previous shot of a
+// scan) this saves each leg its second, confirming, iteration: the model's cost per shot fell
+// by a fifth on the models benchmark.
+bool newton_converged(double step, double slope, double tolerance_s) {
+  if (!(std::abs(slope) < 0.1)) return false;
+  const double error_s = 1e-6 * std::abs(slope * step) + step * step * 1.0;  // g'' <= 1 / s
+  return error_s < 1e-4 * tolerance_s;
+}
+
 // The ray-traced model with a first guess for tau_d (NaN: none). Any guess converges to the
 // same fixed point; a good one (the previous shot of a scan) saves an iteration and, because the
 // ray then barely moves, most re-casts.
@@ -466,9 +482,30 @@ RangeResult compute_range_from(const Batch& batch, Cursor* cursor,
     hit = next;
     have_hit = true;
     const double tau_next = hit.distance_m * batch.sigma_over_c;
-    if (std::abs(tau_next - tau) < options.tolerance_s) {
+    const double step = tau_next - tau;
+    if (std::abs(step) < options.tolerance_s) {
       tau_d = tau_next;
       break;
+    }
+    // The map's slope at the hit: the facet's material point moves at p_dot along the fixed
+    // photon line, d tau_next / d tau = (n . p_dot) / (c n . u) (n in N axes; the scale cancels).
+    const Eigen::Vector3d n_N = pose.T_A_from_N.transpose() * hit.normal_A;
+    const double nu = n_N.dot(shot.u);
+    if (std::abs(nu) > 1e-3) {
+      const Eigen::Vector3d x_N = shot.r_L + (kC * tau_next) * shot.u;
+      const Eigen::Vector3d p_dot =
+          shot.body.velocity(tau) + shot.spin.omega_N(tau).cross(x_N - pose.D_b);
+      const double slope = n_N.dot(p_dot) / (kC * nu);
+      if (newton_converged(step, slope, options.tolerance_s)) {
+        const double delta = step / (1.0 - slope);
+        tau_d = tau + delta;
+        // The pose at tau_d: the body moved by V_b delta (sub-micrometre); its turn over delta,
+        // ~1e-14 rad, is below rounding. The facet and its normal are the same (A frame).
+        pose.D_b += shot.body.velocity(tau) * delta;
+        hit.point_A = shot.to_A(pose, shot.r_L + (kC * tau_d) * shot.u);
+        hit.distance_m = tau_d / batch.sigma_over_c;
+        break;
+      }
     }
     tau = tau_next;
   }
@@ -488,9 +525,20 @@ RangeResult compute_range_from(const Batch& batch, Cursor* cursor,
     const double T = tau_d + tau_u;
     if (!shot.covers_all(T)) return rejected(ShotStatus::kOutsideEphemeris, casts, iterations);
     L_d = shot.lidar_position(T);
-    const double tau_next = (L_d - S).norm() * kInvC;
-    if (std::abs(tau_next - tau_u) < options.tolerance_s) {
+    const double dist = (L_d - S).norm();
+    const double tau_next = dist * kInvC;
+    const double step = tau_next - tau_u;
+    if (std::abs(step) < options.tolerance_s) {
       tau_up = tau_next;
+      break;
+    }
+    // Slope of the map: d |L(T) - S| / c d tau_u = w . V_L / c, w the unit vector S -> L_d.
+    const Eigen::Vector3d V = shot.lidar_velocity(T);
+    const double slope = (L_d - S).dot(V) / (dist * kC);
+    if (newton_converged(step, slope, options.tolerance_s)) {
+      const double delta = step / (1.0 - slope);
+      tau_up = tau_u + delta;
+      L_d += V * delta;  // L at t_e + tau_d + tau_up, so that |L_d - S| = c tau_up
       break;
     }
     tau_u = tau_next;

@@ -32,6 +32,11 @@
 // slerp 1.6 %, aberration 2.3 %, attitude lookup 1.2 %, intersect_facet 1.5 %).
 // Again at load 0.2-1.0: vs_raw_embree 0.37-0.42 before, 0.27-0.50 after (raw Embree 2.6-3.7 M
 // rays/s); interleaved_vs_raw_embree 0.56-0.58 before, 0.52-0.63 after.
+// Third round (Newton's step on both light-time legs: 2.02 iterations per shot, was 3.99; load
+// 0.7-1.0): the headline vs_raw_embree is now the interleaved ratio (the method bench_dtm's
+// headline uses; see the print below): 0.597-0.614; the google-benchmark ratio, kept as
+// gbench_vs_raw_embree: 0.38-0.47 (raw Embree's warm loop 2.9-3.2 M rays/s, 2.1 M interleaved);
+// batch one thread 1.10-1.35 M shots/s.
 #include <benchmark/benchmark.h>
 #include <embree3/rtcore.h>
 #include <sys/resource.h>
@@ -483,29 +488,30 @@ int main(int argc, char** argv) {
   rtcReleaseScene(setup.raw_matched);
   rtcReleaseDevice(setup.device);
   auto ratio = [](double a, double b) { return b > 0 ? a / b : NAN; };
-  // vs_raw_embree (the headline, method unchanged): the model's shots per second (batch, one
-  // thread) over raw rtcIntersect1 rays per second (one thread) of the headline peer (robust
-  // flag, medium build), same mesh, same rays, from the google-benchmark runs above;
-  // vs_raw_embree_matched: over the peer built as RayScene builds. The interleaved_ keys: the
-  // same ratios from the best of 25 interleaved passes (interleaved_rates), where every pass
-  // starts with caches the other runners left (the google-benchmark loops run warm).
+  // vs_raw_embree (the headline): the model's shots per second (batch, one thread) over raw
+  // rtcIntersect1 rays per second (one thread) of the headline peer (robust flag, medium build),
+  // same mesh, same rays, from the best of 25 interleaved passes (interleaved_rates), the method
+  // bench_dtm's headline uses: each runner sees the same machine at the same time, where the
+  // separate warm google-benchmark loops saw raw Embree alone move between 2.0 and 3.7 M rays/s
+  // from run to run. The google-benchmark ratios stay as gbench_*; *_matched are over the peer
+  // built as RayScene builds.
   std::printf(
       "bench models: vs_raw_embree=%.3f casts_per_shot=%.3f shots_per_s=%.0f "
       "iterations_per_shot=%.2f raw_embree_rays_per_s=%.0f rayscene_rays_per_s=%.0f "
-      "vs_rayscene=%.3f single_shot_per_s=%.0f single_shot_vs_raw_embree=%.3f "
-      "single_shot_casts=%.3f batch_all_threads_shots_per_s=%.0f threads=%d "
-      "projections_per_s=%.0f valid_fraction=%.4f facets=%zu peak_rss_mb=%.1f "
-      "vs_raw_embree_matched=%.3f raw_embree_matched_rays_per_s=%.0f "
-      "rayscene_vs_raw_embree=%.3f rayscene_vs_raw_embree_matched=%.3f "
-      "interleaved_vs_raw_embree=%.3f interleaved_vs_raw_embree_matched=%.3f "
-      "interleaved_rayscene_vs_raw_embree=%.3f interleaved_no_partials_vs_raw_embree=%.3f "
-      "no_partials_shots_per_s=%.0f no_partials_vs_raw_embree=%.3f\n",
-      ratio(model, raw), setup.casts_per_shot, model, setup.iterations_per_shot, raw, scene,
-      ratio(model, scene), single, ratio(single, raw), setup.single_casts_per_shot, batch,
-      tbb::info::default_concurrency(), projection, setup.valid_fraction, setup.facets,
-      usage.ru_maxrss / 1024.0, ratio(model, raw_matched), raw_matched, ratio(scene, raw),
-      ratio(scene, raw_matched), ratio(best.model, best.raw), ratio(best.model, best.raw_matched),
-      ratio(best.scene, best.raw), ratio(best.model_no_partials, best.raw), model_no_partials,
-      ratio(model_no_partials, raw));
+      "interleaved_shots_per_s=%.0f interleaved_raw_embree_rays_per_s=%.0f "
+      "vs_raw_embree_matched=%.3f rayscene_vs_raw_embree=%.3f no_partials_vs_raw_embree=%.3f "
+      "gbench_vs_raw_embree=%.3f gbench_vs_raw_embree_matched=%.3f gbench_vs_rayscene=%.3f "
+      "gbench_rayscene_vs_raw_embree=%.3f gbench_no_partials_vs_raw_embree=%.3f "
+      "single_shot_per_s=%.0f single_shot_vs_raw_embree=%.3f single_shot_casts=%.3f "
+      "batch_all_threads_shots_per_s=%.0f threads=%d projections_per_s=%.0f valid_fraction=%.4f "
+      "facets=%zu peak_rss_mb=%.1f raw_embree_matched_rays_per_s=%.0f "
+      "no_partials_shots_per_s=%.0f\n",
+      ratio(best.model, best.raw), setup.casts_per_shot, model, setup.iterations_per_shot, raw,
+      scene, best.model, best.raw, ratio(best.model, best.raw_matched), ratio(best.scene, best.raw),
+      ratio(best.model_no_partials, best.raw), ratio(model, raw), ratio(model, raw_matched),
+      ratio(model, scene), ratio(scene, raw), ratio(model_no_partials, raw), single,
+      ratio(single, raw), setup.single_casts_per_shot, batch, tbb::info::default_concurrency(),
+      projection, setup.valid_fraction, setup.facets, usage.ru_maxrss / 1024.0, raw_matched,
+      model_no_partials);
   return 0;
 }
