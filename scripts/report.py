@@ -1212,7 +1212,9 @@ def section_stages(ctx):
     rows.append(["<b>sum of the stages</b>", "<b>%s</b>" % fmt(tot, 2), "100.0", ""])
     for k, v in totals:
         rows.append([esc(k), fmt(v, 2), "", ""])
-    return ("<h2 id='stages'>Stage timings</h2>" +
+    return ("<h2 id='stages'>Stage timings</h2>"
+            "<p class='note'>Seconds per stage summed over the scans; scans of a pass run "
+            "concurrently, so the sum can exceed the wall time (total_before_report).</p>" +
             table(["stage", "seconds", "share (%)", ""], rows, left=(0, 3)))
 
 
