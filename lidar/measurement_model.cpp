@@ -493,15 +493,15 @@ RangeResult compute_range_from(const Batch& batch, Cursor* cursor,
     const double nu = n_N.dot(shot.u);
     if (std::abs(nu) > 1e-3) {
       const Eigen::Vector3d x_N = shot.r_L + (kC * tau_next) * shot.u;
-      const Eigen::Vector3d p_dot =
-          shot.body.velocity(tau) + shot.spin.omega_N(tau).cross(x_N - pose.D_b);
+      const Eigen::Vector3d V_b = shot.body.velocity(tau);
+      const Eigen::Vector3d p_dot = V_b + shot.spin.omega_N(tau).cross(x_N - pose.D_b);
       const double slope = n_N.dot(p_dot) / (kC * nu);
       if (newton_converged(step, slope, options.tolerance_s)) {
         const double delta = step / (1.0 - slope);
         tau_d = tau + delta;
         // The pose at tau_d: the body moved by V_b delta (sub-micrometre); its turn over delta,
         // ~1e-14 rad, is below rounding. The facet and its normal are the same (A frame).
-        pose.D_b += shot.body.velocity(tau) * delta;
+        pose.D_b += V_b * delta;
         hit.point_A = shot.to_A(pose, shot.r_L + (kC * tau_d) * shot.u);
         hit.distance_m = tau_d / batch.sigma_over_c;
         break;

@@ -1550,13 +1550,11 @@ RunSummary run_campaign(const RunOptions& options) {
       } catch (const lidar::InputError& e) {
         out.errors.push_back(e.what());
         out.exit_status = 2;
-        reports[s] = ScanReport();
         reports[s].j = failed_scan(scan, inst, std::string("bad input: ") + e.what());
         reports[s].instrument = inst.name;
       } catch (const std::exception& e) {
         out.errors.push_back(scan.id + ": internal failure: " + e.what());
         out.exit_status = 1;
-        reports[s] = ScanReport();
         reports[s].j = failed_scan(scan, inst, std::string("internal failure: ") + e.what());
         reports[s].instrument = inst.name;
       }
