@@ -62,28 +62,29 @@ struct NearSideMixture {
   double f = 0.01;
   double lambda_m = std::numeric_limits<double>::quiet_NaN();  // set from the first SDs
 
-  // log Phi(x) without underflow for very negative x (Mills ratio asymptote).
-  static double log_Phi(double x) {
-    if (x > -30.0) return std::log(0.5 * std::erfc(-x / std::sqrt(2.0)));
-    return -0.5 * x * x - std::log(-x) - 0.5 * std::log(2.0 * M_PI);
+  // exp(a^2 / 2) Phi(a), without overflow or underflow in the tails: the one transcendental of
+  // both the posterior and the E-step (phi(a) / Phi(a) = 1 / (sqrt(2 pi) h(a))). Infinity above
+  // a = 37, where exp overflows.
+  static double h(double a) {
+    if (a > 37.0) return std::numeric_limits<double>::infinity();
+    if (a > -25.0) return std::exp(0.5 * a * a) * 0.5 * std::erfc(-a / std::sqrt(2.0));
+    // Mills ratio: Phi(a) ~ phi(a) / -a (1 - 1/a^2 + 3/a^4)
+    const double ia2 = 1.0 / (a * a);
+    return (1.0 - ia2 + 3.0 * ia2 * ia2) / (-a * std::sqrt(2.0 * M_PI));
   }
-  // P(outlier | e) for a residual e of a class with clean SD s. With v = -e and a = v / s -
-  // s / lambda the exponents of g and of the Gaussian combine into a^2 / 2, so the odds are
-  //   g / phi = (f / (1 - f)) (s sqrt(2 pi) / lambda) exp(a^2 / 2) Phi(a)
-  // (one exp and one erfc per observation: this runs on every observation of every pass).
-  double outlier_posterior(double e, double s) const {
+  // P(outlier | e) for a residual e of a class with clean SD s, given h(a) at a = -e / s -
+  // s / lambda. With v = -e the exponents of g and of the Gaussian combine into a^2 / 2, so
+  // the odds are g / phi = (f / (1 - f)) (s sqrt(2 pi) / lambda) h(a).
+  double posterior_from_h(double h_a, double s) const {
     if (!(f > 0.0)) return 0.0;
-    const double a = -e / s - s / lambda_m;
-    double h;                  // exp(a^2 / 2) Phi(a)
-    if (a > 37.0) return 1.0;  // exp overflows; the odds are astronomically for the outlier
-    if (a > -25.0) {
-      h = std::exp(0.5 * a * a) * 0.5 * std::erfc(-a / std::sqrt(2.0));
-    } else {  // Mills ratio: Phi(a) ~ phi(a) / -a (1 - 1/a^2 + 3/a^4)
-      const double ia2 = 1.0 / (a * a);
-      h = (1.0 - ia2 + 3.0 * ia2 * ia2) / (-a * std::sqrt(2.0 * M_PI));
-    }
-    const double odds = f / (1.0 - f) * (s * std::sqrt(2.0 * M_PI) / lambda_m) * h;
+    if (std::isinf(h_a)) return 1.0;  // the odds are astronomically for the outlier
+    const double odds = f / (1.0 - f) * (s * std::sqrt(2.0 * M_PI) / lambda_m) * h_a;
     return odds / (1.0 + odds);
+  }
+  // P(outlier | e) (one exp and one erfc per observation: this runs on every observation of
+  // every pass).
+  double outlier_posterior(double e, double s) const {
+    return posterior_from_h(h(-e / s - s / lambda_m), s);
   }
 };
 
@@ -122,14 +123,11 @@ void near_side_em(const std::vector<double>& u, const std::vector<int>& class_of
         const double k = count[c * kBins + b];
         if (k == 0.0) continue;
         const double e = s * sum_z[c * kBins + b] / k;
-        const double p = mix->outlier_posterior(e, s);
         const double mu = -e - s * s / mix->lambda_m;
-        const double a = mu / s;
-        // E[X] = mu + s phi(a) / Phi(a); for very negative a the ratio tends to -a (E[X] -> 0+).
-        const double ratio =
-            a > -30.0
-                ? std::exp(-0.5 * a * a - 0.5 * std::log(2.0 * M_PI) - NearSideMixture::log_Phi(a))
-                : -a;
+        const double h_a = NearSideMixture::h(mu / s);  // a = mu / s, the posterior's argument
+        const double p = mix->posterior_from_h(h_a, s);
+        // E[X] = mu + s phi(a) / Phi(a) = mu + s / (sqrt(2 pi) h(a)).
+        const double ratio = 1.0 / (std::sqrt(2.0 * M_PI) * h_a);
         sum_p += k * p;
         sum_px += k * p * std::max(0.0, mu + s * ratio);
       }
