@@ -52,6 +52,7 @@
 #include "dtm/cgal_reference.hpp"
 #include "dtm/mesh_io.hpp"
 #include "dtm/ray_scene.hpp"
+#include "pipelines/bench/raw_embree_ray.hpp"
 
 namespace {
 
@@ -157,27 +158,9 @@ class RawEmbree {
     rtcReleaseDevice(device_);
   }
   bool intersect(const Eigen::Vector3d& o, const Eigen::Vector3d& d, float* t) const {
-    RTCIntersectContext ctx;
-    rtcInitIntersectContext(&ctx);
-    RTCRayHit rh;
-    const Eigen::Vector3d rel = o - centre_;
-    rh.ray.org_x = float(rel.x());
-    rh.ray.org_y = float(rel.y());
-    rh.ray.org_z = float(rel.z());
-    rh.ray.dir_x = float(d.x());
-    rh.ray.dir_y = float(d.y());
-    rh.ray.dir_z = float(d.z());
-    rh.ray.tnear = 0.0f;
-    rh.ray.tfar = INFINITY;
-    rh.ray.time = 0.0f;
-    rh.ray.mask = 0xFFFFFFFFu;
-    rh.ray.id = 0;
-    rh.ray.flags = 0;
-    rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
-    rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
-    rtcIntersect1(scene_, &ctx, &rh);
-    *t = rh.ray.tfar;
-    return rh.hit.geomID != RTC_INVALID_GEOMETRY_ID;
+    unsigned geom = RTC_INVALID_GEOMETRY_ID;
+    *t = xcal::pipelines::raw_embree_ray(scene_, o - centre_, d, &geom);
+    return geom != RTC_INVALID_GEOMETRY_ID;
   }
 
  private:

@@ -59,6 +59,7 @@
 #include "lidar/frames.hpp"
 #include "lidar/measurement_model.hpp"
 #include "lidar/time.hpp"
+#include "pipelines/bench/raw_embree_ray.hpp"
 
 namespace {
 
@@ -261,27 +262,7 @@ void build_setup(Setup* s) {
 
 // One raw rtcIntersect1 of shot i's first ray on `scene`; the ray's tfar (infinite on a miss).
 float raw_ray(const Setup& s, RTCScene scene, std::size_t i) {
-  const Eigen::Vector3d o = s.ray_origin_A[i] - s.centre_A;
-  const Eigen::Vector3d& d = s.ray_direction_A[i];
-  RTCIntersectContext context;
-  rtcInitIntersectContext(&context);
-  RTCRayHit rh;
-  rh.ray.org_x = static_cast<float>(o.x());
-  rh.ray.org_y = static_cast<float>(o.y());
-  rh.ray.org_z = static_cast<float>(o.z());
-  rh.ray.dir_x = static_cast<float>(d.x());
-  rh.ray.dir_y = static_cast<float>(d.y());
-  rh.ray.dir_z = static_cast<float>(d.z());
-  rh.ray.tnear = 0.0f;
-  rh.ray.tfar = std::numeric_limits<float>::infinity();
-  rh.ray.time = 0.0f;
-  rh.ray.mask = 0xFFFFFFFFu;
-  rh.ray.id = 0;
-  rh.ray.flags = 0;
-  rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
-  rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
-  rtcIntersect1(scene, &context, &rh);
-  return rh.ray.tfar;
+  return pipelines::raw_embree_ray(scene, s.ray_origin_A[i] - s.centre_A, s.ray_direction_A[i]);
 }
 
 // Raw rtcIntersect1 rays of the shots, cycling, on one of the setup's raw scenes.
