@@ -125,6 +125,8 @@ struct MeshScene {
   // One per facet when the mesh has at most RaySceneOptions::facet_copy_max_facets facets, else
   // empty (the indexed mesh is read).
   std::vector<FacetRecord> records;
+  // prefetch_candidate for this mesh's layout, run as the context filter of single rays only.
+  RTCFilterFunctionN prefetch = nullptr;
 };
 
 }  // namespace
@@ -241,6 +243,7 @@ struct RayScene::Impl {
     // setting them here measured no different. The context and ray fill are a few stores.
     RTCIntersectContext context;
     rtcInitIntersectContext(&context);
+    context.filter = ms.prefetch;
     RTCRayHit rh;
     rh.ray.org_x = static_cast<float>(rel.x());
     rh.ray.org_y = static_cast<float>(rel.y());
@@ -336,15 +339,26 @@ struct RayScene::Impl {
 
   bool trace(int m, const Eigen::Vector3d& o, const Eigen::Vector3d& d,
              lidar::SurfaceHit* hit) const {
+    std::uint32_t facet = 0;
+    float t = 0.0f;
+    const bool embree_hit = embree_ray(scenes[m], o, d, 0.0f, &facet, &t);
+    return trace_from(m, embree_hit, facet, t, o, d, hit);
+  }
+
+  /// trace() given the result of its first Embree cast (from tnear 0): the one place that turns
+  /// Embree's answer into the refined hit, for single rays and for ray streams alike.
+  bool trace_from(int m, bool embree_hit, std::uint32_t first_facet, float first_t,
+                  const Eigen::Vector3d& o, const Eigen::Vector3d& d,
+                  lidar::SurfaceHit* hit) const {
     const MeshScene& ms = scenes[m];
     float tnear = 0.0f;
     // A float hit whose double distance is not positive (origin on the surface) is skipped by
     // tracing on from just beyond it.
     for (int attempt = 0; attempt < 4; ++attempt) {
-      std::uint32_t facet;
-      float t;
-      if (!embree_ray(ms, o, d, tnear, &facet, &t))
-        return attempt == 0 && !clear_of_mesh(ms, o, d) && recover(m, o, d, hit);
+      std::uint32_t facet = first_facet;
+      float t = first_t;
+      if (attempt > 0) embree_hit = embree_ray(ms, o, d, tnear, &facet, &t);
+      if (!embree_hit) return attempt == 0 && !clear_of_mesh(ms, o, d) && recover(m, o, d, hit);
       double out = 0.0;
       if (refine(m, facet, t, o, d, hit, &out)) {
         if (hit->normal_A.dot(d) > 0.0) {
@@ -364,6 +378,95 @@ struct RayScene::Impl {
       tnear = std::nextafter(t, std::numeric_limits<float>::infinity()) * 1.000001f;
     }
     return false;
+  }
+
+  /// True when the rays form a narrow beam at the mesh: the spread of their origins plus their
+  /// angular spread times the distance to the mesh's near side is under half its radius. Embree's
+  /// coherent stream mode then traces them as packets that share their BVH walk (a 128x128 flash
+  /// frame at 1 km from Bennu v14: 40 M rays/s against 8 M for single rays); on incoherent rays
+  /// that mode is 3x slower than single rays, so those go through the incoherent stream (about
+  /// single-ray speed). Measured on Bennu v14: 16x16 frames 52 m wide 17 M rays/s coherent
+  /// against 7.8 M, 190 m wide 6.8 M against 7.5 M; the threshold sits between.
+  static bool narrow_beam(const MeshScene& ms, const Eigen::Vector3d* o, const Eigen::Vector3d* d,
+                          const std::uint32_t* index, std::size_t count) {
+    const Eigen::Vector3d& o0 = o[index[0]];
+    const Eigen::Vector3d& d0 = d[index[0]];
+    double origin_spread2 = 0.0, chord2 = 0.0, far2 = 0.0;
+    for (std::size_t j = 1; j < count; ++j) {
+      origin_spread2 = std::max(origin_spread2, (o[index[j]] - o0).squaredNorm());
+      chord2 = std::max(chord2, (d[index[j]] - d0).squaredNorm());
+    }
+    for (std::size_t j = 0; j < count; ++j)
+      far2 = std::max(far2, (o[index[j]] - ms.centre_m).squaredNorm());
+    const double near_m = std::max(0.0, std::sqrt(far2) - ms.radius_m) + ms.radius_m * 0.25;
+    return std::sqrt(origin_spread2) + std::sqrt(chord2) * near_m < 0.5 * ms.radius_m;
+  }
+
+  /// The rays of one block (at most kStreamRays), mesh by mesh in priority order: those not yet
+  /// hit go to Embree as one stream, and each stream result goes through trace_from exactly as a
+  /// single ray's would.
+  static constexpr std::size_t kStreamRays = 256;
+  void trace_block(std::size_t n, const Eigen::Vector3d* o, const Eigen::Vector3d* d,
+                   lidar::SurfaceHit* hits, char* flags) const {
+    std::array<std::uint32_t, kStreamRays> pending;
+    std::array<RTCRayHit, kStreamRays> stream;
+    std::size_t np = n;
+    for (std::size_t k = 0; k < n; ++k) {
+      pending[k] = static_cast<std::uint32_t>(k);
+      flags[k] = 0;
+    }
+    for (std::size_t m = 0; m < scenes.size() && np > 0; ++m) {
+      const MeshScene& ms = scenes[m];
+      for (std::size_t j = 0; j < np; ++j) {
+        const Eigen::Vector3d rel = o[pending[j]] - ms.centre_m;
+        const Eigen::Vector3d& dir = d[pending[j]];
+        RTCRayHit& rh = stream[j];
+        rh.ray.org_x = static_cast<float>(rel.x());
+        rh.ray.org_y = static_cast<float>(rel.y());
+        rh.ray.org_z = static_cast<float>(rel.z());
+        rh.ray.dir_x = static_cast<float>(dir.x());
+        rh.ray.dir_y = static_cast<float>(dir.y());
+        rh.ray.dir_z = static_cast<float>(dir.z());
+        rh.ray.tnear = 0.0f;
+        rh.ray.tfar = std::numeric_limits<float>::infinity();
+        rh.ray.time = 0.0f;
+        rh.ray.mask = 0xFFFFFFFFu;
+        rh.ray.id = static_cast<unsigned>(j);
+        rh.ray.flags = 0;
+        rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
+        rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+      }
+      RTCIntersectContext context;
+      rtcInitIntersectContext(&context);
+      context.flags = narrow_beam(ms, o, d, pending.data(), np)
+                          ? RTC_INTERSECT_CONTEXT_FLAG_COHERENT
+                          : RTC_INTERSECT_CONTEXT_FLAG_INCOHERENT;
+      rtcIntersect1M(ms.scene, &context, stream.data(), static_cast<unsigned>(np),
+                     sizeof(RTCRayHit));
+      std::size_t still = 0;
+      for (std::size_t j = 0; j < np; ++j) {
+        // The facet the refinement reads a few rays ahead, as prefetch_candidate does for single
+        // rays.
+        constexpr std::size_t kAhead = 4;
+        if (j + kAhead < np && stream[j + kAhead].hit.geomID != RTC_INVALID_GEOMETRY_ID) {
+          const std::uint32_t f = stream[j + kAhead].hit.primID;
+          const char* p = !ms.records.empty() ? reinterpret_cast<const char*>(&ms.records[f])
+                                              : reinterpret_cast<const char*>(&meshes[m].facets[f]);
+          __builtin_prefetch(p);
+          __builtin_prefetch(p + 95);
+        }
+        const std::uint32_t k = pending[j];
+        const RTCRayHit& rh = stream[j];
+        const bool embree_hit = rh.hit.geomID != RTC_INVALID_GEOMETRY_ID;
+        if (trace_from(static_cast<int>(m), embree_hit, embree_hit ? rh.hit.primID : 0u,
+                       embree_hit ? rh.ray.tfar : 0.0f, o[k], d[k], &hits[k])) {
+          flags[k] = 1;
+        } else {
+          pending[still++] = k;
+        }
+      }
+      np = still;
+    }
   }
 };
 
@@ -455,7 +558,7 @@ RayScene::RayScene(std::vector<TriangleMesh> meshes, const RaySceneOptions& opti
     // BVH8/Triangle4 kernels instead of the robust Triangle4v ones: 9-16% faster RayScene rays
     // on Bennu v14, 5% on the bench_models tile (bench_dtm header), and on 1M random Bennu rays
     // the same hit flags, facets and bits as with the flag.
-    int flags = RTC_SCENE_FLAG_NONE;
+    int flags = RTC_SCENE_FLAG_CONTEXT_FILTER_FUNCTION;
     if (mesh.facets.size() > options.compact_above_facets) flags |= RTC_SCENE_FLAG_COMPACT;
     rtcSetSceneFlags(ms.scene, static_cast<RTCSceneFlags>(flags));
     // MEDIUM, not HIGH: spatial splits (HIGH; Embree 3 uses them only without the robust and
@@ -471,15 +574,17 @@ RayScene::RayScene(std::vector<TriangleMesh> meshes, const RaySceneOptions& opti
     static_assert(sizeof(std::array<std::uint32_t, 3>) == 3 * sizeof(std::uint32_t));
     rtcSetSharedGeometryBuffer(geom, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3, mesh.facets.data(),
                                0, 3 * sizeof(std::uint32_t), mesh.facets.size());
-    // Prefetch of what the refinement reads first, at every candidate hit (see
-    // prefetch_candidate). The filter is set on both paths so that with and without records
-    // Embree runs the same code: with a filter it can report the other of two tied candidates.
+    // Prefetch of what the refinement reads first, at every candidate hit of a single ray (see
+    // prefetch_candidate), as a context filter: ray streams are refined after Embree returns
+    // the whole stream and prefetch in their own loop instead. The filter is the same with and
+    // without records so that Embree runs the same code: with a filter it can report the other
+    // of two tied candidates.
     if (!ms.records.empty()) {
       rtcSetGeometryUserData(geom, ms.records.data());
-      rtcSetGeometryIntersectFilterFunction(geom, prefetch_candidate<FacetRecord>);
+      ms.prefetch = prefetch_candidate<FacetRecord>;
     } else {
       rtcSetGeometryUserData(geom, const_cast<std::array<std::uint32_t, 3>*>(mesh.facets.data()));
-      rtcSetGeometryIntersectFilterFunction(geom, prefetch_candidate<std::array<std::uint32_t, 3>>);
+      ms.prefetch = prefetch_candidate<std::array<std::uint32_t, 3>>;
     }
     rtcCommitGeometry(geom);
     rtcAttachGeometry(ms.scene, geom);
@@ -531,6 +636,14 @@ bool RayScene::intersect_facet(const Eigen::Vector3d& origin_A, const Eigen::Vec
   return true;
 }
 
+void RayScene::intersect_block(std::size_t n, const Eigen::Vector3d* origins_A,
+                               const Eigen::Vector3d* directions_A, lidar::SurfaceHit* hits,
+                               char* hit_flags) const {
+  for (std::size_t b = 0; b < n; b += Impl::kStreamRays)
+    impl_->trace_block(std::min(Impl::kStreamRays, n - b), origins_A + b, directions_A + b,
+                       hits + b, hit_flags + b);
+}
+
 void RayScene::intersect_many(const std::vector<Eigen::Vector3d>& origins_A,
                               const std::vector<Eigen::Vector3d>& directions_A,
                               std::vector<lidar::SurfaceHit>* hits,
@@ -540,10 +653,18 @@ void RayScene::intersect_many(const std::vector<Eigen::Vector3d>& origins_A,
   const std::size_t n = origins_A.size();
   hits->assign(n, lidar::SurfaceHit{});
   hit_flags->assign(n, 0);
-  tbb::parallel_for(tbb::blocked_range<std::size_t>(0, n, 256),
+  // Blocks fixed by index (not by TBB's partition), so that each stream, and with it every
+  // result, is the same for any thread count.
+  constexpr std::size_t kBlock = Impl::kStreamRays;
+  const std::size_t blocks = (n + kBlock - 1) / kBlock;
+  tbb::parallel_for(tbb::blocked_range<std::size_t>(0, blocks, 1),
                     [&](const tbb::blocked_range<std::size_t>& r) {
-                      for (std::size_t i = r.begin(); i < r.end(); ++i)
-                        (*hit_flags)[i] = intersect(origins_A[i], directions_A[i], &(*hits)[i]);
+                      for (std::size_t b = r.begin(); b < r.end(); ++b) {
+                        const std::size_t first = b * kBlock;
+                        impl_->trace_block(std::min(kBlock, n - first), origins_A.data() + first,
+                                           directions_A.data() + first, hits->data() + first,
+                                           hit_flags->data() + first);
+                      }
                     });
 }
 

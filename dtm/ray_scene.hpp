@@ -50,7 +50,14 @@ class RayScene final : public lidar::SurfaceIntersector {
   bool intersect_facet(const Eigen::Vector3d& origin_A, const Eigen::Vector3d& direction_A,
                        int mesh, std::uint32_t facet, lidar::SurfaceHit* hit) const override;
 
-  /// intersect() for many rays in parallel (TBB); results do not depend on the thread count.
+  /// Ray streams: the rays go to Embree in blocks of 256 (coherent mode for a narrow beam such
+  /// as a flash frame), each result refined exactly as intersect() refines it.
+  void intersect_block(std::size_t n, const Eigen::Vector3d* origins_A,
+                       const Eigen::Vector3d* directions_A, lidar::SurfaceHit* hits,
+                       char* hit_flags) const override;
+
+  /// intersect_block() over many rays in parallel (TBB), in fixed blocks of 256 consecutive rays:
+  /// results do not depend on the thread count.
   /// hits and hit_flags are resized to origins.size(); (*hit_flags)[i] is 1 on a hit.
   void intersect_many(const std::vector<Eigen::Vector3d>& origins_A,
                       const std::vector<Eigen::Vector3d>& directions_A,

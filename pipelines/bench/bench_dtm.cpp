@@ -121,6 +121,46 @@ Rays make_rays(std::size_t n, double aim_m, std::uint64_t seed) {
   return r;
 }
 
+/// Rays as the pipeline casts them, in acquisition order (the "lidar" set): half from flash
+/// frames (128 x 128 pixels of 0.818 mrad, the GNC LIDAR of SPEC section 4, row after row from
+/// one origin), half from OLA raster lines (10 kHz shots sweeping 10 deg of elevation in 0.5 s),
+/// each frame or line from a random spacecraft position 700-1200 m out, aimed within aim_m of
+/// the centre.
+Rays make_lidar_rays(std::size_t n, double aim_m, std::uint64_t seed) {
+  std::mt19937_64 rng(seed);
+  std::normal_distribution<double> g;
+  std::uniform_real_distribution<double> range(700.0, 1200.0), aim(0.0, aim_m);
+  auto unit = [&] { return Eigen::Vector3d(g(rng), g(rng), g(rng)).normalized(); };
+  Rays r;
+  constexpr int kSide = 128;
+  constexpr double kIfov = 0.818e-3, kHalfSweep = 5.0 * M_PI / 180.0;
+  constexpr std::size_t kLineShots = 5000;
+  for (bool frame = true; r.origins.size() < n; frame = !frame) {
+    const Eigen::Vector3d o = range(rng) * unit();
+    const Eigen::Vector3d c = (aim(rng) * unit() - o).normalized();
+    const Eigen::Vector3d e1 = c.unitOrthogonal(), e2 = c.cross(e1);
+    if (frame) {
+      for (int row = 0; row < kSide; ++row)
+        for (int col = 0; col < kSide; ++col) {
+          r.origins.push_back(o);
+          r.dirs.push_back(
+              (c + (col - 0.5 * (kSide - 1)) * kIfov * e1 + (row - 0.5 * (kSide - 1)) * kIfov * e2)
+                  .normalized());
+        }
+    } else {
+      const double az = std::uniform_real_distribution<double>(-kHalfSweep, kHalfSweep)(rng);
+      for (std::size_t k = 0; k < kLineShots; ++k) {
+        const double el = kHalfSweep * (2.0 * k / (kLineShots - 1) - 1.0);
+        r.origins.push_back(o);
+        r.dirs.push_back((c + std::tan(el) * e1 + std::tan(az) * e2).normalized());
+      }
+    }
+  }
+  r.origins.resize(n);
+  r.dirs.resize(n);
+  return r;
+}
+
 /// The peer: one Embree scene of the same float geometry, single rays, no refinement. Built
 /// with RTC_SCENE_FLAG_ROBUST and Embree's default build quality (MEDIUM) unless told otherwise:
 /// the headline peer, unchanged since issue #3 opened. The matched peer (kRaySceneFlags) is built
@@ -173,7 +213,8 @@ class RawEmbree {
 struct Subject {
   std::string name;
   TriangleMesh mesh;
-  Rays rays;
+  Rays rays;   // random
+  Rays lidar;  // make_lidar_rays
   std::unique_ptr<xcal::dtm::RayScene> scene;
   std::unique_ptr<RawEmbree> raw;
   std::unique_ptr<RawEmbree> raw_matched;  // RayScene's build settings
@@ -189,6 +230,7 @@ void add_subject(const std::string& name, TriangleMesh mesh, std::size_t num_ray
   Subject s;
   s.name = name;
   s.rays = make_rays(num_rays, 300.0, 7);
+  s.lidar = make_lidar_rays(num_rays, 200.0, 8);
   s.raw = std::make_unique<RawEmbree>(mesh);
   s.raw_matched = std::make_unique<RawEmbree>(mesh, kRaySceneFlags, true);
   s.cgal = std::make_unique<xcal::dtm::CgalReference>(std::vector<TriangleMesh>{mesh});
@@ -197,42 +239,62 @@ void add_subject(const std::string& name, TriangleMesh mesh, std::size_t num_ray
   subjects().push_back(std::move(s));
 }
 
+/// Subjects' ray sets by benchmark argument: 0 random, 1 lidar.
+const Rays& ray_set(const Subject& s, std::int64_t which) { return which == 0 ? s.rays : s.lidar; }
+
 template <typename F>
 void run_rays(benchmark::State& state, const Subject& s, F trace) {
   std::size_t i = 0, hits = 0;
-  const std::size_t n = s.rays.origins.size();
+  const Rays& rays = ray_set(s, state.range(1));
+  const std::size_t n = rays.origins.size();
   for (auto _ : state) {
-    hits += trace(s.rays.origins[i], s.rays.dirs[i]);
+    hits += trace(rays.origins[i], rays.dirs[i]);
     if (++i == n) i = 0;
   }
   benchmark::DoNotOptimize(hits);
   state.SetItemsProcessed(state.iterations());
+  state.SetLabel(s.name + (state.range(1) == 0 ? " random" : " lidar"));
+}
+
+/// RayScene's ray streams, one thread: blocks of 256 consecutive rays per iteration.
+void BM_RaySceneStreams(benchmark::State& state) {
+  const Subject& s = subjects()[state.range(0)];
+  const Rays& rays = ray_set(s, state.range(1));
+  constexpr std::size_t kBlock = 256;
+  std::vector<xcal::lidar::SurfaceHit> hits(kBlock);
+  std::vector<char> flags(kBlock);
+  std::size_t i = 0;
+  const std::size_t n = rays.origins.size() / kBlock * kBlock;
+  for (auto _ : state) {
+    s.scene->intersect_block(kBlock, &rays.origins[i], &rays.dirs[i], hits.data(), flags.data());
+    benchmark::DoNotOptimize(flags.data());
+    i += kBlock;
+    if (i == n) i = 0;
+  }
+  state.SetItemsProcessed(state.iterations() * kBlock);
+  state.SetLabel(s.name + (state.range(1) == 0 ? " random" : " lidar"));
 }
 
 void BM_RayScene(benchmark::State& state) {
   const Subject& s = subjects()[state.range(0)];
   xcal::lidar::SurfaceHit hit;
   run_rays(state, s, [&](const auto& o, const auto& d) { return s.scene->intersect(o, d, &hit); });
-  state.SetLabel(s.name);
 }
 void BM_RawEmbree(benchmark::State& state) {
   const Subject& s = subjects()[state.range(0)];
   float t;
   run_rays(state, s, [&](const auto& o, const auto& d) { return s.raw->intersect(o, d, &t); });
-  state.SetLabel(s.name);
 }
 void BM_RawEmbreeMatched(benchmark::State& state) {
   const Subject& s = subjects()[state.range(0)];
   float t;
   run_rays(state, s,
            [&](const auto& o, const auto& d) { return s.raw_matched->intersect(o, d, &t); });
-  state.SetLabel(s.name);
 }
 void BM_CgalAabbTree(benchmark::State& state) {
   const Subject& s = subjects()[state.range(0)];
   xcal::lidar::SurfaceHit hit;
   run_rays(state, s, [&](const auto& o, const auto& d) { return s.cgal->intersect(o, d, &hit); });
-  state.SetLabel(s.name);
 }
 
 double thread_cpu_s() {
@@ -244,29 +306,54 @@ double thread_cpu_s() {
 /// Single-thread rays per CPU second over all of a subject's rays (one pass). CPU time, not
 /// wall time: on the shared machine a pass is preempted several times.
 template <typename F>
-double rate(const Subject& s, F trace) {
+double rate(const Rays& rays, F trace) {
   const double t0 = thread_cpu_s();
   std::size_t hits = 0;
-  for (std::size_t i = 0; i < s.rays.origins.size(); ++i)
-    hits += trace(s.rays.origins[i], s.rays.dirs[i]);
+  for (std::size_t i = 0; i < rays.origins.size(); ++i)
+    hits += trace(rays.origins[i], rays.dirs[i]);
   benchmark::DoNotOptimize(hits);
-  return s.rays.origins.size() / (thread_cpu_s() - t0);
+  return rays.origins.size() / (thread_cpu_s() - t0);
+}
+
+/// RayScene's streams over all the rays (intersect_block on this thread, as each TBB task of
+/// intersect_many and of the model runs it).
+double stream_rate(const Subject& s, const Rays& rays) {
+  const std::size_t n = rays.origins.size();
+  std::vector<xcal::lidar::SurfaceHit> hits(n);
+  std::vector<char> flags(n);
+  const double t0 = thread_cpu_s();
+  s.scene->intersect_block(n, rays.origins.data(), rays.dirs.data(), hits.data(), flags.data());
+  benchmark::DoNotOptimize(flags.data());
+  return n / (thread_cpu_s() - t0);
 }
 
 /// The best of `rounds` passes of each tracer, the passes interleaved (a, b, a, b, ...), for the
 /// summary line. One pass of 100k rays lasts 20-100 ms: on the shared machine a single pass of
 /// each gave ratios from 0.59 to 0.91 for the same code (another job's burst lands on one tracer
 /// only); interleaving exposes both to the same load and the best pass is the least disturbed.
+/// CGAL takes ~10x as long per pass and gets fewer rounds.
 struct BestRates {
-  double scene = 0.0, raw = 0.0, raw_matched = 0.0;
+  double scene = 0.0, streams = 0.0, raw = 0.0, raw_matched = 0.0, cgal = 0.0;
 };
-template <typename A, typename B, typename C>
-BestRates best_rates(const Subject& s, int rounds, A trace_scene, B trace_raw, C trace_matched) {
+BestRates best_rates(const Subject& s, const Rays& rays, int rounds, bool with_cgal) {
   BestRates best;
+  xcal::lidar::SurfaceHit hit;
+  float t;
   for (int r = 0; r < rounds; ++r) {
-    best.scene = std::max(best.scene, rate(s, trace_scene));
-    best.raw = std::max(best.raw, rate(s, trace_raw));
-    best.raw_matched = std::max(best.raw_matched, rate(s, trace_matched));
+    best.scene = std::max(best.scene, rate(rays, [&](const auto& o, const auto& d) {
+                            return s.scene->intersect(o, d, &hit);
+                          }));
+    best.streams = std::max(best.streams, stream_rate(s, rays));
+    best.raw = std::max(best.raw, rate(rays, [&](const auto& o, const auto& d) {
+                          return s.raw->intersect(o, d, &t);
+                        }));
+    best.raw_matched = std::max(best.raw_matched, rate(rays, [&](const auto& o, const auto& d) {
+                                  return s.raw_matched->intersect(o, d, &t);
+                                }));
+    if (with_cgal && r < 2)
+      best.cgal = std::max(best.cgal, rate(rays, [&](const auto& o, const auto& d) {
+                             return s.cgal->intersect(o, d, &hit);
+                           }));
   }
   return best;
 }
@@ -289,37 +376,35 @@ int main(int argc, char** argv) {
   add_subject("sphere_2m", make_sphere(1000, 1000, 245.0), 100000);
 
   for (int k = 0; k < 2; ++k) {
-    benchmark::RegisterBenchmark("RayScene", BM_RayScene)->Arg(k);
-    benchmark::RegisterBenchmark("RawEmbree", BM_RawEmbree)->Arg(k);
-    benchmark::RegisterBenchmark("RawEmbreeMatched", BM_RawEmbreeMatched)->Arg(k);
-    benchmark::RegisterBenchmark("CgalAabbTree", BM_CgalAabbTree)->Arg(k);
+    for (int set = 0; set < 2; ++set) {
+      benchmark::RegisterBenchmark("RayScene", BM_RayScene)->Args({k, set});
+      benchmark::RegisterBenchmark("RaySceneStreams", BM_RaySceneStreams)->Args({k, set});
+      benchmark::RegisterBenchmark("RawEmbree", BM_RawEmbree)->Args({k, set});
+      benchmark::RegisterBenchmark("RawEmbreeMatched", BM_RawEmbreeMatched)->Args({k, set});
+      benchmark::RegisterBenchmark("CgalAabbTree", BM_CgalAabbTree)->Args({k, set});
+    }
   }
   benchmark::Initialize(&argc, argv);
   benchmark::RunSpecifiedBenchmarks();
 
-  // Summary ratios on the main subject, same rays, one thread each.
-  const Subject& s = subjects()[0];
-  xcal::lidar::SurfaceHit hit;
-  float t;
+  // Summary ratios, same rays, one thread each: the main subject on both ray sets, the 2M
+  // sphere on random rays (its CGAL tree is not timed: ~1 s per pass).
   constexpr int kRounds = 7;
-  const BestRates r = best_rates(
-      s, kRounds, [&](const auto& o, const auto& d) { return s.scene->intersect(o, d, &hit); },
-      [&](const auto& o, const auto& d) { return s.raw->intersect(o, d, &t); },
-      [&](const auto& o, const auto& d) { return s.raw_matched->intersect(o, d, &t); });
-  double r_cgal = 0.0;
-  for (int r = 0; r < 2; ++r)
-    r_cgal = std::max(r_cgal, rate(s, [&](const auto& o, const auto& d) {
-                        return s.cgal->intersect(o, d, &hit);
-                      }));
+  const Subject& s = subjects()[0];
+  const BestRates lidar = best_rates(s, s.lidar, kRounds, true);
+  const BestRates random = best_rates(s, s.rays, kRounds, true);
   const Subject& big = subjects()[1];
-  const BestRates b = best_rates(
-      big, kRounds, [&](const auto& o, const auto& d) { return big.scene->intersect(o, d, &hit); },
-      [&](const auto& o, const auto& d) { return big.raw->intersect(o, d, &t); },
-      [&](const auto& o, const auto& d) { return big.raw_matched->intersect(o, d, &t); });
-  std::printf("%s: RayScene %.0f rays/s, raw Embree %.0f (matched %.0f), CGAL %.0f\n",
-              s.name.c_str(), r.scene, r.raw, r.raw_matched, r_cgal);
-  std::printf("%s: RayScene %.0f rays/s, raw Embree %.0f (matched %.0f)\n", big.name.c_str(),
-              b.scene, b.raw, b.raw_matched);
+  const BestRates b = best_rates(big, big.rays, kRounds, false);
+  for (const auto& [set, r] : {std::pair<const char*, const BestRates&>{"lidar", lidar},
+                               std::pair<const char*, const BestRates&>{"random", random}})
+    std::printf(
+        "%s %s rays: RayScene streams %.0f rays/s, single %.0f, raw Embree %.0f (matched %.0f), "
+        "CGAL %.0f\n",
+        s.name.c_str(), set, r.streams, r.scene, r.raw, r.raw_matched, r.cgal);
+  std::printf(
+      "%s random rays: RayScene streams %.0f rays/s, single %.0f, raw Embree %.0f "
+      "(matched %.0f)\n",
+      big.name.c_str(), b.streams, b.scene, b.raw, b.raw_matched);
   subjects().clear();
 
   // Scale: a global mesh of ~40 million facets through binary PLY.
@@ -350,20 +435,31 @@ int main(int argc, char** argv) {
   const Rays rays = make_rays(20000, 200.0, 99);
   std::size_t hits = 0;
   t0 = Clock::now();
+  xcal::lidar::SurfaceHit hit;
   for (std::size_t i = 0; i < rays.origins.size(); ++i)
     hits += scene.intersect(rays.origins[i], rays.dirs[i], &hit);
   const double trace_rate = rays.origins.size() / seconds_since(t0);
   std::printf("scale: %zu facets, load %.1f s, build %.1f s, %zu/%zu rays hit, %.0f rays/s\n",
               num_facets, load_s, build_s, hits, rays.origins.size(), trace_rate);
-  // vs_raw_embree and vs_raw_embree_2m: against the default peer (robust flag, default build
-  // quality); the _matched keys: against the peer built with RayScene's own settings.
+  // The headline (vs_raw_embree, vs_cgal): RayScene as the pipeline uses it (streams) on the
+  // rays the pipeline casts (lidar), against raw Embree single rays and the CGAL tree on the
+  // same rays. Then RayScene's single rays on the same set (single_*), both paths on random
+  // incoherent rays (random_*), the 2M sphere (_2m), and the peer built with RayScene's own
+  // settings (_matched). Raw Embree is the default peer (robust flag, default build quality).
   std::printf(
       "bench dtm: vs_raw_embree=%.3f vs_cgal=%.1f rays_per_s=%.0f raw_embree_rays_per_s=%.0f "
-      "cgal_rays_per_s=%.0f vs_raw_embree_2m=%.3f vs_raw_embree_matched=%.3f "
-      "raw_embree_matched_rays_per_s=%.0f vs_raw_embree_2m_matched=%.3f facets_scale=%zu "
+      "cgal_rays_per_s=%.0f single_vs_raw_embree=%.3f single_vs_cgal=%.1f "
+      "random_vs_raw_embree=%.3f random_vs_cgal=%.1f random_single_vs_raw_embree=%.3f "
+      "random_single_vs_cgal=%.1f random_rays_per_s=%.0f random_raw_embree_rays_per_s=%.0f "
+      "random_cgal_rays_per_s=%.0f vs_raw_embree_matched=%.3f "
+      "random_single_vs_raw_embree_matched=%.3f "
+      "random_single_vs_raw_embree_2m=%.3f random_vs_raw_embree_2m=%.3f facets_scale=%zu "
       "load_40m_s=%.2f build_40m_s=%.2f peak_gb=%.2f\n",
-      r.scene / r.raw, r.scene / r_cgal, r.scene, r.raw, r_cgal, b.scene / b.raw,
-      r.scene / r.raw_matched, r.raw_matched, b.scene / b.raw_matched, num_facets, load_s, build_s,
-      peak_gb());
+      lidar.streams / lidar.raw, lidar.streams / lidar.cgal, lidar.streams, lidar.raw, lidar.cgal,
+      lidar.scene / lidar.raw, lidar.scene / lidar.cgal, random.streams / random.raw,
+      random.streams / random.cgal, random.scene / random.raw, random.scene / random.cgal,
+      random.streams, random.raw, random.cgal, lidar.streams / lidar.raw_matched,
+      random.scene / random.raw_matched, b.scene / b.raw, b.streams / b.raw, num_facets, load_s,
+      build_s, peak_gb());
   return 0;
 }

@@ -1,6 +1,7 @@
 // RayScene (Embree + double refinement) against the CGAL double reference on the real Bennu
 // model and a rough synthetic tile, rays through vertices and edges of closed meshes, the
-// priority rule, intersect_facet, and thread-count independence of intersect_many.
+// priority rule, intersect_facet, and thread-count independence of intersect_many; every check
+// of many rays runs both single rays (intersect) and ray streams (intersect_many).
 #include "dtm/ray_scene.hpp"
 
 #include <gtest/gtest.h>
@@ -27,6 +28,9 @@ constexpr double kExactRel = 1e-12;
 struct Comparison {
   std::size_t rays = 0, hits = 0, flag_mismatches = 0, mesh_mismatches = 0;
   double max_diff_m = 0.0;
+  // Single rays (intersect) against the same reference, and against the streams.
+  std::size_t single_flag_mismatches = 0;
+  double single_max_diff_m = 0.0, single_vs_stream_max_diff_m = 0.0;
 };
 
 Comparison compare_with_cgal(const std::vector<TriangleMesh>& meshes,
@@ -38,16 +42,27 @@ Comparison compare_with_cgal(const std::vector<TriangleMesh>& meshes,
   std::vector<char> flags;
   scene.intersect_many(origins, dirs, &hits, &flags);
   const std::size_t n = origins.size();
-  std::vector<lidar::SurfaceHit> ref_hits(n);
-  std::vector<char> ref_flags(n);
+  std::vector<lidar::SurfaceHit> ref_hits(n), single_hits(n);
+  std::vector<char> ref_flags(n), single_flags(n);
   tbb::parallel_for(tbb::blocked_range<std::size_t>(0, n, 1024),
                     [&](const tbb::blocked_range<std::size_t>& r) {
-                      for (std::size_t i = r.begin(); i < r.end(); ++i)
+                      for (std::size_t i = r.begin(); i < r.end(); ++i) {
                         ref_flags[i] = ref.intersect(origins[i], dirs[i], &ref_hits[i]);
+                        single_flags[i] = scene.intersect(origins[i], dirs[i], &single_hits[i]);
+                      }
                     });
   Comparison c;
   c.rays = n;
   for (std::size_t i = 0; i < n; ++i) {
+    if (single_flags[i] != ref_flags[i]) {
+      ++c.single_flag_mismatches;
+    } else if (single_flags[i]) {
+      c.single_max_diff_m = std::max(c.single_max_diff_m,
+                                     std::abs(single_hits[i].distance_m - ref_hits[i].distance_m));
+    }
+    if (single_flags[i] && flags[i])
+      c.single_vs_stream_max_diff_m = std::max(
+          c.single_vs_stream_max_diff_m, std::abs(single_hits[i].distance_m - hits[i].distance_m));
     if (flags[i] != ref_flags[i]) {
       ++c.flag_mismatches;
       continue;
@@ -85,6 +100,9 @@ TEST(RayScene, AgreesWithCgalOnTheBennuModelForRandomRays) {
   EXPECT_GT(c.hits, n / 2);
   EXPECT_EQ(c.flag_mismatches, 0u);
   EXPECT_LE(c.max_diff_m, kAgree_m);
+  EXPECT_EQ(c.single_flag_mismatches, 0u);
+  EXPECT_LE(c.single_max_diff_m, kAgree_m);
+  EXPECT_LE(c.single_vs_stream_max_diff_m, 1e-9);
 }
 
 TEST(RayScene, AgreesWithCgalOnARoughTenCentimetreTile) {
@@ -106,6 +124,82 @@ TEST(RayScene, AgreesWithCgalOnARoughTenCentimetreTile) {
   EXPECT_GT(c.hits, n * 9 / 10);
   EXPECT_EQ(c.flag_mismatches, 0u);
   EXPECT_LE(c.max_diff_m, kAgree_m);
+  EXPECT_EQ(c.single_flag_mismatches, 0u);
+  EXPECT_LE(c.single_max_diff_m, kAgree_m);
+  EXPECT_LE(c.single_vs_stream_max_diff_m, 1e-9);
+}
+
+/// Rays as a flash LIDAR casts them: frames of side x side pixels of ifov_rad each from one
+/// origin, aimed at random points of the body, pixel after pixel along rows.
+void flash_frames(int frames, int side, double ifov_rad, std::uint64_t seed,
+                  std::vector<Eigen::Vector3d>* origins, std::vector<Eigen::Vector3d>* dirs) {
+  std::mt19937_64 rng(seed);
+  std::uniform_real_distribution<double> range(700.0, 1200.0), aim(0.0, 200.0);
+  for (int f = 0; f < frames; ++f) {
+    const Eigen::Vector3d o = range(rng) * random_unit(rng);
+    const Eigen::Vector3d c = (aim(rng) * random_unit(rng) - o).normalized();
+    const Eigen::Vector3d e1 = c.unitOrthogonal(), e2 = c.cross(e1);
+    for (int row = 0; row < side; ++row)
+      for (int col = 0; col < side; ++col) {
+        const double x = (col - 0.5 * (side - 1)) * ifov_rad,
+                     y = (row - 0.5 * (side - 1)) * ifov_rad;
+        origins->push_back(o);
+        dirs->push_back((c + x * e1 + y * e2).normalized());
+      }
+  }
+}
+
+TEST(RayScene, StreamsOfFlashFramesAgreeWithSingleRaysAndCgal) {
+  // Coherent streams (a 128x128 GNC frame at 0.818 mrad, and 16x16 frames 4 and 16 times as
+  // wide, where Embree's coherent mode is and is not chosen) on Bennu v14, else an icosphere.
+  const std::string path = testing::shared_data(testing::kBennuOla);
+  const TriangleMesh body =
+      testing::file_exists(path) ? read_mesh(path, 1000.0) : testing::make_icosphere(5, 245.0);
+  std::vector<Eigen::Vector3d> origins, dirs;
+  flash_frames(4, 128, 0.818e-3, 5, &origins, &dirs);
+  flash_frames(40, 16, 4 * 0.818e-3, 6, &origins, &dirs);
+  flash_frames(40, 16, 16 * 0.818e-3, 7, &origins, &dirs);
+  const Comparison c = compare_with_cgal({body}, origins, dirs);
+  std::printf(
+      "  frames: %zu rays, %zu hits, max |stream - CGAL| = %.3g m, |stream - single| = %.3g m\n",
+      c.rays, c.hits, c.max_diff_m, c.single_vs_stream_max_diff_m);
+  EXPECT_GT(c.hits, c.rays * 3 / 4);
+  EXPECT_EQ(c.flag_mismatches, 0u);
+  EXPECT_LE(c.max_diff_m, kAgree_m);
+  EXPECT_EQ(c.single_flag_mismatches, 0u);
+  EXPECT_LE(c.single_vs_stream_max_diff_m, 1e-9);
+}
+
+TEST(RayScene, StreamsKeepThePriorityOrderAndTheirLengthIsFree) {
+  // Two meshes: rays that hit the first, the second only, or neither, mixed in one stream of
+  // 1000 (not a multiple of the 256-ray block), each result equal to the single ray's.
+  const RayScene scene({testing::make_cube(1.0), testing::make_icosphere(2, 10.0)});
+  std::mt19937_64 rng(12);
+  std::uniform_real_distribution<double> u(-12.0, 12.0);
+  std::vector<Eigen::Vector3d> origins, dirs;
+  for (int i = 0; i < 1000; ++i) {
+    origins.emplace_back(u(rng), u(rng), 50.0);
+    dirs.emplace_back(Eigen::Vector3d(0.01 * u(rng), 0.01 * u(rng), -1.0).normalized());
+  }
+  std::vector<lidar::SurfaceHit> hits;
+  std::vector<char> flags;
+  scene.intersect_many(origins, dirs, &hits, &flags);
+  std::size_t first = 0, second = 0, none = 0;
+  for (std::size_t i = 0; i < origins.size(); ++i) {
+    lidar::SurfaceHit single;
+    const bool hit = scene.intersect(origins[i], dirs[i], &single);
+    ASSERT_EQ(static_cast<bool>(flags[i]), hit) << "ray " << i;
+    if (!hit) {
+      ++none;
+      continue;
+    }
+    EXPECT_EQ(hits[i].mesh, single.mesh) << "ray " << i;
+    EXPECT_EQ(hits[i].distance_m, single.distance_m) << "ray " << i;
+    (single.mesh == 0 ? first : second) += 1;
+  }
+  EXPECT_GT(first, 0u);
+  EXPECT_GT(second, 100u);
+  EXPECT_GT(none, 100u);
 }
 
 /// The scene options the never-miss tests run under: the default (Embree's fast BVH8 kernels)
@@ -125,6 +219,7 @@ void rays_through_icosphere_vertices_and_edges_never_miss(const RaySceneOptions&
   std::uniform_real_distribution<double> lambda(0.0, 1.0), dist(10.0, 1000.0);
   std::size_t misses = 0, rays = 0;
   double worst = 0.0;
+  std::vector<Eigen::Vector3d> origins, dirs, targets;
   auto shoot = [&](const Eigen::Vector3d& p, const Eigen::Vector3d& support_normal) {
     // Origins on the outer side of the supporting plane at p, so p is the first hit.
     Eigen::Vector3d w;
@@ -134,6 +229,9 @@ void rays_through_icosphere_vertices_and_edges_never_miss(const RaySceneOptions&
     const Eigen::Vector3d d = (p - o).normalized();
     lidar::SurfaceHit hit;
     ++rays;
+    origins.push_back(o);
+    dirs.push_back(d);
+    targets.push_back(p);
     if (!scene.intersect(o, d, &hit)) {
       ++misses;
       return;
@@ -152,6 +250,22 @@ void rays_through_icosphere_vertices_and_edges_never_miss(const RaySceneOptions&
   }
   EXPECT_EQ(misses, 0u) << "of " << rays;
   EXPECT_LE(worst, 1e-9);
+  // The same rays as ray streams (neighbouring vertices' rays in one block).
+  std::vector<lidar::SurfaceHit> hits;
+  std::vector<char> flags;
+  scene.intersect_many(origins, dirs, &hits, &flags);
+  std::size_t stream_misses = 0;
+  double stream_worst = 0.0;
+  for (std::size_t i = 0; i < origins.size(); ++i) {
+    if (!flags[i]) {
+      ++stream_misses;
+      continue;
+    }
+    const double dist = (targets[i] - origins[i]).norm();
+    stream_worst = std::max(stream_worst, std::abs(hits[i].distance_m - dist) / dist);
+  }
+  EXPECT_EQ(stream_misses, 0u) << "of " << rays;
+  EXPECT_LE(stream_worst, 1e-9);
 }
 
 TEST(RayScene, RaysThroughIcosphereVerticesAndEdgesNeverMiss) {
