@@ -13,6 +13,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <optional>
 #include <stdexcept>
 
 #include "lidar/frames.hpp"
@@ -135,8 +136,8 @@ class Track {
       cache->c3 = (-2.0 * dp / h + a.velocity_m_s + b.velocity_m_s) / (h * h);
       cache->p_k = &a.position_m;
     }
-    c_ = cache;
-    s_e_ = t_e - c_->t_k;
+    c_ = *cache;
+    s_e_ = t_e - c_.t_k;
     // EphemerisTable::covers, term for term.
     from_begin_s_ = t_e - samples.front().t_tdb_s;
     from_end_s_ = t_e - samples.back().t_tdb_s;
@@ -144,31 +145,33 @@ class Track {
   bool covers(double tau) const { return from_begin_s_ + tau >= 0.0 && from_end_s_ + tau <= 0.0; }
   /// P(t_e) for a body-relative table (never used for the SSB table).
   Eigen::Vector3d position_at_emission() const {
-    return *c_->p_k + s_e_ * (c_->c1 + s_e_ * (c_->c2 + s_e_ * c_->c3));
+    return *c_.p_k + s_e_ * (c_.c1 + s_e_ * (c_.c2 + s_e_ * c_.c3));
   }
   /// P(t_e + tau) - P(t_e). Precondition: covers(tau).
   Eigen::Vector3d displacement(double tau) const {
     if (!inside(tau)) return table_->displacement(t_e_, 0.0, tau);
-    return tau * (c_->c1 + c_->c2 * (2.0 * s_e_ + tau) +
-                  c_->c3 * (3.0 * s_e_ * s_e_ + 3.0 * s_e_ * tau + tau * tau));
+    return tau * (c_.c1 + c_.c2 * (2.0 * s_e_ + tau) +
+                  c_.c3 * (3.0 * s_e_ * s_e_ + 3.0 * s_e_ * tau + tau * tau));
   }
   /// dP/dt at t_e + tau. Precondition: covers(tau).
   Eigen::Vector3d velocity(double tau) const {
     if (!inside(tau)) return table_->state(t_e_, tau).velocity_m_s;
     const double s = s_e_ + tau;
-    return c_->c1 + s * (2.0 * c_->c2 + s * 3.0 * c_->c3);
+    return c_.c1 + s * (2.0 * c_.c2 + s * 3.0 * c_.c3);
   }
   /// t_e + tau lies in t_e's interval, where displacement(tau) = tau (a1 + tau (a2 + tau a3)).
-  bool inside(double tau) const { return s_e_ + tau >= 0.0 && s_e_ + tau <= c_->h; }
+  bool inside(double tau) const { return s_e_ + tau >= 0.0 && s_e_ + tau <= c_.h; }
   void increment_coefficients(Eigen::Vector3d* a1, Eigen::Vector3d* a2, Eigen::Vector3d* a3) const {
-    *a1 = c_->c1 + (2.0 * s_e_) * c_->c2 + (3.0 * s_e_ * s_e_) * c_->c3;
-    *a2 = c_->c2 + (3.0 * s_e_) * c_->c3;
-    *a3 = c_->c3;
+    *a1 = c_.c1 + (2.0 * s_e_) * c_.c2 + (3.0 * s_e_ * s_e_) * c_.c3;
+    *a2 = c_.c2 + (3.0 * s_e_) * c_.c3;
+    *a3 = c_.c3;
   }
 
  private:
   const EphemerisTable* table_;
-  const Cubic* c_;  // the cursor's: unchanged while this shot lives
+  // A copy of the cursor's interval (104 bytes), so that a shot stays valid while later shots
+  // of its chunk move the cursor on (the ray streams prepare a chunk's shots before tracing).
+  Cubic c_;
   double t_e_, s_e_;
   double from_begin_s_, from_end_s_;
 };
@@ -439,25 +442,48 @@ bool newton_converged(double step, double slope, double tolerance_s) {
   return error_s < 1e-4 * tolerance_s;
 }
 
-// The ray-traced model with a first guess for tau_d (NaN: none). Any guess converges to the
-// same fixed point; a good one (the previous shot of a scan) saves an iteration and, because the
-// ray then barely moves, most re-casts.
-RangeResult compute_range_from(const Batch& batch, Cursor* cursor,
-                               const SurfaceIntersector& surface, double t_e,
-                               const Eigen::Vector3d& los_L, double tau_guess_s) {
-  if (bad_shot(t_e, los_L)) return rejected(ShotStatus::kBadValue);
-  if (outside_tables(batch.world, t_e)) return rejected(ShotStatus::kOutsideEphemeris);
-  const ModelOptions& options = batch.options;
-  const Shot shot(batch, cursor, t_e, los_L);
+// The down leg's first iteration (eqs. 5-7): the body posed at the first guess of tau_d and the
+// photon line in the A frame, the ray the first cast traces.
+struct FirstRay {
+  double tau = 0.0;
+  BodyPose pose;
+  Eigen::Vector3d origin_A, direction_A;
+};
 
-  // Down leg (eqs. 5-7): tau_d is the fixed point of tau -> sigma s_A(tau) / c, where s_A is the
-  // distance along the photon line to the surface with the body posed at t_e + tau. The map
-  // contracts by about |v_rel . n| / (c |u . n|) ~ 1e-4. Without a guess the first pose is at
-  // the photon's closest approach to the centre of mass (a few hundred metres off, so the ray
-  // moves by ~2 cm when it converges, instead of the ~6.5 cm the body travels in tau_d). After
-  // the first cast the same facet's plane is used; a new cast only when the ray leaves it.
-  double tau = tau_guess_s;
-  if (!(tau >= 0.0)) tau = std::max(0.0, -shot.r_L.dot(shot.u)) * kInvC;
+// Down leg (eqs. 5-7): tau_d is the fixed point of tau -> sigma s_A(tau) / c, where s_A is the
+// distance along the photon line to the surface with the body posed at t_e + tau. The map
+// contracts by about |v_rel . n| / (c |u . n|) ~ 1e-4. Without a guess (NaN) the first pose is
+// at the photon's closest approach to the centre of mass (a few hundred metres off, so the ray
+// moves by ~2 cm when it converges, instead of the ~6.5 cm the body travels in tau_d).
+double first_tau(const Shot& shot, double tau_guess_s) {
+  if (tau_guess_s >= 0.0) return tau_guess_s;
+  return std::max(0.0, -shot.r_L.dot(shot.u)) * kInvC;
+}
+
+FirstRay first_ray(const Shot& shot, double tau) {
+  FirstRay f;
+  f.tau = tau;
+  f.pose = shot.pose(tau);
+  f.origin_A = shot.to_A(f.pose, shot.r_L);
+  f.direction_A = f.pose.T_A_from_N * shot.u;
+  return f;
+}
+
+// The first ray's cast when it was traced ahead, with the other rays of its chunk (ray streams).
+struct TracedRay {
+  bool hit = false;
+  SurfaceHit surface_hit;
+};
+
+// The ray-traced model of one shot from its first ray (the body covers first.tau), whose cast
+// is `traced` when traced ahead, else done here. Any first guess converges to the same fixed
+// point; a good one (the previous shot of a scan, or the measured range) saves an iteration and,
+// because the ray then barely moves, most re-casts: after the first cast the same facet's plane
+// is used; a new cast only when the ray leaves it.
+RangeResult range_of_shot(const Batch& batch, const Shot& shot, const SurfaceIntersector& surface,
+                          const FirstRay& first, const TracedRay* traced) {
+  const ModelOptions& options = batch.options;
+  double tau = first.tau;
   int casts = 0;
   int iterations = 0;
   double tau_d = kNaN;
@@ -466,17 +492,30 @@ RangeResult compute_range_from(const Batch& batch, Cursor* cursor,
   BodyPose pose;
   for (int k = 0; k < options.max_iterations; ++k) {
     ++iterations;
-    if (!shot.body.covers(tau)) return rejected(ShotStatus::kOutsideEphemeris, casts, iterations);
-    pose = shot.pose(tau);
-    const Eigen::Vector3d origin_A = shot.to_A(pose, shot.r_L);
-    const Eigen::Vector3d direction_A = pose.T_A_from_N * shot.u;
+    Eigen::Vector3d origin_A, direction_A;
+    if (k == 0) {
+      pose = first.pose;
+      origin_A = first.origin_A;
+      direction_A = first.direction_A;
+    } else {
+      if (!shot.body.covers(tau)) return rejected(ShotStatus::kOutsideEphemeris, casts, iterations);
+      pose = shot.pose(tau);
+      origin_A = shot.to_A(pose, shot.r_L);
+      direction_A = pose.T_A_from_N * shot.u;
+    }
     SurfaceHit next;
-    const bool on_facet =
-        have_hit && surface.intersect_facet(origin_A, direction_A, hit.mesh, hit.facet, &next);
-    if (!on_facet) {
+    if (k == 0 && traced != nullptr) {
       ++casts;
-      if (!surface.intersect(origin_A, direction_A, &next)) {
-        return rejected(ShotStatus::kOffDtm, casts, iterations);
+      if (!traced->hit) return rejected(ShotStatus::kOffDtm, casts, iterations);
+      next = traced->surface_hit;
+    } else {
+      const bool on_facet =
+          have_hit && surface.intersect_facet(origin_A, direction_A, hit.mesh, hit.facet, &next);
+      if (!on_facet) {
+        ++casts;
+        if (!surface.intersect(origin_A, direction_A, &next)) {
+          return rejected(ShotStatus::kOffDtm, casts, iterations);
+        }
       }
     }
     hit = next;
@@ -553,7 +592,8 @@ RangeResult compute_range_from(const Batch& batch, Cursor* cursor,
   r.status = ShotStatus::kValid;
   r.tau_down_s = tau_d;
   r.tau_up_s = tau_up;
-  r.range_m = 0.5 * kC * (rtlt + instrument.clock.delta_s(t_e, rtlt)) + instrument.range_bias_m;
+  r.range_m =
+      0.5 * kC * (rtlt + instrument.clock.delta_s(shot.t_e, rtlt)) + instrument.range_bias_m;
   r.point_A = hit.point_A;
   r.normal_A = hit.normal_A;
   r.mesh = hit.mesh;
@@ -565,6 +605,18 @@ RangeResult compute_range_from(const Batch& batch, Cursor* cursor,
     boresight_partials(shot, S, L_d, pose, hit.normal_A, tau_d, tau_up, &r);
   }
   return r;
+}
+
+// The ray-traced model of one shot with a first guess for tau_d (NaN: none), cast here.
+RangeResult compute_range_from(const Batch& batch, Cursor* cursor,
+                               const SurfaceIntersector& surface, double t_e,
+                               const Eigen::Vector3d& los_L, double tau_guess_s) {
+  if (bad_shot(t_e, los_L)) return rejected(ShotStatus::kBadValue);
+  if (outside_tables(batch.world, t_e)) return rejected(ShotStatus::kOutsideEphemeris);
+  const Shot shot(batch, cursor, t_e, los_L);
+  const double tau = first_tau(shot, tau_guess_s);
+  if (!shot.body.covers(tau)) return rejected(ShotStatus::kOutsideEphemeris, 0, 1);
+  return range_of_shot(batch, shot, surface, first_ray(shot, tau), nullptr);
 }
 
 ProjectionResult project_range_from(const Batch& batch, Cursor* cursor, double t_e,
@@ -644,6 +696,105 @@ void for_each_chunk(std::size_t n, F&& f) {
                     });
 }
 
+// What compute_ranges knows of shot i before modelling it.
+struct ShotInput {
+  ShotStatus status = ShotStatus::kValid;  // not kValid: not modelled, the result carries it
+  double t_e = kNaN;
+  Eigen::Vector3d los_L = Eigen::Vector3d::Zero();
+  double range_guess_m = kNaN;  // NaN or <= 0: none
+};
+
+// compute_ranges over [0, n) in the fixed chunks of for_each_chunk. A chunk whose every shot to
+// model has a range guess is done as one ray stream: its shots are prepared first (each first
+// ray posed at tau = guess / c), the rays traced together (SurfaceIntersector::intersect_block,
+// coherent for a flash frame's row or a stretch of an OLA line), then each shot iterates on from
+// its traced first ray exactly as with its own cast. Other chunks go shot after shot, each
+// guessing from the previous shot's tau_d. The guess is as good as the previous shot's: a
+// measured range is within metres of the model's (noise, bias, jumps), which poses the body
+// within 1e-8 s of t_d, and moves the first ray by the body's motion over that, a fraction of a
+// millimetre.
+template <typename InputAt>
+std::vector<RangeResult> ranges_by_chunks(const Batch& batch, const SurfaceIntersector& surface,
+                                          std::size_t n, InputAt input_at) {
+  std::vector<RangeResult> out(n);
+  const std::size_t chunks = (n + kChunk - 1) / kChunk;
+  tbb::parallel_for(
+      tbb::blocked_range<std::size_t>(0, chunks, 1),
+      [&](const tbb::blocked_range<std::size_t>& range) {
+        std::vector<ShotInput> in(kChunk);
+        std::vector<std::optional<Shot>> shots(kChunk);
+        std::vector<FirstRay> first(kChunk);
+        std::vector<Eigen::Vector3d> origins_A, directions_A;
+        std::vector<std::size_t> slot;
+        std::vector<SurfaceHit> hits(kChunk);
+        std::vector<char> flags(kChunk);
+        for (std::size_t c = range.begin(); c != range.end(); ++c) {
+          const std::size_t begin = c * kChunk, end = std::min(n, begin + kChunk);
+          bool all_guessed = true;
+          for (std::size_t i = begin; i < end; ++i) {
+            in[i - begin] = input_at(i);
+            const ShotInput& s = in[i - begin];
+            if (s.status == ShotStatus::kValid && !(s.range_guess_m > 0.0)) all_guessed = false;
+          }
+          Cursor cursor;
+          if (!all_guessed) {
+            double previous_tau_d = kNaN;
+            for (std::size_t i = begin; i < end; ++i) {
+              const ShotInput& s = in[i - begin];
+              if (s.status != ShotStatus::kValid) {
+                out[i] = rejected(s.status);
+                continue;
+              }
+              out[i] = compute_range_from(batch, &cursor, surface, s.t_e, s.los_L, previous_tau_d);
+              if (out[i].status == ShotStatus::kValid) previous_tau_d = out[i].tau_down_s;
+            }
+            continue;
+          }
+          origins_A.clear();
+          directions_A.clear();
+          slot.clear();
+          for (std::size_t i = begin; i < end; ++i) {
+            const std::size_t j = i - begin;
+            const ShotInput& s = in[j];
+            shots[j].reset();
+            if (s.status != ShotStatus::kValid) {
+              out[i] = rejected(s.status);
+              continue;
+            }
+            if (bad_shot(s.t_e, s.los_L)) {
+              out[i] = rejected(ShotStatus::kBadValue);
+              continue;
+            }
+            if (outside_tables(batch.world, s.t_e)) {
+              out[i] = rejected(ShotStatus::kOutsideEphemeris);
+              continue;
+            }
+            const Shot& shot = shots[j].emplace(batch, &cursor, s.t_e, s.los_L);
+            const double tau = first_tau(shot, s.range_guess_m * kInvC);
+            if (!shot.body.covers(tau)) {
+              out[i] = rejected(ShotStatus::kOutsideEphemeris, 0, 1);
+              shots[j].reset();
+              continue;
+            }
+            first[j] = first_ray(shot, tau);
+            origins_A.push_back(first[j].origin_A);
+            directions_A.push_back(first[j].direction_A);
+            slot.push_back(j);
+          }
+          surface.intersect_block(slot.size(), origins_A.data(), directions_A.data(), hits.data(),
+                                  flags.data());
+          for (std::size_t q = 0; q < slot.size(); ++q) {
+            const std::size_t j = slot[q];
+            TracedRay traced;
+            traced.hit = flags[q] != 0;
+            traced.surface_hit = hits[q];
+            out[begin + j] = range_of_shot(batch, *shots[j], surface, first[j], &traced);
+          }
+        }
+      });
+  return out;
+}
+
 }  // namespace
 
 std::vector<std::string> ModelOptions::validate() const {
@@ -700,6 +851,29 @@ std::vector<RangeResult> compute_ranges(const World& world, const InstrumentGeom
   return out;
 }
 
+std::vector<RangeResult> compute_ranges(const World& world, const InstrumentGeometry& instrument,
+                                        const SurfaceIntersector& surface,
+                                        const std::vector<double>& t_emit_tdb_s,
+                                        const std::vector<Eigen::Vector3d>& los_L,
+                                        const std::vector<double>& range_guess_m,
+                                        const ModelOptions& options) {
+  if (t_emit_tdb_s.size() != los_L.size() || t_emit_tdb_s.size() != range_guess_m.size()) {
+    throw std::invalid_argument("compute_ranges: " + std::to_string(t_emit_tdb_s.size()) +
+                                " epochs, " + std::to_string(los_L.size()) +
+                                " lines of sight and " + std::to_string(range_guess_m.size()) +
+                                " range guesses: must be equal");
+  }
+  throw_if_invalid(options, world);
+  const Batch batch(world, instrument, options);
+  return ranges_by_chunks(batch, surface, t_emit_tdb_s.size(), [&](std::size_t i) {
+    ShotInput s;
+    s.t_e = t_emit_tdb_s[i];
+    s.los_L = los_L[i];
+    s.range_guess_m = range_guess_m[i];
+    return s;
+  });
+}
+
 std::vector<ProjectionResult> project_ranges(const World& world,
                                              const InstrumentGeometry& instrument,
                                              const std::vector<double>& t_emit_tdb_s,
@@ -736,17 +910,16 @@ std::vector<RangeResult> compute_ranges(const World& world, const InstrumentGeom
   check_table(shots, "compute_ranges");
   throw_if_invalid(options, world);
   const Batch batch(world, instrument, options);
-  std::vector<RangeResult> out(shots.size());
-  for_each_chunk(out.size(), [&](std::size_t i, double* previous_tau_d, Cursor* cursor) {
-    if (shots.status[i] != ShotStatus::kValid) {
-      out[i] = rejected(shots.status[i]);
-      return;
-    }
-    out[i] = compute_range_from(batch, cursor, surface, shots.t_emit_tdb_s[i], shots.los(i),
-                                *previous_tau_d);
-    if (out[i].status == ShotStatus::kValid) *previous_tau_d = out[i].tau_down_s;
+  // The measured ranges are the guesses (ray streams, see ranges_by_chunks).
+  return ranges_by_chunks(batch, surface, shots.size(), [&](std::size_t i) {
+    ShotInput s;
+    s.status = shots.status[i];
+    if (s.status != ShotStatus::kValid) return s;
+    s.t_e = shots.t_emit_tdb_s[i];
+    s.los_L = shots.los(i);
+    s.range_guess_m = shots.range_m[i];
+    return s;
   });
-  return out;
 }
 
 std::vector<ProjectionResult> project_ranges(const World& world,

@@ -92,6 +92,18 @@ std::vector<RangeResult> compute_ranges(const World& world, const InstrumentGeom
                                         const std::vector<double>& t_emit_tdb_s,
                                         const std::vector<Eigen::Vector3d>& los_L,
                                         const ModelOptions& options = {});
+/// compute_ranges with a guess of each shot's range (the measured range, or an earlier model
+/// range; NaN or <= 0: none). Where every shot of a chunk of 64 consecutive shots has a guess,
+/// their first rays are known before any is traced and go to the surface together
+/// (SurfaceIntersector::intersect_block: Embree ray streams, coherent for a flash frame's row);
+/// elsewhere each shot starts from the previous shot's light time. The results are those of
+/// compute_ranges to the iteration tolerance: any guess converges to the same fixed point.
+std::vector<RangeResult> compute_ranges(const World& world, const InstrumentGeometry& instrument,
+                                        const SurfaceIntersector& surface,
+                                        const std::vector<double>& t_emit_tdb_s,
+                                        const std::vector<Eigen::Vector3d>& los_L,
+                                        const std::vector<double>& range_guess_m,
+                                        const ModelOptions& options = {});
 std::vector<ProjectionResult> project_ranges(const World& world,
                                              const InstrumentGeometry& instrument,
                                              const std::vector<double>& t_emit_tdb_s,
@@ -100,7 +112,8 @@ std::vector<ProjectionResult> project_ranges(const World& world,
                                              const ModelOptions& options = {});
 
 /// Batches over a shot table: a shot whose status is not kValid is not modelled and its result
-/// carries that status (all numbers NaN).
+/// carries that status (all numbers NaN). compute_ranges takes the measured ranges as guesses
+/// (ray streams, as the overload with range_guess_m).
 std::vector<RangeResult> compute_ranges(const World& world, const InstrumentGeometry& instrument,
                                         const SurfaceIntersector& surface, const ShotTable& shots,
                                         const ModelOptions& options = {});

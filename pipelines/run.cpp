@@ -79,6 +79,14 @@ double seconds_since(Clock::time_point t0) {
   return std::chrono::duration<double>(Clock::now() - t0).count();
 }
 
+// An earlier model run's ranges (NaN where it rejected the shot), as the guesses with which
+// compute_ranges traces each chunk's first rays together (ray streams).
+std::vector<double> model_ranges_m(const std::vector<lidar::RangeResult>& results) {
+  std::vector<double> out(results.size());
+  for (std::size_t i = 0; i < results.size(); ++i) out[i] = results[i].range_m;
+  return out;
+}
+
 // Progress lines on stderr, only for a person at a terminal.
 struct Progress {
   bool on = false;
@@ -572,7 +580,7 @@ ScanReport process_scanning(const Context& ctx, const lidar::ScanConfig& scan,
     los[k] = shots.los(valid[k]);
   }
   std::vector<lidar::RangeResult> rr =
-      lidar::compute_ranges(*ctx.world, geom, *ctx.scene, t, los, ranges_only);
+      lidar::compute_ranges(*ctx.world, geom, *ctx.scene, t, los, rho, ranges_only);
   ctx.stage("prefit", t0);
 
   // Pre-fit residuals; shots farther than 5 m from the model are outliers.
@@ -707,7 +715,8 @@ ScanReport process_scanning(const Context& ctx, const lidar::ScanConfig& scan,
     anchor.covariance = fit.covariance;
     if (fit.x.head<3>().norm() < 2e-4 && fit.x.tail<3>().norm() < 2e-4) break;
     const lidar::World world_k = corrected_world(*ctx.world, {anchor});
-    rr_fit = lidar::compute_ranges(world_k, geom, *ctx.scene, t_fit, los_fit, ranges_only);
+    rr_fit = lidar::compute_ranges(world_k, geom, *ctx.scene, t_fit, los_fit,
+                                   model_ranges_m(rr_fit), ranges_only);
   }
   const bool traj_ok = fit.status == registration::LsqStatus::kConverged ||
                        fit.status == registration::LsqStatus::kMaxIterations;
@@ -732,9 +741,13 @@ ScanReport process_scanning(const Context& ctx, const lidar::ScanConfig& scan,
   registration::DetrendedPrecision prec = prec_apriori;
   if (traj_ok) {
     std::vector<Eigen::Vector3d> los_sel(sel.size());
-    for (std::size_t r = 0; r < sel.size(); ++r) los_sel[r] = los[used[sel[r]]];
+    std::vector<double> rho_sel(sel.size());
+    for (std::size_t r = 0; r < sel.size(); ++r) {
+      los_sel[r] = los[used[sel[r]]];
+      rho_sel[r] = rho[used[sel[r]]];
+    }
     const std::vector<lidar::RangeResult> rr_c =
-        lidar::compute_ranges(world_c, geom, *ctx.scene, t_sel, los_sel, ranges_only);
+        lidar::compute_ranges(world_c, geom, *ctx.scene, t_sel, los_sel, rho_sel, ranges_only);
     resid_c.assign(used.size(), kNaN);
     std::vector<double> t_c, r_c;  // the re-traced shots still on the model, in shot order
     for (std::size_t r = 0; r < sel.size(); ++r) {
@@ -1035,7 +1048,7 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
     if (is_jump[shots.index[valid[k]]]) rp_fit[k] -= jump0_m;
   lidar::InstrumentGeometry geom = geom0;
   std::vector<lidar::RangeResult> rr =
-      lidar::compute_ranges(world_c, geom, *ctx.scene, tp, lp, ctx.model);
+      lidar::compute_ranges(world_c, geom, *ctx.scene, tp, lp, rp, ctx.model);
   ctx.stage("pixels", t0);
 
   // Projected cloud, outliers (5 m from the terrain, statistical), registration.
@@ -1211,13 +1224,14 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
     if (fit.x.segment<2>(1).norm() * kRadToMdeg < 0.02) break;
     if (pass + 1 < kMaxPasses) {
       g.boresight_rad = geom.boresight_rad;
-      std::vector<double> ts;
+      std::vector<double> ts, guess;
       std::vector<Eigen::Vector3d> ls;
       for (std::size_t k : gls_rows) {
         ts.push_back(tp[k]);
         ls.push_back(lp[k]);
+        guess.push_back(rr[k].range_m);
       }
-      const auto rr2 = lidar::compute_ranges(world_c, g, *ctx.scene, ts, ls, ctx.model);
+      const auto rr2 = lidar::compute_ranges(world_c, g, *ctx.scene, ts, ls, guess, ctx.model);
       for (std::size_t r = 0; r < gls_rows.size(); ++r) rr[gls_rows[r]] = rr2[r];
     }
   }

@@ -51,6 +51,7 @@
 #include <limits>
 #include <map>
 #include <memory>
+#include <random>
 #include <string>
 #include <vector>
 
@@ -131,6 +132,10 @@ struct Setup {
   std::vector<Eigen::Vector3d> los_L;
   std::vector<Eigen::Vector3d> ray_origin_A, ray_direction_A;  // each shot's first ray
   std::vector<double> model_range_m;
+  // "Measured" ranges: the model's plus OLA-like noise (2 cm, seeded), the guesses with which
+  // the pipeline's compute_ranges traces each chunk as one ray stream.
+  std::vector<double> measured_range_m;
+  double streams_casts_per_shot = 0.0;
   std::unique_ptr<dtm::RayScene> scene;
   RTCDevice device = nullptr;
   RTCScene raw = nullptr;          // the headline peer: robust flag, medium build (unchanged)
@@ -251,6 +256,17 @@ void build_setup(Setup* s) {
   s->casts_per_shot = valid ? static_cast<double>(casts) / valid : NAN;
   s->iterations_per_shot = valid ? static_cast<double>(iterations) / valid : NAN;
   s->valid_fraction = static_cast<double>(valid) / kShots;
+  {
+    std::mt19937_64 rng(4);
+    std::normal_distribution<double> noise(0.0, 0.02);
+    for (double r : s->model_range_m) s->measured_range_m.push_back(r + noise(rng));
+    const auto streamed = lidar::compute_ranges(s->world, s->instrument, *s->scene, s->t_e,
+                                                s->los_L, s->measured_range_m);
+    long c = 0;
+    for (const auto& r : streamed)
+      if (r.status == lidar::ShotStatus::kValid) c += r.casts;
+    s->streams_casts_per_shot = valid ? static_cast<double>(c) / valid : NAN;
+  }
   // Casts per shot of single, unhinted shots (every shot starts from its own first guess).
   long single_casts = 0;
   for (int i = 0; i < kShots; i += 10) {
@@ -398,7 +414,8 @@ double pass_rate(std::size_t items, F f) {
 // runner only; interleaving exposes all to the same load and the best pass is the least
 // disturbed.
 struct Interleaved {
-  double raw = 0.0, raw_matched = 0.0, scene = 0.0, model = 0.0, model_no_partials = 0.0;
+  double raw = 0.0, raw_matched = 0.0, scene = 0.0, model = 0.0, model_no_partials = 0.0,
+         model_streams = 0.0;
 };
 
 Interleaved interleaved_rates(const Setup& s, int rounds) {
@@ -430,6 +447,14 @@ Interleaved interleaved_rates(const Setup& s, int rounds) {
                               benchmark::DoNotOptimize(results.data());
                             });
                           }));
+    best.model_streams = std::max(best.model_streams, pass_rate(n, [&] {
+                                    one.execute([&] {
+                                      auto results =
+                                          lidar::compute_ranges(s.world, s.instrument, *s.scene,
+                                                                s.t_e, s.los_L, s.measured_range_m);
+                                      benchmark::DoNotOptimize(results.data());
+                                    });
+                                  }));
     best.model_no_partials = std::max(best.model_no_partials, pass_rate(n, [&] {
                                         one.execute([&] {
                                           auto results =
@@ -486,13 +511,15 @@ int main(int argc, char** argv) {
       "single_shot_per_s=%.0f single_shot_vs_raw_embree=%.3f single_shot_casts=%.3f "
       "batch_all_threads_shots_per_s=%.0f threads=%d projections_per_s=%.0f valid_fraction=%.4f "
       "facets=%zu peak_rss_mb=%.1f raw_embree_matched_rays_per_s=%.0f "
-      "no_partials_shots_per_s=%.0f\n",
+      "no_partials_shots_per_s=%.0f streams_vs_raw_embree=%.3f streams_shots_per_s=%.0f "
+      "streams_casts_per_shot=%.4f\n",
       ratio(best.model, best.raw), setup.casts_per_shot, model, setup.iterations_per_shot, raw,
       scene, best.model, best.raw, ratio(best.model, best.raw_matched), ratio(best.scene, best.raw),
       ratio(best.model_no_partials, best.raw), ratio(model, raw), ratio(model, raw_matched),
       ratio(model, scene), ratio(scene, raw), ratio(model_no_partials, raw), single,
       ratio(single, raw), setup.single_casts_per_shot, batch, tbb::info::default_concurrency(),
       projection, setup.valid_fraction, setup.facets, usage.ru_maxrss / 1024.0, raw_matched,
-      model_no_partials);
+      model_no_partials, ratio(best.model_streams, best.raw), best.model_streams,
+      setup.streams_casts_per_shot);
   return 0;
 }

@@ -8,7 +8,9 @@
 #include <gtest/gtest.h>
 #include <tbb/task_arena.h>
 
+#include <atomic>
 #include <cmath>
+#include <cstdio>
 #include <cstring>
 #include <random>
 #include <string>
@@ -714,6 +716,84 @@ TEST(ComputeRanges, OneAndTwoThreadsGiveBitwiseEqualResults) {
         0);
     EXPECT_EQ(std::memcmp(p_one[i].point_A.data(), p_two[i].point_A.data(), 3 * sizeof(double)), 0);
   }
+}
+
+/// A surface that counts the rays it is given as streams (intersect_block) and one by one.
+class CountingSurface : public SurfaceIntersector {
+ public:
+  explicit CountingSurface(const SurfaceIntersector& inner) : inner_(inner) {}
+  bool intersect(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
+                 SurfaceHit* hit) const override {
+    ++single_;
+    return inner_.intersect(o, d, hit);
+  }
+  bool intersect_facet(const Eigen::Vector3d& o, const Eigen::Vector3d& d, int mesh,
+                       std::uint32_t facet, SurfaceHit* hit) const override {
+    return inner_.intersect_facet(o, d, mesh, facet, hit);
+  }
+  void intersect_block(std::size_t n, const Eigen::Vector3d* o, const Eigen::Vector3d* d,
+                       SurfaceHit* hits, char* flags) const override {
+    streamed_ += n;
+    for (std::size_t i = 0; i < n; ++i) flags[i] = inner_.intersect(o[i], d[i], &hits[i]);
+  }
+  std::size_t single() const { return single_; }
+  std::size_t streamed() const { return streamed_; }
+
+ private:
+  const SurfaceIntersector& inner_;
+  mutable std::atomic<std::size_t> single_{0}, streamed_{0};
+};
+
+TEST(ComputeRanges, RangeGuessesTraceChunksAsStreamsAndConvergeToTheSameRanges) {
+  Scenario s;
+  s.rotation.pm_rate_deg_day = kBennuRate_deg_day;
+  const World w = make_world(s);
+  const InstrumentGeometry g = make_instrument();
+  const SphereSurface sphere(250.0, 0.05);  // 5 cm tiles: a first ray off by centimetres re-casts
+  const auto los = los_fan(3000, 37);
+  std::vector<double> t;
+  for (std::size_t i = 0; i < los.size(); ++i) t.push_back(s.t0_s + 1e-4 * i);
+  const CountingSurface plain(sphere);
+  const std::vector<RangeResult> sequential = compute_ranges(w, g, plain, t, los);
+  EXPECT_EQ(plain.streamed(), 0u);
+  // Guesses as a flash LIDAR measures them: the model range plus metre-level noise and a
+  // 2.9 m jump; one shot of the third chunk (64 shots each) without a guess.
+  std::mt19937_64 rng(17);
+  std::normal_distribution<double> noise(0.0, 1.0);
+  std::vector<double> guess;
+  for (std::size_t i = 0; i < t.size(); ++i)
+    guess.push_back(sequential[i].range_m + noise(rng) + (i % 500 < 100 ? 2.9 : 0.0));
+  guess[130] = std::nan("");
+  const CountingSurface counted(sphere);
+  const std::vector<RangeResult> streamed = compute_ranges(w, g, counted, t, los, guess);
+  EXPECT_EQ(counted.streamed(), t.size() - 64);  // every chunk but the third
+  int casts_seq = 0, casts_str = 0;
+  double worst_m = 0.0;
+  for (std::size_t i = 0; i < t.size(); ++i) {
+    ASSERT_EQ(streamed[i].status, ShotStatus::kValid);
+    worst_m = std::max(worst_m, std::abs(streamed[i].range_m - sequential[i].range_m));
+    EXPECT_LT((streamed[i].point_A - sequential[i].point_A).norm(), 1e-6);
+    casts_seq += sequential[i].casts;
+    casts_str += streamed[i].casts;
+  }
+  std::printf(
+      "  streams: max |range - sequential| = %.3g m, casts per shot %.4f (sequential %.4f)\n",
+      worst_m, static_cast<double>(casts_str) / t.size(),
+      static_cast<double>(casts_seq) / t.size());
+  // The same fixed point to far below the tolerance (1e-12 s is 0.3 mm of range).
+  EXPECT_LT(worst_m, 1e-7);
+  // Metre-level guesses cost few re-casts even on 5 cm tiles (the first ray is within a
+  // fraction of a millimetre of the last).
+  EXPECT_LT(static_cast<double>(casts_str) / t.size(), 1.05);
+  EXPECT_LT(casts_str, casts_seq + static_cast<int>(t.size()) / 50);
+  // Any number of threads, the same bits.
+  std::vector<RangeResult> one, two;
+  tbb::task_arena(1).execute([&] { one = compute_ranges(w, g, sphere, t, los, guess); });
+  tbb::task_arena(2).execute([&] { two = compute_ranges(w, g, sphere, t, los, guess); });
+  for (std::size_t i = 0; i < t.size(); ++i)
+    ASSERT_EQ(std::memcmp(&one[i].range_m, &two[i].range_m, sizeof(double)), 0);
+  EXPECT_THROW(compute_ranges(w, g, sphere, t, los, std::vector<double>(3, 700.0)),
+               std::invalid_argument);
 }
 
 TEST(ComputeRanges, PartialsOffLeavesThemNaNAndEverythingElseBitwiseEqual) {
