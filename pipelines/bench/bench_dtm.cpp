@@ -388,13 +388,14 @@ int main(int argc, char** argv) {
   benchmark::RunSpecifiedBenchmarks();
 
   // Summary ratios, same rays, one thread each: the main subject on both ray sets, the 2M
-  // sphere on random rays (its CGAL tree is not timed: ~1 s per pass).
+  // sphere on both (its CGAL tree is not timed: ~1 s per pass).
   constexpr int kRounds = 7;
   const Subject& s = subjects()[0];
   const BestRates lidar = best_rates(s, s.lidar, kRounds, true);
   const BestRates random = best_rates(s, s.rays, kRounds, true);
   const Subject& big = subjects()[1];
   const BestRates b = best_rates(big, big.rays, kRounds, false);
+  const BestRates bl = best_rates(big, big.lidar, kRounds, false);
   for (const auto& [set, r] : {std::pair<const char*, const BestRates&>{"lidar", lidar},
                                std::pair<const char*, const BestRates&>{"random", random}})
     std::printf(
@@ -405,6 +406,10 @@ int main(int argc, char** argv) {
       "%s random rays: RayScene streams %.0f rays/s, single %.0f, raw Embree %.0f "
       "(matched %.0f)\n",
       big.name.c_str(), b.streams, b.scene, b.raw, b.raw_matched);
+  std::printf(
+      "%s lidar rays: RayScene streams %.0f rays/s, single %.0f, raw Embree %.0f (matched "
+      "%.0f)\n",
+      big.name.c_str(), bl.streams, bl.scene, bl.raw, bl.raw_matched);
   subjects().clear();
 
   // Scale: a global mesh of ~40 million facets through binary PLY.
@@ -453,13 +458,14 @@ int main(int argc, char** argv) {
       "random_single_vs_cgal=%.1f random_rays_per_s=%.0f random_raw_embree_rays_per_s=%.0f "
       "random_cgal_rays_per_s=%.0f vs_raw_embree_matched=%.3f "
       "random_single_vs_raw_embree_matched=%.3f "
-      "random_single_vs_raw_embree_2m=%.3f random_vs_raw_embree_2m=%.3f facets_scale=%zu "
+      "vs_raw_embree_2m=%.3f single_vs_raw_embree_2m=%.3f random_vs_raw_embree_2m=%.3f "
+      "random_single_vs_raw_embree_2m=%.3f facets_scale=%zu "
       "load_40m_s=%.2f build_40m_s=%.2f peak_gb=%.2f\n",
       lidar.streams / lidar.raw, lidar.streams / lidar.cgal, lidar.streams, lidar.raw, lidar.cgal,
       lidar.scene / lidar.raw, lidar.scene / lidar.cgal, random.streams / random.raw,
       random.streams / random.cgal, random.scene / random.raw, random.scene / random.cgal,
       random.streams, random.raw, random.cgal, lidar.streams / lidar.raw_matched,
-      random.scene / random.raw_matched, b.scene / b.raw, b.streams / b.raw, num_facets, load_s,
-      build_s, peak_gb());
+      random.scene / random.raw_matched, bl.streams / bl.raw, bl.scene / bl.raw, b.streams / b.raw,
+      b.scene / b.raw, num_facets, load_s, build_s, peak_gb());
   return 0;
 }
