@@ -31,6 +31,12 @@
 //   Again at load 0.7-1.0: vs_raw_embree 0.670-0.683 before, 0.741-0.753 after (matched
 //   0.66-0.68), vs_cgal 5.3-5.5 before, 5.8-6.3 after, vs_raw_embree_2m 0.70-0.71 before,
 //   0.72-0.74 after; 40M: load 6.3 s, build 13.4 s, peak 3.92 GB.
+// Third round (ray streams, RayScene::intersect_block; load 0.9-1.3): two ray sets, random (as
+// above) and lidar (flash frames and OLA lines in acquisition order, make_lidar_rays). The
+// headline is now the stream path on the lidar set: vs_raw_embree 2.48-2.70, vs_cgal 13.9-15.6
+// (Bennu v14: streams 18.9-20.2 M rays/s, raw Embree single rays 7.3-7.9, CGAL 1.24-1.37);
+// random rays: streams 0.87-0.92 of raw Embree (6.8-7.6x CGAL), single rays 0.70-0.75 (5.4-5.9x).
+// The 2M sphere: lidar streams 1.52x raw Embree, random 0.89-1.0x. docs/dtm.md has the table.
 #include <benchmark/benchmark.h>
 #include <embree3/rtcore.h>
 #include <sys/resource.h>
