@@ -86,8 +86,9 @@ TEST(RayScene, AgreesWithCgalOnTheBennuModelForRandomRays) {
   const TriangleMesh bennu = read_mesh(path, 1000.0);
   std::mt19937_64 rng(20190601);
   std::uniform_real_distribution<double> range(700.0, 1200.0), aim(0.0, 300.0);
-  // 200k rays by default: the million (XCAL_DTM_MILLION_RAYS=1) takes ~15 s on 2 busy cores.
-  const std::size_t n = std::getenv("XCAL_DTM_MILLION_RAYS") ? 1'000'000 : 200'000;
+  // A million rays, as issue #3 asks (~2 s: the CGAL tree, RayScene single rays and
+  // streams, two threads).
+  const std::size_t n = 1'000'000;
   std::vector<Eigen::Vector3d> origins(n), dirs(n);
   for (std::size_t i = 0; i < n; ++i) {
     origins[i] = range(rng) * random_unit(rng);
@@ -111,7 +112,7 @@ TEST(RayScene, AgreesWithCgalOnARoughTenCentimetreTile) {
   const TriangleMesh tile = testing::make_rough_tile(400, 400, 0.10, 1.5, 7, offset);
   std::mt19937_64 rng(42);
   std::uniform_real_distribution<double> u(-19.0, 19.0), tilt(-0.6, 0.6);
-  const std::size_t n = 100'000;
+  const std::size_t n = 1'000'000;
   std::vector<Eigen::Vector3d> origins(n), dirs(n);
   for (std::size_t i = 0; i < n; ++i) {
     const Eigen::Vector3d target = offset + Eigen::Vector3d(u(rng), u(rng), 0.0);
