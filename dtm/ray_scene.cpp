@@ -381,7 +381,8 @@ struct RayScene::Impl {
   }
 
   /// True when the rays form a narrow beam at the mesh: the spread of their origins plus their
-  /// angular spread times the distance to the mesh's near side is under half its radius. Embree's
+  /// angular spread (chord) times the depth at which they meet it (the farthest origin's distance
+  /// to the mesh's bounding sphere plus a quarter of its radius) is under half its radius. Embree's
   /// coherent stream mode then traces them as packets that share their BVH walk (a 128x128 flash
   /// frame at 1 km from Bennu v14: 40 M rays/s against 8 M for single rays); on incoherent rays
   /// that mode is 3x slower than single rays, so those go through the incoherent stream (about
