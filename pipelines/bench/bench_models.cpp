@@ -37,6 +37,9 @@
 // headline uses; see the print below): 0.597-0.614; the google-benchmark ratio, kept as
 // gbench_vs_raw_embree: 0.38-0.47 (raw Embree's warm loop 2.9-3.2 M rays/s, 2.1 M interleaved);
 // batch one thread 1.10-1.35 M shots/s.
+// Fourth round (ray streams: compute_ranges with range guesses, the production path of xcal
+// run; load 1.5, the previous build in alternate runs): streams_vs_raw_embree 0.63-0.66, the
+// sequential headline 0.58-0.61 (previous build 0.55-0.59), streams 1.0006 casts per shot.
 #include <benchmark/benchmark.h>
 #include <embree3/rtcore.h>
 #include <sys/resource.h>
