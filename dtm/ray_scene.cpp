@@ -111,6 +111,26 @@ void prefetch_candidate(const RTCFilterFunctionNArguments* args) {
   }
 }
 
+/// An Embree ray from origin_rel (relative to the mesh's centre) along direction, from tnear
+/// to infinity, with no hit yet: single rays and streams fill theirs alike.
+void fill_ray(const Eigen::Vector3d& origin_rel, const Eigen::Vector3d& direction, float tnear,
+              RTCRayHit* rh) {
+  rh->ray.org_x = static_cast<float>(origin_rel.x());
+  rh->ray.org_y = static_cast<float>(origin_rel.y());
+  rh->ray.org_z = static_cast<float>(origin_rel.z());
+  rh->ray.dir_x = static_cast<float>(direction.x());
+  rh->ray.dir_y = static_cast<float>(direction.y());
+  rh->ray.dir_z = static_cast<float>(direction.z());
+  rh->ray.tnear = tnear;
+  rh->ray.tfar = std::numeric_limits<float>::infinity();
+  rh->ray.time = 0.0f;
+  rh->ray.mask = 0xFFFFFFFFu;
+  rh->ray.id = 0;
+  rh->ray.flags = 0;
+  rh->hit.geomID = RTC_INVALID_GEOMETRY_ID;
+  rh->hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+}
+
 struct MeshScene {
   RTCScene scene = nullptr;
   Eigen::Vector3d centre_m = Eigen::Vector3d::Zero();
@@ -245,20 +265,7 @@ struct RayScene::Impl {
     rtcInitIntersectContext(&context);
     context.filter = ms.prefetch;
     RTCRayHit rh;
-    rh.ray.org_x = static_cast<float>(rel.x());
-    rh.ray.org_y = static_cast<float>(rel.y());
-    rh.ray.org_z = static_cast<float>(rel.z());
-    rh.ray.dir_x = static_cast<float>(d.x());
-    rh.ray.dir_y = static_cast<float>(d.y());
-    rh.ray.dir_z = static_cast<float>(d.z());
-    rh.ray.tnear = tnear;
-    rh.ray.tfar = std::numeric_limits<float>::infinity();
-    rh.ray.time = 0.0f;
-    rh.ray.mask = 0xFFFFFFFFu;
-    rh.ray.id = 0;
-    rh.ray.flags = 0;
-    rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
-    rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+    fill_ray(rel, d, tnear, &rh);
     rtcIntersect1(ms.scene, &context, &rh);
     if (rh.hit.geomID == RTC_INVALID_GEOMETRY_ID) return false;
     *facet = rh.hit.primID;
@@ -418,25 +425,8 @@ struct RayScene::Impl {
     }
     for (std::size_t m = 0; m < scenes.size() && np > 0; ++m) {
       const MeshScene& ms = scenes[m];
-      for (std::size_t j = 0; j < np; ++j) {
-        const Eigen::Vector3d rel = o[pending[j]] - ms.centre_m;
-        const Eigen::Vector3d& dir = d[pending[j]];
-        RTCRayHit& rh = stream[j];
-        rh.ray.org_x = static_cast<float>(rel.x());
-        rh.ray.org_y = static_cast<float>(rel.y());
-        rh.ray.org_z = static_cast<float>(rel.z());
-        rh.ray.dir_x = static_cast<float>(dir.x());
-        rh.ray.dir_y = static_cast<float>(dir.y());
-        rh.ray.dir_z = static_cast<float>(dir.z());
-        rh.ray.tnear = 0.0f;
-        rh.ray.tfar = std::numeric_limits<float>::infinity();
-        rh.ray.time = 0.0f;
-        rh.ray.mask = 0xFFFFFFFFu;
-        rh.ray.id = static_cast<unsigned>(j);
-        rh.ray.flags = 0;
-        rh.hit.geomID = RTC_INVALID_GEOMETRY_ID;
-        rh.hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
-      }
+      for (std::size_t j = 0; j < np; ++j)
+        fill_ray(o[pending[j]] - ms.centre_m, d[pending[j]], 0.0f, &stream[j]);
       RTCIntersectContext context;
       rtcInitIntersectContext(&context);
       context.flags = narrow_beam(ms, o, d, pending.data(), np)

@@ -114,15 +114,24 @@ struct Rays {
   std::vector<Eigen::Vector3d> origins, dirs;
 };
 
-Rays make_rays(std::size_t n, double aim_m, std::uint64_t seed) {
-  std::mt19937_64 rng(seed);
+/// Seeded draws of both ray sets: ranges 700-1200 m, aim points within aim_m of the centre,
+/// unit vectors.
+struct RayDraws {
+  RayDraws(double aim_m, std::uint64_t seed) : rng(seed), aim(0.0, aim_m) {}
+  double range_m() { return range(rng); }
+  double aim_m() { return aim(rng); }
+  Eigen::Vector3d unit() { return Eigen::Vector3d(g(rng), g(rng), g(rng)).normalized(); }
+  std::mt19937_64 rng;
   std::normal_distribution<double> g;
-  std::uniform_real_distribution<double> range(700.0, 1200.0), aim(0.0, aim_m);
-  auto unit = [&] { return Eigen::Vector3d(g(rng), g(rng), g(rng)).normalized(); };
+  std::uniform_real_distribution<double> range{700.0, 1200.0}, aim;
+};
+
+Rays make_rays(std::size_t n, double aim_m, std::uint64_t seed) {
+  RayDraws draw(aim_m, seed);
   Rays r;
   for (std::size_t i = 0; i < n; ++i) {
-    r.origins.push_back(range(rng) * unit());
-    r.dirs.push_back((aim(rng) * unit() - r.origins.back()).normalized());
+    r.origins.push_back(draw.range_m() * draw.unit());
+    r.dirs.push_back((draw.aim_m() * draw.unit() - r.origins.back()).normalized());
   }
   return r;
 }
@@ -133,17 +142,14 @@ Rays make_rays(std::size_t n, double aim_m, std::uint64_t seed) {
 /// each frame or line from a random spacecraft position 700-1200 m out, aimed within aim_m of
 /// the centre.
 Rays make_lidar_rays(std::size_t n, double aim_m, std::uint64_t seed) {
-  std::mt19937_64 rng(seed);
-  std::normal_distribution<double> g;
-  std::uniform_real_distribution<double> range(700.0, 1200.0), aim(0.0, aim_m);
-  auto unit = [&] { return Eigen::Vector3d(g(rng), g(rng), g(rng)).normalized(); };
+  RayDraws draw(aim_m, seed);
   Rays r;
   constexpr int kSide = 128;
   constexpr double kIfov = 0.818e-3, kHalfSweep = 5.0 * M_PI / 180.0;
   constexpr std::size_t kLineShots = 5000;
   for (bool frame = true; r.origins.size() < n; frame = !frame) {
-    const Eigen::Vector3d o = range(rng) * unit();
-    const Eigen::Vector3d c = (aim(rng) * unit() - o).normalized();
+    const Eigen::Vector3d o = draw.range_m() * draw.unit();
+    const Eigen::Vector3d c = (draw.aim_m() * draw.unit() - o).normalized();
     const Eigen::Vector3d e1 = c.unitOrthogonal(), e2 = c.cross(e1);
     if (frame) {
       for (int row = 0; row < kSide; ++row)
@@ -154,7 +160,7 @@ Rays make_lidar_rays(std::size_t n, double aim_m, std::uint64_t seed) {
                   .normalized());
         }
     } else {
-      const double az = std::uniform_real_distribution<double>(-kHalfSweep, kHalfSweep)(rng);
+      const double az = std::uniform_real_distribution<double>(-kHalfSweep, kHalfSweep)(draw.rng);
       for (std::size_t k = 0; k < kLineShots; ++k) {
         const double el = kHalfSweep * (2.0 * k / (kLineShots - 1) - 1.0);
         r.origins.push_back(o);
