@@ -441,10 +441,13 @@ struct RayScene::Impl {
         constexpr std::size_t kAhead = 4;
         if (j + kAhead < np && stream[j + kAhead].hit.geomID != RTC_INVALID_GEOMETRY_ID) {
           const std::uint32_t f = stream[j + kAhead].hit.primID;
-          const char* p = !ms.records.empty() ? reinterpret_cast<const char*>(&ms.records[f])
-                                              : reinterpret_cast<const char*>(&meshes[m].facets[f]);
-          __builtin_prefetch(p);
-          __builtin_prefetch(p + 95);
+          if (!ms.records.empty()) {
+            const char* p = reinterpret_cast<const char*>(&ms.records[f]);
+            __builtin_prefetch(p);
+            __builtin_prefetch(p + sizeof(FacetRecord) - 1);
+          } else {
+            __builtin_prefetch(&meshes[m].facets[f]);
+          }
         }
         const std::uint32_t k = pending[j];
         const RTCRayHit& rh = stream[j];
