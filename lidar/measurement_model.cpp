@@ -607,16 +607,33 @@ RangeResult range_of_shot(const Batch& batch, const Shot& shot, const SurfaceInt
   return r;
 }
 
+// A shot's set-up and its first ray from a first guess for tau_d (NaN: none) into *shot and
+// *first; or, for a shot that cannot be modelled, its rejection.
+std::optional<RangeResult> prepare_shot(const Batch& batch, Cursor* cursor, double t_e,
+                                        const Eigen::Vector3d& los_L, double tau_guess_s,
+                                        std::optional<Shot>* shot, FirstRay* first) {
+  shot->reset();
+  if (bad_shot(t_e, los_L)) return rejected(ShotStatus::kBadValue);
+  if (outside_tables(batch.world, t_e)) return rejected(ShotStatus::kOutsideEphemeris);
+  const Shot& s = shot->emplace(batch, cursor, t_e, los_L);
+  const double tau = first_tau(s, tau_guess_s);
+  if (!s.body.covers(tau)) {
+    shot->reset();
+    return rejected(ShotStatus::kOutsideEphemeris, 0, 1);
+  }
+  *first = first_ray(s, tau);
+  return std::nullopt;
+}
+
 // The ray-traced model of one shot with a first guess for tau_d (NaN: none), cast here.
 RangeResult compute_range_from(const Batch& batch, Cursor* cursor,
                                const SurfaceIntersector& surface, double t_e,
                                const Eigen::Vector3d& los_L, double tau_guess_s) {
-  if (bad_shot(t_e, los_L)) return rejected(ShotStatus::kBadValue);
-  if (outside_tables(batch.world, t_e)) return rejected(ShotStatus::kOutsideEphemeris);
-  const Shot shot(batch, cursor, t_e, los_L);
-  const double tau = first_tau(shot, tau_guess_s);
-  if (!shot.body.covers(tau)) return rejected(ShotStatus::kOutsideEphemeris, 0, 1);
-  return range_of_shot(batch, shot, surface, first_ray(shot, tau), nullptr);
+  std::optional<Shot> shot;
+  FirstRay first;
+  if (auto rejection = prepare_shot(batch, cursor, t_e, los_L, tau_guess_s, &shot, &first))
+    return *rejection;
+  return range_of_shot(batch, *shot, surface, first, nullptr);
 }
 
 ProjectionResult project_range_from(const Batch& batch, Cursor* cursor, double t_e,
@@ -678,22 +695,30 @@ ProjectionResult project_range_from(const Batch& batch, Cursor* cursor, double t
   return r;
 }
 
-// Runs f(i, &previous_tau_d, &cursor) over [0, n) in fixed chunks of kChunk consecutive indices:
-// chunk boundaries depend on the index only, so results are the same for every thread count.
+// Runs f(i, &cursor) over [0, n) in fixed chunks of kChunk consecutive indices (the projection
+// model's batches): chunk boundaries depend on the index only, so results are the same for every
+// thread count.
 template <typename F>
 void for_each_chunk(std::size_t n, F&& f) {
   const std::size_t chunks = (n + kChunk - 1) / kChunk;
   tbb::parallel_for(tbb::blocked_range<std::size_t>(0, chunks, 1),
                     [&](const tbb::blocked_range<std::size_t>& range) {
                       for (std::size_t c = range.begin(); c != range.end(); ++c) {
-                        double previous_tau_d = kNaN;
                         Cursor cursor;
                         const std::size_t end = std::min(n, (c + 1) * kChunk);
-                        for (std::size_t i = c * kChunk; i < end; ++i) {
-                          f(i, &previous_tau_d, &cursor);
-                        }
+                        for (std::size_t i = c * kChunk; i < end; ++i) f(i, &cursor);
                       }
                     });
+}
+
+// Throws std::invalid_argument unless the batch's per-shot vectors (epochs, lines of sight and
+// a third column named `what`) have equal sizes.
+void require_equal_sizes(const char* who, std::size_t epochs, std::size_t lines_of_sight,
+                         std::size_t others, const char* what) {
+  if (epochs == lines_of_sight && epochs == others) return;
+  throw std::invalid_argument(std::string(who) + ": " + std::to_string(epochs) + " epochs, " +
+                              std::to_string(lines_of_sight) + " lines of sight and " +
+                              std::to_string(others) + " " + what + ": must be equal");
 }
 
 // What compute_ranges knows of shot i before modelling it.
@@ -704,7 +729,8 @@ struct ShotInput {
   double range_guess_m = kNaN;  // NaN or <= 0: none
 };
 
-// compute_ranges over [0, n) in the fixed chunks of for_each_chunk. A chunk whose every shot to
+// compute_ranges over [0, n) in fixed chunks of kChunk consecutive indices (as for_each_chunk:
+// the same results for every thread count). A chunk whose every shot to
 // model has a range guess is done as one ray stream: its shots are prepared first (each first
 // ray posed at tau = guess / c), the rays traced together (SurfaceIntersector::intersect_block,
 // coherent for a flash frame's row or a stretch of an OLA line), then each shot iterates on from
@@ -756,27 +782,15 @@ std::vector<RangeResult> ranges_by_chunks(const Batch& batch, const SurfaceInter
           for (std::size_t i = begin; i < end; ++i) {
             const std::size_t j = i - begin;
             const ShotInput& s = in[j];
-            shots[j].reset();
             if (s.status != ShotStatus::kValid) {
               out[i] = rejected(s.status);
               continue;
             }
-            if (bad_shot(s.t_e, s.los_L)) {
-              out[i] = rejected(ShotStatus::kBadValue);
+            if (auto rejection = prepare_shot(batch, &cursor, s.t_e, s.los_L,
+                                              s.range_guess_m * kInvC, &shots[j], &first[j])) {
+              out[i] = *rejection;
               continue;
             }
-            if (outside_tables(batch.world, s.t_e)) {
-              out[i] = rejected(ShotStatus::kOutsideEphemeris);
-              continue;
-            }
-            const Shot& shot = shots[j].emplace(batch, &cursor, s.t_e, s.los_L);
-            const double tau = first_tau(shot, s.range_guess_m * kInvC);
-            if (!shot.body.covers(tau)) {
-              out[i] = rejected(ShotStatus::kOutsideEphemeris, 0, 1);
-              shots[j].reset();
-              continue;
-            }
-            first[j] = first_ray(shot, tau);
             origins_A.push_back(first[j].origin_A);
             directions_A.push_back(first[j].direction_A);
             slot.push_back(j);
@@ -843,12 +857,13 @@ std::vector<RangeResult> compute_ranges(const World& world, const InstrumentGeom
   }
   throw_if_invalid(options, world);
   const Batch batch(world, instrument, options);
-  std::vector<RangeResult> out(t_emit_tdb_s.size());
-  for_each_chunk(out.size(), [&](std::size_t i, double* previous_tau_d, Cursor* cursor) {
-    out[i] = compute_range_from(batch, cursor, surface, t_emit_tdb_s[i], los_L[i], *previous_tau_d);
-    if (out[i].status == ShotStatus::kValid) *previous_tau_d = out[i].tau_down_s;
+  // No guesses: every chunk goes shot after shot (ranges_by_chunks).
+  return ranges_by_chunks(batch, surface, t_emit_tdb_s.size(), [&](std::size_t i) {
+    ShotInput s;
+    s.t_e = t_emit_tdb_s[i];
+    s.los_L = los_L[i];
+    return s;
   });
-  return out;
 }
 
 std::vector<RangeResult> compute_ranges(const World& world, const InstrumentGeometry& instrument,
@@ -857,12 +872,8 @@ std::vector<RangeResult> compute_ranges(const World& world, const InstrumentGeom
                                         const std::vector<Eigen::Vector3d>& los_L,
                                         const std::vector<double>& range_guess_m,
                                         const ModelOptions& options) {
-  if (t_emit_tdb_s.size() != los_L.size() || t_emit_tdb_s.size() != range_guess_m.size()) {
-    throw std::invalid_argument("compute_ranges: " + std::to_string(t_emit_tdb_s.size()) +
-                                " epochs, " + std::to_string(los_L.size()) +
-                                " lines of sight and " + std::to_string(range_guess_m.size()) +
-                                " range guesses: must be equal");
-  }
+  require_equal_sizes("compute_ranges", t_emit_tdb_s.size(), los_L.size(), range_guess_m.size(),
+                      "range guesses");
   throw_if_invalid(options, world);
   const Batch batch(world, instrument, options);
   return ranges_by_chunks(batch, surface, t_emit_tdb_s.size(), [&](std::size_t i) {
@@ -880,16 +891,12 @@ std::vector<ProjectionResult> project_ranges(const World& world,
                                              const std::vector<Eigen::Vector3d>& los_L,
                                              const std::vector<double>& range_m,
                                              const ModelOptions& options) {
-  if (t_emit_tdb_s.size() != los_L.size() || t_emit_tdb_s.size() != range_m.size()) {
-    throw std::invalid_argument("project_ranges: " + std::to_string(t_emit_tdb_s.size()) +
-                                " epochs, " + std::to_string(los_L.size()) +
-                                " lines of sight and " + std::to_string(range_m.size()) +
-                                " ranges: must be equal");
-  }
+  require_equal_sizes("project_ranges", t_emit_tdb_s.size(), los_L.size(), range_m.size(),
+                      "ranges");
   throw_if_invalid(options, world);
   const Batch batch(world, instrument, options);
   std::vector<ProjectionResult> out(t_emit_tdb_s.size());
-  for_each_chunk(out.size(), [&](std::size_t i, double*, Cursor* cursor) {
+  for_each_chunk(out.size(), [&](std::size_t i, Cursor* cursor) {
     out[i] = project_range_from(batch, cursor, t_emit_tdb_s[i], los_L[i], range_m[i]);
   });
   return out;
@@ -929,7 +936,7 @@ std::vector<ProjectionResult> project_ranges(const World& world,
   throw_if_invalid(options, world);
   const Batch batch(world, instrument, options);
   std::vector<ProjectionResult> out(shots.size());
-  for_each_chunk(out.size(), [&](std::size_t i, double*, Cursor* cursor) {
+  for_each_chunk(out.size(), [&](std::size_t i, Cursor* cursor) {
     out[i] = shots.status[i] == ShotStatus::kValid
                  ? project_range_from(batch, cursor, shots.t_emit_tdb_s[i], shots.los(i),
                                       shots.range_m[i])
