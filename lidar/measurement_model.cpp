@@ -855,15 +855,9 @@ std::vector<RangeResult> compute_ranges(const World& world, const InstrumentGeom
     throw std::invalid_argument("compute_ranges: " + std::to_string(t_emit_tdb_s.size()) +
                                 " epochs but " + std::to_string(los_L.size()) + " lines of sight");
   }
-  throw_if_invalid(options, world);
-  const Batch batch(world, instrument, options);
   // No guesses: every chunk goes shot after shot (ranges_by_chunks).
-  return ranges_by_chunks(batch, surface, t_emit_tdb_s.size(), [&](std::size_t i) {
-    ShotInput s;
-    s.t_e = t_emit_tdb_s[i];
-    s.los_L = los_L[i];
-    return s;
-  });
+  return compute_ranges(world, instrument, surface, t_emit_tdb_s, los_L,
+                        std::vector<double>(t_emit_tdb_s.size(), kNaN), options);
 }
 
 std::vector<RangeResult> compute_ranges(const World& world, const InstrumentGeometry& instrument,
