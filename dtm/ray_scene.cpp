@@ -100,15 +100,19 @@ const std::array<Eigen::Vector3d, 13>& kDopDirections() {
 /// the traversal, which then hides part of the miss. Measured (load 2.6-2.8): bench_models
 /// interleaved_vs_raw_embree 0.54-0.56 without, 0.57-0.60 with; RayScene alone +2-3% on that
 /// tile (30 MB of records), +0-0.5% on Bennu v14 (1.2 MB, mostly cached).
+/// The cache lines of one entry (its first and last byte).
+template <typename T>
+void prefetch_entry(const T* entry) {
+  const char* p = reinterpret_cast<const char*>(entry);
+  __builtin_prefetch(p);
+  __builtin_prefetch(p + sizeof(T) - 1);
+}
+
 template <typename T>
 void prefetch_candidate(const RTCFilterFunctionNArguments* args) {
   const T* entries = static_cast<const T*>(args->geometryUserPtr);
-  for (unsigned i = 0; i < args->N; ++i) {
-    if (args->valid[i] == 0) continue;
-    const char* p = reinterpret_cast<const char*>(entries + RTCHitN_primID(args->hit, args->N, i));
-    __builtin_prefetch(p);
-    __builtin_prefetch(p + sizeof(T) - 1);
-  }
+  for (unsigned i = 0; i < args->N; ++i)
+    if (args->valid[i] != 0) prefetch_entry(entries + RTCHitN_primID(args->hit, args->N, i));
 }
 
 /// An Embree ray from origin_rel (relative to the mesh's centre) along direction, from tnear
@@ -442,11 +446,9 @@ struct RayScene::Impl {
         if (j + kAhead < np && stream[j + kAhead].hit.geomID != RTC_INVALID_GEOMETRY_ID) {
           const std::uint32_t f = stream[j + kAhead].hit.primID;
           if (!ms.records.empty()) {
-            const char* p = reinterpret_cast<const char*>(&ms.records[f]);
-            __builtin_prefetch(p);
-            __builtin_prefetch(p + sizeof(FacetRecord) - 1);
+            prefetch_entry(&ms.records[f]);
           } else {
-            __builtin_prefetch(&meshes[m].facets[f]);
+            prefetch_entry(&meshes[m].facets[f]);
           }
         }
         const std::uint32_t k = pending[j];
