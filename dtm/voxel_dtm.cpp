@@ -3,6 +3,8 @@
 // bitwise the same for any thread count.
 #include "dtm/voxel_dtm.hpp"
 
+#include "lidar/errors.hpp"
+
 #include <tbb/blocked_range.h>
 #include <tbb/parallel_for.h>
 #include <tbb/parallel_sort.h>
@@ -151,12 +153,7 @@ std::vector<std::uint32_t> FacetGrid::facets_near(const Eigen::AlignedBox3d& roi
 namespace {
 VoxelDtm voxelize_facets(const TriangleMesh& mesh, const std::vector<std::uint32_t>* candidates,
                          const Eigen::AlignedBox3d& roi_A, const VoxelDtmOptions& options) {
-  const auto errors = options.validate();
-  if (!errors.empty()) {
-    std::string all;
-    for (const auto& e : errors) all += (all.empty() ? "" : "; ") + e;
-    throw std::invalid_argument("VoxelDtmOptions: " + all);
-  }
+  lidar::throw_if_invalid("VoxelDtmOptions", options.validate());
   if (roi_A.isEmpty()) throw std::invalid_argument("voxelize_mesh: empty region of interest");
   std::uint64_t unused;
   if (!voxel_key(roi_A.min(), options.voxel_m, &unused) ||

@@ -3,6 +3,7 @@
 
 #include <stdexcept>
 #include <string>
+#include <vector>
 
 namespace xcal::lidar {
 
@@ -22,5 +23,15 @@ class InputError : public std::runtime_error {
   std::string path_;
   std::string where_;
 };
+
+/// Throws std::invalid_argument("WHAT: rule 1; rule 2") when `errors` (one message per broken
+/// rule, as Options::validate() returns them) is not empty: invalid options are a programming
+/// error of the caller, not bad input.
+inline void throw_if_invalid(const std::string& what, const std::vector<std::string>& errors) {
+  if (errors.empty()) return;
+  std::string all;
+  for (const auto& e : errors) all += (all.empty() ? "" : "; ") + e;
+  throw std::invalid_argument(what + ": " + all);
+}
 
 }  // namespace xcal::lidar

@@ -7,6 +7,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <exception>
+#include <map>
 #include <string>
 
 #include "lidar/errors.hpp"
@@ -69,11 +70,16 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   run_cmd->add_option("--truth", run.truth_path,
                       "truth.json of a simulated campaign, compared in the report");
+  const std::map<std::string, xcal::registration::ClockTerms> clock_terms = {
+      {"none", xcal::registration::ClockTerms::kNone},
+      {"linear", xcal::registration::ClockTerms::kLinear},
+      {"quadratic", xcal::registration::ClockTerms::kQuadratic}};
   run_cmd
-      ->add_option("--estimate-clock", run.estimate_clock,
+      ->add_option("--estimate-clock", run.settings.flash.calibration.clock,
                    "flash clock-drift terms to estimate with bias and boresight: none | linear "
                    "(b) | quadratic (a and b)")
-      ->capture_default_str();
+      ->transform(CLI::CheckedTransformer(clock_terms, CLI::ignore_case))
+      ->default_str("none");
   run_cmd->add_flag(
       "--no-figures", [&](std::int64_t) { run.figures = false; },
       "skip the matplotlib figures (report.html has tables only)");

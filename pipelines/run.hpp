@@ -1,10 +1,12 @@
-// `xcal run`: the whole calibration of a campaign (SPEC section 9): decode, pre-fit, trajectory
-// correction from OLA, outliers, registration, estimation, range jumps, precision, requirement,
-// and the report (report.json, report.html, per-scan tables and clouds). See docs/pipeline.md.
+// `xcal run`: the whole calibration of a campaign (docs/pipeline.md): decode, pre-fit,
+// trajectory correction from OLA, outliers, registration, estimation, range jumps, precision,
+// requirement, and the report (report.json, report.html, per-scan tables and clouds).
 #pragma once
 
 #include <string>
 #include <vector>
+
+#include "pipelines/scan_settings.hpp"
 
 namespace xcal::pipelines {
 
@@ -15,17 +17,10 @@ struct RunOptions {
   bool progress = true;       ///< progress lines on stderr when it is a terminal
   bool figures = true;        ///< run scripts/report.py for the figures of report.html
   std::string truth_path;     ///< optional truth.json of a simulated campaign, for comparison
-  std::size_t max_ola_prefit_rows = 200000;  ///< OLA rows in prefit.csv (uniform decimation)
-  std::size_t max_ola_fit_shots = 120000;    ///< OLA shots in the trajectory fit (decimation)
-  /// OLA shots re-traced for the precision after the trajectory correction: whole blocks of
-  /// consecutive shots (the SG window needs neighbours), evenly spread over the scan. >= 1000.
-  std::size_t max_ola_precision_shots = 400000;
-  /// Flash clock-drift terms estimated in the GLS with bias and boresight: "none" (the
-  /// campaign's clock is kept), "linear" (b) or "quadratic" (a and b). The offset c is not
-  /// separable from the range bias: drift only enters the range through RTLT (b + 2 a u).
-  std::string estimate_clock = "none";
-  /// Flash points in the ICP (uniform decimation; the ICP is reported, not used). >= 1000.
-  std::size_t max_flash_icp_points = 20000;
+  /// Every threshold of the scan stages (gates, decimations, voxel sizes, bins, iteration
+  /// limits) and the estimators' options, e.g. settings.flash.calibration.clock for the flash
+  /// clock-drift terms (`--estimate-clock`).
+  ScanSettings settings;
   std::vector<std::string> validate() const;
 };
 
@@ -39,8 +34,9 @@ struct RunSummary {
 };
 
 /// Runs the pipeline. Throws lidar::InputError when the campaign itself (campaign.toml, the
-/// ephemerides, the DTMs) cannot be read: nothing can be calibrated then. A scan whose own
-/// files are bad is reported "failed" with the error and the run goes on (exit status 2).
+/// ephemerides, the DTMs, the truth file) cannot be read: nothing can be calibrated then. A scan
+/// whose own files are bad is reported "failed" with the error and the run goes on (exit status
+/// 2). Throws std::invalid_argument when options.validate() is not empty.
 RunSummary run_campaign(const RunOptions& options);
 
 }  // namespace xcal::pipelines

@@ -1,0 +1,140 @@
+// What each scan stage of `xcal run` computes, as data: counts, pre-fit, precision, trajectory
+// correction, registration, calibration, range jumps, requirement, and the rows of the per-scan
+// tables. Estimation apart from presentation: report_json.cpp turns these into report.json,
+// scan_outputs.cpp into tables, clouds and hillshades, brief_report.cpp into the terminal text.
+// A section that was not reached is an empty std::optional (null in report.json).
+#pragma once
+
+#include <Eigen/Core>
+#include <cstdint>
+#include <limits>
+#include <map>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "lidar/shots.hpp"
+#include "registration/flash_calibration.hpp"
+#include "registration/icp.hpp"
+#include "registration/range_jumps.hpp"
+#include "registration/savitzky_golay.hpp"
+#include "registration/statistics.hpp"
+#include "registration/trajectory_correction.hpp"
+
+namespace xcal::pipelines {
+
+/// Shots read, used and rejected by reason: n_used + sum(rejected) == n_shots once a scan is
+/// done (pixels kept but without partials are counted as `no_partial`).
+struct ShotCounts {
+  std::size_t n_shots = 0;
+  std::size_t n_used = 0;
+  std::map<std::string, std::size_t> rejected;
+  void reject(lidar::ShotStatus s, std::size_t k = 1) { rejected[lidar::shot_status_name(s)] += k; }
+  std::size_t rejected_total() const;
+};
+
+/// The range from the instrument to the surface over the scan (model ranges).
+struct RangeSpan {
+  double min_m = std::numeric_limits<double>::quiet_NaN();
+  double max_m = std::numeric_limits<double>::quiet_NaN();
+  double mean_m = std::numeric_limits<double>::quiet_NaN();
+};
+
+/// The rigid ICP of a scan's cloud against the DTM (a check; reported, not used).
+struct RegistrationCheck {
+  registration::IcpResult icp;
+  std::vector<Eigen::Vector3d> points_A;  ///< the registered cloud (after the ICP)
+  std::vector<double> point_to_plane_m;   ///< per point, NaN without a plane
+};
+
+/// Residual-vs-intensity and -range bins.
+struct ResidualBins {
+  std::vector<registration::BinStat> intensity;  ///< flash only
+  std::vector<registration::BinStat> range;
+};
+
+/// A scan's identity and fate, common to both kinds.
+struct ScanHeader {
+  std::string id;
+  std::string instrument;
+  bool flash = false;
+  bool ok = false;
+  std::string reason;  ///< why the scan failed, in words; empty when ok
+  ShotCounts counts;
+  double t_begin_s = std::numeric_limits<double>::quiet_NaN();
+  double t_end_s = std::numeric_limits<double>::quiet_NaN();
+  RangeSpan range;
+  std::optional<registration::MeanSd> prefit;
+  std::optional<registration::RequirementCheck> requirement;
+  std::optional<RegistrationCheck> registration;
+  ResidualBins bins;
+};
+
+/// An OLA cloud kept for the registration targets of the flash scans it brackets.
+struct OlaCloud {
+  double t_begin_s = 0.0, t_end_s = 0.0;
+  std::vector<Eigen::Vector3d> points_A, normals_A;
+};
+
+/// prefit.csv of an OLA scan (decimated rows).
+struct OlaPrefitRows {
+  std::vector<double> t_tdb_s, range_m, residual_m, intensity_dn, residual_corrected_m;
+  std::vector<std::uint32_t> record;
+};
+
+struct OlaPrecision {
+  registration::DetrendedPrecision sg;       ///< after the trajectory correction when it exists
+  registration::DetrendedPrecision apriori;  ///< with the campaign's trajectory
+  bool trajectory_corrected = false;
+};
+
+struct OlaScanResult {
+  ScanHeader header;
+  double reference_bias_m = 0.0;  ///< the campaign's a-priori values: OLA is the reference
+  Eigen::Vector2d reference_boresight_mdeg = Eigen::Vector2d::Zero();
+  std::optional<OlaPrecision> precision;
+  std::optional<registration::TrajectoryFitResult> trajectory;
+  OlaCloud cloud;  ///< trajectory corrected; empty when the scan failed
+  OlaPrefitRows prefit_rows;
+};
+
+/// The flash scan's frame series (prefit.csv): the un-filtered telemetry channel and its
+/// pre-fit residual per frame.
+struct FlashFrameRows {
+  std::vector<double> t_tdb_s, channel_m, residual_m, intensity_dn;
+  std::vector<char> jump;
+};
+
+/// pixels.csv: every valid pixel return.
+struct FlashPixelRows {
+  std::vector<double> t_tdb_s, range_m, intensity_dn, prefit_residual_m, postfit_residual_m;
+  std::vector<std::uint32_t> frame, row, col;
+  std::vector<char> jump;
+  std::vector<lidar::ShotStatus> status;
+};
+
+struct FlashJumps {
+  registration::RangeJumpResult detected;                    ///< from the telemetry series
+  double size_m = std::numeric_limits<double>::quiet_NaN();  ///< refined by the pixel fit
+  double size_sigma_m = std::numeric_limits<double>::quiet_NaN();
+};
+
+struct FlashCalibration {
+  registration::FlashCalibrationResult fit;
+  registration::ClockTerms clock_asked = registration::ClockTerms::kNone;
+  lidar::ClockModel apriori_clock;
+  std::string trajectory_from;  ///< the bracketing OLA scans
+};
+
+struct FlashScanResult {
+  ScanHeader header;
+  std::size_t n_frames = 0;
+  std::string channel_note;  ///< where the un-filtered channel came from
+  std::optional<registration::DetrendedPrecision> precision;
+  std::optional<FlashJumps> jumps;
+  std::optional<FlashCalibration> calibration;
+  FlashFrameRows frame_rows;
+  FlashPixelRows pixel_rows;
+};
+
+}  // namespace xcal::pipelines

@@ -1,0 +1,104 @@
+// Every threshold of the scan stages of `xcal run`, named, with its default and why (docs/
+// pipeline.md lists them). The estimators' own options (trajectory fit, flash calibration, range
+// jumps, ICP) are held here too, so that one struct configures a run.
+#pragma once
+
+#include <cstddef>
+#include <string>
+#include <vector>
+
+#include "registration/flash_calibration.hpp"
+#include "registration/icp.hpp"
+#include "registration/range_jumps.hpp"
+#include "registration/trajectory_correction.hpp"
+
+namespace xcal::pipelines {
+
+/// OLA (scanning) scans. Metres, seconds.
+struct OlaScanSettings {
+  std::size_t min_valid_shots = 100;  ///< fewer valid returns, or shots on the DTM: scan failed
+  /// Pre-fit residuals beyond this are outliers (`outlier_5m`): wrong facet, multipath, a shot
+  /// off the DTM's coverage; OLA's own noise is centimetres.
+  double residual_gate_m = 5.0;
+  std::size_t max_prefit_rows = 200000;  ///< rows in prefit.csv (uniform decimation)
+  std::size_t max_fit_shots = 120000;    ///< shots in the trajectory fit (uniform decimation)
+  /// Precision: whole blocks of consecutive shots (the SG window needs neighbours; 2000 shots are
+  /// 0.2 s at 10 kHz, some 40 windows), evenly spread, at most max_precision_shots in all (a
+  /// full-rate scan has 3.24 M; all of them cost 39 M local fits for no better a number).
+  std::size_t precision_block_shots = 2000;
+  std::size_t max_precision_shots = 400000;
+  /// The corrected precision needs at least this many re-traced shots, else the a-priori one.
+  std::size_t min_corrected_precision_shots = 100;
+  std::size_t max_cloud_points = 200000;  ///< OLA cloud kept for the flash targets (decimation)
+  /// The registration check: this many cloud points against the DTM voxelised at check_voxel_m
+  /// (it needs no 10 cm grid: 25 cm costs a sixteenth of the facet samples and 20000 points
+  /// measure an offset to well under a centimetre), in their box plus check_margin_m.
+  std::size_t max_check_points = 20000;
+  double check_voxel_m = 0.25;
+  double check_margin_m = 5.0;
+  std::size_t min_target_voxels = 100;  ///< a smaller target: no registration check
+  double range_bin_m = 5.0;             ///< residual-vs-range bins
+  registration::TrajectoryFitOptions trajectory;
+  registration::IcpOptions icp;
+  std::vector<std::string> validate() const;
+};
+
+/// Flash scans. Metres, seconds, DN.
+struct FlashScanSettings {
+  std::size_t min_telemetry_frames = 60;  ///< frames with a pre-fit residual; fewer: failed
+  std::size_t min_valid_pixels = 100;     ///< pixel returns; fewer: failed
+  /// Telemetry against the frames: the channel may differ by this much from the recomputed one
+  /// (float32 ranges) and the epochs by this much (CSV decimals).
+  double telemetry_range_tolerance_m = 1e-3;
+  double telemetry_epoch_tolerance_s = 1e-6;
+  /// Registration target: the DTM voxelised at target_voxel_m (SPEC: 10 cm) with one facet
+  /// sample per voxel edge along a facet's longest side (reaches every voxel a 20 cm DTM crosses
+  /// by more than a sliver; 1.5 cost 2.8x the samples), in the cloud's box plus target_margin_m,
+  /// plus the OLA clouds within target_cloud_window_s of the scan.
+  double target_voxel_m = 0.10;
+  double target_samples_per_voxel = 1.0;
+  double target_margin_m = 3.0;
+  double target_cloud_window_s = 3600.0;
+  std::size_t min_target_voxels = 100;  ///< smaller target, or fewer projected points: failed
+  /// The rigid ICP of the strip (reported, not used): a narrow strip of metre-noise points is
+  /// weakly constrained about its axis and may creep along it; 30 searches bound the cost.
+  std::size_t max_icp_points = 20000;
+  registration::IcpOptions icp = [] {
+    registration::IcpOptions o;
+    o.max_iterations = 30;
+    return o;
+  }();
+  double intensity_bin_dn = 100.0;  ///< residual-vs-intensity bins from 0 to intensity_max_dn
+  double intensity_max_dn = 1500.0;
+  double range_bin_m = 5.0;  ///< residual-vs-range bins
+  registration::RangeJumpOptions jumps;
+  registration::FlashCalibrationOptions calibration;
+  std::vector<std::string> validate() const;
+};
+
+/// The per-scan figures' hillshade: rays straight down the map frame's up axis from
+/// origin_height_m, over the cloud's extent plus margin_fraction of it (at least min_extent_m),
+/// at most max_cells cells along the longer side and cells no finer than min_cell_m.
+struct HillshadeSettings {
+  double margin_fraction = 0.1;
+  double min_extent_m = 5.0;
+  double max_cells = 500.0;
+  double min_cell_m = 0.05;
+  int min_cells = 8;
+  double origin_height_m = 200.0;
+  std::vector<std::string> validate() const;
+};
+
+struct ScanSettings {
+  OlaScanSettings ola;
+  FlashScanSettings flash;
+  HillshadeSettings hillshade;
+  std::vector<std::string> validate() const;  ///< prefixed "ola.", "flash.", "hillshade."
+};
+
+/// Appends each message of `part` to *all, prefixed (`prefix` + message): the validate-and-join
+/// loop of nested options.
+void append_prefixed(std::vector<std::string>* all, const std::string& prefix,
+                     const std::vector<std::string>& part);
+
+}  // namespace xcal::pipelines

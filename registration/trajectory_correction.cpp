@@ -1,0 +1,197 @@
+#include "registration/trajectory_correction.hpp"
+
+#include <fmt/format.h>
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
+
+#include <algorithm>
+#include <cmath>
+#include <stdexcept>
+
+#include "lidar/errors.hpp"
+#include "lidar/frames.hpp"
+
+namespace xcal::registration {
+
+using lidar::ShotStatus;
+
+std::vector<std::string> TrajectoryFitOptions::validate() const {
+  std::vector<std::string> e;
+  if (max_gauss_newton_steps < 1)
+    e.push_back(fmt::format("max_gauss_newton_steps = {}: must be >= 1", max_gauss_newton_steps));
+  if (!(step_tolerance_m > 0.0))
+    e.push_back(fmt::format("step_tolerance_m = {}: must be > 0", step_tolerance_m));
+  if (!(residual_gate_m > 0.0))
+    e.push_back(fmt::format("residual_gate_m = {}: must be > 0", residual_gate_m));
+  if (!(min_abs_cos_incidence > 0.0 && min_abs_cos_incidence < 1.0))
+    e.push_back(
+        fmt::format("min_abs_cos_incidence = {}: must be in (0, 1)", min_abs_cos_incidence));
+  if (rows_per_block < 1) e.push_back("rows_per_block = 0: must be >= 1");
+  return e;
+}
+
+namespace {
+
+TrajectoryCorrection line_of(const TrajectoryAnchor& a, double t) {
+  return {a.c0_m + a.c1_m_s * (t - a.t_mid_s), a.c1_m_s};
+}
+
+// Rotation A -> N at an epoch (for normals; angles, not positions).
+Eigen::Matrix3d R_N_from_A(const lidar::World& world, double t) {
+  return lidar::T_B_from_N(world.body.rotation, t).transpose() * world.body.T_A_from_B.transpose();
+}
+
+}  // namespace
+
+TrajectoryCorrection correction_at(const std::vector<TrajectoryAnchor>& anchors, double t) {
+  if (anchors.empty()) return {};
+  if (t <= anchors.front().t_mid_s) return line_of(anchors.front(), t);
+  if (anchors.size() == 1 || t >= anchors.back().t_mid_s) return line_of(anchors.back(), t);
+  std::size_t k = 0;
+  while (k + 1 < anchors.size() && anchors[k + 1].t_mid_s < t) ++k;
+  const auto& a = anchors[k];
+  const auto& b = anchors[k + 1];
+  // Cubic Hermite basis on s in [0, 1] and its derivative (d/dt = d/ds / h).
+  const double h = b.t_mid_s - a.t_mid_s;
+  const double s = (t - a.t_mid_s) / h;
+  const double h00 = 2 * s * s * s - 3 * s * s + 1, h10 = s * s * s - 2 * s * s + s;
+  const double h01 = -2 * s * s * s + 3 * s * s, h11 = s * s * s - s * s;
+  TrajectoryCorrection out;
+  out.c_m = h00 * a.c0_m + h10 * h * a.c1_m_s + h01 * b.c0_m + h11 * h * b.c1_m_s;
+  const double d00 = (6 * s * s - 6 * s) / h, d10 = 3 * s * s - 4 * s + 1;
+  const double d01 = (-6 * s * s + 6 * s) / h, d11 = 3 * s * s - 2 * s;
+  out.c_dot_m_s = d00 * a.c0_m + d10 * a.c1_m_s + d01 * b.c0_m + d11 * b.c1_m_s;
+  return out;
+}
+
+lidar::World corrected_world(const lidar::World& world,
+                             const std::vector<TrajectoryAnchor>& anchors) {
+  if (anchors.empty()) return world;
+  lidar::World out = world;
+  std::vector<lidar::StateSample> samples = world.spacecraft.ephemeris_body.samples();
+  for (auto& s : samples) {
+    const TrajectoryCorrection c = correction_at(anchors, s.t_tdb_s);
+    s.position_m += c.c_m;
+    s.velocity_m_s += c.c_dot_m_s;
+  }
+  out.spacecraft.ephemeris_body = lidar::EphemerisTable(std::move(samples));
+  return out;
+}
+
+Bracket bracketing_anchors(const std::vector<TrajectoryAnchor>& anchors, double t_begin_s,
+                           double t_end_s) {
+  const TrajectoryAnchor* before = nullptr;
+  const TrajectoryAnchor* after = nullptr;
+  for (const auto& a : anchors) {
+    if (a.t_mid_s <= t_begin_s && (!before || a.t_mid_s > before->t_mid_s)) before = &a;
+    if (a.t_mid_s >= t_end_s && (!after || a.t_mid_s < after->t_mid_s)) after = &a;
+  }
+  Bracket b;
+  if (before) {
+    b.anchors.push_back(*before);
+    b.scan_ids += before->scan_id;
+  }
+  if (after) {
+    b.anchors.push_back(*after);
+    b.scan_ids += (b.scan_ids.empty() ? "" : ", ") + after->scan_id;
+  }
+  return b;
+}
+
+namespace {
+
+// One linearised step: rows r = -n/(n.u) . (c0 + dt c1) for the shots whose model result is
+// valid, whose residual is inside the gate and whose incidence is not grazing; rows in parallel
+// (two rotations per shot), then compacted in shot order.
+GroupedLsqProblem trajectory_step_problem(const lidar::World& world,
+                                          const lidar::InstrumentGeometry& instrument,
+                                          const TrajectoryFitShots& shots, double t_mid_s,
+                                          double dt_scale_s, const TrajectoryFitOptions& options) {
+  const std::size_t n = shots.t_tdb_s.size();
+  std::vector<char> keep(n, 0);
+  std::vector<Eigen::Vector3d> Jc(n);
+  tbb::parallel_for(tbb::blocked_range<std::size_t>(0, n, options.rows_per_block),
+                    [&](const tbb::blocked_range<std::size_t>& range) {
+                      for (std::size_t k = range.begin(); k != range.end(); ++k) {
+                        const lidar::RangeResult& m = shots.model[k];
+                        if (m.status != ShotStatus::kValid) continue;
+                        const double t = shots.t_tdb_s[k];
+                        const Eigen::Vector3d n_N = R_N_from_A(world, t) * m.normal_A;
+                        const Eigen::Vector3d u_N = world.spacecraft.attitude.R_N_from_S(t) *
+                                                    instrument.R_S_from_L * shots.los_L[k];
+                        const double nu = n_N.dot(u_N);
+                        const double res = shots.range_m[k] - m.range_m;
+                        if (std::abs(nu) < options.min_abs_cos_incidence ||
+                            std::abs(res) > options.residual_gate_m) {
+                          continue;
+                        }
+                        Jc[k] = -n_N / nu;
+                        keep[k] = 1;
+                      }
+                    });
+  GroupedLsqProblem lsq;
+  lsq.J.resize(static_cast<Eigen::Index>(n), 6);
+  lsq.r.resize(static_cast<Eigen::Index>(n));
+  lsq.parameter_names = {"c0_x", "c0_y", "c0_z", "c1_x", "c1_y", "c1_z"};
+  Eigen::Index row = 0;
+  for (std::size_t k = 0; k < n; ++k) {
+    if (!keep[k]) continue;
+    const double dt = (shots.t_tdb_s[k] - t_mid_s) / dt_scale_s;
+    lsq.J.row(row) << Jc[k].transpose(), dt * Jc[k].transpose();
+    lsq.r[row] = shots.range_m[k] - shots.model[k].range_m;
+    ++row;
+  }
+  lsq.J.conservativeResize(row, 6);
+  lsq.r.conservativeResize(row);
+  return lsq;
+}
+
+std::vector<double> model_ranges_m(const std::vector<lidar::RangeResult>& results) {
+  std::vector<double> out(results.size());
+  for (std::size_t i = 0; i < results.size(); ++i) out[i] = results[i].range_m;
+  return out;
+}
+
+}  // namespace
+
+TrajectoryFitResult fit_trajectory_correction(const lidar::World& world,
+                                              const lidar::InstrumentGeometry& instrument,
+                                              const lidar::SurfaceIntersector& surface,
+                                              const lidar::ModelOptions& model,
+                                              TrajectoryFitShots shots, const std::string& scan_id,
+                                              const TrajectoryFitOptions& options) {
+  lidar::throw_if_invalid("TrajectoryFitOptions", options.validate());
+  const std::size_t n = shots.t_tdb_s.size();
+  if (shots.los_L.size() != n || shots.range_m.size() != n || shots.model.size() != n) {
+    throw std::invalid_argument("fit_trajectory_correction: shot arrays differ in size");
+  }
+  TrajectoryFitResult out;
+  out.anchor.scan_id = scan_id;
+  out.anchor.t_begin_s = shots.t_begin_s;
+  out.anchor.t_end_s = shots.t_end_s;
+  out.anchor.t_mid_s = 0.5 * (shots.t_begin_s + shots.t_end_s);
+  out.dt_scale_s = std::max(1.0, 0.5 * (shots.t_end_s - shots.t_begin_s));
+  int step = 0;
+  for (; step < options.max_gauss_newton_steps; ++step) {
+    const GroupedLsqProblem lsq = trajectory_step_problem(
+        world, instrument, shots, out.anchor.t_mid_s, out.dt_scale_s, options);
+    out.last_step = solve_grouped_lsq(lsq);
+    if (!out.ok()) break;
+    out.anchor.c0_m += out.last_step.x.head<3>();
+    out.anchor.c1_m_s += out.last_step.x.tail<3>() / out.dt_scale_s;
+    out.anchor.covariance = out.last_step.covariance;
+    if (out.last_step.x.head<3>().norm() < options.step_tolerance_m &&
+        out.last_step.x.tail<3>().norm() < options.step_tolerance_m) {
+      break;
+    }
+    const lidar::World world_k = corrected_world(world, {out.anchor});
+    shots.model = lidar::compute_ranges(world_k, instrument, surface, shots.t_tdb_s, shots.los_L,
+                                        model_ranges_m(shots.model), model);
+  }
+  out.gauss_newton_steps = std::min(step + 1, options.max_gauss_newton_steps);
+  out.message =
+      out.last_step.message + fmt::format("; {} Gauss-Newton steps", out.gauss_newton_steps);
+  return out;
+}
+
+}  // namespace xcal::registration
