@@ -97,9 +97,8 @@ const std::array<Eigen::Vector3d, 13>& kDopDirections() {
 /// entry of an array of T (the facet records, else the index triples): the refinement's first
 /// load is a cache miss (the records are not what Embree's traversal reads), and Embree names
 /// the facet only when rtcIntersect1 returns, while the first candidate is known partway through
-/// the traversal, which then hides part of the miss. Measured (load 2.6-2.8): bench_models
-/// interleaved_vs_raw_embree 0.54-0.56 without, 0.57-0.60 with; RayScene alone +2-3% on that
-/// tile (30 MB of records), +0-0.5% on Bennu v14 (1.2 MB, mostly cached).
+/// the traversal, which then hides part of the miss. It pays where the records do not fit in
+/// the cache (docs/performance.md, ray tracing).
 /// The cache lines of one entry (its first and last byte).
 template <typename T>
 void prefetch_entry(const T* entry) {
@@ -263,8 +262,8 @@ struct RayScene::Impl {
                   float tnear, std::uint32_t* facet, float* t) const {
     const Eigen::Vector3d rel = o - ms.centre_m;
     // rtcInitIntersectContext already sets RTC_INTERSECT_CONTEXT_FLAG_INCOHERENT (it is 0):
-    // Embree 3 reads the coherency flags only in its stream calls (rtcIntersect1M/NM), and
-    // setting them here measured no different. The context and ray fill are a few stores.
+    // Embree 3 reads the coherency flags only in its stream calls (rtcIntersect1M/NM), so none
+    // are set here. The context and ray fill are a few stores.
     RTCIntersectContext context;
     rtcInitIntersectContext(&context);
     context.filter = ms.prefetch;
@@ -315,12 +314,12 @@ struct RayScene::Impl {
 
   /// True when the ray passes so far outside the mesh's bounds (its sphere or its k-DOP) that
   /// none of the recovery's turned rays can reach a facet, so that recover() would return false:
-  /// a missed ray is spared the three Embree casts (7% of the bench's rays on Bennu, each ~3x
-  /// a raw ray). The turned rays leave the origin within 1e-6 rad of d (plus float rounding of
-  /// direction and origin, ~2e-7 of the distances involved), so up to the sphere's far side
-  /// they stay within 1e-4 rad x (distance to the centre + radius) + 1 cm of the ray (the 1 cm
-  /// for the float vertices); the bounds are widened by that. Facets lie inside both bounds
-  /// (convex hulls of their vertices).
+  /// a missed ray is spared the three Embree casts (together about three raw rays). The turned
+  /// rays leave the origin within 1e-6 rad of d (plus float rounding of direction and origin,
+  /// ~2e-7 of the distances involved), so up to the sphere's far side they stay within 1e-4 rad
+  /// x (distance to the centre + radius) + 1 cm of the ray (the 1 cm for the float vertices);
+  /// the bounds are widened by that. Facets lie inside both bounds (convex hulls of their
+  /// vertices).
   static bool clear_of_mesh(const MeshScene& ms, const Eigen::Vector3d& o,
                             const Eigen::Vector3d& d) {
     const double dd = d.squaredNorm();
@@ -394,11 +393,10 @@ struct RayScene::Impl {
   /// True when the rays form a narrow beam at the mesh: the spread of their origins plus their
   /// angular spread (chord) times the depth at which they meet it (the farthest origin's distance
   /// to the mesh's bounding sphere plus a quarter of its radius) is under half its radius. Embree's
-  /// coherent stream mode then traces them as packets that share their BVH walk (a 128x128 flash
-  /// frame at 1 km from Bennu v14: 40 M rays/s against 8 M for single rays); on incoherent rays
-  /// that mode is 3x slower than single rays, so those go through the incoherent stream (about
-  /// single-ray speed). Measured on Bennu v14: 16x16 frames 52 m wide 17 M rays/s coherent
-  /// against 7.8 M, 190 m wide 6.8 M against 7.5 M; the threshold sits between.
+  /// coherent stream mode then traces them as packets that share their BVH walk (several times
+  /// single-ray speed on a flash frame); on incoherent rays that mode is slower than single
+  /// rays, so those go through the incoherent stream (about single-ray speed). The threshold
+  /// sits between a beam that gains and one that loses (docs/performance.md, ray tracing).
   static bool narrow_beam(const MeshScene& ms, const Eigen::Vector3d* o, const Eigen::Vector3d* d,
                           const std::uint32_t* index, std::size_t count) {
     const Eigen::Vector3d& o0 = o[index[0]];
@@ -551,17 +549,14 @@ RayScene::RayScene(std::vector<TriangleMesh> meshes, const RaySceneOptions& opti
     // refinement and its neighbour search correct a float hit on the wrong facet, and a ray
     // that slips through an edge or vertex (which the robust flag did not prevent either)
     // misses or meets a back face, and is recovered. Without the flag Embree uses its fast
-    // BVH8/Triangle4 kernels instead of the robust Triangle4v ones: 9-16% faster RayScene rays
-    // on Bennu v14, 5% on the bench_models tile (bench_dtm header), and on 1M random Bennu rays
-    // the same hit flags, facets and bits as with the flag.
+    // BVH8/Triangle4 kernels instead of the robust Triangle4v ones: faster rays, with the same
+    // hit flags, facets and bits as with the flag on random Bennu rays (docs/performance.md).
     int flags = RTC_SCENE_FLAG_CONTEXT_FILTER_FUNCTION;
     if (mesh.facets.size() > options.compact_above_facets) flags |= RTC_SCENE_FLAG_COMPACT;
     rtcSetSceneFlags(ms.scene, static_cast<RTCSceneFlags>(flags));
     // MEDIUM, not HIGH: spatial splits (HIGH; Embree 3 uses them only without the robust and
-    // compact flags) built 1.3-1.8x slower (2M facets 3.9 s against 3.0 s, 8M 16.7 s against
-    // 11.4 s) and traced no faster on Bennu v14, the 2M sphere or the bench_models tile (within
-    // 1%, run-to-run noise): DTM facets are compact, near-equilateral triangles, which split
-    // clipping gains little on.
+    // compact flags) build markedly slower and trace no faster on DTMs (docs/performance.md):
+    // DTM facets are compact, near-equilateral triangles, which split clipping gains little on.
     rtcSetSceneBuildQuality(ms.scene, RTC_BUILD_QUALITY_MEDIUM);
     RTCGeometry geom = rtcNewGeometry(im.device, RTC_GEOMETRY_TYPE_TRIANGLE);
     rtcSetSharedGeometryBuffer(geom, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT3,

@@ -31,11 +31,11 @@ enum class ShotStatus : std::uint8_t {
 };
 
 /// Asks Linux to back an allocated buffer that nothing has touched yet with transparent huge
-/// pages (2 MiB); buffers under 8 MiB and other systems are left alone. Why: on this project's
-/// VM (2026-12) the first touch of fresh 4 KiB pages costs about 4 ns a byte (1.5 s for a
-/// 376 MB flash shot table, more than all the decoding), with 2 MiB pages 0.1 ns once the
-/// memory is warm; where THP is in "madvise" mode only an madvise gets them. A hint: a refusal
-/// or another kernel setting changes the speed, never the contents.
+/// pages (2 MiB); buffers under 8 MiB and other systems are left alone. Why: on a virtual
+/// machine the first touch of fresh 4 KiB pages can cost more than all the decoding of a flash
+/// shot table, far more than with 2 MiB pages (docs/performance.md, decoders); where THP is in
+/// "madvise" mode only an madvise gets them. A hint: a refusal or another kernel setting
+/// changes the speed, never the contents.
 void advise_huge_pages(const void* data, std::size_t bytes);
 
 /// Stable snake_case names used in report.json ("no_return", "off_dtm", "outlier_5m", ...).

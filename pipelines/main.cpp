@@ -18,9 +18,8 @@ namespace {
 // glibc's allocator, tuned for a pipeline that allocates and frees tables of hundreds of MB per
 // scan: transparent huge pages for the heap (hugetlb=1: glibc then madvises what it maps), no
 // mmap per large block (mmap_max=0) and no trimming, so the next scan reuses the memory the last
-// one freed instead of faulting fresh pages in. Measured on orbital-b (2-core VM, 2026-12): 4.3 M
-// page faults and 40 s of system time without it, on 4 scans 1.07 M -> 5 k faults and 50 -> 39 s
-// wall. Tunables are read only at process start, hence the re-exec; XCAL_MALLOC_TUNED (set by
+// one freed instead of faulting fresh pages in (the page faults it saves: docs/performance.md,
+// xcal run). Tunables are read only at process start, hence the re-exec; XCAL_MALLOC_TUNED (set by
 // the re-exec, or by a user who wants the defaults) or a GLIBC_TUNABLES of the user's own skips
 // it. Neither changes a result: only where memory comes from.
 constexpr const char* kMallocTunables =

@@ -3,23 +3,9 @@
 // side with their peers: OLA on all threads vs one thread vs a naive record-by-record reader
 // into full OlaRecord structs; flash frames deflate-compressed vs uncompressed.
 // Last line: `bench decoders: ola_shots_per_s=A flash_shots_per_s=B bytes_per_shot=C ...`.
-//
-// Measured 2026-12-13, Release, on the shared 2-core VM (quote the load with any number):
-// - before the flash_to_shots rework (idle): flash 1.08 s = read 0.24 s + flash_to_shots 0.84 s
-//   (114 ns/shot; 1.12 s at load 4.8); OLA 0.59 s for 3.24 M records, 63 B/shot.
-// - after, load 3-6: flash_to_shots 0.14 s on warm memory (flash_repeat_*: 19-30 ns/shot;
-//   0.13 s uncompressed), 51.0 B/shot; read 0.22-0.31 s (deflate 4), 0.07 s uncompressed.
-//   The first call in a process (flash_s, flash_to_shots_ns_per_shot) still takes 0.9-1.0 s
-//   (131-139 ns/shot): it first-touches its 376 MB table, and on this VM memory the process
-//   has not touched costs 0.7-0.9 s for 376 MB even to a bare memset, on one thread or two
-//   (the host backs guest memory lazily): that is the floor of a cold call, and only fewer
-//   bytes per shot would lower it. Before, 4 KiB page faults cost about as much on every call.
-// - then flash lines of sight shared per window origin (ShotTable::los_id into los_table_L, 4
-//   bytes a shot instead of a 24-byte vector): 51.0 -> 31.0 B/shot (376 -> 228 MB), peak RSS
-//   424 -> 283 MB. Five interleaved runs of the old and new binaries, load 3.4-5.1 (another
-//   user's jobs): first call flash_s 0.67-1.42 s, median 1.04 -> 0.31-0.87 s, median 0.60
-//   (flash_to_shots_ns_per_shot median 114 -> 56); warm repeats 11-26 ns/shot either way; OLA
-//   unchanged (63 B/shot). The next 8 B/shot would be the epoch, also one per frame.
+// Quote the load average with any number (the first call in a process first-touches its whole
+// shot table, which a shared VM makes slow: the flash_repeat_* keys time warm memory). Results
+// and their history: docs/performance.md.
 #include <benchmark/benchmark.h>
 #include <sys/resource.h>
 #include <tbb/global_control.h>

@@ -3,40 +3,15 @@
 // the shared data are present, else a noisy sphere of similar size; also a 2M-facet synthetic
 // sphere), then the scale test: a 40-million-facet global mesh written to binary PLY, loaded,
 // built and traced. XCAL_BENCH_DTM_FACETS overrides the 40 million (quick runs).
-// Summary rates: the best of 7 interleaved passes of 100k rays each, on thread CPU time.
-// Measured 2026-12-13 (shared 2-core machine, load average 0.9-1.3; the previous build of
-// RayScene linked into this same bench for the "before" numbers):
-//   bennu_v14 vs_raw_embree 0.644-0.657 before, 0.650-0.720 after issue #3 (facet records,
-//   k-DOP miss shortcut); google-benchmark CPU times 272-297 ns -> 268-272 ns per RayScene
-//   ray against 177-189 ns raw. The 0.70 target is reached in some runs, not reliably.
-//   sphere_2m vs_raw_embree_2m 0.55-0.65 before, 0.67-0.73 after.
-//   40M-facet scale (no records: above facet_copy_max_facets): load 6.3 s, build 14.9 s,
-//   peak 3.92 GB (before: 6.9 s, 14.2 s, 3.92 GB).
-// Two peers since issue #3's second round: vs_raw_embree (the headline) is against the peer
-// above, unchanged (RTC_SCENE_FLAG_ROBUST, Embree's default build quality); the _matched keys
-// are against a peer built as RayScene now builds (no robust flag, medium quality), which shows
-// RayScene's own overhead. Neither peer calls xcal code.
-// Measured 2026-12-13, second round (load average 2.8-3.1; old RayScene, robust and without
-// the candidate prefetch, linked into this same bench for "before", alternate runs):
-//   bennu_v14 vs_raw_embree 0.597-0.610 before, 0.680-0.713 after (RTC_SCENE_FLAG_ROBUST
-//   dropped, candidate prefetch); vs_raw_embree_matched 0.60-0.64 after; vs_cgal 5.0-5.8
-//   before, 5.7-6.4 after. sphere_2m vs_raw_embree_2m 0.67-0.71 before, 0.72-0.76 after
-//   (matched 0.68-0.70). The 0.70 target is met in 3 of 4 runs (0.680 in the fourth); the
-//   vs_cgal >= 10 target cannot be: raw Embree is 7.7-9x CGAL here, so RayScene would have to
-//   beat raw Embree by 10-30%.
-//   Not kept: RTC_BUILD_QUALITY_HIGH (no faster, 1.3-1.8x the build), context coherency
-//   flags (no effect on rtcIntersect1), recovery rays as one rtcIntersect4 packet (noise).
-//   40M-facet scale (compact, no records): load 6.8-9.1 s, build 14.2-22.2 s (the slower with
-//   the machine slower overall: the PLY write took 6.9 s against 4.5 s), peak 3.92 GB.
-//   Again at load 0.7-1.0: vs_raw_embree 0.670-0.683 before, 0.741-0.753 after (matched
-//   0.66-0.68), vs_cgal 5.3-5.5 before, 5.8-6.3 after, vs_raw_embree_2m 0.70-0.71 before,
-//   0.72-0.74 after; 40M: load 6.3 s, build 13.4 s, peak 3.92 GB.
-// Third round (ray streams, RayScene::intersect_block; load 0.9-1.3): two ray sets, random (as
-// above) and lidar (flash frames and OLA lines in acquisition order, make_lidar_rays). The
-// headline is now the stream path on the lidar set: vs_raw_embree 2.48-2.70, vs_cgal 13.9-15.6
-// (Bennu v14: streams 18.9-20.2 M rays/s, raw Embree single rays 7.3-7.9, CGAL 1.24-1.37);
-// random rays: streams 0.87-0.92 of raw Embree (6.8-7.6x CGAL), single rays 0.70-0.75 (5.4-5.9x).
-// The 2M sphere: lidar streams 1.52x raw Embree, random 0.89-1.0x. docs/dtm.md has the table.
+// Summary rates: the best of 7 interleaved passes of 100k rays each, on thread CPU time, on two
+// ray sets: random (each ray from its own point 700-1200 m out, aimed within 300 m of the
+// centre) and lidar (flash frames and OLA lines in acquisition order, make_lidar_rays). The
+// headline is RayScene as the pipeline uses it (streams, one thread) on the lidar set, against
+// raw Embree single rays and the CGAL tree on the same rays in the same order. Two raw Embree
+// peers: vs_raw_embree against a fixed reference build (RTC_SCENE_FLAG_ROBUST, Embree's default
+// build quality), so that the ratio stays comparable over time; the _matched keys against a peer
+// built as RayScene builds (no robust flag, medium quality), which shows RayScene's own
+// overhead. Neither peer calls xcal code. Results and their history: docs/performance.md.
 #include <benchmark/benchmark.h>
 #include <embree3/rtcore.h>
 #include <sys/resource.h>
@@ -175,8 +150,9 @@ Rays make_lidar_rays(std::size_t n, double aim_m, std::uint64_t seed) {
 
 /// The peer: one Embree scene of the same float geometry, single rays, no refinement. Built
 /// with RTC_SCENE_FLAG_ROBUST and Embree's default build quality (MEDIUM) unless told otherwise:
-/// the headline peer, unchanged since issue #3 opened. The matched peer (kRaySceneFlags) is built
-/// as RayScene builds its scenes, so that its ratio shows RayScene's own overhead.
+/// the headline peer, a fixed reference so that its ratio compares over time. The matched peer
+/// (kRaySceneFlags) is built as RayScene builds its scenes, so that its ratio shows RayScene's
+/// own overhead.
 constexpr RTCSceneFlags kDefaultPeerFlags = RTC_SCENE_FLAG_ROBUST;
 constexpr RTCSceneFlags kRaySceneFlags = RTC_SCENE_FLAG_NONE;  // with RTC_BUILD_QUALITY_MEDIUM
 

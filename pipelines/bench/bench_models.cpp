@@ -9,37 +9,11 @@
 // rotation, at realistic magnitudes (SSB 1.5e11 m, ET 6.2e8 s).
 // Last line: `bench models: vs_raw_embree=R casts_per_shot=C shots_per_s=S ...`, ending with the
 // batch without partials (ModelOptions::compute_partials = false).
-// Measured 2026-12-13 (shared 2-core machine, load average 4.0-4.4; raw Embree itself moved
-// between 2.5 and 3.5 M rays/s from run to run): vs_raw_embree 0.34-0.45 (0.27-0.38 before issue
-// #4's per-batch constants, cursors and single attitude evaluation), 0.33-0.50 without partials,
-// batch 1.10-1.17 M shots/s on one thread against RayScene's 1.68-1.86 M rays/s (vs_rayscene
-// 0.63-0.65, was 0.46-0.55). The target of 0.5 is not met: RayScene::intersect alone costs
-// 1.4-1.9 raw Embree rays. See docs/models.md, Performance.
-// Second round (RayScene without RTC_SCENE_FLAG_ROBUST, with the candidate prefetch; load
-// average 2.9-3.1, old RayScene linked into this same bench for "before", alternate runs):
-// vs_raw_embree 0.37-0.39 before, 0.35-0.41 after (0.35-0.49 over the day's runs; raw Embree
-// at 2.0-3.6 M rays/s from run to run: the separate warm google-benchmark loops are the noise);
-// RayScene alone over raw Embree (rayscene_vs_raw_embree) 0.59-0.62 before, 0.66-0.69 after. The
-// headline peer is unchanged (robust, medium build); vs_raw_embree_matched is against a peer built
-// as RayScene now builds (0.34-0.37 after). The interleaved_ keys give the same ratios from 25
-// interleaved passes (every runner starts from caches the others left, as a long scan over a large
-// DTM does): interleaved_vs_raw_embree 0.49-0.57 before, 0.53-0.57 after (0.53-0.61 over the day's
-// runs), interleaved_rayscene_vs_raw_embree 0.70-0.74 before, 0.74-0.79 after. The 0.5 target
-// is met on the interleaved ratio only, and was there already before this round; on the
-// headline it is not. Profile of the one-thread batch after (perf): Embree ~47 %, RayScene's
-// refinement ~17 % (mostly the stall on the facet record's first load: 30 MB of records for
-// this tile), the model ~25 % (compute_range_from 10 %, poses 4 %, the shot's set-up 3.5 %,
-// slerp 1.6 %, aberration 2.3 %, attitude lookup 1.2 %, intersect_facet 1.5 %).
-// Again at load 0.2-1.0: vs_raw_embree 0.37-0.42 before, 0.27-0.50 after (raw Embree 2.6-3.7 M
-// rays/s); interleaved_vs_raw_embree 0.56-0.58 before, 0.52-0.63 after.
-// Third round (Newton's step on both light-time legs: 2.02 iterations per shot, was 3.99; load
-// 0.7-1.0): the headline vs_raw_embree is now the interleaved ratio (the method bench_dtm's
-// headline uses; see the print below): 0.597-0.614; the google-benchmark ratio, kept as
-// gbench_vs_raw_embree: 0.38-0.47 (raw Embree's warm loop 2.9-3.2 M rays/s, 2.1 M interleaved);
-// batch one thread 1.10-1.35 M shots/s.
-// Fourth round (ray streams: compute_ranges with range guesses, the production path of xcal
-// run; load 1.5, the previous build in alternate runs): streams_vs_raw_embree 0.63-0.66, the
-// sequential headline 0.58-0.61 (previous build 0.55-0.59), streams 1.0006 casts per shot.
+// The headline vs_raw_embree is the best of 25 interleaved passes on thread CPU time (every
+// runner starts from the caches the others left, as a long scan over a large DTM does); the
+// separate google-benchmark loops run warm and give the gbench_* ratios. Peers: a fixed
+// reference build (robust, medium) and a matched one (RayScene's flags, the _matched keys).
+// Results and their history: docs/performance.md; the model itself: docs/models.md.
 #include <benchmark/benchmark.h>
 #include <embree3/rtcore.h>
 #include <sys/resource.h>
@@ -207,8 +181,8 @@ void build_setup(Setup* s) {
   dtm::TriangleMesh mesh = terrain_tile(n_A);
   s->facets = mesh.facets.size();
   // The raw peers: Embree scenes of the same mesh, geometry relative to the same centre (the
-  // bounding-box centre). The headline peer keeps the flags RayScene had when issue #4 opened
-  // (robust, medium build); the matched peer has RayScene's current ones (no robust flag).
+  // bounding-box centre). The headline peer is a fixed reference (robust, medium build), so that
+  // its ratio compares over time; the matched peer has RayScene's flags (no robust flag).
   Eigen::AlignedBox3d box;
   for (const auto& v : mesh.vertices_m) box.extend(v);
   const Eigen::Vector3d centre = box.center();

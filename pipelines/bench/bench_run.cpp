@@ -3,7 +3,7 @@
 // scans) and, for comparison, on the quick preset. Each run is a child process (the real
 // executable, as a user runs it): wall time, the child's peak memory (wait4 ru_maxrss, the
 // largest of xcal and any helper it waited for) and report.json's "stages_s".
-// Targets (issue): orbital-b under 120 s and 8 GB.
+// Target: orbital-b under 120 s and 8 GB (the last line says met or missed).
 // The campaigns are simulated once into a cache, $XCAL_BENCH_CACHE (default BUILD/bench-cache),
 // and reused while CACHE/NAME/campaign.toml exists (simulated into NAME.partial, then renamed).
 // The executable: $XCAL_EXE, else BUILD/pipelines/xcal (BUILD: two folders above this program).
@@ -12,21 +12,7 @@
 // XCAL_BENCH_RUN_TIMEOUT_S (1800), XCAL_BENCH_SKIP_ORBITAL_B=1 (quick only).
 // A simulation or run that fails or times out is said so; no number is made up for it.
 // Last line: `bench run: orbital_b_s=S peak_gb=G quick_s=Q ...`.
-// Measured 2026-12-13 (2 cores, load average 5-6, figures on, seed 1): orbital-b 278.9 s,
-// peak 3.43 GB (registration 147 s, prefit 48 s), target of 120 s missed; quick 74.4 s, 1.43 GB.
-// Later the same day, after the voxel/ICP/precision/report changes (xcal run by hand, load
-// 2-3.4, figures on): orbital-b 214 s wall, peak 3.05 GB; stages prefit 41.5 s, registration
-// 47.9 s (of it targets 24.7 s, flash ICP 12.1 s), outputs 19.2 s, trajectory 18.2 s,
-// estimation 11.4 s, dtm 9.3 s, precision 8.2 s, decode 7.2 s; figures ~20 s. Still above 120 s.
-// With the RayScene facet records and the cheaper flash targets (bench, load 1.6):
-// `bench run: orbital_b_s=151.9 peak_gb=3.07 quick_s=12.4`; then by hand (load ~1.5) 142.4 s
-// wall, 3.08 GB: pipeline 120.3 s (prefit 23.4, registration 28.8 of it targets 15.6, outputs
-// 15.0, trajectory 11.7, estimation 9.6, dtm 6.7, decode 4.8, precision 4.4) + figures ~22 s.
-// Then (same day) scans of a pass run concurrently, the glibc malloc tunables (4.3 M -> ~10 k
-// page faults in xcal), CSVs by fmt, report.py's faster CSV reader, RayScene without the robust
-// flag: `bench run: orbital_b_s=83.1 peak_gb=4.44 quick_s=8.7 ... targets_120s_8gb=met`
-// (load 0.7 at start): pipeline 63.0 s + figures ~20 s; stage sums over scans (two at once):
-// registration 36.3 (targets 13.5), prefit 24.8, trajectory 14.4, estimation 12.3.
+// Results and their history: docs/performance.md.
 #include <benchmark/benchmark.h>
 #include <fcntl.h>
 #include <signal.h>
