@@ -86,8 +86,8 @@ TEST(RayScene, AgreesWithCgalOnTheBennuModelForRandomRays) {
   const TriangleMesh bennu = read_mesh(path, 1000.0);
   std::mt19937_64 rng(20190601);
   std::uniform_real_distribution<double> range(700.0, 1200.0), aim(0.0, 300.0);
-  // A million rays, as issue #3 asks (~2 s: the CGAL tree, RayScene single rays and
-  // streams, two threads).
+  // A million rays, enough to meet the rare edge and vertex cases (~2 s: the CGAL tree,
+  // RayScene single rays and streams, two threads).
   const std::size_t n = 1'000'000;
   std::vector<Eigen::Vector3d> origins(n), dirs(n);
   for (std::size_t i = 0; i < n; ++i) {
