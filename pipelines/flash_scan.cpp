@@ -140,6 +140,12 @@ void jumps_and_precision(const RunContext& ctx, FlashScanResult* r) {
   r->header.prefit = registration::mean_sd(rows.residual_m);
 }
 
+// The campaign's attitude knowledge, 1 sigma per axis (0 when it does not say).
+double attitude_sigma_rad(const RunContext& ctx) {
+  (void)ctx;
+  return 0.0;
+}
+
 bool jumps_found(const FlashScanResult& r) {
   return r.jumps && r.jumps->detected.count > 0 && std::isfinite(r.jumps->detected.size_m);
 }
@@ -282,6 +288,20 @@ void calibrate(const RunContext& ctx, const lidar::InstrumentConfig& instrument,
   r->calibration = std::move(cal);
 }
 
+// The errors every pixel of the scan shares: the bracketing OLA corrections' covariance at
+// mid-scan (in the L frame) and the campaign's attitude knowledge.
+void add_shared_errors(const RunContext& ctx, const lidar::InstrumentConfig& instrument,
+                       const registration::Bracket& bracket, FlashScanResult* r) {
+  const double t_mid = 0.5 * (r->header.t_begin_s + r->header.t_end_s);
+  const Eigen::Matrix3d cov_N = registration::correction_covariance(bracket.anchors, t_mid);
+  Eigen::Matrix3d R_N_from_L = lidar::instrument_geometry(instrument).R_S_from_L;
+  if (ctx.world->spacecraft.attitude.covers(t_mid))
+    R_N_from_L = ctx.world->spacecraft.attitude.R_N_from_S(t_mid) * R_N_from_L;
+  const Eigen::Matrix3d cov_L = R_N_from_L.transpose() * cov_N * R_N_from_L;
+  registration::add_shared_errors(cov_L, r->header.range.mean_m, attitude_sigma_rad(ctx),
+                                  &r->calibration->fit);
+}
+
 // pixels.csv's rows and the residual-vs-intensity and -range bins (post-fit pixel residuals:
 // the noise, not the bias).
 void tabulate(const FlashScanSettings& settings, const FlashData& d, const FlashPixels& px,
@@ -384,6 +404,7 @@ FlashScanResult process_flash_scan(const RunContext& ctx, const lidar::ScanConfi
                                             px.points_A.size(), target_voxels));
   }
   calibrate(ctx, instrument, world_c, d, bracket.scan_ids, &px, &r);
+  add_shared_errors(ctx, instrument, bracket, &r);
   tabulate(settings, d, px, &r);
   const auto& fit = r.calibration->fit;
   r.header.requirement =

@@ -225,7 +225,7 @@ RegistrationCheck check_registration(const RunContext& ctx, const OlaCloud& clou
   const dtm::VoxelDtm target =
       build_target(ctx,
                    {dominant_mesh(s.model), bounding_box(c.points_A, settings.check_margin_m),
-                    settings.check_voxel_m, 1.0},
+                    settings.check_voxel_m, settings.check_samples_per_voxel},
                    {});
   target_timer.stop();
   StageTimer timer(ctx, "registration");

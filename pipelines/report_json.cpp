@@ -155,9 +155,13 @@ json ola_calibration_json(const OlaScanResult& r) {
     const registration::TrajectoryAnchor& a = t.anchor;
     cal["trajectory_correction_m"] = {a.c0_m.x(), a.c0_m.y(), a.c0_m.z()};
     cal["trajectory_correction_rate_m_s"] = {a.c1_m_s.x(), a.c1_m_s.y(), a.c1_m_s.z()};
-    cal["trajectory_correction_sigma_m"] = {std::sqrt(t.last_step.covariance(0, 0)),
-                                            std::sqrt(t.last_step.covariance(1, 1)),
-                                            std::sqrt(t.last_step.covariance(2, 2))};
+    cal["trajectory_correction_sigma_m"] = {std::sqrt(a.covariance(0, 0)),
+                                            std::sqrt(a.covariance(1, 1)),
+                                            std::sqrt(a.covariance(2, 2))};
+    cal["trajectory_correction_formal_sigma_m"] = {std::sqrt(t.last_step.covariance(0, 0)),
+                                                   std::sqrt(t.last_step.covariance(1, 1)),
+                                                   std::sqrt(t.last_step.covariance(2, 2))};
+    cal["trajectory_correction_jackknife"] = t.jackknife.message;
     cal["trajectory_correction_epoch_tdb_s"] = a.t_mid_s;
     cal["trajectory_correction_frame"] = "N";
   }
@@ -187,6 +191,20 @@ json clock_json(const FlashCalibration& c) {
   return j;
 }
 
+// Where the sigmas come from (m, mdeg): docs/statistics.md, "Honest uncertainties".
+json sigma_budget_json(const registration::SigmaBudget& b) {
+  auto triple = [](const registration::SigmaTriple& t) {
+    return json{{"range_bias_m", json_number(t.bias_m)},
+                {"boresight_mdeg", {json_number(t.dx_rad * kRadToMdeg),
+                                    json_number(t.dy_rad * kRadToMdeg)}}};
+  };
+  return {{"formal", triple(b.formal)},
+          {"jackknife", triple(b.jackknife)},
+          {"trajectory", triple(b.trajectory)},
+          {"attitude", triple(b.attitude)},
+          {"total", triple(b.total)}};
+}
+
 json flash_calibration_json(const std::optional<FlashCalibration>& c) {
   if (!c) {
     return {{"range_bias_m", nullptr},
@@ -204,6 +222,7 @@ json flash_calibration_json(const std::optional<FlashCalibration>& c) {
           {"outlier_mean_m", json_number(f.fit.outlier_mean_m)},
           {"fit", f.fit.message},
           {"clock", clock_json(*c)},
+          {"sigma_budget", sigma_budget_json(f.sigma_budget)},
           {"trajectory_from", c->trajectory_from}};
 }
 

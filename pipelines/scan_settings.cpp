@@ -35,6 +35,7 @@ std::vector<std::string> OlaScanSettings::validate() const {
   require_at_least<std::size_t>(&e, "max_cloud_points", max_cloud_points, 1);
   require_at_least<std::size_t>(&e, "max_check_points", max_check_points, 1);
   require_positive(&e, "check_voxel_m", check_voxel_m);
+  require_positive(&e, "check_samples_per_voxel", check_samples_per_voxel);
   require_positive(&e, "check_margin_m", check_margin_m);
   require_positive(&e, "range_bin_m", range_bin_m);
   append_prefixed(&e, "trajectory.", trajectory.validate());

@@ -35,6 +35,7 @@ struct OlaScanSettings {
   /// measure an offset to well under a centimetre), in their box plus check_margin_m.
   std::size_t max_check_points = 20000;
   double check_voxel_m = 0.25;
+  double check_samples_per_voxel = 1.0;  ///< facet samples per voxel edge (see FlashScanSettings)
   double check_margin_m = 5.0;
   std::size_t min_target_voxels = 100;  ///< a smaller target: no registration check
   double range_bin_m = 5.0;             ///< residual-vs-range bins

@@ -58,6 +58,7 @@ std::vector<std::string> FlashCalibrationOptions::validate() const {
   if (!std::is_sorted(intensity_class_edges_dn.begin(), intensity_class_edges_dn.end()))
     e.push_back("intensity_class_edges_dn: must be increasing");
   for (auto& m : lsq.validate()) e.push_back("lsq." + m);
+  for (auto& m : jackknife_options.validate()) e.push_back("jackknife_options." + m);
   return e;
 }
 
@@ -150,6 +151,13 @@ bool solved(const GroupedLsqResult& fit) {
   return fit.status == LsqStatus::kConverged || fit.status == LsqStatus::kMaxIterations;
 }
 
+// The statistical variance of parameter i: the formal one, or the jackknife's when larger.
+double variance(const FlashCalibrationResult& out, Eigen::Index i) {
+  const double formal = out.fit.covariance(i, i);
+  if (!out.jackknife.ok || out.jackknife.covariance.rows() <= i) return formal;
+  return std::max(formal, out.jackknife.covariance(i, i));
+}
+
 // The totals and sigmas of the result from its last solve (NaN when it failed).
 void fill_estimates(const lidar::InstrumentGeometry& apriori, const ClockScales& scales,
                     FlashCalibrationResult* out) {
@@ -157,20 +165,29 @@ void fill_estimates(const lidar::InstrumentGeometry& apriori, const ClockScales&
   const GroupedLsqResult& f = out->fit;
   out->range_bias_m = out->geometry.range_bias_m;
   out->boresight_rad = out->geometry.boresight_rad;
-  out->range_bias_sigma_m = std::sqrt(f.covariance(0, 0));
-  out->boresight_sigma_rad = {std::sqrt(f.covariance(1, 1)), std::sqrt(f.covariance(2, 2))};
+  SigmaBudget& b = out->sigma_budget;
+  b.formal = {std::sqrt(f.covariance(0, 0)), std::sqrt(f.covariance(1, 1)),
+              std::sqrt(f.covariance(2, 2))};
+  if (out->jackknife.ok) {
+    const Eigen::MatrixXd& c = out->jackknife.covariance;
+    b.jackknife = {std::sqrt(c(0, 0)), std::sqrt(c(1, 1)), std::sqrt(c(2, 2))};
+  }
+  b.total = {std::sqrt(variance(*out, 0)), std::sqrt(variance(*out, 1)),
+             std::sqrt(variance(*out, 2))};
+  out->range_bias_sigma_m = b.total.bias_m;
+  out->boresight_sigma_rad = {b.total.dx_rad, b.total.dy_rad};
   const FlashParameterLayout& l = out->layout;
   if (l.jump >= 0 && std::isfinite(f.covariance(l.jump, l.jump))) {
     out->jump_increment_m = f.x[l.jump];
-    out->jump_increment_sigma_m = std::sqrt(f.covariance(l.jump, l.jump));
+    out->jump_increment_sigma_m = std::sqrt(variance(*out, l.jump));
   }
   if (l.clock_b >= 0) {
     out->clock_b = apriori.clock.b + f.x[l.clock_b] / scales.b;
-    out->clock_b_sigma = std::sqrt(f.covariance(l.clock_b, l.clock_b)) / scales.b;
+    out->clock_b_sigma = std::sqrt(variance(*out, l.clock_b)) / scales.b;
   }
   if (l.clock_a >= 0) {
     out->clock_a = apriori.clock.a + f.x[l.clock_a] / scales.a;
-    out->clock_a_sigma = std::sqrt(f.covariance(l.clock_a, l.clock_a)) / scales.a;
+    out->clock_a_sigma = std::sqrt(variance(*out, l.clock_a)) / scales.a;
   }
 }
 
@@ -203,9 +220,9 @@ FlashCalibrationResult fit_flash_calibration(const lidar::World& world,
   // the previous pass.
   lidar::InstrumentGeometry point = apriori;
   std::vector<std::size_t> fitted;
+  GroupedLsqProblem prob;
   for (int pass = 0; pass < options.max_passes; ++pass) {
-    const GroupedLsqProblem prob =
-        design(rows, out.model, out.layout, scales, apriori.clock.t_ref_s, options, &fitted);
+    prob = design(rows, out.model, out.layout, scales, apriori.clock.t_ref_s, options, &fitted);
     out.fit = solve_grouped_lsq(prob, options.lsq);
     out.passes = pass + 1;
     if (out.fit.status == LsqStatus::kDegenerate && out.clock_estimated != ClockTerms::kNone) {
@@ -230,8 +247,34 @@ FlashCalibrationResult fit_flash_calibration(const lidar::World& world,
                                         model_ranges_m(out.model), model);
     }
   }
+  if (options.jackknife && out.ok()) {
+    out.jackknife = jackknife_covariance(prob, options.lsq, options.jackknife_options);
+  }
   fill_estimates(apriori, scales, &out);
   return out;
+}
+
+void add_shared_errors(const Eigen::Matrix3d& trajectory_cov_L_m2, double mean_range_m,
+                       double attitude_sigma_rad, FlashCalibrationResult* result) {
+  SigmaBudget& b = result->sigma_budget;
+  if (std::isfinite(mean_range_m) && mean_range_m > 0.0) {
+    b.trajectory = {std::sqrt(std::max(0.0, trajectory_cov_L_m2(2, 2))),
+                    std::sqrt(std::max(0.0, trajectory_cov_L_m2(1, 1))) / mean_range_m,
+                    std::sqrt(std::max(0.0, trajectory_cov_L_m2(0, 0))) / mean_range_m};
+  }
+  b.attitude = {0.0, attitude_sigma_rad, attitude_sigma_rad};
+  if (!result->ok() || !std::isfinite(result->range_bias_sigma_m)) return;
+  auto total = [](double stat, double traj, double att) {
+    return std::sqrt(stat * stat + traj * traj + att * att);
+  };
+  const double stat_b = std::sqrt(variance(*result, 0));
+  const double stat_x = std::sqrt(variance(*result, 1));
+  const double stat_y = std::sqrt(variance(*result, 2));
+  b.total = {total(stat_b, b.trajectory.bias_m, b.attitude.bias_m),
+             total(stat_x, b.trajectory.dx_rad, b.attitude.dx_rad),
+             total(stat_y, b.trajectory.dy_rad, b.attitude.dy_rad)};
+  result->range_bias_sigma_m = b.total.bias_m;
+  result->boresight_sigma_rad = {b.total.dx_rad, b.total.dy_rad};
 }
 
 }  // namespace xcal::registration

@@ -15,6 +15,7 @@
 #include "lidar/surface.hpp"
 #include "lidar/world.hpp"
 #include "registration/calibration.hpp"
+#include "registration/jackknife.hpp"
 
 namespace xcal::registration {
 
@@ -50,7 +51,29 @@ struct FlashCalibrationOptions {
     o.near_side_outliers = true;
     return o;
   }();
+  /// The statistical sigmas are the larger of the formal GLS ones and the delete-a-block
+  /// jackknife's over blocks of consecutive frames (errors shared by neighbouring frames: the
+  /// DTM's mismatch under the track, slow pointing and trajectory errors). false: formal only.
+  bool jackknife = true;
+  JackknifeOptions jackknife_options;
   std::vector<std::string> validate() const;
+};
+
+/// One-sigma uncertainties of (range bias, dx, dy) from one source; m and rad.
+struct SigmaTriple {
+  double bias_m = 0.0;
+  double dx_rad = 0.0;
+  double dy_rad = 0.0;
+};
+
+/// Where the reported sigmas come from: total^2 = statistical^2 + trajectory^2 + attitude^2,
+/// statistical = max(formal, jackknife) per parameter.
+struct SigmaBudget {
+  SigmaTriple formal;      ///< the GLS covariance (pixel noise and frame jitter)
+  SigmaTriple jackknife;   ///< zero when not computed
+  SigmaTriple trajectory;  ///< the bracketing OLA corrections' covariance, propagated
+  SigmaTriple attitude;    ///< the campaign's attitude knowledge (constant over a scan)
+  SigmaTriple total;
 };
 
 /// The pixels of the fit (equal sizes): observed range with the detected jumps' telemetry size
@@ -83,6 +106,8 @@ struct FlashCalibrationResult {
   double clock_b_sigma = std::numeric_limits<double>::quiet_NaN();
   double clock_a = std::numeric_limits<double>::quiet_NaN();
   double clock_a_sigma = std::numeric_limits<double>::quiet_NaN();
+  JackknifeResult jackknife;  ///< of the last pass's linear problem (when options.jackknife)
+  SigmaBudget sigma_budget;
   std::vector<double> postfit_m;          ///< per row, NaN where the row was never fitted
   std::vector<lidar::RangeResult> model;  ///< per row, at the last linearisation point
   int passes = 0;
@@ -106,5 +131,15 @@ FlashCalibrationResult fit_flash_calibration(const lidar::World& world,
                                              const lidar::ModelOptions& model,
                                              const FlashFitRows& rows,
                                              const FlashCalibrationOptions& options = {});
+
+/// Adds the errors shared by every pixel of the scan to the result's sigmas (sigma_budget, then
+/// range_bias_sigma_m and boresight_sigma_rad): a trajectory error c (covariance
+/// trajectory_cov_L_m2 in the L frame at mid-scan) moves every line of sight's origin like the
+/// footprint: its L-z component is a range bias, its L-x and L-y components at range R act as
+/// boresight angles dy = c_x / R and dx = -c_y / R (Rx(dx) Ry(dy) z = (dy, -dx, 1) to first
+/// order); an attitude error of attitude_sigma_rad per axis turns the lines of sight like a
+/// boresight error. Both are constant over a scan, so no pixel average reduces them.
+void add_shared_errors(const Eigen::Matrix3d& trajectory_cov_L_m2, double mean_range_m,
+                       double attitude_sigma_rad, FlashCalibrationResult* result);
 
 }  // namespace xcal::registration

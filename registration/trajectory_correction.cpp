@@ -27,6 +27,7 @@ std::vector<std::string> TrajectoryFitOptions::validate() const {
     e.push_back(
         fmt::format("min_abs_cos_incidence = {}: must be in (0, 1)", min_abs_cos_incidence));
   if (rows_per_block < 1) e.push_back("rows_per_block = 0: must be >= 1");
+  for (auto& m : jackknife_options.validate()) e.push_back("jackknife_options." + m);
   return e;
 }
 
@@ -171,10 +172,12 @@ TrajectoryFitResult fit_trajectory_correction(const lidar::World& world,
   out.anchor.t_end_s = shots.t_end_s;
   out.anchor.t_mid_s = 0.5 * (shots.t_begin_s + shots.t_end_s);
   out.dt_scale_s = std::max(1.0, 0.5 * (shots.t_end_s - shots.t_begin_s));
+  out.anchor.rate_scale_s = out.dt_scale_s;
   int step = 0;
+  GroupedLsqProblem lsq;
   for (; step < options.max_gauss_newton_steps; ++step) {
-    const GroupedLsqProblem lsq = trajectory_step_problem(
-        world, instrument, shots, out.anchor.t_mid_s, out.dt_scale_s, options);
+    lsq = trajectory_step_problem(world, instrument, shots, out.anchor.t_mid_s, out.dt_scale_s,
+                                  options);
     out.last_step = solve_grouped_lsq(lsq);
     if (!out.ok()) break;
     out.anchor.c0_m += out.last_step.x.head<3>();
@@ -188,10 +191,58 @@ TrajectoryFitResult fit_trajectory_correction(const lidar::World& world,
     shots.model = lidar::compute_ranges(world_k, instrument, surface, shots.t_tdb_s, shots.los_L,
                                         model_ranges_m(shots.model), model);
   }
+  if (options.jackknife && out.ok()) {
+    out.jackknife = jackknife_covariance(lsq, GroupedLsqOptions{}, options.jackknife_options);
+    if (out.jackknife.ok) {
+      Eigen::Matrix<double, 6, 1> scale;
+      for (int k = 0; k < 6; ++k) {
+        const double formal = out.anchor.covariance(k, k);
+        scale[k] = formal > 0.0 ? std::sqrt(std::max(1.0, out.jackknife.covariance(k, k) / formal))
+                                : 1.0;
+      }
+      out.anchor.covariance = scale.asDiagonal() * out.anchor.covariance * scale.asDiagonal();
+    }
+  }
   out.gauss_newton_steps = std::min(step + 1, options.max_gauss_newton_steps);
   out.message =
       out.last_step.message + fmt::format("; {} Gauss-Newton steps", out.gauss_newton_steps);
   return out;
+}
+
+namespace {
+
+// d c(t) / d (c0, c1 rate_scale) of one anchor: [w0 I, w1 / rate_scale I].
+void add_anchor(const TrajectoryAnchor& a, double w0, double w1, Eigen::Matrix3d* cov) {
+  Eigen::Matrix<double, 3, 6> W;
+  W << w0 * Eigen::Matrix3d::Identity(), (w1 / a.rate_scale_s) * Eigen::Matrix3d::Identity();
+  *cov += W * a.covariance * W.transpose();
+}
+
+}  // namespace
+
+Eigen::Matrix3d correction_covariance(const std::vector<TrajectoryAnchor>& anchors, double t) {
+  Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();
+  if (anchors.empty()) return cov;
+  if (t <= anchors.front().t_mid_s) {
+    add_anchor(anchors.front(), 1.0, t - anchors.front().t_mid_s, &cov);
+    return cov;
+  }
+  if (anchors.size() == 1 || t >= anchors.back().t_mid_s) {
+    add_anchor(anchors.back(), 1.0, t - anchors.back().t_mid_s, &cov);
+    return cov;
+  }
+  std::size_t k = 0;
+  while (k + 1 < anchors.size() && anchors[k + 1].t_mid_s < t) ++k;
+  const auto& a = anchors[k];
+  const auto& b = anchors[k + 1];
+  const double h = b.t_mid_s - a.t_mid_s;
+  const double s = (t - a.t_mid_s) / h;
+  // The Hermite basis of correction_at.
+  const double h00 = 2 * s * s * s - 3 * s * s + 1, h10 = s * s * s - 2 * s * s + s;
+  const double h01 = -2 * s * s * s + 3 * s * s, h11 = s * s * s - s * s;
+  add_anchor(a, h00, h10 * h, &cov);
+  add_anchor(b, h01, h11 * h, &cov);
+  return cov;
 }
 
 }  // namespace xcal::registration

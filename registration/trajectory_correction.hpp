@@ -13,6 +13,7 @@
 #include "lidar/surface.hpp"
 #include "lidar/world.hpp"
 #include "registration/calibration.hpp"
+#include "registration/jackknife.hpp"
 
 namespace xcal::registration {
 
@@ -24,9 +25,10 @@ struct TrajectoryAnchor {
   double t_end_s = 0.0;    ///< TDB s, last used shot
   Eigen::Vector3d c0_m = Eigen::Vector3d::Zero();
   Eigen::Vector3d c1_m_s = Eigen::Vector3d::Zero();
-  /// Covariance of (c0, c1 * dt_scale) as fitted (m^2; the rate column scaled by the scan's
-  /// half span, see TrajectoryFitResult::dt_scale_s).
+  /// Covariance of (c0, c1 * rate_scale_s) as fitted (m^2; the rate column scaled by the scan's
+  /// half span).
   Eigen::Matrix<double, 6, 6> covariance = Eigen::Matrix<double, 6, 6>::Zero();
+  double rate_scale_s = 1.0;
 };
 
 /// The correction and its rate at one epoch.
@@ -39,6 +41,13 @@ struct TrajectoryCorrection {
 /// Hermite on their values and rates (the trajectory error varies smoothly over hours); before
 /// the first or after the last anchor that anchor's own line; zero without anchors.
 TrajectoryCorrection correction_at(const std::vector<TrajectoryAnchor>& anchors, double t_tdb_s);
+
+/// Covariance (N frame, m^2) of the trajectory correction c(t) at t_tdb_s (correction_at) from
+/// its anchors' covariances: c is linear in each anchor's (c0, c1 rate_scale_s) through the
+/// Hermite weights (or the line beyond the outermost anchor), and the anchors are independent
+/// (different OLA scans).
+Eigen::Matrix3d correction_covariance(const std::vector<TrajectoryAnchor>& anchors,
+                                      double t_tdb_s);
 
 /// The world with the spacecraft trajectory corrected at every ephemeris sample (position plus
 /// c, velocity plus c_dot); the world itself without anchors.
@@ -66,6 +75,11 @@ struct TrajectoryFitOptions {
   double residual_gate_m = 5.0;
   /// Shots with |n . u| below this (grazing incidence: the partial -n/(n.u) explodes) are left out.
   double min_abs_cos_incidence = 1e-3;
+  /// The anchor's covariance: the formal one, each parameter's SD scaled up to the delete-a-block
+  /// jackknife's over blocks of consecutive shots where that is larger (the DTM's mismatch under
+  /// a stretch of the raster is shared by its shots). false: formal only.
+  bool jackknife = true;
+  JackknifeOptions jackknife_options;
   /// Rows per parallel block when forming the partials (a performance setting only).
   std::size_t rows_per_block = 1024;
   /// One message per broken rule, e.g. "residual_gate_m = -1: must be > 0".
@@ -91,6 +105,7 @@ struct TrajectoryFitResult {
            last_step.status == LsqStatus::kMaxIterations;
   }
   std::string message;  ///< the last solve's message and the number of steps
+  JackknifeResult jackknife;  ///< of the last step's linear problem (when options.jackknife)
 };
 
 /// Fits c0, c1 so that the corrected trajectory explains the shots: r = J c with J = -n / (n . u)

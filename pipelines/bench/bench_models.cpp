@@ -125,14 +125,14 @@ struct Setup {
 
 Setup* g_setup = nullptr;
 
-void build_setup(Setup* s) {
+// The world: Bennu's rotation and shape frame, the spacecraft above the tile centre.
+void build_world(Setup* s, const Eigen::Vector3d& n_A) {
   lidar::BodyRotationModel rotation;
   rotation.pole_ra_deg = 86.6388;
   rotation.pole_dec_deg = -65.1086;
   rotation.pm_w0_deg = 89.6456;
   rotation.pm_rate_deg_day = 2010.489449;
   const Eigen::Matrix3d T_A_from_B = lidar::T_A_from_B(Eigen::Vector3d(0.0, 24.7, -5.2));
-  const Eigen::Vector3d n_A = Eigen::Vector3d(0.3, -0.5, 0.81).normalized();
   const Eigen::Matrix3d T_N_from_A = (T_A_from_B * lidar::T_B_from_N(rotation, kT0_s)).transpose();
   // Spacecraft above the tile centre at t0, drifting at orbital speed (~0.06 m/s).
   const Eigen::Vector3d sc_N = kOrbitRadius_m * (T_N_from_A * n_A);
@@ -154,14 +154,18 @@ void build_setup(Setup* s) {
   s->world.spacecraft.attitude = lidar::AttitudeTable({{kT0_s - 60.0, q}, {kT0_s + 60.0, q}});
   s->instrument.lever_arm_S_m = Eigen::Vector3d(-0.60, 0.30, 1.50);
   s->instrument.boresight_rad = Eigen::Vector2d(1e-4, -2e-4);
+}
 
-  // OLA-like raster, +-4 deg, 10 kHz.
+// OLA-like raster, +-4 deg, 10 kHz, and each shot's first ray (body posed at t_e), as the
+// model's first cast sees it.
+void build_shots(Setup* s) {
+  const lidar::BodyRotationModel& rotation = s->world.body.rotation;
+  const Eigen::Matrix3d& T_A_from_B = s->world.body.T_A_from_B;
   for (int i = 0; i < kShots; ++i) {
     const double az = 0.07 * std::sin(0.0031 * i), el = 0.07 * (2.0 * ((i % 200) / 199.0) - 1.0);
     s->t_e.push_back(kT0_s + 1e-4 * i);
     s->los_L.push_back(lidar::scanning_los_L(az, el));
   }
-  // Each shot's first ray (body posed at t_e), as the model's first cast sees it.
   for (int i = 0; i < kShots; ++i) {
     const double t = s->t_e[i];
     const Eigen::Matrix3d R_NS = s->world.spacecraft.attitude.R_N_from_S(t);
@@ -177,50 +181,57 @@ void build_setup(Setup* s) {
     s->ray_origin_A.push_back(T_A_N * r_L);
     s->ray_direction_A.push_back(T_A_N * u);
   }
+}
 
+// A raw Embree scene of the mesh, geometry relative to `centre`, medium build quality.
+RTCScene raw_scene(RTCDevice device, const dtm::TriangleMesh& mesh, const Eigen::Vector3d& centre,
+                   RTCSceneFlags flags) {
+  RTCScene scene = rtcNewScene(device);
+  rtcSetSceneFlags(scene, flags);
+  rtcSetSceneBuildQuality(scene, RTC_BUILD_QUALITY_MEDIUM);
+  RTCGeometry geom = rtcNewGeometry(device, RTC_GEOMETRY_TYPE_TRIANGLE);
+  auto* vb = static_cast<float*>(rtcSetNewGeometryBuffer(geom, RTC_BUFFER_TYPE_VERTEX, 0,
+                                                         RTC_FORMAT_FLOAT3, 3 * sizeof(float),
+                                                         mesh.vertices_m.size()));
+  for (std::size_t i = 0; i < mesh.vertices_m.size(); ++i) {
+    const Eigen::Vector3d r = mesh.vertices_m[i] - centre;
+    vb[3 * i] = static_cast<float>(r.x());
+    vb[3 * i + 1] = static_cast<float>(r.y());
+    vb[3 * i + 2] = static_cast<float>(r.z());
+  }
+  auto* ib = static_cast<std::uint32_t*>(
+      rtcSetNewGeometryBuffer(geom, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3,
+                              3 * sizeof(std::uint32_t), mesh.facets.size()));
+  for (std::size_t f = 0; f < mesh.facets.size(); ++f) {
+    for (int k = 0; k < 3; ++k) ib[3 * f + k] = mesh.facets[f][k];
+  }
+  rtcCommitGeometry(geom);
+  rtcAttachGeometry(scene, geom);
+  rtcReleaseGeometry(geom);
+  rtcCommitScene(scene);
+  return scene;
+}
+
+// The raw peers: Embree scenes of the same mesh, geometry relative to the same centre (the
+// bounding-box centre). The headline peer is a fixed reference (robust, medium build), so that
+// its ratio compares over time; the matched peer has RayScene's flags (no robust flag).
+void build_scenes(Setup* s, const Eigen::Vector3d& n_A) {
   dtm::TriangleMesh mesh = terrain_tile(n_A);
   s->facets = mesh.facets.size();
-  // The raw peers: Embree scenes of the same mesh, geometry relative to the same centre (the
-  // bounding-box centre). The headline peer is a fixed reference (robust, medium build), so that
-  // its ratio compares over time; the matched peer has RayScene's flags (no robust flag).
   Eigen::AlignedBox3d box;
   for (const auto& v : mesh.vertices_m) box.extend(v);
   const Eigen::Vector3d centre = box.center();
   s->device = rtcNewDevice("verbose=0");
-  auto raw_scene = [&](RTCSceneFlags flags) {
-    RTCScene scene = rtcNewScene(s->device);
-    rtcSetSceneFlags(scene, flags);
-    rtcSetSceneBuildQuality(scene, RTC_BUILD_QUALITY_MEDIUM);
-    RTCGeometry geom = rtcNewGeometry(s->device, RTC_GEOMETRY_TYPE_TRIANGLE);
-    auto* vb = static_cast<float*>(rtcSetNewGeometryBuffer(geom, RTC_BUFFER_TYPE_VERTEX, 0,
-                                                           RTC_FORMAT_FLOAT3, 3 * sizeof(float),
-                                                           mesh.vertices_m.size()));
-    for (std::size_t i = 0; i < mesh.vertices_m.size(); ++i) {
-      const Eigen::Vector3d r = mesh.vertices_m[i] - centre;
-      vb[3 * i] = static_cast<float>(r.x());
-      vb[3 * i + 1] = static_cast<float>(r.y());
-      vb[3 * i + 2] = static_cast<float>(r.z());
-    }
-    auto* ib = static_cast<std::uint32_t*>(
-        rtcSetNewGeometryBuffer(geom, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3,
-                                3 * sizeof(std::uint32_t), mesh.facets.size()));
-    for (std::size_t f = 0; f < mesh.facets.size(); ++f) {
-      for (int k = 0; k < 3; ++k) ib[3 * f + k] = mesh.facets[f][k];
-    }
-    rtcCommitGeometry(geom);
-    rtcAttachGeometry(scene, geom);
-    rtcReleaseGeometry(geom);
-    rtcCommitScene(scene);
-    return scene;
-  };
-  s->raw = raw_scene(RTC_SCENE_FLAG_ROBUST);
-  s->raw_matched = raw_scene(RTC_SCENE_FLAG_NONE);
+  s->raw = raw_scene(s->device, mesh, centre, RTC_SCENE_FLAG_ROBUST);
+  s->raw_matched = raw_scene(s->device, mesh, centre, RTC_SCENE_FLAG_NONE);
   s->centre_A = centre;
   std::vector<dtm::TriangleMesh> meshes;
   meshes.push_back(std::move(mesh));
   s->scene = std::make_unique<dtm::RayScene>(std::move(meshes));
+}
 
-  // One batch pass: the ranges for the projection peer and the per-shot statistics.
+// One batch pass: the ranges for the projection peer and the per-shot statistics.
+void model_statistics(Setup* s) {
   const auto results = lidar::compute_ranges(s->world, s->instrument, *s->scene, s->t_e, s->los_L);
   long casts = 0, iterations = 0, valid = 0;
   for (const auto& r : results) {
@@ -251,6 +262,14 @@ void build_setup(Setup* s) {
     if (r.status == lidar::ShotStatus::kValid) single_casts += r.casts;
   }
   s->single_casts_per_shot = static_cast<double>(single_casts) / (valid / 10.0);
+}
+
+void build_setup(Setup* s) {
+  const Eigen::Vector3d n_A = Eigen::Vector3d(0.3, -0.5, 0.81).normalized();
+  build_world(s, n_A);
+  build_shots(s);
+  build_scenes(s, n_A);
+  model_statistics(s);
 }
 
 // One raw rtcIntersect1 of shot i's first ray on `scene`; the ray's tfar (infinite on a miss).

@@ -1,0 +1,39 @@
+// Uncertainties that know the errors shared by many observations (docs/statistics.md,
+// "Honest uncertainties"): the delete-a-block jackknife of a grouped GLS solution.
+#pragma once
+
+#include <Eigen/Core>
+#include <string>
+#include <vector>
+
+#include "registration/calibration.hpp"
+
+namespace xcal::registration {
+
+/// Delete-a-block jackknife settings.
+struct JackknifeOptions {
+  /// Blocks of consecutive observations (in problem order): each is left out once. Errors that
+  /// are correlated within a block (the DTM's mismatch to the terrain under a stretch of track,
+  /// slow attitude and trajectory errors) show in the scatter of the leave-one-out estimates,
+  /// which the formal covariance, built on independent pixels and frames, cannot see. 20 blocks:
+  /// the variance estimate has ~19 degrees of freedom (its SD ~16 %). >= 4.
+  int blocks = 20;
+  std::vector<std::string> validate() const;
+};
+
+struct JackknifeResult {
+  Eigen::MatrixXd covariance;  ///< p x p, (B - 1) / B sum_b (x_(-b) - mean)(x_(-b) - mean)^T
+  int blocks_used = 0;         ///< blocks whose leave-one-out solve succeeded
+  bool ok = false;             ///< at least `blocks - 1` solves succeeded
+  std::string message;
+};
+
+/// The jackknife covariance of solve_grouped_lsq(problem, lsq) by leaving out, in turn, each of
+/// options.blocks blocks of consecutive rows (block edges fall between groups, so that a frame is
+/// never split). Leave-one-out solves run in parallel; the result does not depend on the thread
+/// count. Throws std::invalid_argument on invalid options.
+JackknifeResult jackknife_covariance(const GroupedLsqProblem& problem,
+                                     const GroupedLsqOptions& lsq,
+                                     const JackknifeOptions& options = {});
+
+}  // namespace xcal::registration
