@@ -128,6 +128,16 @@ std::vector<std::string> TerrainOptions::validate() const {
         boulder_height_ratio_max <= 2.0))
     bad("boulder_height_ratio_max", boulder_height_ratio_max,
         "need 0 <= boulder_height_ratio_min <= boulder_height_ratio_max <= 2");
+  for (std::size_t i = 0; i < placed_boulders.size(); ++i) {
+    const Boulder& b = placed_boulders[i];
+    const std::string name = "placed_boulders[" + std::to_string(i) + "]";
+    if (!(b.dir_A.allFinite() && b.dir_A.norm() > 0.0))
+      p.push_back(name + ".dir_A: must be a finite non-zero direction");
+    if (!(b.radius_m > 0.0 && b.radius_m <= 0.1 * mean_radius_m))
+      bad(name + ".radius_m", b.radius_m, "must be in (0, 0.1 mean_radius_m]");
+    if (!(b.height_m >= 0.0 && b.height_m <= 4.0 * b.radius_m))
+      bad(name + ".height_m", b.height_m, "must be in [0, 2 diameter]");
+  }
   return p;
 }
 
@@ -201,6 +211,10 @@ Terrain::Terrain(const TerrainOptions& options) : options_(options) {
         (options.boulder_height_ratio_max - options.boulder_height_ratio_min) * u01(rng);
     bd.height_m = ratio * D;
     boulders_.push_back(bd);
+  }
+  for (Boulder b : options.placed_boulders) {
+    b.dir_A.normalize();
+    boulders_.push_back(b);
   }
   // Index: every boulder in every 3D cell that its sphere of influence (|q - b| < R on the
   // reference sphere of radius mean_radius_m) touches and that meets the reference sphere.

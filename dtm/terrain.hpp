@@ -14,6 +14,13 @@
 
 namespace xcal::dtm {
 
+/// A boulder: centre direction (unit, A frame), footprint radius R and dome height H.
+struct Boulder {
+  Eigen::Vector3d dir_A = Eigen::Vector3d::UnitZ();
+  double radius_m = 0.0;
+  double height_m = 0.0;
+};
+
 /// The terrain's ingredients, largest to smallest. Defaults give a Bennu-like top (polar radius
 /// ~235 m, equatorial ~262 m with the ridge, mean 245 m) covered by boulders and roughness.
 struct TerrainOptions {
@@ -47,15 +54,12 @@ struct TerrainOptions {
   double boulder_max_diameter_m = 24.0;
   double boulder_height_ratio_min = 0.3;
   double boulder_height_ratio_max = 0.55;
+  /// Boulders placed by the caller (e.g. under a simulated instrument's track), added to the
+  /// drawn ones (dir_A need not be unit: it is normalised). Radius in (0, 0.1 mean_radius_m],
+  /// height in [0, 2 diameter].
+  std::vector<Boulder> placed_boulders;
   /// One message per broken rule, e.g. "mean_radius_m = -1: must be in (10, 10000)".
   std::vector<std::string> validate() const;
-};
-
-/// A boulder: centre direction (unit, A frame), footprint radius R and dome height H.
-struct Boulder {
-  Eigen::Vector3d dir_A = Eigen::Vector3d::UnitZ();
-  double radius_m = 0.0;
-  double height_m = 0.0;
 };
 
 /// The surface radius as a function of direction. Immutable after construction (boulders drawn

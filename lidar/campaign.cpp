@@ -346,12 +346,16 @@ BodyConfig read_body(const Reader& r, const toml::table& t) {
 }
 
 SpacecraftConfig read_spacecraft(const Reader& r, const toml::table& t) {
-  r.check_keys(t, "spacecraft", {"ephemeris", "attitude"});
+  r.check_keys(t, "spacecraft", {"ephemeris", "attitude", "attitude_sigma_urad"});
   SpacecraftConfig s;
   s.ephemeris_path =
       r.as_existing_path(r.require(t, "spacecraft", "ephemeris"), "spacecraft.ephemeris");
   s.attitude_path =
       r.as_existing_path(r.require(t, "spacecraft", "attitude"), "spacecraft.attitude");
+  if (const toml::node* n = r.find(t, "attitude_sigma_urad")) {
+    s.attitude_sigma_urad = r.as_number(*n, "spacecraft.attitude_sigma_urad");
+    r.require_non_negative(s.attitude_sigma_urad, *n, "spacecraft.attitude_sigma_urad");
+  }
   return s;
 }
 
@@ -650,7 +654,11 @@ void write_campaign(const std::string& path, const Campaign& campaign) {
   }
   out << "[spacecraft]\n"
       << "ephemeris = " << relative_path(campaign.spacecraft.ephemeris_path, folder) << "\n"
-      << "attitude = " << relative_path(campaign.spacecraft.attitude_path, folder) << "\n\n";
+      << "attitude = " << relative_path(campaign.spacecraft.attitude_path, folder) << "\n";
+  // Written only when stated, so campaigns without it keep their text.
+  if (campaign.spacecraft.attitude_sigma_urad != 0.0)
+    out << "attitude_sigma_urad = " << toml_float(campaign.spacecraft.attitude_sigma_urad) << "\n";
+  out << "\n";
   for (const InstrumentConfig& i : campaign.instruments) {
     const bool flash = i.kind == InstrumentKind::kFlash;
     out << "[[instrument]]\n"

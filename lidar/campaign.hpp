@@ -69,6 +69,9 @@ struct BodyConfig {
 struct SpacecraftConfig {
   std::string ephemeris_path;  ///< absolute; s/c centre of mass wrt body centre of mass, N
   std::string attitude_path;   ///< absolute; q_S_to_N
+  /// 1-sigma attitude knowledge error per axis (microradians), constant over a scan and
+  /// independent between scans; optional `attitude_sigma_urad`, default 0, must be >= 0.
+  double attitude_sigma_urad = 0.0;
 };
 
 struct ScanConfig {

@@ -31,7 +31,7 @@ SimPreset sim_preset(const std::string& name) {
   SimPreset p;
   p.name = name;
   if (name == "orbital-b") return p;  // the defaults are the paper's campaign
-  if (name == "quick") {
+  if (name == "quick" || name == "hard") {
     p.days = 1;  // GNC-1 then GNC-2 in one short cycle: OLA, GNC-1, OLA, GNC-2, OLA
     p.gnc_periods_per_day = 2;
     p.ola_period_s = 225.0;
@@ -49,10 +49,17 @@ SimPreset sim_preset(const std::string& name) {
     p.truth_ola_spacing_m = 0.2;
     p.campaign_tile_spacing_m = 0.25;
     p.max_tile_half_m = 110.0;
+    if (name == "hard") {
+      // quick's schedule and sampling with the hard conditions (docs/simulate.md).
+      p.hard.enabled = true;
+      p.flash_frames.beam_subrays_per_axis = 3;
+      p.flash_noise.outlier_shape = FlashNoiseModel::OutlierShape::kGamma;
+      p.flash_noise.outlier_gamma_shape = 2;
+    }
     return p;
   }
   throw std::invalid_argument("simulate: unknown preset '" + name +
-                              "': must be one of quick, orbital-b");
+                              "': must be one of quick, orbital-b, hard");
 }
 
 std::vector<ScanPlan> make_schedule(const SimPreset& preset, double t0_tdb_s) {
@@ -84,7 +91,7 @@ std::vector<ScanPlan> make_schedule(const SimPreset& preset, double t0_tdb_s) {
     s.flash = true;
     s.t_begin_tdb_s = t;
     s.duration_s = preset.gnc_duration_s;
-    s.rate_hz = 10.0;
+    s.rate_hz = preset.flash_frames.frame_rate_hz;
     s.index = index++;
     scans.push_back(s);
   };
@@ -109,6 +116,8 @@ Eigen::Vector3d OdErrorModel::error_m(double t) const {
     for (int a = 0; a < 3; ++a)
       e[a] += term.amplitude_m[a] * std::sin(w * (t - t_ref_tdb_s) + term.phase_rad[a]);
   }
+  for (const Step& step : steps)
+    if (t > step.t_tdb_s) e += step.dv_m_s * (t - step.t_tdb_s);
   return e;
 }
 
@@ -119,17 +128,30 @@ Eigen::Vector3d OdErrorModel::rate_m_s(double t) const {
     for (int a = 0; a < 3; ++a)
       e[a] += term.amplitude_m[a] * w * std::cos(w * (t - t_ref_tdb_s) + term.phase_rad[a]);
   }
+  for (const Step& step : steps)
+    if (t > step.t_tdb_s) e += step.dv_m_s;
+  return e;
+}
+
+Eigen::Vector3d AttitudeErrorModel::drift_urad(double t) const {
+  Eigen::Vector3d e = Eigen::Vector3d::Zero();
+  for (const Term& term : terms) {
+    const double w = 2.0 * kPi / term.period_s;
+    for (int a = 0; a < 3; ++a)
+      e[a] += term.amplitude_urad[a] * std::sin(w * (t - t_ref_tdb_s) + term.phase_rad[a]);
+  }
   return e;
 }
 
 double FlashNoiseModel::pixel_sd_m(double intensity_dn) const {
   // Nearly linear fall above the knee (shot noise of bright returns), exponential rise below it
   // (the detector's range estimate degrades fast as the return sinks into the noise floor).
-  if (intensity_dn >= 400.0) {
-    const double slope = (sd_at_1300_dn_m - sd_at_400_dn_m) / 900.0;
-    return std::max(sd_floor_m, sd_at_400_dn_m + slope * (intensity_dn - 400.0));
+  if (intensity_dn >= sd_knee_dn) {
+    const double slope = (sd_at_1300_dn_m - sd_at_400_dn_m) / (sd_linear_end_dn - sd_knee_dn);
+    return pixel_sd_scale *
+           std::max(sd_floor_m, sd_at_400_dn_m + slope * (intensity_dn - sd_knee_dn));
   }
-  return sd_at_400_dn_m * std::exp((400.0 - intensity_dn) / sd_efold_dn);
+  return pixel_sd_scale * sd_at_400_dn_m * std::exp((sd_knee_dn - intensity_dn) / sd_efold_dn);
 }
 
 lidar::StateSample bennu_heliocentric_state(double t_tdb_s) {

@@ -5,9 +5,11 @@
 #pragma once
 
 #include <Eigen/Core>
+#include <array>
 #include <cstdint>
 #include <memory>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "dtm/ray_scene.hpp"
@@ -18,9 +20,163 @@
 
 namespace xcal::pipelines {
 
+/// The orbit-determination error: a sum of sinusoids per N axis (m), smooth over hours, plus
+/// (hard preset) velocity steps (momentum desaturations): after t_k the error grows by
+/// dv_k (t - t_k). error(t) and its derivative give the written (OD) positions and velocities.
+struct OdErrorModel {
+  struct Term {
+    Eigen::Vector3d amplitude_m = Eigen::Vector3d::Zero();
+    Eigen::Vector3d phase_rad = Eigen::Vector3d::Zero();
+    double period_s = 3600.0;
+  };
+  struct Step {
+    double t_tdb_s = 0.0;
+    Eigen::Vector3d dv_m_s = Eigen::Vector3d::Zero();
+  };
+  std::vector<Term> terms;
+  std::vector<Step> steps;
+  double t_ref_tdb_s = 0.0;
+  Eigen::Vector3d error_m(double t_tdb_s) const;
+  Eigen::Vector3d rate_m_s(double t_tdb_s) const;
+};
+
+/// GNC noise model (per pixel and per frame); docs/simulate.md gives the numbers' reasons.
+struct FlashNoiseModel {
+  /// How a near-side outlier's displacement is drawn.
+  enum class OutlierShape { kExponential, kGamma };
+  double jitter_sd_m = 0.45;     ///< frame-common, Gaussian
+  double sd_at_400_dn_m = 0.7;   ///< pixel SD knee
+  double sd_at_1300_dn_m = 0.3;  ///< linear from 400 to 1300 DN (and beyond, floored)
+  double sd_floor_m = 0.2;
+  double sd_efold_dn = 206.0;  ///< below 400 DN: SD = 0.7 exp((400 - I) / 206)
+  double sd_knee_dn = 400.0;   ///< where the linear and the exponential laws meet
+  double sd_linear_end_dn = 1300.0;
+  double pixel_sd_scale = 1.0;     ///< multiplies the whole SD(I) law (hard: per instrument)
+  double outlier_fraction = 0.03;  ///< pixels displaced toward the spacecraft
+  double outlier_mean_m = 1.5;     ///< mean displacement (shorter range)
+  OutlierShape outlier_shape = OutlierShape::kExponential;
+  int outlier_gamma_shape = 2;    ///< kGamma: integer shape k (a sum of k exponentials)
+  double peak_dn = 1350.0;        ///< spot profile peak
+  double profile_sigma_px = 2.0;  ///< Gaussian spot profile
+  double spot_half_px = 3.0;      ///< returns where |u - uc| < 3 and |v - vc| < 3
+  double pixel_variation = 0.2;   ///< lognormal SD of per-pixel intensity
+  double frame_variation = 0.05;  ///< lognormal SD of per-frame intensity
+  double min_detect_dn = 60.0;    ///< below it a pixel has no return
+  double max_dn = 1400.0;
+  double jump_run_start_probability = 0.012;    ///< GNC-2: a run of jump frames starts
+  int jump_run_max_frames = 5;                  ///< runs of 1..5 frames
+  double jump_m = 0.5 * 299792458.0 * 19.3e-9;  ///< +2.893 m (19.3 ns round trip)
+  double window_shift_probability = 0.004;      ///< a frame run with the window moved 1 px
+  int window_shift_max_frames = 20;             ///< such runs last 1..20 frames
+  /// Pixel SD (m) at intensity I (DN).
+  double pixel_sd_m(double intensity_dn) const;
+};
+
+/// The GNC frames' fixed geometry and electronics (both units).
+struct FlashFrameSettings {
+  double frame_rate_hz = 10.0;
+  int window_px = 32;                 ///< square window
+  int window_origin_px = 48;          ///< its centre is then the principal point
+  double spot_centre_px = 63.5;       ///< spot centre in the array (both axes)
+  double spot_wobble_px = 0.15;       ///< circular wobble radius
+  double wobble_period_min_s = 20.0;  ///< wobble period uniform in [min, max]
+  double wobble_period_max_s = 60.0;
+  double spot_jitter_px = 0.03;  ///< per frame, Gaussian, per axis
+  double nominal_gain = 10.0;    ///< AGC gain = nominal - slope ln(frame factor)
+  double gain_per_log_factor = 8.0;
+  int max_gain = 20;                 ///< clamped to [0, max]
+  std::int16_t doe_mode = 2;         ///< one spot
+  int deflate_level = 4;             ///< HDF5 compression of the frames
+  double footprint_step_s = 2.0;     ///< tile planning: a footprint sample every step
+  double footprint_offset_px = 4.5;  ///< ... at the centre and +-offset around it
+  int beam_subrays_per_axis = 1;     ///< hard: n x n sub-rays per pixel, range averaged
+};
+
+struct OlaNoiseModel {
+  double range_sd_m = 0.03;
+  double no_return_fraction = 0.03;
+  double intensity_t0_dn = 1000.0;  ///< intensity_t0 = mean + sd N(0, 1)
+  double intensity_t0_sd_dn = 20.0;
+  double intensity_trr_dn = 500.0;  ///< intensity_trr = dn (ref / range)^2 exp(sd N(0, 1))
+  double intensity_trr_ref_range_m = 700.0;
+  double intensity_trr_log_sd = 0.2;
+};
+
+/// The OLA raster and its tile planning.
+struct OlaRasterSettings {
+  double half_angle_deg = 5.0;    ///< both axes sweep +-this
+  double footprint_step_s = 3.0;  ///< tile planning: corners, edge midpoints, centre every step
+};
+
+/// The world's fixed numbers and the ranges its random numbers are drawn from.
+struct WorldSettings {
+  double table_margin_s = 600.0;  ///< tables extend this far beyond the first and last shot
+  double table_round_s = 60.0;    ///< table ends rounded out to whole multiples of this
+  double body_step_s = 60.0;
+  double spacecraft_step_s = 10.0;
+  double attitude_step_s = 1.0;
+  double shape_frame_max_mdeg = 30.0;  ///< each angle uniform in +-this
+  double cf_offset_max_m = 0.5;        ///< each axis uniform in +-this
+  double orbit_radius_m = 950.0;       ///< plus uniform +-orbit_radius_spread_m
+  double orbit_radius_spread_m = 10.0;
+  double orbit_gm_m3_s2 = 4.9;
+  double orbit_tilt_deg = 2.0;  ///< orbit normal tilted from the Sun direction toward the pole
+  double orbit_start_latitude_deg = -15.0;  ///< plus uniform +-spread
+  double orbit_start_latitude_spread_deg = 3.0;
+  int od_terms = 3;  ///< OD error: sinusoids per axis
+  double od_period_min_h = 2.5, od_period_max_h = 8.0;
+  double od_amplitude_min_m = 0.03, od_amplitude_max_m = 0.09;
+};
+
+/// The instruments' mounts and the ranges their truth corrections are drawn from.
+struct InstrumentSettings {
+  Eigen::Vector3d ola_lever_arm_m = Eigen::Vector3d(-0.60, 0.30, 1.50);
+  Eigen::Vector3d gnc1_lever_arm_m = Eigen::Vector3d(0.50, 0.80, 1.20);
+  Eigen::Vector3d gnc2_lever_arm_m = Eigen::Vector3d(0.50, -0.80, 1.20);
+  int array_px = 128;
+  double principal_point_px = 63.5;
+  double ifov_rad = 0.818e-3;
+  double intensity_threshold_dn = 500.0;
+  double clock_b_min = 0.5e-7, clock_b_max = 2.0e-7;  ///< |b|, random sign
+  double clock_c_max_s = 1e-3;                        ///< c uniform in +-this
+  double gnc1_bias_min_m = 0.25, gnc1_bias_max_m = 0.45;
+  double gnc2_bias_min_m = 0.20, gnc2_bias_max_m = 0.40;      ///< GNC-2's bias is minus this
+  double boresight_min_mdeg = 1.5, boresight_max_mdeg = 5.0;  ///< |angle|, random sign
+};
+
+/// The `hard` preset's conditions (docs/simulate.md): what independent campaigns have and the
+/// estimator must not assume. Off (enabled = false) in every other preset.
+struct HardConditions {
+  bool enabled = false;
+  // Jump runs (GNC-2): per scan a jump fraction, runs of heavy-tailed (Pareto) length.
+  double jump_fraction_min = 0.03, jump_fraction_max = 0.15;
+  double jump_run_tail_exponent = 0.8;  ///< P(L > x) ~ x^-alpha on [1, max]
+  int jump_run_max_frames = 300;
+  int jump_run_placement_tries = 2000;  ///< random starts tried per run
+  // GNC noise, drawn per instrument: one unit low, the other high (coin flip).
+  double pixel_sd_1300_low_min_m = 0.26, pixel_sd_1300_split_m = 0.6;
+  double pixel_sd_1300_high_max_m = 1.54;  ///< log-uniform within each half
+  double jitter_min_m = 0.2, jitter_max_m = 0.6;
+  double outlier_fraction_min = 0.02, outlier_fraction_max = 0.06;
+  double outlier_mean_min_m = 1.0, outlier_mean_max_m = 2.5;
+  // Boulders under each GNC track.
+  int track_boulders_min = 3, track_boulders_max = 6;
+  double track_boulder_height_min_m = 1.0, track_boulder_height_max_m = 4.0;
+  double track_boulder_ratio_min = 0.3, track_boulder_ratio_max = 0.55;  ///< height / diameter
+  double track_boulder_offset_m = 1.0;  ///< centre within +-this of a track point
+  // Attitude knowledge: sigma per campaign; drift (sinusoids) plus white jitter per sample.
+  double attitude_sigma_min_urad = 10.0, attitude_sigma_max_urad = 50.0;
+  double attitude_drift_variance_fraction = 0.8;  ///< the rest is jitter
+  int attitude_drift_terms = 2;
+  double attitude_drift_period_min_s = 600.0, attitude_drift_period_max_s = 2400.0;
+  // Momentum desaturations: a velocity step of the OD error within some GNC periods.
+  double desat_probability = 0.5;
+  double desat_dv_min_m_s = 0.2e-3, desat_dv_max_m_s = 1.0e-3;
+};
+
 /// Every number of a simulated campaign. sim_preset() fills it for a named preset.
 struct SimPreset {
-  std::string name = "quick";
+  std::string name = "quick";                     ///< "quick", "orbital-b" or "hard"
   std::string start_utc = "2019-07-06T12:00:00";  ///< first OLA lasing start
   // Schedule: cycles of OLA, GNC, OLA, ..., OLA per day (OLA starts every ola_period_s).
   int days = 2;                   ///< day 0 GNC-1, day 1 GNC-2
@@ -43,9 +199,17 @@ struct SimPreset {
   double max_tile_half_m = 100.0;        ///< OLA footprints merge into one tile up to this
   double gnc_strip_margin_m = 1.5;       ///< truth strip around the GNC spot track
   double campaign_margin_m = 5.0;        ///< campaign tiles around the footprints
+  double tile_inside_min_cos = 0.2;      ///< merging: a point is in a tile only on its side
+  WorldSettings world;
+  InstrumentSettings instruments;
+  FlashNoiseModel flash_noise;
+  FlashFrameSettings flash_frames;
+  OlaNoiseModel ola_noise;
+  OlaRasterSettings ola_raster;
+  HardConditions hard;
 };
 
-/// The preset called `name` ("quick", "orbital-b"); throws std::invalid_argument otherwise.
+/// The preset called `name` ("quick", "orbital-b", "hard"); throws std::invalid_argument otherwise.
 SimPreset sim_preset(const std::string& name);
 
 /// One scan of the schedule.
@@ -63,49 +227,6 @@ struct ScanPlan {
 /// Time-ordered schedule (OLA, GNC, OLA, ..., OLA per day).
 std::vector<ScanPlan> make_schedule(const SimPreset& preset, double t0_tdb_s);
 
-/// The orbit-determination error: a sum of sinusoids per N axis (m), smooth over hours;
-/// error(t) and its derivative give the written (OD) positions and velocities.
-struct OdErrorModel {
-  struct Term {
-    Eigen::Vector3d amplitude_m = Eigen::Vector3d::Zero();
-    Eigen::Vector3d phase_rad = Eigen::Vector3d::Zero();
-    double period_s = 3600.0;
-  };
-  std::vector<Term> terms;
-  double t_ref_tdb_s = 0.0;
-  Eigen::Vector3d error_m(double t_tdb_s) const;
-  Eigen::Vector3d rate_m_s(double t_tdb_s) const;
-};
-
-/// GNC noise model (per pixel and per frame); docs/simulate.md gives the numbers' reasons.
-struct FlashNoiseModel {
-  double jitter_sd_m = 0.45;     ///< frame-common, Gaussian
-  double sd_at_400_dn_m = 0.7;   ///< pixel SD knee
-  double sd_at_1300_dn_m = 0.3;  ///< linear from 400 to 1300 DN (and beyond, floored)
-  double sd_floor_m = 0.2;
-  double sd_efold_dn = 206.0;      ///< below 400 DN: SD = 0.7 exp((400 - I) / 206)
-  double outlier_fraction = 0.03;  ///< pixels displaced toward the spacecraft
-  double outlier_mean_m = 1.5;     ///< exponential displacement (shorter range)
-  double peak_dn = 1350.0;         ///< spot profile peak
-  double profile_sigma_px = 2.0;   ///< Gaussian spot profile
-  double spot_half_px = 3.0;       ///< returns where |u - uc| < 3 and |v - vc| < 3
-  double pixel_variation = 0.2;    ///< lognormal SD of per-pixel intensity
-  double frame_variation = 0.05;   ///< lognormal SD of per-frame intensity
-  double min_detect_dn = 60.0;     ///< below it a pixel has no return
-  double max_dn = 1400.0;
-  double jump_run_start_probability = 0.012;    ///< GNC-2: a run of jump frames starts
-  int jump_run_max_frames = 5;                  ///< runs of 1..5 frames
-  double jump_m = 0.5 * 299792458.0 * 19.3e-9;  ///< +2.893 m (19.3 ns round trip)
-  double window_shift_probability = 0.004;      ///< a frame run with the window moved 1 px
-  /// Pixel SD (m) at intensity I (DN).
-  double pixel_sd_m(double intensity_dn) const;
-};
-
-struct OlaNoiseModel {
-  double range_sd_m = 0.03;
-  double no_return_fraction = 0.03;
-};
-
 /// The truth instruments and campaign geometry drawn from the seed.
 struct SimInstruments {
   lidar::InstrumentConfig ola, gnc1, gnc2;  ///< campaign configs (a-priori: GNC bias 0, [0,0])
@@ -113,6 +234,23 @@ struct SimInstruments {
   Eigen::Vector2d gnc1_boresight_mdeg = Eigen::Vector2d::Zero();
   Eigen::Vector2d gnc2_boresight_mdeg = Eigen::Vector2d::Zero();
   double gnc1_bias_m = 0.0, gnc2_bias_m = 0.0;
+  FlashNoiseModel gnc1_noise, gnc2_noise;  ///< the preset's model (hard: drawn per unit)
+};
+
+/// Attitude knowledge error (hard preset): the written attitude is the truth rotated by
+/// e(t) (S axes, rad): per axis sum_k A sin(2 pi (t - t_ref) / P_k + phi_k) + white jitter.
+struct AttitudeErrorModel {
+  double sigma_urad = 0.0;  ///< 1-sigma per axis, written to the campaign
+  double t_ref_tdb_s = 0.0;
+  double jitter_sd_urad = 0.0;
+  struct Term {
+    Eigen::Vector3d amplitude_urad = Eigen::Vector3d::Zero();
+    Eigen::Vector3d phase_rad = Eigen::Vector3d::Zero();
+    double period_s = 1000.0;
+  };
+  std::vector<Term> terms;
+  Eigen::Vector3d drift_urad(double t_tdb_s) const;
+  Eigen::Vector3d realised_rms_urad = Eigen::Vector3d::Zero();  ///< over the written table
 };
 
 /// Per-scan truth statistics (truth.json "scans").
@@ -122,9 +260,10 @@ struct ScanTruth {
   bool flash = false;
   double noise_sd_m = 0.0;  ///< flash: SD over frames of the telemetry channel noise
   std::vector<int> jump_frames;
-  std::size_t shots = 0;    ///< OLA records / GNC frames
-  std::size_t returns = 0;  ///< OLA valid records / GNC valid pixel samples
-  std::size_t off_dtm = 0;  ///< model misses (written as no return)
+  std::vector<std::array<int, 2>> jump_runs;  ///< hard: (first frame, length) per run
+  std::size_t shots = 0;                      ///< OLA records / GNC frames
+  std::size_t returns = 0;                    ///< OLA valid records / GNC valid pixel samples
+  std::size_t off_dtm = 0;                    ///< model misses (written as no return)
   double mean_range_m = 0.0;
   double min_range_m = 0.0, max_range_m = 0.0;
   double jitter_sd_m = 0.0;  ///< flash: sample SD of the drawn frame jitters
@@ -145,6 +284,8 @@ struct SimulationTruth {
   lidar::BodyConfig body;    ///< rotation, shape-frame offset, cf offset
   SimInstruments instruments;
   OdErrorModel od_error;
+  AttitudeErrorModel attitude_error;
+  std::vector<std::pair<std::string, dtm::Boulder>> track_boulders;  ///< hard: (scan id, boulder)
   FlashNoiseModel flash_noise;
   OlaNoiseModel ola_noise;
   std::vector<ScanTruth> scans;

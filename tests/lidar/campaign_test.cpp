@@ -8,7 +8,9 @@
 
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <string>
+#include <utility>
 
 #include "lidar/errors.hpp"
 #include "lidar/time.hpp"
@@ -132,6 +134,7 @@ TEST(Campaign, MinimalFixtureTakesTheDefaults) {
   EXPECT_EQ(ola.requirement.fraction_of_range, 0.01);
   EXPECT_EQ(ola.requirement.sigma, 3.0);
   EXPECT_FALSE(c.scans[1].telemetry_path.has_value());
+  EXPECT_EQ(c.spacecraft.attitude_sigma_urad, 0.0);
 }
 
 void expect_same(const Campaign& a, const Campaign& b) {
@@ -155,6 +158,7 @@ void expect_same(const Campaign& a, const Campaign& b) {
   }
   EXPECT_EQ(a.spacecraft.ephemeris_path, b.spacecraft.ephemeris_path);
   EXPECT_EQ(a.spacecraft.attitude_path, b.spacecraft.attitude_path);
+  EXPECT_EQ(a.spacecraft.attitude_sigma_urad, b.spacecraft.attitude_sigma_urad);
   ASSERT_EQ(a.instruments.size(), b.instruments.size());
   for (std::size_t i = 0; i < a.instruments.size(); ++i) {
     const InstrumentConfig &x = a.instruments[i], &y = b.instruments[i];
@@ -205,6 +209,7 @@ TEST(Campaign, WriteThenLoadGivesTheSameCampaign) {
   c.instruments[1].clock.t_ref_s = 615686469.18397403;
   c.body.rotation.pm_rate_deg_day = 2010.4894490000001;
   c.name = "quote \" and backslash \\ in a name";
+  c.spacecraft.attitude_sigma_urad = 100.0 / 7.0;  // needs 17 digits too
   // Written to another folder: paths are written relative to it and resolve to the same files.
   const std::string out = (temp_dir() / "sub" / "campaign.toml").string();
   fs::create_directories(fs::path(out).parent_path());
@@ -216,6 +221,24 @@ TEST(Campaign, WriteThenLoadGivesTheSameCampaign) {
   write_campaign(out2, back);
   expect_same(c, load_campaign(out2));
   EXPECT_FALSE(fs::exists(out + ".tmp-" + std::to_string(::getpid())));
+}
+
+TEST(Campaign, AttitudeSigmaIsReadAndAnIntegerIsAccepted) {
+  std::ifstream in(kFixtures + "/bad_campaigns/negative_attitude_sigma.toml");
+  std::string text((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  const std::string bad = "attitude_sigma_urad = -20.0";
+  ASSERT_NE(text.find(bad), std::string::npos);
+  // The fixture's paths are relative to fixtures/bad_campaigns: make them absolute.
+  for (std::string::size_type at = 0; (at = text.find("\"../campaign_full/", at)) != text.npos;)
+    text.replace(at + 1, 2, kFixtures), at += kFixtures.size();
+  for (const auto& [value, expected] :
+       {std::pair<std::string, double>{"35", 35.0}, {"12.5", 12.5}, {"0.0", 0.0}}) {
+    std::string t = text;
+    t.replace(t.find(bad), bad.size(), "attitude_sigma_urad = " + value);
+    const std::string path = (temp_dir() / "attitude_sigma.toml").string();
+    std::ofstream(path) << t;
+    EXPECT_EQ(load_campaign(path).spacecraft.attitude_sigma_urad, expected) << value;
+  }
 }
 
 TEST(Campaign, WriterRefusesWhatTheFileCannotSay) {
@@ -257,6 +280,9 @@ const BadCase kBadCases[] = {
     {"float_pixel_count", "instrument[1].array_px[0]", 37, "must be an integer, got a float"},
     {"bad_scale", "body.shape_scale", 13, "must be > 0"},
     {"missing_spacecraft", "spacecraft", 46, "missing"},  // end of the 46-line file
+    {"negative_attitude_sigma", "spacecraft.attitude_sigma_urad", 25, "must be >= 0, got -20"},
+    {"attitude_sigma_not_a_number", "spacecraft.attitude_sigma_urad", 25,
+     "must be a number, got a string"},
 };
 
 class BadCampaign : public testing::TestWithParam<BadCase> {};

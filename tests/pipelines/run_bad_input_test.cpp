@@ -299,6 +299,21 @@ TEST_F(RunBadInput, MissingFileNamedByTheCampaignIsExit2WithKeyAndLineAndNoRepor
 }
 
 // (b)
+TEST_F(RunBadInput, NegativeAttitudeSigmaIsExit2WithKeyAndLineAndNoReport) {
+  const std::string attitude = "attitude = \"ephemeris/attitude.csv\"";
+  const int line = line_of(toml_, attitude) + 1;
+  ASSERT_GT(line, 1);
+  edit(toml_, attitude, attitude + "\nattitude_sigma_urad = -15.0");
+  const Command c = run("out");
+  EXPECT_EQ(c.status, 2) << c.all();
+  EXPECT_NE(c.err.find("campaign.toml"), std::string::npos) << c.all();
+  EXPECT_NE(c.err.find("spacecraft.attitude_sigma_urad"), std::string::npos) << c.all();
+  EXPECT_NE(c.err.find("line " + std::to_string(line)), std::string::npos)
+      << "line " << line << ": " << c.all();
+  EXPECT_EQ(c.err.find("internal failure"), std::string::npos) << c.all();
+  EXPECT_FALSE(fs::exists(root_ / "out" / "report.json"));
+}
+
 TEST_F(RunBadInput, CorruptOlaLabelFailsThatScanOnlyAndExits2) {
   const fs::path label = root_ / "campaign" / "lidar" / "ola_02.xml";
   ASSERT_TRUE(fs::exists(label));
