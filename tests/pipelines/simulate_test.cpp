@@ -1,7 +1,9 @@
 // Tests of `xcal simulate` on the quick preset (simulated once per suite into a temp folder):
 // truth.json has SPEC section 8's keys; the campaign reads back through the project's readers;
 // noiseless shots project onto the truth terrain; what was written has the statistics that were
-// asked for (bias, noise SD, jitter, jumps, the intensity-noise relation, OLA noise, OD error).
+// asked for (bias, noise SD, jitter, jumps, the intensity-noise relation, OLA noise, OD error);
+// the hard preset (simulated once, seed 1) has its documented conditions: long jump runs,
+// unequal GNC noise, track boulders, attitude knowledge error, momentum desaturations.
 #include "pipelines/simulate.hpp"
 
 #include <gtest/gtest.h>
@@ -11,6 +13,8 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
+#include <map>
 #include <nlohmann/json.hpp>
 #include <set>
 
@@ -19,6 +23,7 @@
 #include "lidar/campaign.hpp"
 #include "lidar/ephemeris.hpp"
 #include "lidar/flash_frames.hpp"
+#include "lidar/frames.hpp"
 #include "lidar/measurement_model.hpp"
 #include "lidar/ola_l2.hpp"
 #include "lidar/telemetry.hpp"
@@ -458,6 +463,238 @@ TEST_F(SimulateQuick, OlaRangesHaveThreeCentimetreNoiseAndConsistentArchiveGeome
   EXPECT_NEAR(mean, 0.0, 4.0 * kOlaSd_m / std::sqrt(e.size()));
   EXPECT_NEAR(sd, kOlaSd_m, 4.0 * kOlaSd_m / std::sqrt(2.0 * e.size()));
   EXPECT_LT(worst_spot_m, 1.0);
+}
+
+// ----------------------------------------------------------------------------------------------
+// The hard preset.
+
+class SimulateHard : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    dir_ = new std::string(::testing::TempDir() + "/xcal_simulate_hard_test_" +
+                           std::to_string(::getpid()));
+    fs::remove_all(*dir_);
+    SimulateOptions options;
+    options.preset = "hard";
+    options.seed = 1;
+    options.out_dir = *dir_;
+    options.progress = false;
+    truth_ = new std::shared_ptr<SimulationTruth>();
+    summary_ = new SimulateSummary(simulate_campaign(options, truth_));
+    std::ifstream in(summary_->truth_path);
+    truth_json_ = new json(json::parse(in));
+    campaign_ = new lidar::Campaign(lidar::load_campaign(summary_->campaign_path));
+  }
+  static void TearDownTestSuite() {
+    fs::remove_all(*dir_);
+    delete campaign_;
+    delete truth_json_;
+    delete summary_;
+    delete truth_;
+    delete dir_;
+  }
+  static const SimulationTruth& truth() { return **truth_; }
+  static const json& tj() { return *truth_json_; }
+  static const lidar::ScanConfig& scan(const std::string& id) {
+    for (const auto& s : campaign_->scans)
+      if (s.id == id) return s;
+    throw std::out_of_range(id);
+  }
+
+  static std::string* dir_;
+  static std::shared_ptr<SimulationTruth>* truth_;
+  static SimulateSummary* summary_;
+  static json* truth_json_;
+  static lidar::Campaign* campaign_;
+};
+std::string* SimulateHard::dir_ = nullptr;
+std::shared_ptr<SimulationTruth>* SimulateHard::truth_ = nullptr;
+SimulateSummary* SimulateHard::summary_ = nullptr;
+json* SimulateHard::truth_json_ = nullptr;
+lidar::Campaign* SimulateHard::campaign_ = nullptr;
+
+TEST_F(SimulateHard, TruthHasTheHardDiagnostics) {
+  ASSERT_TRUE(summary_->ok) << summary_->message;
+  EXPECT_EQ(tj()["preset"], "hard");
+  EXPECT_EQ(tj()["conditions"]["beam_subrays_per_pixel"].get<int>(), 9);
+  EXPECT_EQ(tj()["conditions"]["outlier_shape"], "gamma");
+  for (const char* unit : {"GNC-1", "GNC-2"}) {
+    const json& n = tj()["instruments"][unit]["noise"];
+    EXPECT_GE(n["jitter_sd_m"].get<double>(), 0.2) << unit;
+    EXPECT_LE(n["jitter_sd_m"].get<double>(), 0.6) << unit;
+    EXPECT_GE(n["pixel_sd_at_1300_dn_m"].get<double>(), 0.26) << unit;
+    EXPECT_LE(n["pixel_sd_at_1300_dn_m"].get<double>(), 1.54) << unit;
+    EXPECT_EQ(n["outlier_shape"], "gamma");
+  }
+  ASSERT_TRUE(tj()["trajectory_error"].contains("steps"));
+  ASSERT_TRUE(tj().contains("track_boulders"));
+  ASSERT_TRUE(tj().contains("attitude_error"));
+  const json& s2 = tj()["scans"]["GNC-2-1"];
+  for (const char* key : {"jump_runs", "longest_jump_run", "jump_fraction"})
+    EXPECT_TRUE(s2.contains(key)) << key;
+}
+
+TEST_F(SimulateHard, JumpRunsAreSeparatedAndSomeOutlastTheSgWindow) {
+  const json& s = tj()["scans"]["GNC-2-1"];
+  const auto frames = s["jump_frames"].get<std::vector<int>>();
+  const int n_frames = s["frames"].get<int>();
+  // The runs tile the jump frames exactly, none touching another.
+  std::vector<int> from_runs;
+  int longest = 0, previous_end = -2;
+  for (const json& r : s["jump_runs"]) {
+    const int first = r[0].get<int>(), len = r[1].get<int>();
+    ASSERT_GE(len, 1);
+    ASSERT_LE(len, 300);
+    EXPECT_GT(first, previous_end + 1) << "runs must be separated by a frame";
+    for (int k = first; k < first + len; ++k) from_runs.push_back(k);
+    previous_end = first + len - 1;
+    longest = std::max(longest, len);
+  }
+  EXPECT_EQ(from_runs, frames);
+  EXPECT_EQ(s["longest_jump_run"].get<int>(), longest);
+  // Seed 1 has a run longer than the 51-frame Savitzky-Golay window.
+  EXPECT_GT(longest, 51);
+  const double fraction = static_cast<double>(frames.size()) / n_frames;
+  EXPECT_NEAR(s["jump_fraction"].get<double>(), fraction, 1e-12);
+  EXPECT_GE(fraction, 0.03 - 1.0 / n_frames);
+  EXPECT_LE(fraction, 0.15 + 1.0 / n_frames);
+}
+
+// The units' pixel noise: residuals against noiseless ranges (each the mean of 3 x 3 sub-rays over
+// the pixel, docs/simulate.md), the frame's jitter removed with its other bright pixels, follow
+// the documented SD(I) law scaled by the unit's pixel_sd_scale; the two units differ.
+TEST_F(SimulateHard, GncUnitsHaveTheirOwnPixelNoise) {
+  const SimulationTruth& t = truth();
+  double robust_sd_m[2] = {0.0, 0.0};
+  for (int u = 0; u < 2; ++u) {
+    const std::string id = u == 0 ? "GNC-1-1" : "GNC-2-1";
+    const lidar::ScanConfig& s = scan(id);
+    const lidar::FlashFrames f = lidar::read_flash_frames(s.frames_path);
+    lidar::InstrumentGeometry geom = u == 0 ? t.instruments.gnc1_truth : t.instruments.gnc2_truth;
+    geom.range_bias_m = 0.0;
+    const lidar::InstrumentConfig& ins = campaign_->instrument(s.instrument);
+    const double scale = tj()["instruments"][s.instrument]["noise"]["pixel_sd_scale"].get<double>();
+    std::vector<double> z, e_bright;
+    for (std::size_t k = 0; k < f.num_frames(); k += 4) {
+      std::vector<std::pair<double, double>> px;  // (residual, DN) of bright pixels
+      for (int r = 0; r < f.height; ++r)
+        for (int c = 0; c < f.width; ++c) {
+          const std::size_t at = (k * f.height + r) * f.width + c;
+          if (!lidar::is_valid_return(f.range_m[at]) || f.intensity_dn[at] < 1000) continue;
+          double sum = 0.0;
+          int hits = 0;
+          for (int i = 0; i < 3; ++i)
+            for (int j = 0; j < 3; ++j) {
+              const Eigen::Vector3d los = lidar::flash_los_L(
+                  f.window_origin_px[k][0] + c + (i - 1) / 3.0,
+                  f.window_origin_px[k][1] + r + (j - 1) / 3.0, ins.principal_point_px.x(),
+                  ins.principal_point_px.y(), ins.ifov_rad);
+              const auto res =
+                  lidar::compute_range(t.truth_world, geom, *t.truth_scene, f.t_emit_tdb_s[k], los);
+              if (res.status == lidar::ShotStatus::kValid) sum += res.range_m, ++hits;
+            }
+          ASSERT_EQ(hits, 9);
+          px.push_back({f.range_m[at] - sum / hits, double(f.intensity_dn[at])});
+        }
+      if (px.size() < 5) continue;
+      double total = 0.0;
+      for (const auto& p : px) total += p.first;
+      for (const auto& p : px) {
+        const double m_others = (total - p.first) / (px.size() - 1.0);
+        const double sd = scale * documented_pixel_sd_m(p.second);
+        // Var(e - mean of others) = sd^2 (1 + 1 / (n - 1)) for pixels of about equal SD.
+        z.push_back((p.first - m_others) / (sd * std::sqrt(1.0 + 1.0 / (px.size() - 1.0))));
+        e_bright.push_back((p.first - m_others) / std::sqrt(1.0 + 1.0 / (px.size() - 1.0)));
+      }
+    }
+    ASSERT_GT(z.size(), 1000u) << id;
+    // Outliers (2-6 %) widen the MAD by up to ~6 %; sampling error ~1.7 / sqrt(n) of the MAD.
+    EXPECT_NEAR(registration::mad_sd(z), 1.0, 0.08 + 4.0 * 1.17 / std::sqrt(z.size())) << id;
+    robust_sd_m[u] = registration::mad_sd(e_bright);
+  }
+  const double scale1 = tj()["instruments"]["GNC-1"]["noise"]["pixel_sd_scale"].get<double>();
+  const double scale2 = tj()["instruments"]["GNC-2"]["noise"]["pixel_sd_scale"].get<double>();
+  // One unit is drawn below 0.6 m at 1300 DN, the other above: their noise differs.
+  const double sd1300_1 = scale1 * documented_pixel_sd_m(1300.0),
+               sd1300_2 = scale2 * documented_pixel_sd_m(1300.0);
+  EXPECT_TRUE((sd1300_1 < 0.6) != (sd1300_2 < 0.6)) << sd1300_1 << " " << sd1300_2;
+  EXPECT_NEAR(robust_sd_m[1] / robust_sd_m[0], scale2 / scale1, 0.15 * scale2 / scale1);
+}
+
+TEST_F(SimulateHard, TrackBouldersStandUnderTheGncTracks) {
+  const SimulationTruth& t = truth();
+  std::map<std::string, int> per_scan;
+  for (const auto& [id, b] : t.track_boulders) {
+    ++per_scan[id];
+    EXPECT_GE(b.height_m, 1.0);
+    EXPECT_LE(b.height_m, 4.0);
+    // The terrain carries it: at its centre the surface stands at least its height above the
+    // smooth base, less the roughness (a few tens of cm at most).
+    const double above = t.terrain->radius_m(b.dir_A) - t.terrain->base_radius_m(b.dir_A);
+    EXPECT_GT(above, b.height_m - 0.4) << id;
+    // Inside the scan's truth strip (the spot track plus 1.5 m).
+    const std::string stem = id == "GNC-1-1" ? "truth_gnc1_1" : "truth_gnc2_1";
+    bool inside = false;
+    for (const auto& tile : t.truth_tiles) {
+      if (tile.name != stem) continue;
+      const Eigen::Vector2d xy =
+          dtm::tile_coordinates(tile, b.dir_A * t.terrain->radius_m(b.dir_A));
+      inside = std::abs(xy.x()) <= tile.half_u_m && std::abs(xy.y()) <= tile.half_v_m;
+    }
+    EXPECT_TRUE(inside) << id;
+  }
+  EXPECT_GE(per_scan["GNC-1-1"], 3);
+  EXPECT_GE(per_scan["GNC-2-1"], 3);
+  EXPECT_EQ(tj()["track_boulders"].size(), t.track_boulders.size());
+}
+
+// The written attitude table differs from the truth by the documented knowledge error; the
+// campaign states its sigma.
+TEST_F(SimulateHard, WrittenAttitudeDiffersFromTheTruthByTheStatedSigma) {
+  const double sigma = tj()["attitude_error"]["sigma_urad"].get<double>();
+  EXPECT_GE(sigma, 10.0);
+  EXPECT_LE(sigma, 50.0);
+  EXPECT_EQ(campaign_->spacecraft.attitude_sigma_urad, sigma);
+  const auto written = lidar::read_attitude_csv(campaign_->spacecraft.attitude_path).samples();
+  const lidar::AttitudeTable& truth_att = truth().truth_world.spacecraft.attitude;
+  Eigen::Vector3d sum_sq = Eigen::Vector3d::Zero();
+  for (const auto& s : written) {
+    const Eigen::Matrix3d dR =
+        truth_att.R_N_from_S(s.t_tdb_s).transpose() * lidar::rotation_from_wxyz(s.q_wxyz);
+    const Eigen::AngleAxisd aa(dR);
+    sum_sq += (aa.angle() * aa.axis() * 1e6).cwiseAbs2();
+  }
+  const Eigen::Vector3d rms = (sum_sq / static_cast<double>(written.size())).cwiseSqrt();
+  const auto recorded = tj()["attitude_error"]["realised_rms_urad"].get<std::vector<double>>();
+  for (int a = 0; a < 3; ++a) {
+    EXPECT_NEAR(rms[a], recorded[a], 0.01 * recorded[a] + 0.1) << "axis " << a;
+    // A realisation over ~15 min of 10-40 min drift periods: within a factor of 3 of sigma.
+    EXPECT_GT(rms[a], sigma / 3.0) << "axis " << a;
+    EXPECT_LT(rms[a], 3.0 * sigma) << "axis " << a;
+  }
+  // The campaign file states it.
+  std::ifstream in(summary_->campaign_path);
+  const std::string text((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  EXPECT_NE(text.find("attitude_sigma_urad"), std::string::npos);
+}
+
+// A momentum desaturation: the written trajectory's velocity error steps by dv at t_k.
+TEST_F(SimulateHard, DesaturationStepsTheVelocityError) {
+  const json& steps = tj()["trajectory_error"]["steps"];
+  ASSERT_GE(steps.size(), 1u) << "seed 1 has a desaturation";
+  const auto od = lidar::read_ephemeris_csv(campaign_->spacecraft.ephemeris_path).samples();
+  const lidar::EphemerisTable& tr = truth().truth_world.spacecraft.ephemeris_body;
+  for (const json& step : steps) {
+    const double tk = step["t_tdb_s"].get<double>();
+    const auto dv = step["dv_m_s"].get<std::vector<double>>();
+    std::size_t i = 0;
+    while (i + 1 < od.size() && od[i + 1].t_tdb_s <= tk) ++i;
+    ASSERT_LT(i + 1, od.size());
+    const Eigen::Vector3d before = od[i].velocity_m_s - tr.state(od[i].t_tdb_s).velocity_m_s;
+    const Eigen::Vector3d after = od[i + 1].velocity_m_s - tr.state(od[i + 1].t_tdb_s).velocity_m_s;
+    // The sinusoids' rate changes by ~A w^2 dt < 1e-6 m/s over a 10 s sample.
+    for (int a = 0; a < 3; ++a) EXPECT_NEAR(after[a] - before[a], dv[a], 2e-6) << "axis " << a;
+  }
 }
 
 TEST(SimulateOptions, ValidateNamesEveryBrokenRule) {
