@@ -18,21 +18,10 @@
 #include <stdexcept>
 #pragma GCC diagnostic pop
 
+#include "registration/robust_stats.hpp"
+
 namespace xcal::registration {
 namespace {
-
-constexpr double kMadToSd = 1.482602218505602;
-
-double median_of(std::vector<double> v) {
-  if (v.empty()) return std::nan("");
-  const std::size_t mid = v.size() / 2;
-  std::nth_element(v.begin(), v.begin() + mid, v.end());
-  double m = v[mid];
-  if (v.size() % 2 == 0) {
-    m = 0.5 * (m + *std::max_element(v.begin(), v.begin() + mid));
-  }
-  return m;
-}
 
 // Maps arbitrary non-negative ids to 0..k-1 in ascending id order (deterministic).
 std::vector<int> dense_ids(const std::vector<int>& ids, std::size_t n, std::vector<int>* distinct) {
@@ -142,6 +131,46 @@ void near_side_em(const std::vector<double>& u, const std::vector<int>& class_of
   }
 }
 
+// EM for the fraction eps of outlying groups (GroupedLsqOptions::frame_outliers) on the groups'
+// weighted mean residuals m_g, of noise variance v_g: m_g ~ N(0, sigma_g2 + v_g) for a clean
+// group and N(0, kappa2 sigma_g2 + v_g) for an outlying one. Fills q (the posteriors; 0 for
+// groups of one observation, whose mean is not told from its noise) and returns eps, bounded to
+// [1e-6, 0.5] so that the clean component stays the majority.
+double frame_outlier_em(const std::vector<double>& mean, const std::vector<double>& var,
+                        const std::vector<std::vector<std::size_t>>& members, double sigma_g2,
+                        double kappa2, double eps, std::vector<double>* q) {
+  const std::size_t num_groups = mean.size();
+  // Log-density ratio outlying / clean per group, then the fraction to convergence.
+  std::vector<double> log_ratio(num_groups, 0.0);
+  std::size_t used = 0;
+  for (std::size_t g = 0; g < num_groups; ++g) {
+    if (members[g].size() < 2 || !(var[g] > 0.0)) continue;
+    const double t_clean = sigma_g2 + var[g], t_out = kappa2 * sigma_g2 + var[g];
+    const double m2 = mean[g] * mean[g];
+    log_ratio[g] = 0.5 * (m2 / t_clean - m2 / t_out) - 0.5 * std::log(t_out / t_clean);
+    ++used;
+  }
+  if (used == 0) return eps;
+  for (int step = 0; step < 100; ++step) {
+    const double log_odds_prior = std::log(eps / (1.0 - eps));
+    double sum = 0.0;
+    for (std::size_t g = 0; g < num_groups; ++g) {
+      if (members[g].size() < 2 || !(var[g] > 0.0)) {
+        (*q)[g] = 0.0;
+        continue;
+      }
+      const double z = log_odds_prior + log_ratio[g];
+      (*q)[g] = z > 0.0 ? 1.0 / (1.0 + std::exp(-z)) : std::exp(z) / (1.0 + std::exp(z));
+      sum += (*q)[g];
+    }
+    const double next = std::clamp(sum / static_cast<double>(used), 1e-6, 0.5);
+    const bool settled = std::abs(next - eps) <= 1e-6 * next;
+    eps = next;
+    if (settled) break;
+  }
+  return eps;
+}
+
 }  // namespace
 
 const char* lsq_status_name(LsqStatus status) {
@@ -166,6 +195,10 @@ std::vector<std::string> GroupedLsqOptions::validate() const {
   if (!(huber_k > 0.0)) errors.push_back("huber_k = " + std::to_string(huber_k) + ": must be > 0");
   if (!(tolerance > 0.0)) {
     errors.push_back("tolerance = " + std::to_string(tolerance) + ": must be > 0");
+  }
+  if (!(frame_outlier_scale > 1.0)) {
+    errors.push_back("frame_outlier_scale = " + std::to_string(frame_outlier_scale) +
+                     ": must be > 1");
   }
   if (!(weak_condition > 1.0)) {
     errors.push_back("weak_condition = " + std::to_string(weak_condition) + ": must be > 1");
@@ -226,13 +259,14 @@ GroupedLsqResult solve_grouped_lsq(const GroupedLsqProblem& problem,
     for (std::size_t i = 0; i < n; ++i)
       by_class[static_cast<std::size_t>(class_of[i])].push_back(problem.r[i]);
     for (std::size_t c = 0; c < num_classes; ++c) {
-      const double med = median_of(by_class[c]);
-      std::vector<double> dev;
-      for (double v : by_class[c]) dev.push_back(std::abs(v - med));
-      sigma_c[c] = std::max(1e-9, kMadToSd * median_of(dev));
+      sigma_c[c] = std::max(1e-9, mad_sd_in_place(by_class[c]));
     }
   }
   double sigma_g2 = 0.0;
+  const bool frame_robust = grouped && options.frame_outliers;
+  const double kappa2 = options.frame_outlier_scale * options.frame_outlier_scale;
+  std::vector<double> frame_q(static_cast<std::size_t>(num_groups), 0.0);  // P(outlying group)
+  double frame_eps = 0.01;
   NearSideMixture mix;
   Eigen::VectorXd w = Eigen::VectorXd::Ones(static_cast<Eigen::Index>(n));
   Eigen::VectorXd x = Eigen::VectorXd::Zero(p);
@@ -259,7 +293,14 @@ GroupedLsqResult solve_grouped_lsq(const GroupedLsqProblem& problem,
         s_J += inv_d * Ji;
         s_r += inv_d * problem.r[i];
       }
-      const double gam = grouped ? sigma_g2 / (1.0 + sigma_g2 * a) : 0.0;
+      // The group's covariance is the posterior mix of the clean and the outlying offset's
+      // (the EM M step: the expected complete-data information), i.e. a mix of the two gammas.
+      double gam = 0.0;
+      if (grouped) {
+        const double q = frame_q[static_cast<std::size_t>(g)];
+        const double s2_out = kappa2 * sigma_g2;
+        gam = (1.0 - q) * sigma_g2 / (1.0 + sigma_g2 * a) + q * s2_out / (1.0 + s2_out * a);
+      }
       gamma[static_cast<std::size_t>(g)] = gam;
       if (gam > 0.0) {
         info.noalias() -= gam * s_J * s_J.transpose();
@@ -327,7 +368,8 @@ GroupedLsqResult solve_grouped_lsq(const GroupedLsqProblem& problem,
       u_by_class[static_cast<std::size_t>(class_of[i])].push_back(std::abs(u[i]));
     }
     for (std::size_t c = 0; c < num_classes; ++c) {
-      if (!u_by_class[c].empty()) sigma_c[c] = std::max(1e-9, kMadToSd * median_of(u_by_class[c]));
+      if (!u_by_class[c].empty())
+        sigma_c[c] = std::max(1e-9, kMadToSd * median_in_place(u_by_class[c]));
     }
     if (grouped) {
       // Moment estimate of the group variance from the weighted group means (robust: median of
@@ -343,6 +385,10 @@ GroupedLsqResult solve_grouped_lsq(const GroupedLsqProblem& problem,
         const double total = std::pow(kMadToSd * median_of(abs_mean), 2);
         sigma_g2 = std::max(0.0, total - median_of(excess));
       }
+    }
+    if (frame_robust && sigma_g2 > 0.0) {
+      frame_eps =
+          frame_outlier_em(group_mean, group_var, members, sigma_g2, kappa2, frame_eps, &frame_q);
     }
     if (options.near_side_outliers) near_side_em(u, class_of, sigma_c, &mix);
     for (std::size_t i = 0; i < n; ++i) {
@@ -363,6 +409,11 @@ GroupedLsqResult solve_grouped_lsq(const GroupedLsqProblem& problem,
     result.outlier_fraction = mix.f;
     result.outlier_mean_m = mix.lambda_m;
   }
+  if (frame_robust) {
+    result.frame_outlier_fraction = frame_eps;
+    result.group_outlier_posterior = frame_q;
+    for (double q : frame_q) result.num_outlier_groups += q > 0.5;
+  }
   result.weights = w;
   result.postfit_m = e;
   if (!problem.group.empty()) result.group_offset_m = offset;
@@ -371,6 +422,7 @@ GroupedLsqResult solve_grouped_lsq(const GroupedLsqProblem& problem,
       << " observations";
   if (!problem.group.empty()) {
     msg << " in " << num_groups << " groups, group SD " << result.sigma_group_m << " m";
+    if (frame_robust) msg << ", " << result.num_outlier_groups << " outlying groups";
   }
   result.message = msg.str();
   return result;

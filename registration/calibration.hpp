@@ -38,6 +38,17 @@ struct GroupedLsqOptions {
   /// (E[(1 - p) e] = (1 - f) E_clean[e] = 0). false: Huber alone (the OLA trajectory fit).
   bool near_side_outliers = false;
   bool estimate_group_variance = true;  ///< false: sigma_group = 0 (independent observations)
+  /// Frame-robust group term (docs/statistics.md): the group-common offset j_g is
+  /// N(0, sigma_group^2) with probability 1 - eps and N(0, (frame_outlier_scale x
+  /// sigma_group)^2) with probability eps (a frame-wide offset nobody flagged: a missed range
+  /// jump, a timing glitch), eps fitted by EM on the groups' mean residuals. Each group enters
+  /// the GLS with its posterior mix of the two covariances, so an outlying group's mean is
+  /// absorbed by its own offset (no pull on the bias) while its pixels still inform the
+  /// parameters that vary within the group. Why: with a Gaussian j_g each missed +2.9 m jump
+  /// frame pulled the bias at full weight (28 of 1500 frames: +5.4 cm) and inflated
+  /// sigma_group. Only with groups and estimate_group_variance.
+  bool frame_outliers = true;
+  double frame_outlier_scale = 10.0;  ///< > 1: SD of the outlying offsets / sigma_group
   double tolerance = 1e-4;       ///< stop when every parameter moves by < tolerance x its sigma
   double weak_condition = 1e10;  ///< information condition number above which -> degenerate
   std::vector<std::string> validate() const;
@@ -55,6 +66,12 @@ struct GroupedLsqResult {
   /// toward the instrument); NaN otherwise.
   double outlier_fraction = std::numeric_limits<double>::quiet_NaN();
   double outlier_mean_m = std::numeric_limits<double>::quiet_NaN();
+  /// With frame_outliers (and groups): the fitted fraction eps of outlying groups, the groups
+  /// with an outlier posterior above 0.5, and each group's posterior (order of group_ids); NaN,
+  /// 0 and empty otherwise.
+  double frame_outlier_fraction = std::numeric_limits<double>::quiet_NaN();
+  std::size_t num_outlier_groups = 0;
+  std::vector<double> group_outlier_posterior;
   Eigen::VectorXd weights;             ///< final Huber weights per observation (0..1)
   Eigen::VectorXd postfit_m;           ///< r - J x per observation
   std::vector<int> group_ids;          ///< distinct groups, ascending

@@ -15,13 +15,12 @@
 #include <stdexcept>
 
 #include "registration/kdtree.hpp"
+#include "registration/robust_stats.hpp"
 
 namespace xcal::registration {
 namespace {
 
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
-/// 1.4826 MAD estimates the standard deviation of Gaussian residuals.
-constexpr double kMadToSigma = 1.4826;
 /// Points per chunk of every parallel loop: fixed, so that the partial sums (and therefore the
 /// rounding of their total) are the same whatever the number of threads.
 constexpr std::size_t kChunk = 4096;
@@ -300,17 +299,6 @@ struct Partial {
   std::size_t count = 0;
 };
 
-double median_in_place(std::vector<double>& values) {
-  if (values.empty()) return kNaN;
-  const std::size_t mid = values.size() / 2;
-  std::nth_element(values.begin(), values.begin() + mid, values.end());
-  double m = values[mid];
-  if (values.size() % 2 == 0) {
-    m = 0.5 * (m + *std::max_element(values.begin(), values.begin() + mid));
-  }
-  return m;
-}
-
 /// Pseudo-inverse of a symmetric positive semi-definite matrix, dropping eigenvalues below
 /// `relative` times the largest.
 Matrix6d pseudo_inverse(const Matrix6d& m, double relative) {
@@ -467,7 +455,7 @@ IcpResult align(const std::vector<Eigen::Vector3d>& scan_points_A, const PlaneTa
       if (pair[i] != PlaneTarget::kNoIndex) abs_r.push_back(std::abs(r[i]));
     }
     const double mad = median_in_place(abs_r);
-    const double s = options.scale_m > 0.0 ? options.scale_m : kMadToSigma * mad;
+    const double s = options.scale_m > 0.0 ? options.scale_m : kMadToSd * mad;
     // A perfect fit (s = 0) would make u infinite: keep the scale above the L1 floor's tiny
     // fraction so that weights stay finite and the result stays exact.
     RobustFunction f = base;

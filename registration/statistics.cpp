@@ -6,12 +6,12 @@
 #include <stdexcept>
 #include <string>
 
+#include "registration/robust_stats.hpp"
+
 namespace xcal::registration {
 namespace {
 
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
-// 1 / Phi^-1(3/4): the MAD of a Gaussian times this is its SD.
-constexpr double kMadToSd = 1.4826;
 
 std::vector<double> finite_values(const std::vector<double>& values) {
   std::vector<double> out;
@@ -20,17 +20,6 @@ std::vector<double> finite_values(const std::vector<double>& values) {
     if (std::isfinite(v)) out.push_back(v);
   }
   return out;
-}
-
-// Median of a scratch vector (reordered in place); NaN when empty.
-double median_in_place(std::vector<double>& v) {
-  if (v.empty()) return kNaN;
-  const std::size_t mid = v.size() / 2;
-  std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(mid), v.end());
-  const double upper = v[mid];
-  if (v.size() % 2 == 1) return upper;
-  const double lower = *std::max_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(mid));
-  return 0.5 * (lower + upper);
 }
 
 // numpy's "linear" method on sorted values: rank q/100 (n - 1), interpolated.
@@ -58,10 +47,7 @@ double median(const std::vector<double>& values) {
 
 double mad_sd(const std::vector<double>& values) {
   std::vector<double> v = finite_values(values);
-  const double m = median_in_place(v);
-  if (std::isnan(m)) return kNaN;
-  for (double& x : v) x = std::abs(x - m);
-  return kMadToSd * median_in_place(v);
+  return mad_sd_in_place(v);
 }
 
 MeanSd mean_sd(const std::vector<double>& values) {

@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <iostream>
 #include <random>
 #include <utility>
 
@@ -125,6 +126,112 @@ TEST(GroupedLsq, NearSideMixtureLeavesCleanDataAlone) {
               0.05 * std::sqrt(huber.covariance(0, 0)));
 }
 
+// Adds offset_m to every observation of `frames` frames spread over the problem (every
+// frames-th frame from `first`): frame-wide offsets that a jump detector did not flag.
+void inject_frame_offsets(GroupedLsqProblem* p, int num_frames, int count, double offset_m,
+                          int first) {
+  const int step = num_frames / count;
+  for (Eigen::Index i = 0; i < p->r.size(); ++i) {
+    const int f = p->group[static_cast<std::size_t>(i)] - 1000;
+    if (f >= first && (f - first) % step == 0 && (f - first) / step < count) p->r[i] += offset_m;
+  }
+}
+
+double sigma_of(const GroupedLsqResult& r, int k) { return std::sqrt(r.covariance(k, k)); }
+
+TEST(GroupedLsq, FrameWideOffsetsMoveTheEstimatesByLessThanTheirSigma) {
+  // 1500 frames of 36 pixels; offsets the detector missed on a few frames: +2.9 m (a missed
+  // jump), +10 m, -3 m, and the campaigns' case of 28 missed +2.9 m frames.
+  struct Case {
+    int count;
+    double offset_m;
+  };
+  const Case cases[] = {{5, 2.9}, {28, 2.9}, {5, 10.0}, {5, -3.0}, {15, 2.9}};
+  for (std::uint64_t seed : {31u, 32u, 33u}) {
+    const Synthetic clean = make_flash_like(seed, 1500, 0.45, 0.02);
+    GroupedLsqOptions options;
+    options.near_side_outliers = true;
+    const GroupedLsqResult ref = solve_grouped_lsq(clean.problem, options);
+    ASSERT_EQ(ref.status, LsqStatus::kConverged) << ref.message;
+    for (const Case& c : cases) {
+      Synthetic s = clean;
+      inject_frame_offsets(&s.problem, 1500, c.count, c.offset_m, 7);
+      const GroupedLsqResult res = solve_grouped_lsq(s.problem, options);
+      ASSERT_EQ(res.status, LsqStatus::kConverged) << res.message;
+      for (int k = 0; k < 3; ++k) {
+        const double sigma = sigma_of(ref, k);
+        EXPECT_LT(std::abs(res.x[k] - ref.x[k]), 0.3 * sigma)
+            << "seed " << seed << ", " << c.count << " x " << c.offset_m << " m, parameter " << k;
+        EXPECT_LT(std::abs(res.x[k] - s.truth[k]), 4.0 * sigma_of(res, k));
+        EXPECT_NEAR(sigma_of(res, k), sigma, 0.1 * sigma)
+            << "seed " << seed << ", " << c.count << " x " << c.offset_m << " m, parameter " << k;
+      }
+      // A +2.9 m frame whose own jitter is -1.5 m sits within 3 jitter SDs: it may pass.
+      EXPECT_GE(res.num_outlier_groups + 2, static_cast<std::size_t>(c.count)) << res.message;
+      EXPECT_LE(res.num_outlier_groups, static_cast<std::size_t>(c.count) + 3) << res.message;
+      EXPECT_NEAR(res.sigma_group_m, ref.sigma_group_m, 0.05 * ref.sigma_group_m);
+    }
+  }
+}
+
+TEST(GroupedLsq, AGaussianFrameTermIsPulledByMissedJumpFrames) {
+  // The same 28 missed +2.9 m frames with the frame-robust term off: the bias moves by more
+  // than its sigma (the regression the frame mixture removes).
+  Synthetic s = make_flash_like(31, 1500, 0.45, 0.02);
+  inject_frame_offsets(&s.problem, 1500, 28, 2.9, 7);
+  GroupedLsqOptions gaussian;
+  gaussian.near_side_outliers = true;
+  gaussian.frame_outliers = false;
+  GroupedLsqOptions robust = gaussian;
+  robust.frame_outliers = true;
+  const GroupedLsqResult g = solve_grouped_lsq(s.problem, gaussian);
+  const GroupedLsqResult r = solve_grouped_lsq(s.problem, robust);
+  // 28 / 1500 x 2.9 m = 5.4 cm expected pull at full weight; sigma about 1.2 cm.
+  EXPECT_GT(g.x[0] - s.truth[0], 2.0 * sigma_of(g, 0)) << g.message;
+  EXPECT_LT(std::abs(r.x[0] - s.truth[0]), 3.0 * sigma_of(r, 0)) << r.message;
+  EXPECT_TRUE(std::isnan(g.frame_outlier_fraction));
+  EXPECT_NEAR(r.frame_outlier_fraction, 28.0 / 1500.0, 0.01);
+}
+
+TEST(GroupedLsq, TheFrameMixtureLeavesCleanProblemsAlone) {
+  for (std::uint64_t seed : {41u, 42u, 43u, 44u}) {
+    const Synthetic s = make_flash_like(seed, 1500, 0.45, 0.02);
+    GroupedLsqOptions gaussian;
+    gaussian.near_side_outliers = true;
+    gaussian.frame_outliers = false;
+    GroupedLsqOptions robust = gaussian;
+    robust.frame_outliers = true;
+    const GroupedLsqResult g = solve_grouped_lsq(s.problem, gaussian);
+    const GroupedLsqResult r = solve_grouped_lsq(s.problem, robust);
+    for (int k = 0; k < 3; ++k) {
+      EXPECT_NEAR(r.x[k], g.x[k], 0.1 * sigma_of(g, k)) << "seed " << seed << ", " << k;
+      EXPECT_NEAR(sigma_of(r, k), sigma_of(g, k), 0.02 * sigma_of(g, k));
+    }
+    EXPECT_LT(r.frame_outlier_fraction, 0.003) << r.message;
+  }
+}
+
+TEST(GroupedLsq, SigmasStayHonestWithMissedJumpFramesOverSeeds) {
+  // RMS of error / sigma over seeds, each problem with 10 missed +2.9 m frames.
+  const int trials = 30;
+  double sum_sq[3] = {0, 0, 0};
+  for (int t = 0; t < trials; ++t) {
+    Synthetic s = make_flash_like(300 + static_cast<std::uint64_t>(t), 500, 0.45, 0.0);
+    inject_frame_offsets(&s.problem, 500, 10, 2.9, t);
+    const GroupedLsqResult res = solve_grouped_lsq(s.problem);
+    for (int k = 0; k < 3; ++k) {
+      const double z = (res.x[k] - s.truth[k]) / sigma_of(res, k);
+      sum_sq[k] += z * z;
+    }
+  }
+  for (int k = 0; k < 3; ++k) {
+    const double rms = std::sqrt(sum_sq[k] / trials);
+    std::cout << "parameter " << k << ": RMS z " << rms << "\n";
+    EXPECT_GT(rms, 0.65) << "parameter " << k;
+    EXPECT_LT(rms, 1.45) << "parameter " << k;
+  }
+}
+
 TEST(GroupedLsq, IgnoringTheGroupsUnderestimatesTheBiasSigma) {
   const Synthetic s = make_flash_like(11, 300, 0.45, 0.0);
   GroupedLsqOptions independent;
@@ -167,6 +274,10 @@ TEST(GroupedLsq, RejectsInvalidOptionsNamingTheRule) {
   ASSERT_EQ(errors.size(), 2u);
   EXPECT_NE(errors[0].find("max_iterations"), std::string::npos);
   EXPECT_NE(errors[1].find("huber_k"), std::string::npos);
+  GroupedLsqOptions scale;
+  scale.frame_outlier_scale = 1.0;
+  ASSERT_EQ(scale.validate().size(), 1u);
+  EXPECT_EQ(scale.validate()[0].rfind("frame_outlier_scale = 1", 0), 0u) << scale.validate()[0];
 }
 
 }  // namespace
