@@ -142,8 +142,7 @@ void jumps_and_precision(const RunContext& ctx, FlashScanResult* r) {
 
 // The campaign's attitude knowledge, 1 sigma per axis (0 when it does not say).
 double attitude_sigma_rad(const RunContext& ctx) {
-  (void)ctx;
-  return 0.0;
+  return ctx.campaign->spacecraft.attitude_sigma_urad * 1e-6;
 }
 
 bool jumps_found(const FlashScanResult& r) {

@@ -144,6 +144,21 @@ registration::TrajectoryFitResult fit_trajectory(const RunContext& ctx,
                                                  std::move(fit), scan_id, settings.trajectory);
 }
 
+// The attitude knowledge error of the OLA scan (constant over it) turns its lines of sight: the
+// fit reads that as a lateral offset of R sigma_att per axis across the mean line of sight (R the
+// mean range), which the flash scans bracketed by this one inherit with the correction.
+void add_attitude_error(const RunContext& ctx, const lidar::InstrumentGeometry& geom,
+                        const ScanHeader& h, registration::TrajectoryAnchor* anchor) {
+  const double sigma_rad = ctx.campaign->spacecraft.attitude_sigma_urad * 1e-6;
+  const double t_mid = 0.5 * (h.t_begin_s + h.t_end_s);
+  if (!(sigma_rad > 0.0) || !ctx.world->spacecraft.attitude.covers(t_mid)) return;
+  const Eigen::Vector3d u_N =
+      ctx.world->spacecraft.attitude.R_N_from_S(t_mid) * geom.R_S_from_L * Eigen::Vector3d::UnitZ();
+  const double lateral_m = sigma_rad * h.range.mean_m;
+  anchor->covariance.topLeftCorner<3, 3>() +=
+      lateral_m * lateral_m * (Eigen::Matrix3d::Identity() - u_N * u_N.transpose());
+}
+
 // Precision after the trajectory correction. With the a-priori trajectory the terrain's
 // facet-to-facet slopes turn its 0.1-0.5 m error into shot-to-shot range scatter (dr = -n.c /
 // n.u varies with n at the DTM's 20 cm scale, far below the SG window's ~1 m at 10 kHz), which
@@ -299,6 +314,7 @@ OlaScanResult process_ola_scan(const RunContext& ctx, const lidar::ScanConfig& s
                                             s.used.size(), s.valid.size()));
   }
   r.trajectory = fit_trajectory(ctx, geom, s, r, scan.id);
+  add_attitude_error(ctx, geom, r.header, &r.trajectory->anchor);
   if (!r.trajectory->ok()) {
     warnings->push_back(
         scan.id + ": trajectory correction not estimated: " + r.trajectory->last_step.message);

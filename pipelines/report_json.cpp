@@ -195,8 +195,8 @@ json clock_json(const FlashCalibration& c) {
 json sigma_budget_json(const registration::SigmaBudget& b) {
   auto triple = [](const registration::SigmaTriple& t) {
     return json{{"range_bias_m", json_number(t.bias_m)},
-                {"boresight_mdeg", {json_number(t.dx_rad * kRadToMdeg),
-                                    json_number(t.dy_rad * kRadToMdeg)}}};
+                {"boresight_mdeg",
+                 {json_number(t.dx_rad * kRadToMdeg), json_number(t.dy_rad * kRadToMdeg)}}};
   };
   return {{"formal", triple(b.formal)},
           {"jackknife", triple(b.jackknife)},

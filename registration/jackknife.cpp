@@ -63,8 +63,7 @@ bool solved(const GroupedLsqResult& r) {
 
 }  // namespace
 
-JackknifeResult jackknife_covariance(const GroupedLsqProblem& problem,
-                                     const GroupedLsqOptions& lsq,
+JackknifeResult jackknife_covariance(const GroupedLsqProblem& problem, const GroupedLsqOptions& lsq,
                                      const JackknifeOptions& options) {
   lidar::throw_if_invalid("JackknifeOptions", options.validate());
   const Eigen::Index p = problem.J.cols();
@@ -93,8 +92,8 @@ JackknifeResult jackknife_covariance(const GroupedLsqProblem& problem,
   }
   out.ok = out.blocks_used >= std::max<int>(3, options.blocks - 1);
   if (out.blocks_used < 2) {
-    out.message = fmt::format("jackknife: {} of {} leave-one-out solves succeeded",
-                              out.blocks_used, nb);
+    out.message =
+        fmt::format("jackknife: {} of {} leave-one-out solves succeeded", out.blocks_used, nb);
     out.ok = false;
     return out;
   }

@@ -32,8 +32,7 @@ struct JackknifeResult {
 /// options.blocks blocks of consecutive rows (block edges fall between groups, so that a frame is
 /// never split). Leave-one-out solves run in parallel; the result does not depend on the thread
 /// count. Throws std::invalid_argument on invalid options.
-JackknifeResult jackknife_covariance(const GroupedLsqProblem& problem,
-                                     const GroupedLsqOptions& lsq,
+JackknifeResult jackknife_covariance(const GroupedLsqProblem& problem, const GroupedLsqOptions& lsq,
                                      const JackknifeOptions& options = {});
 
 }  // namespace xcal::registration

@@ -197,8 +197,8 @@ TrajectoryFitResult fit_trajectory_correction(const lidar::World& world,
       Eigen::Matrix<double, 6, 1> scale;
       for (int k = 0; k < 6; ++k) {
         const double formal = out.anchor.covariance(k, k);
-        scale[k] = formal > 0.0 ? std::sqrt(std::max(1.0, out.jackknife.covariance(k, k) / formal))
-                                : 1.0;
+        scale[k] =
+            formal > 0.0 ? std::sqrt(std::max(1.0, out.jackknife.covariance(k, k) / formal)) : 1.0;
       }
       out.anchor.covariance = scale.asDiagonal() * out.anchor.covariance * scale.asDiagonal();
     }

@@ -46,8 +46,7 @@ TrajectoryCorrection correction_at(const std::vector<TrajectoryAnchor>& anchors,
 /// its anchors' covariances: c is linear in each anchor's (c0, c1 rate_scale_s) through the
 /// Hermite weights (or the line beyond the outermost anchor), and the anchors are independent
 /// (different OLA scans).
-Eigen::Matrix3d correction_covariance(const std::vector<TrajectoryAnchor>& anchors,
-                                      double t_tdb_s);
+Eigen::Matrix3d correction_covariance(const std::vector<TrajectoryAnchor>& anchors, double t_tdb_s);
 
 /// The world with the spacecraft trajectory corrected at every ephemeris sample (position plus
 /// c, velocity plus c_dot); the world itself without anchors.
@@ -104,7 +103,7 @@ struct TrajectoryFitResult {
     return last_step.status == LsqStatus::kConverged ||
            last_step.status == LsqStatus::kMaxIterations;
   }
-  std::string message;  ///< the last solve's message and the number of steps
+  std::string message;        ///< the last solve's message and the number of steps
   JackknifeResult jackknife;  ///< of the last step's linear problem (when options.jackknife)
 };
 

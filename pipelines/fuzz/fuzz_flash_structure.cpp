@@ -584,6 +584,77 @@ Id make_dcpl(FuzzedDataProvider& in, const Plan& plan, const std::vector<hsize_t
   return dcpl;
 }
 
+/// Something other than a dataset where dataset d belongs (kind 11..15).
+void add_non_dataset(FuzzedDataProvider& in, hid_t file, Dataset d, int kind) {
+  const char* name = kNames[d];
+  switch (kind) {
+    case 11:  // absent
+      return;
+    case 12: {  // a group of that name
+      Id g(H5Gcreate2(file, name, H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT), H5Gclose);
+      return;
+    }
+    case 13:  // a soft link, dangling or to another dataset (maybe one of the same shape)
+      H5Lcreate_soft(in.ConsumeBool() ? "/nowhere" : kNames[in.ConsumeIntegralInRange<int>(0, 5)],
+                     file, name, H5P_DEFAULT, H5P_DEFAULT);
+      return;
+    case 14:  // a hard link to an earlier dataset
+      if (d > 0) {
+        H5Lcreate_hard(file, kNames[in.ConsumeIntegralInRange<int>(0, d - 1)], file, name,
+                       H5P_DEFAULT, H5P_DEFAULT);
+      }
+      return;
+    default:  // an external link: to a missing file, or back into this file
+      H5Lcreate_external(in.ConsumeBool() ? "xcal-fuzz-missing.h5" : "input.h5",
+                         kNames[in.ConsumeIntegralInRange<int>(0, 5)], file, name, H5P_DEFAULT,
+                         H5P_DEFAULT);
+      return;
+  }
+}
+
+/// The values of dataset d (created as ds with `count` elements of `type`, `bytes` in all).
+void write_values(FuzzedDataProvider& in, hid_t ds, Dataset d, const Type& type,
+                  std::uint64_t count, std::size_t bytes, bool writable, bool readable, Plan& plan,
+                  std::mt19937& rng) {
+  if (d == kT) {
+    // The epochs are chosen even when they are not written: the input stays aligned.
+    std::vector<double> t = make_epochs(in, plan, writable ? static_cast<std::size_t>(count) : 0);
+    const bool small =
+        plan.h <= 65536 && plan.w <= 65536 &&
+        plan.n <= kMaxSamplesWithEpochs / std::max<std::uint64_t>(1, plan.h * plan.w);
+    if (!writable || !small || !type.numeric || !readable) {
+      plan.valid = false;
+      return;
+    }
+    if (count > 0 && H5Dwrite(ds, H5T_NATIVE_DOUBLE, H5S_ALL, H5S_ALL, H5P_DEFAULT, t.data()) < 0) {
+      plan.valid = false;
+      return;
+    }
+    if (!epochs_acceptable(t)) plan.valid = false;
+    plan.epochs = std::move(t);
+    return;
+  }
+  const int content = in.ConsumeIntegralInRange<int>(0, 3);
+  if (!writable || count == 0 || content == 3 || !readable) return;  // fill values
+  if (type.numeric && content <= 1) {  // doubles converted by HDF5 (clipped where out of range)
+    std::vector<double> v(static_cast<std::size_t>(count));
+    for (std::size_t i = 0; i < v.size(); ++i) {
+      v[i] = content == 0 ? nice_value(d, i, rng) : special_value(in);
+    }
+    if (H5Dwrite(ds, H5T_NATIVE_DOUBLE, H5S_ALL, H5S_ALL, H5P_DEFAULT, v.data()) < 0) {
+      plan.valid = false;
+    }
+    return;
+  }
+  if (type.raw_ok) {  // raw element bits from the input (NaN payloads, denormals, ...)
+    std::vector<std::uint8_t> raw = in.ConsumeBytes<std::uint8_t>(bytes);
+    raw.resize(bytes, 0x7f);
+    if (H5Dwrite(ds, type.id.get(), H5S_ALL, H5S_ALL, H5P_DEFAULT, raw.data()) < 0) {
+      plan.valid = false;
+    }
+  }
+}
+
 /// One of the six datasets, or something in its place. Updates the plan.
 void add_dataset(FuzzedDataProvider& in, hid_t file, Dataset d, Plan& plan, std::mt19937& rng) {
   const char* name = kNames[d];
@@ -592,29 +663,8 @@ void add_dataset(FuzzedDataProvider& in, hid_t file, Dataset d, Plan& plan, std:
   const int kind = spoiled ? in.ConsumeIntegralInRange<int>(0, 15) : 0;
   if (kind >= 11) {
     plan.valid = false;
-    switch (kind) {
-      case 11:  // absent
-        return;
-      case 12: {  // a group of that name
-        Id g(H5Gcreate2(file, name, H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT), H5Gclose);
-        return;
-      }
-      case 13:  // a soft link, dangling or to another dataset (maybe one of the same shape)
-        H5Lcreate_soft(in.ConsumeBool() ? "/nowhere" : kNames[in.ConsumeIntegralInRange<int>(0, 5)],
-                       file, name, H5P_DEFAULT, H5P_DEFAULT);
-        return;
-      case 14:  // a hard link to an earlier dataset
-        if (d > 0) {
-          H5Lcreate_hard(file, kNames[in.ConsumeIntegralInRange<int>(0, d - 1)], file, name,
-                         H5P_DEFAULT, H5P_DEFAULT);
-        }
-        return;
-      default:  // an external link: to a missing file, or back into this file
-        H5Lcreate_external(in.ConsumeBool() ? "xcal-fuzz-missing.h5" : "input.h5",
-                           kNames[in.ConsumeIntegralInRange<int>(0, 5)], file, name, H5P_DEFAULT,
-                           H5P_DEFAULT);
-        return;
-    }
+    add_non_dataset(in, file, d, kind);
+    return;
   }
   // A dataset: unspoiled, a type of the right class (for the epochs a float64); spoiled, any.
   int code = kSpecType[d];
@@ -672,44 +722,7 @@ void add_dataset(FuzzedDataProvider& in, hid_t file, Dataset d, Plan& plan, std:
     plan.valid = false;
     return;
   }
-  if (d == kT) {
-    // The epochs are chosen even when they are not written: the input stays aligned.
-    std::vector<double> t = make_epochs(in, plan, writable ? static_cast<std::size_t>(count) : 0);
-    const bool small =
-        plan.h <= 65536 && plan.w <= 65536 &&
-        plan.n <= kMaxSamplesWithEpochs / std::max<std::uint64_t>(1, plan.h * plan.w);
-    if (!writable || !small || !type.numeric || !readable) {
-      plan.valid = false;
-      return;
-    }
-    if (count > 0 &&
-        H5Dwrite(ds.get(), H5T_NATIVE_DOUBLE, H5S_ALL, H5S_ALL, H5P_DEFAULT, t.data()) < 0) {
-      plan.valid = false;
-      return;
-    }
-    if (!epochs_acceptable(t)) plan.valid = false;
-    plan.epochs = std::move(t);
-    return;
-  }
-  const int content = in.ConsumeIntegralInRange<int>(0, 3);
-  if (!writable || count == 0 || content == 3 || !readable) return;  // fill values
-  if (type.numeric && content <= 1) {  // doubles converted by HDF5 (clipped where out of range)
-    std::vector<double> v(static_cast<std::size_t>(count));
-    for (std::size_t i = 0; i < v.size(); ++i) {
-      v[i] = content == 0 ? nice_value(d, i, rng) : special_value(in);
-    }
-    if (H5Dwrite(ds.get(), H5T_NATIVE_DOUBLE, H5S_ALL, H5S_ALL, H5P_DEFAULT, v.data()) < 0) {
-      plan.valid = false;
-    }
-    return;
-  }
-  if (type.raw_ok) {  // raw element bits from the input (NaN payloads, denormals, ...)
-    std::vector<std::uint8_t> raw = in.ConsumeBytes<std::uint8_t>(bytes);
-    raw.resize(bytes, 0x7f);
-    if (H5Dwrite(ds.get(), type.id.get(), H5S_ALL, H5S_ALL, H5P_DEFAULT, raw.data()) < 0) {
-      plan.valid = false;
-    }
-  }
+  write_values(in, ds.get(), d, type, count, bytes, writable, readable, plan, rng);
 }
 
 /// Builds the file at `path` from the input; returns the plan (valid = must be readable).
