@@ -11,6 +11,7 @@
 #include <string>
 
 #include "lidar/errors.hpp"
+#include "pipelines/cli_checks.hpp"
 #include "pipelines/run.hpp"
 #include "pipelines/simulate.hpp"
 
@@ -66,7 +67,11 @@ int main(int argc, char** argv) {
   run_cmd->add_option("campaign", run.campaign_path, "campaign.toml")->required();
   run_cmd->add_option("--out", run.out_dir, "output folder (created)")->required();
   run_cmd->add_option("--threads", run.threads, "worker threads (0: all cores)")
+      ->check(CLI::NonNegativeNumber)
       ->capture_default_str();
+  bool force = false;
+  run_cmd->add_flag("--force", force,
+                    "replace an --out folder that holds a previous run (its contents are removed)");
   run_cmd->add_option("--truth", run.truth_path,
                       "truth.json of a simulated campaign, compared in the report");
   const std::map<std::string, xcal::registration::ClockTerms> clock_terms = {
@@ -83,6 +88,11 @@ int main(int argc, char** argv) {
       "--no-figures", [&](std::int64_t) { run.figures = false; },
       "skip the matplotlib figures (report.html has tables only)");
 
+  std::string report_out;
+  auto* report_cmd =
+      app.add_subcommand("report", "render OUT/report.html again from a run's report.json");
+  report_cmd->add_option("out", report_out, "the output folder of an xcal run")->required();
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -97,7 +107,19 @@ int main(int argc, char** argv) {
       std::printf("%s\n", summary.campaign_path.c_str());
       return 0;
     }
+    if (*report_cmd) {
+      const auto summary = xcal::pipelines::render_report(report_out, true);
+      for (const auto& w : summary.warnings) std::fprintf(stderr, "xcal: warning: %s\n", w.c_str());
+      std::printf("%s\n", summary.report_html.c_str());
+      return summary.warnings.empty() ? 0 : 1;
+    }
+    if (auto errors = xcal::pipelines::check_run_paths(
+            {run.campaign_path, run.out_dir, run.truth_path, force});
+        !errors.empty()) {
+      return report_options(errors);
+    }
     if (auto errors = run.validate(); !errors.empty()) return report_options(errors);
+    if (force) xcal::pipelines::clear_previous_run(run.out_dir);
     const auto summary = xcal::pipelines::run_campaign(run);
     std::printf("%s", summary.summary_table.c_str());
     for (const auto& w : summary.warnings) std::fprintf(stderr, "xcal: warning: %s\n", w.c_str());

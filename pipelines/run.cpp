@@ -75,11 +75,12 @@ Inputs load_inputs(const RunOptions& options, const Progress& progress, StageTim
   return in;
 }
 
-// The truth of a simulated campaign, read before any work so that a bad path fails at once.
+// A JSON file (the truth of a simulated campaign, read before any work so that a bad path fails
+// at once; a previous run's report.json); null for an empty path.
 json read_truth(const std::string& path) {
   if (path.empty()) return nullptr;
   std::ifstream in(path);
-  if (!in) throw lidar::InputError(path, "", "cannot open the truth file");
+  if (!in) throw lidar::InputError(path, "", "cannot open the file");
   try {
     return json::parse(in);
   } catch (const std::exception& e) {
@@ -278,6 +279,7 @@ void write_fallback_html(const std::string& path, const json& report, const std:
 // page of tables that says why.
 void render_html(const RunOptions& options, const Progress& progress, const json& report,
                  RunSummary* summary) {
+  // Figures read the tables: scripts/report.py, the fallback page otherwise.
   summary->report_html = options.out_dir + "/report.html";
   std::string why;
   if (options.figures) {
@@ -350,6 +352,20 @@ RunSummary run_campaign(const RunOptions& options) {
                                [&](std::ostream& o) { o << report.dump(2) << "\n"; });
   render_html(options, progress, report, &summary);
   summary.summary_table = brief_report(report, seconds_since(t_run));
+  return summary;
+}
+
+RunSummary render_report(const std::string& out_dir, bool progress) {
+  RunOptions options;
+  options.out_dir = out_dir;
+  const std::string path = out_dir + "/report.json";
+  const json report = read_truth(path);  // the same reading: a file, JSON, named on failure
+  if (report.is_null()) throw lidar::InputError(path, "", "missing");
+  Progress p;
+  p.on = progress && ::isatty(2);
+  RunSummary summary;
+  summary.report_json = path;
+  render_html(options, p, report, &summary);
   return summary;
 }
 

@@ -39,4 +39,9 @@ struct RunSummary {
 /// 2). Throws std::invalid_argument when options.validate() is not empty.
 RunSummary run_campaign(const RunOptions& options);
 
+/// `xcal report OUT`: renders OUT/report.html again from OUT/report.json and the tables under
+/// OUT/scans (scripts/report.py), e.g. after a change of the figures. Throws lidar::InputError
+/// when OUT/report.json is missing or not JSON.
+RunSummary render_report(const std::string& out_dir, bool progress);
+
 }  // namespace xcal::pipelines

@@ -15,9 +15,9 @@ struct JackknifeOptions {
   /// Blocks of consecutive observations (in problem order): each is left out once. Errors that
   /// are correlated within a block (the DTM's mismatch to the terrain under a stretch of track,
   /// slow attitude and trajectory errors) show in the scatter of the leave-one-out estimates,
-  /// which the formal covariance, built on independent pixels and frames, cannot see. 20 blocks:
-  /// the variance estimate has ~19 degrees of freedom (its SD ~16 %). >= 4.
-  int blocks = 20;
+  /// which the formal covariance, built on independent pixels and frames, cannot see. 10 blocks:
+  /// the variance estimate has ~9 degrees of freedom (its SD ~24 %) for ten extra fits. >= 4.
+  int blocks = 10;
   std::vector<std::string> validate() const;
 };
 

@@ -76,8 +76,9 @@ struct TrajectoryFitOptions {
   double min_abs_cos_incidence = 1e-3;
   /// The anchor's covariance: the formal one, each parameter's SD scaled up to the delete-a-block
   /// jackknife's over blocks of consecutive shots where that is larger (the DTM's mismatch under
-  /// a stretch of the raster is shared by its shots). false: formal only.
-  bool jackknife = true;
+  /// a stretch of the raster is shared by its shots). Off by default: it costs one fit per block
+  /// on 10^5 shots, and the anchors' sigmas (sub-millimetre) barely move a flash sigma.
+  bool jackknife = false;
   JackknifeOptions jackknife_options;
   /// Rows per parallel block when forming the partials (a performance setting only).
   std::size_t rows_per_block = 1024;
