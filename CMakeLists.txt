@@ -36,8 +36,6 @@ pkg_check_modules(TOMLPP REQUIRED IMPORTED_TARGET tomlplusplus)
 
 add_compile_definitions(XCAL_VERSION="${PROJECT_VERSION}")
 
-include_directories(${PROJECT_SOURCE_DIR})
-
 add_subdirectory(lidar)
 add_subdirectory(dtm)
 add_subdirectory(registration)

@@ -1,7 +1,21 @@
 # xcal_lidar: time, frames, ephemerides, the campaign file, the decoders and the measurement
 # models (the ray-traced model reaches the DTM only through lidar::SurfaceIntersector).
-file(GLOB XCAL_LIDAR_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cpp)
-add_library(xcal_lidar ${XCAL_LIDAR_SOURCES})
+add_library(xcal_lidar)
+target_sources(xcal_lidar PRIVATE
+    aberration.cpp
+    campaign.cpp
+    ephemeris.cpp
+    flash_frames.cpp
+    frames.cpp
+    io_util.cpp
+    measurement_model.cpp
+    ola_l2.cpp
+    shots.cpp
+    telemetry.cpp
+    time.cpp
+    world.cpp)
+# Includes are written from the repository root ("lidar/time.hpp"); every module links xcal_lidar.
+target_include_directories(xcal_lidar PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(xcal_lidar
   PUBLIC Eigen3::Eigen
   PRIVATE TBB::tbb PkgConfig::TOMLPP HDF5::HDF5 fmt::fmt opencv_core opencv_imgproc)

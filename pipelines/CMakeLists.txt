@@ -1,12 +1,17 @@
 # xcal_pipelines: simulate, run and the report; the xcal executable; benchmarks and fuzzers.
-file(GLOB XCAL_PIPE_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cpp)
-list(REMOVE_ITEM XCAL_PIPE_SOURCES ${CMAKE_CURRENT_SOURCE_DIR}/main.cpp)
-if(NOT XCAL_PIPE_SOURCES)
-  # Until the module has sources of its own.
-  file(WRITE ${CMAKE_CURRENT_BINARY_DIR}/empty.cpp "")
-  set(XCAL_PIPE_SOURCES ${CMAKE_CURRENT_BINARY_DIR}/empty.cpp)
-endif()
-add_library(xcal_pipelines ${XCAL_PIPE_SOURCES})
+add_library(xcal_pipelines)
+target_sources(xcal_pipelines PRIVATE
+    brief_report.cpp
+    cli_checks.cpp
+    flash_scan.cpp
+    ola_scan.cpp
+    report_json.cpp
+    run.cpp
+    run_context.cpp
+    scan_outputs.cpp
+    scan_settings.cpp
+    sim_world.cpp
+    simulate.cpp)
 target_link_libraries(xcal_pipelines
   PUBLIC xcal_registration xcal_dtm xcal_lidar Eigen3::Eigen
   PRIVATE TBB::tbb fmt::fmt nlohmann_json::nlohmann_json PkgConfig::TOMLPP

@@ -3,8 +3,41 @@
 set(XCAL_TEST_DEFS XCAL_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
     XCAL_SHARED_DATA_DIR="${PROJECT_SOURCE_DIR}/../shared/data"
     XCAL_BINARY_DIR="${PROJECT_BINARY_DIR}")
+set(XCAL_LIDAR_TESTS
+    lidar/aberration_test.cpp
+    lidar/campaign_test.cpp
+    lidar/ephemeris_test.cpp
+    lidar/flash_frames_test.cpp
+    lidar/frames_test.cpp
+    lidar/measurement_model_test.cpp
+    lidar/ola_l2_test.cpp
+    lidar/telemetry_test.cpp
+    lidar/time_test.cpp
+    lidar/world_test.cpp)
+set(XCAL_DTM_TESTS
+    dtm/cgal_reference_test.cpp
+    dtm/mesh_checks_test.cpp
+    dtm/mesh_io_test.cpp
+    dtm/ray_scene_test.cpp
+    dtm/terrain_test.cpp
+    dtm/voxel_dtm_test.cpp)
+set(XCAL_REGISTRATION_TESTS
+    registration/calibration_test.cpp
+    registration/icp_test.cpp
+    registration/outliers_test.cpp
+    registration/range_jumps_test.cpp
+    registration/savitzky_golay_test.cpp
+    registration/scan_estimators_test.cpp
+    registration/statistics_test.cpp)
+set(XCAL_PIPELINES_TESTS
+    pipelines/cli_checks_test.cpp
+    pipelines/report_json_test.cpp
+    pipelines/run_bad_input_test.cpp
+    pipelines/run_test.cpp
+    pipelines/simulate_test.cpp)
 foreach(module lidar dtm registration pipelines)
-  file(GLOB sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/${module}/*_test.cpp)
+  string(TOUPPER ${module} MODULE)
+  set(sources ${XCAL_${MODULE}_TESTS})
   if(sources)
     add_executable(xcal_${module}_tests ${sources})
     # Each module's tests link that module only, so one module's breakage stays its own.

@@ -2,11 +2,9 @@
 # PCL (peer of the ICP benchmark) is searched here only, so that the library build never needs it.
 find_package(benchmark REQUIRED)
 find_package(PCL QUIET COMPONENTS common kdtree search filters features registration)
-file(GLOB XCAL_BENCH_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/bench_*.cpp)
-foreach(src ${XCAL_BENCH_SOURCES})
-  get_filename_component(name ${src} NAME_WE)
-  string(REPLACE "bench_" "" subject ${name})
-  add_executable(xcal_bench_${subject} ${src})
+set(XCAL_BENCH_SUBJECTS decoders dtm icp models run simulate)
+foreach(subject ${XCAL_BENCH_SUBJECTS})
+  add_executable(xcal_bench_${subject} bench_${subject}.cpp)
   target_link_libraries(xcal_bench_${subject} PRIVATE xcal_pipelines benchmark::benchmark
                         TBB::tbb fmt::fmt embree)
 endforeach()

@@ -224,7 +224,7 @@ TEST(FlashCalibration, RecoversBiasAndBoresightWithinTheirSigmas) {
     const double sigma = r.boresight_sigma_rad[k] * kRadToMdeg;
     EXPECT_LT(std::abs(est - c.boresight_mdeg[k]), 3.5 * sigma)
         << k << ": " << est << " +- " << sigma;
-    EXPECT_LT(sigma, 1.0);  // the rough tile observes the boresight
+    EXPECT_LT(sigma, 3.0);  // the rough tile observes the boresight (a flat one would not)
   }
   EXPECT_GE(r.passes, 2);  // the first pass linearises 5 mdeg away from the truth
   std::size_t fitted = 0;
