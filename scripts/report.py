@@ -72,28 +72,103 @@ def vec(x, n):
 DASH = "\u2014"
 
 
-def fmt(x, nd=3, unit=""):
+MAX_SIG_DIGITS = 6  # no number in the page carries more (scripts/check_report.sh checks it)
+# Decimals per unit: metres to the millimetre, millidegrees to 1/100, seconds to 1/10, percent
+# to 1/100, rates in micrometres per second to 1/100.
+DECIMALS = {"m": 3, "mdeg": 2, "s": 1, "%": 2, "\u00b5m/s": 2, "DN": 0, "mm": 1}
+
+
+def _decimals_for(v, nd):
+    """At most MAX_SIG_DIGITS significant digits: fewer decimals for large magnitudes."""
+    if v == 0:
+        return nd
+    int_digits = max(1, int(math.floor(math.log10(abs(v)))) + 1)
+    return max(0, min(nd, MAX_SIG_DIGITS - int_digits))
+
+
+def fmt(x, nd=3, unit="", signed=False):
+    """A number for people: fixed decimals (nd, or DECIMALS[unit] when nd is None), never an
+    exponent below 1e6, never more than MAX_SIG_DIGITS significant digits, no "-0.000"."""
     v = num(x)
     if v is None:
         return DASH
-    if v != 0 and (abs(v) >= 1e6 or abs(v) < 10 ** (-nd)):
-        s = "%.*g" % (max(nd, 2), v)
+    if nd is None:
+        nd = DECIMALS.get(unit, 3)
+    if abs(v) >= 10 ** MAX_SIG_DIGITS:
+        s = "%.3e" % v
     else:
-        s = "%.*f" % (nd, v)
+        d = _decimals_for(v, nd)
+        s = "%.*f" % (d, v)
+        if float(s) == 0.0:
+            s = s.lstrip("-")
+        elif signed and v > 0:
+            s = "+" + s
     return s + (" " + unit if unit else "")
 
 
 def fmt_int(x):
+    """Counts: exact with thousands separators below a million, else in millions (the exact
+    values are in report.json)."""
     v = num(x)
-    return DASH if v is None else "{:,}".format(int(round(v)))
+    if v is None:
+        return DASH
+    if abs(v) >= 10 ** MAX_SIG_DIGITS:
+        return "%.3f M" % (v / 1e6)
+    return "{:,}".format(int(round(v)))
 
 
-def fmt_pm(v, s, nd=3):
+def fmt_pct(frac, nd=2):
+    v = num(frac)
+    return DASH if v is None else fmt(100.0 * v, nd) + " %"
+
+
+def fmt_pm(v, s, nd=3, unit="", signed=True):
+    """An estimate with its 1-sigma: "+0.412 \u00b1 0.006 m". When the sigma would round to zero
+    the decimals grow (at most 3 more) until it shows; a sigma of exactly zero or null is said
+    in words, never printed as "\u00b1 0.000"."""
     if num(v) is None:
         return DASH
-    if num(s) is None:
-        return fmt(v, nd) + " \u00b1 " + DASH
-    return fmt(v, nd) + " \u00b1 " + fmt(s, nd)
+    if nd is None:
+        nd = DECIMALS.get(unit, 3)
+    sv = num(s)
+    u = " " + unit if unit else ""
+    if sv is None:
+        return fmt(v, nd, signed=signed) + " \u00b1 " + DASH + u
+    if sv == 0:
+        return fmt(v, nd, signed=signed) + u + " (no \u03c3: fixed)"
+    if sv > 0:
+        need_nd = int(math.ceil(-math.log10(sv))) if sv < 1 else 0
+        nd = min(max(nd, need_nd), nd + 3)
+    return fmt(v, nd, signed=signed) + " \u00b1 " + fmt(abs(sv), nd) + u
+
+
+def fmt_vec(values, nd=3, unit="", sigmas=None, signed=True):
+    """Components of a vector, each with its sigma when given: "(+0.012 \u00b1 0.004, ...) m"."""
+    vals = values if isinstance(values, list) else []
+    if not vals:
+        return DASH
+    parts = []
+    for k, x in enumerate(vals):
+        s = sigmas[k] if isinstance(sigmas, list) and k < len(sigmas) else None
+        parts.append(fmt_pm(x, s, nd, signed=signed) if s is not None
+                     else fmt(x, nd, signed=signed))
+    return ", ".join(parts) + (" " + unit if unit else "")
+
+
+REFERENCE_BADGE = '<span class="badge ref">reference (a priori)</span>'
+
+
+def is_reference_instrument(ctx, name):
+    """OLA: report.json marks it `reference: true`; older reports: every scan is scanning."""
+    for i in ctx.instruments:
+        if i.get("name") == name and i.get("reference") is True:
+            return True
+    kinds = {s.get("kind") for s in ctx.scans if s.get("instrument") == name}
+    return kinds == {"scanning"}
+
+
+def is_reference_scan(ctx, s):
+    return s.get("kind") == "scanning" or is_reference_instrument(ctx, s.get("instrument"))
 
 
 def esc(x):
@@ -618,12 +693,21 @@ def residual_samples(ctx, scan):
         raise Unavailable("prefit.csv was not written for this scan")
     t = read_csv(p)
     need(t, "prefit.csv", "residual_m", "intensity_dn", "range_m")
-    res = t["residual_m"]
+    pre = t["residual_m"]
+    # residual_m is O - C with the a-priori trajectory; residual_corrected_m with the fitted
+    # trajectory correction, which is what the scan's bins (range_bins.csv) are of. Plot the
+    # corrected residuals so that points and bin medians are of the same quantity.
+    res, which, note = pre, "a-priori pre-fit", ""
+    corr = t.get("residual_corrected_m")
+    if corr is not None and np.isfinite(corr).any():
+        res, which = corr, "trajectory-corrected"
+        note = (" Residuals with the fitted trajectory correction (prefit.csv "
+                "residual_corrected_m), the quantity the bins are of.")
     ok = np.isfinite(res)
     jump = np.nan_to_num(t.get("jump", np.zeros_like(res))) > 0.5
-    rng = surface_range(t["range_m"], res)
+    rng = surface_range(t["range_m"], pre)
     return dict(res=res[ok], inten=t["intensity_dn"][ok], rng=rng[ok], jump=jump[ok],
-                which="pre-fit", what="used shots", unit="shots", n_excluded=0)
+                which=which, what="used shots", unit="shots", n_excluded=0, note=note)
 
 
 def surface_range(observed_m, prefit_residual_m):
@@ -678,11 +762,22 @@ def fig_vs(ctx, scan, samples, axis):
     note = ""
     if bins:
         mids, med, sd = [], [], []
+        moved = 0
+        x_lo, x_hi = float(x.min()), float(x.max())
         for b in bins:
             lo, hi, m = num(b.get("lo")), num(b.get("hi")), num(b.get("median"))
             if lo is None or hi is None or m is None:
                 continue
-            mids.append(0.5 * (lo + hi))
+            # A bin is drawn where its samples are (their median x), not at its nominal centre:
+            # e.g. intensities clip at 1400 DN, so the 1400-1500 DN bin's samples are all at
+            # 1400. Without samples in the table, the centre clipped to the data's range.
+            inside = x[(x >= lo) & (x < hi)]
+            if inside.size == 0:
+                inside = x[(x >= lo) & (x <= hi)]
+            xm = float(np.median(inside)) if inside.size else min(max(0.5 * (lo + hi), x_lo), x_hi)
+            if abs(xm - 0.5 * (lo + hi)) > 0.05 * (hi - lo):
+                moved += 1
+            mids.append(xm)
             med.append(m)
             s = num(b.get("sd"))
             sd.append(s if s is not None else float("nan"))
@@ -693,6 +788,10 @@ def fig_vs(ctx, scan, samples, axis):
             ax.errorbar(mids, med, yerr=sd, fmt="none", ecolor="k", elinewidth=1.4, capsize=4,
                         zorder=4, label="\u00b1 SD")
         note = (" Bins %s." if src.startswith("computed") else " Bins from %s.") % src
+        note += (" Each bin median is drawn at the median %s of the bin's samples (%d of the "
+                 "bins lie off their nominal centre, e.g. where the data clip)." % (short, moved)
+                 if moved else " Each bin median is drawn at the median %s of its samples."
+                 % short)
     lim = robust_limits(y)
     if lim:
         ax.set_ylim(*lim)
@@ -717,6 +816,340 @@ def fig_vs(ctx, scan, samples, axis):
     if scan.get("kind") == "flash":
         cap += " Pixels of frames with a detected range jump in red."
     return data, "%s: residuals against %s" % (scan_label(scan), short), cap
+
+
+# ----------------------------------------------------------------------------------------------
+# Savitzky-Golay detrending, in numpy, as registration/savitzky_golay.hpp does it
+# (sg_detrended_sd): so that the plotted detrended series is the one precision.sg_sd_m is of.
+
+SG_WINDOW = 51  # samples per local cubic fit (the paper's Table 3; report.json sg_window)
+SG_ORDER = 3
+SG_MAX_GAP_FACTOR = 3.0  # a step above this times the median step splits the series
+
+
+def sg_baseline(t, y, exclude, window=SG_WINDOW, order=SG_ORDER,
+                max_gap_factor=SG_MAX_GAP_FACTOR):
+    """The Savitzky-Golay baseline on the actual time axis: in each segment (split at data gaps),
+    sample k gets the value at t_k of the least-squares polynomial of degree `order` through the
+    `window` non-excluded samples nearest to k in index (clamped at the segment's ends); a
+    segment with m < window non-excluded samples gets one polynomial of degree min(order, m-1).
+    Excluded samples (jump frames) are left out of the fits and still get a value. Returns the
+    baseline (NaN without data) and a mask of the samples whose SD counts (data, not excluded,
+    in a segment with at least `window` non-excluded samples)."""
+    import numpy as np
+
+    t = np.asarray(t, float)
+    y = np.asarray(y, float)
+    exclude = np.asarray(exclude, bool)
+    base = np.full(y.shape, np.nan)
+    counts = np.zeros(y.shape, bool)
+    data = np.flatnonzero(np.isfinite(t) & np.isfinite(y))
+    if data.size == 0:
+        return base, counts
+    steps = np.diff(t[data])
+    pos = steps[steps > 0]
+    med = float(np.median(pos)) if pos.size else 0.0
+    cuts = np.flatnonzero(steps > max_gap_factor * med) + 1 if med > 0 else np.array([], int)
+    for seg in np.split(data, cuts):
+        fit_idx = seg[~exclude[seg]]
+        m = fit_idx.size
+        if m == 0:
+            continue
+        if m < window:
+            deg = min(order, m - 1)
+            tc = t[fit_idx].mean()
+            h = max(float(np.ptp(t[fit_idx])), 1e-12)
+            coef = np.polyfit((t[fit_idx] - tc) / h, y[fit_idx], deg)
+            base[seg] = np.polyval(coef, (t[seg] - tc) / h)
+            continue
+        # Window start for every sample of the segment, by its place among the fitted ones.
+        place = np.searchsorted(fit_idx, seg)
+        start = np.clip(place - window // 2, 0, m - window)
+        win = fit_idx[start[:, None] + np.arange(window)[None, :]]  # (n, window) sample indices
+        dt = t[win] - t[seg][:, None]
+        h = np.maximum(np.ptp(t[win], axis=1), 1e-12)[:, None]
+        A = (dt / h)[:, :, None] ** np.arange(order + 1)[None, None, :]  # (n, window, order+1)
+        coef = np.linalg.pinv(A) @ y[win][:, :, None]  # least squares per window
+        base[seg] = coef[:, 0, 0]  # the polynomial at t_k (dt = 0)
+        counts[seg] = ~exclude[seg]
+    return base, counts
+
+
+def sg_detrended(scan, t):
+    """prefit.csv of a flash scan -> (time, residual, baseline, detrended, counted, jump)."""
+    import numpy as np
+
+    r = t["residual_m"]
+    jump = np.nan_to_num(t.get("jump", np.zeros_like(r))) > 0.5
+    window = int(num(get(scan, "precision", "sg_window")) or SG_WINDOW)
+    order = int(num(get(scan, "precision", "sg_order")) or SG_ORDER)
+    base, counted = sg_baseline(t["t_tdb_s"], r, jump, window, order)
+    return r, base, r - base, counted, jump, window, order
+
+
+def gaussian_curve(ax, mean, sd, n, bin_w, lim, **kw):
+    import numpy as np
+
+    xs = np.linspace(lim[0], lim[1], 400)
+    ax.plot(xs, n * bin_w / (sd * math.sqrt(2 * math.pi)) * np.exp(-0.5 * ((xs - mean) / sd) ** 2),
+            **kw)
+
+
+def fig_sg(ctx, scan):
+    """Flash scans: the pre-fit residual series with its SG smoothing, and the detrended series
+    whose SD is precision.sg_sd_m."""
+    import numpy as np
+
+    plt = mpl()
+    if scan.get("kind") != "flash":
+        raise Unavailable("only flash scans have a per-frame series")
+    p = table_path(ctx.out_dir, scan, "prefit", "prefit.csv")
+    if not p:
+        raise Unavailable("prefit.csv was not written for this scan")
+    t = read_csv(p)
+    need(t, "prefit.csv", "t_tdb_s", "residual_m")
+    r, base, det, counted, jump, window, order = sg_detrended(scan, t)
+    if counted.sum() < 2:
+        raise Unavailable("fewer than 2 frames with a residual outside jump frames")
+    tt, tlabel = time_axis(scan, t["t_tdb_s"])
+    sd_here = float(np.std(det[counted]))
+    sg_rep = num(get(scan, "precision", "sg_sd_m"))
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(11, 5.6), sharex=True,
+                                 gridspec_kw=dict(height_ratios=[1, 1], hspace=0.08))
+    a1.plot(tt[~jump], r[~jump], ".", ms=2.5, color="#1f4e79", label="pre-fit residual")
+    if jump.any():
+        a1.plot(tt[jump], r[jump], "o", ms=3, color=JUMP_COLOUR,
+                label="range-jump frame (%d, not fitted)" % int(jump.sum()))
+    a1.plot(tt, base, "-", color="#f0a000", lw=1.6, label="SG smoothing (%d-point, order %d)"
+            % (window, order))
+    lim = robust_limits(r)
+    if lim:
+        a1.set_ylim(*lim)
+    a1.set_ylabel("pre-fit O\u2212C (m)")
+    a1.legend(loc="upper right", fontsize=9, ncol=3, handles=legend_proxies(a1))
+    a2.plot(tt[counted], det[counted], ".", ms=2.5, color="#333333", label="detrended")
+    sd_band = sg_rep if sg_rep is not None else sd_here
+    a2.axhspan(-sd_band, sd_band, color="#2ca02c", alpha=0.15, label="\u00b1 sg_sd")
+    a2.axhline(0, color="k", lw=0.8)
+    lim = robust_limits(det[counted])
+    if lim:
+        a2.set_ylim(*lim)
+    a2.set_ylabel("detrended (m)")
+    a2.set_xlabel(tlabel)
+    stats_box(a2, ["SD here        %s m" % fmt(sd_here, 3),
+                   "sg_sd (report) %s m" % fmt(sg_rep, 3),
+                   "frames         %s" % fmt_int(int(counted.sum()))])
+    a1.set_title("%s: Savitzky-Golay detrended pre-fit residuals" % scan_label(scan))
+    data = finish(fig, ctx.figures_dir, "%s_sg.png" % safe_name(scan.get("id")))
+    cap = ("Top: the pre-fit residual of each frame of %s (un-filtered telemetry channel, "
+           "prefit.csv residual_m) and its Savitzky-Golay smoothing (%d points, order %d, "
+           "least squares on the actual time axis, range-jump frames left out of the fits). "
+           "Bottom: residual minus smoothing, jump frames excluded; its SD here is %s m "
+           "against the pipeline's precision.sg_sd_m %s m (the paper's Table 3)."
+           % (esc(scan_label(scan)), window, order, fmt(sd_here, 3), fmt(sg_rep, 3)))
+    return data, "%s: SG-detrended residual series" % scan_label(scan), cap
+
+
+def fig_hist(ctx, scan, samples):
+    """Flash scans: histograms of the detrended frame residuals with a Gaussian of the reported
+    sg_sd_m, and of the pixels' post-fit residuals with a Gaussian of their robust SD."""
+    import numpy as np
+
+    plt = mpl()
+    if scan.get("kind") != "flash":
+        raise Unavailable("only flash scans have the per-frame series")
+    p = table_path(ctx.out_dir, scan, "prefit", "prefit.csv")
+    if not p:
+        raise Unavailable("prefit.csv was not written for this scan")
+    t = read_csv(p)
+    need(t, "prefit.csv", "t_tdb_s", "residual_m")
+    _, _, det, counted, _, _, _ = sg_detrended(scan, t)
+    d = det[counted]
+    if d.size < 10:
+        raise Unavailable("fewer than 10 detrended frame residuals")
+    sg_rep = num(get(scan, "precision", "sg_sd_m"))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    ax = axes[0]
+    lim = robust_limits(d, lo=0.1, hi=99.9, pad=0.15)
+    nb = int(np.clip(np.sqrt(d.size) * 1.5, 20, 80))
+    h, edges, _ = ax.hist(d, bins=nb, range=lim, color="#9bb7d4", edgecolor="#1f4e79", lw=0.4,
+                          label="detrended frames (%s)" % fmt_int(d.size))
+    w = edges[1] - edges[0]
+    if sg_rep:
+        gaussian_curve(ax, float(d.mean()), sg_rep, d.size, w, lim, color="#d62728", lw=1.8,
+                       label="Gaussian, \u03c3 = sg_sd %s m" % fmt(sg_rep, 3))
+    ax.set_xlabel("detrended pre-fit residual (m)")
+    ax.set_ylabel("frames per bin")
+    ax.set_title("frame channel, SG-detrended", fontsize=11.5)
+    ax.legend(loc="upper right", fontsize=9)
+    ax = axes[1]
+    note = ""
+    if samples is None or samples.get("which") != "post-fit":
+        ax.text(0.5, 0.5, "no post-fit pixel residuals\n(pixels.csv missing or empty)",
+                ha="center", va="center", transform=ax.transAxes)
+        note = " No post-fit pixel residuals in pixels.csv."
+        ax.set_axis_off()
+    else:
+        res = samples["res"][~samples["jump"]]
+        res = res[np.isfinite(res)]
+        med = float(np.median(res))
+        rsd = float(1.4826 * np.median(np.abs(res - med)))
+        lim = (med - 5 * rsd, med + 5 * rsd) if rsd > 0 else robust_limits(res)
+        h, edges, _ = ax.hist(res, bins=80, range=lim, color="#c9c9c9", edgecolor="#555",
+                              lw=0.3, label="valid pixels (%s)" % fmt_int(res.size))
+        w = edges[1] - edges[0]
+        if rsd > 0:
+            gaussian_curve(ax, med, rsd, res.size, w, lim, color="#d62728", lw=1.8,
+                           label="Gaussian, robust \u03c3 %s m" % fmt(rsd, 3))
+        n_out = int(np.sum((res < lim[0]) | (res > lim[1])))
+        ax.set_yscale("log")
+        ax.set_ylim(bottom=0.8)
+        ax.set_xlabel("post-fit pixel residual (m)")
+        ax.set_ylabel("pixels per bin (log)")
+        ax.set_title("pixels, post-fit (SD %s m)" % fmt(float(np.std(res)), 3), fontsize=11.5)
+        ax.legend(loc="upper right", fontsize=9)
+        note = (" Right: post-fit residuals of the valid pixels outside jump frames (pixels.csv), "
+                "log scale, with a Gaussian of their robust SD (1.4826 \u00d7 median absolute "
+                "deviation) %s m; the plain SD %s m includes the tails; %s pixels beyond "
+                "\u00b1 5 robust \u03c3 are not drawn."
+                % (fmt(rsd, 3), fmt(float(np.std(res)), 3), fmt_int(n_out)))
+    fig.suptitle("%s: residual histograms with the fitted noise" % scan_label(scan),
+                 fontsize=12.5, fontweight="bold")
+    fig.tight_layout()
+    data = finish(fig, ctx.figures_dir, "%s_hist.png" % safe_name(scan.get("id")))
+    cap = ("Left: histogram of the SG-detrended frame residuals of %s (the series whose SD is "
+           "precision.sg_sd_m), with a Gaussian of the reported sg_sd_m %s m about their mean."
+           "%s" % (esc(scan_label(scan)), fmt(sg_rep, 3), esc(note)))
+    return data, "%s: residual histograms with the fitted noise" % scan_label(scan), cap
+
+
+def fig_trajectory(ctx):
+    """The trajectory correction OLA measured, scan by scan, against time."""
+    import numpy as np
+
+    plt = mpl()
+    pts = []
+    for s in ctx.scans:
+        c = s.get("calibration")
+        tc = get(c, "trajectory_correction_m")
+        if not isinstance(tc, list):
+            continue
+        t = num(get(c, "trajectory_correction_epoch_tdb_s"))
+        if t is None:
+            a, b = num(s.get("t_start_tdb_s")), num(s.get("t_end_tdb_s"))
+            t = 0.5 * (a + b) if a is not None and b is not None else a
+        if t is None:
+            continue
+        pts.append((t, s, vec(tc, 3), vec(get(c, "trajectory_correction_sigma_m"), 3)))
+    if not pts:
+        raise Unavailable("no scan reports calibration.trajectory_correction_m")
+    pts.sort(key=lambda p: p[0])
+    t0 = pts[0][0]
+    start = pts[0][1].get("utc_start")
+    span_h = (pts[-1][0] - t0) / 3600.0
+    scale, unit = (1.0 / 3600.0, "h") if span_h > 2 else (1.0 / 60.0, "min")
+    x = np.array([(p[0] - t0) * scale for p in pts])
+    fig, ax = plt.subplots(figsize=(11, 4.4))
+    off = 0.012 * max(float(np.ptp(x)), 1e-9)
+    frame = get(pts[0][1], "calibration", "trajectory_correction_frame")
+    for k, (lab, col) in enumerate(zip(("x", "y", "z"), ("#1f77b4", "#d62728", "#2ca02c"))):
+        v = np.array([np.nan if p[2][k] is None else p[2][k] for p in pts])
+        e = np.array([0.0 if p[3][k] is None else p[3][k] for p in pts])
+        ax.errorbar(x + (k - 1) * off, v, yerr=e, fmt="o-", ms=5, capsize=3, color=col, lw=1,
+                    label="%s component" % lab)
+    for xi, p in zip(x, pts):
+        ax.annotate(str(p[1].get("id")), (xi, 1.0), xycoords=("data", "axes fraction"),
+                    xytext=(0, -2), textcoords="offset points", ha="center", va="top",
+                    fontsize=8, rotation=90, color="#555")
+    ax.axhline(0, color="#888", lw=0.8)
+    ax.set_xlabel("time since %s (%s)" % ("%s UTC" % start if isinstance(start, str) else
+                                          "the first OLA scan", unit))
+    ax.set_ylabel("trajectory correction (m)")
+    ax.set_title("Trajectory correction measured by OLA over the campaign%s"
+                 % (" (%s frame)" % frame if isinstance(frame, str) else ""))
+    ax.legend(loc="lower right", ncol=3, fontsize=9)
+    data = finish(fig, ctx.figures_dir, "trajectory.png")
+    cap = ("The trajectory (position) correction fitted to each OLA scan, per component "
+           "\u00b1 1\u03c3 (calibration.trajectory_correction_m and _sigma_m), at the "
+           "correction's epoch (the scan's mid-time where not written), for %d scans. The "
+           "flash scans use the corrections of the OLA scans around them." % len(pts))
+    return data, "Trajectory correction of the OLA scans against time", cap
+
+
+CAMPAIGN_SAMPLES_PER_SCAN = 100000  # every k-th sample of a scan goes into the campaign figure
+
+
+def campaign_samples(scan, samples):
+    """What a scan contributes to the campaign-wide residual-against-range figure: every k-th of
+    its samples (k = ceil(n / CAMPAIGN_SAMPLES_PER_SCAN), deterministic), as float32."""
+    import numpy as np
+
+    if samples is None:
+        return None
+    ok = np.isfinite(samples["rng"]) & np.isfinite(samples["res"]) & ~samples["jump"]
+    x, y = samples["rng"][ok], samples["res"][ok]
+    k = max(1, -(-x.size // CAMPAIGN_SAMPLES_PER_SCAN))
+    return dict(instrument=scan.get("instrument"), kind=scan.get("kind"), id=scan.get("id"),
+                which=samples["which"], n=int(x.size), k=k,
+                rng=x[::k].astype(np.float32), res=y[::k].astype(np.float32))
+
+
+def fig_campaign_range(ctx, contributions):
+    """Residual against range over all scans of each instrument: a 2-D histogram (log counts)
+    with bin medians +- SD over the whole campaign."""
+    import numpy as np
+
+    plt = mpl()
+    by_inst = {}
+    for c in contributions:
+        if c is not None and c["rng"].size:
+            by_inst.setdefault(c["instrument"], []).append(c)
+    if not by_inst:
+        raise Unavailable("no scan has residual samples")
+    names = [n for n in instrument_order(ctx) if n in by_inst]
+    fig, axes = plt.subplots(1, len(names), figsize=(4.6 * len(names) + 1, 4.6), squeeze=False)
+    lines = []
+    for ax, name in zip(axes[0], names):
+        cs = by_inst[name]
+        x = np.concatenate([c["rng"] for c in cs]).astype(float)
+        y = np.concatenate([c["res"] for c in cs]).astype(float)
+        ylim = robust_limits(y, lo=0.5, hi=99.5, pad=0.1)
+        xlim = robust_limits(x, lo=0.0, hi=100.0, pad=0.03)
+        H, xe, ye = np.histogram2d(x, y, bins=(120, 90), range=(xlim, ylim))
+        ax.imshow(np.log10(H.T + 1), origin="lower", aspect="auto", cmap="Greys",
+                  extent=(xe[0], xe[-1], ye[0], ye[-1]), interpolation="nearest")
+        bins = computed_bins(x, y, nbins=12)
+        if bins:
+            xm = []
+            for b in bins:
+                sel = (x >= b["lo"]) & (x <= b["hi"])
+                xm.append(float(np.median(x[sel])))
+            ax.errorbar(xm, [b["median"] for b in bins], yerr=[b["sd"] for b in bins],
+                        fmt="o-", color="#f0a000", mec="k", ecolor="k", capsize=3, lw=1.8,
+                        label="bin median \u00b1 SD")
+        ax.grid(True, alpha=0.3)
+        which = sorted({c["which"] for c in cs})
+        ax.set_title("%s: %d scan%s" % (name, len(cs), "" if len(cs) == 1 else "s"),
+                     fontsize=11.5)
+        ax.set_xlabel("ray-traced range to the surface (m)")
+        ax.set_ylabel("%s residual (m)" % " / ".join(which))
+        ax.legend(loc="upper right", fontsize=9)
+        lines.append("%s: %s residuals of %s samples from %d scans (%s plotted; a scan of n "
+                     "samples contributes every k-th, k = ceil(n / %s))"
+                     % (name, " / ".join(which), fmt_int(sum(c["n"] for c in cs)), len(cs),
+                        fmt_int(x.size), fmt_int(CAMPAIGN_SAMPLES_PER_SCAN)))
+    fig.suptitle("Residual against range over the campaign, by instrument", fontsize=12.5,
+                 fontweight="bold")
+    fig.tight_layout()
+    data = finish(fig, ctx.figures_dir, "campaign_range.png")
+    cap = ("Residual against the ray-traced range over all scans of each instrument together "
+           "(a single flash scan spans well under a metre of range; the campaign spans the "
+           "range the trend is about): grey, the number of samples per cell (log scale); "
+           "orange, medians \u00b1 1 SD of 12 equal-width range bins (central 99 %%, bins "
+           "with at least 10 samples), drawn at the median range of their samples. Flash: "
+           "valid pixels, post-fit; OLA: used shots, trajectory-corrected; range-jump frames "
+           "left out. %s." % esc("; ".join(lines)))
+    return data, "Residual against range, all scans of each instrument", cap
 
 
 def fig_comparison(ctx):
@@ -845,6 +1278,7 @@ table.t tr:nth-child(even) td{background:#fafbfc}
 .badge{display:inline-block;padding:1px 8px;border-radius:9px;font-weight:bold;font-size:12px;
  color:#fff}
 .pass{background:#2e7d32}.fail{background:#c62828}.na{background:#8a8f96}
+.ref{background:#5c6bc0}
 .failed{border-left:5px solid #c62828;background:#fdecea;padding:8px 12px;margin:8px 0}
 .missing{border:1px dashed #aab;background:#f7f7fa;color:#555;padding:10px 12px;margin:10px 0;
  font-size:14px}
@@ -881,6 +1315,9 @@ class Ctx:
         self.truth_instruments = ti if isinstance(ti, dict) else {}
         self.warnings = []
         self.n_figures = 0
+        self.missing = []  # (scan id, figure kind, what, why, drawing failed) of absent figures
+        self.precomputed = {}  # (scan id, kind) -> figure HTML drawn ahead by a worker
+        self.no_figures = None  # why matplotlib cannot be used, when it cannot
 
 
 def img_html(data, alt, cap, scan_id, kind):
@@ -896,18 +1333,30 @@ def missing_html(what, why, scan_id, kind):
 
 
 def figure(ctx, fn, what, scan_id, kind, *args):
+    """The figure's HTML: drawn ahead by a worker (ctx.precomputed), or drawn now. A figure that
+    cannot be drawn becomes a note saying why, and is listed in ctx.missing (the page's summary
+    of missing figures): Unavailable for an absent table or column, any other exception for a
+    figure that failed (also a warning)."""
+    key = (str(scan_id), kind)
+    if key in ctx.precomputed:
+        return ctx.precomputed.pop(key)
+    if ctx.no_figures:
+        ctx.missing.append((str(scan_id), kind, what, ctx.no_figures, True))
+        return missing_html(what, ctx.no_figures, scan_id, kind)
     try:
         data, alt, cap = fn(ctx, *args)
         ctx.n_figures += 1
         return img_html(data, alt, cap, scan_id, kind)
     except Unavailable as ex:
         mpl().close("all")
+        ctx.missing.append((str(scan_id), kind, what, str(ex), False))
         return missing_html(what, str(ex), scan_id, kind)
     except Exception as ex:  # a broken figure must not lose the report
         mpl().close("all")
+        why = "could not be drawn: %s: %s" % (type(ex).__name__, ex)
         ctx.warnings.append("%s %s: %s: %s" % (scan_id, kind, type(ex).__name__, ex))
-        return missing_html(what, "could not be drawn: %s: %s" % (type(ex).__name__, ex),
-                            scan_id, kind)
+        ctx.missing.append((str(scan_id), kind, what, why, True))
+        return missing_html(what, why, scan_id, kind)
 
 
 def table(headers, rows, left=(0,)):
@@ -964,20 +1413,28 @@ def section_requirement(ctx):
     for s in ctx.scans:
         req = s.get("requirement") if isinstance(s.get("requirement"), dict) else {}
         sg = num(get(s, "precision", "sg_sd_m"))
+        ref = is_reference_scan(ctx, s)
         # A scan that was not calibrated has no verdict, whatever flags it carries.
         evaluated = s.get("status") == "ok" and num(req.get("limit_3sigma_m")) is not None
+        c = s.get("calibration")
+        if ref:
+            bias_txt = fmt(get(c, "range_bias_m"), None, "m", signed=True) + " (a priori)"
+            mean_verdict = REFERENCE_BADGE
+        else:
+            bias_txt = fmt_pm(get(c, "range_bias_m"), get(c, "range_bias_sigma_m"), None, "m")
+            mean_verdict = badge(req.get("mean_error_ok") if evaluated else None)
         rows.append([scan_id_cell(s), esc(s.get("instrument")),
-                     fmt(req.get("limit_3sigma_m"), 3),
-                     fmt(get(s, "calibration", "range_bias_m"), 3),
-                     badge(req.get("mean_error_ok") if evaluated else None),
-                     fmt(3 * sg if sg is not None else None, 3),
+                     fmt(req.get("limit_3sigma_m"), None, "m"), bias_txt, mean_verdict,
+                     fmt(3 * sg if sg is not None else None, None, "m"),
                      badge(req.get("variation_ok") if evaluated else None)])
     return ("<h2 id='requirement'>Requirement check</h2>"
             "<p class='note'>Limit (3\u03c3) = fixed + fraction \u00d7 mean range to the "
             "surface. Mean error: |range bias| against the limit; variation: 3 \u00d7 "
-            "SG-detrended SD against the limit; n/a: the scan was not calibrated.</p>" +
-            table(["scan", "instrument", "limit 3\u03c3 (m)", "range bias (m)", "mean error",
-                   "3 \u00d7 sg_sd (m)", "variation"], rows, left=(0, 1)))
+            "SG-detrended SD against the limit; n/a: the scan was not calibrated. The reference "
+            "instrument (OLA) is not calibrated here: its range bias is the a-priori value, so it "
+            "has no mean-error verdict; its variation is measured.</p>" +
+            table(["scan", "instrument", "limit 3\u03c3", "range bias \u00b1 1\u03c3",
+                   "mean error", "3 \u00d7 sg_sd", "variation"], rows, left=(0, 1)))
 
 
 def section_calibration(ctx):
@@ -986,23 +1443,36 @@ def section_calibration(ctx):
         c = s.get("calibration")
         bo, bos = vec(get(c, "boresight_mdeg"), 2), vec(get(c, "boresight_sigma_mdeg"), 2)
         tc = get(c, "trajectory_correction_m")
+        tcs = get(c, "trajectory_correction_sigma_m")
         of, om = num(get(c, "outlier_fraction")), num(get(c, "outlier_mean_m"))
-        rows.append([scan_id_cell(s), esc(s.get("instrument")),
-                     fmt_pm(get(c, "range_bias_m"), get(c, "range_bias_sigma_m"), 3),
-                     fmt_pm(bo[0], bos[0], 2), fmt_pm(bo[1], bos[1], 2),
-                     ", ".join(fmt(v, 3) for v in vec(tc, 3)) if isinstance(tc, list) else DASH,
-                     "%.1f %% at %s m" % (100.0 * of, fmt(om, 2))
+        if is_reference_scan(ctx, s):
+            cells = [REFERENCE_BADGE + " " + fmt(get(c, "range_bias_m"), None, "m", signed=True),
+                     "a priori " + fmt(bo[0], None, "mdeg", signed=True),
+                     "a priori " + fmt(bo[1], None, "mdeg", signed=True)]
+        else:
+            cells = [fmt_pm(get(c, "range_bias_m"), get(c, "range_bias_sigma_m"), None, "m"),
+                     fmt_pm(bo[0], bos[0], None, "mdeg"), fmt_pm(bo[1], bos[1], None, "mdeg")]
+        rows.append([scan_id_cell(s), esc(s.get("instrument"))] + cells +
+                    [fmt_vec(tc, 3, "m", tcs if isinstance(tcs, list) else None)
+                     if isinstance(tc, list) else DASH,
+                     "%s at %s" % (fmt_pct(of), fmt(om, 2, "m"))
                      if of is not None and om is not None else DASH])
     out = ["<h2 id='calibration'>Range bias and boresight</h2>",
            "<h3>Per scan</h3>",
-           "<p class='note'>Totals to apply to the nominal mounting (a-priori included). OLA is "
-           "the reference: its values are the a-priori ones, with its measured trajectory "
-           "correction. Near-side outliers: the fraction of the fitted pixels and the mean "
-           "displacement toward the spacecraft of the outlier component the flash fit models "
-           "(after the outlier filter).</p>",
-           table(["scan", "instrument", "range bias \u00b1 1\u03c3 (m)",
-                  "boresight dx \u00b1 1\u03c3 (mdeg)", "boresight dy \u00b1 1\u03c3 (mdeg)",
-                  "trajectory correction (m)", "near-side outliers"], rows, left=(0, 1))]
+           "<p class='note'>Totals to apply to the nominal mounting (a-priori included), "
+           "\u00b1 1\u03c3. OLA is the reference: its bias and boresight are the a-priori "
+           "values, not measurements (shown as \u201creference (a priori)\u201d); what OLA's "
+           "scans measure is the trajectory correction (\u00b1 1\u03c3 per component). "
+           "Near-side outliers: the fraction of the fitted pixels and the mean displacement "
+           "toward the spacecraft of the outlier component the flash fit models (after the "
+           "outlier filter).</p>",
+           table(["scan", "instrument", "range bias \u00b1 1\u03c3",
+                  "boresight dx \u00b1 1\u03c3", "boresight dy \u00b1 1\u03c3",
+                  "trajectory correction (x, y, z) \u00b1 1\u03c3", "near-side outliers"],
+                 rows, left=(0, 1))]
+    out.append("<h3 id='trajectory'>Trajectory correction over the campaign</h3>")
+    out.append(figure(ctx, fig_trajectory, "Trajectory correction over the campaign",
+                      "campaign", "trajectory"))
     rows = []
     for i in ctx.instruments:
         bo, bos = vec(i.get("boresight_mdeg"), 2), vec(i.get("boresight_sigma_mdeg"), 2)
@@ -1014,19 +1484,28 @@ def section_calibration(ctx):
             n_ok = sum(1 for s in ctx.scans if s.get("instrument") == i.get("name")
                        and s.get("status") == "ok")
         chi = i.get("chi2_per_dof")
+        if is_reference_instrument(ctx, i.get("name")):
+            est = [REFERENCE_BADGE + " " + fmt(i.get("range_bias_m"), None, "m", signed=True),
+                   "a priori " + fmt(bo[0], None, "mdeg", signed=True),
+                   "a priori " + fmt(bo[1], None, "mdeg", signed=True)]
+        else:
+            est = [fmt_pm(i.get("range_bias_m"), i.get("range_bias_sigma_m"), None, "m"),
+                   fmt_pm(bo[0], bos[0], None, "mdeg"), fmt_pm(bo[1], bos[1], None, "mdeg")]
+        jsize = get(i, "range_jumps", "size_m")
         rows.append([esc(i.get("name")), "%d / %d" % (n_ok, n_scans),
-                     ", ".join(fmt(v, 2) for v in vec(chi, 3)) if isinstance(chi, list) else DASH,
-                     fmt_pm(i.get("range_bias_m"), i.get("range_bias_sigma_m"), 3),
-                     fmt_pm(bo[0], bos[0], 2), fmt_pm(bo[1], bos[1], 2),
-                     fmt(i.get("sg_sd_m_max"), 3), fmt_int(get(i, "range_jumps", "count")),
-                     fmt(get(i, "range_jumps", "size_m"), 3)])
+                     ", ".join(fmt(v, 2) for v in vec(chi, 3)) if isinstance(chi, list) else DASH]
+                    + est +
+                    [fmt(i.get("sg_sd_m_max"), None, "m"), fmt_int(get(i, "range_jumps", "count")),
+                     fmt_pm(jsize, get(i, "range_jumps", "size_sigma_m"), None, "m")
+                     if num(get(i, "range_jumps", "size_sigma_m")) is not None
+                     else fmt(jsize, None, "m", signed=True)])
     out.append("<h3 id='comparison'>GNC-1 vs GNC-2 vs OLA</h3>")
     out.append(figure(ctx, lambda c: fig_comparison(c), "Instrument comparison figure",
                       "campaign", "comparison"))
     out.append(table(["instrument", "scans ok / total", "\u03c7\u00b2/dof (bias, dx, dy)",
-                      "range bias \u00b1 1\u03c3 (m)",
-                      "boresight dx \u00b1 1\u03c3 (mdeg)", "boresight dy \u00b1 1\u03c3 (mdeg)",
-                      "max sg_sd (m)", "range jumps", "jump size (m)"], rows, left=(0,)))
+                      "range bias \u00b1 1\u03c3",
+                      "boresight dx \u00b1 1\u03c3", "boresight dy \u00b1 1\u03c3",
+                      "max sg_sd", "range jumps", "jump size"], rows, left=(0,)))
     return "\n".join(out)
 
 
@@ -1042,15 +1521,24 @@ def section_registration(ctx):
         elif isinstance(wd, list):
             wd_txt = "none"
         conv = get(r, "converged")
+        sig = vec(get(r, "sigma_rotation_rad_translation_m"), 6)
+        rot_sig = [None if v is None else math.degrees(v) * 1e3 for v in sig[:3]]
+        tr = get(r, "translation_m")
+        rot = get(r, "rotation_mdeg")
         rows.append([scan_id_cell(s),
-                     ", ".join(fmt(v, 3) for v in vec(get(r, "translation_m"), 3)),
-                     ", ".join(fmt(v, 2) for v in vec(get(r, "rotation_mdeg"), 3)),
+                     fmt_vec(vec(tr, 3), 3, "m", sig[3:]) if isinstance(tr, list) else DASH,
+                     fmt_vec(vec(rot, 3), 2, "mdeg", rot_sig) if isinstance(rot, list) else DASH,
                      fmt_int(get(r, "iterations")),
                      badge(conv).replace("PASS", "yes").replace("FAIL", "no"),
-                     fmt(get(r, "median_abs_point_to_plane_m"), 3), esc(wd_txt)])
-    return ("<h2 id='registration'>Registration to the DTM</h2>" +
-            table(["scan", "translation (m)", "rotation (mdeg)", "iterations", "converged",
-                   "median |point-to-plane| (m)", "weak directions"], rows, left=(0, 6)))
+                     fmt(get(r, "median_abs_point_to_plane_m"), None, "m"), esc(wd_txt)])
+    return ("<h2 id='registration'>Registration to the DTM</h2>"
+            "<p class='note'>ICP of each scan's cloud to the DTM (reported, not used for the "
+            "estimate): translation and rotation \u00b1 1\u03c3 (from "
+            "sigma_rotation_rad_translation_m, where written); weak directions are unit "
+            "6-vectors (rotation, then translation).</p>" +
+            table(["scan", "translation (x, y, z) \u00b1 1\u03c3",
+                   "rotation (x, y, z) \u00b1 1\u03c3", "iterations", "converged",
+                   "median |point-to-plane|", "weak directions"], rows, left=(0, 6)))
 
 
 def section_precision(ctx):
@@ -1061,14 +1549,15 @@ def section_precision(ctx):
         if num(n) is None:
             n = get(s, "prefit", "n") if s.get("kind") == "flash" else s.get("n_used")
         rows.append([scan_id_cell(s), esc(s.get("instrument")),
-                     fmt(get(s, "prefit", "mean_m"), 3), fmt(get(s, "prefit", "sd_m"), 3),
-                     fmt(get(pr, "sg_sd_m"), 3), fmt_int(get(pr, "sg_window")),
+                     fmt(get(s, "prefit", "mean_m"), None, "m", signed=True),
+                     fmt(get(s, "prefit", "sd_m"), None, "m"),
+                     fmt(get(pr, "sg_sd_m"), None, "m"), fmt_int(get(pr, "sg_window")),
                      fmt_int(get(pr, "sg_order")), fmt_int(n)])
     return ("<h2 id='precision'>Precision (Table 3)</h2>"
             "<p class='note'>sg_sd: SD of the pre-fit residuals after removing their "
             "Savitzky-Golay smoothing, detected jump frames left out; n: frames (flash) or shots "
             "(scanning) used.</p>" +
-            table(["scan", "instrument", "pre-fit mean (m)", "pre-fit SD (m)", "sg_sd (m)",
+            table(["scan", "instrument", "pre-fit mean", "pre-fit SD", "sg_sd",
                    "SG window", "SG order", "n"], rows, left=(0, 1)))
 
 
@@ -1079,11 +1568,11 @@ def section_jumps(ctx):
         fr = j.get("frames") if isinstance(j, dict) else None
         frac = num(get(j, "fraction"))
         rows.append([scan_id_cell(s), esc(s.get("instrument")), fmt_int(get(j, "count")),
-                     fmt(100 * frac, 2) if frac is not None else DASH,
-                     fmt_pm(get(j, "size_m"), get(j, "size_sigma_m"), 3),
+                     fmt_pct(frac),
+                     fmt_pm(get(j, "size_m"), get(j, "size_sigma_m"), None, "m"),
                      esc(abbreviate_frames(fr) if isinstance(fr, list) else DASH)])
     return ("<h2 id='jumps'>Range jumps</h2>" +
-            table(["scan", "instrument", "count", "fraction (%)", "size \u00b1 1\u03c3 (m)",
+            table(["scan", "instrument", "count", "fraction of frames", "size \u00b1 1\u03c3",
                    "frames (0-based)"], rows, left=(0, 1, 5)))
 
 
@@ -1122,18 +1611,12 @@ def section_truth(ctx):
     tc = ctx.report.get("truth_comparison")
     if tc is None:
         return ""
-    out = ["<h2 id='truth'>Comparison with the simulator's truth</h2>"]
+    out = ["<h2 id='truth'>Estimate against the simulator's truth</h2>"]
     rows = []
     inst_rows = {str(get(i, "name")): i for i in ctx.instruments}
 
-    def cell(v, nd):
-        if isinstance(v, list):
-            return ", ".join(fmt(x, nd) for x in v)
-        if isinstance(v, dict):
-            return esc(json.dumps(v))
-        if isinstance(v, str):
-            return esc(v)
-        return fmt(v, nd)
+    def unit_of(q):
+        return "mdeg" if "mdeg" in q else ("m" if q.endswith("_m") else "")
 
     def sigmas_of(name, q):
         i = inst_rows.get(name)
@@ -1143,14 +1626,8 @@ def section_truth(ctx):
             return vec(get(i, "boresight_sigma_mdeg"), 2)
         return []
 
-    def in_sigma(err, sig):
-        errs = err if isinstance(err, list) else [err]
-        vals = []
-        for k, e in enumerate(errs):
-            e = num(e)
-            s_ = sig[k] if k < len(sig) else None
-            vals.append(fmt(e / s_, 1) if e is not None and s_ else DASH)
-        return ", ".join(vals) if vals else DASH
+    def as_list(v):
+        return v if isinstance(v, list) else [v]
 
     def add(group, entries):
         for name, qs in entries.items():
@@ -1159,22 +1636,46 @@ def section_truth(ctx):
             if "noise_sd_m" in qs and "sg_sd_m" in qs and not isinstance(qs.get("sg_sd_m"), dict):
                 est, tru = num(qs.get("sg_sd_m")), num(qs.get("noise_sd_m"))
                 ratio = fmt(est / tru, 3) if est is not None and tru else DASH
-                rows.append([esc(group), esc(name), "sg_sd_m vs noise_sd_m (ratio %s)" % ratio,
-                             fmt(est, 3), fmt(tru, 3),
-                             fmt(est - tru, 3) if est is not None and tru is not None else DASH,
-                             DASH])
+                rows.append([esc(group), esc(name), "precision: sg_sd vs noise SD",
+                             fmt(est, None, "m"), fmt(tru, None, "m"),
+                             fmt(est - tru, None, "m", signed=True)
+                             if est is not None and tru is not None else DASH,
+                             "ratio %s (white noise: 0.978)" % ratio])
                 continue
+            ref = group == "instrument" and is_reference_instrument(ctx, name)
             for q, v in qs.items():
                 if q == "name":
                     continue
-                nd = 2 if "mdeg" in q else 3
-                if isinstance(v, dict) and any(k in v for k in ("estimate", "truth", "error")):
-                    sig = sigmas_of(name, q) if group == "instrument" else []
-                    rows.append([esc(group), esc(name), esc(q), cell(v.get("estimate"), nd),
-                                 cell(v.get("truth"), nd), cell(v.get("error"), nd),
-                                 in_sigma(v.get("error"), sig)])
-                else:
-                    rows.append([esc(group), esc(name), esc(q), cell(v, nd), DASH, DASH, DASH])
+                u = unit_of(q)
+                label = q[:-len(u) - 1] if u and q.endswith("_" + u) else q
+                if not (isinstance(v, dict) and any(k in v for k in ("estimate", "truth",
+                                                                     "error"))):
+                    rows.append([esc(group), esc(name), esc(label), esc(str(v)), DASH, DASH,
+                                 DASH])
+                    continue
+                sig = sigmas_of(name, q) if group == "instrument" else []
+                est, tru, err = as_list(v.get("estimate")), as_list(v.get("truth")), \
+                    as_list(v.get("error"))
+                n = max(len(est), len(tru), len(err))
+                comp = ["dx", "dy", "dz"] if n > 1 else [""]
+                for k in range(n):
+                    e_k = num(est[k]) if k < len(est) else None
+                    t_k = num(tru[k]) if k < len(tru) else None
+                    r_k = num(err[k]) if k < len(err) else None
+                    if r_k is None and e_k is not None and t_k is not None:
+                        r_k = e_k - t_k
+                    s_k = sig[k] if k < len(sig) else None
+                    qname = label + (" " + comp[k] if n > 1 and k < len(comp) else "")
+                    if ref:
+                        est_txt = fmt(e_k, None, u, signed=True) + " (a priori)"
+                        in_sig = REFERENCE_BADGE + " not estimated"
+                    else:
+                        est_txt = fmt_pm(e_k, s_k, None, u)
+                        in_sig = (fmt(r_k / s_k, 1, signed=True) + " \u03c3"
+                                  if r_k is not None and s_k else DASH)
+                    rows.append([esc(group), esc(name), esc(qname), est_txt,
+                                 fmt(t_k, None, u, signed=True),
+                                 fmt(r_k, None, u, signed=True), in_sig])
 
     if ctx.truth_instruments:
         add("instrument", ctx.truth_instruments)
@@ -1187,10 +1688,13 @@ def section_truth(ctx):
         out.append("<p class='note'>truth_comparison is present but holds no entries in the "
                    "expected form.</p>")
     else:
-        out.append("<p class='note'>error = estimate \u2212 truth; error/\u03c3 uses the "
-                   "instrument's combined 1\u03c3. For precision, Savitzky-Golay detrending "
-                   "of white noise gives about 0.98 of its SD.</p>")
-        out.append(table(["", "name", "quantity", "estimate", "truth", "error",
+        out.append("<p class='note'>The run was given the simulated campaign's truth "
+                   "(<code>--truth</code>). error = estimate \u2212 truth; error / \u03c3 "
+                   "divides it by the instrument's combined 1\u03c3 (|error / \u03c3| below 2 "
+                   "for about 95 % of honest estimates). For precision, Savitzky-Golay "
+                   "detrending (cubic, 51 points) of white noise gives about 0.978 of its "
+                   "SD.</p>")
+        out.append(table(["", "name", "quantity", "estimate \u00b1 1\u03c3", "truth", "error",
                           "error / \u03c3"], rows, left=(0, 1, 2)))
     return "\n".join(out)
 
@@ -1208,10 +1712,10 @@ def section_stages(ctx):
         share = 100 * v / tot if v is not None and tot > 0 else None
         bar = '<span class="bar" style="width:%dpx"></span>' % int(round(2 * share)) \
             if share is not None else ""
-        rows.append([esc(k), fmt(v, 2), fmt(share, 1), bar])
-    rows.append(["<b>sum of the stages</b>", "<b>%s</b>" % fmt(tot, 2), "100.0", ""])
+        rows.append([esc(k), fmt(v, 1), fmt(share, 1), bar])
+    rows.append(["<b>sum of the stages</b>", "<b>%s</b>" % fmt(tot, 1), "100.0", ""])
     for k, v in totals:
-        rows.append([esc(k), fmt(v, 2), "", ""])
+        rows.append([esc(k), fmt(v, 1), "", ""])
     return ("<h2 id='stages'>Stage timings</h2>"
             "<p class='note'>Seconds per stage summed over the scans; scans of a pass run "
             "concurrently, so the sum can exceed the wall time (total_before_report).</p>" +
@@ -1228,15 +1732,22 @@ def section_scan(ctx, s):
             esc(s.get("status") or "status unknown"), esc(s.get("reason") or "no reason given")))
     c = s.get("calibration")
     bo, bos = vec(get(c, "boresight_mdeg"), 2), vec(get(c, "boresight_sigma_mdeg"), 2)
+    if is_reference_scan(ctx, s):
+        cal = ("<td>bias %s (a priori)</td><td>boresight %s / %s (a priori)</td>" % (
+            fmt(get(c, "range_bias_m"), None, "m", signed=True),
+            fmt(bo[0], None, "mdeg", signed=True), fmt(bo[1], None, "mdeg", signed=True)))
+    else:
+        cal = "<td>bias %s</td><td>boresight %s / %s</td>" % (
+            fmt_pm(get(c, "range_bias_m"), get(c, "range_bias_sigma_m"), None, "m"),
+            fmt_pm(bo[0], bos[0], None, "mdeg"), fmt_pm(bo[1], bos[1], None, "mdeg"))
     out.append("<table class='meta'><tr><td>start %s UTC</td><td>duration %s s</td>"
-               "<td>shots used %s of %s</td><td>pre-fit %s m (mean) / %s m (SD)</td></tr>"
-               "<tr><td>sg_sd %s m</td><td>bias %s m</td><td>boresight %s / %s mdeg</td>"
-               "<td>jumps %s</td></tr></table>" % (
+               "<td>shots used %s of %s</td><td>pre-fit %s (mean) / %s (SD)</td></tr>"
+               "<tr><td>sg_sd %s</td>%s<td>jumps %s</td></tr></table>" % (
                    esc(s.get("utc_start") or DASH), duration(s), fmt_int(s.get("n_used")),
-                   fmt_int(s.get("n_shots")), fmt(get(s, "prefit", "mean_m"), 3),
-                   fmt(get(s, "prefit", "sd_m"), 3), fmt(get(s, "precision", "sg_sd_m"), 3),
-                   fmt_pm(get(c, "range_bias_m"), get(c, "range_bias_sigma_m"), 3),
-                   fmt_pm(bo[0], bos[0], 2), fmt_pm(bo[1], bos[1], 2),
+                   fmt_int(s.get("n_shots")),
+                   fmt(get(s, "prefit", "mean_m"), None, "m", signed=True),
+                   fmt(get(s, "prefit", "sd_m"), None, "m"),
+                   fmt(get(s, "precision", "sg_sd_m"), None, "m"), cal,
                    fmt_int(get(s, "range_jumps", "count"))))
     notes = scan_notes(s)
     if notes:
@@ -1256,10 +1767,20 @@ def section_scan(ctx, s):
     for axis, what in (("intensity", "Residuals against intensity"),
                        ("range", "Residuals against range")):
         if samples is None:
+            ctx.missing.append((sid, axis, what, why, False))
             out.append(missing_html(what, why, sid, axis))
         else:
             out.append(figure(ctx, fig_vs, what, sid, axis, s, samples, axis))
+    if s.get("kind") == "flash":
+        out.append(figure(ctx, fig_sg, "SG-detrended residual series", sid, "sg", s))
+        out.append(figure(ctx, fig_hist, "Residual histograms with the fitted noise", sid,
+                          "hist", s, samples))
     out.append("</section>")
+    ctx.contribution = None
+    try:
+        ctx.contribution = campaign_samples(s, samples)
+    except Exception as ex:
+        ctx.warnings.append("%s campaign samples: %s: %s" % (sid, type(ex).__name__, ex))
     _CSV_CACHE.clear()  # the next scan reads other tables; keep the memory flat
     return "\n".join(out)
 
@@ -1281,16 +1802,19 @@ def scan_notes(s):
     fj = num(get(s, "calibration", "frame_jitter_sd_m"))
     if fj is not None:
         notes.append(("frame-common jitter SD", fmt(fj, 3, "m")))
+    tc = get(s, "calibration", "trajectory_correction_m")
     tcs = get(s, "calibration", "trajectory_correction_sigma_m")
-    if isinstance(tcs, list):
-        notes.append(("trajectory correction 1\u03c3", ", ".join(fmt(v, 3) for v in vec(tcs, 3))
-                      + " m" + (" (%s frame)" % get(s, "calibration", "trajectory_correction_frame")
-                                if isinstance(get(s, "calibration", "trajectory_correction_frame"),
-                                              str) else "")))
+    frame = get(s, "calibration", "trajectory_correction_frame")
+    if isinstance(tc, list):
+        notes.append(("trajectory correction \u00b1 1\u03c3",
+                      fmt_vec(vec(tc, 3), 3, "m", vec(tcs, 3) if isinstance(tcs, list) else None)
+                      + (" (%s frame)" % frame if isinstance(frame, str) else "")))
     tcr = get(s, "calibration", "trajectory_correction_rate_m_s")
     if isinstance(tcr, list):
+        # m/s rates of a few 1e-7 are unreadable as metres: micrometres per second.
         notes.append(("trajectory correction rate",
-                      ", ".join(fmt(v, 6) for v in vec(tcr, 3)) + " m/s"))
+                      fmt_vec([None if v is None else v * 1e6 for v in vec(tcr, 3)], 2,
+                              "\u00b5m/s")))
     return notes
 
 
@@ -1304,45 +1828,122 @@ def _scan_section_safe(ctx, s):
 
 
 _POOL_CTX = None
+CAMPAIGN_FIGURES = (  # (kind, what, function) of the campaign figures that need only report.json
+    ("comparison", "Instrument comparison figure", lambda c: fig_comparison(c)),
+    ("trajectory", "Trajectory correction over the campaign", lambda c: fig_trajectory(c)),
+)
 
 
-def _scan_section_worker(i):
-    """In a forked worker: one scan's section, and what it added to the context's counters."""
+def _task(task):
+    """One unit of work, in a forked worker or in this process: ("scan", i) -> the scan's
+    section; ("campaign", k) -> a campaign figure. Returns what it added to the context."""
     ctx = _POOL_CTX
-    n0, w0 = ctx.n_figures, len(ctx.warnings)
-    html = _scan_section_safe(ctx, ctx.scans[i])
-    return html, ctx.n_figures - n0, ctx.warnings[w0:]
+    n0, w0, m0 = ctx.n_figures, len(ctx.warnings), len(ctx.missing)
+    t0 = time.time()
+    what, i = task
+    contribution = None
+    if what == "scan":
+        html = _scan_section_safe(ctx, ctx.scans[i])
+        contribution = getattr(ctx, "contribution", None)
+    else:
+        kind, title, fn = CAMPAIGN_FIGURES[i]
+        html = figure(ctx, fn, title, "campaign", kind)
+    return (task, html, ctx.n_figures - n0, ctx.warnings[w0:], ctx.missing[m0:], contribution,
+            time.time() - t0)
 
 
-def scan_sections(ctx):
-    """The per-scan sections in scan order. Scans are independent (their own tables and
-    figures), so with several cores they are drawn by forked workers (XCAL_REPORT_JOBS, default
-    the CPUs we may use, at most 4); the document is the same either way."""
+def _task_cost(ctx, task):
+    """Bytes of table the task reads (scans), to hand out the longest tasks first."""
+    what, i = task
+    if what != "scan":
+        return 0
+    s = ctx.scans[i]
+    total = 0
+    for key, name in (("prefit", "prefit.csv"), ("pixels", "pixels.csv"),
+                      ("registered", "registered.csv")):
+        p = table_path(ctx.out_dir, s, key, name)
+        if p:
+            total += os.path.getsize(p)
+    return total
+
+
+def report_jobs(n_tasks):
+    """XCAL_REPORT_JOBS, default the CPUs this process may use (at most 8)."""
     jobs = int(os.environ.get("XCAL_REPORT_JOBS", "0") or 0)
     if jobs <= 0:
-        jobs = min(4, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+        jobs = min(8, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
                    else (os.cpu_count() or 1))
-    jobs = min(jobs, len(ctx.scans))
-    if jobs > 1:
+    return max(1, min(jobs, n_tasks))
+
+
+def render_figures(ctx):
+    """Draws every figure of the report: the scans' sections and the campaign figures are
+    independent tasks, handed out longest first to forked workers (Agg backend, matplotlib
+    imported once before the fork) and collected in the campaign's order, so the document does
+    not depend on the number of workers; then the campaign-wide residual-against-range figure
+    from what each scan contributed. Returns the scans' section HTML."""
+    global _POOL_CTX
+    _POOL_CTX = ctx
+    tasks = [("scan", i) for i in range(len(ctx.scans))] + \
+        [("campaign", k) for k in range(len(CAMPAIGN_FIGURES))]
+    tasks.sort(key=lambda t: -_task_cost(ctx, t))
+    jobs = report_jobs(len(tasks))
+    results = None
+    if jobs > 1 and not ctx.no_figures:
         try:
             import multiprocessing
-            global _POOL_CTX
-            _POOL_CTX = ctx
+
             with multiprocessing.get_context("fork").Pool(jobs) as pool:
-                results = pool.map(_scan_section_worker, range(len(ctx.scans)), chunksize=1)
-            out = []
-            for html, nfig, warns in results:
-                out.append(html)
-                ctx.n_figures += nfig
-                ctx.warnings.extend(warns)
-            return out
+                results = list(pool.imap_unordered(_task, tasks, chunksize=1))
         except (ImportError, OSError) as ex:
             ctx.warnings.append("figures drawn in one process: %s" % ex)
-    return [_scan_section_safe(ctx, s) for s in ctx.scans]
+            results = None
+    if results is None:
+        results = [_task(t) for t in tasks]
+    ctx.jobs = jobs if results is not None else 1
+    sections = [None] * len(ctx.scans)
+    contributions = [None] * len(ctx.scans)
+    ctx.task_seconds = 0.0
+    for task, html, nfig, warns, missing, contribution, secs in sorted(
+            results, key=lambda r: (r[0][0] != "scan", r[0][1])):
+        ctx.n_figures += nfig
+        ctx.warnings.extend(warns)
+        ctx.missing.extend(missing)
+        ctx.task_seconds += secs
+        if task[0] == "scan":
+            sections[task[1]] = html
+            contributions[task[1]] = contribution
+        else:
+            ctx.precomputed[("campaign", CAMPAIGN_FIGURES[task[1]][0])] = html
+    ctx.precomputed[("campaign", "range")] = figure(
+        ctx, fig_campaign_range, "Residual against range over the campaign", "campaign",
+        "range", contributions)
+    return sections
+
+
+def section_campaign_range(ctx):
+    return ("<h2 id='campaign-range'>Residual against range, campaign-wide</h2>" +
+            figure(ctx, lambda c: fig_campaign_range(c, []),
+                   "Residual against range over the campaign", "campaign", "range"))
+
+
+def section_missing(ctx):
+    """In words: which figures are missing and why (a failed drawing first)."""
+    if not ctx.missing:
+        return ""
+    failed = [m for m in ctx.missing if m[4]]
+    items = "".join("<li><b>%s</b> of %s: %s%s</li>" % (
+        esc(what), esc(sid), esc(why), " (the figure failed)" if bad else "")
+        for sid, kind, what, why, bad in sorted(ctx.missing, key=lambda m: not m[4]))
+    return ("<div class='%s' id='missing-figures'><b>%d figure%s missing%s</b><ul>%s</ul></div>"
+            % ("failed" if failed else "missing", len(ctx.missing),
+               "" if len(ctx.missing) == 1 else "s",
+               " (%d could not be drawn)" % len(failed) if failed else "", items))
 
 
 def build_html(ctx):
     r = ctx.report
+    scan_parts = render_figures(ctx)
     camp = r.get("campaign") if isinstance(r.get("campaign"), str) else "(unnamed campaign)"
     now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC")
     meta = [("campaign", esc(camp)), ("report generated", now),
@@ -1375,14 +1976,22 @@ def build_html(ctx):
                 len(mine))
         else:
             verdict = badge(None)
-        meta.append((esc(name), "bias %s m; boresight %s / %s mdeg; %s" % (
-            fmt_pm(i.get("range_bias_m"), i.get("range_bias_sigma_m"), 3),
-            fmt_pm(bo[0], bos[0], 2), fmt_pm(bo[1], bos[1], 2), verdict)))
+        if is_reference_instrument(ctx, name):
+            meta.append((esc(name), "%s bias %s, boresight %s / %s: the a-priori values of the "
+                         "reference, not estimated here" % (
+                             REFERENCE_BADGE, fmt(i.get("range_bias_m"), None, "m", signed=True),
+                             fmt(bo[0], None, "mdeg", signed=True),
+                             fmt(bo[1], None, "mdeg", signed=True))))
+            continue
+        meta.append((esc(name), "bias %s; boresight %s / %s; %s" % (
+            fmt_pm(i.get("range_bias_m"), i.get("range_bias_sigma_m"), None, "m"),
+            fmt_pm(bo[0], bos[0], None, "mdeg"), fmt_pm(bo[1], bos[1], None, "mdeg"), verdict)))
     meta_html = "<table class='meta'>" + "".join(
         "<tr><td><b>%s</b></td><td>%s</td></tr>" % (k, v) for k, v in meta) + "</table>"
     parts = []
-    sections = [section_overview, section_requirement, section_calibration, section_precision,
-                section_jumps, section_rejected, section_registration, section_truth]
+    sections = [section_overview, section_requirement, section_truth, section_calibration,
+                section_precision, section_campaign_range, section_jumps, section_rejected,
+                section_registration]
     for fn in sections:
         try:
             parts.append(fn(ctx))
@@ -1391,15 +2000,19 @@ def build_html(ctx):
             parts.append('<div class="missing">Section %s could not be written: %s</div>'
                          % (esc(fn.__name__), esc(ex)))
     parts.append("<h2 id='scans'>Per-scan figures</h2>")
-    parts.extend(scan_sections(ctx))
+    parts.extend(scan_parts)
     parts.append(section_stages(ctx))
     nav = ["<nav><ul>"]
     for anchor, title in (("overview", "Scans"), ("requirement", "Requirement check"),
+                          ("truth", "Estimate against truth"),
                           ("calibration", "Range bias and boresight"),
+                          ("trajectory", "Trajectory correction over the campaign"),
                           ("comparison", "GNC-1 vs GNC-2 vs OLA"),
-                          ("precision", "Precision (Table 3)"), ("jumps", "Range jumps"),
+                          ("precision", "Precision (Table 3)"),
+                          ("campaign-range", "Residual against range, campaign-wide"),
+                          ("jumps", "Range jumps"),
                           ("rejected", "Rejected shots"), ("registration", "Registration"),
-                          ("truth", "Truth comparison"), ("scans", "Per-scan figures"),
+                          ("scans", "Per-scan figures"),
                           ("stages", "Stage timings")):
         if anchor == "truth" and r.get("truth_comparison") is None:
             continue
@@ -1415,7 +2028,7 @@ def build_html(ctx):
                 if len(v) > 50 else ""
             run_msgs += ("<div class='%s'><b>%s</b><ul>%s%s</ul></div>"
                          % (cls, title, "".join("<li>%s</li>" % esc(x) for x in items), more))
-    warn = run_msgs
+    warn = run_msgs + section_missing(ctx)
     if ctx.warnings:
         warn += ("<div class='missing'><b>Report warnings</b><ul>" +
                 "".join("<li>%s</li>" % esc(w) for w in ctx.warnings) + "</ul></div>")
@@ -1451,11 +2064,13 @@ def load_report(out_dir):
 
 
 def main(argv):
-    if len(argv) != 2 or argv[1] in ("-h", "--help"):
-        print("usage: report.py OUT  (reads OUT/report.json, writes OUT/report.html and "
-              "OUT/figures/)", file=sys.stderr)
+    args = [a for a in argv[1:] if a != "--strict"]
+    strict = len(args) != len(argv) - 1 or os.environ.get("XCAL_REPORT_STRICT") == "1"
+    if len(args) != 1 or args[0] in ("-h", "--help"):
+        print("usage: report.py [--strict] OUT  (reads OUT/report.json, writes OUT/report.html "
+              "and OUT/figures/)", file=sys.stderr)
         return 2
-    out_dir = argv[1]
+    out_dir = args[0]
     t0 = time.time()
     try:
         report = load_report(out_dir)
@@ -1468,6 +2083,13 @@ def main(argv):
             os.environ["MPLCONFIGDIR"] = tempfile.mkdtemp(prefix="xcal-mpl-")
     ctx = Ctx(out_dir, report)
     os.makedirs(ctx.figures_dir, exist_ok=True)
+    try:
+        mpl()  # imported once here, so that forked workers share it
+    except Exception as ex:
+        ctx.no_figures = "matplotlib cannot be used by %s: %s: %s" % (
+            sys.executable, type(ex).__name__, ex)
+        print("report.py: %s; report.html has tables only and says so" % ctx.no_figures,
+              file=sys.stderr)
     doc = build_html(ctx)
     path = os.path.join(out_dir, "report.html")
     tmp = os.path.join(out_dir, ".report.html.tmp")
@@ -1476,7 +2098,14 @@ def main(argv):
     os.replace(tmp, path)
     for w in ctx.warnings:
         print("report.py: warning: %s" % w, file=sys.stderr)
-    print("report.py: wrote %s (%d figures, %.1f s)" % (path, ctx.n_figures, time.time() - t0))
+    failed = [m for m in ctx.missing if m[4]]
+    for sid, kind, what, why, _ in failed:
+        print("report.py: figure missing: %s %s: %s" % (sid, kind, why), file=sys.stderr)
+    print("report.py: wrote %s (%d figures, %d not available, %d failed; %.1f s, %d jobs)"
+          % (path, ctx.n_figures, len(ctx.missing) - len(failed), len(failed),
+             time.time() - t0, getattr(ctx, "jobs", 1)))
+    if failed and strict:
+        return 1
     return 0
 
 
