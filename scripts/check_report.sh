@@ -4,7 +4,16 @@
 #  - every scan of report.json has its four figures (prefit, cloud, intensity, range) as embedded
 #    PNG <img> tags with data-scan, data-figure and an alt text naming the scan; a figure may be a
 #    "not available" note only when its source table is absent or the scan's status is not "ok";
-#  - the GNC-1/GNC-2/OLA comparison figure is there, and the reason of every failed scan;
+#  - every flash scan also has its SG-detrended series and residual histograms ("sg", "hist");
+#  - the campaign figures are there (GNC-1/GNC-2/OLA comparison, trajectory correction over the
+#    campaign, campaign-wide residual against range), and the reason of every failed scan;
+#  - the sections exist: requirement check, range bias and boresight, trajectory correction,
+#    campaign-wide residual against range, precision, and "Estimate against the simulator's
+#    truth" when report.json has truth_comparison;
+#  - a reference instrument (report.json instruments[].reference) is shown as "reference
+#    (a priori)", never with a PASS on its bias or a "+- 0.000" sigma;
+#  - no number in the page text has more than 6 significant digits and none is printed in
+#    exponent form (3.3e-05); the figure summary names every missing figure;
 #  - nothing is loaded from outside the file (no src/href other than data: and #anchors);
 #  - the screenshot is not blank.
 # Exit 0 when all checks pass; 1 with one line per failed check on stderr; 2 on usage.
@@ -40,7 +49,7 @@ fi
 mv -f "$tmp_shot" "$shot"
 
 /usr/bin/python3 - "$out" "$shot" <<'PY'
-import base64, html.parser, json, os, sys
+import base64, html.parser, json, os, re, sys
 
 out, shot = sys.argv[1], sys.argv[2]
 errors = []
@@ -50,9 +59,22 @@ class Collect(html.parser.HTMLParser):
     def __init__(self):
         super().__init__()
         self.imgs, self.missing, self.external = [], [], []
+        self.ids, self.text, self._skip = set(), [], 0
+
+    def handle_endtag(self, tag):
+        if tag in ("style", "script"):
+            self._skip -= 1
+
+    def handle_data(self, data):
+        if self._skip <= 0:
+            self.text.append(data)
 
     def handle_starttag(self, tag, attrs):
         a = dict(attrs)
+        if tag in ("style", "script"):
+            self._skip += 1
+        if a.get("id"):
+            self.ids.add(a["id"])
         if tag == "img":
             self.imgs.append(a)
         if tag == "div" and "missing" in (a.get("class") or "").split() and "data-figure" in a:
@@ -102,7 +124,9 @@ try:
     scans = [s for s in rep.get("scans", []) if isinstance(s, dict)]
 except Exception as ex:
     errors.append("report.json unreadable: %s" % ex)
-    scans = []
+    rep, scans = {}, []
+if not isinstance(rep, dict):
+    rep = {}
 
 
 def exists(scan, keys, name):
@@ -126,6 +150,8 @@ for s in scans:
               "cloud": exists(s, ["registered_csv", "registered"], "registered.csv")}
     samples = exists(s, ["pixels"], "pixels.csv") if flash else source["prefit"]
     source["intensity"] = source["range"] = samples
+    if flash:
+        source["sg"] = source["hist"] = source["prefit"]
     for kind, have_table in source.items():
         key = (sid, kind)
         if key in imgs:
@@ -146,6 +172,59 @@ for s in scans:
 if ("campaign", "comparison") not in imgs and (scans or ("campaign", "comparison")
                                                 not in placeholders):
     errors.append("the GNC-1/GNC-2/OLA comparison figure is missing")
+ok_scans = [s for s in scans if s.get("status") == "ok"]
+has_tc = any(isinstance((s.get("calibration") or {}).get("trajectory_correction_m"), list)
+             for s in scans)
+for kind, needed, title in (("trajectory", has_tc, "trajectory correction over the campaign"),
+                            ("range", bool(ok_scans), "campaign-wide residual against range")):
+    key = ("campaign", kind)
+    if key not in imgs and (needed or key not in placeholders):
+        errors.append("the %s figure is missing" % title)
+
+sections = {"requirement": "Requirement check", "calibration": "Range bias and boresight",
+            "trajectory": "Trajectory correction over the campaign",
+            "campaign-range": "Residual against range, campaign-wide",
+            "precision": "Precision"}
+if p.missing:
+    sections["missing-figures"] = "summary of the missing figures"
+if rep.get("truth_comparison") is not None:
+    sections["truth"] = "Estimate against the simulator's truth"
+for sid, title in sections.items():
+    if sid and sid not in p.ids:
+        errors.append("section '%s' (id %s) is missing" % (title, sid))
+
+page = " ".join(p.text)
+page = re.sub(r"\s+", " ", page)
+refs = [i.get("name") for i in (rep.get("instruments") or []) if isinstance(i, dict)
+        and i.get("reference") is True]
+if refs and "reference (a priori)" not in page:
+    errors.append("reference instrument(s) %s not shown as 'reference (a priori)'"
+                  % ", ".join(map(str, refs)))
+for m in re.finditer(r"\u00b1 0\.0+(?![0-9])", page):
+    errors.append("a sigma printed as zero: ...%s..." % page[max(0, m.start() - 40):m.end() + 10])
+    break
+
+# Numbers for people: no exponent form, at most 6 significant digits. Thousands separators
+# group one integer ("31,983"); dates and times split into their fields.
+NUMBER = re.compile(r"(?<![\w.])(?:\d{1,3}(?:,\d{3})+|\d+)(?:\.\d+)?(?:[eE][-+]?\d+)?(?![\w])")
+bad = []
+for m in NUMBER.finditer(page):
+    tok = m.group(0)
+    if re.search(r"\d[eE][-+]?\d", tok):
+        bad.append((tok, "exponent form"))
+        continue
+    mant = tok.replace(",", "")
+    digits = mant.replace(".", "").lstrip("0")
+    if "." not in mant:
+        digits = digits.rstrip("0")
+    if len(digits) > 6:
+        bad.append((tok, "%d significant digits" % len(digits)))
+for tok, why in bad[:10]:
+    i = page.find(tok)
+    errors.append("number %s in the page text (%s): ...%s..." % (tok, why,
+                                                                page[max(0, i - 50):i + 30]))
+if len(bad) > 10:
+    errors.append("... and %d more such numbers" % (len(bad) - 10))
 
 # The screenshot must show something: enough non-background pixels and some contrast.
 try:
@@ -165,6 +244,6 @@ if errors:
     for e in errors:
         print("check_report: " + e, file=sys.stderr)
     sys.exit(1)
-print("check_report: ok: %d scans, %d scan figures + comparison, screenshot %s"
-      % (len(scans), n_expected, shot))
+print("check_report: ok: %d scans, %d scan figures + campaign figures, numbers checked, "
+      "screenshot %s" % (len(scans), n_expected, shot))
 PY

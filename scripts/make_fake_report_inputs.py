@@ -36,8 +36,10 @@ def utc_from_tdb(t_tdb_s):
         "%Y-%m-%dT%H:%M:%S.%f")[:-3]
 
 
-def write_csv(path, header, columns, fmts):
-    """Columns are equal-length arrays; NaN floats are written as NAN_TOKEN."""
+def write_csv(path, header, columns, fmts, nan_token=None):
+    """Columns are equal-length arrays; NaN floats are written as nan_token (default
+    NAN_TOKEN)."""
+    nan_token = NAN_TOKEN if nan_token is None else nan_token
     n = len(columns[0])
     parts = []
     for col, fmt in zip(columns, fmts):
@@ -46,7 +48,7 @@ def write_csv(path, header, columns, fmts):
         else:
             a = np.asarray(col, dtype=float)
             s = np.char.mod(fmt, a)
-            s[np.isnan(a)] = NAN_TOKEN
+            s[np.isnan(a)] = nan_token
             parts.append(s)
     lines = [",".join(row) for row in zip(*parts)] if n else []
     tmp = path + ".tmp"
@@ -126,11 +128,11 @@ def write_hillshade(scan_dir, rng, e_min, e_max, n_min, n_max):
 
 
 def flash_scan(out, rng, scan_id, instrument, t0, n_frames, bias_m, bore_mdeg, jump_m,
-               jump_frac, write_pixels=True, write_map=True):
+               jump_frac, write_pixels=True, write_map=True, grid_cols=6, range0_m=690.0):
     scan_dir = os.path.join(out, "scans", scan_id)
     os.makedirs(scan_dir, exist_ok=True)
     t = t0 + 0.1 * np.arange(n_frames)
-    rng_m = 690 + 25 * np.sin(np.arange(n_frames) / n_frames * 2.5) + rng.normal(0, 0.5)
+    rng_m = range0_m + 25 * np.sin(np.arange(n_frames) / n_frames * 2.5) + rng.normal(0, 0.5)
     jitter = rng.normal(0, 0.25, n_frames)
     jump = np.zeros(n_frames, dtype=int)
     if jump_m:
@@ -139,7 +141,9 @@ def flash_scan(out, rng, scan_id, instrument, t0, n_frames, bias_m, bore_mdeg, j
         for s in starts:
             jump[s:s + rng.integers(1, 4)] = 1
     # 6x6 valid sub-grid in a 32x32 window plus a few stray no-return pixels.
-    rows, cols = np.meshgrid(np.arange(13, 19), np.arange(13, 19), indexing="ij")
+    rows, cols = np.meshgrid(np.arange(13, 19), np.arange(16 - grid_cols // 2,
+                                                          16 + grid_cols - grid_cols // 2),
+                             indexing="ij")
     rows, cols = rows.ravel(), cols.ravel()
     npx = rows.size
     inten = np.clip(rng.normal(700, 300, (n_frames, npx)) + 200 * np.cos(rows / 3.0), 5, 1400)
@@ -150,8 +154,9 @@ def flash_scan(out, rng, scan_id, instrument, t0, n_frames, bias_m, bore_mdeg, j
     outlier = rng.random((n_frames, npx)) < 0.012
     noise[outlier] -= rng.uniform(5, 25, outlier.sum())  # skewed above the surface
     pre = bias_m + jitter[:, None] + terrain + noise + jump_m * jump[:, None]
+    # Like run.cpp: jump frames are left out of the fit but get a post-fit residual (which
+    # then holds the jump).
     post = pre - bias_m - terrain * 0.3
-    post[jump == 1, :] = np.nan  # like run.cpp: jump frames are left out of the fit
     status = np.full((n_frames, npx), "valid", dtype="<U16")
     status[outlier] = "outlier_5m"
     stat_rej = (~outlier) & (np.abs(noise) > 3.5 * sd) & (rng.random((n_frames, npx)) < 0.5)
@@ -281,7 +286,7 @@ def write_registered(out, scan_dir, scan_id, e, nn, p2p, tables):
     tables["registered_ply"] = "registered.ply"
 
 
-def ola_scan(out, rng, scan_id, t0, n_shots):
+def ola_scan(out, rng, scan_id, t0, n_shots, range0_m=700.0):
     scan_dir = os.path.join(out, "scans", scan_id)
     os.makedirs(scan_dir, exist_ok=True)
     dur = 324.0
@@ -290,17 +295,21 @@ def ola_scan(out, rng, scan_id, t0, n_shots):
     ph = t - t0
     az = 5 * np.sin(2 * np.pi * ph / 1.3)
     el = -5 + 10 * ph / dur
-    rng_m = 700 + 15 * np.sin(np.radians(az) * 6) + 10 * el / 5 + rng.normal(0, 0.5, n_shots)
+    rng_m = range0_m + 15 * np.sin(np.radians(az) * 6) + 10 * el / 5 + rng.normal(0, 0.5, n_shots)
     noise = rng.normal(0, 0.03, n_shots) + rng.normal(0, 0.0125, n_shots)
     bad = rng.random(n_shots) < 0.002
     noise[bad] += rng.normal(0, 0.5, bad.sum())
     drift = 0.02 * np.sin(ph / 60)
-    res = noise + drift
+    tc = rng.normal(0, 0.25, 3).round(4)
+    res = noise + drift + 0.3 * tc[2]  # a-priori trajectory: the correction's radial part
+    res_corr = noise + drift
+    res_corr[rng.random(n_shots) < 0.001] = np.nan  # written as an empty field, as run.cpp does
     inten = np.clip(rng.normal(900, 150, n_shots), 100, 2000)
     write_csv(os.path.join(scan_dir, "prefit.csv"),
-              ["t_tdb_s", "frame", "range_m", "residual_m", "intensity_dn", "jump"],
-              [t, np.arange(n_shots), rng_m, res, inten, np.zeros(n_shots)],
-              ["%.6f", "%d", "%.4f", "%.5f", "%.1f", "%d"])
+              ["t_tdb_s", "frame", "range_m", "residual_m", "intensity_dn", "jump",
+               "residual_corrected_m"],
+              [t, np.arange(n_shots), rng_m, res, inten, np.zeros(n_shots), res_corr],
+              ["%.6f", "%d", "%.4f", "%.5f", "%.1f", "%d", "%.5f"], nan_token="")
     tables = {"prefit": "prefit.csv"}
     e = rng_m * np.radians(az)
     nn = rng_m * np.radians(el)
@@ -309,7 +318,7 @@ def ola_scan(out, rng, scan_id, t0, n_shots):
     write_hillshade(scan_dir, rng, e.min(), e.max(), nn.min(), nn.max())
     tables["hillshade"] = "hillshade.png"
     tables["map"] = "map.json"
-    rb = bins_of(rng_m, res, np.arange(np.floor(rng_m.min() / 5) * 5, rng_m.max() + 5, 5))
+    rb = bins_of(rng_m, res_corr, np.arange(np.floor(rng_m.min() / 5) * 5, rng_m.max() + 5, 5))
     write_bins(os.path.join(scan_dir, "range_bins.csv"), rb)
     tables["range_bins"] = "range_bins.csv"
     n_read = int(n_shots * 1.04)
@@ -331,7 +340,12 @@ def ola_scan(out, rng, scan_id, t0, n_shots):
                          "median_abs_point_to_plane_m": float(np.median(np.abs(p2p)))},
         "calibration": {"range_bias_m": 0.0, "range_bias_sigma_m": 0.0,
                         "boresight_mdeg": [0.0, 0.0], "boresight_sigma_mdeg": [0.0, 0.0],
-                        "trajectory_correction_m": rng.normal(0, 0.25, 3).round(4).tolist()},
+                        "trajectory_correction_m": tc.tolist(),
+                        "trajectory_correction_sigma_m": [0.004, 0.006, 0.002],
+                        "trajectory_correction_rate_m_s": rng.normal(0, 5e-7, 3).tolist(),
+                        "trajectory_correction_epoch_tdb_s": float(t0 + dur / 2),
+                        "trajectory_correction_frame": "N",
+                        "trajectory_fit": "converged after 3 iterations (fake)"},
         "range_jumps": {"count": 0, "fraction": 0.0, "size_m": None, "size_sigma_m": None,
                         "frames": []},
         "requirement": {"limit_3sigma_m": limit, "mean_error_ok": True, "variation_ok": True},
@@ -355,6 +369,7 @@ def instrument_summary(name, scans):
     if name == "OLA":
         return {"name": name, "range_bias_m": 0.0, "range_bias_sigma_m": 0.0,
                 "boresight_mdeg": [0.0, 0.0], "boresight_sigma_mdeg": [0.0, 0.0],
+                "reference": True,
                 "sg_sd_m_max": max(s["precision"]["sg_sd_m"] for s in mine),
                 "range_jumps": {"count": 0, "size_m": None}}
     w = 1 / bs ** 2
@@ -376,6 +391,10 @@ def main():
     ap.add_argument("--edge", action="store_true")
     ap.add_argument("--frames", type=int, default=900)
     ap.add_argument("--ola-shots", type=int, default=100000)
+    ap.add_argument("--orbital-b", action="store_true",
+                    help="orbital-b sizes, for timing report.py: 12 OLA scans of 200 000 prefit "
+                         "rows, 10 flash scans of 7200 frames with 72 returns each (518 400 "
+                         "pixel rows)")
     a = ap.parse_args()
     global NAN_TOKEN
     if a.edge:
@@ -383,7 +402,22 @@ def main():
     rng = np.random.default_rng(a.seed)
     os.makedirs(os.path.join(a.out, "scans"), exist_ok=True)
     truth = {"GNC-1": (0.42, [4.1, -2.7], 0.0), "GNC-2": (-0.35, [-3.0, 5.2], 2.9)}
-    scans = [
+    if a.orbital_b:
+        scans = []
+        for k in range(12):
+            t0 = T0_TDB_S + 3600.0 * k
+            scans.append(ola_scan(a.out, rng, "OLA-%02d" % (k + 1), t0, 200000,
+                                  range0_m=650.0 + 30.0 * k))
+            if k < 10:
+                inst = "GNC-1" if k % 2 == 0 else "GNC-2"
+                scans.append(flash_scan(a.out, rng, "%s-%d" % (inst, k // 2 + 1), inst,
+                                        t0 + 1200.0, 7200, *truth[inst],
+                                        0.04 if inst == "GNC-2" else 0.0, grid_cols=12,
+                                        range0_m=660.0 + 30.0 * k))
+            print("scan %d of 12" % (k + 1), file=sys.stderr)
+    else:
+        scans = None
+    scans = scans or [
         ola_scan(a.out, rng, "OLA-01", T0_TDB_S, a.ola_shots),
         flash_scan(a.out, rng, "GNC-1-1", "GNC-1", T0_TDB_S + 400, a.frames, *truth["GNC-1"],
                    0.0),
