@@ -155,6 +155,32 @@ def fmt_vec(values, nd=3, unit="", sigmas=None, signed=True):
     return ", ".join(parts) + (" " + unit if unit else "")
 
 
+_NUMBER_IN_TEXT = re.compile(r"(?<![\w.])[-+]?\d+(?:\.\d+)?(?:[eE][-+]?\d+)?(?![\w.])")
+
+
+def human_text(text):
+    """The pipeline's own words with its numbers for people: a number in exponent form or with
+    more than MAX_SIG_DIGITS significant digits is written positionally, rounded to
+    MAX_SIG_DIGITS significant digits ("1e-06" -> "0.000001"); the words are unchanged."""
+    import numpy as np
+
+    def one(m):
+        tok = m.group(0)
+        digits = re.sub(r"[eE].*", "", tok).lstrip("+-").replace(".", "").lstrip("0")
+        if "e" not in tok.lower() and len(digits) <= MAX_SIG_DIGITS:
+            return tok
+        try:
+            v = float(tok)
+        except ValueError:
+            return tok
+        if not math.isfinite(v) or abs(v) >= 10 ** MAX_SIG_DIGITS:
+            return tok
+        return np.format_float_positional(v, precision=MAX_SIG_DIGITS, unique=True,
+                                          fractional=False, trim="-")
+
+    return _NUMBER_IN_TEXT.sub(one, str(text))
+
+
 REFERENCE_BADGE = '<span class="badge ref">reference (a priori)</span>'
 
 
@@ -919,7 +945,7 @@ def fig_sg(ctx, scan):
     a1.plot(tt[~jump], r[~jump], ".", ms=2.5, color="#1f4e79", label="pre-fit residual")
     if jump.any():
         a1.plot(tt[jump], r[jump], "o", ms=3, color=JUMP_COLOUR,
-                label="range-jump frame (%d, not fitted)" % int(jump.sum()))
+                label="range-jump frame (%d, left out)" % int(jump.sum()))
     a1.plot(tt, base, "-", color="#f0a000", lw=1.6, label="SG smoothing (%d-point, order %d)"
             % (window, order))
     lim = robust_limits(r)
@@ -1058,8 +1084,8 @@ def fig_trajectory(ctx):
         ax.errorbar(x + (k - 1) * off, v, yerr=e, fmt="o-", ms=5, capsize=3, color=col, lw=1,
                     label="%s component" % lab)
     for xi, p in zip(x, pts):
-        ax.annotate(str(p[1].get("id")), (xi, 1.0), xycoords=("data", "axes fraction"),
-                    xytext=(0, -2), textcoords="offset points", ha="center", va="top",
+        ax.annotate(str(p[1].get("id")), (xi, 0.0), xycoords=("data", "axes fraction"),
+                    xytext=(0, 3), textcoords="offset points", ha="center", va="bottom",
                     fontsize=8, rotation=90, color="#555")
     ax.axhline(0, color="#888", lw=0.8)
     ax.set_xlabel("time since %s (%s)" % ("%s UTC" % start if isinstance(start, str) else
@@ -1067,7 +1093,8 @@ def fig_trajectory(ctx):
     ax.set_ylabel("trajectory correction (m)")
     ax.set_title("Trajectory correction measured by OLA over the campaign%s"
                  % (" (%s frame)" % frame if isinstance(frame, str) else ""))
-    ax.legend(loc="lower right", ncol=3, fontsize=9)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=3, fontsize=9,
+              frameon=False)
     data = finish(fig, ctx.figures_dir, "trajectory.png")
     cap = ("The trajectory (position) correction fitted to each OLA scan, per component "
            "\u00b1 1\u03c3 (calibration.trajectory_correction_m and _sigma_m), at the "
@@ -1134,10 +1161,9 @@ def fig_campaign_range(ctx, contributions):
         ax.set_xlabel("ray-traced range to the surface (m)")
         ax.set_ylabel("%s residual (m)" % " / ".join(which))
         ax.legend(loc="upper right", fontsize=9)
-        lines.append("%s: %s residuals of %s samples from %d scans (%s plotted; a scan of n "
-                     "samples contributes every k-th, k = ceil(n / %s))"
+        lines.append("%s: %s residuals, %s samples from %d scan%s, %s of them used"
                      % (name, " / ".join(which), fmt_int(sum(c["n"] for c in cs)), len(cs),
-                        fmt_int(x.size), fmt_int(CAMPAIGN_SAMPLES_PER_SCAN)))
+                        "" if len(cs) == 1 else "s", fmt_int(x.size)))
     fig.suptitle("Residual against range over the campaign, by instrument", fontsize=12.5,
                  fontweight="bold")
     fig.tight_layout()
@@ -1148,7 +1174,8 @@ def fig_campaign_range(ctx, contributions):
            "orange, medians \u00b1 1 SD of 12 equal-width range bins (central 99 %%, bins "
            "with at least 10 samples), drawn at the median range of their samples. Flash: "
            "valid pixels, post-fit; OLA: used shots, trajectory-corrected; range-jump frames "
-           "left out. %s." % esc("; ".join(lines)))
+           "left out. A scan of n samples contributes every k-th of them, k = ceil(n / %s) "
+           "(deterministic). %s." % (fmt_int(CAMPAIGN_SAMPLES_PER_SCAN), esc("; ".join(lines))))
     return data, "Residual against range, all scans of each instrument", cap
 
 
@@ -1525,8 +1552,10 @@ def section_registration(ctx):
         rot_sig = [None if v is None else math.degrees(v) * 1e3 for v in sig[:3]]
         tr = get(r, "translation_m")
         rot = get(r, "rotation_mdeg")
+        tr_mm = [None if v is None else 1e3 * v for v in vec(tr, 3)]
+        tr_sig_mm = [None if v is None else 1e3 * v for v in sig[3:]]
         rows.append([scan_id_cell(s),
-                     fmt_vec(vec(tr, 3), 3, "m", sig[3:]) if isinstance(tr, list) else DASH,
+                     fmt_vec(tr_mm, 1, "mm", tr_sig_mm) if isinstance(tr, list) else DASH,
                      fmt_vec(vec(rot, 3), 2, "mdeg", rot_sig) if isinstance(rot, list) else DASH,
                      fmt_int(get(r, "iterations")),
                      badge(conv).replace("PASS", "yes").replace("FAIL", "no"),
@@ -1751,7 +1780,7 @@ def section_scan(ctx, s):
                    fmt_int(get(s, "range_jumps", "count"))))
     notes = scan_notes(s)
     if notes:
-        out.append("<ul class='notes'>" + "".join("<li><b>%s</b>: %s</li>" % (esc(k), esc(v))
+        out.append("<ul class='notes'>" + "".join("<li><b>%s</b>: %s</li>" % (esc(k), esc(human_text(v)))
                                                  for k, v in notes) + "</ul>")
     out.append(figure(ctx, fig_prefit, "Pre-fit residuals against time", sid, "prefit", s))
     out.append(figure(ctx, fig_cloud, "Registered cloud over the hillshade", sid, "cloud", s))
@@ -2027,11 +2056,11 @@ def build_html(ctx):
             more = "<li>\u2026 and %d more (see report.json)</li>" % (len(v) - 50) \
                 if len(v) > 50 else ""
             run_msgs += ("<div class='%s'><b>%s</b><ul>%s%s</ul></div>"
-                         % (cls, title, "".join("<li>%s</li>" % esc(x) for x in items), more))
+                         % (cls, title, "".join("<li>%s</li>" % esc(human_text(x)) for x in items), more))
     warn = run_msgs + section_missing(ctx)
     if ctx.warnings:
         warn += ("<div class='missing'><b>Report warnings</b><ul>" +
-                "".join("<li>%s</li>" % esc(w) for w in ctx.warnings) + "</ul></div>")
+                "".join("<li>%s</li>" % esc(human_text(w)) for w in ctx.warnings) + "</ul></div>")
     return ("<!DOCTYPE html>\n<html lang='en'><head><meta charset='utf-8'>"
             "<meta name='viewport' content='width=device-width, initial-scale=1'>"
             "<title>xcal report: %s</title><style>%s</style></head><body><main>"
