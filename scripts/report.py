@@ -464,8 +464,10 @@ def finish(fig, figures_dir, name):
     """Saves the figure (temporary name, then rename) and returns its PNG bytes."""
     plt = mpl()
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", bbox_inches="tight", facecolor="white",
-                pil_kwargs={"compress_level": 3})  # zlib 6 costs more CPU for ~2 % smaller
+    # Fixed margins (set by each figure), not bbox_inches="tight": "tight" draws the figure
+    # twice and measures every text, about a third of a figure's time.
+    fig.savefig(buf, format="png", facecolor="white",
+                pil_kwargs={"compress_level": 1})  # zlib 1: a little larger, much less CPU
     plt.close(fig)
     data = buf.getvalue()
     path = os.path.join(figures_dir, name)
@@ -542,6 +544,7 @@ def fig_prefit(ctx, scan):
     jump = np.nan_to_num(jump) > 0.5
     flash = scan.get("kind") == "flash"
     fig, ax = plt.subplots(figsize=(11, 4.2))
+    fig.subplots_adjust(left=0.075, right=0.985, top=0.92, bottom=0.23)
     mean = num(get(scan, "prefit", "mean_m"))
     sd = num(get(scan, "prefit", "sd_m"))
     fin = np.isfinite(r)
@@ -611,6 +614,7 @@ def fig_cloud(ctx, scan):
     e, n, d = e[order], n[order], d[order]
     vlim = float(np.percentile(np.abs(d), 95)) or 1e-3
     fig, ax = plt.subplots(figsize=(8.6, 7.2))
+    fig.subplots_adjust(left=0.1, right=0.97, top=0.9, bottom=0.08)
     note = ""
     hs = table_path(ctx.out_dir, scan, "hillshade", "hillshade.png")
     mp = table_path(ctx.out_dir, scan, "map", "map.json")
@@ -653,6 +657,12 @@ def fig_cloud(ctx, scan):
     ax.set_xlim(*xlim)
     ax.set_ylim(*ylim)
     ax.set_aspect("equal")
+    # The figure's height follows the footprint's aspect (fixed margins in inches: no
+    # bbox_inches="tight" pass to crop the white space).
+    aspect = (ylim[1] - ylim[0]) / max(xlim[1] - xlim[0], 1e-9)
+    fig_h = min(max(6.1 * aspect + 1.5, 3.6), 9.5)
+    fig.set_size_inches(8.6, fig_h)
+    fig.subplots_adjust(left=0.1, right=0.97, top=1 - 0.8 / fig_h, bottom=0.6 / fig_h)
     ax.grid(False)
     ax.set_xlabel("map east (m)")
     ax.set_ylabel("map north (m)")
@@ -780,6 +790,7 @@ def fig_vs(ctx, scan, samples, axis):
     idx = decimate(x.size, MAX_SCATTER_POINTS, 3)
     xs, ys, js = x[idx], y[idx], j[idx]
     fig, ax = plt.subplots(figsize=(10, 4.6))
+    fig.subplots_adjust(left=0.08, right=0.985, top=0.925, bottom=0.22)
     ax.scatter(xs[~js], ys[~js], s=2, c="#555555", alpha=0.25, lw=0, rasterized=True,
                label=samples["what"])
     if js.any():
@@ -942,6 +953,7 @@ def fig_sg(ctx, scan):
     sg_rep = num(get(scan, "precision", "sg_sd_m"))
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(11, 5.6), sharex=True,
                                  gridspec_kw=dict(height_ratios=[1, 1], hspace=0.08))
+    fig.subplots_adjust(left=0.075, right=0.985, top=0.935, bottom=0.1)
     a1.plot(tt[~jump], r[~jump], ".", ms=2.5, color="#1f4e79", label="pre-fit residual")
     if jump.any():
         a1.plot(tt[jump], r[jump], "o", ms=3, color=JUMP_COLOUR,
@@ -995,11 +1007,14 @@ def fig_hist(ctx, scan, samples):
         raise Unavailable("fewer than 10 detrended frame residuals")
     sg_rep = num(get(scan, "precision", "sg_sd_m"))
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    fig.subplots_adjust(left=0.07, right=0.985, top=0.84, bottom=0.13, wspace=0.22)
     ax = axes[0]
     lim = robust_limits(d, lo=0.1, hi=99.9, pad=0.15)
     nb = int(np.clip(np.sqrt(d.size) * 1.5, 20, 80))
-    h, edges, _ = ax.hist(d, bins=nb, range=lim, color="#9bb7d4", edgecolor="#1f4e79", lw=0.4,
-                          label="detrended frames (%s)" % fmt_int(d.size))
+    # np.histogram + one stairs artist: ax.hist draws one patch per bin, several times slower.
+    h, edges = np.histogram(d, bins=nb, range=lim)
+    ax.stairs(h, edges, fill=True, color="#9bb7d4", label="detrended frames (%s)" % fmt_int(d.size))
+    ax.stairs(h, edges, color="#1f4e79", lw=0.8)
     w = edges[1] - edges[0]
     if sg_rep:
         gaussian_curve(ax, float(d.mean()), sg_rep, d.size, w, lim, color="#d62728", lw=1.8,
@@ -1021,8 +1036,10 @@ def fig_hist(ctx, scan, samples):
         med = float(np.median(res))
         rsd = float(1.4826 * np.median(np.abs(res - med)))
         lim = (med - 5 * rsd, med + 5 * rsd) if rsd > 0 else robust_limits(res)
-        h, edges, _ = ax.hist(res, bins=80, range=lim, color="#c9c9c9", edgecolor="#555",
-                              lw=0.3, label="valid pixels (%s)" % fmt_int(res.size))
+        h, edges = np.histogram(res, bins=80, range=lim)
+        ax.stairs(h, edges, fill=True, color="#c9c9c9",
+                  label="valid pixels (%s)" % fmt_int(res.size))
+        ax.stairs(h, edges, color="#555555", lw=0.8)
         w = edges[1] - edges[0]
         if rsd > 0:
             gaussian_curve(ax, med, rsd, res.size, w, lim, color="#d62728", lw=1.8,
@@ -1041,7 +1058,6 @@ def fig_hist(ctx, scan, samples):
                 % (fmt(rsd, 3), fmt(float(np.std(res)), 3), fmt_int(n_out)))
     fig.suptitle("%s: residual histograms with the fitted noise" % scan_label(scan),
                  fontsize=12.5, fontweight="bold")
-    fig.tight_layout()
     data = finish(fig, ctx.figures_dir, "%s_hist.png" % safe_name(scan.get("id")))
     cap = ("Left: histogram of the SG-detrended frame residuals of %s (the series whose SD is "
            "precision.sg_sd_m), with a Gaussian of the reported sg_sd_m %s m about their mean."
@@ -1076,6 +1092,7 @@ def fig_trajectory(ctx):
     scale, unit = (1.0 / 3600.0, "h") if span_h > 2 else (1.0 / 60.0, "min")
     x = np.array([(p[0] - t0) * scale for p in pts])
     fig, ax = plt.subplots(figsize=(11, 4.4))
+    fig.subplots_adjust(left=0.08, right=0.985, top=0.92, bottom=0.21)
     off = 0.012 * max(float(np.ptp(x)), 1e-9)
     frame = get(pts[0][1], "calibration", "trajectory_correction_frame")
     for k, (lab, col) in enumerate(zip(("x", "y", "z"), ("#1f77b4", "#d62728", "#2ca02c"))):
@@ -1135,6 +1152,7 @@ def fig_campaign_range(ctx, contributions):
         raise Unavailable("no scan has residual samples")
     names = [n for n in instrument_order(ctx) if n in by_inst]
     fig, axes = plt.subplots(1, len(names), figsize=(4.6 * len(names) + 1, 4.6), squeeze=False)
+    fig.subplots_adjust(left=0.06, right=0.985, top=0.85, bottom=0.12, wspace=0.3)
     lines = []
     for ax, name in zip(axes[0], names):
         cs = by_inst[name]
@@ -1166,7 +1184,6 @@ def fig_campaign_range(ctx, contributions):
                         "" if len(cs) == 1 else "s", fmt_int(x.size)))
     fig.suptitle("Residual against range over the campaign, by instrument", fontsize=12.5,
                  fontweight="bold")
-    fig.tight_layout()
     data = finish(fig, ctx.figures_dir, "campaign_range.png")
     cap = ("Residual against the ray-traced range over all scans of each instrument together "
            "(a single flash scan spans well under a metre of range; the campaign spans the "
@@ -1205,6 +1222,7 @@ def fig_comparison(ctx):
         by_inst[name] = mine
         x += 0.8
     fig, axes = plt.subplots(1, 3, figsize=(14, 4.8))
+    fig.subplots_adjust(left=0.06, right=0.99, top=0.8, bottom=0.2, wspace=0.3)
     quantities = [("range bias (m)", lambda c: (num(get(c, "range_bias_m")),
                                                 num(get(c, "range_bias_sigma_m")))),
                   ("boresight dx (mdeg)", lambda c: (vec(get(c, "boresight_mdeg"), 2)[0],
@@ -1216,7 +1234,9 @@ def fig_comparison(ctx):
     for k, (ax, (qlabel, pick)) in enumerate(zip(axes, quantities)):
         for name, (a, b) in groups.items():
             iv, isg = pick(inst_rows.get(name))
-            if iv is not None:
+            if iv is not None and is_reference_instrument(ctx, name):
+                ax.hlines(iv, a - 0.35, b + 0.35, color=colours[name], lw=1.0, ls=":", zorder=2)
+            elif iv is not None:
                 ax.hlines(iv, a - 0.35, b + 0.35, color=colours[name], lw=1.5, zorder=2)
                 if isg is not None and isg > 0:
                     ax.fill_between([a - 0.35, b + 0.35], iv - isg, iv + isg,
@@ -1229,6 +1249,10 @@ def fig_comparison(ctx):
             v, sg = pick(s.get("calibration"))
             if v is None:
                 continue
+            if is_reference_scan(ctx, s):  # a-priori value, not an estimate: open marker
+                ax.plot([xi], [v], "o", ms=6, mfc="white", mec=colours[s.get("instrument")],
+                        mew=1.5, zorder=4)
+                continue
             ax.errorbar([xi], [v], yerr=[sg if sg is not None else 0.0], fmt="o", ms=6,
                         color=colours[s.get("instrument")], capsize=4, elinewidth=1.5, zorder=4)
         ax.set_xticks([p for p, _ in labels])
@@ -1236,18 +1260,21 @@ def fig_comparison(ctx):
         ax.set_ylabel(qlabel)
         ax.set_title(qlabel.split(" (")[0])
         ax.axhline(0, color="#888", lw=0.8, zorder=0)
-    handles = [plt.Line2D([], [], color=colours[n], marker="o", lw=1.5, label=n) for n in groups]
+    handles = [plt.Line2D([], [], color=colours[n], marker="o", mfc="white", ls=":", lw=1.0,
+                          label="%s: reference (a priori)" % n)
+               if is_reference_instrument(ctx, n) else
+               plt.Line2D([], [], color=colours[n], marker="o", lw=1.5, label=n) for n in groups]
     if truth:
         handles.append(plt.Line2D([], [], color="k", ls="--", label="truth"))
     fig.suptitle("Per-scan calibration by instrument (points \u00b1 1\u03c3; line and band: "
                  "instrument estimate \u00b1 1\u03c3)", y=0.995, fontsize=12.5, fontweight="bold")
     fig.legend(handles=handles, loc="upper center", ncol=len(handles), frameon=False,
                bbox_to_anchor=(0.5, 0.955))
-    fig.tight_layout(rect=(0, 0, 1, 0.91))
     data = finish(fig, ctx.figures_dir, "comparison.png")
     cap = ("Range bias and the two boresight angles per scan with 1\u03c3 error bars, grouped by "
            "instrument; the horizontal line and band are the instrument's combined estimate "
-           "\u00b1 1\u03c3.")
+           "\u00b1 1\u03c3. Open markers: the reference instrument's a-priori values, which "
+           "are not estimated (no error bar).")
     if truth:
         cap += " Dashed: the simulator's truth."
     return data, "GNC-1, GNC-2 and OLA side by side: range bias and boresight per scan", cap
