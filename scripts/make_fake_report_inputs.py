@@ -314,7 +314,8 @@ def ola_scan(out, rng, scan_id, t0, n_shots, range0_m=700.0):
     e = rng_m * np.radians(az)
     nn = rng_m * np.radians(el)
     p2p = rng.normal(0, 0.025, n_shots) + 0.3 * bad * rng.normal(0, 1, n_shots)
-    write_registered(out, scan_dir, scan_id, e, nn, p2p, tables)
+    k = max(1, n_shots // 40000)  # like run.cpp: OLA clouds keep every k-th point, <= 40 000
+    write_registered(out, scan_dir, scan_id, e[::k], nn[::k], p2p[::k], tables)
     write_hillshade(scan_dir, rng, e.min(), e.max(), nn.min(), nn.max())
     tables["hillshade"] = "hillshade.png"
     tables["map"] = "map.json"

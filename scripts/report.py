@@ -23,7 +23,9 @@ import sys
 import tempfile
 import time
 
-MAX_SCATTER_POINTS = 50000  # per plotted cloud/scatter; the tables keep everything
+MAX_SCATTER_POINTS = 50000  # per plotted scatter (every k-th point); the tables keep everything
+MAX_READ_ROWS = 200000  # a larger table is read every k-th row (k = ceil(rows / this))
+CLOUD_CELLS_ACROSS = 300  # registered clouds are drawn as an image this many cells wide
 FIG_DPI = 110
 INSTRUMENT_COLOURS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b"]
 JUMP_COLOUR = "#d62728"
@@ -239,14 +241,16 @@ def abbreviate_frames(frames, max_runs=8):
 _CSV_CACHE = {}
 
 
-def read_csv(path, text_columns=()):
-    """A CSV of docs/formats.md ("Outputs of xcal run"): '#' comment lines, a header, numbers; an empty field or 'nan'
-    is NaN. Returns {column: numpy array}; text_columns stay strings. Each file is read once
+def read_csv(path, text_columns=(), max_rows=MAX_READ_ROWS):
+    """A CSV of docs/formats.md ("Outputs of xcal run"): '#' comment lines, a header, numbers; an
+    empty field or 'nan' is NaN. Returns {column: numpy array}; text_columns stay strings. A
+    table of more than max_rows data rows is read every k-th row, k = ceil(rows / max_rows),
+    from the first (deterministic); "_rows_total" and "_step" say so. Each file is read once
     (several figures share a table); callers must not modify the arrays."""
-    key = (os.path.abspath(path), tuple(text_columns))
+    key = (os.path.abspath(path), tuple(text_columns), max_rows)
     if key not in _CSV_CACHE:
         try:
-            _CSV_CACHE[key] = _read_csv(path, text_columns)
+            _CSV_CACHE[key] = _read_csv(path, text_columns, max_rows)
         except Unavailable as ex:
             _CSV_CACHE[key] = ex
     v = _CSV_CACHE[key]
@@ -255,31 +259,49 @@ def read_csv(path, text_columns=()):
     return v
 
 
-def _read_csv(path, text_columns):
+def _read_csv(path, text_columns, max_rows=None):
     import numpy as np
 
     if not os.path.isfile(path):
         raise Unavailable("table %s is missing" % os.path.basename(path))
-    with open(path, "r", encoding="utf-8", errors="replace") as f:
+    with open(path, "rb") as f:
         raw = f.read()
     # The header is the first non-comment line; comment lines further down are rare, so the
     # body is only split into lines when it has one.
     pos = 0
     header = None
     while pos < len(raw):
-        end = raw.find("\n", pos)
+        end = raw.find(b"\n", pos)
         end = len(raw) if end < 0 else end
         ln = raw[pos:end].strip()
         pos = end + 1
-        if ln and not ln.startswith("#"):
-            header = [h.strip() for h in ln.split(",")]
+        if ln and not ln.startswith(b"#"):
+            header = [h.strip() for h in ln.decode("utf-8", "replace").split(",")]
             break
     if header is None:
         raise Unavailable("table %s is empty (no header)" % os.path.basename(path))
-    text = raw[pos:].replace("\r", "")
-    if "#" in text:
-        text = "\n".join(ln for ln in text.split("\n") if not ln.lstrip().startswith("#"))
-    text = text.strip("\n")
+    body = raw[pos:].replace(b"\r", b"")
+    if b"#" in body:
+        body = b"\n".join(ln for ln in body.split(b"\n") if not ln.lstrip().startswith(b"#"))
+    body = body.strip(b"\n")
+    rows_total = body.count(b"\n") + 1 if body.strip() else 0
+    step = 1
+    if max_rows and rows_total > max_rows:
+        # Every k-th line, found at C speed, before any parsing.
+        step = -(-rows_total // max_rows)
+        nl = np.flatnonzero(np.frombuffer(body, np.uint8) == 10)
+        starts = np.concatenate(([0], nl + 1))[::step].tolist()
+        ends = np.concatenate((nl, [len(body)]))[::step].tolist()
+        body = b"\n".join([body[a:b] for a, b in zip(starts, ends)])
+    out = _parse_csv_body(path, body.decode("utf-8", "replace"), header, text_columns)
+    out["_rows_total"] = rows_total
+    out["_step"] = step
+    return out
+
+
+def _parse_csv_body(path, text, header, text_columns):
+    import numpy as np
+
     if not text.strip():
         return {h: np.empty(0, dtype=(str if h in text_columns else float)) for h in header}
     if ",," in text or ",\n" in text or text.endswith(",") or text.startswith(",") \
@@ -325,6 +347,10 @@ def _read_csv_fast(text, header, text_columns):
     n_text = len([h for h in header if h in text_columns])
     if any(h in text_columns for h in header[:len(header) - n_text]):
         return None
+    if n_text == 1:
+        fast = _read_csv_words(text, header)
+        if fast is not None:
+            return fast
     lines = None
     texts = {}
     if n_text:
@@ -349,6 +375,35 @@ def _read_csv_fast(text, header, text_columns):
     a = a.reshape(rows, ncol)
     out = {h: a[:, j] for j, h in enumerate(header[:ncol])}
     out.update(texts)
+    return out
+
+
+# The words of pixels.csv's status column (lidar::shot_status_name); any other word makes the
+# reader take the general path.
+STATUS_WORDS = ("valid", "no_return", "missing", "bad_value", "truncated", "outside_ephemeris",
+                "off_dtm", "not_converged", "outlier_5m", "statistical", "below_threshold")
+
+
+def _read_csv_words(text, header, words=STATUS_WORDS):
+    """A table whose last column is one of a few known words (pixels.csv's status): the words
+    become numeric codes by C-speed replaces, then the whole body is parsed by np.fromstring
+    (splitting 500 000 lines in Python cost about a second). None when another word occurs."""
+    import numpy as np
+
+    body = text if text.endswith("\n") else text + "\n"
+    rows = body.count("\n")
+    for code, w in enumerate(words):
+        body = body.replace("," + w + "\n", ",%d\n" % code)
+    a = np.fromstring(body.replace("\n", ","), dtype=float, sep=",")
+    ncol = len(header)
+    if a.size != rows * ncol:
+        return None
+    a = a.reshape(rows, ncol)
+    codes = a[:, -1]
+    if not np.all((codes >= 0) & (codes < len(words)) & (codes == np.round(codes))):
+        return None
+    out = {h: a[:, j] for j, h in enumerate(header[:-1])}
+    out[header[-1]] = np.array(words)[codes.astype(int)]
     return out
 
 
@@ -380,13 +435,12 @@ def table_path(out_dir, scan, key, default_name):
     return p if os.path.isfile(p) else None
 
 
-def decimate(n, max_n, seed=0):
-    """Indices of at most max_n of n items, in order, reproducible."""
+def decimate(n, max_n):
+    """Indices of at most max_n of n items: every k-th, k = ceil(n / max_n), from the first
+    (deterministic; the tables are in time order, so this is uniform in time)."""
     import numpy as np
 
-    if n <= max_n:
-        return np.arange(n)
-    return np.sort(np.random.default_rng(seed).choice(n, max_n, replace=False))
+    return np.arange(0, n, max(1, -(-n // max_n)))
 
 
 def robust_limits(*arrays, lo=0.2, hi=99.8, pad=0.08):
@@ -561,11 +615,14 @@ def fig_prefit(ctx, scan):
                     label="range-jump frame (%d)" % jump.sum(), zorder=3)
         what = "per frame, un-filtered telemetry channel"
     else:
-        idx = decimate(r.size, MAX_SCATTER_POINTS, 1)
-        if idx.size < r.size:
-            note = " (%s of %s shots plotted)" % (fmt_int(idx.size), fmt_int(r.size))
-        ax.scatter(tt[idx], r[idx], s=1.5, c="#1f4e79", alpha=0.35, lw=0, rasterized=True,
-                   label="shot")
+        idx = decimate(r.size, MAX_SCATTER_POINTS)
+        rows = int(t.get("_rows_total", r.size))
+        if idx.size < rows:
+            note = " (%s of %s rows plotted: every %d-th)" % (
+                fmt_int(idx.size), fmt_int(rows), -(-rows // idx.size))
+        # plot() markers, not scatter(): one marker drawn many times is ten times faster.
+        ax.plot(tt[idx], r[idx], ".", ms=1.2, mew=0, color="#1f4e79", alpha=0.35,
+                label="shot")
         what = "per shot"
     if mean is not None:
         ax.axhline(mean, color="k", lw=1.2, label="mean")
@@ -608,10 +665,6 @@ def fig_cloud(ctx, scan):
     e, n, d = e[ok], n[ok], d[ok]
     if e.size == 0:
         raise Unavailable("registered.csv has no points")
-    idx = decimate(e.size, MAX_SCATTER_POINTS, 2)
-    e, n, d = e[idx], n[idx], d[idx]
-    order = np.argsort(np.abs(d))  # the largest distances on top
-    e, n, d = e[order], n[order], d[order]
     vlim = float(np.percentile(np.abs(d), 95)) or 1e-3
     fig, ax = plt.subplots(figsize=(8.6, 7.2))
     fig.subplots_adjust(left=0.1, right=0.97, top=0.9, bottom=0.08)
@@ -641,11 +694,6 @@ def fig_cloud(ctx, scan):
         note = " Hillshade not shown: %s is missing." % ("map.json" if hs else "hillshade.png")
     else:
         note = " No hillshade was written for this scan."
-    sz = 3.0 if e.size < 20000 else (1.5 if e.size < 40000 else 1.0)
-    sc = ax.scatter(e, n, c=d, s=sz, cmap="RdBu_r", vmin=-vlim, vmax=vlim, lw=0,
-                    rasterized=True, zorder=1)
-    cb = fig.colorbar(sc, ax=ax, shrink=0.85, pad=0.02, extend="both")
-    cb.set_label("point-to-plane distance (m)")
     # Show at least 3:4 of the longer side across, so a narrow footprint keeps its context.
     se, sn = max(np.ptp(e), 1.0) * 1.06, max(np.ptp(n), 1.0) * 1.06
     se, sn = max(se, 0.75 * sn), max(sn, 0.75 * se)
@@ -654,6 +702,27 @@ def fig_cloud(ctx, scan):
     if ext:  # but not beyond the hillshade where the points do not need it
         xlim = [max(xlim[0], min(ext[0], e.min())), min(xlim[1], max(ext[1], e.max()))]
         ylim = [max(ylim[0], min(ext[2], n.min())), min(ylim[1], max(ext[3], n.max()))]
+    # The points as an image of CLOUD_CELLS_ACROSS cells across the view: each cell shows the
+    # point of largest |distance| in it (as a scatter with the largest on top would), empty
+    # cells transparent. One image draws in milliseconds where a coloured scatter of 50 000
+    # points took a fifth of a second, and every point read is used.
+    cell = (xlim[1] - xlim[0]) / CLOUD_CELLS_ACROSS
+    nx, ny = CLOUD_CELLS_ACROSS, max(1, int(math.ceil((ylim[1] - ylim[0]) / cell)))
+    ix = np.floor((e - xlim[0]) / cell).astype(np.int64)
+    iy = np.floor((n - ylim[0]) / cell).astype(np.int64)
+    inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+    order = np.argsort(np.abs(d[inside]), kind="stable")[::-1]  # largest |d| first
+    cells = (iy[inside] * nx + ix[inside])[order]
+    first = np.unique(cells, return_index=True)[1]
+    grid = np.full(nx * ny, np.nan)
+    grid[cells[first]] = d[inside][order][first]
+    cmap = plt.get_cmap("RdBu_r").copy()
+    cmap.set_bad(alpha=0.0)
+    im = ax.imshow(np.ma.masked_invalid(grid.reshape(ny, nx)), origin="lower", cmap=cmap,
+                   vmin=-vlim, vmax=vlim, interpolation="nearest", zorder=1,
+                   extent=(xlim[0], xlim[0] + nx * cell, ylim[0], ylim[0] + ny * cell))
+    cb = fig.colorbar(im, ax=ax, shrink=0.85, pad=0.02, extend="both")
+    cb.set_label("point-to-plane distance (m)")
     ax.set_xlim(*xlim)
     ax.set_ylim(*ylim)
     ax.set_aspect("equal")
@@ -672,9 +741,11 @@ def fig_cloud(ctx, scan):
                  % (scan_label(scan), fmt(med if med is not None else np.median(np.abs(d)), 3),
                     fmt(vlim, 3)), fontsize=12)
     data = finish(fig, ctx.figures_dir, "%s_cloud.png" % safe_name(scan.get("id")))
-    plotted = ""
-    if int(ok.sum()) > idx.size:
-        plotted = " %s of %s points plotted." % (fmt_int(idx.size), fmt_int(ok.sum()))
+    plotted = " Drawn as %d \u00d7 %d cells of %s m, each showing its point of largest " \
+        "|distance|, from %s points" % (nx, ny, fmt(cell, 3), fmt_int(ok.sum()))
+    step = int(t.get("_step", 1))
+    plotted += (" (every %d-th of the table's %s rows)." % (step, fmt_int(t.get("_rows_total")))
+                if step > 1 else ".")
     cap = ("Registered point cloud of %s%s (north up), coloured by the signed point-to-plane "
            "distance to the DTM; colour limits are symmetric at the 95th percentile of "
            "|distance|.%s%s" % (esc(scan_label(scan)), " over the DTM hillshade" if ext else "",
@@ -723,7 +794,8 @@ def residual_samples(ctx, scan):
         rng = surface_range(t["range_m"], pre)
         return dict(res=res[valid], inten=t["intensity_dn"][valid], rng=rng[valid],
                     jump=jump[valid], which=which, what="valid pixels", unit="pixels",
-                    n_excluded=int((~valid).sum()), note=note)
+                    n_excluded=int((~valid).sum()), note=note, step=int(t["_step"]),
+                    rows_total=int(t["_rows_total"]))
     p = table_path(ctx.out_dir, scan, "prefit", "prefit.csv")
     if not p:
         raise Unavailable("prefit.csv was not written for this scan")
@@ -743,7 +815,8 @@ def residual_samples(ctx, scan):
     jump = np.nan_to_num(t.get("jump", np.zeros_like(res))) > 0.5
     rng = surface_range(t["range_m"], pre)
     return dict(res=res[ok], inten=t["intensity_dn"][ok], rng=rng[ok], jump=jump[ok],
-                which=which, what="used shots", unit="shots", n_excluded=0, note=note)
+                which=which, what="used shots", unit="shots", n_excluded=0, note=note,
+                step=int(t["_step"]), rows_total=int(t["_rows_total"]))
 
 
 def surface_range(observed_m, prefit_residual_m):
@@ -787,15 +860,15 @@ def fig_vs(ctx, scan, samples, axis):
     if usable_bins(bins) < 4:  # too coarse to show a trend: finer bins of the same samples
         coarse = " (%s has %d usable bins)" % (src, usable_bins(bins)) if bins else ""
         bins, src = computed_bins(x[~j], y[~j]), "computed here from the plotted samples" + coarse
-    idx = decimate(x.size, MAX_SCATTER_POINTS, 3)
+    idx = decimate(x.size, MAX_SCATTER_POINTS)
     xs, ys, js = x[idx], y[idx], j[idx]
     fig, ax = plt.subplots(figsize=(10, 4.6))
     fig.subplots_adjust(left=0.08, right=0.985, top=0.925, bottom=0.22)
-    ax.scatter(xs[~js], ys[~js], s=2, c="#555555", alpha=0.25, lw=0, rasterized=True,
-               label=samples["what"])
+    ax.plot(xs[~js], ys[~js], ".", ms=1.6, mew=0, color="#555555", alpha=0.25,
+            label=samples["what"])
     if js.any():
-        ax.scatter(xs[js], ys[js], s=4, c=JUMP_COLOUR, alpha=0.6, lw=0, rasterized=True,
-                   label="%s in range-jump frames" % samples["unit"])
+        ax.plot(xs[js], ys[js], ".", ms=2.4, mew=0, color=JUMP_COLOUR, alpha=0.6,
+                label="%s in range-jump frames" % samples["unit"])
     note = ""
     if bins:
         mids, med, sd = [], [], []
@@ -835,12 +908,14 @@ def fig_vs(ctx, scan, samples, axis):
         n_out = int(np.sum((y < lim[0]) | (y > lim[1])))
         if n_out:
             note += " %s samples outside the plotted range." % fmt_int(n_out)
-    if idx.size < x.size:
-        note += " %s of %s plotted." % (fmt_int(idx.size), fmt_int(x.size))
+    if idx.size < x.size or samples.get("step", 1) > 1:
+        note += (" %s of the %s table rows plotted (an evenly spaced, deterministic subset: "
+                 "every k-th row)." % (fmt_int(idx.size),
+                                       fmt_int(samples.get("rows_total", x.size))))
     note += samples.get("note", "")
     if samples["n_excluded"]:
-        note += (" %s rows with another status (no_return, outliers, ...) left out."
-                 % fmt_int(samples["n_excluded"]))
+        note += (" %s of the rows read have another status (outlier_5m, statistical, ...) "
+                 "and are left out." % fmt_int(samples["n_excluded"]))
     ax.set_xlabel(xlabel)
     ax.set_ylabel("%s residual (m)" % samples["which"])
     ax.set_title("%s: %s residuals against %s" % (scan_label(scan), samples["which"], short))
@@ -906,14 +981,33 @@ def sg_baseline(t, y, exclude, window=SG_WINDOW, order=SG_ORDER,
         dt = t[win] - t[seg][:, None]
         h = np.maximum(np.ptp(t[win], axis=1), 1e-12)[:, None]
         A = (dt / h)[:, :, None] ** np.arange(order + 1)[None, None, :]  # (n, window, order+1)
-        coef = np.linalg.pinv(A) @ y[win][:, :, None]  # least squares per window
-        base[seg] = coef[:, 0, 0]  # the polynomial at t_k (dt = 0)
+        # Least squares per window by its normal equations (A scaled to [-1, 1]: well
+        # conditioned for a cubic); lstsq by SVD where they are singular (repeated epochs).
+        AtA = np.einsum("nwi,nwj->nij", A, A)
+        Aty = np.einsum("nwi,nw->ni", A, y[win])
+        try:
+            coef = np.linalg.solve(AtA, Aty[:, :, None])[:, :, 0]
+        except np.linalg.LinAlgError:
+            coef = (np.linalg.pinv(A) @ y[win][:, :, None])[:, :, 0]
+        base[seg] = coef[:, 0]  # the polynomial at t_k (dt = 0)
         counts[seg] = ~exclude[seg]
     return base, counts
 
 
+_SG_CACHE = {}
+
+
 def sg_detrended(scan, t):
-    """prefit.csv of a flash scan -> (time, residual, baseline, detrended, counted, jump)."""
+    """prefit.csv of a flash scan -> (residual, baseline, detrended, counted, jump, window,
+    order); computed once per scan (two figures use it)."""
+    key = str(scan.get("id"))
+    if key not in _SG_CACHE:
+        _SG_CACHE.clear()
+        _SG_CACHE[key] = _sg_detrended(scan, t)
+    return _SG_CACHE[key]
+
+
+def _sg_detrended(scan, t):
     import numpy as np
 
     r = t["residual_m"]
@@ -1047,6 +1141,10 @@ def fig_hist(ctx, scan, samples):
         n_out = int(np.sum((res < lim[0]) | (res > lim[1])))
         ax.set_yscale("log")
         ax.set_ylim(bottom=0.8)
+        # No minor ticks: a log axis makes dozens, each several artists, for little use.
+        import matplotlib.ticker as mticker
+
+        ax.yaxis.set_minor_locator(mticker.NullLocator())
         ax.set_xlabel("post-fit pixel residual (m)")
         ax.set_ylabel("pixels per bin (log)")
         ax.set_title("pixels, post-fit (SD %s m)" % fmt(float(np.std(res)), 3), fontsize=11.5)
