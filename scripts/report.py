@@ -24,7 +24,7 @@ import tempfile
 import time
 
 MAX_SCATTER_POINTS = 50000  # per plotted scatter (every k-th point); the tables keep everything
-MAX_READ_ROWS = 200000  # a larger table is read every k-th row (k = ceil(rows / this))
+MAX_READ_ROWS = 100000  # a larger table is read every k-th row (k = ceil(rows / this))
 CLOUD_CELLS_ACROSS = 300  # registered clouds are drawn as an image this many cells wide
 FIG_DPI = 110
 INSTRUMENT_COLOURS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b"]
@@ -260,14 +260,16 @@ def read_csv(path, text_columns=(), max_rows=MAX_READ_ROWS):
 
 
 def _read_csv(path, text_columns, max_rows=None):
+    """Reads the bytes once; finds the rows with numpy (newlines, comment and empty lines, every
+    k-th row) and parses only the rows kept, as bytes (no decoding, no line splitting in Python
+    in the common case)."""
     import numpy as np
 
     if not os.path.isfile(path):
         raise Unavailable("table %s is missing" % os.path.basename(path))
     with open(path, "rb") as f:
         raw = f.read()
-    # The header is the first non-comment line; comment lines further down are rare, so the
-    # body is only split into lines when it has one.
+    # The header is the first non-comment line.
     pos = 0
     header = None
     while pos < len(raw):
@@ -280,45 +282,59 @@ def _read_csv(path, text_columns, max_rows=None):
             break
     if header is None:
         raise Unavailable("table %s is empty (no header)" % os.path.basename(path))
-    body = raw[pos:].replace(b"\r", b"")
-    if b"#" in body:
-        body = b"\n".join(ln for ln in body.split(b"\n") if not ln.lstrip().startswith(b"#"))
-    body = body.strip(b"\n")
-    rows_total = body.count(b"\n") + 1 if body.strip() else 0
+    pos = min(pos, len(raw))
+    buf = np.frombuffer(raw, np.uint8)
+    nl = pos + np.flatnonzero(buf[pos:] == 10)
+    starts = np.concatenate(([pos], nl + 1))
+    ends = np.concatenate((nl, [len(raw)]))
+    if b"\r" in raw:
+        cr = (ends > starts) & (buf[np.maximum(ends - 1, 0)] == 13)
+        ends = ends - cr
+    keep = ends > starts  # empty lines
+    if keep.any():
+        keep[keep] &= buf[starts[keep]] != ord("#")  # comment lines in the body
+    contiguous = bool(keep.all())
+    starts, ends = starts[keep], ends[keep]
+    rows_total = int(starts.size)
     step = 1
     if max_rows and rows_total > max_rows:
-        # Every k-th line, found at C speed, before any parsing.
         step = -(-rows_total // max_rows)
-        nl = np.flatnonzero(np.frombuffer(body, np.uint8) == 10)
-        starts = np.concatenate(([0], nl + 1))[::step].tolist()
-        ends = np.concatenate((nl, [len(body)]))[::step].tolist()
-        body = b"\n".join([body[a:b] for a, b in zip(starts, ends)])
-    out = _parse_csv_body(path, body.decode("utf-8", "replace"), header, text_columns)
+        starts, ends = starts[::step], ends[::step]
+        contiguous = False
+    if rows_total == 0:
+        body = b""
+    elif contiguous and b"\r" not in raw:
+        body = raw[starts[0]:ends[-1]]
+    else:
+        body = b"\n".join([raw[a:b] for a, b in zip(starts.tolist(), ends.tolist())])
+    out = _parse_csv_body(path, body, header, text_columns)
     out["_rows_total"] = rows_total
     out["_step"] = step
     return out
 
 
-def _parse_csv_body(path, text, header, text_columns):
+def _parse_csv_body(path, body, header, text_columns):
+    """Data rows (bytes, one per line, no comments or empty lines) -> {column: array}."""
     import numpy as np
 
-    if not text.strip():
+    if not body.strip():
         return {h: np.empty(0, dtype=(str if h in text_columns else float)) for h in header}
-    if ",," in text or ",\n" in text or text.endswith(",") or text.startswith(",") \
-            or "\n," in text:
+    if b",," in body or b",\n" in body or body.endswith(b",") or body.startswith(b",") \
+            or b"\n," in body:
         # Empty fields to "nan" with C-speed replaces (a regex over a 200 000-row table cost
         # seconds): line ends, line starts, then runs of commas (non-overlapping, so repeat).
-        text = text.replace(",\n", ",nan\n").replace("\n,", "\nnan,")
-        while ",," in text:
-            text = text.replace(",,", ",nan,")
-        if text.startswith(","):
-            text = "nan" + text
-        if text.endswith(","):
-            text += "nan"
-    num_idx = [i for i, h in enumerate(header) if h not in text_columns]
-    fast = _read_csv_fast(text, header, text_columns)
+        body = body.replace(b",\n", b",nan\n").replace(b"\n,", b"\nnan,")
+        while b",," in body:
+            body = body.replace(b",,", b",nan,")
+        if body.startswith(b","):
+            body = b"nan" + body
+        if body.endswith(b","):
+            body += b"nan"
+    fast = _read_csv_fast(body, header, text_columns)
     if fast is not None:
         return fast
+    text = body.decode("utf-8", "replace")
+    num_idx = [i for i, h in enumerate(header) if h not in text_columns]
     out = {}
     try:
         if num_idx:
@@ -336,40 +352,38 @@ def _parse_csv_body(path, text, header, text_columns):
     return out
 
 
-def _read_csv_fast(text, header, text_columns):
+def _read_csv_fast(body, header, text_columns):
     """The common case at C speed: text columns (if any) last, every other field a number.
-    np.fromstring over the whole body is 3-4x faster than loadtxt on a 250 000-row table (the
-    report reads some 60 of them). Returns None when the table is not of that shape, or when a
-    field does not parse (fromstring stops there): the caller's loadtxt then reads it, or names
-    the bad field."""
+    np.fromstring over the whole body is 3-4x faster than loadtxt on a 250 000-row table.
+    Returns None when the table is not of that shape, or when a field does not parse
+    (fromstring stops there): the caller's loadtxt then reads it, or names the bad field."""
     import numpy as np
 
     n_text = len([h for h in header if h in text_columns])
     if any(h in text_columns for h in header[:len(header) - n_text]):
         return None
     if n_text == 1:
-        fast = _read_csv_words(text, header)
+        fast = _read_csv_words(body, header)
         if fast is not None:
             return fast
-    lines = None
     texts = {}
     if n_text:
-        lines = text.split("\n")
+        lines = body.decode("utf-8", "replace").split("\n")
         for h in reversed(header[len(header) - n_text:]):
             cut = [ln.rfind(",") for ln in lines]
             if min(cut) < 0:
                 return None
             texts[h] = np.char.strip(np.array([ln[c + 1:] for ln, c in zip(lines, cut)]))
             lines = [ln[:c] for ln, c in zip(lines, cut)]
-        body = ",".join(lines)
+        data = ",".join(lines)
         rows = len(lines)
     else:
-        rows = text.count("\n") + 1
-        body = text.replace("\n", ",")
+        rows = body.count(b"\n") + 1
+        data = body.replace(b"\n", b",")
     ncol = len(header) - n_text
     if ncol == 0:
         return None
-    a = np.fromstring(body, dtype=float, sep=",")
+    a = np.fromstring(data, dtype=float, sep=",")
     if a.size != rows * ncol:
         return None
     a = a.reshape(rows, ncol)
@@ -384,17 +398,20 @@ STATUS_WORDS = ("valid", "no_return", "missing", "bad_value", "truncated", "outs
                 "off_dtm", "not_converged", "outlier_5m", "statistical", "below_threshold")
 
 
-def _read_csv_words(text, header, words=STATUS_WORDS):
+def _read_csv_words(body, header, words=STATUS_WORDS):
     """A table whose last column is one of a few known words (pixels.csv's status): the words
-    become numeric codes by C-speed replaces, then the whole body is parsed by np.fromstring
-    (splitting 500 000 lines in Python cost about a second). None when another word occurs."""
+    become numeric codes by C-speed replaces on the bytes, then the whole body is parsed by
+    np.fromstring (splitting 500 000 lines in Python cost about a second). None when another
+    word occurs."""
     import numpy as np
 
-    body = text if text.endswith("\n") else text + "\n"
-    rows = body.count("\n")
+    body = body + b"\n"
+    rows = body.count(b"\n")
     for code, w in enumerate(words):
-        body = body.replace("," + w + "\n", ",%d\n" % code)
-    a = np.fromstring(body.replace("\n", ","), dtype=float, sep=",")
+        pat = b"," + w.encode() + b"\n"
+        if pat in body:
+            body = body.replace(pat, b",%d\n" % code)
+    a = np.fromstring(body.replace(b"\n", b","), dtype=float, sep=",")
     ncol = len(header)
     if a.size != rows * ncol:
         return None
@@ -2002,8 +2019,13 @@ def _task(task):
     else:
         kind, title, fn = CAMPAIGN_FIGURES[i]
         html = figure(ctx, fn, title, "campaign", kind)
-    return (task, html, ctx.n_figures - n0, ctx.warnings[w0:], ctx.missing[m0:], contribution,
-            time.time() - t0)
+    out = (task, html, ctx.n_figures - n0, ctx.warnings[w0:], ctx.missing[m0:], contribution,
+           time.time() - t0)
+    # The caller adds these to the context: leave it as it was (in this process too).
+    ctx.n_figures = n0
+    del ctx.warnings[w0:]
+    del ctx.missing[m0:]
+    return out
 
 
 def _task_cost(ctx, task):
@@ -2217,6 +2239,23 @@ def load_report(out_dir):
     return rep
 
 
+def tune_malloc():
+    """glibc malloc: no mmap for large blocks and no trimming, so that the tables' large
+    temporary buffers reuse heap pages instead of faulting in fresh ones every time (reading 10
+    orbital-b tables: 2.1 s of system time -> 0.8 s). Like xcal's own tuning
+    (docs/pipeline.md, "Memory allocator"); XCAL_MALLOC_TUNED=0 leaves glibc's defaults."""
+    if os.environ.get("XCAL_MALLOC_TUNED") == "0" or not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(-4, 0)  # M_MMAP_MAX
+        libc.mallopt(-1, 2 ** 31 - 1)  # M_TRIM_THRESHOLD
+    except (OSError, AttributeError):
+        pass
+
+
 def main(argv):
     args = [a for a in argv[1:] if a != "--strict"]
     strict = len(args) != len(argv) - 1 or os.environ.get("XCAL_REPORT_STRICT") == "1"
@@ -2226,6 +2265,7 @@ def main(argv):
         return 2
     out_dir = args[0]
     t0 = time.time()
+    tune_malloc()
     try:
         report = load_report(out_dir)
     except ReportInputError as ex:
