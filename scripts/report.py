@@ -26,7 +26,7 @@ import time
 MAX_SCATTER_POINTS = 50000  # per plotted scatter (every k-th point); the tables keep everything
 MAX_READ_ROWS = 100000  # a larger table is read every k-th row (k = ceil(rows / this))
 CLOUD_CELLS_ACROSS = 300  # registered clouds are drawn as an image this many cells wide
-FIG_DPI = 110
+FIG_DPI = 100  # 11-inch figures 1100 px wide: the page's width; each 10 dpi costs ~8 % CPU
 INSTRUMENT_COLOURS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b"]
 JUMP_COLOUR = "#d62728"
 
@@ -997,11 +997,16 @@ def sg_baseline(t, y, exclude, window=SG_WINDOW, order=SG_ORDER,
         win = fit_idx[start[:, None] + np.arange(window)[None, :]]  # (n, window) sample indices
         dt = t[win] - t[seg][:, None]
         h = np.maximum(np.ptp(t[win], axis=1), 1e-12)[:, None]
-        A = (dt / h)[:, :, None] ** np.arange(order + 1)[None, None, :]  # (n, window, order+1)
+        u = dt / h
+        cols = [np.ones_like(u)]
+        for _ in range(order):
+            cols.append(cols[-1] * u)
+        A = np.stack(cols, axis=-1)  # (n, window, order + 1)
         # Least squares per window by its normal equations (A scaled to [-1, 1]: well
         # conditioned for a cubic); lstsq by SVD where they are singular (repeated epochs).
-        AtA = np.einsum("nwi,nwj->nij", A, A)
-        Aty = np.einsum("nwi,nw->ni", A, y[win])
+        At = A.transpose(0, 2, 1)
+        AtA = At @ A
+        Aty = (At @ y[win][:, :, None])[:, :, 0]
         try:
             coef = np.linalg.solve(AtA, Aty[:, :, None])[:, :, 0]
         except np.linalg.LinAlgError:
@@ -2293,8 +2298,12 @@ def main(argv):
     for w in ctx.warnings:
         print("report.py: warning: %s" % w, file=sys.stderr)
     failed = [m for m in ctx.missing if m[4]]
-    for sid, kind, what, why, _ in failed:
-        print("report.py: figure missing: %s %s: %s" % (sid, kind, why), file=sys.stderr)
+    if ctx.no_figures:
+        print("report.py: %d figures missing: %s" % (len(failed), ctx.no_figures),
+              file=sys.stderr)
+    else:
+        for sid, kind, what, why, _ in failed:
+            print("report.py: figure missing: %s %s: %s" % (sid, kind, why), file=sys.stderr)
     print("report.py: wrote %s (%d figures, %d not available, %d failed; %.1f s, %d jobs)"
           % (path, ctx.n_figures, len(ctx.missing) - len(failed), len(failed),
              time.time() - t0, getattr(ctx, "jobs", 1)))
