@@ -293,7 +293,10 @@ def _read_csv(path, text_columns, max_rows=None):
     keep = ends > starts  # empty lines
     if keep.any():
         keep[keep] &= buf[starts[keep]] != ord("#")  # comment lines in the body
-    contiguous = bool(keep.all())
+    # The kept rows are one run of bytes unless a comment or empty line sits between them (the
+    # empty "line" after the final newline does not count).
+    kept = np.flatnonzero(keep)
+    contiguous = kept.size == 0 or bool(keep[kept[0]:kept[-1] + 1].all())
     starts, ends = starts[keep], ends[keep]
     rows_total = int(starts.size)
     step = 1
