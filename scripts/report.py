@@ -1930,7 +1930,8 @@ def section_scan(ctx, s):
                    fmt_int(get(s, "range_jumps", "count"))))
     notes = scan_notes(s)
     if notes:
-        out.append("<ul class='notes'>" + "".join("<li><b>%s</b>: %s</li>" % (esc(k), esc(human_text(v)))
+        out.append("<ul class='notes'>" + "".join(
+            "<li><b>%s</b>: %s</li>" % (esc(k), esc(human_text(v)))
                                                  for k, v in notes) + "</ul>")
     out.append(figure(ctx, fig_prefit, "Pre-fit residuals against time", sid, "prefit", s))
     out.append(figure(ctx, fig_cloud, "Registered cloud over the hillshade", sid, "cloud", s))
@@ -2088,17 +2089,17 @@ def render_figures(ctx):
     sections = [None] * len(ctx.scans)
     contributions = [None] * len(ctx.scans)
     ctx.task_seconds = 0.0
-    for task, html, nfig, warns, missing, contribution, secs in sorted(
+    for task, part, nfig, warns, missing, contribution, secs in sorted(
             results, key=lambda r: (r[0][0] != "scan", r[0][1])):
         ctx.n_figures += nfig
         ctx.warnings.extend(warns)
         ctx.missing.extend(missing)
         ctx.task_seconds += secs
         if task[0] == "scan":
-            sections[task[1]] = html
+            sections[task[1]] = part
             contributions[task[1]] = contribution
         else:
-            ctx.precomputed[("campaign", CAMPAIGN_FIGURES[task[1]][0])] = html
+            ctx.precomputed[("campaign", CAMPAIGN_FIGURES[task[1]][0])] = part
     ctx.precomputed[("campaign", "range")] = figure(
         ctx, fig_campaign_range, "Residual against range over the campaign", "campaign",
         "range", contributions)
@@ -2211,7 +2212,8 @@ def build_html(ctx):
             more = "<li>\u2026 and %d more (see report.json)</li>" % (len(v) - 50) \
                 if len(v) > 50 else ""
             run_msgs += ("<div class='%s'><b>%s</b><ul>%s%s</ul></div>"
-                         % (cls, title, "".join("<li>%s</li>" % esc(human_text(x)) for x in items), more))
+                         % (cls, title, "".join("<li>%s</li>" % esc(human_text(x))
+                                                for x in items), more))
     warn = run_msgs + section_missing(ctx)
     if ctx.warnings:
         warn += ("<div class='missing'><b>Report warnings</b><ul>" +
