@@ -2266,7 +2266,67 @@ def tune_malloc():
         pass
 
 
+def self_test():
+    """Checks against independent truths (closed forms, seeded simulation); exit 0 or 1 with
+    one line per failed check. Run as `report.py --self-test` (no output folder needed)."""
+    import numpy as np
+
+    errors = []
+
+    def check(ok, what):
+        if not ok:
+            errors.append(what)
+
+    # Savitzky-Golay: a cubic is reproduced exactly (also across a jump-excluded sample and a
+    # gap); on white noise the detrended SD is sqrt(1 - h0) = 0.978 of the noise SD (h0 the
+    # central weight of the 51-point cubic, 0.0441).
+    t = np.arange(4000) * 0.1
+    t[2000:] += 5.0  # a gap: two segments
+    cubic = 0.3 + 0.01 * t - 2e-4 * t ** 2 + 1e-6 * t ** 3
+    excl = np.zeros(t.size, bool)
+    excl[::37] = True
+    base, counted = sg_baseline(t, cubic, excl)
+    check(float(np.nanmax(np.abs(base - cubic))) < 1e-9, "SG does not reproduce a cubic")
+    check(int(counted.sum()) == int((~excl).sum()), "SG counts the excluded samples")
+    y = np.random.default_rng(7).normal(0.0, 1.0, 60000)  # SD estimate to +- 0.003
+    tw = np.arange(y.size, dtype=float)
+    b, c = sg_baseline(tw, y, np.zeros(y.size, bool))
+    ratio = float(np.std((y - b)[c]))
+    check(abs(ratio - 0.978) < 0.01, "SG white-noise SD ratio %.4f, expected 0.978" % ratio)
+    # Formatting: fixed decimals, never an exponent or more than 6 significant digits, a sigma
+    # never printed as zero.
+    check(fmt(0.24160969354245015, None, "m") == "0.242 m", "fmt of a metre value")
+    check(fmt(-5.08182e-07 * 1e6, 2, "\u00b5m/s") == "-0.51 \u00b5m/s", "fmt of a rate")
+    check(fmt(-0.0000001, 3) == "0.000", "negative zero")
+    check(fmt(123456.789, 3) == "123457", "6 significant digits")
+    check(fmt_pm(0.412, 0.0004, None, "m") == "+0.4120 \u00b1 0.0004 m", "small sigma")
+    check("fixed" in fmt_pm(0.0, 0.0, None, "m"), "zero sigma said in words")
+    check(fmt_int(38912345) == "38.912 M", "counts in millions")
+    check(human_text("step 1e-06 rad, bias 0.24160969354245015 m") ==
+          "step 0.000001 rad, bias 0.24161 m", "numbers in the pipeline's words")
+    # Tables: comments, empty fields, CR LF, a status column, every k-th row.
+    with tempfile.TemporaryDirectory() as d:
+        p = os.path.join(d, "t.csv")
+        with open(p, "wb") as f:
+            f.write(b"# c\nx,y,status\n1,2,valid\n# mid\n\n3,,outlier_5m\r\n5,6,valid\n")
+        tab = _read_csv(p, ("status",), None)
+        check(tab["x"].tolist() == [1, 3, 5] and np.isnan(tab["y"][1]) and
+              tab["status"].tolist() == ["valid", "outlier_5m", "valid"], "CSV reader")
+        with open(p, "w") as f:
+            f.write("a,b\n" + "".join("%d,%d\n" % (i, 2 * i) for i in range(1000)))
+        tab = _read_csv(p, (), 300)
+        check(tab["a"].tolist() == list(range(0, 1000, 4)) and tab["_step"] == 4 and
+              tab["_rows_total"] == 1000, "every k-th row")
+    for e in errors:
+        print("report.py --self-test: FAILED: %s" % e, file=sys.stderr)
+    if not errors:
+        print("report.py --self-test: ok")
+    return 1 if errors else 0
+
+
 def main(argv):
+    if argv[1:] == ["--self-test"]:
+        return self_test()
     args = [a for a in argv[1:] if a != "--strict"]
     strict = len(args) != len(argv) - 1 or os.environ.get("XCAL_REPORT_STRICT") == "1"
     if len(args) != 1 or args[0] in ("-h", "--help"):
