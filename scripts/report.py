@@ -1698,12 +1698,14 @@ def section_registration(ctx):
         elif isinstance(wd, list):
             wd_txt = "none"
         conv = get(r, "converged")
+        # Despite its name, the vector is in IcpResult::covariance's order (registration/icp.hpp):
+        # translation (m) first, then rotation (rad).
         sig = vec(get(r, "sigma_rotation_rad_translation_m"), 6)
-        rot_sig = [None if v is None else math.degrees(v) * 1e3 for v in sig[:3]]
+        rot_sig = [None if v is None else math.degrees(v) * 1e3 for v in sig[3:]]
         tr = get(r, "translation_m")
         rot = get(r, "rotation_mdeg")
         tr_mm = [None if v is None else 1e3 * v for v in vec(tr, 3)]
-        tr_sig_mm = [None if v is None else 1e3 * v for v in sig[3:]]
+        tr_sig_mm = [None if v is None else 1e3 * v for v in sig[:3]]
         rows.append([scan_id_cell(s),
                      fmt_vec(tr_mm, 1, "mm", tr_sig_mm) if isinstance(tr, list) else DASH,
                      fmt_vec(vec(rot, 3), 2, "mdeg", rot_sig) if isinstance(rot, list) else DASH,
@@ -1713,8 +1715,9 @@ def section_registration(ctx):
     return ("<h2 id='registration'>Registration to the DTM</h2>"
             "<p class='note'>ICP of each scan's cloud to the DTM (reported, not used for the "
             "estimate): translation and rotation \u00b1 1\u03c3 (from "
-            "sigma_rotation_rad_translation_m, where written); weak directions are unit "
-            "6-vectors (rotation, then translation).</p>" +
+            "sigma_rotation_rad_translation_m, which holds the translation (m) first, then the "
+            "rotation (rad), the order of registration/icp.hpp); weak directions are unit "
+            "6-vectors in the same order.</p>" +
             table(["scan", "translation (x, y, z) \u00b1 1\u03c3",
                    "rotation (x, y, z) \u00b1 1\u03c3", "iterations", "converged",
                    "median |point-to-plane|", "weak directions"], rows, left=(0, 6)))
