@@ -3,12 +3,17 @@
 
 Usage: report.py OUT
 
-Reads OUT/report.json (SPEC section 9 plus the extras in docs/formats.md ("Outputs of xcal run")) and the per-scan
-tables under OUT/scans/<id>/, writes OUT/figures/*.png and OUT/report.html (figures embedded
-as base64 PNG, CSS inline, no external resources). Every file is written to a temporary name
-and renamed. Missing optional tables, failed scans and null values never stop the report: the
-affected figure or cell says what is missing. Exit status 0 when report.html was written; 2 with
-one line on stderr when OUT/report.json is missing or not an xcal report; 1 on an internal error.
+Reads OUT/report.json (SPEC section 9 plus the extras in docs/formats.md, "Outputs of xcal
+run") and the per-scan tables under OUT/scans/<id>/, writes OUT/figures/*.png and
+OUT/report.html (figures embedded as base64 PNG, CSS inline, no external resources). Every file
+is written to a temporary name and renamed. Missing optional tables, failed scans and null
+values never stop the report: the affected figure or cell says what is missing, and the page
+lists every missing figure with its reason (docs/pipeline.md, "report.html").
+
+Exit status: 0 when report.html was written (also when figures are missing, e.g. without
+matplotlib; each figure that failed is a line on stderr); with --strict (or XCAL_REPORT_STRICT=1)
+1 when a figure failed to draw; 2 with one line on stderr when OUT/report.json is missing or not
+an xcal report; 1 on an internal error. `report.py --self-test` checks the numerics.
 """
 import base64
 import datetime
@@ -879,7 +884,8 @@ def fig_vs(ctx, scan, samples, axis):
         raise Unavailable("no %s with a finite residual and %s" % (samples["what"], short))
     if usable_bins(bins) < 4:  # too coarse to show a trend: finer bins of the same samples
         coarse = " (%s has %d usable bins)" % (src, usable_bins(bins)) if bins else ""
-        bins, src = computed_bins(x[~j], y[~j]), "computed here from the plotted samples" + coarse
+        bins = computed_bins(x[~j], y[~j])
+        src = "computed here from the samples read (range-jump frames left out)" + coarse
     idx = decimate(x.size, MAX_SCATTER_POINTS)
     xs, ys, js = x[idx], y[idx], j[idx]
     fig, ax = plt.subplots(figsize=(10, 4.6))
@@ -918,10 +924,10 @@ def fig_vs(ctx, scan, samples, axis):
             ax.errorbar(mids, med, yerr=sd, fmt="none", ecolor="k", elinewidth=1.4, capsize=4,
                         zorder=4, label="\u00b1 SD")
         note = (" Bins %s." if src.startswith("computed") else " Bins from %s.") % src
-        note += (" Each bin median is drawn at the median %s of the bin's samples (%d of the "
-                 "bins lie off their nominal centre, e.g. where the data clip)." % (short, moved)
-                 if moved else " Each bin median is drawn at the median %s of its samples."
-                 % short)
+        note += (" Each bin median is drawn at the median %s of the bin's samples, not at the "
+                 "bin's centre (%d of the bins by more than 5 %% of their width, e.g. where the "
+                 "data clip)." % (short, moved) if moved else
+                 " Each bin median is drawn at the median %s of its samples." % short)
     lim = robust_limits(y)
     if lim:
         ax.set_ylim(*lim)
