@@ -1,7 +1,7 @@
 #!/usr/bin/python3
 """Figures and the self-contained HTML calibration report of an `xcal run` output folder.
 
-Usage: report.py OUT
+Usage: report.py [--strict] OUT     or     report.py --self-test
 
 Reads OUT/report.json (SPEC section 9 plus the extras in docs/formats.md, "Outputs of xcal
 run") and the per-scan tables under OUT/scans/<id>/, writes OUT/figures/*.png and
