@@ -29,8 +29,9 @@ import tempfile
 import time
 
 MAX_SCATTER_POINTS = 50000  # per plotted scatter (every k-th point); the tables keep everything
-MAX_READ_ROWS = 100000  # a larger table is read every k-th row (k = ceil(rows / this))
+MAX_READ_ROWS = 50000  # a larger table is read every k-th row (k = ceil(rows / this))
 CLOUD_CELLS_ACROSS = 300  # registered clouds are drawn as an image this many cells wide
+CLOUD_DPI = 85  # the cloud figures are tall, and their hillshade compresses poorly: fewer pixels
 FIG_DPI = 100  # 11-inch figures 1100 px wide: the page's width; each 10 dpi costs ~8 % CPU
 INSTRUMENT_COLOURS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b"]
 JUMP_COLOUR = "#d62728"
@@ -539,13 +540,13 @@ def mpl():
     return plt
 
 
-def finish(fig, figures_dir, name):
+def finish(fig, figures_dir, name, dpi=None):
     """Saves the figure (temporary name, then rename) and returns its PNG bytes."""
     plt = mpl()
     buf = io.BytesIO()
     # Fixed margins (set by each figure), not bbox_inches="tight": "tight" draws the figure
     # twice and measures every text, about a third of a figure's time.
-    fig.savefig(buf, format="png", facecolor="white",
+    fig.savefig(buf, format="png", facecolor="white", dpi=dpi or FIG_DPI,
                 pil_kwargs={"compress_level": 1})  # zlib 1: a little larger, much less CPU
     plt.close(fig)
     data = buf.getvalue()
@@ -765,7 +766,8 @@ def fig_cloud(ctx, scan):
                  "limits \u00b1%s m (95th percentile)"
                  % (scan_label(scan), fmt(med if med is not None else np.median(np.abs(d)), 3),
                     fmt(vlim, 3)), fontsize=12)
-    data = finish(fig, ctx.figures_dir, "%s_cloud.png" % safe_name(scan.get("id")))
+    data = finish(fig, ctx.figures_dir, "%s_cloud.png" % safe_name(scan.get("id")),
+                  dpi=CLOUD_DPI)
     plotted = " Drawn as %d \u00d7 %d cells of %s m, each showing its point of largest " \
         "|distance|, from %s points" % (nx, ny, fmt(cell, 3), fmt_int(ok.sum()))
     step = int(t.get("_step", 1))
