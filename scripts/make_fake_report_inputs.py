@@ -8,10 +8,13 @@ each), with hillshades, map extents, bin tables and a truth comparison. The numb
 shapes of the OSIRIS-REx Orbital B cross-calibration (GNC noise falling with intensity, a +2.9 m
 range jump on GNC-2 frames, few-cm OLA noise) but are not computed by any model.
 
-Usage: make_fake_report_inputs.py OUT [--seed N] [--edge]
-  --edge  also exercises the awkward cases: a failed scan with a reason, null values, a scan
-          without hillshade or pixel tables, no truth comparison and no stage timings, and
-          empty CSV fields for NaN (the default writes `nan`, as the C++ pipeline does).
+Usage: make_fake_report_inputs.py OUT [--seed N] [--edge | --orbital-b]
+  --edge       also exercises the awkward cases: a failed scan with a reason, null values, a
+               scan without hillshade or pixel tables, no truth comparison and no stage timings,
+               and empty CSV fields for NaN (the default writes `nan`, as the C++ pipeline does).
+  --orbital-b  orbital-b sizes for timing report.py (docs/performance.md): 12 OLA scans of
+               200 000 prefit rows and 10 flash scans of 7200 frames with 72 returns each
+               (518 400 pixel rows); about 1 GB, several minutes to write.
 """
 import argparse
 import json
