@@ -14,7 +14,7 @@ Usage: make_fake_report_inputs.py OUT [--seed N] [--edge | --orbital-b]
                and empty CSV fields for NaN (the default writes `nan`, as the C++ pipeline does).
   --orbital-b  orbital-b sizes for timing report.py (docs/performance.md): 12 OLA scans of
                200 000 prefit rows and 10 flash scans of 7200 frames with 72 returns each
-               (518 400 pixel rows); about 1 GB, several minutes to write.
+               (540 000 pixel rows with the no-return ones); about 1 GB, minutes to write.
 """
 import argparse
 import json
