@@ -9,6 +9,9 @@ BUILD_TARGETS=xcal "$root/scripts/build.sh"
 preset=${PRESET:-quick}
 out=${OUT:-$root/out/demo-$preset}
 xcal="$BUILD_DIR/pipelines/xcal"
+rm -rf "$out/campaign"
 "$xcal" simulate --preset "$preset" --seed "${SEED:-1}" --out "$out/campaign"
-"$xcal" run "$out/campaign/campaign.toml" --out "$out/run"
+# The campaign's truth goes with it: the report then sets every estimate against the truth.
+"$xcal" run "$out/campaign/campaign.toml" --out "$out/run" --truth "$out/campaign/truth.json" \
+  --force
 echo "$out/run/report.html"
