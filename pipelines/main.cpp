@@ -67,7 +67,7 @@ int main(int argc, char** argv) {
   run_cmd->add_option("campaign", run.campaign_path, "campaign.toml")->required();
   run_cmd->add_option("--out", run.out_dir, "output folder (created)")->required();
   run_cmd->add_option("--threads", run.threads, "worker threads (0: all cores)")
-      ->check(CLI::NonNegativeNumber)
+      ->check(CLI::Range(0, 4096))
       ->capture_default_str();
   bool force = false;
   run_cmd->add_flag("--force", force,
