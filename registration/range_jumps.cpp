@@ -1,5 +1,6 @@
-// Range-jump detection: detrended frame offsets, a tied-variance two-Gaussian mixture by EM,
-// and the tests that let the mixture collapse to "no jumps".
+// Range-jump detection: a first classification on a low-quantile baseline (a tied-variance
+// two-Gaussian mixture by EM, with the tests that let it collapse to "no jumps"), then EM of a
+// smooth baseline plus jump size times a two-state hidden Markov chain.
 #include "registration/range_jumps.hpp"
 
 #include <fmt/format.h>
@@ -8,7 +9,9 @@
 #include <algorithm>
 #include <cmath>
 #include <stdexcept>
+#include <utility>
 
+#include "registration/robust_stats.hpp"
 #include "registration/statistics.hpp"
 
 namespace xcal::registration {
@@ -18,21 +21,43 @@ constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 constexpr double kLog2Pi = 1.8378770664093453;
 constexpr std::size_t kMinFramesWithData = 10;
 
-// Running median over `window` samples with data (by position among them), the window clamped
-// to the first / last `window` at the ends like the Savitzky-Golay fit. Robust first baseline:
-// a few per cent of jump frames barely move it.
-std::vector<double> running_median(const std::vector<double>& y,
-                                   const std::vector<std::size_t>& data, int window) {
+// Evaluate the running quantile at every kQuantileStride-th frame with data and interpolate
+// linearly between: the window spans hundreds of frames, so the quantile moves little from one
+// frame to the next, and the first baseline needs to be right to a fraction of the jump only.
+constexpr std::size_t kQuantileStride = 8;
+
+// Running q-quantile over `window` samples with data (by position among them), the window
+// clamped to the first / last `window` at the ends. Robust first baseline: a jump run filling
+// less than 1 - q of the window leaves it on the baseline frames.
+std::vector<double> running_quantile(const std::vector<double>& y,
+                                     const std::vector<std::size_t>& data, int window, double q) {
   std::vector<double> out(y.size(), kNaN);
   const std::size_t m = data.size();
   const std::size_t w = std::min<std::size_t>(static_cast<std::size_t>(window), m);
   const std::size_t half = w / 2;
+  const auto rank = static_cast<std::size_t>(q * static_cast<double>(w - 1));
   std::vector<double> scratch(w);
-  for (std::size_t k = 0; k < m; ++k) {
+  std::vector<std::size_t> at;
+  std::vector<double> value;
+  for (std::size_t k = 0; k < m; k += kQuantileStride) {
+    at.push_back(k);
+    if (k + kQuantileStride >= m && k != m - 1) at.push_back(m - 1);
+  }
+  for (std::size_t k : at) {
     const std::size_t start = std::min(k >= half ? k - half : std::size_t{0}, m - w);
     for (std::size_t j = 0; j < w; ++j) scratch[j] = y[data[start + j]];
-    out[data[k]] = median(scratch);
+    std::nth_element(scratch.begin(), scratch.begin() + static_cast<std::ptrdiff_t>(rank),
+                     scratch.end());
+    value.push_back(scratch[rank]);
   }
+  for (std::size_t i = 0; i + 1 < at.size(); ++i) {
+    for (std::size_t k = at[i]; k <= at[i + 1]; ++k) {
+      const double f = static_cast<double>(k - at[i]) /
+                       static_cast<double>(std::max<std::size_t>(1, at[i + 1] - at[i]));
+      out[data[k]] = value[i] + f * (value[i + 1] - value[i]);
+    }
+  }
+  if (at.size() == 1) out[data[0]] = value[0];
   return out;
 }
 
@@ -256,6 +281,174 @@ double size_standard_error(const std::vector<double>& d, const Mixture& m) {
   return var > 0.0 ? std::sqrt(var) : kNaN;
 }
 
+// The two-state chain of the rounds: P(0 -> 1) = a (fitted), P(1 -> 0) = b (fixed); emissions
+// N(mu0, s^2) and N(mu0 + size, s^2) on the offsets.
+struct ChainFit {
+  std::vector<double> posterior;  // P(jump | all offsets), per offset
+  double a = 0.0;                 // re-estimated P(0 -> 1) (Baum-Welch)
+  double log_likelihood = 0.0;
+};
+
+// Forward-backward with per-step normalisation (Rabiner 1989, eqs. 92-93: the scaled alpha and
+// beta), in index order over the frames with data (a frame without data neither breaks nor
+// joins a run). The emissions are scaled by their larger one, which cancels in the posteriors.
+ChainFit forward_backward(const std::vector<double>& d, double mu0, double size, double s, double a,
+                          double b) {
+  const std::size_t n = d.size();
+  ChainFit out;
+  out.posterior.assign(n, 0.0);
+  std::vector<double> e0(n), e1(n), alpha0(n), alpha1(n), scale(n);
+  const double inv_s = 1.0 / s;
+  double ll = -static_cast<double>(n) * (0.5 * kLog2Pi + std::log(s));
+  for (std::size_t k = 0; k < n; ++k) {
+    const double z0 = (d[k] - mu0) * inv_s;
+    const double z1 = (d[k] - mu0 - size) * inv_s;
+    const double l0 = -0.5 * z0 * z0, l1 = -0.5 * z1 * z1;
+    const double top = std::max(l0, l1);
+    e0[k] = std::exp(l0 - top);
+    e1[k] = std::exp(l1 - top);
+    ll += top;
+  }
+  const double pi1 = a / (a + b);  // stationary start
+  for (std::size_t k = 0; k < n; ++k) {
+    double f0, f1;
+    if (k == 0) {
+      f0 = (1.0 - pi1) * e0[k];
+      f1 = pi1 * e1[k];
+    } else {
+      f0 = (alpha0[k - 1] * (1.0 - a) + alpha1[k - 1] * b) * e0[k];
+      f1 = (alpha0[k - 1] * a + alpha1[k - 1] * (1.0 - b)) * e1[k];
+    }
+    scale[k] = f0 + f1;
+    alpha0[k] = f0 / scale[k];
+    alpha1[k] = f1 / scale[k];
+    ll += std::log(scale[k]);
+  }
+  out.log_likelihood = ll;
+  double beta0 = 1.0, beta1 = 1.0;
+  double sum_xi01 = 0.0, sum_from0 = 0.0;
+  out.posterior[n - 1] = alpha1[n - 1];
+  for (std::size_t k = n - 1; k-- > 0;) {
+    const double next0 = e0[k + 1] * beta0 / scale[k + 1];
+    const double next1 = e1[k + 1] * beta1 / scale[k + 1];
+    sum_xi01 += alpha0[k] * a * next1;
+    const double b0 = (1.0 - a) * next0 + a * next1;
+    const double b1 = b * next0 + (1.0 - b) * next1;
+    beta0 = b0;
+    beta1 = b1;
+    const double g1 = alpha1[k] * beta1;
+    const double g0 = alpha0[k] * beta0;
+    out.posterior[k] = g1 / (g0 + g1);
+    sum_from0 += 1.0 - out.posterior[k];
+  }
+  out.a = sum_from0 > 0.0 ? sum_xi01 / sum_from0 : a;
+  return out;
+}
+
+// Runs of consecutive flagged offsets: [begin, end) index pairs.
+std::vector<std::pair<std::size_t, std::size_t>> runs_of(const std::vector<char>& flag) {
+  std::vector<std::pair<std::size_t, std::size_t>> runs;
+  for (std::size_t k = 0; k < flag.size();) {
+    if (!flag[k]) {
+      ++k;
+      continue;
+    }
+    std::size_t end = k;
+    while (end < flag.size() && flag[end]) ++end;
+    runs.emplace_back(k, end);
+    k = end;
+  }
+  return runs;
+}
+// The Savitzky-Golay baseline of the rounds on the samples with data, as
+// savitzky_golay_baseline computes it: the local polynomial on the actual t of the `window`
+// non-excluded samples nearest by position, clamped at segment ends; segments split at gaps; a
+// short segment fitted with one polynomial of order < its size. Without savitzky_golay_
+// baseline's per-call checks and allocations (it runs twice a round), and with the Gram matrix
+// from power sums in fixed-capacity storage.
+class BaselineSmoother {
+ public:
+  BaselineSmoother(const std::vector<double>& t, const SavitzkyGolayOptions& options)
+      : t_(t), options_(options) {
+    std::vector<double> steps;
+    for (std::size_t k = 1; k < t.size(); ++k) {
+      if (t[k] > t[k - 1]) steps.push_back(t[k] - t[k - 1]);
+    }
+    const double median_step =
+        steps.empty() ? std::numeric_limits<double>::infinity() : median_in_place(steps);
+    std::size_t begin = 0;
+    for (std::size_t k = 1; k < t.size(); ++k) {
+      if (t[k] - t[k - 1] > options.max_gap_factor * median_step) {
+        segments_.emplace_back(begin, k);
+        begin = k;
+      }
+    }
+    segments_.emplace_back(begin, t.size());
+  }
+
+  // The smoothed value of v at every sample, fitted through the samples with !exclude[k]; NaN
+  // in a segment without fitted samples.
+  std::vector<double> smooth(const std::vector<double>& v, const std::vector<char>& exclude) {
+    const auto window = static_cast<std::size_t>(options_.window);
+    std::vector<double> out(v.size(), kNaN);
+    std::vector<double> x(window);
+    for (const auto& [begin, end] : segments_) {
+      fit_.clear();
+      for (std::size_t k = begin; k < end; ++k) {
+        if (!exclude[k]) fit_.push_back(k);
+      }
+      const std::size_t m = fit_.size();
+      if (m == 0) continue;
+      const std::size_t w = std::min(window, m);
+      const int order = static_cast<int>(std::min<std::size_t>(options_.order, w - 1));
+      const std::size_t half = w / 2;
+      // Fixed capacity (no allocation per sample) for the orders a baseline uses.
+      using Small = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, 8, 8>;
+      using SmallVector = Eigen::Matrix<double, Eigen::Dynamic, 1, 0, 8, 1>;
+      Small gram(order + 1, order + 1);
+      SmallVector moment(order + 1);
+      std::vector<double> power_sum(2 * static_cast<std::size_t>(order) + 1);
+      std::size_t before = 0;
+      for (std::size_t k = begin; k < end; ++k) {
+        while (before < m && fit_[before] < k) ++before;
+        const std::size_t start = std::min(before >= half ? before - half : std::size_t{0}, m - w);
+        // Abscissae about t_k scaled to [-1, 1]: a well-conditioned Gram matrix.
+        double span = 0.0;
+        for (std::size_t j = 0; j < w; ++j) {
+          x[j] = t_[fit_[start + j]] - t_[k];
+          span = std::max(span, std::abs(x[j]));
+        }
+        const double inv_span = span > 0.0 ? 1.0 / span : 1.0;
+        // Normal equations G c = V^T v; the monomial Gram matrix is Hankel, G_rq = sum u^(r+q).
+        std::fill(power_sum.begin(), power_sum.end(), 0.0);
+        moment.setZero();
+        for (std::size_t j = 0; j < w; ++j) {
+          const double u = x[j] * inv_span;
+          const double value = v[fit_[start + j]];
+          double pw = 1.0;
+          for (std::size_t q = 0; q < power_sum.size(); ++q) {
+            power_sum[q] += pw;
+            if (q <= static_cast<std::size_t>(order)) moment[static_cast<int>(q)] += pw * value;
+            pw *= u;
+          }
+        }
+        for (int r = 0; r <= order; ++r) {
+          for (int q = 0; q <= order; ++q) gram(r, q) = power_sum[static_cast<std::size_t>(r + q)];
+        }
+        // The fitted value at t_k is the constant coefficient.
+        out[k] = gram.ldlt().solve(moment)[0];
+      }
+    }
+    return out;
+  }
+
+ private:
+  const std::vector<double>& t_;
+  SavitzkyGolayOptions options_;
+  std::vector<std::pair<std::size_t, std::size_t>> segments_;
+  std::vector<std::size_t> fit_;
+};
+
 }  // namespace
 
 std::vector<std::string> RangeJumpOptions::validate() const {
@@ -271,6 +464,28 @@ std::vector<std::string> RangeJumpOptions::validate() const {
   if (!(posterior_threshold > 0.0 && posterior_threshold < 1.0)) {
     problems.push_back(
         fmt::format("posterior_threshold = {}: must be in (0, 1)", posterior_threshold));
+  }
+
+  if (init_window < 3 || init_window % 2 == 0) {
+    problems.push_back(fmt::format("init_window = {}: must be odd and >= 3", init_window));
+  }
+  if (!(init_quantile > 0.0 && init_quantile <= 0.5)) {
+    problems.push_back(fmt::format("init_quantile = {}: must be in (0, 0.5]", init_quantile));
+  }
+  if (!(baseline_outlier_sigma > 0.0)) {
+    problems.push_back(
+        fmt::format("baseline_outlier_sigma = {}: must be > 0", baseline_outlier_sigma));
+  }
+  if (!(run_end_probability > 0.0 && run_end_probability < 1.0)) {
+    problems.push_back(
+        fmt::format("run_end_probability = {}: must be in (0, 1)", run_end_probability));
+  }
+  if (!(run_size_tolerance_sigma > 0.0)) {
+    problems.push_back(
+        fmt::format("run_size_tolerance_sigma = {}: must be > 0", run_size_tolerance_sigma));
+  }
+  if (!(run_size_spread_m >= 0.0)) {
+    problems.push_back(fmt::format("run_size_spread_m = {}: must be >= 0", run_size_spread_m));
   }
   if (!(baseline_exclusion_posterior > 0.0 &&
         baseline_exclusion_posterior <= posterior_threshold)) {
@@ -338,44 +553,159 @@ RangeJumpResult detect_range_jumps(const std::vector<double>& t,
         fmt::format("{} frames with data: at least {} are needed", data.size(), min_frames);
     return out;
   }
-  std::vector<double> baseline = running_median(y, data, options.baseline.window);
-  std::vector<char> excluded(y.size(), 0);
+  // 1. First classification on the low-quantile baseline; failing that, on SG(y) (the jumps
+  // are then short, and the quantile baseline's lag behind the terrain hid them).
   std::vector<double> d(data.size());
-  Classification c;
+  auto offsets_from = [&](const std::vector<double>& baseline) {
+    for (std::size_t k = 0; k < data.size(); ++k) d[k] = y[data[k]] - baseline[data[k]];
+  };
+  offsets_from(running_quantile(y, data, options.init_window, options.init_quantile));
+  Classification c = classify(d, options);
+  out.rounds = 1;
+  if (!c.found) {
+    offsets_from(savitzky_golay_baseline(t, y, {}, options.baseline));
+    c = classify(d, options);
+    out.rounds = 2;
+  }
+  if (!c.found) {
+    for (std::size_t k = 0; k < data.size(); ++k) out.offset_m[data[k]] = d[k];
+    out.status = "ok";
+    out.noise_sd_m = mean_sd(d).sd;
+    out.message = c.message + "; first classification";
+    return out;
+  }
+
+  // 2. Rounds on the frames with data.
+  const std::size_t n = data.size();
+  std::vector<double> td(n), yd(n);
+  for (std::size_t k = 0; k < n; ++k) {
+    td[k] = t[data[k]];
+    yd[k] = y[data[k]];
+  }
+  // Two baselines: "level" through y - size on the confident jump frames (it follows the
+  // terrain under a run of any length: the states' offsets d come from it), and "gap" through
+  // the frames that are not jumps only (under a run, the local polynomial through the frames
+  // beside it: the mixture's size and acceptance come from its offsets next to fitted frames,
+  // which no run can have lifted; the level baseline would return the size it was given).
+  BaselineSmoother smoother(td, options.baseline);
+  std::vector<double> d_gap = d;
+  const double b = options.run_end_probability;
+  double a = std::clamp(c.mixture.pi * b / (1.0 - c.mixture.pi), 1.0 / static_cast<double>(n), 0.5);
+  std::vector<double> p, v(n);
+  std::vector<char> state(n, 0), rejected(n, 0), exclude_gap(n, 0), exclude_level(n, 0);
+  std::vector<char> previous_gap, previous_level;
+  std::size_t n_runs = 0, n_rejected = 0;
+  // The chain's E step on the level offsets with the current mixture's states, then the
+  // per-run check: a run's mean offset must be the jump state's mean.
+  auto classify_frames = [&]() {
+    const Mixture& m = c.mixture;
+    const ChainFit chain = forward_backward(d, m.mu0, m.mu1 - m.mu0, m.s, a, b);
+    p = chain.posterior;
+    a = std::clamp(chain.a, 1.0 / static_cast<double>(n), 0.5);
+    for (std::size_t k = 0; k < n; ++k) state[k] = p[k] > options.posterior_threshold;
+    std::fill(rejected.begin(), rejected.end(), 0);
+    n_runs = n_rejected = 0;
+    for (const auto& [first, last] : runs_of(state)) {
+      // The run's frames within edge_frames of its ends, on the gap offsets: inside a long run
+      // the level offsets are about y - size by construction and would pass any run.
+      const std::size_t edge = std::min(options.edge_frames, last - first);
+      double sum = 0.0, count = 0.0;
+      for (std::size_t k = first; k < last; ++k) {
+        if (k < first + edge || k + edge >= last) {
+          sum += d_gap[k];
+          count += 1.0;
+        }
+      }
+      const double mean = sum / count;
+      const double tolerance =
+          options.run_size_tolerance_sigma *
+          std::sqrt(m.s * m.s / count + options.run_size_spread_m * options.run_size_spread_m);
+      if (std::abs(mean - m.mu1) > std::min(tolerance, std::abs(mean - m.mu0))) {
+        for (std::size_t k = first; k < last; ++k) {
+          state[k] = 0;
+          rejected[k] = 1;
+        }
+        ++n_rejected;
+      } else {
+        ++n_runs;
+      }
+    }
+  };
+  std::vector<double> near;  // gap offsets within edge_frames of a fitted frame
   bool settled = false;
   for (int round = 0; round < options.max_rounds; ++round) {
-    out.rounds = round + 1;
-    if (round > 0) baseline = savitzky_golay_baseline(t, y, excluded, options.baseline);
-    for (std::size_t k = 0; k < data.size(); ++k) d[k] = y[data[k]] - baseline[data[k]];
-    c = classify(d, options);
-    // Frames that may be jumps leave the next baseline: a missed jump frame inside the fit
-    // would lift the baseline under its neighbours (by h0 x 2.9 m = 0.13 m each) and hide them.
-    std::vector<char> next(y.size(), 0);
-    for (std::size_t k = 0; k < data.size(); ++k) {
-      next[data[k]] =
-          c.found ? c.mixture.posterior[k] > options.baseline_exclusion_posterior : char{0};
+    classify_frames();
+    const Mixture& m = c.mixture;
+    const double lo = options.baseline_exclusion_posterior;
+    for (std::size_t k = 0; k < n; ++k) {
+      const bool outlying = std::abs(d[k] - m.mu0) > options.baseline_outlier_sigma * m.s &&
+                            std::abs(d[k] - m.mu1) > options.baseline_outlier_sigma * m.s;
+      // A missed jump frame inside a fit lifts the baseline under its neighbours (h0 x 2.9 m =
+      // 0.13 m): the gap baseline leaves out every frame that may be a jump, the level
+      // baseline the ambiguous ones.
+      exclude_gap[k] = p[k] > lo || outlying || rejected[k];
+      exclude_level[k] = (p[k] > lo && p[k] < 1.0 - lo) || outlying || rejected[k];
+      v[k] = yd[k] - (p[k] >= 1.0 - lo && !rejected[k] ? m.mu1 - m.mu0 : 0.0);
     }
-    // Round 0's running median is only the seed: at least one Savitzky-Golay round follows.
-    if (round > 0 && next == excluded) {
+    if (exclude_gap == previous_gap && exclude_level == previous_level) {
       settled = true;
       break;
     }
-    excluded = std::move(next);
+    previous_gap = exclude_gap;
+    previous_level = exclude_level;
+    ++out.rounds;
+    const std::vector<double> gap = smoother.smooth(yd, exclude_gap);
+    const std::vector<double> level = smoother.smooth(v, exclude_level);
+    // A segment left without fitted frames keeps its previous offsets.
+    for (std::size_t k = 0; k < n; ++k) {
+      if (std::isfinite(gap[k])) d_gap[k] = yd[k] - gap[k];
+      if (std::isfinite(level[k])) d[k] = yd[k] - level[k];
+    }
+    // Gap offsets farther than edge_frames (by position) from a fitted frame are extrapolations
+    // across a long run: left out of the mixture.
+    std::vector<std::size_t> distance(n, n);
+    for (std::size_t k = 0, last = n; k < n; ++k) {
+      if (!exclude_gap[k]) last = k;
+      if (last < n) distance[k] = k - last;
+    }
+    for (std::size_t k = n, next = n; k-- > 0;) {
+      if (!exclude_gap[k]) next = k;
+      if (next < n) distance[k] = std::min(distance[k], next - k);
+    }
+    near.clear();
+    for (std::size_t k = 0; k < n; ++k) {
+      // Rejected runs and outlying frames are neither state.
+      const bool neither = rejected[k] || (exclude_gap[k] && p[k] <= lo);
+      if (distance[k] <= options.edge_frames && !neither) near.push_back(d_gap[k]);
+    }
+    Classification next = classify(near, options);
+    const bool found = next.found;
+    c = std::move(next);
+    if (!found) break;
   }
-  for (std::size_t k = 0; k < data.size(); ++k) out.offset_m[data[k]] = d[k];
+  if (c.found) classify_frames();
+
+  // 3. The result.
+  for (std::size_t k = 0; k < n; ++k) out.offset_m[data[k]] = d[k];
   const std::string rounds_note =
       settled ? fmt::format("{} rounds", out.rounds)
               : fmt::format("baseline exclusions still changing after {} rounds (max_rounds)",
                             out.rounds);
   out.status = "ok";
-  if (!c.found) {
+  std::size_t n_state = 0;
+  for (char v : state) n_state += v;
+  if (!c.found || n_state < options.min_jump_frames) {
     out.noise_sd_m = mean_sd(d).sd;
-    out.message = c.message + "; " + rounds_note;
+    out.message = (c.found ? fmt::format("no jumps: {} frames after the per-run check, fewer "
+                                         "than {}",
+                                         n_state, options.min_jump_frames)
+                           : c.message) +
+                  "; " + rounds_note;
     return out;
   }
   std::vector<double> jump_offsets;
-  for (std::size_t k = 0; k < data.size(); ++k) {
-    if (c.is_jump[k]) {
+  for (std::size_t k = 0; k < n; ++k) {
+    if (state[k]) {
       out.is_jump[data[k]] = 1;
       out.frames.push_back(data[k]);
       jump_offsets.push_back(d[k]);
@@ -383,19 +713,22 @@ RangeJumpResult detect_range_jumps(const std::vector<double>& t,
   }
   const Mixture& m = c.mixture;
   out.count = out.frames.size();
-  out.fraction = static_cast<double>(out.count) / static_cast<double>(data.size());
+  out.fraction = static_cast<double>(out.count) / static_cast<double>(n);
   // The mixture means, not the hard-classified means: a threshold truncates both components
   // and would bias the size away from the baseline (by 0.3 m at 0.8 m jitter).
   out.size_m = m.mu1 - m.mu0;
-  out.size_sigma_m = size_standard_error(d, m);
+  out.size_sigma_m = size_standard_error(near, m);
   out.jump_sd_m = mean_sd(jump_offsets).sd;
   out.noise_sd_m = m.s;
   out.bic_improvement = c.bic_improvement;
+  out.run_start_probability = a;
+  out.runs = n_runs;
+  out.rejected_runs = n_rejected;
   out.message = fmt::format(
-      "{} jump frames ({:.2f} %), size {:.3f} +- {:.3f} m, noise SD {:.3f} m, BIC improvement "
-      "{:.1f}; {}",
-      out.count, 100.0 * out.fraction, out.size_m, out.size_sigma_m, m.s, c.bic_improvement,
-      rounds_note);
+      "{} jump frames ({:.2f} %) in {} runs ({} rejected by the size check), size {:.3f} +- "
+      "{:.3f} m, noise SD {:.3f} m, BIC improvement {:.1f}; {}",
+      out.count, 100.0 * out.fraction, n_runs, n_rejected, out.size_m, out.size_sigma_m, m.s,
+      c.bic_improvement, rounds_note);
   return out;
 }
 

@@ -1,7 +1,9 @@
 // Range jumps of a flash LIDAR (GNC-2: +2.9 m, about 19.3 ns of round-trip time, over whole
-// frames): per-frame offsets of the range residuals from a detrended baseline, classified with
-// a two-component Gaussian mixture (baseline vs baseline + jump) fitted by EM. SPEC section 9,
-// report.json range_jumps. Method and defaults: docs/statistics.md.
+// frames, in runs of any length): per-frame offsets of the range residuals from a baseline
+// that no run can lift (a long-window low quantile first, then Savitzky-Golay through the
+// frames that are not jumps), a two-component Gaussian mixture fitted by EM for the states and
+// a two-state hidden Markov chain for the frames' posteriors.
+// SPEC section 9, report.json range_jumps. Method and defaults: docs/statistics.md.
 #pragma once
 
 #include <cstddef>
@@ -21,18 +23,41 @@ struct RangeJumpOptions {
   /// Its sign picks the side searched unless two_sided. Must be finite and != 0.
   double expected_jump_m = 2.9;
   bool two_sided = false;  ///< also search jumps of the opposite sign
-  /// Baseline: Savitzky-Golay through the frames not (yet) classified as jumps; the first
-  /// round uses a running median of baseline.window frames instead (robust to the jumps).
+  /// Baseline of the rounds: Savitzky-Golay through the frames not (possibly) jumps; under a
+  /// run, the local polynomial through the frames on both sides (docs/statistics.md).
   SavitzkyGolayOptions baseline = {};
+  /// First baseline: the running init_quantile over init_window frames. A low quantile of a
+  /// long window sits on the baseline frames as long as jumps fill less than 1 - init_quantile
+  /// of the window (runs of up to about 450 frames in the default 601). Odd, >= 3.
+  int init_window = 601;
+  double init_quantile = 0.25;  ///< in (0, 0.5]
   /// The jump component must sit at least this many noise SDs from the baseline component.
   double min_separation_sigma = 3.0;
-  /// A frame is a jump frame when its posterior probability of the jump component exceeds
-  /// this. In (0, 1).
+  /// A frame is a jump frame when its posterior probability of the jump state exceeds this.
+  /// In (0, 1).
   double posterior_threshold = 0.5;
   /// Frames whose jump posterior exceeds this are left out of the next round's baseline (more
   /// than are called jumps: a missed jump frame inside the fit lifts the baseline under its
   /// neighbours). In (0, posterior_threshold].
   double baseline_exclusion_posterior = 0.1;
+  /// The size and the acceptance come from the offsets from the baseline through the non-jump
+  /// frames, taken only within this many frames (by position among frames with data) of a
+  /// fitted frame: deeper inside a long run that baseline is an extrapolation.
+  std::size_t edge_frames = 5;
+  /// Frames farther than this many noise SDs from both states' means are left out of the
+  /// baseline fits (heavy-tailed noise, frame-wide outliers). > 0.
+  double baseline_outlier_sigma = 4.0;
+  /// Hidden-Markov transition P(jump -> baseline) between consecutive frames with data, fixed
+  /// (the baseline -> jump rate is fitted by Baum-Welch): a learned run-end rate would make the
+  /// run-length mix of one scan a prior against the others (a few 300-frame runs would make
+  /// single jump frames implausible). 0.5 gives a run no prior length. In (0, 1).
+  double run_end_probability = 0.5;
+  /// Per-run check: a run of n jump frames is kept only when its mean offset is within
+  /// run_size_tolerance_sigma x sqrt(s^2 / n + run_size_spread_m^2) of the jump state's mean
+  /// (a frame-wide +10 m outlier is not a 2.9 m jump). run_size_tolerance_sigma > 0,
+  /// run_size_spread_m >= 0 (allowed run-to-run spread of the jump size and of the baseline).
+  double run_size_tolerance_sigma = 4.0;
+  double run_size_spread_m = 0.3;
   /// Jumps are one-sided, noise tails symmetric: with n classified frames and m frames as far
   /// from the baseline on the other side (the mirror), (n - m) / n must be at least this (the
   /// mirror estimates the false alarms: at least this precision). Rejects heavy-tailed noise
@@ -43,9 +68,11 @@ struct RangeJumpOptions {
   /// strong" evidence). >= 0.
   double min_bic_improvement = 10.0;
   double seed_threshold_sigma = 3.0;  ///< data seed: offsets beyond this many robust SDs (> 0)
-  int max_rounds = 6;                 ///< baseline / classification rounds (>= 1)
-  int max_em_iterations = 200;        ///< (>= 1); a fit still moving after them is rejected
-  double em_tolerance = 1e-10;        ///< on the change of mean log-likelihood (> 0)
+  /// Baseline / classification rounds after the first classification (>= 1); they stop when
+  /// the baseline exclusions no longer change.
+  int max_rounds = 10;
+  int max_em_iterations = 200;  ///< of the mixture EM (>= 1); a fit still moving is rejected
+  double em_tolerance = 1e-10;  ///< on the change of mean log-likelihood (> 0)
   /// One message per broken rule (the baseline's included), e.g. "posterior_threshold = 1.2:
   /// must be in (0, 1)".
   std::vector<std::string> validate() const;
@@ -68,8 +95,13 @@ struct RangeJumpResult {
   double jump_sd_m = std::numeric_limits<double>::quiet_NaN();
   /// The mixture's tied SD s; without jumps the SD of all offsets.
   double noise_sd_m = std::numeric_limits<double>::quiet_NaN();
-  double bic_improvement = std::numeric_limits<double>::quiet_NaN();  ///< BIC(1) - BIC(2)
+  /// BIC(1) - BIC(2) of the mixture on the final offsets.
+  double bic_improvement = std::numeric_limits<double>::quiet_NaN();
   std::vector<double> offset_m;  ///< per input sample: residual minus baseline (NaN: no data)
+  /// Fitted hidden-Markov P(baseline -> jump) per frame; NaN when none found.
+  double run_start_probability = std::numeric_limits<double>::quiet_NaN();
+  std::size_t runs = 0;           ///< runs of consecutive jump frames (frames with data)
+  std::size_t rejected_runs = 0;  ///< runs dropped by the per-run size check
   int rounds = 0;
   std::string status;   ///< "ok" (with or without jumps) or "failed" (too few frames)
   std::string message;  ///< why jumps were, or were not, found
@@ -78,15 +110,19 @@ struct RangeJumpResult {
 /// Finds the frames of a residual series (one value per frame, metres, NaN where a frame has no
 /// valid return; t non-decreasing where finite, seconds) that carry a range jump. Pass the
 /// series indexed like the frames in the scan's file so that `frames` are file frame indices.
-/// Round r: offsets d = y - baseline (running median in round 0, after it Savitzky-Golay with
-/// the frames of jump posterior > baseline_exclusion_posterior excluded), then EM on d for a
-/// mixture with tied variance,
-/// p(d) = (1 - pi) N(mu0, s^2) + pi N(mu1, s^2), seeded from expected_jump_m and from the data.
-/// The mixture is accepted only when |mu1 - mu0| >= min_separation_sigma s, at least
+/// 1. First classification: offsets d = y - (running init_quantile over init_window frames),
+///    then EM for p(d) = (1 - pi) N(mu0, s^2) + pi N(mu1, s^2) seeded from expected_jump_m and
+///    from the data; if no mixture is accepted there, once more on d = y - SG(y).
+/// 2. Rounds: the posteriors of a two-state hidden Markov chain on d with the mixture's states
+///    (P(jump -> baseline) = run_end_probability, P(baseline -> jump) by Baum-Welch), runs
+///    whose mean offset is not mu1 dropped (per-run check), then the baseline: Savitzky-Golay
+///    through the frames of posterior <= baseline_exclusion_posterior that are neither
+///    outlying nor in a dropped run, and the mixture again on the new offsets.
+/// A mixture is accepted only when |mu1 - mu0| >= min_separation_sigma s, at least
 /// min_jump_frames frames are classified as jumps, few enough frames sit as far on the other
-/// side (min_excess_over_mirror), and BIC improves by min_bic_improvement
-/// over one Gaussian; otherwise no jumps (status "ok", count 0). Rounds stop when the baseline
-/// exclusions no longer change (the message says so when max_rounds stopped them instead).
+/// side (min_excess_over_mirror), and BIC improves by min_bic_improvement over one Gaussian;
+/// otherwise no jumps (status "ok", count 0). Rounds stop when the baseline exclusions no
+/// longer change (the message says so when max_rounds stopped them instead).
 /// Throws std::invalid_argument when the sizes differ, t decreases somewhere, or
 /// options.validate() is not empty.
 RangeJumpResult detect_range_jumps(const std::vector<double>& t,

@@ -12,9 +12,10 @@
 
 namespace xcal::registration {
 
-/// 1 / Phi^-1(3/4) = 1.4826...: the MAD of a Gaussian times this is its SD (Hampel 1974). The
-/// one MAD constant of the project.
-inline constexpr double kMadToSd = 1.482602218505602;
+/// The MAD of a Gaussian times this is its SD (Hampel 1974): 1 / Phi^-1(3/4) = 1.482602...,
+/// rounded to the customary four decimals (the 1.6e-6 relative difference is far below any
+/// scale estimate's sampling error). The one MAD constant of the project.
+inline constexpr double kMadToSd = 1.4826;
 
 /// Median of `values`, reordered in place (std::nth_element, O(n)); the mean of the two central
 /// values for an even count; NaN when empty. NaN entries are not skipped: filter first.

@@ -1,10 +1,13 @@
-// Range-jump detection against a simulated truth: 12-minute flash scans (7200 frames at 10 Hz)
-// with frame-common jitter, averaged pixel noise, a slow terrain-mismatch trend, missing frames
-// and +2.9 m jumps in runs of 1-5 frames; frame-level F1 and the jump size.
+// Range-jump detection against a simulated truth: flash scans (1500-7200 frames at 10 Hz) with
+// frame-common jitter, averaged pixel noise, a drifting terrain-mismatch baseline, missing
+// frames scattered and in blocks, heavy-tailed noise, and +1.5-5 m jumps in runs of 1-300
+// frames; frame-level F1, false-alarm fractions and the jump size.
 #include "registration/range_jumps.hpp"
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <iostream>
 #include <random>
@@ -73,6 +76,259 @@ Score score(const RangeJumpResult& r, const std::set<std::size_t>& truth) {
   const double recall = truth.empty() ? 1.0 : double(tp) / truth.size();
   const double f1 = precision + recall > 0 ? 2 * precision * recall / (precision + recall) : 0.0;
   return {precision, recall, f1};
+}
+
+// A scan as the brief describes them: jitter SD jitter_m plus averaged pixel noise pixel_m
+// (Student t of `dof` degrees of freedom scaled to the same SD when dof > 0, else Gaussian), a
+// smooth trend of up to 1 m over the scan and terrain structure of 0.1-0.3 m over tens of
+// frames (a random walk smoothed over 30 frames), 1 % of frames missing at random and a 4 s
+// block, and `runs` jump runs of the given lengths at random places (not overlapping, at least
+// 10 frames apart).
+struct ScanSpec {
+  int n_frames = 7200;
+  double jitter_m = 0.5;
+  double pixel_m = 0.15;
+  double dof = 0.0;
+  double jump_m = 2.9;
+  std::vector<int> runs;
+};
+
+Series simulate_scan(std::uint64_t seed, const ScanSpec& spec) {
+  std::mt19937_64 rng(seed);
+  std::normal_distribution<double> gauss(0.0, 1.0);
+  std::uniform_real_distribution<double> unit(0.0, 1.0);
+  const int n = spec.n_frames;
+  Series s;
+  s.t_s.resize(n);
+  s.residual_m.resize(n);
+  // Terrain structure: a random walk, smoothed by a 30-frame moving average, scaled to an SD
+  // drawn in [0.1, 0.3] m.
+  std::vector<double> walk(n), terrain(n, 0.0);
+  double v = 0.0;
+  for (int i = 0; i < n; ++i) walk[i] = v += gauss(rng);
+  for (int i = 0; i < n; ++i) {
+    double sum = 0.0;
+    int count = 0;
+    for (int j = std::max(0, i - 15); j < std::min(n, i + 15); ++j, ++count) sum += walk[j];
+    terrain[i] = sum / count;
+  }
+  // Remove the walk's slow part (a 300-frame average), keep the tens-of-frames structure.
+  std::vector<double> slow(n);
+  for (int i = 0; i < n; ++i) {
+    double sum = 0.0;
+    int count = 0;
+    for (int j = std::max(0, i - 150); j < std::min(n, i + 150); j += 5, ++count) {
+      sum += terrain[j];
+    }
+    slow[i] = sum / count;
+  }
+  double ss = 0.0;
+  for (int i = 0; i < n; ++i) ss += (terrain[i] - slow[i]) * (terrain[i] - slow[i]);
+  const double terrain_sd = 0.1 + 0.2 * unit(rng);
+  const double k_terrain = terrain_sd / std::sqrt(ss / n);
+  const double trend_m = unit(rng);  // up to 1 m over the scan
+  const double phase = 6.283 * unit(rng);
+  std::student_t_distribution<double> student(spec.dof > 0.0 ? spec.dof : 30.0);
+  const double student_scale = spec.dof > 2.0 ? std::sqrt((spec.dof - 2.0) / spec.dof) : 1.0;
+  for (int i = 0; i < n; ++i) {
+    s.t_s[i] = 6.2e8 + 0.1 * i + 0.002 * (unit(rng) - 0.5);
+    const double x = static_cast<double>(i) / n;
+    const double trend = trend_m * (std::sin(3.0 * x + phase) - std::sin(phase)) / 2.0;
+    const double jitter =
+        spec.dof > 0.0 ? spec.jitter_m * student_scale * student(rng) : spec.jitter_m * gauss(rng);
+    s.residual_m[i] =
+        0.35 + trend + k_terrain * (terrain[i] - slow[i]) + jitter + spec.pixel_m * gauss(rng);
+  }
+  // The block first: a run may cover part of it, but not begin or end at it (a run that only
+  // shows one edge at a data gap cannot be told from a baseline step; docs/statistics.md).
+  const int block = static_cast<int>(unit(rng) * (n - 40));
+  std::vector<char> taken(n, 0);
+  for (int i = std::max(0, block - 10); i < std::min(n, block + 50); ++i) taken[i] = 1;
+  std::uniform_int_distribution<int> start(0, n - 1);
+  for (int len : spec.runs) {
+    for (int attempt = 0; attempt < 1000; ++attempt) {
+      const int first = start(rng);
+      if (first + len > n) continue;
+      bool free = true;
+      for (int i = std::max(0, first - 10); i < std::min(n, first + len + 10); ++i) {
+        free = free && !taken[i];
+      }
+      if (!free) continue;
+      for (int i = first; i < first + len; ++i) {
+        taken[i] = 1;
+        s.residual_m[i] += spec.jump_m;
+        s.jump_frames.insert(i);
+      }
+      break;
+    }
+  }
+  for (int i = 0; i < n; ++i) {
+    if (unit(rng) < 0.01 || (i >= block && i < block + 40)) {
+      s.residual_m[i] = std::numeric_limits<double>::quiet_NaN();
+      s.jump_frames.erase(i);
+    }
+  }
+  return s;
+}
+
+// Frames flagged that are not jump frames, over frames with data.
+double false_fraction(const RangeJumpResult& r, const Series& s) {
+  std::size_t wrong = 0, with_data = 0;
+  for (std::size_t f : r.frames) wrong += !s.jump_frames.count(f);
+  for (double v : s.residual_m) with_data += std::isfinite(v);
+  return static_cast<double>(wrong) / static_cast<double>(with_data);
+}
+
+TEST(DetectRangeJumps, FindsRunsOfAnyLengthOnADriftingBaseline) {
+  // Runs of 1, 5, 51 (the SG window), 80 and 300 frames: each length alone, 3-8 % of the scan.
+  const std::vector<std::pair<int, int>> cases = {{1, 200}, {5, 60}, {51, 8}, {80, 6}, {300, 2}};
+  for (const auto& [len, count] : cases) {
+    double f1_min = 1.0, size_err_max = 0.0;
+    for (std::uint64_t seed = 1; seed <= 4; ++seed) {
+      ScanSpec spec;
+      spec.runs.assign(static_cast<std::size_t>(count), len);
+      // 0.2-0.5 m (0.25-0.52 m per frame with the pixel noise): beyond it a single jump
+      // frame is told from the noise by its own offset only and F1 0.97 is out of reach.
+      spec.jitter_m = 0.1 + 0.1 * static_cast<double>(seed);
+      const Series s = simulate_scan(1000 * static_cast<std::uint64_t>(len) + seed, spec);
+      const RangeJumpResult r = detect_range_jumps(s.t_s, s.residual_m, {});
+      ASSERT_EQ(r.status, "ok") << r.message;
+      const Score sc = score(r, s.jump_frames);
+      f1_min = std::min(f1_min, sc.f1);
+      size_err_max = std::max(size_err_max, std::abs(r.size_m - 2.9));
+      EXPECT_GE(sc.f1, 0.97) << "runs of " << len << ", seed " << seed << ": precision "
+                             << sc.precision << ", recall " << sc.recall << "; " << r.message;
+      EXPECT_LE(false_fraction(r, s), 0.005) << "runs of " << len << ", seed " << seed;
+      EXPECT_NEAR(r.size_m, 2.9, 0.3)
+          << "runs of " << len << ", seed " << seed << ": " << r.message;
+    }
+    std::cout << "runs of " << len << ": min F1 " << f1_min << ", max |size - 2.9| " << size_err_max
+              << " m\n";
+  }
+}
+
+TEST(DetectRangeJumps, FindsFifteenPercentOfJumpFramesInRunsOfMixedLengths) {
+  // Heavy-tailed run lengths (1 to 300 frames) filling 15 % of a 7200-frame scan.
+  for (std::uint64_t seed = 1; seed <= 4; ++seed) {
+    ScanSpec spec;
+    spec.jitter_m = 0.5;
+    spec.runs = std::vector<int>{300, 150, 90, 51, 40, 30, 20, 12, 8, 5, 5, 3, 3, 2, 2, 1, 1, 1, 1};
+    int total = 0;
+    for (int len : spec.runs) total += len;
+    std::mt19937_64 rng(seed);
+    std::uniform_int_distribution<int> short_run(1, 5);
+    while (total < 0.15 * spec.n_frames) {
+      spec.runs.push_back(short_run(rng));
+      total += spec.runs.back();
+    }
+    const Series s = simulate_scan(500 + seed, spec);
+    const RangeJumpResult r = detect_range_jumps(s.t_s, s.residual_m, {});
+    const Score sc = score(r, s.jump_frames);
+    std::cout << "15 %, seed " << seed << ": F1 " << sc.f1 << "; " << r.message << "\n";
+    EXPECT_GE(sc.f1, 0.97) << "seed " << seed << ": precision " << sc.precision << ", recall "
+                           << sc.recall << "; " << r.message;
+    EXPECT_NEAR(r.size_m, 2.9, 0.25) << r.message;
+  }
+}
+
+TEST(DetectRangeJumps, FindsLongRunsAtPointEightMetrePerFrame) {
+  // 0.78 m per frame (jitter 0.765 m and 0.15 m of pixel noise): 2.9 m is 3.7 SDs, but a
+  // run's frames share their state, so long runs are still found frame by frame.
+  for (std::uint64_t seed = 1; seed <= 3; ++seed) {
+    ScanSpec spec;
+    spec.jitter_m = 0.765;
+    spec.runs = std::vector<int>{300, 80, 80, 51, 51, 30};
+    const Series s = simulate_scan(600 + seed, spec);
+    const RangeJumpResult r = detect_range_jumps(s.t_s, s.residual_m, {});
+    const Score sc = score(r, s.jump_frames);
+    std::cout << "0.78 m, long runs, seed " << seed << ": F1 " << sc.f1 << "; " << r.message
+              << "\n";
+    EXPECT_GE(sc.f1, 0.97) << "seed " << seed << ": " << r.message;
+    EXPECT_LE(false_fraction(r, s), 0.005) << "seed " << seed;
+  }
+}
+
+TEST(DetectRangeJumps, FlagsAtMostHalfAPercentOnScansWithoutJumps) {
+  // Many seeds, 1500-7200 frames, jitter 0.2-0.6 m, drifting baselines with terrain structure.
+  double worst = 0.0;
+  int with_any = 0;
+  for (std::uint64_t seed = 0; seed < 30; ++seed) {
+    ScanSpec spec;
+    spec.n_frames = 1500 + static_cast<int>(seed % 4) * 1900;
+    spec.jitter_m = 0.2 + 0.4 * static_cast<double>(seed % 5) / 4.0;
+    const Series s = simulate_scan(3000 + seed, spec);
+    const RangeJumpResult r = detect_range_jumps(s.t_s, s.residual_m, {});
+    ASSERT_EQ(r.status, "ok") << r.message;
+    worst = std::max(worst, r.fraction);
+    with_any += r.count > 0;
+    EXPECT_LE(r.fraction, 0.005) << "seed " << seed << ": " << r.message;
+  }
+  std::cout << "no jumps, 30 scans: worst false fraction " << worst << ", scans with any "
+            << with_any << "\n";
+}
+
+TEST(DetectRangeJumps, StudentTNoiseFramesAreNotJumps) {
+  // Student t (3 and 4 dof) frame noise: tails beyond 2 m on both sides; without jumps at most
+  // 0.5 % of frames flagged, with long and short runs F1 still high.
+  for (std::uint64_t seed = 0; seed < 8; ++seed) {
+    ScanSpec spec;
+    spec.dof = seed % 2 == 0 ? 3.0 : 4.0;
+    spec.jitter_m = 0.45;
+    const Series clean = simulate_scan(4000 + seed, spec);
+    const RangeJumpResult none = detect_range_jumps(clean.t_s, clean.residual_m, {});
+    EXPECT_LE(none.fraction, 0.005) << "seed " << seed << ": " << none.message;
+    spec.runs = std::vector<int>{120, 51, 30, 5, 5, 3, 1, 1, 1, 1, 2, 2};
+    const Series s = simulate_scan(4100 + seed, spec);
+    const RangeJumpResult r = detect_range_jumps(s.t_s, s.residual_m, {});
+    // The Gaussian states misplace the boundary a little under t tails (size low by up to
+    // 0.35 m): F1 0.93-0.99.
+    EXPECT_GE(score(r, s.jump_frames).f1, 0.9) << "seed " << seed << ": " << r.message;
+    EXPECT_LE(false_fraction(r, s), 0.005) << "seed " << seed << ": " << r.message;
+  }
+}
+
+TEST(DetectRangeJumps, FindsLongRunsOfOtherSizesThanThePrior) {
+  for (double jump_m : {1.5, 2.2, 4.0, 5.0}) {
+    ScanSpec spec;
+    spec.jitter_m = jump_m < 2.0 ? 0.25 : 0.5;  // 1.5 m needs 5 SDs like 2.9 m at 0.5 m
+    spec.jump_m = jump_m;
+    spec.runs = std::vector<int>{300, 80, 51, 20, 5, 5, 3, 1, 1, 1};
+    const Series s = simulate_scan(77, spec);
+    const RangeJumpResult r = detect_range_jumps(s.t_s, s.residual_m, {});
+    EXPECT_GE(score(r, s.jump_frames).f1, 0.97) << "jump " << jump_m << ": " << r.message;
+    EXPECT_NEAR(r.size_m, jump_m, 0.15) << r.message;
+  }
+}
+
+TEST(DetectRangeJumps, AFrameWideOutlierIsNotAJump) {
+  // +10 m on single frames is not a 2.9 m jump: the per-run check drops it, and it stays out
+  // of the baseline.
+  ScanSpec spec;
+  spec.runs = std::vector<int>{80, 5, 5, 1, 1};
+  Series s = simulate_scan(88, spec);
+  std::vector<std::size_t> outliers;
+  for (std::size_t f = 500; f < 7000; f += 1300) {
+    if (s.jump_frames.count(f) || !std::isfinite(s.residual_m[f])) continue;
+    s.residual_m[f] += 10.0;
+    outliers.push_back(f);
+  }
+  const RangeJumpResult r = detect_range_jumps(s.t_s, s.residual_m, {});
+  for (std::size_t f : outliers) EXPECT_EQ(r.is_jump[f], 0) << f << ": " << r.message;
+  EXPECT_GE(score(r, s.jump_frames).f1, 0.97) << r.message;
+  EXPECT_GE(r.rejected_runs, outliers.size()) << r.message;
+}
+
+TEST(DetectRangeJumps, A7200FrameScanTakesWellUnderATenthOfASecond) {
+  ScanSpec spec;
+  spec.runs = std::vector<int>{300, 80, 51, 20, 5, 5, 3, 1, 1, 1};
+  const Series s = simulate_scan(99, spec);
+  detect_range_jumps(s.t_s, s.residual_m, {});  // warm-up (TBB arena)
+  const auto t0 = std::chrono::steady_clock::now();
+  const RangeJumpResult r = detect_range_jumps(s.t_s, s.residual_m, {});
+  const double seconds =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  std::cout << "7200 frames: " << seconds << " s, " << r.rounds << " rounds\n";
+  EXPECT_LT(seconds, 0.1);
 }
 
 TEST(DetectRangeJumps, FindsInjectedJumpsWithF1AndSizeOnHalfMetreJitter) {
