@@ -152,8 +152,10 @@ struct Classification {
   std::string message;
 };
 
-// Fits the mixture from each seed; keeps the accepted fit of highest likelihood.
-Classification classify(const std::vector<double>& d, const RangeJumpOptions& options) {
+// Fits the mixture from each seed; keeps the accepted fit of highest likelihood. With `warm`
+// (a round's previous fit, on offsets that moved little) EM starts from it alone.
+Classification classify(const std::vector<double>& d, const RangeJumpOptions& options,
+                        const Mixture* warm = nullptr) {
   Classification out;
   out.is_jump.assign(d.size(), 0);
   const double n = static_cast<double>(d.size());
@@ -177,10 +179,14 @@ Classification classify(const std::vector<double>& d, const RangeJumpOptions& op
     }
     if (count >= options.min_jump_frames) seeds.push_back(sum / static_cast<double>(count));
   };
-  data_seed(sign);
-  if (options.two_sided) {
-    seeds.push_back(-options.expected_jump_m);
-    data_seed(-sign);
+  if (warm != nullptr) {
+    seeds = {warm->mu1 - warm->mu0};
+  } else {
+    data_seed(sign);
+    if (options.two_sided) {
+      seeds.push_back(-options.expected_jump_m);
+      data_seed(-sign);
+    }
   }
   const double bic_one = -2.0 * single_gaussian_log_likelihood(d) + 2.0 * std::log(n);
   double best_ll = -std::numeric_limits<double>::infinity();
@@ -196,6 +202,12 @@ Classification classify(const std::vector<double>& d, const RangeJumpOptions& op
     seed.pi = std::clamp(
         std::max(static_cast<double>(beyond), static_cast<double>(options.min_jump_frames)) / n,
         1.0 / n, 0.5);
+    if (warm != nullptr) {
+      seed.mu0 = warm->mu0;
+      seed.mu1 = warm->mu1;
+      seed.s = warm->s;
+      seed.pi = warm->pi;
+    }
     const Mixture fit = fit_mixture(d, seed, options);
     std::string reject;
     std::size_t n_jump = 0;
@@ -678,7 +690,7 @@ RangeJumpResult detect_range_jumps(const std::vector<double>& t,
       const bool neither = rejected[k] || (exclude_gap[k] && p[k] <= lo);
       if (distance[k] <= options.edge_frames && !neither) near.push_back(d_gap[k]);
     }
-    Classification next = classify(near, options);
+    Classification next = classify(near, options, &c.mixture);
     const bool found = next.found;
     c = std::move(next);
     if (!found) break;

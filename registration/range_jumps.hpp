@@ -40,9 +40,10 @@ struct RangeJumpOptions {
   /// than are called jumps: a missed jump frame inside the fit lifts the baseline under its
   /// neighbours). In (0, posterior_threshold].
   double baseline_exclusion_posterior = 0.1;
-  /// The size and the acceptance come from the offsets from the baseline through the non-jump
-  /// frames, taken only within this many frames (by position among frames with data) of a
-  /// fitted frame: deeper inside a long run that baseline is an extrapolation.
+  /// The size and the acceptance come from the gap offsets (from the baseline through the
+  /// non-jump frames) within this many frames (by position among frames with data) of a
+  /// fitted frame: deeper inside a long run that baseline is an extrapolation. Also the edge
+  /// width of the per-run check.
   std::size_t edge_frames = 5;
   /// Frames farther than this many noise SDs from both states' means are left out of the
   /// baseline fits (heavy-tailed noise, frame-wide outliers). > 0.
@@ -52,10 +53,12 @@ struct RangeJumpOptions {
   /// run-length mix of one scan a prior against the others (a few 300-frame runs would make
   /// single jump frames implausible). 0.5 gives a run no prior length. In (0, 1).
   double run_end_probability = 0.5;
-  /// Per-run check: a run of n jump frames is kept only when its mean offset is within
-  /// run_size_tolerance_sigma x sqrt(s^2 / n + run_size_spread_m^2) of the jump state's mean
-  /// (a frame-wide +10 m outlier is not a 2.9 m jump). run_size_tolerance_sigma > 0,
-  /// run_size_spread_m >= 0 (allowed run-to-run spread of the jump size and of the baseline).
+  /// Per-run check: a run is kept only when the mean of its gap offsets over its first and
+  /// last edge_frames frames (n of them) is closer to mu1 than to mu0 and within
+  /// run_size_tolerance_sigma x sqrt(s^2 / n + run_size_spread_m^2) of mu1 (a frame-wide
+  /// +10 m outlier is not a 2.9 m jump; a run without a step at its edges is none).
+  /// run_size_tolerance_sigma > 0, run_size_spread_m >= 0 (allowed run-to-run spread of the
+  /// jump size and of the baseline).
   double run_size_tolerance_sigma = 4.0;
   double run_size_spread_m = 0.3;
   /// Jumps are one-sided, noise tails symmetric: with n classified frames and m frames as far
@@ -113,11 +116,14 @@ struct RangeJumpResult {
 /// 1. First classification: offsets d = y - (running init_quantile over init_window frames),
 ///    then EM for p(d) = (1 - pi) N(mu0, s^2) + pi N(mu1, s^2) seeded from expected_jump_m and
 ///    from the data; if no mixture is accepted there, once more on d = y - SG(y).
-/// 2. Rounds: the posteriors of a two-state hidden Markov chain on d with the mixture's states
-///    (P(jump -> baseline) = run_end_probability, P(baseline -> jump) by Baum-Welch), runs
-///    whose mean offset is not mu1 dropped (per-run check), then the baseline: Savitzky-Golay
-///    through the frames of posterior <= baseline_exclusion_posterior that are neither
-///    outlying nor in a dropped run, and the mixture again on the new offsets.
+/// 2. Rounds: the posteriors of a two-state hidden Markov chain on the level offsets with the
+///    mixture's states (P(jump -> baseline) = run_end_probability, P(baseline -> jump) by
+///    Baum-Welch); runs without the jump's step at their edges dropped (per-run check); the
+///    level baseline, Savitzky-Golay through y - (mu1 - mu0) on confident jump frames and y on
+///    the others (ambiguous, outlying and dropped frames left out): the offsets classified; the
+///    gap baseline, Savitzky-Golay through the frames of posterior <= baseline_exclusion_
+///    posterior only (not outlying, not dropped): the mixture refitted on its offsets within
+///    edge_frames of a fitted frame (size and acceptance).
 /// A mixture is accepted only when |mu1 - mu0| >= min_separation_sigma s, at least
 /// min_jump_frames frames are classified as jumps, few enough frames sit as far on the other
 /// side (min_excess_over_mirror), and BIC improves by min_bic_improvement over one Gaussian;

@@ -3,6 +3,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <iostream>
 #include <random>
@@ -147,6 +148,7 @@ TEST(GroupedLsq, FrameWideOffsetsMoveTheEstimatesByLessThanTheirSigma) {
     double offset_m;
   };
   const Case cases[] = {{5, 2.9}, {28, 2.9}, {5, 10.0}, {5, -3.0}, {15, 2.9}};
+  double worst_shift = 0.0, worst_ratio = 0.0;  // |shift| / sigma, |sigma / clean sigma - 1|
   for (std::uint64_t seed : {31u, 32u, 33u}) {
     const Synthetic clean = make_flash_like(seed, 1500, 0.45, 0.02);
     GroupedLsqOptions options;
@@ -160,6 +162,8 @@ TEST(GroupedLsq, FrameWideOffsetsMoveTheEstimatesByLessThanTheirSigma) {
       ASSERT_EQ(res.status, LsqStatus::kConverged) << res.message;
       for (int k = 0; k < 3; ++k) {
         const double sigma = sigma_of(ref, k);
+        worst_shift = std::max(worst_shift, std::abs(res.x[k] - ref.x[k]) / sigma);
+        worst_ratio = std::max(worst_ratio, std::abs(sigma_of(res, k) / sigma - 1.0));
         EXPECT_LT(std::abs(res.x[k] - ref.x[k]), 0.3 * sigma)
             << "seed " << seed << ", " << c.count << " x " << c.offset_m << " m, parameter " << k;
         EXPECT_LT(std::abs(res.x[k] - s.truth[k]), 4.0 * sigma_of(res, k));
@@ -172,6 +176,8 @@ TEST(GroupedLsq, FrameWideOffsetsMoveTheEstimatesByLessThanTheirSigma) {
       EXPECT_NEAR(res.sigma_group_m, ref.sigma_group_m, 0.05 * ref.sigma_group_m);
     }
   }
+  std::cout << "frame offsets: max |shift| / sigma " << worst_shift << ", max |sigma / clean - 1| "
+            << worst_ratio << "\n";
 }
 
 TEST(GroupedLsq, AGaussianFrameTermIsPulledByMissedJumpFrames) {
@@ -187,6 +193,8 @@ TEST(GroupedLsq, AGaussianFrameTermIsPulledByMissedJumpFrames) {
   const GroupedLsqResult g = solve_grouped_lsq(s.problem, gaussian);
   const GroupedLsqResult r = solve_grouped_lsq(s.problem, robust);
   // 28 / 1500 x 2.9 m = 5.4 cm expected pull at full weight; sigma about 1.2 cm.
+  std::cout << "28 missed frames: Gaussian bias error " << (g.x[0] - s.truth[0]) / sigma_of(g, 0)
+            << " sigma, frame-robust " << (r.x[0] - s.truth[0]) / sigma_of(r, 0) << " sigma\n";
   EXPECT_GT(g.x[0] - s.truth[0], 2.0 * sigma_of(g, 0)) << g.message;
   EXPECT_LT(std::abs(r.x[0] - s.truth[0]), 3.0 * sigma_of(r, 0)) << r.message;
   EXPECT_TRUE(std::isnan(g.frame_outlier_fraction));

@@ -282,6 +282,9 @@ TEST(DetectRangeJumps, StudentTNoiseFramesAreNotJumps) {
     const RangeJumpResult r = detect_range_jumps(s.t_s, s.residual_m, {});
     // The Gaussian states misplace the boundary a little under t tails (size low by up to
     // 0.35 m): F1 0.93-0.99.
+    std::cout << "Student t " << spec.dof << ", seed " << seed << ": no jumps " << none.fraction
+              << " flagged; with jumps F1 " << score(r, s.jump_frames).f1 << ", false "
+              << false_fraction(r, s) << "\n";
     EXPECT_GE(score(r, s.jump_frames).f1, 0.9) << "seed " << seed << ": " << r.message;
     EXPECT_LE(false_fraction(r, s), 0.005) << "seed " << seed << ": " << r.message;
   }
