@@ -607,6 +607,7 @@ RangeJumpResult detect_range_jumps(const std::vector<double>& t,
   std::vector<char> state(n, 0), rejected(n, 0), exclude_gap(n, 0), exclude_level(n, 0);
   std::vector<char> previous_gap, previous_level;
   std::size_t n_runs = 0, n_rejected = 0;
+  std::vector<double> run_count, run_mean;  // kept runs: edge frames and their mean gap offset
   // The chain's E step on the level offsets with the current mixture's states, then the
   // per-run check: a run's mean offset must be the jump state's mean.
   auto classify_frames = [&]() {
@@ -617,6 +618,8 @@ RangeJumpResult detect_range_jumps(const std::vector<double>& t,
     for (std::size_t k = 0; k < n; ++k) state[k] = p[k] > options.posterior_threshold;
     std::fill(rejected.begin(), rejected.end(), 0);
     n_runs = n_rejected = 0;
+    run_count.clear();
+    run_mean.clear();
     for (const auto& [first, last] : runs_of(state)) {
       // The run's frames within edge_frames of its ends, on the gap offsets: inside a long run
       // the level offsets are about y - size by construction and would pass any run.
@@ -640,6 +643,8 @@ RangeJumpResult detect_range_jumps(const std::vector<double>& t,
         ++n_rejected;
       } else {
         ++n_runs;
+        run_count.push_back(count);
+        run_mean.push_back(mean);
       }
     }
   };
@@ -729,7 +734,22 @@ RangeJumpResult detect_range_jumps(const std::vector<double>& t,
   // The mixture means, not the hard-classified means: a threshold truncates both components
   // and would bias the size away from the baseline (by 0.3 m at 0.8 m jitter).
   out.size_m = m.mu1 - m.mu0;
-  out.size_sigma_m = size_standard_error(near, m);
+  // The frames of one run edge share the gap baseline's error where it extrapolates into the
+  // run: the scatter of the runs' edge means (a cluster sandwich, runs as clusters) bounds the
+  // size's error from below when a few long runs carry it.
+  double cluster_var = 0.0;
+  if (run_count.size() >= 2) {
+    double total = 0.0, ss = 0.0;
+    for (double w : run_count) total += w;
+    for (std::size_t r = 0; r < run_count.size(); ++r) {
+      const double e = run_count[r] * (run_mean[r] - m.mu1);
+      ss += e * e;
+    }
+    const double clusters = static_cast<double>(run_count.size());
+    cluster_var = ss / (total * total) * clusters / (clusters - 1.0);
+  }
+  const double mixture_se = size_standard_error(near, m);
+  out.size_sigma_m = std::sqrt(std::max(mixture_se * mixture_se, cluster_var));
   out.jump_sd_m = mean_sd(jump_offsets).sd;
   out.noise_sd_m = m.s;
   out.bic_improvement = c.bic_improvement;

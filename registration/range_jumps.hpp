@@ -89,9 +89,10 @@ struct RangeJumpResult {
   /// mu1 - mu0 of the fitted mixture: the posterior-weighted mean offset of the jump frames
   /// minus that of the baseline frames (unbiased by the decision threshold); NaN when none.
   double size_m = std::numeric_limits<double>::quiet_NaN();
-  /// Standard error of size_m from the mixture's empirical information (outer products of the
-  /// per-frame scores, Meilijson 1989): accounts for frames the two components share; NaN when
-  /// none found.
+  /// Standard error of size_m: from the mixture's empirical information (outer products of the
+  /// per-frame scores, Meilijson 1989: it accounts for frames the two components share), and at
+  /// least the cluster-sandwich error of the kept runs' edge means (frames of one edge share
+  /// its baseline's error); NaN when none found.
   double size_sigma_m = std::numeric_limits<double>::quiet_NaN();
   /// SD (ddof 0) of the offsets of the frames classified as jumps: larger than noise_sd_m when
   /// the jump size varies from frame to frame. NaN when none found.

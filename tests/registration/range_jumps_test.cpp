@@ -183,7 +183,7 @@ TEST(DetectRangeJumps, FindsRunsOfAnyLengthOnADriftingBaseline) {
   // Runs of 1, 5, 51 (the SG window), 80 and 300 frames: each length alone, 3-8 % of the scan.
   const std::vector<std::pair<int, int>> cases = {{1, 200}, {5, 60}, {51, 8}, {80, 6}, {300, 2}};
   for (const auto& [len, count] : cases) {
-    double f1_min = 1.0, size_err_max = 0.0;
+    double f1_min = 1.0, size_err_max = 0.0, size_z_max = 0.0;
     for (std::uint64_t seed = 1; seed <= 4; ++seed) {
       ScanSpec spec;
       spec.runs.assign(static_cast<std::size_t>(count), len);
@@ -196,14 +196,18 @@ TEST(DetectRangeJumps, FindsRunsOfAnyLengthOnADriftingBaseline) {
       const Score sc = score(r, s.jump_frames);
       f1_min = std::min(f1_min, sc.f1);
       size_err_max = std::max(size_err_max, std::abs(r.size_m - 2.9));
+      size_z_max = std::max(size_z_max, std::abs(r.size_m - 2.9) / r.size_sigma_m);
       EXPECT_GE(sc.f1, 0.97) << "runs of " << len << ", seed " << seed << ": precision "
                              << sc.precision << ", recall " << sc.recall << "; " << r.message;
       EXPECT_LE(false_fraction(r, s), 0.005) << "runs of " << len << ", seed " << seed;
+      // The size's sigma includes the run-to-run scatter of the edges' baselines.
+      EXPECT_LT(std::abs(r.size_m - 2.9), 4.0 * r.size_sigma_m + 0.02)
+          << "runs of " << len << ", seed " << seed << ": " << r.message;
       EXPECT_NEAR(r.size_m, 2.9, 0.3)
           << "runs of " << len << ", seed " << seed << ": " << r.message;
     }
     std::cout << "runs of " << len << ": min F1 " << f1_min << ", max |size - 2.9| " << size_err_max
-              << " m\n";
+              << " m, max |size - 2.9| / sigma " << size_z_max << "\n";
   }
 }
 
