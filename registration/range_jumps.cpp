@@ -374,8 +374,9 @@ std::vector<std::pair<std::size_t, std::size_t>> runs_of(const std::vector<char>
 }
 // The Savitzky-Golay baseline of the rounds on the samples with data, as
 // savitzky_golay_baseline computes it: the local polynomial on the actual t of the `window`
-// non-excluded samples nearest by position, clamped at segment ends; segments split at gaps; a
-// short segment fitted with one polynomial of order < its size. Without savitzky_golay_
+// non-excluded samples nearest by position, clamped at segment ends; segments split at gaps
+// (here only those longer than a window); a short segment fitted with one polynomial of order
+// < its size. Without savitzky_golay_
 // baseline's per-call checks and allocations (it runs twice a round), and with the Gram matrix
 // from power sums in fixed-capacity storage.
 class BaselineSmoother {
@@ -388,9 +389,13 @@ class BaselineSmoother {
     }
     const double median_step =
         steps.empty() ? std::numeric_limits<double>::infinity() : median_in_place(steps);
+    // Gaps shorter than a window are bridged (unlike savitzky_golay_baseline): a run that
+    // begins or ends at a dropout shows its step only against the frames across it.
+    const double split_step =
+        std::max(options.max_gap_factor, static_cast<double>(options.window)) * median_step;
     std::size_t begin = 0;
     for (std::size_t k = 1; k < t.size(); ++k) {
-      if (t[k] - t[k - 1] > options.max_gap_factor * median_step) {
+      if (t[k] - t[k - 1] > split_step) {
         segments_.emplace_back(begin, k);
         begin = k;
       }

@@ -139,11 +139,9 @@ Series simulate_scan(std::uint64_t seed, const ScanSpec& spec) {
     s.residual_m[i] =
         0.35 + trend + k_terrain * (terrain[i] - slow[i]) + jitter + spec.pixel_m * gauss(rng);
   }
-  // The block first: a run may cover part of it, but not begin or end at it (a run that only
-  // shows one edge at a data gap cannot be told from a baseline step; docs/statistics.md).
+  // The 4 s dropout: runs may begin, end or lie inside it.
   const int block = static_cast<int>(unit(rng) * (n - 40));
   std::vector<char> taken(n, 0);
-  for (int i = std::max(0, block - 10); i < std::min(n, block + 50); ++i) taken[i] = 1;
   std::uniform_int_distribution<int> start(0, n - 1);
   for (int len : spec.runs) {
     for (int attempt = 0; attempt < 1000; ++attempt) {
@@ -304,6 +302,37 @@ TEST(DetectRangeJumps, FindsLongRunsOfOtherSizesThanThePrior) {
     const RangeJumpResult r = detect_range_jumps(s.t_s, s.residual_m, {});
     EXPECT_GE(score(r, s.jump_frames).f1, 0.97) << "jump " << jump_m << ": " << r.message;
     EXPECT_NEAR(r.size_m, jump_m, 0.15) << r.message;
+  }
+}
+
+TEST(DetectRangeJumps, FindsRunsThatBeginOrEndAtADropout) {
+  // An 80-frame run right after a 4 s dropout and a 120-frame run right before another: each
+  // shows one edge only against the frames across the dropout.
+  for (std::uint64_t seed = 1; seed <= 3; ++seed) {
+    ScanSpec spec;
+    spec.runs = std::vector<int>{5, 3, 1, 1};
+    Series s = simulate_scan(700 + seed, spec);
+    auto drop = [&](int first, int count) {
+      for (int i = first; i < first + count; ++i) {
+        s.residual_m[i] = std::numeric_limits<double>::quiet_NaN();
+        s.jump_frames.erase(i);
+      }
+    };
+    auto jump = [&](int first, int count) {
+      for (int i = first; i < first + count; ++i) {
+        if (s.jump_frames.count(i) || !std::isfinite(s.residual_m[i])) continue;
+        s.residual_m[i] += 2.9;
+        s.jump_frames.insert(i);
+      }
+    };
+    drop(2000, 40);
+    jump(2040, 80);
+    jump(4880, 120);
+    drop(5000, 40);
+    const RangeJumpResult r = detect_range_jumps(s.t_s, s.residual_m, {});
+    const Score sc = score(r, s.jump_frames);
+    EXPECT_GE(sc.f1, 0.97) << "seed " << seed << ": precision " << sc.precision << ", recall "
+                           << sc.recall << "; " << r.message;
   }
 }
 
