@@ -357,16 +357,18 @@ ChainFit forward_backward(const std::vector<double>& d, double mu0, double size,
   return out;
 }
 
-// Runs of consecutive flagged offsets: [begin, end) index pairs.
-std::vector<std::pair<std::size_t, std::size_t>> runs_of(const std::vector<char>& flag) {
+// Runs of consecutive flagged offsets, [begin, end) index pairs; a run ends where a baseline
+// segment begins (segment_start[k] != 0): across a long gap the frames are not neighbours.
+std::vector<std::pair<std::size_t, std::size_t>> runs_of(const std::vector<char>& flag,
+                                                         const std::vector<char>& segment_start) {
   std::vector<std::pair<std::size_t, std::size_t>> runs;
   for (std::size_t k = 0; k < flag.size();) {
     if (!flag[k]) {
       ++k;
       continue;
     }
-    std::size_t end = k;
-    while (end < flag.size() && flag[end]) ++end;
+    std::size_t end = k + 1;
+    while (end < flag.size() && flag[end] && !segment_start[end]) ++end;
     runs.emplace_back(k, end);
     k = end;
   }
@@ -402,6 +404,9 @@ class BaselineSmoother {
     }
     segments_.emplace_back(begin, t.size());
   }
+
+  // [begin, end) of the segments the series is fitted in.
+  const std::vector<std::pair<std::size_t, std::size_t>>& segments() const { return segments_; }
 
   // The smoothed value of v at every sample, fitted through the samples with !exclude[k]; NaN
   // in a segment without fitted samples.
@@ -605,6 +610,12 @@ RangeJumpResult detect_range_jumps(const std::vector<double>& t,
   // beside it: the mixture's size and acceptance come from its offsets next to fitted frames,
   // which no run can have lifted; the level baseline would return the size it was given).
   BaselineSmoother smoother(td, options.baseline);
+  std::vector<char> segment_start(n, 0);
+  for (const auto& segment : smoother.segments()) segment_start[segment.first] = 1;
+  // distance[k]: frames (by position, within k's segment) to the nearest frame fitted by the gap
+  // baseline; n when its segment has none. 0 before the first gap baseline: the first offsets
+  // (low-quantile baseline) extrapolate nowhere.
+  std::vector<std::size_t> distance(n, 0);
   std::vector<double> d_gap = d;
   const double b = options.run_end_probability;
   double a = std::clamp(c.mixture.pi * b / (1.0 - c.mixture.pi), 1.0 / static_cast<double>(n), 0.5);
@@ -625,16 +636,22 @@ RangeJumpResult detect_range_jumps(const std::vector<double>& t,
     n_runs = n_rejected = 0;
     run_count.clear();
     run_mean.clear();
-    for (const auto& [first, last] : runs_of(state)) {
-      // The run's frames within edge_frames of its ends, on the gap offsets: inside a long run
-      // the level offsets are about y - size by construction and would pass any run.
+    for (const auto& [first, last] : runs_of(state, segment_start)) {
+      // The run's frames within edge_frames of its ends and of a fitted frame, on the gap
+      // offsets: inside a long run the level offsets are about y - size by construction and
+      // would pass any run. A run with no such frame (at the start or end of a segment) shows
+      // no step to check and is kept.
       const std::size_t edge = std::min(options.edge_frames, last - first);
       double sum = 0.0, count = 0.0;
       for (std::size_t k = first; k < last; ++k) {
-        if (k < first + edge || k + edge >= last) {
+        if ((k < first + edge || k + edge >= last) && distance[k] <= options.edge_frames) {
           sum += d_gap[k];
           count += 1.0;
         }
+      }
+      if (count == 0.0) {
+        ++n_runs;
+        continue;
       }
       const double mean = sum / count;
       const double tolerance =
@@ -685,14 +702,16 @@ RangeJumpResult detect_range_jumps(const std::vector<double>& t,
     }
     // Gap offsets farther than edge_frames (by position) from a fitted frame are extrapolations
     // across a long run: left out of the mixture.
-    std::vector<std::size_t> distance(n, n);
-    for (std::size_t k = 0, last = n; k < n; ++k) {
-      if (!exclude_gap[k]) last = k;
-      if (last < n) distance[k] = k - last;
-    }
-    for (std::size_t k = n, next = n; k-- > 0;) {
-      if (!exclude_gap[k]) next = k;
-      if (next < n) distance[k] = std::min(distance[k], next - k);
+    std::fill(distance.begin(), distance.end(), n);
+    for (const auto& [begin, end] : smoother.segments()) {
+      for (std::size_t k = begin, last = n; k < end; ++k) {
+        if (!exclude_gap[k]) last = k;
+        if (last < n) distance[k] = k - last;
+      }
+      for (std::size_t k = end, next = n; k-- > begin;) {
+        if (!exclude_gap[k]) next = k;
+        if (next < n) distance[k] = std::min(distance[k], next - k);
+      }
     }
     near.clear();
     for (std::size_t k = 0; k < n; ++k) {
