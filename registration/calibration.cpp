@@ -134,8 +134,19 @@ void near_side_em(const std::vector<double>& u, const std::vector<int>& class_of
 // EM for the fraction eps of outlying groups (GroupedLsqOptions::frame_outliers) on the groups'
 // weighted mean residuals m_g, of noise variance v_g: m_g ~ N(0, sigma_g2 + v_g) for a clean
 // group and N(0, kappa2 sigma_g2 + v_g) for an outlying one. Fills q (the posteriors; 0 for
-// groups of one observation, whose mean is not told from its noise) and returns eps, bounded to
-// [1e-6, 0.5] so that the clean component stays the majority.
+// groups of one observation, whose mean is not told from its noise) and returns eps.
+// Bounds and stopping rule of the frame-outlier EM: the fraction stays in [kMinFrameEps,
+// kMaxFrameEps] (the clean component the majority, the outlying one never exactly gone), and
+// it stops when eps moves by less than kFrameEpsTolerance of itself or after kFrameEmSteps.
+constexpr double kMinFrameEps = 1e-6;
+constexpr double kMaxFrameEps = 0.5;
+constexpr double kFrameEpsTolerance = 1e-6;
+constexpr int kFrameEmSteps = 100;
+// First guess of eps, before any frame has been seen: a per cent of frames.
+constexpr double kFrameEpsStart = 0.01;
+// A group counts as outlying (num_outlier_groups) when its posterior exceeds this.
+constexpr double kOutlyingPosterior = 0.5;
+
 double frame_outlier_em(const std::vector<double>& mean, const std::vector<double>& var,
                         const std::vector<std::vector<std::size_t>>& members, double sigma_g2,
                         double kappa2, double eps, std::vector<double>* q) {
@@ -151,7 +162,7 @@ double frame_outlier_em(const std::vector<double>& mean, const std::vector<doubl
     ++used;
   }
   if (used == 0) return eps;
-  for (int step = 0; step < 100; ++step) {
+  for (int step = 0; step < kFrameEmSteps; ++step) {
     const double log_odds_prior = std::log(eps / (1.0 - eps));
     double sum = 0.0;
     for (std::size_t g = 0; g < num_groups; ++g) {
@@ -163,8 +174,8 @@ double frame_outlier_em(const std::vector<double>& mean, const std::vector<doubl
       (*q)[g] = z > 0.0 ? 1.0 / (1.0 + std::exp(-z)) : std::exp(z) / (1.0 + std::exp(z));
       sum += (*q)[g];
     }
-    const double next = std::clamp(sum / static_cast<double>(used), 1e-6, 0.5);
-    const bool settled = std::abs(next - eps) <= 1e-6 * next;
+    const double next = std::clamp(sum / static_cast<double>(used), kMinFrameEps, kMaxFrameEps);
+    const bool settled = std::abs(next - eps) <= kFrameEpsTolerance * next;
     eps = next;
     if (settled) break;
   }
@@ -266,7 +277,7 @@ GroupedLsqResult solve_grouped_lsq(const GroupedLsqProblem& problem,
   const bool frame_robust = grouped && options.frame_outliers;
   const double kappa2 = options.frame_outlier_scale * options.frame_outlier_scale;
   std::vector<double> frame_q(static_cast<std::size_t>(num_groups), 0.0);  // P(outlying group)
-  double frame_eps = 0.01;
+  double frame_eps = kFrameEpsStart;
   NearSideMixture mix;
   Eigen::VectorXd w = Eigen::VectorXd::Ones(static_cast<Eigen::Index>(n));
   Eigen::VectorXd x = Eigen::VectorXd::Zero(p);
@@ -412,7 +423,7 @@ GroupedLsqResult solve_grouped_lsq(const GroupedLsqProblem& problem,
   if (frame_robust) {
     result.frame_outlier_fraction = frame_eps;
     result.group_outlier_posterior = frame_q;
-    for (double q : frame_q) result.num_outlier_groups += q > 0.5;
+    for (double q : frame_q) result.num_outlier_groups += q > kOutlyingPosterior;
   }
   result.weights = w;
   result.postfit_m = e;

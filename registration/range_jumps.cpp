@@ -25,6 +25,9 @@ constexpr std::size_t kMinFramesWithData = 10;
 // linearly between: the window spans hundreds of frames, so the quantile moves little from one
 // frame to the next, and the first baseline needs to be right to a fraction of the jump only.
 constexpr std::size_t kQuantileStride = 8;
+// Bound of the fitted P(baseline -> jump): at most every other frame starts a run (at least
+// one run a scan); beyond, the jump state would be the usual one.
+constexpr double kMaxRunStartProbability = 0.5;
 
 // Running q-quantile over `window` samples with data (by position among them), the window
 // clamped to the first / last `window` at the ends. Robust first baseline: a jump run filling
@@ -618,7 +621,9 @@ RangeJumpResult detect_range_jumps(const std::vector<double>& t,
   std::vector<std::size_t> distance(n, 0);
   std::vector<double> d_gap = d;
   const double b = options.run_end_probability;
-  double a = std::clamp(c.mixture.pi * b / (1.0 - c.mixture.pi), 1.0 / static_cast<double>(n), 0.5);
+  // Start: the chain's stationary jump share equal to the mixture's weight, a / (a + b) = pi.
+  double a = std::clamp(c.mixture.pi * b / (1.0 - c.mixture.pi), 1.0 / static_cast<double>(n),
+                        kMaxRunStartProbability);
   std::vector<double> p, v(n);
   std::vector<char> state(n, 0), rejected(n, 0), exclude_gap(n, 0), exclude_level(n, 0);
   std::vector<char> previous_gap, previous_level;
@@ -630,7 +635,7 @@ RangeJumpResult detect_range_jumps(const std::vector<double>& t,
     const Mixture& m = c.mixture;
     const ChainFit chain = forward_backward(d, m.mu0, m.mu1 - m.mu0, m.s, a, b);
     p = chain.posterior;
-    a = std::clamp(chain.a, 1.0 / static_cast<double>(n), 0.5);
+    a = std::clamp(chain.a, 1.0 / static_cast<double>(n), kMaxRunStartProbability);
     for (std::size_t k = 0; k < n; ++k) state[k] = p[k] > options.posterior_threshold;
     std::fill(rejected.begin(), rejected.end(), 0);
     n_runs = n_rejected = 0;

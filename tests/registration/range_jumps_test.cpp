@@ -461,7 +461,7 @@ TEST(DetectRangeJumps, TellsHeavyTailedNoiseFromJumps) {
       s.residual_m[i] += 2.9;
       s.jump_frames.insert(i);
     }
-    // The tails beyond the decision boundary still become false alarms (F1 about 0.89), and
+    // The tails beyond the decision boundary still become false alarms (F1 above 0.85), and
     // the Gaussian mixture's size is low by 0.1 m: heavy tails cost, but do not break it.
     const RangeJumpResult r = detect_range_jumps(s.t_s, s.residual_m, {});
     EXPECT_GE(score(r, s.jump_frames).f1, 0.85) << "seed " << seed << ": " << r.message;
