@@ -305,6 +305,45 @@ TEST(DetectRangeJumps, FindsLongRunsOfOtherSizesThanThePrior) {
   }
 }
 
+TEST(DetectRangeJumps, HoldsOverAMonteCarloOfScans) {
+  // 24 scans drawn at random: 1500-7200 frames, jitter 0.2-0.6 m, jump size 2.5-3.3 m, run
+  // lengths from a heavy-tailed law (Pareto, alpha 1, 1 to 300 frames) up to a jump fraction of
+  // 0-15 % (a quarter of the scans without jumps).
+  std::mt19937_64 rng(2026);
+  std::uniform_real_distribution<double> unit(0.0, 1.0);
+  double f1_min = 1.0, false_max = 0.0;
+  for (int scan = 0; scan < 24; ++scan) {
+    ScanSpec spec;
+    spec.n_frames = 1500 + static_cast<int>(unit(rng) * 5700);
+    spec.jitter_m = 0.2 + 0.4 * unit(rng);
+    spec.jump_m = 2.5 + 0.8 * unit(rng);
+    const double fraction = scan % 4 == 0 ? 0.0 : 0.15 * unit(rng);
+    int total = 0;
+    while (total < fraction * spec.n_frames) {
+      const int len = std::min(300, static_cast<int>(1.0 / (1.0 - unit(rng))));
+      spec.runs.push_back(len);
+      total += len;
+    }
+    const Series s = simulate_scan(9000 + static_cast<std::uint64_t>(scan), spec);
+    const RangeJumpResult r = detect_range_jumps(s.t_s, s.residual_m, {});
+    ASSERT_EQ(r.status, "ok") << r.message;
+    const double wrong = false_fraction(r, s);
+    false_max = std::max(false_max, wrong);
+    EXPECT_LE(wrong, 0.005) << "scan " << scan << ": " << r.message;
+    if (!s.jump_frames.empty()) {
+      const Score sc = score(r, s.jump_frames);
+      f1_min = std::min(f1_min, sc.f1);
+      EXPECT_GE(sc.f1, 0.97) << "scan " << scan << ", " << s.jump_frames.size()
+                             << " jump frames, jitter " << spec.jitter_m << ": precision "
+                             << sc.precision << ", recall " << sc.recall << "; " << r.message;
+    } else {
+      EXPECT_EQ(r.count, 0u) << "scan " << scan << ": " << r.message;
+    }
+  }
+  std::cout << "Monte Carlo, 24 scans: min F1 " << f1_min << ", max false fraction " << false_max
+            << "\n";
+}
+
 TEST(DetectRangeJumps, FindsRunsThatBeginOrEndAtADropout) {
   // An 80-frame run right after a 4 s dropout and a 120-frame run right before another: each
   // shows one edge only against the frames across the dropout.
