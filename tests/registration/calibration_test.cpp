@@ -21,7 +21,7 @@ struct Synthetic {
 // vary from frame to frame (terrain slope) and within a frame (roughness); outliers skewed to
 // shorter ranges (negative residuals), as the GNC LIDAR's.
 Synthetic make_flash_like(std::uint64_t seed, int frames, double jitter_sd_m,
-                          double outlier_fraction) {
+                          double outlier_fraction, double jitter_dof = 0.0) {
   std::mt19937_64 rng(seed);
   std::normal_distribution<double> gauss(0.0, 1.0);
   std::uniform_real_distribution<double> uni(0.0, 1.0);
@@ -38,7 +38,12 @@ Synthetic make_flash_like(std::uint64_t seed, int frames, double jitter_sd_m,
   s.problem.parameter_names = {"bias", "dx", "dy"};
   int i = 0;
   for (int f = 0; f < frames; ++f) {
-    const double jitter = jitter_sd_m * gauss(rng);
+    // Gaussian jitter, or Student t of jitter_dof degrees of freedom scaled to the same SD.
+    double jitter = jitter_sd_m * gauss(rng);
+    if (jitter_dof > 2.0) {
+      std::chi_squared_distribution<double> chi2(jitter_dof);
+      jitter *= std::sqrt((jitter_dof - 2.0) / chi2(rng));
+    }
     const double slope_x = 150.0 * gauss(rng), slope_y = 150.0 * gauss(rng);  // m/rad
     for (int p = 0; p < pixels; ++p, ++i) {
       const double jx = slope_x + 200.0 * gauss(rng);
@@ -235,6 +240,28 @@ TEST(GroupedLsq, SigmasStayHonestWithMissedJumpFramesOverSeeds) {
   for (int k = 0; k < 3; ++k) {
     const double rms = std::sqrt(sum_sq[k] / trials);
     std::cout << "parameter " << k << ": RMS z " << rms << "\n";
+    EXPECT_GT(rms, 0.65) << "parameter " << k;
+    EXPECT_LT(rms, 1.45) << "parameter " << k;
+  }
+}
+
+TEST(GroupedLsq, SigmasStayHonestUnderHeavyTailedFrameJitter) {
+  // Student-t (4 dof) frame jitter: its tails are frames the mixture calls outlying; the sigmas
+  // must still match the scatter over seeds.
+  const int trials = 30;
+  double sum_sq[3] = {0, 0, 0};
+  for (int t = 0; t < trials; ++t) {
+    const Synthetic s =
+        make_flash_like(500 + static_cast<std::uint64_t>(t), 500, 0.45, 0.0, /*jitter_dof=*/4.0);
+    const GroupedLsqResult res = solve_grouped_lsq(s.problem);
+    for (int k = 0; k < 3; ++k) {
+      const double z = (res.x[k] - s.truth[k]) / sigma_of(res, k);
+      sum_sq[k] += z * z;
+    }
+  }
+  for (int k = 0; k < 3; ++k) {
+    const double rms = std::sqrt(sum_sq[k] / trials);
+    std::cout << "t4 jitter, parameter " << k << ": RMS z " << rms << "\n";
     EXPECT_GT(rms, 0.65) << "parameter " << k;
     EXPECT_LT(rms, 1.45) << "parameter " << k;
   }
