@@ -3,6 +3,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <iostream>
 #include <random>
@@ -20,7 +21,7 @@ struct Synthetic {
 // vary from frame to frame (terrain slope) and within a frame (roughness); outliers skewed to
 // shorter ranges (negative residuals), as the GNC LIDAR's.
 Synthetic make_flash_like(std::uint64_t seed, int frames, double jitter_sd_m,
-                          double outlier_fraction) {
+                          double outlier_fraction, double jitter_dof = 0.0) {
   std::mt19937_64 rng(seed);
   std::normal_distribution<double> gauss(0.0, 1.0);
   std::uniform_real_distribution<double> uni(0.0, 1.0);
@@ -37,7 +38,12 @@ Synthetic make_flash_like(std::uint64_t seed, int frames, double jitter_sd_m,
   s.problem.parameter_names = {"bias", "dx", "dy"};
   int i = 0;
   for (int f = 0; f < frames; ++f) {
-    const double jitter = jitter_sd_m * gauss(rng);
+    // Gaussian jitter, or Student t of jitter_dof degrees of freedom scaled to the same SD.
+    double jitter = jitter_sd_m * gauss(rng);
+    if (jitter_dof > 2.0) {
+      std::chi_squared_distribution<double> chi2(jitter_dof);
+      jitter *= std::sqrt((jitter_dof - 2.0) / chi2(rng));
+    }
     const double slope_x = 150.0 * gauss(rng), slope_y = 150.0 * gauss(rng);  // m/rad
     for (int p = 0; p < pixels; ++p, ++i) {
       const double jx = slope_x + 200.0 * gauss(rng);
@@ -147,6 +153,7 @@ TEST(GroupedLsq, FrameWideOffsetsMoveTheEstimatesByLessThanTheirSigma) {
     double offset_m;
   };
   const Case cases[] = {{5, 2.9}, {28, 2.9}, {5, 10.0}, {5, -3.0}, {15, 2.9}};
+  double worst_shift = 0.0, worst_ratio = 0.0;  // |shift| / sigma, |sigma / clean sigma - 1|
   for (std::uint64_t seed : {31u, 32u, 33u}) {
     const Synthetic clean = make_flash_like(seed, 1500, 0.45, 0.02);
     GroupedLsqOptions options;
@@ -160,6 +167,8 @@ TEST(GroupedLsq, FrameWideOffsetsMoveTheEstimatesByLessThanTheirSigma) {
       ASSERT_EQ(res.status, LsqStatus::kConverged) << res.message;
       for (int k = 0; k < 3; ++k) {
         const double sigma = sigma_of(ref, k);
+        worst_shift = std::max(worst_shift, std::abs(res.x[k] - ref.x[k]) / sigma);
+        worst_ratio = std::max(worst_ratio, std::abs(sigma_of(res, k) / sigma - 1.0));
         EXPECT_LT(std::abs(res.x[k] - ref.x[k]), 0.3 * sigma)
             << "seed " << seed << ", " << c.count << " x " << c.offset_m << " m, parameter " << k;
         EXPECT_LT(std::abs(res.x[k] - s.truth[k]), 4.0 * sigma_of(res, k));
@@ -172,6 +181,8 @@ TEST(GroupedLsq, FrameWideOffsetsMoveTheEstimatesByLessThanTheirSigma) {
       EXPECT_NEAR(res.sigma_group_m, ref.sigma_group_m, 0.05 * ref.sigma_group_m);
     }
   }
+  std::cout << "frame offsets: max |shift| / sigma " << worst_shift << ", max |sigma / clean - 1| "
+            << worst_ratio << "\n";
 }
 
 TEST(GroupedLsq, AGaussianFrameTermIsPulledByMissedJumpFrames) {
@@ -187,6 +198,8 @@ TEST(GroupedLsq, AGaussianFrameTermIsPulledByMissedJumpFrames) {
   const GroupedLsqResult g = solve_grouped_lsq(s.problem, gaussian);
   const GroupedLsqResult r = solve_grouped_lsq(s.problem, robust);
   // 28 / 1500 x 2.9 m = 5.4 cm expected pull at full weight; sigma about 1.2 cm.
+  std::cout << "28 missed frames: Gaussian bias error " << (g.x[0] - s.truth[0]) / sigma_of(g, 0)
+            << " sigma, frame-robust " << (r.x[0] - s.truth[0]) / sigma_of(r, 0) << " sigma\n";
   EXPECT_GT(g.x[0] - s.truth[0], 2.0 * sigma_of(g, 0)) << g.message;
   EXPECT_LT(std::abs(r.x[0] - s.truth[0]), 3.0 * sigma_of(r, 0)) << r.message;
   EXPECT_TRUE(std::isnan(g.frame_outlier_fraction));
@@ -227,6 +240,28 @@ TEST(GroupedLsq, SigmasStayHonestWithMissedJumpFramesOverSeeds) {
   for (int k = 0; k < 3; ++k) {
     const double rms = std::sqrt(sum_sq[k] / trials);
     std::cout << "parameter " << k << ": RMS z " << rms << "\n";
+    EXPECT_GT(rms, 0.65) << "parameter " << k;
+    EXPECT_LT(rms, 1.45) << "parameter " << k;
+  }
+}
+
+TEST(GroupedLsq, SigmasStayHonestUnderHeavyTailedFrameJitter) {
+  // Student-t (4 dof) frame jitter: its tails are frames the mixture calls outlying; the sigmas
+  // must still match the scatter over seeds.
+  const int trials = 30;
+  double sum_sq[3] = {0, 0, 0};
+  for (int t = 0; t < trials; ++t) {
+    const Synthetic s =
+        make_flash_like(500 + static_cast<std::uint64_t>(t), 500, 0.45, 0.0, /*jitter_dof=*/4.0);
+    const GroupedLsqResult res = solve_grouped_lsq(s.problem);
+    for (int k = 0; k < 3; ++k) {
+      const double z = (res.x[k] - s.truth[k]) / sigma_of(res, k);
+      sum_sq[k] += z * z;
+    }
+  }
+  for (int k = 0; k < 3; ++k) {
+    const double rms = std::sqrt(sum_sq[k] / trials);
+    std::cout << "t4 jitter, parameter " << k << ": RMS z " << rms << "\n";
     EXPECT_GT(rms, 0.65) << "parameter " << k;
     EXPECT_LT(rms, 1.45) << "parameter " << k;
   }
