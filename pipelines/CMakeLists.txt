@@ -2,6 +2,7 @@
 add_library(xcal_pipelines)
 target_sources(xcal_pipelines PRIVATE
     brief_report.cpp
+    calibration_product.cpp
     cli_checks.cpp
     flash_scan.cpp
     ola_scan.cpp

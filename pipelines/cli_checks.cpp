@@ -75,6 +75,15 @@ std::vector<std::string> check_run_paths(const RunPaths& paths) {
     }
   }
   check_out(paths.out_dir, paths.force, &e);
+  if (!paths.calibrated_path.empty()) {
+    std::error_code ec;
+    const fs::path parent = fs::absolute(paths.calibrated_path, ec).parent_path();
+    if (fs::is_directory(paths.calibrated_path, ec)) {
+      e.push_back("--write-calibrated: " + paths.calibrated_path + " is a folder: name a file");
+    } else if (!fs::is_directory(parent, ec)) {
+      e.push_back("--write-calibrated: the folder " + parent.string() + " does not exist");
+    }
+  }
   return e;
 }
 

@@ -12,6 +12,7 @@ struct RunPaths {
   std::string campaign_path;  ///< the positional CAMPAIGN argument
   std::string out_dir;        ///< --out
   std::string truth_path;     ///< --truth (may be empty)
+  std::string calibrated_path;  ///< --write-calibrated (may be empty)
   bool force = false;         ///< --force: an --out holding a previous run is cleared
 };
 

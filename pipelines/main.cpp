@@ -69,6 +69,9 @@ int main(int argc, char** argv) {
   run_cmd->add_option("--threads", run.threads, "worker threads (0: all cores)")
       ->check(CLI::Range(0, 4096))
       ->capture_default_str();
+  run_cmd->add_option("--write-calibrated", run.write_calibrated_path,
+                      "write a campaign.toml whose flash a-priori bias and boresight are this "
+                      "run's estimates (sigmas as comments)");
   bool force = false;
   run_cmd->add_flag("--force", force,
                     "replace an --out folder that holds a previous run (its contents are removed)");
@@ -114,7 +117,7 @@ int main(int argc, char** argv) {
       return summary.warnings.empty() ? 0 : 1;
     }
     if (auto errors = xcal::pipelines::check_run_paths(
-            {run.campaign_path, run.out_dir, run.truth_path, force});
+            {run.campaign_path, run.out_dir, run.truth_path, run.write_calibrated_path, force});
         !errors.empty()) {
       return report_options(errors);
     }

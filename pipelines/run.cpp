@@ -30,6 +30,7 @@
 #include "lidar/errors.hpp"
 #include "lidar/io_util.hpp"
 #include "pipelines/brief_report.hpp"
+#include "pipelines/calibration_product.hpp"
 #include "pipelines/flash_scan.hpp"
 #include "pipelines/ola_scan.hpp"
 #include "pipelines/report_json.hpp"
@@ -350,6 +351,9 @@ RunSummary run_campaign(const RunOptions& options) {
   summary.report_json = options.out_dir + "/report.json";
   lidar::write_file_atomically(summary.report_json,
                                [&](std::ostream& o) { o << report.dump(2) << "\n"; });
+  if (!options.write_calibrated_path.empty()) {
+    write_calibrated_campaign(in.campaign, report["instruments"], options.write_calibrated_path);
+  }
   render_html(options, progress, report, &summary);
   summary.summary_table = brief_report(report, seconds_since(t_run));
   return summary;

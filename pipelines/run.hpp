@@ -17,6 +17,9 @@ struct RunOptions {
   bool progress = true;       ///< progress lines on stderr when it is a terminal
   bool figures = true;        ///< run scripts/report.py for the figures of report.html
   std::string truth_path;     ///< optional truth.json of a simulated campaign, for comparison
+  /// Optional: the calibration product, a campaign.toml whose flash a-priori values are this
+  /// run's estimates (`--write-calibrated`, pipelines/calibration_product.hpp).
+  std::string write_calibrated_path;
   /// Every threshold of the scan stages (gates, decimations, voxel sizes, bins, iteration
   /// limits) and the estimators' options, e.g. settings.flash.calibration.clock for the flash
   /// clock-drift terms (`--estimate-clock`).

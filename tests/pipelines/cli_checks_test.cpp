@@ -36,7 +36,7 @@ TEST(CliChecks, NamesTheFlagOfEveryBadPath) {
   touch(d.path / "campaign.toml");
   touch(d.path / "a_file");
   const auto e = check_run_paths({(d.path / "missing.toml").string(), (d.path / "a_file").string(),
-                                  (d.path / "no_truth.json").string(), false});
+                                  (d.path / "no_truth.json").string(), "", false});
   ASSERT_EQ(e.size(), 3u);
   EXPECT_TRUE(any_contains(e, "CAMPAIGN: ")) << e[0];
   EXPECT_TRUE(any_contains(e, "--truth: ")) << e[1];
@@ -47,7 +47,7 @@ TEST(CliChecks, NamesTheFlagOfEveryBadPath) {
 TEST(CliChecks, AFolderGivenAsCampaignSuggestsItsToml) {
   TempDir d;
   touch(d.path / "campaign.toml");
-  const auto e = check_run_paths({d.path.string(), (d.path / "out").string(), "", false});
+  const auto e = check_run_paths({d.path.string(), (d.path / "out").string(), "", "", false});
   ASSERT_EQ(e.size(), 1u);
   EXPECT_NE(e[0].find("did you mean " + (d.path / "campaign.toml").string()), std::string::npos)
       << e[0];
@@ -60,7 +60,7 @@ TEST(CliChecks, APreviousRunIsRefusedWithoutForceAndClearedWithIt) {
   fs::create_directories(out / "scans" / "OLA-01");
   touch(out / "report.json");
   touch(out / "scans" / "OLA-01" / "prefit.csv");
-  const RunPaths paths{(d.path / "campaign.toml").string(), out.string(), "", false};
+  const RunPaths paths{(d.path / "campaign.toml").string(), out.string(), "", "", false};
   const auto e = check_run_paths(paths);
   ASSERT_EQ(e.size(), 1u);
   EXPECT_NE(e[0].find("--force"), std::string::npos) << e[0];

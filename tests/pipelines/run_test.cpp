@@ -14,6 +14,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <sstream>
 #include <nlohmann/json.hpp>
 #include <set>
 #include <string>
@@ -76,7 +77,8 @@ class QuickCampaign : public ::testing::Test {
       sim_output_ = sim.output;
       if (sim.status == 0) {
         const Command r = run("run '" + (root_ / "campaign/campaign.toml").string() + "' --out '" +
-                              (root_ / "out").string() + "' --threads 2");
+                              (root_ / "out").string() + "' --threads 2 --write-calibrated '" +
+                              (root_ / "calibrated.toml").string() + "'");
         run_status_ = r.status;
         run_output_ = r.output;
         if (r.status == 0) std::ofstream(root_ / "done") << key << "\n";
@@ -268,6 +270,45 @@ TEST_F(QuickCampaign, EstimatesTheClockDriftWhenAskedOrSaysWhyNot) {
     EXPECT_LT(std::abs(bias_err), 0.05) << s["id"];
   }
   EXPECT_EQ(flash, 2);
+  fs::remove_all(out);
+}
+
+// The calibration product: the campaign again with the estimates as a-priori values. Run again,
+// the estimates stay where they were (the corrections to the new a priori are within their
+// sigma of zero), and the file says where its numbers came from.
+TEST_F(QuickCampaign, CalibratedCampaignRunsAgainWithCorrectionsWithinSigmaOfZero) {
+  const fs::path calibrated = root_ / "calibrated.toml";
+  ASSERT_TRUE(fs::exists(calibrated));
+  std::string text;
+  {
+    std::ifstream in(calibrated);
+    std::stringstream ss;
+    ss << in.rdbuf();
+    text = ss.str();
+  }
+  EXPECT_NE(text.find("# Calibrated by xcal run of"), std::string::npos) << text;
+  const fs::path out = root_ / ("out-calibrated-" + std::to_string(::getpid()));
+  const Command r = run("run '" + calibrated.string() + "' --out '" + out.string() +
+                        "' --no-figures");
+  ASSERT_EQ(r.status, 0) << r.output;
+  const json again = read_json((out / "report.json").string());
+  int compared = 0;
+  for (const auto& i : again["instruments"]) {
+    if (i.value("reference", false)) continue;
+    const json& before = instrument(i["name"].get<std::string>());
+    ASSERT_TRUE(before["range_bias_m"].is_number() && i["range_bias_m"].is_number());
+    EXPECT_LT(std::abs(i["range_bias_m"].get<double>() - before["range_bias_m"].get<double>()),
+              before["range_bias_sigma_m"].get<double>())
+        << i["name"];
+    for (int k = 0; k < 2; ++k) {
+      EXPECT_LT(std::abs(i["boresight_mdeg"][k].get<double>() -
+                         before["boresight_mdeg"][k].get<double>()),
+                before["boresight_sigma_mdeg"][k].get<double>())
+          << i["name"] << " axis " << k;
+    }
+    ++compared;
+  }
+  EXPECT_EQ(compared, 2);
   fs::remove_all(out);
 }
 
