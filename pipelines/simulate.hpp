@@ -14,11 +14,11 @@ namespace xcal::pipelines {
 
 /// What to simulate and where. Defaults: the quick preset, seed 1.
 struct SimulateOptions {
-  std::string preset = "quick";  ///< "quick" or "orbital-b"
+  std::string preset = "quick";  ///< "quick", "orbital-b" or "hard"
   std::uint64_t seed = 1;        ///< everything is a deterministic function of it
   std::string out_dir;           ///< created if missing; must not be empty
   bool progress = true;          ///< progress on stderr (only when stderr is a terminal)
-  /// One message per broken rule, e.g. "preset = 'x': must be one of quick, orbital-b".
+  /// One message per broken rule, e.g. "preset = 'x': must be one of quick, orbital-b, hard".
   std::vector<std::string> validate() const;
 };
 
