@@ -220,5 +220,39 @@ TEST(Terrain, RejectsInvalidOptionsNamingTheRule) {
   EXPECT_THROW(Terrain{options}, std::invalid_argument);
 }
 
+// A placed boulder is one more dome: at its centre the surface rises by its height over the
+// same terrain without it, near 0.9 R by the dome law H (1 - (s/R)^2)^0.75, and beyond R not at
+// all.
+TEST(Terrain, PlacedBoulderRaisesTheSurfaceByItsDome) {
+  TerrainOptions options;
+  options.boulders_above_1m = 0.0;  // no drawn boulders: the dome alone
+  const Terrain without(options);
+  Boulder b;
+  b.dir_A = Eigen::Vector3d(0.9, -0.2, -0.3);  // not unit: normalised by the terrain
+  b.radius_m = 3.0;
+  b.height_m = 2.5;
+  options.placed_boulders = {b};
+  const Terrain with(options);
+  ASSERT_EQ(with.boulders().size(), 1u);
+  const Eigen::Vector3d c = b.dir_A.normalized();
+  const Eigen::Vector3d e = c.unitOrthogonal();
+  // The mean-radius offset moves by ~H R^2 / (4 r^2) ~ 1e-4 m: compare differences to it.
+  const double offset = with.radius_m(-c) - without.radius_m(-c);
+  EXPECT_NEAR(with.radius_m(c) - without.radius_m(c) - offset, 2.5, 1e-9);
+  const double r_ref = options.mean_radius_m;
+  auto at = [&](double s_m) {  // direction whose point on the reference sphere is s_m from c
+    return (c * r_ref + e * s_m).normalized();
+  };
+  const Eigen::Vector3d d09 = at(0.9 * 3.0);
+  const double s2 = (d09 * r_ref - c * r_ref).squaredNorm();
+  EXPECT_NEAR(with.radius_m(d09) - without.radius_m(d09) - offset,
+              2.5 * std::pow(1.0 - s2 / 9.0, 0.75), 1e-9);
+  EXPECT_NEAR(with.radius_m(at(3.5)) - without.radius_m(at(3.5)) - offset, 0.0, 1e-12);
+  b.radius_m = 0.0;
+  options.placed_boulders = {b};
+  EXPECT_FALSE(options.validate().empty());
+  EXPECT_THROW(Terrain{options}, std::invalid_argument);
+}
+
 }  // namespace
 }  // namespace xcal::dtm
