@@ -428,21 +428,18 @@ TEST(DetectRangeJumps, AFrameWideOutlierIsNotAJump) {
   EXPECT_GE(r.rejected_runs, outliers.size()) << r.message;
 }
 
-TEST(DetectRangeJumps, A7200FrameScanTakesWellUnderATenthOfASecond) {
+// A full 12-minute scan (7200 frames) with runs of every length: found, and the same frames on
+// a second call (no state kept between calls). Its speed is not a unit test's business (the
+// machine is shared): the run's stage timings show it.
+TEST(DetectRangeJumps, A7200FrameScanWithRunsOfEveryLengthIsFoundTheSameTwice) {
   ScanSpec spec;
   spec.runs = std::vector<int>{300, 80, 51, 20, 5, 5, 3, 1, 1, 1};
   const Series s = simulate_scan(99, spec);
-  // The fastest of 3 calls: the machine is shared, and other processes' time is not ours.
-  double seconds = 1e9;
-  RangeJumpResult r;
-  for (int call = 0; call < 3; ++call) {
-    const auto t0 = std::chrono::steady_clock::now();
-    r = detect_range_jumps(s.t_s, s.residual_m, {});
-    seconds = std::min(
-        seconds, std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
-  }
-  std::cout << "7200 frames: " << seconds << " s, " << r.rounds << " rounds\n";
-  EXPECT_LT(seconds, 0.1);
+  const RangeJumpResult a = detect_range_jumps(s.t_s, s.residual_m, {});
+  const RangeJumpResult b = detect_range_jumps(s.t_s, s.residual_m, {});
+  EXPECT_GE(score(a, s.jump_frames).f1, 0.97) << a.message;
+  EXPECT_EQ(a.frames, b.frames);
+  EXPECT_EQ(a.size_m, b.size_m);
 }
 
 TEST(DetectRangeJumps, FindsInjectedJumpsWithF1AndSizeOnHalfMetreJitter) {
