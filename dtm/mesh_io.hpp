@@ -1,4 +1,4 @@
-// Shape-model files (SPEC section 7): Wavefront OBJ, PLY (ASCII, binary little and big endian)
+// Shape-model files (docs/formats.md): Wavefront OBJ, PLY (ASCII, binary little and big endian)
 // and Gaskell ICQ read into a TriangleMesh in metres; meshes and point clouds written as binary
 // little-endian PLY that CloudCompare, MeshLab and ParaView open. The formats and the welding
 // rules are described in docs/formats.md ("Shape models").

@@ -1,4 +1,4 @@
-// Synthetic Bennu-like terrain for the simulator (SPEC section 8): one deterministic function of
+// Synthetic Bennu-like terrain for the simulator (docs/simulate.md): one deterministic function of
 // direction, radius_m(unit direction, seed), from which meshes of any resolution are sampled
 // (a cube-sphere global mesh, tangent-plane tiles), so that a coarse DTM, a fine truth tile and
 // a noisy campaign tile all sample the same surface. A frame (the shape-model frame), metres.

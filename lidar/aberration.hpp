@@ -1,6 +1,6 @@
-// Stellar aberration of an outgoing laser pulse (SPEC section 3, eq. 4 of the cross-calibration
-// paper): the direction the instrument fires in its own rest frame, turned into the direction
-// the photon travels in the Solar System Barycentre (SSB) frame.
+// Stellar aberration of an outgoing laser pulse (docs/conventions.md, eq. 4 of the
+// cross-calibration paper): the direction the instrument fires in its own rest frame, turned into
+// the direction the photon travels in the Solar System Barycentre (SSB) frame.
 #pragma once
 
 #include <Eigen/Core>

@@ -1,4 +1,4 @@
-// The campaign file (SPEC section 4) read into typed structs. Every rule is checked on reading:
+// The campaign file (docs/formats.md) read into typed structs. Every rule is checked on reading:
 // unknown keys, missing keys or files, wrong types, bad units, non-unit quaternions each throw
 // InputError naming the file, the key and the line.
 #pragma once

@@ -1,4 +1,4 @@
-// Ephemeris (cubic Hermite) and attitude (slerp) tables of SPEC section 4, with the CSV readers
+// Ephemeris (cubic Hermite) and attitude (slerp) tables of docs/formats.md, with the CSV readers
 // and writers. Epochs are evaluated as (t_tdb_s, dt_s) pairs so that a light time dt_s is never
 // added into an absolute epoch, and displacements are formed from the polynomial itself, never
 // as a difference of two absolute (SSB, ~1.5e11 m) positions.

@@ -1,4 +1,4 @@
-// Flash LIDAR frames (GNC-1/GNC-2) in HDF5 (SPEC section 5): reading, writing, turning the
+// Flash LIDAR frames (GNC-1/GNC-2) in HDF5 (docs/formats.md): reading, writing, turning the
 // frames into shots, the per-frame valid-return mask and spot finding, and the telemetry's
 // un-filtered channel computed from the frames. HDF5 and OpenCV stay inside flash_frames.cpp.
 #pragma once
@@ -46,7 +46,7 @@ struct FlashFrames {
 FlashFrames read_flash_frames(const std::string& path);
 
 /// Writes `frames` whole or not at all (temporary file, then rename): root attributes format,
-/// version = 1, instrument; the six datasets of SPEC section 5, chunked along frames.
+/// version = 1, instrument; the six datasets of docs/formats.md, chunked along frames.
 /// deflate_level 1..9 compresses (with the shuffle filter); 0 writes contiguous, uncompressed
 /// datasets. Throws std::invalid_argument when frames.validate() is not empty or the level is
 /// outside 0..9; std::runtime_error when HDF5 cannot write.
@@ -84,7 +84,7 @@ std::vector<FlashSpot> detect_spots(const FlashFrames& frames, std::size_t frame
                                     int min_area_px = 1);
 
 /// Per frame the mean range (m) of the valid returns whose intensity is >= threshold_dn;
-/// NaN for a frame with none. This is the telemetry's un-filtered channel (SPEC section 4).
+/// NaN for a frame with none. This is the telemetry's un-filtered channel (docs/formats.md).
 std::vector<double> unfiltered_channel(const FlashFrames& frames, double threshold_dn);
 
 }  // namespace xcal::lidar

@@ -1,4 +1,4 @@
-// Frames and rotations with the spec's conventions (SPEC section 2): passive R1/R2/R3 as in
+// Frames and rotations with the spec's conventions (docs/conventions.md): passive R1/R2/R3 as in
 // SPICE, active Rx/Ry, [w, x, y, z] Hamilton quaternions, the IAU body rotation model, the 3-2-1
 // shape-frame offset and the LIDAR lines of sight.
 #pragma once

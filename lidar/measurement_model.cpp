@@ -1,4 +1,5 @@
-// The ray-traced surface-intercept model and the point-cloud projection model (SPEC section 3).
+// The ray-traced surface-intercept model and the point-cloud projection model
+// (docs/conventions.md).
 //
 // Every vector here is expressed in N axes relative to one inertial point: the body's centre of
 // mass at the emission epoch t_e ("body-relative at t_e"). The body's later positions are its
@@ -289,7 +290,7 @@ struct Shot {
     return R_N_from_S * (b.R_S_from_L_dx * Ry_los);
   }
   // V_L = V_b + V_sc at t_e (the attitude-rate term at the lever arm, ~1e-4 m/s, neglected as
-  // SPEC section 3 allows).
+  // docs/conventions.md allows).
   Eigen::Vector3d velocity_at_emission() {
     V_L = body.velocity(0.0) + sc.velocity(0.0);
     return V_L;
@@ -586,7 +587,7 @@ RangeResult range_of_shot(const Batch& batch, const Shot& shot, const SurfaceInt
   const double rtlt = tau_d + tau_up;
   if (!shot.covers_all(rtlt)) return rejected(ShotStatus::kOutsideEphemeris, casts, iterations);
 
-  // Eqs. 10-11 (SPEC section 2): rho = c/2 (tau_d + tau_u + delta_clock) + b_L.
+  // Eqs. 10-11 (docs/conventions.md): rho = c/2 (tau_d + tau_u + delta_clock) + b_L.
   const InstrumentGeometry& instrument = batch.instrument;
   RangeResult r;
   r.status = ShotStatus::kValid;

@@ -1,9 +1,9 @@
-// The two measurement models of SPEC section 3 (eqs. 1-11 of the cross-calibration paper): the
+// The two measurement models of docs/conventions.md (eqs. 1-11 of the cross-calibration paper): the
 // ray-traced surface-intercept model (t_e, u_L, DTM -> computed range) and the point-cloud
 // projection model (t_e, u_L, observed range -> surface point), both in TDB with the SSB as
 // origin, with light time on both legs and aberration, and no constant-velocity shortcut.
-// Precision rules (SPEC section 2): light times are carried as offsets from t_e (never t_e + tau
-// as one double) and all vectors are body-relative (the body's motion over tau comes from
+// Precision rules (docs/conventions.md): light times are carried as offsets from t_e (never t_e +
+// tau as one double) and all vectors are body-relative (the body's motion over tau comes from
 // EphemerisTable::displacement; no two absolute SSB positions are ever subtracted).
 #pragma once
 

@@ -1,4 +1,4 @@
-// OSIRIS-REx OLA Level 2 science records (SPEC section 6): the 186-byte little-endian record,
+// OSIRIS-REx OLA Level 2 science records (docs/formats.md): the 186-byte little-endian record,
 // its PDS4 XML label (written and checked), and a memory-lean decoder of one or more files
 // straight into a ShotTable.
 #pragma once
@@ -49,7 +49,7 @@ struct OlaField {
   const char* unit;            ///< PDS4 unit, "" when none
 };
 
-/// The 23 fields in record order (SPEC section 6).
+/// The 23 fields in record order (docs/formats.md).
 const std::vector<OlaField>& ola_l2_layout();
 
 /// Writes one record into out[0..186). ASCII fields are space-padded; throws

@@ -1,4 +1,4 @@
-// Flash LIDAR range telemetry (SPEC section 4): the CSV of the un-filtered and filtered range
+// Flash LIDAR range telemetry (docs/formats.md): the CSV of the un-filtered and filtered range
 // channels per frame, the filtered channel's running mean, the telemetry line of sight and the
 // check that a telemetry file agrees with the frames it summarises.
 #pragma once

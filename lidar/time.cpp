@@ -29,7 +29,7 @@ constexpr std::array<LeapEntry, 28> kLeapTable = {{
     {2012, 7, 1, 35}, {2015, 7, 1, 36}, {2017, 1, 1, 37},
 }};
 
-// SPICE's TDB - TT constants (SPEC section 2; the values of the standard leap-second kernel).
+// SPICE's TDB - TT constants (docs/conventions.md; the values of the standard leap-second kernel).
 constexpr double kTdbK_s = 1.657e-3;
 constexpr double kTdbEb = 1.671e-2;
 constexpr double kTdbM0 = 6.239996;

@@ -1,5 +1,5 @@
-// Time scales (SPEC section 2): UTC <-> TAI <-> TT <-> TDB, epochs as TDB seconds past J2000 TDB
-// (SPICE "ET"), with the built-in leap-second table and SPICE's TDB-TT formula.
+// Time scales (docs/conventions.md): UTC <-> TAI <-> TT <-> TDB, epochs as TDB seconds past J2000
+// TDB (SPICE "ET"), with the built-in leap-second table and SPICE's TDB-TT formula.
 #pragma once
 
 #include <string>

@@ -1,6 +1,6 @@
 // The geometry bundle the measurement models evaluate: the body's SSB ephemeris, rotation and
-// shape-frame offset, the spacecraft's body-relative ephemeris and attitude (SPEC sections 2-4),
-// and each LIDAR's mounting, lever arm, clock and a-priori corrections.
+// shape-frame offset, the spacecraft's body-relative ephemeris and attitude (docs/conventions.md
+// and docs/formats.md), and each LIDAR's mounting, lever arm, clock and a-priori corrections.
 #pragma once
 
 #include <Eigen/Core>

@@ -123,7 +123,7 @@ std::vector<lidar::RangeResult> prefit_telemetry(const RunContext& ctx,
   return rr;
 }
 
-// Range jumps and precision from the frame series (SPEC section 9: jump frames left out).
+// Range jumps and precision from the frame series (docs/formats.md: jump frames left out).
 void jumps_and_precision(const RunContext& ctx, FlashScanResult* r) {
   StageTimer timer(ctx, "jumps_precision");
   FlashFrameRows& rows = r->frame_rows;

@@ -1,5 +1,5 @@
-// The xcal executable: `xcal simulate` writes a campaign with its truth (SPEC section 8);
-// `xcal run` calibrates a campaign (SPEC section 9). Exit status: 0 done, 2 bad input (the
+// The xcal executable: `xcal simulate` writes a campaign with its truth (docs/simulate.md);
+// `xcal run` calibrates a campaign (docs/formats.md). Exit status: 0 done, 2 bad input (the
 // message names the file and the line, record or dataset), 1 internal failure.
 #include <unistd.h>
 

@@ -17,7 +17,7 @@ namespace {
 
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 constexpr double kRadToMdeg = 180.0e3 / lidar::kPi;
-// Savitzky-Golay settings reported for a scan whose precision was not measured (SPEC section 9).
+// Savitzky-Golay settings reported for a scan whose precision was not measured (docs/formats.md).
 constexpr int kDefaultSgWindow = 51;
 constexpr int kDefaultSgOrder = 3;
 

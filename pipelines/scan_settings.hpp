@@ -52,10 +52,10 @@ struct FlashScanSettings {
   /// (float32 ranges) and the epochs by this much (CSV decimals).
   double telemetry_range_tolerance_m = 1e-3;
   double telemetry_epoch_tolerance_s = 1e-6;
-  /// Registration target: the DTM voxelised at target_voxel_m (SPEC: 10 cm) with one facet
-  /// sample per voxel edge along a facet's longest side (reaches every voxel a 20 cm DTM crosses
-  /// by more than a sliver; 1.5 cost 2.8x the samples), in the cloud's box plus target_margin_m,
-  /// plus the OLA clouds within target_cloud_window_s of the scan.
+  /// Registration target: the DTM voxelised at target_voxel_m (docs/pipeline.md: 10 cm) with one
+  /// facet sample per voxel edge along a facet's longest side (reaches every voxel a 20 cm DTM
+  /// crosses by more than a sliver; 1.5 cost 2.8x the samples), in the cloud's box plus
+  /// target_margin_m, plus the OLA clouds within target_cloud_window_s of the scan.
   double target_voxel_m = 0.10;
   double target_samples_per_voxel = 1.0;
   double target_margin_m = 3.0;

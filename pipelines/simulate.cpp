@@ -193,7 +193,7 @@ void write_obj_km(const std::string& path, const dtm::TriangleMesh& mesh,
 // ----------------------------------------------------------------------------------------------
 // The world: ephemerides, attitude, body, instruments.
 
-// Bennu's IAU rotation (SPEC section 4 example).
+// Bennu's IAU rotation (docs/formats.md example).
 constexpr double kBennuPoleRaDeg = 86.6388;
 constexpr double kBennuPoleDecDeg = -65.1086;
 constexpr double kBennuPmW0Deg = 89.6456;

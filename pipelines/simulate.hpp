@@ -1,4 +1,4 @@
-// `xcal simulate` (SPEC section 8): writes a complete simulated campaign (campaign.toml, the
+// `xcal simulate` (docs/simulate.md): writes a complete simulated campaign (campaign.toml, the
 // ephemerides, the DTM, OLA Level 2, GNC flash frames and telemetry) and its truth.json. Every
 // measurement is computed by the project's ray-traced model against the truth terrain, which is
 // finer than the DTM written to the campaign. docs/simulate.md gives the world, the noise models

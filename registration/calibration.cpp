@@ -1,6 +1,6 @@
 // Robust grouped GLS (see calibration.hpp). The frame-common jitter makes the pixels of a frame
 // correlated; treating them as independent would make the sigmas too small and let the jitter
-// leak into the boresight (SPEC section 3, advice). Per group the covariance is
+// leak into the boresight (docs/conventions.md, advice). Per group the covariance is
 // C_g = D_g + s^2 1 1^T, whose inverse is D^-1 - gamma (D^-1 1)(D^-1 1)^T with
 // gamma = s^2 / (1 + s^2 1^T D^-1 1) (Sherman-Morrison).
 // GCC 12 reports a false maybe-uninitialized inside Eigen's self-adjoint products; the region

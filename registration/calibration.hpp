@@ -1,6 +1,6 @@
 // Estimation of calibration parameters from ray-traced line-of-sight residuals: a robust,
 // grouped generalised least squares that knows the pixels of a flash frame share a jitter
-// (SPEC section 3, advice for the estimators). Used for the flash range bias and boresight
+// (docs/conventions.md, advice for the estimators). Used for the flash range bias and boresight
 // (parameters: bias, dx, dy) and for the OLA trajectory correction (parameters: position offset
 // and rate). Pure maths on plain arrays; the pipeline forms the residuals and partials.
 #pragma once
@@ -28,13 +28,13 @@ struct GroupedLsqOptions {
   int max_iterations = 30;  ///< reweighting passes; each re-estimates the noise model
   double huber_k = 1.5;     ///< Huber threshold in units of the class SD (robustness to
                             ///< the outliers skewed above the surface)
-  /// Model the outliers on the near side (negative residuals: returns short of the surface, SPEC
-  /// section 8's "outliers skewed above the surface") as a mixture component: e = n - X with
-  /// probability f, X >= 0 exponential of mean lambda, both fitted by EM on the standardised
-  /// residuals, and weight each observation by its posterior probability of being clean (times
-  /// the Huber weight). Why: Huber weights only bound a one-sided outlier's pull, and 3 % of
-  /// near-side outliers at 1.5 m pulled a flash bias by -1.5 to -2 cm (6-8 sigma on orbital-b);
-  /// with the clean posterior the estimating equation is unbiased when the mixture fits
+  /// Model the outliers on the near side (negative residuals: returns short of the surface,
+  /// docs/formats.md section 8's "outliers skewed above the surface") as a mixture component: e = n
+  /// - X with probability f, X >= 0 exponential of mean lambda, both fitted by EM on the
+  /// standardised residuals, and weight each observation by its posterior probability of being
+  /// clean (times the Huber weight). Why: Huber weights only bound a one-sided outlier's pull, and
+  /// 3 % of near-side outliers at 1.5 m pulled a flash bias by -1.5 to -2 cm (6-8 sigma on
+  /// orbital-b); with the clean posterior the estimating equation is unbiased when the mixture fits
   /// (E[(1 - p) e] = (1 - f) E_clean[e] = 0). false: Huber alone (the OLA trajectory fit).
   bool near_side_outliers = false;
   bool estimate_group_variance = true;  ///< false: sigma_group = 0 (independent observations)

@@ -42,7 +42,7 @@ struct FlashCalibrationOptions {
   /// Converged when the boresight step is below this (mdeg; a tenth of a typical sigma).
   double boresight_step_tolerance_mdeg = 0.02;
   /// Intensity class edges (DN, increasing) of the noise model: class k holds the pixels with
-  /// k edges at or below their intensity (the flash noise falls with intensity, SPEC section 8).
+  /// k edges at or below their intensity (the flash noise falls with intensity, docs/simulate.md).
   std::vector<double> intensity_class_edges_dn = {150, 250, 350, 450, 550, 700, 900, 1100};
   /// The GLS itself; near-side outliers on by default (the returns short of the surface are a
   /// one-sided population).

@@ -3,7 +3,7 @@
 // that no run can lift (a long-window low quantile first, then Savitzky-Golay through the
 // frames that are not jumps), a two-component Gaussian mixture fitted by EM for the states and
 // a two-state hidden Markov chain for the frames' posteriors.
-// SPEC section 9, report.json range_jumps. Method and defaults: docs/statistics.md.
+// docs/formats.md, report.json range_jumps. Method and defaults: docs/statistics.md.
 #pragma once
 
 #include <cstddef>

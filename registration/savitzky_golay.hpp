@@ -1,6 +1,6 @@
 // Savitzky-Golay smoothing (Savitzky & Golay 1964): a local least-squares polynomial through a
 // window of samples, evaluated at the sample. Used to remove terrain-model structure from range
-// residuals before taking the instrument precision (SPEC section 9, precision.sg_sd_m: cubic,
+// residuals before taking the instrument precision (docs/formats.md, precision.sg_sd_m: cubic,
 // 51 points, the paper's Table 3) and as the baseline of the range-jump detector.
 #pragma once
 
@@ -66,7 +66,7 @@ std::vector<double> savitzky_golay_baseline(const std::vector<double>& t,
                                             const std::vector<char>& exclude,
                                             const SavitzkyGolayOptions& options = {});
 
-/// The precision after removing terrain structure (SPEC section 9, precision.sg_sd_m).
+/// The precision after removing terrain structure (docs/formats.md, precision.sg_sd_m).
 struct DetrendedPrecision {
   double sd_m = std::numeric_limits<double>::quiet_NaN();  ///< NaN when status is "failed"
   std::size_t n = 0;                                       ///< residuals in the SD

@@ -1,5 +1,5 @@
 // Descriptive and robust statistics of residuals (medians, MAD, percentiles, binned statistics
-// against intensity and range), the instrument-requirement check (SPEC section 9,
+// against intensity and range), the instrument-requirement check (docs/formats.md,
 // report.json requirement) and the inverse-variance combination of per-scan estimates into a
 // per-instrument value. NaN samples are skipped everywhere (they are frames or shots without a
 // value); an empty input gives NaN.
@@ -58,7 +58,7 @@ struct RequirementCheck {
   bool variation_ok = false;  ///< requirement.sigma x sg_sd <= limit
 };
 
-/// The instrument requirement (SPEC section 9): limit = fixed_m + fraction_of_range x
+/// The instrument requirement (docs/formats.md): limit = fixed_m + fraction_of_range x
 /// mean_range_m (6.6 m at 650 m with the defaults 0.1 m and 1 %). A NaN input makes the check
 /// that needs it false (and the limit NaN when the range is NaN): nothing passes unmeasured.
 RequirementCheck check_requirement(double range_bias_m, double sg_sd_m, double mean_range_m,

@@ -3,7 +3,7 @@
 
 Usage: report.py [--strict] OUT     or     report.py --self-test
 
-Reads OUT/report.json (SPEC section 9 plus the extras in docs/formats.md, "Outputs of xcal
+Reads OUT/report.json (docs/formats.md plus the extras in docs/formats.md, "Outputs of xcal
 run") and the per-scan tables under OUT/scans/<id>/, writes OUT/figures/*.png and
 OUT/report.html (figures embedded as base64 PNG, CSS inline, no external resources). Every file
 is written to a temporary name and renamed. Missing optional tables, failed scans and null

@@ -112,7 +112,7 @@ Rays make_rays(std::size_t n, double aim_m, std::uint64_t seed) {
 }
 
 /// Rays as the pipeline casts them, in acquisition order (the "lidar" set): half from flash
-/// frames (128 x 128 pixels of 0.818 mrad, the GNC LIDAR of SPEC section 4, row after row from
+/// frames (128 x 128 pixels of 0.818 mrad, the GNC LIDAR of docs/formats.md, row after row from
 /// one origin), half from OLA raster lines (10 kHz shots sweeping 10 deg of elevation in 0.5 s),
 /// each frame or line from a random spacecraft position 700-1200 m out, aimed within aim_m of
 /// the centre.

@@ -397,7 +397,7 @@ void add_version_attribute(FuzzedDataProvider& in, hid_t file, Plan& plan) {
 enum Dataset { kT, kRange, kIntensity, kOrigin, kGain, kDoe, kDatasets };
 constexpr const char* kNames[kDatasets] = {"t_emit_tdb_s",     "range_m", "intensity_dn",
                                            "window_origin_px", "gain",    "doe_mode"};
-constexpr int kSpecType[kDatasets] = {0, 2, 10, 12, 8, 6};  // make_type codes of SPEC section 5
+constexpr int kSpecType[kDatasets] = {0, 2, 10, 12, 8, 6};  // make_type codes of docs/formats.md
 
 std::vector<hsize_t> expected_dims(Dataset d, const Plan& p) {
   switch (d) {
@@ -889,8 +889,8 @@ extern "C" int LLVMFuzzerInitialize(int*, char***) {
   static tbb::global_control one_thread(tbb::global_control::max_allowed_parallelism, 1);
   const std::string seeds = xcal::fuzz::seed_dir_requested();
   if (!seeds.empty()) {
-    // Inputs are choices, not files: all-zero bytes choose the SPEC layout everywhere; a few
-    // seeded random inputs start the fuzzer elsewhere in the space.
+    // Inputs are choices, not files: all-zero bytes choose the docs/formats.md layout everywhere; a
+    // few seeded random inputs start the fuzzer elsewhere in the space.
     std::filesystem::create_directories(seeds);
     const std::vector<std::uint8_t> zeros(256, 0);
     xcal::fuzz::write_file(seeds + "/spec.bin", zeros.data(), zeros.size());

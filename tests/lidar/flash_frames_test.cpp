@@ -1,5 +1,5 @@
 // Flash frames: HDF5 round trips, h5py-style layouts written here with the raw HDF5 C API,
-// every bad-input case of SPEC section 5, lines of sight, the un-filtered channel and spots.
+// every bad-input case of docs/formats.md, lines of sight, the un-filtered channel and spots.
 #include "lidar/flash_frames.hpp"
 
 #include <gtest/gtest.h>
@@ -490,7 +490,7 @@ TEST(FlashFrames, WindowOriginPerFrameGivesTheFormulaLineOfSight) {
     for (auto [row, col] : {std::pair{3, 5}, std::pair{0, 0}, std::pair{31, 31}, {17, 2}}) {
       const double u = frames.window_origin_px[k][0] + col;
       const double v = frames.window_origin_px[k][1] + row;
-      // SPEC section 2, written out independently of lidar/frames.cpp.
+      // docs/conventions.md, written out independently of lidar/frames.cpp.
       const Eigen::Vector3d expect =
           Eigen::Vector3d(std::tan((u - 63.5) * 0.818e-3), std::tan((v - 62.25) * 0.818e-3), 1.0)
               .normalized();

@@ -1,4 +1,4 @@
-// The measurement models against independent truths (SPEC section 3): closed-form light-time
+// The measurement models against independent truths (docs/conventions.md): closed-form light-time
 // solutions on a sphere and a plane with straight-line motion, co-moving invariance at 30 km/s,
 // projection of a ray-traced range back onto the surface, the clock and bias terms, the shot
 // statuses, thread-count independence and the boresight partials against finite differences.
@@ -23,7 +23,7 @@ namespace xcal::lidar {
 namespace {
 
 constexpr double kC = kSpeedOfLight_m_s;
-constexpr double kLightTimeTol_s = 1e-12;  // SPEC: both legs to 1e-12 s
+constexpr double kLightTimeTol_s = 1e-12;  // docs/conventions.md: both legs to 1e-12 s
 constexpr double kMillimetre = 1e-3;
 // What the closed forms and the model reach in double arithmetic (observed ~1e-18 s and
 // ~4e-10 m): far inside the spec's 1e-12 s, and tight enough to catch a dropped term of

@@ -1,5 +1,5 @@
-// OLA Level 2: the byte layout against the SPEC table, record and file round trips, the shot
-// conversion against the line-of-sight formula, flags, bad values, truncation, multi-file
+// OLA Level 2: the byte layout against the docs/formats.md table, record and file round trips, the
+// shot conversion against the line-of-sight formula, flags, bad values, truncation, multi-file
 // scans, the PDS4 label check, garbage bytes and thread-count independence.
 #include "lidar/ola_l2.hpp"
 
@@ -134,7 +134,7 @@ TEST(OlaL2, EncodedBytesSitAtTheSpecOffsets) {
   r.flag_status = 101;
   std::uint8_t rec[kOlaRecordBytes];
   encode_ola_record(r, rec);
-  // Offsets from SPEC section 6 (1-based), read back independently of the decoder.
+  // Offsets from docs/formats.md (1-based), read back independently of the decoder.
   EXPECT_EQ(std::string(reinterpret_cast<char*>(rec), 18),
             r.met + std::string(18 - r.met.size(), ' '));
   EXPECT_EQ(le_double_at(rec, 19), r.met_offset);
@@ -194,7 +194,7 @@ TEST(OlaL2, FileRoundTripGivesIdenticalRecordsAndShots) {
     EXPECT_EQ(scan.shots.t_emit_tdb_s[i], r.et);
     EXPECT_EQ(scan.shots.range_m[i], r.range_mm * 1e-3);
     const double az = r.azimuth_mrad * 1e-3, el = r.elevation_mrad * 1e-3;
-    // SPEC section 2: u_L = (sin el, -sin az cos el, cos az cos el).
+    // docs/conventions.md: u_L = (sin el, -sin az cos el, cos az cos el).
     const Eigen::Vector3d expect(std::sin(el), -std::sin(az) * std::cos(el),
                                  std::cos(az) * std::cos(el));
     EXPECT_LT((scan.shots.los_L[i] - expect).norm(), kLosTol);

@@ -1,4 +1,4 @@
-// `xcal run` on bad input, end to end (SPEC section 9): one quick campaign is simulated (cached
+// `xcal run` on bad input, end to end (docs/formats.md): one quick campaign is simulated (cached
 // under the build folder, keyed by the xcal executable, shared by every test process) and each
 // test runs `xcal run --no-figures` on a copy of it, some with one file edited:
 //  (a) campaign.toml naming a missing file: exit 2, the message names campaign.toml, the key and

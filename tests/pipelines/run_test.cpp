@@ -1,7 +1,7 @@
 // End-to-end: `xcal simulate --preset quick` then `xcal run`, the report's numbers against
 // truth.json (issue: biases within 5 cm, boresights within 2 mdeg, SG SD within 20%, GNC-2 jump
 // size within 0.15 m, jump-frame F1 >= 0.9, <= 1% false jump frames on GNC-1), every key of
-// SPEC section 9; and the CLI's exit statuses and messages on bad campaigns.
+// docs/formats.md; and the CLI's exit statuses and messages on bad campaigns.
 #include <fcntl.h>
 #include <gtest/gtest.h>
 #include <sys/file.h>

@@ -1,5 +1,5 @@
 // Tests of `xcal simulate` on the quick preset (simulated once per suite into a temp folder):
-// truth.json has SPEC section 8's keys; the campaign reads back through the project's readers;
+// truth.json has docs/simulate.md's keys; the campaign reads back through the project's readers;
 // noiseless shots project onto the truth terrain; what was written has the statistics that were
 // asked for (bias, noise SD, jitter, jumps, the intensity-noise relation, OLA noise, OD error);
 // the hard preset (simulated once, seed 1) has its documented conditions: long jump runs,

@@ -547,7 +547,7 @@ TEST(DetectRangeJumps, NegativeJumpsNeedTwoSided) {
 }
 
 TEST(DetectRangeJumps, AFewJumpFramesInAShortScanAreFound) {
-  // 600 frames (1 minute), 6 jump frames: the SPEC truth's example has 3 in a scan.
+  // 600 frames (1 minute), 6 jump frames: the docs/formats.md's truth.json example has 3 in a scan.
   Series s = simulate(51, 0.5, 0.0, 0.0, 600);
   for (std::size_t f : {100u, 101u, 102u, 350u, 351u, 598u}) {
     if (!std::isfinite(s.residual_m[f])) continue;

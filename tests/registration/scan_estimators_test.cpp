@@ -217,7 +217,7 @@ TEST(FlashCalibration, RecoversBiasAndBoresightWithinTheirSigmas) {
   EXPECT_EQ(r.layout.size, 3);
   EXPECT_LT(std::abs(r.range_bias_m - c.bias_m), 3.5 * r.range_bias_sigma_m)
       << r.range_bias_m << " +- " << r.range_bias_sigma_m;
-  // Range-bias precision is bounded by jitter / sqrt(frames) (SPEC section 3).
+  // Range-bias precision is bounded by jitter / sqrt(frames) (docs/conventions.md).
   EXPECT_GT(r.range_bias_sigma_m, 0.3 / std::sqrt(1500.0) * 0.9);
   for (int k = 0; k < 2; ++k) {
     const double est = r.boresight_rad[k] * kRadToMdeg;
