@@ -1,15 +1,20 @@
 // The xcal executable: `xcal simulate` writes a campaign with its truth (SPEC section 8);
 // `xcal run` calibrates a campaign (SPEC section 9). Exit status: 0 done, 2 bad input (the
-// message names the file and the line, record or dataset), 1 internal failure.
+// message names the file and the line, record or dataset), 1 internal failure. The hidden
+// `xcal decode-flash` is the isolated flash decoder that `xcal run` spawns (isolated_decode.hpp).
 #include <unistd.h>
 
 #include <CLI/CLI.hpp>
+#include <cstdint>
 #include <cstdio>
 #include <cstdlib>
+#include <cstring>
 #include <exception>
 #include <string>
+#include <vector>
 
 #include "lidar/errors.hpp"
+#include "pipelines/isolated_decode.hpp"
 #include "pipelines/run.hpp"
 #include "pipelines/simulate.hpp"
 
@@ -41,6 +46,44 @@ void tune_allocator(char** argv) {
   ::unsetenv("GLIBC_TUNABLES");  // no /proc or no exec: run untuned, same results
 }
 
+#ifdef XCAL_DECODER_FAULT_INJECTION
+// Test builds only (the xcal_decoder_faults executable of tests/CMakeLists.txt; the shipped
+// xcal has none of this): XCAL_DECODER_FAULT=KIND:NEEDLE makes the decoder child of a frames
+// (or telemetry) file whose path contains NEEDLE fail the way KIND says, after it set its limits
+// and before it reads the file.
+void inject_decoder_fault(int out_fd, const std::vector<std::string>& paths) {
+  const char* spec = std::getenv("XCAL_DECODER_FAULT");
+  if (spec == nullptr) return;
+  const std::string s = spec;
+  const auto colon = s.find(':');
+  const std::string kind = s.substr(0, colon);
+  const std::string needle = colon == std::string::npos ? "" : s.substr(colon + 1);
+  bool named = false;
+  for (const auto& p : paths) named |= p.find(needle) != std::string::npos;
+  if (!named) return;
+  if (kind == "segv") {
+    // A real invalid access (the address is not a constant the compiler could turn into a trap).
+    volatile std::uintptr_t address = 16;
+    *reinterpret_cast<volatile int*>(address) = 1;
+  } else if (kind == "abort") {
+    std::abort();
+  } else if (kind == "hang") {
+    for (;;) ::pause();
+  } else if (kind == "alloc") {
+    // Without bound, untouched (address space, which RLIMIT_AS counts, not resident memory):
+    // ends in std::bad_alloc under the limit, as a runaway allocation in libhdf5 would.
+    for (;;) {
+      char* volatile block = new char[std::size_t{64} << 20];
+      (void)block;
+    }
+  } else if (kind == "garbage") {
+    const char junk[] = "not the decoder framing";
+    if (::write(out_fd, junk, sizeof junk) < 0) std::_Exit(5);
+    std::_Exit(0);
+  }
+}
+#endif
+
 int report_options(const std::vector<std::string>& errors) {
   for (const auto& e : errors) std::fprintf(stderr, "xcal: %s\n", e.c_str());
   return 2;
@@ -49,6 +92,14 @@ int report_options(const std::vector<std::string>& errors) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  // The flash decoder child: not a user's command (not in --help), spawned by `xcal run`.
+  if (argc >= 2 && std::strcmp(argv[1], "decode-flash") == 0) {
+#ifdef XCAL_DECODER_FAULT_INJECTION
+    return xcal::pipelines::flash_decoder_main(argc, argv, inject_decoder_fault);
+#else
+    return xcal::pipelines::flash_decoder_main(argc, argv);
+#endif
+  }
   tune_allocator(argv);
   CLI::App app{"xcal: cross-calibration of spacecraft LIDARs around small bodies"};
   app.set_version_flag("--version", std::string("xcal ") + XCAL_VERSION);
@@ -77,6 +128,18 @@ int main(int argc, char** argv) {
   run_cmd->add_flag(
       "--no-figures", [&](std::int64_t) { run.figures = false; },
       "skip the matplotlib figures (report.html has tables only)");
+  std::size_t decoder_memory_mb = run.decoder.memory_limit_bytes >> 20;
+  run_cmd
+      ->add_option("--decoder-memory-mb", decoder_memory_mb,
+                   "memory limit (address space) of the flash decoder process, MiB; 0: none")
+      ->capture_default_str();
+  run_cmd
+      ->add_option("--decoder-timeout-s", run.decoder.time_limit_s,
+                   "wall-clock limit of one flash decode, s (the decoder is then killed)")
+      ->capture_default_str();
+  run_cmd->add_flag(
+      "--no-isolation", [&](std::int64_t) { run.decoder.enabled = false; },
+      "decode flash files in the xcal process itself (debugging; a crash there ends the run)");
 
   try {
     app.parse(argc, argv);
@@ -92,6 +155,11 @@ int main(int argc, char** argv) {
       std::printf("%s\n", summary.campaign_path.c_str());
       return 0;
     }
+    if (decoder_memory_mb > (SIZE_MAX >> 20)) {
+      return report_options(
+          {"--decoder-memory-mb " + std::to_string(decoder_memory_mb) + ": too large"});
+    }
+    run.decoder.memory_limit_bytes = decoder_memory_mb << 20;
     if (auto errors = run.validate(); !errors.empty()) return report_options(errors);
     const auto summary = xcal::pipelines::run_campaign(run);
     std::printf("%s", summary.summary_table.c_str());

@@ -921,12 +921,15 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
   ScanReport rep;
   rep.instrument = inst.name;
   auto t0 = Clock::now();
-  const lidar::FlashFrames frames = lidar::read_flash_frames(scan.frames_path);
+  // Frames and telemetry, decoded in a child process with limits (isolated_decode.hpp): a file
+  // that crashes libhdf5 fails this scan with an InputError, like any bad file.
+  DecodedFlash decoded = decode_flash(scan.frames_path, scan.telemetry_path, ctx.options.decoder);
+  const lidar::FlashFrames frames = std::move(decoded.frames);
   const lidar::ShotTable shots = lidar::flash_to_shots(frames, inst);
   std::vector<double> channel = lidar::unfiltered_channel(frames, inst.intensity_threshold_dn);
   std::string telemetry_note = "recomputed from the frames (no telemetry file)";
   if (scan.telemetry_path) {
-    const auto rows = lidar::read_telemetry_csv(*scan.telemetry_path);
+    const auto rows = std::move(decoded.telemetry);
     const auto check =
         lidar::check_telemetry(frames, rows, inst.intensity_threshold_dn, 1e-3, 1e-6);
     if (!check.ok) {
@@ -1487,6 +1490,7 @@ std::vector<std::string> RunOptions::validate() const {
     errors.push_back("max_flash_icp_points = " + std::to_string(max_flash_icp_points) +
                      ": must be >= 1000");
   }
+  for (auto& e : decoder.validate()) errors.push_back(std::move(e));
   return errors;
 }
 

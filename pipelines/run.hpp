@@ -6,6 +6,8 @@
 #include <string>
 #include <vector>
 
+#include "pipelines/isolated_decode.hpp"
+
 namespace xcal::pipelines {
 
 struct RunOptions {
@@ -26,6 +28,9 @@ struct RunOptions {
   std::string estimate_clock = "none";
   /// Flash points in the ICP (uniform decimation; the ICP is reported, not used). >= 1000.
   std::size_t max_flash_icp_points = 20000;
+  /// The flash decoder's child process and its limits (`--decoder-memory-mb`,
+  /// `--decoder-timeout-s`, `--no-isolation`); results do not depend on it.
+  IsolationOptions decoder;
   std::vector<std::string> validate() const;
 };
 

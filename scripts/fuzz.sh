@@ -7,19 +7,27 @@
 # input that did it is kept under $FUZZ_BUILD_DIR/artifacts/.
 #
 # The bar (the default FUZZ_TARGETS): ola_l2 (OLA Level 2 records and PDS4 labels, raw bytes),
-# telemetry (CSV, raw bytes) and flash_structure (structure-aware flash HDF5: the input steers
-# the HDF5 C API into well-formed files with hostile content, see fuzz_flash_structure.cpp),
-# ITER runs each without a finding. scripts/test.sh runs this after ctest with ITER = 10000
+# telemetry (CSV, raw bytes), flash_structure (structure-aware flash HDF5: the input steers
+# the HDF5 C API into well-formed files with hostile content, see fuzz_flash_structure.cpp)
+# and flash_frames (raw bytes -> .h5 -> the isolated flash decoder of `xcal run`,
+# pipelines/isolated_decode.hpp: the decoder child is the fuzzer binary itself), ITER runs each
+# without a finding; flash_frames runs ITER / FLASH_FRAMES_DIVISOR (default 10) times, as every
+# run starts a child process. scripts/test.sh runs this after ctest with ITER = 10000
 # (measured 2026-12 on the shared 2-core VM, load 4: 2 min 15 s in all, 1.5 min of it the
-# clean clang build, then ola_l2 4 s, telemetry 2 s, flash_structure 42 s); the default ITER
-# here, 20000, is the longer run to make before a release (flash_structure about 2.5 min).
+# clean clang build, then ola_l2 4 s, telemetry 2 s, flash_structure 42 s; flash_frames,
+# 1000 runs, see docs/performance.md); the default ITER here, 20000, is the longer run to make
+# before a release (flash_structure about 2.5 min).
 #
-# Not in the bar: flash_frames, raw bytes -> .h5 -> read_flash_frames. It finds, within some
-# 10^3-10^4 runs, heap-buffer-overflow reads inside Debian's libhdf5 1.10.8 itself
-# (H5Aexists -> H5O__msg_iterate_real on a damaged object header), before any xcal code sees
-# data: a pass/fail bar on it would measure libhdf5, and its failures would come at random.
-# Run it on purpose, e.g. FUZZ_TARGETS=flash_frames scripts/fuzz.sh 5000; the script then says
-# for each crash whether its top frame is in libhdf5 (report upstream) or in xcal (fix it).
+# flash_frames: on its own, in one process, raw bytes find within some 10^3-10^4 runs
+# heap-buffer-overflow reads inside Debian's libhdf5 1.10.8 itself (H5Aexists ->
+# H5O__msg_iterate_real on a damaged object header), before any xcal code sees data. Through
+# the isolated decoder those happen in the child and are contained: a pass. A crash of the
+# fuzzer process, an escaped exception, malformed framing from a child that exited normally or
+# an internal failure of the child is a finding. XCAL_FUZZ_IN_PROCESS=1 runs the old in-process
+# harness on purpose, to hunt libhdf5's crashes (FUZZ_TARGETS=flash_frames
+# XCAL_FUZZ_IN_PROCESS=1 scripts/fuzz.sh 5000); the script then says for each crash whether its
+# top frame is in libhdf5 (report upstream; keep the input in fixtures/flash_crashes/, which
+# tests/pipelines/isolated_run_test.cpp replays through `xcal run`) or in xcal (fix it).
 #
 # Without clang/clang++ it says so and exits 0.
 set -uo pipefail
@@ -38,7 +46,7 @@ if [ ! -f "$build/CMakeCache.txt" ]; then
     -DXCAL_BUILD_TESTS=OFF -DXCAL_BUILD_BENCHMARKS=OFF >/dev/null || exit 1
 fi
 # FUZZ_TARGETS="ola_l2 telemetry" runs a subset.
-read -r -a names <<<"${FUZZ_TARGETS:-ola_l2 telemetry flash_structure}"
+read -r -a names <<<"${FUZZ_TARGETS:-ola_l2 telemetry flash_structure flash_frames}"
 targets=()
 for n in "${names[@]}"; do targets+=("xcal_fuzz_$n"); done
 cmake --build "$build" --parallel "${JOBS:-2}" --target "${targets[@]}" || exit 1
@@ -65,15 +73,20 @@ for n in "${names[@]}"; do
   work="$build/corpus/$n"
   rm -rf "$seeds" && mkdir -p "$seeds" "$work"
   XCAL_FUZZ_MAKE_SEEDS="$seeds" "$exe" >/dev/null 2>&1 || { echo "fuzz.sh: $n: seeds failed"; status=1; continue; }
-  echo "== fuzz $n: $iter runs from $(ls "$seeds" | wc -l) seeds"
+  runs=$iter
+  if [ "$n" = flash_frames ] && [ "${XCAL_FUZZ_IN_PROCESS:-0}" != 1 ]; then
+    runs=$((iter / ${FLASH_FRAMES_DIVISOR:-10}))
+    [ "$runs" -lt 1 ] && runs=1
+  fi
+  echo "== fuzz $n: $runs runs from $(ls "$seeds" | wc -l) seeds"
   t0=$SECONDS
-  if "$exe" "$work" "$seeds" -runs="$iter" -timeout=20 -rss_limit_mb=3072 \
+  if "$exe" "$work" "$seeds" -runs="$runs" -timeout=20 -rss_limit_mb=3072 \
       -artifact_prefix="$build/artifacts/$n-" -print_final_stats=1 >"$build/fuzz_$n.log" 2>&1; then
     grep -E "stat::number_of_executed_units|stat::peak_rss_mb" "$build/fuzz_$n.log" | tr '\n' ' '
     echo "$((SECONDS - t0)) s -> ok"
   else
     echo "fuzz.sh: $n FAILED after $((SECONDS - t0)) s (log $build/fuzz_$n.log):"
-    grep -E "ERROR|SUMMARY|deadly|fuzz_flash_structure:|Test unit written" "$build/fuzz_$n.log" | head -5
+    grep -E "ERROR|SUMMARY|deadly|fuzz_flash_structure:|fuzz_flash_frames:|Test unit written" "$build/fuzz_$n.log" | head -5
     # The first stack frame that is neither the sanitizer's nor libFuzzer's (those sit in the
     # fuzzer binary without a source line): libhdf5 or xcal?
     top=$(grep -E "^ +#[0-9]+ " "$build/fuzz_$n.log" |

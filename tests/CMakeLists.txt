@@ -13,9 +13,16 @@ foreach(module lidar dtm registration pipelines)
     target_compile_definitions(xcal_${module}_tests PRIVATE ${XCAL_TEST_DEFS})
     if(module STREQUAL "pipelines")
       # The end-to-end tests run the executable (found through XCAL_EXE).
-      add_dependencies(xcal_pipelines_tests xcal)
+      # A test-only xcal whose flash decoder child obeys XCAL_DECODER_FAULT (pipelines/main.cpp,
+      # XCAL_DECODER_FAULT_INJECTION): the shipped xcal is compiled without it.
+      add_executable(xcal_decoder_faults ${PROJECT_SOURCE_DIR}/pipelines/main.cpp)
+      target_compile_definitions(xcal_decoder_faults PRIVATE XCAL_DECODER_FAULT_INJECTION=1)
+      target_link_libraries(xcal_decoder_faults PRIVATE xcal_pipelines CLI11::CLI11 fmt::fmt
+                            TBB::tbb)
+      add_dependencies(xcal_pipelines_tests xcal xcal_decoder_faults)
       gtest_discover_tests(xcal_${module}_tests DISCOVERY_TIMEOUT 120
-                           PROPERTIES ENVIRONMENT "XCAL_EXE=$<TARGET_FILE:xcal>")
+                           PROPERTIES ENVIRONMENT
+                           "XCAL_EXE=$<TARGET_FILE:xcal>;XCAL_FAULTS_EXE=$<TARGET_FILE:xcal_decoder_faults>")
     else()
       gtest_discover_tests(xcal_${module}_tests DISCOVERY_TIMEOUT 120)
     endif()

@@ -25,18 +25,21 @@
 #include <tbb/global_control.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <optional>
 #include <random>
 #include <string>
 #include <vector>
 
 #include "lidar/flash_frames.hpp"
 #include "lidar/ola_l2.hpp"
+#include "pipelines/isolated_decode.hpp"
 
 namespace {
 
@@ -58,7 +61,26 @@ struct Results {
   double naive_bytes_per_record = 0;
   double flash_read_s = 0, flash_raw_read_s = 0;  // read_flash_frames alone
   double flash_repeat_s = 0, flash_repeat_read_s = 0;
+  std::vector<double> warm_in_process_s, warm_isolated_s;  // alternating pairs
 } g;
+
+// The isolated decoder (pipelines/isolated_decode.hpp) needs the xcal executable (XCAL_EXE,
+// set by scripts/bench.sh). XCAL_BENCH_FLASH_ISOLATED=1 sends every flash benchmark through
+// it (flash_s then includes the child); without it, only the alternating warm pairs use it.
+std::string xcal_exe() {
+  const char* env = std::getenv("XCAL_EXE");
+  return env ? env : "";
+}
+bool all_flash_isolated() {
+  const char* env = std::getenv("XCAL_BENCH_FLASH_ISOLATED");
+  return env != nullptr && std::string(env) == "1" && !xcal_exe().empty();
+}
+FlashFrames read_flash(const std::string& path, bool isolated) {
+  if (!isolated) return read_flash_frames(path);
+  xcal::pipelines::IsolationOptions o;
+  o.executable = xcal_exe();
+  return xcal::pipelines::decode_flash(path, std::nullopt, o).frames;
+}
 
 std::string g_dir, g_ola, g_flash, g_flash_raw;
 
@@ -198,13 +220,13 @@ void BM_OlaNaiveRecordByRecord(benchmark::State& state) {
 }
 
 void flash_decode(benchmark::State& state, const std::string& path, double& seconds,
-                  double& read_seconds) {
+                  double& read_seconds, bool isolated = all_flash_isolated()) {
   InstrumentConfig gnc;
   gnc.name = "GNC-1";
   gnc.kind = InstrumentKind::kFlash;
   for (auto _ : state) {
     const auto t0 = std::chrono::steady_clock::now();
-    const FlashFrames frames = read_flash_frames(path);
+    const FlashFrames frames = read_flash(path, isolated);
     const double read_s = seconds_since(t0);
     const ShotTable shots = flash_to_shots(frames, gnc);
     seconds = seconds_since(t0);
@@ -227,6 +249,19 @@ void BM_FlashDeflate4Repeat(benchmark::State& state) {
 }
 void BM_FlashUncompressed(benchmark::State& state) {
   flash_decode(state, g_flash_raw, g.flash_raw_s, g.flash_raw_read_s);
+}
+// Warm memory, in-process and isolated in turn (the load of a shared machine drifts; pairs
+// see about the same): the cost of the child process, its start and the pipe.
+void BM_FlashWarmPair(benchmark::State& state) {
+  const bool isolated = state.range(0) == 1;
+  double s = 0, read_s = 0;
+  flash_decode(state, g_flash, s, read_s, isolated);
+  (isolated ? g.warm_isolated_s : g.warm_in_process_s).push_back(s);
+}
+double median(std::vector<double> v) {
+  if (v.empty()) return std::nan("");
+  std::sort(v.begin(), v.end());
+  return v[v.size() / 2];
 }
 
 }  // namespace
@@ -271,6 +306,18 @@ int main(int argc, char** argv) {
   benchmark::RegisterBenchmark("flash/read+shots_uncompressed", BM_FlashUncompressed)
       ->Iterations(1)
       ->Unit(benchmark::kMillisecond);
+  if (!xcal_exe().empty()) {
+    for (int pair = 0; pair < 5; ++pair) {
+      for (const int isolated : {0, 1}) {
+        benchmark::RegisterBenchmark(
+            isolated ? "flash/read+shots_deflate4_warm_isolated" : "flash/read+shots_deflate4_warm",
+            BM_FlashWarmPair)
+            ->Arg(isolated)
+            ->Iterations(1)
+            ->Unit(benchmark::kMillisecond);
+      }
+    }
+  }
   benchmark::Initialize(&argc, argv);
   benchmark::RunSpecifiedBenchmarks();
   benchmark::Shutdown();
@@ -288,12 +335,15 @@ int main(int argc, char** argv) {
       "xcal_over_naive=%.1f naive_bytes_per_record=%.0f rss_bytes_per_shot=%.1f flash_s=%.3f "
       "flash_read_s=%.3f flash_to_shots_ns_per_shot=%.0f flash_repeat_s=%.3f "
       "flash_repeat_to_shots_ns_per_shot=%.0f flash_bytes_per_shot=%.1f flash_uncompressed_s=%.3f "
-      "peak_rss_mb=%.0f load_avg_1min=%.1f\n",
+      "peak_rss_mb=%.0f load_avg_1min=%.1f flash_isolated=%d flash_warm_s=%.3f "
+      "flash_warm_isolated_s=%.3f isolation_overhead_pct=%.1f\n",
       ola_rate, flash_rate, g.table_bytes_per_shot, g.ola_s, g.ola_1thread_s,
       g.ola_1thread_s / g.ola_s, g.naive_records / g.naive_s,
       ola_rate / (g.naive_records / g.naive_s), g.naive_bytes_per_record, g.rss_bytes_per_shot,
       g.flash_s, g.flash_read_s, 1e9 * (g.flash_s - g.flash_read_s) / g.flash_shots,
       g.flash_repeat_s, 1e9 * (g.flash_repeat_s - g.flash_repeat_read_s) / g.flash_shots,
-      g.flash_bytes_per_shot, g.flash_raw_s, max_rss_kb() / 1024.0, load_1min);
+      g.flash_bytes_per_shot, g.flash_raw_s, max_rss_kb() / 1024.0, load_1min,
+      all_flash_isolated() ? 1 : 0, median(g.warm_in_process_s), median(g.warm_isolated_s),
+      100.0 * (median(g.warm_isolated_s) / median(g.warm_in_process_s) - 1.0));
   return 0;
 }

@@ -1,19 +1,34 @@
-// libFuzzer target: bytes -> a temporary .h5 -> read_flash_frames, then the frames -> shots,
-// channel and spot code on whatever was read. Only InputError may escape the reader.
-// Not in the fuzzing bar: on damaged object headers Debian's libhdf5 1.10.8 itself reads out of
-// bounds before xcal sees any data (scripts/fuzz.sh); fuzz_flash_structure.cpp covers xcal's
-// side of the reader with well-formed files instead.
+// libFuzzer target: bytes -> a temporary .h5 -> the isolated flash decoder (decode_flash_isolated,
+// pipelines/isolated_decode.hpp), then the frames -> shots, channel and spot code on whatever
+// came back. The decoder child is this fuzzer's own executable re-run as `decode-flash`, as the
+// xcal executable is for `xcal run`. In the fuzzing bar (scripts/fuzz.sh): a crash inside the
+// child (Debian's libhdf5 1.10.8 reads out of bounds on damaged object headers, H5Aexists ->
+// H5O__msg_iterate_real) is contained, which is what is tested, and passes; a crash of this
+// process, an escaped exception, malformed data from a child that exited normally, or an
+// internal failure of the child is a finding. The child's coverage does not reach libFuzzer
+// (another process): fuzz_flash_structure.cpp covers xcal's side of the reader in-process.
+// XCAL_FUZZ_IN_PROCESS=1 decodes in this process instead, to hunt libhdf5's own crashes (their
+// inputs are replayed through `xcal run` by tests/pipelines/isolated_run_test.cpp from
+// fixtures/flash_crashes/).
 #include <cmath>
 #include <cstdint>
+#include <cstdlib>
+#include <cstring>
 #include <filesystem>
+#include <optional>
 
 #include "lidar/errors.hpp"
 #include "lidar/flash_frames.hpp"
 #include "pipelines/fuzz/fuzz_common.hpp"
+#include "pipelines/isolated_decode.hpp"
 
 namespace {
 
 using namespace xcal::lidar;
+namespace pipelines = xcal::pipelines;
+
+// Below libFuzzer's -timeout (20 s in scripts/fuzz.sh): a hang of the child is contained too.
+constexpr double kChildTimeLimitS = 10.0;
 
 FlashFrames seed_frames(std::size_t n, int h, int w) {
   FlashFrames f;
@@ -33,9 +48,26 @@ FlashFrames seed_frames(std::size_t n, int h, int w) {
   return f;
 }
 
+bool in_process() {
+  const char* v = std::getenv("XCAL_FUZZ_IN_PROCESS");
+  return v != nullptr && std::strcmp(v, "1") == 0;
+}
+
+void check_frames(const FlashFrames& frames) {
+  InstrumentConfig gnc;
+  const ShotTable shots = flash_to_shots(frames, gnc);
+  if (shots.size() != frames.num_frames() * frames.pixels_per_frame()) __builtin_trap();
+  (void)unfiltered_channel(frames, 500.0);
+  if (frames.num_frames() > 0) (void)detect_spots(frames, 0);
+}
+
 }  // namespace
 
-extern "C" int LLVMFuzzerInitialize(int*, char***) {
+extern "C" int LLVMFuzzerInitialize(int* argc, char*** argv) {
+  // The decoder child: decode, write the framing, exit (before libFuzzer looks at argv).
+  if (*argc >= 2 && std::strcmp((*argv)[1], "decode-flash") == 0) {
+    std::exit(pipelines::flash_decoder_main(*argc, *argv));
+  }
   const std::string seeds = xcal::fuzz::seed_dir_requested();
   if (!seeds.empty()) {
     std::filesystem::create_directories(seeds);
@@ -50,14 +82,33 @@ extern "C" int LLVMFuzzerInitialize(int*, char***) {
 extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size) {
   const std::string path = xcal::fuzz::scratch_dir() + "/input.h5";
   xcal::fuzz::write_file(path, data, size);
-  try {
-    const FlashFrames frames = read_flash_frames(path);
-    InstrumentConfig gnc;
-    const ShotTable shots = flash_to_shots(frames, gnc);
-    if (shots.size() != frames.num_frames() * frames.pixels_per_frame()) __builtin_trap();
-    (void)unfiltered_channel(frames, 500.0);
-    if (frames.num_frames() > 0) (void)detect_spots(frames, 0);
-  } catch (const InputError&) {
+  if (in_process()) {
+    try {
+      check_frames(read_flash_frames(path));
+    } catch (const InputError&) {
+    }
+    return 0;
+  }
+  pipelines::IsolationOptions options;
+  options.memory_limit_bytes = 0;  // AddressSanitizer maps terabytes of shadow: no RLIMIT_AS
+  options.time_limit_s = kChildTimeLimitS;
+  const pipelines::FlashDecodeResult r =
+      pipelines::decode_flash_isolated(path, std::nullopt, options);
+  switch (r.status) {
+    case pipelines::DecodeStatus::kOk:
+      check_frames(r.frames);
+      break;
+    case pipelines::DecodeStatus::kBadInput:     // refused cleanly
+    case pipelines::DecodeStatus::kCrashed:      // contained (libhdf5, or ASan in the child)
+    case pipelines::DecodeStatus::kOutOfMemory:  // contained
+    case pipelines::DecodeStatus::kTimedOut:     // contained
+      break;
+    case pipelines::DecodeStatus::kMalformed:    // our framing is broken
+    case pipelines::DecodeStatus::kInternal:     // a non-InputError escaped the reader
+    case pipelines::DecodeStatus::kSpawnFailed:  // the harness itself is broken
+      std::fprintf(stderr, "fuzz_flash_frames: %s: %s\n", pipelines::to_string(r.status),
+                   r.message.c_str());
+      __builtin_trap();
   }
   return 0;
 }

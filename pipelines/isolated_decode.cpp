@@ -1,0 +1,706 @@
+// The isolated flash decoder: the parent spawns the child (posix_spawn: no fork of the
+// multithreaded parent), reads and checks the framing, waits with a deadline and turns the
+// child's end into a status; the child applies its limits, decodes and writes the framing.
+#include "pipelines/isolated_decode.hpp"
+
+#include <fcntl.h>
+#include <poll.h>
+#include <signal.h>
+#include <spawn.h>
+#include <sys/prctl.h>
+#include <sys/resource.h>
+#include <sys/syscall.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <cerrno>
+#include <chrono>
+#include <cmath>
+#include <cstdint>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <new>
+#include <stdexcept>
+#include <thread>
+
+#include "lidar/errors.hpp"
+
+extern char** environ;
+
+namespace xcal::pipelines {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+// The framing (docs/formats.md, "Isolated decoding"): native byte order (parent and child are
+// the same build on the same host), a 16-byte head, a body by kind, a 16-byte tail that repeats
+// the byte count before it, then end of file.
+constexpr char kHeadMagic[8] = {'x', 'c', 'a', 'l', 'F', 'L', 'S', 'H'};
+constexpr char kTailMagic[8] = {'x', 'c', 'a', 'l', 'E', 'N', 'D', '.'};
+constexpr std::uint32_t kFramingVersion = 1;
+constexpr std::uint32_t kKindFrames = 1;
+constexpr std::uint32_t kKindInputError = 2;
+constexpr std::uint32_t kKindInternal = 3;
+
+// Bounds the parent checks before it allocates anything: those of lidar::read_flash_frames
+// (frames, pixel samples, pixels per frame), and generous ones for what the readers do not
+// bound (telemetry rows, strings).
+constexpr std::uint64_t kMaxFrames = std::uint64_t{1} << 22;
+constexpr std::uint64_t kMaxPixelSamples = std::uint64_t{1} << 28;
+constexpr std::uint64_t kMaxPixelsPerFrame = 65536;
+constexpr std::uint64_t kMaxTelemetryRows = std::uint64_t{1} << 26;
+constexpr std::uint32_t kMaxStringBytes = 1u << 16;
+
+// Pipe capacity asked for (the default 64 KiB costs a context switch per 64 KiB).
+constexpr int kPipeBytes = 1 << 20;
+// Grace after end of file for the child to be reaped before the deadline logic takes over.
+constexpr auto kPollStep = std::chrono::milliseconds(1);
+
+struct Head {
+  char magic[8];
+  std::uint32_t version;
+  std::uint32_t kind;
+};
+struct FramesBody {
+  std::uint64_t n_frames;
+  std::uint64_t n_samples;
+  std::uint64_t n_telemetry_rows;
+  std::uint32_t height;
+  std::uint32_t width;
+  std::uint32_t instrument_bytes;
+  std::uint32_t has_telemetry;
+};
+struct ErrorBody {
+  std::uint32_t path_bytes;
+  std::uint32_t where_bytes;
+  std::uint32_t message_bytes;
+  std::uint32_t reserved;
+};
+struct Tail {
+  char magic[8];
+  std::uint64_t bytes_before;
+};
+static_assert(sizeof(Head) == 16 && sizeof(FramesBody) == 40 && sizeof(ErrorBody) == 16 &&
+              sizeof(Tail) == 16);
+static_assert(sizeof(lidar::TelemetryRow) == 3 * sizeof(double));
+static_assert(sizeof(std::array<std::int32_t, 2>) == 8);
+
+// ---- writing (child) ----------------------------------------------------------------------
+
+class Writer {
+ public:
+  explicit Writer(int fd) : fd_(fd) {}
+  bool put(const void* data, std::size_t n) {
+    const char* p = static_cast<const char*>(data);
+    while (n > 0 && ok_) {
+      const ssize_t w = ::write(fd_, p, n);
+      if (w < 0 && errno == EINTR) continue;
+      if (w <= 0) {
+        ok_ = false;
+        break;
+      }
+      p += w;
+      n -= static_cast<std::size_t>(w);
+      bytes_ += static_cast<std::uint64_t>(w);
+    }
+    return ok_;
+  }
+  template <typename T>
+  bool put_vector(const std::vector<T>& v) {
+    return put(v.data(), v.size() * sizeof(T));
+  }
+  bool put_tail() {
+    Tail t{};
+    std::memcpy(t.magic, kTailMagic, sizeof t.magic);
+    t.bytes_before = bytes_;
+    return put(&t, sizeof t);
+  }
+
+ private:
+  int fd_;
+  bool ok_ = true;
+  std::uint64_t bytes_ = 0;
+};
+
+Head head_of(std::uint32_t kind) {
+  Head h{};
+  std::memcpy(h.magic, kHeadMagic, sizeof h.magic);
+  h.version = kFramingVersion;
+  h.kind = kind;
+  return h;
+}
+
+bool write_error(int fd, std::uint32_t kind, const std::string& path, const std::string& where,
+                 const std::string& message) {
+  auto clip = [](const std::string& s) { return s.substr(0, kMaxStringBytes); };
+  const std::string p = clip(path), w = clip(where), m = clip(message);
+  Writer out(fd);
+  const Head h = head_of(kind);
+  ErrorBody b{};
+  b.path_bytes = static_cast<std::uint32_t>(p.size());
+  b.where_bytes = static_cast<std::uint32_t>(w.size());
+  b.message_bytes = static_cast<std::uint32_t>(m.size());
+  return out.put(&h, sizeof h) && out.put(&b, sizeof b) && out.put(p.data(), p.size()) &&
+         out.put(w.data(), w.size()) && out.put(m.data(), m.size()) && out.put_tail();
+}
+
+// ---- reading (parent) ---------------------------------------------------------------------
+
+class Reader {
+ public:
+  Reader(int fd, double time_limit_s) : fd_(fd) {
+    if (time_limit_s > 0) {
+      deadline_ = Clock::now() + std::chrono::duration_cast<Clock::duration>(
+                                     std::chrono::duration<double>(time_limit_s));
+      has_deadline_ = true;
+    }
+  }
+  // Reads exactly n bytes; false at end of file (error() says where), timeout or read error.
+  bool get(void* data, std::size_t n, const char* what) {
+    char* p = static_cast<char*>(data);
+    while (n > 0) {
+      if (!wait_readable()) return false;
+      const ssize_t r = ::read(fd_, p, n);
+      if (r < 0 && errno == EINTR) continue;
+      if (r < 0) return fail(std::string("read error: ") + std::strerror(errno));
+      if (r == 0) {
+        return fail("truncated: end of data at byte " + std::to_string(bytes_) + " in " + what);
+      }
+      p += r;
+      n -= static_cast<std::size_t>(r);
+      bytes_ += static_cast<std::uint64_t>(r);
+    }
+    return true;
+  }
+  template <typename T>
+  bool get_vector(std::vector<T>* v, std::uint64_t count, const char* what) {
+    v->resize(static_cast<std::size_t>(count));
+    return get(v->data(), v->size() * sizeof(T), what);
+  }
+  bool get_string(std::string* s, std::uint32_t n, const char* what) {
+    s->resize(n);
+    return get(s->data(), n, what);
+  }
+  // The tail, then end of file.
+  bool get_tail() {
+    const std::uint64_t before = bytes_;
+    Tail t{};
+    if (!get(&t, sizeof t, "the tail")) return false;
+    if (std::memcmp(t.magic, kTailMagic, sizeof t.magic) != 0) return fail("bad tail magic");
+    if (t.bytes_before != before) {
+      return fail("tail counts " + std::to_string(t.bytes_before) + " bytes, " +
+                  std::to_string(before) + " came");
+    }
+    char extra = 0;
+    while (true) {
+      if (!wait_readable()) return false;
+      const ssize_t r = ::read(fd_, &extra, 1);
+      if (r < 0 && errno == EINTR) continue;
+      if (r == 0) return true;
+      if (r < 0) return fail(std::string("read error: ") + std::strerror(errno));
+      return fail("data after the tail (byte " + std::to_string(bytes_) + ")");
+    }
+  }
+  bool fail(std::string message) {
+    if (error_.empty()) error_ = std::move(message);
+    return false;
+  }
+  const std::string& error() const { return error_; }
+  bool timed_out() const { return timed_out_; }
+
+ private:
+  bool wait_readable() {
+    while (true) {
+      int timeout_ms = -1;
+      if (has_deadline_) {
+        const auto left = deadline_ - Clock::now();
+        if (left <= Clock::duration::zero()) {
+          timed_out_ = true;
+          return fail("timed out");
+        }
+        timeout_ms = static_cast<int>(std::chrono::ceil<std::chrono::milliseconds>(left).count());
+      }
+      pollfd p{fd_, POLLIN, 0};
+      const int r = ::poll(&p, 1, timeout_ms);
+      if (r < 0 && errno == EINTR) continue;
+      if (r < 0) return fail(std::string("poll error: ") + std::strerror(errno));
+      if (r > 0) return true;  // readable, hung up or error: read() tells which
+    }
+  }
+
+  int fd_;
+  bool has_deadline_ = false;
+  Clock::time_point deadline_{};
+  std::uint64_t bytes_ = 0;
+  std::string error_;
+  bool timed_out_ = false;
+};
+
+void read_frames_body(Reader& in, bool expect_telemetry, FlashDecodeResult* result) {
+  FramesBody b{};
+  if (!in.get(&b, sizeof b, "the frames head")) return;
+  const std::uint64_t ppf = std::uint64_t{b.height} * b.width;
+  if (b.height < 1 || b.width < 1 || ppf > kMaxPixelsPerFrame) {
+    in.fail("frames of " + std::to_string(b.height) + " x " + std::to_string(b.width) + " pixels");
+    return;
+  }
+  if (b.n_frames > kMaxFrames || b.n_samples > kMaxPixelSamples ||
+      b.n_samples != b.n_frames * ppf) {
+    in.fail(std::to_string(b.n_frames) + " frames with " + std::to_string(b.n_samples) +
+            " pixel samples of " + std::to_string(ppf) + " a frame");
+    return;
+  }
+  if (b.instrument_bytes > kMaxStringBytes || b.has_telemetry > 1 ||
+      b.n_telemetry_rows > kMaxTelemetryRows || (b.has_telemetry == 0 && b.n_telemetry_rows) ||
+      (b.has_telemetry == 1) != expect_telemetry) {
+    in.fail("instrument of " + std::to_string(b.instrument_bytes) + " bytes, telemetry flag " +
+            std::to_string(b.has_telemetry) + " with " + std::to_string(b.n_telemetry_rows) +
+            " rows (" + (expect_telemetry ? "telemetry" : "no telemetry") + " asked for)");
+    return;
+  }
+  lidar::FlashFrames& f = result->frames;
+  f.height = static_cast<int>(b.height);
+  f.width = static_cast<int>(b.width);
+  if (!in.get_string(&f.instrument, b.instrument_bytes, "the instrument") ||
+      !in.get_vector(&f.t_emit_tdb_s, b.n_frames, "t_emit_tdb_s") ||
+      !in.get_vector(&f.range_m, b.n_samples, "range_m") ||
+      !in.get_vector(&f.intensity_dn, b.n_samples, "intensity_dn") ||
+      !in.get_vector(&f.window_origin_px, b.n_frames, "window_origin_px") ||
+      !in.get_vector(&f.gain, b.n_frames, "gain") ||
+      !in.get_vector(&f.doe_mode, b.n_frames, "doe_mode") ||
+      !in.get_vector(&result->telemetry, b.n_telemetry_rows, "the telemetry") || !in.get_tail()) {
+    return;
+  }
+  if (const auto errors = f.validate(); !errors.empty()) {
+    in.fail("inconsistent frames: " + errors.front());
+    return;
+  }
+  // What lidar::read_telemetry_csv guarantees: finite, strictly increasing epochs.
+  for (std::size_t i = 0; i < result->telemetry.size(); ++i) {
+    const double t = result->telemetry[i].t_emit_tdb_s;
+    if (!std::isfinite(t) || (i > 0 && !(t > result->telemetry[i - 1].t_emit_tdb_s))) {
+      in.fail("telemetry row " + std::to_string(i) + ": epoch not finite and increasing");
+      return;
+    }
+  }
+  result->status = DecodeStatus::kOk;
+}
+
+void read_error_body(Reader& in, std::uint32_t kind, FlashDecodeResult* result) {
+  ErrorBody b{};
+  if (!in.get(&b, sizeof b, "the error head")) return;
+  if (b.path_bytes > kMaxStringBytes || b.where_bytes > kMaxStringBytes ||
+      b.message_bytes > kMaxStringBytes || b.reserved != 0 ||
+      (kind == kKindInternal && (b.path_bytes || b.where_bytes))) {
+    in.fail("error record of " + std::to_string(b.path_bytes) + " + " +
+            std::to_string(b.where_bytes) + " + " + std::to_string(b.message_bytes) + " bytes");
+    return;
+  }
+  std::string path, where, message;
+  if (!in.get_string(&path, b.path_bytes, "the error's path") ||
+      !in.get_string(&where, b.where_bytes, "the error's place") ||
+      !in.get_string(&message, b.message_bytes, "the error's message") || !in.get_tail()) {
+    return;
+  }
+  if (kind == kKindInputError) {
+    result->status = DecodeStatus::kBadInput;
+    result->message = lidar::InputError(path, where, message).what();
+    result->input_error_path = std::move(path);
+    result->input_error_where = std::move(where);
+    result->input_error_message = std::move(message);
+  } else {
+    result->status = DecodeStatus::kInternal;
+    result->message = std::move(message);
+  }
+}
+
+// ---- the child process --------------------------------------------------------------------
+
+const char* signal_name(int sig) {
+  switch (sig) {
+    case SIGSEGV:
+      return "SIGSEGV";
+    case SIGBUS:
+      return "SIGBUS";
+    case SIGABRT:
+      return "SIGABRT";
+    case SIGFPE:
+      return "SIGFPE";
+    case SIGILL:
+      return "SIGILL";
+    case SIGKILL:
+      return "SIGKILL";
+    case SIGTERM:
+      return "SIGTERM";
+    case SIGTRAP:
+      return "SIGTRAP";
+    case SIGPIPE:
+      return "SIGPIPE";
+    case SIGXCPU:
+      return "SIGXCPU";
+    case SIGSYS:
+      return "SIGSYS";
+    default:
+      return "signal";
+  }
+}
+
+std::string seconds_text(double s) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%g", s);
+  return buf;
+}
+
+// Waits for `pid` until `deadline` (none when !has_deadline); false on timeout. Polls a pidfd
+// when the kernel has them (5.3+), else waitpid(WNOHANG) in 1 ms steps.
+bool wait_child(pid_t pid, bool has_deadline, Clock::time_point deadline, int* status) {
+  if (!has_deadline) {
+    while (::waitpid(pid, status, 0) < 0) {
+      if (errno != EINTR) return true;
+    }
+    return true;
+  }
+#ifdef SYS_pidfd_open
+  const int pidfd = static_cast<int>(::syscall(SYS_pidfd_open, pid, 0));
+  if (pidfd >= 0) {
+    bool exited = false;
+    while (true) {
+      const auto left = deadline - Clock::now();
+      if (left <= Clock::duration::zero()) break;
+      pollfd p{pidfd, POLLIN, 0};
+      const int r = ::poll(
+          &p, 1, static_cast<int>(std::chrono::ceil<std::chrono::milliseconds>(left).count()));
+      if (r < 0 && errno == EINTR) continue;
+      exited = r > 0;
+      break;
+    }
+    ::close(pidfd);
+    if (!exited) return false;
+    while (::waitpid(pid, status, 0) < 0 && errno == EINTR) {
+    }
+    return true;
+  }
+#endif
+  while (true) {
+    const pid_t r = ::waitpid(pid, status, WNOHANG);
+    if (r == pid) return true;
+    if (r < 0 && errno != EINTR) return true;
+    if (Clock::now() >= deadline) return false;
+    std::this_thread::sleep_for(kPollStep);
+  }
+}
+
+void kill_and_reap(pid_t pid, int* status) {
+  ::kill(pid, SIGKILL);
+  while (::waitpid(pid, status, 0) < 0 && errno == EINTR) {
+  }
+}
+
+}  // namespace
+
+std::vector<std::string> IsolationOptions::validate() const {
+  std::vector<std::string> errors;
+  if (!(time_limit_s > 0) || !std::isfinite(time_limit_s) || time_limit_s > 1e6) {
+    errors.push_back("decoder time_limit_s = " + seconds_text(time_limit_s) +
+                     ": must be > 0 and <= 1e6");
+  }
+  if (memory_limit_bytes != 0 && memory_limit_bytes < (std::size_t{64} << 20)) {
+    errors.push_back("decoder memory_limit_bytes = " + std::to_string(memory_limit_bytes) +
+                     ": must be 0 (no limit) or >= 64 MiB (the executable itself needs that)");
+  }
+  return errors;
+}
+
+const char* to_string(DecodeStatus status) {
+  switch (status) {
+    case DecodeStatus::kOk:
+      return "ok";
+    case DecodeStatus::kBadInput:
+      return "bad input";
+    case DecodeStatus::kCrashed:
+      return "crashed";
+    case DecodeStatus::kOutOfMemory:
+      return "out of memory";
+    case DecodeStatus::kTimedOut:
+      return "timed out";
+    case DecodeStatus::kMalformed:
+      return "malformed data";
+    case DecodeStatus::kInternal:
+      return "internal failure";
+    case DecodeStatus::kSpawnFailed:
+      return "not started";
+  }
+  return "?";
+}
+
+bool write_decoded_flash(int fd, const lidar::FlashFrames& frames,
+                         const std::vector<lidar::TelemetryRow>* telemetry) {
+  Writer out(fd);
+  const Head h = head_of(kKindFrames);
+  FramesBody b{};
+  b.n_frames = frames.num_frames();
+  b.n_samples = frames.range_m.size();
+  b.n_telemetry_rows = telemetry ? telemetry->size() : 0;
+  b.height = static_cast<std::uint32_t>(frames.height);
+  b.width = static_cast<std::uint32_t>(frames.width);
+  b.instrument_bytes = static_cast<std::uint32_t>(frames.instrument.size());
+  b.has_telemetry = telemetry ? 1 : 0;
+  bool ok = out.put(&h, sizeof h) && out.put(&b, sizeof b) &&
+            out.put(frames.instrument.data(), frames.instrument.size()) &&
+            out.put_vector(frames.t_emit_tdb_s) && out.put_vector(frames.range_m) &&
+            out.put_vector(frames.intensity_dn) && out.put_vector(frames.window_origin_px) &&
+            out.put_vector(frames.gain) && out.put_vector(frames.doe_mode);
+  if (ok && telemetry) ok = out.put_vector(*telemetry);
+  return ok && out.put_tail();
+}
+
+void read_decoded_flash(int fd, double time_limit_s, bool expect_telemetry,
+                        FlashDecodeResult* result) {
+  result->status = DecodeStatus::kMalformed;
+  result->message.clear();
+  Reader in(fd, time_limit_s);
+  Head h{};
+  if (in.get(&h, sizeof h, "the head")) {
+    if (std::memcmp(h.magic, kHeadMagic, sizeof h.magic) != 0) {
+      in.fail("bad magic (not the decoder's framing)");
+    } else if (h.version != kFramingVersion) {
+      in.fail("framing version " + std::to_string(h.version) + ", this xcal reads " +
+              std::to_string(kFramingVersion));
+    } else if (h.kind == kKindFrames) {
+      read_frames_body(in, expect_telemetry, result);
+    } else if (h.kind == kKindInputError || h.kind == kKindInternal) {
+      read_error_body(in, h.kind, result);
+    } else {
+      in.fail("unknown record kind " + std::to_string(h.kind));
+    }
+  }
+  if (result->status == DecodeStatus::kMalformed || !in.error().empty()) {
+    result->status = in.timed_out() ? DecodeStatus::kTimedOut : DecodeStatus::kMalformed;
+    result->message = in.error();
+    result->frames = lidar::FlashFrames{};
+    result->telemetry.clear();
+  }
+}
+
+int flash_decoder_main(int argc, char** argv, DecoderHook before_decode) {
+  std::size_t memory_limit_bytes = 0;
+  std::vector<std::string> paths;
+  bool usage_error = false;
+  for (int i = 2; i < argc; ++i) {
+    const std::string a = argv[i];
+    if (a == "--memory-limit-bytes" && i + 1 < argc) {
+      char* end = nullptr;
+      memory_limit_bytes = std::strtoull(argv[++i], &end, 10);
+      usage_error |= end == nullptr || *end != '\0';
+    } else {
+      paths.push_back(a);
+    }
+  }
+  if (usage_error || paths.empty() || paths.size() > 2) {
+    std::fprintf(stderr,
+                 "usage: xcal decode-flash [--memory-limit-bytes N] FRAMES [TELEMETRY] "
+                 "(spawned by xcal run; writes the decoder framing to stdout)\n");
+    return kDecoderExitUsage;
+  }
+  // Die with the parent (a killed `xcal run` leaves no decoder behind); no core files of
+  // damaged inputs; the memory limit before any byte of the file is read.
+  ::prctl(PR_SET_PDEATHSIG, SIGKILL);
+  const rlimit no_core{0, 0};
+  ::setrlimit(RLIMIT_CORE, &no_core);
+  if (memory_limit_bytes > 0) {
+    const rlimit as{memory_limit_bytes, memory_limit_bytes};
+    if (::setrlimit(RLIMIT_AS, &as) != 0) {
+      std::fprintf(stderr, "xcal decode-flash: cannot set RLIMIT_AS: %s\n", std::strerror(errno));
+      return kDecoderExitInternal;
+    }
+  }
+  // The framing goes to the stdout we were given; anything a library prints goes to stderr.
+  const int out = ::fcntl(1, F_DUPFD_CLOEXEC, 3);
+  if (out < 0 || ::dup2(2, 1) < 0) return kDecoderExitInternal;
+  try {
+    if (before_decode) before_decode(out, paths);
+    const lidar::FlashFrames frames = lidar::read_flash_frames(paths[0]);
+    if (paths.size() == 2) {
+      const std::vector<lidar::TelemetryRow> rows = lidar::read_telemetry_csv(paths[1]);
+      return write_decoded_flash(out, frames, &rows) ? kDecoderExitOk : kDecoderExitInternal;
+    }
+    return write_decoded_flash(out, frames, nullptr) ? kDecoderExitOk : kDecoderExitInternal;
+  } catch (const lidar::InputError& e) {
+    // what() is "PATH[:WHERE]: MESSAGE"; the parent rebuilds the same InputError.
+    const std::string prefix = e.path() + (e.where().empty() ? "" : ":" + e.where()) + ": ";
+    std::string message = e.what();
+    if (message.compare(0, prefix.size(), prefix) == 0) message.erase(0, prefix.size());
+    write_error(out, kKindInputError, e.path(), e.where(), message);
+    return kDecoderExitInputError;
+  } catch (const std::bad_alloc&) {
+    return kDecoderExitOutOfMemory;
+  } catch (const std::exception& e) {
+    write_error(out, kKindInternal, "", "", e.what());
+    return kDecoderExitInternal;
+  }
+}
+
+FlashDecodeResult decode_flash_isolated(const std::string& frames_path,
+                                        const std::optional<std::string>& telemetry_path,
+                                        const IsolationOptions& options) {
+  if (const auto errors = options.validate(); !errors.empty()) {
+    throw std::invalid_argument("IsolationOptions: " + errors.front());
+  }
+  FlashDecodeResult result;
+  auto failed = [&](DecodeStatus status, const std::string& what) {
+    result.status = status;
+    result.message = frames_path + ": " + what;
+    result.frames = lidar::FlashFrames{};
+    result.telemetry.clear();
+    return result;
+  };
+  const std::string exe = options.executable.empty() ? "/proc/self/exe" : options.executable;
+  std::vector<std::string> args = {exe, "decode-flash"};
+  if (options.memory_limit_bytes > 0) {
+    args.push_back("--memory-limit-bytes");
+    args.push_back(std::to_string(options.memory_limit_bytes));
+  }
+  args.push_back(frames_path);
+  if (telemetry_path) args.push_back(*telemetry_path);
+  std::vector<char*> argv;
+  for (auto& a : args) argv.push_back(a.data());
+  argv.push_back(nullptr);
+  // The child's environment: ours, with the allocator re-exec of main.cpp switched off (the
+  // decoder is short-lived; its allocator does not change what it decodes).
+  std::vector<char*> envp;
+  bool tuned = false;
+  for (char** e = environ; e && *e; ++e) {
+    if (std::strncmp(*e, "XCAL_MALLOC_TUNED=", 18) == 0) tuned = true;
+    envp.push_back(*e);
+  }
+  std::string tuned_var = "XCAL_MALLOC_TUNED=1";
+  if (!tuned) envp.push_back(tuned_var.data());
+  envp.push_back(nullptr);
+
+  // Both ends close-on-exec, so that a decoder spawned at the same time for another scan does
+  // not inherit this pipe (its end of file would then wait for that other child).
+  int fds[2];
+  if (::pipe2(fds, O_CLOEXEC) != 0) {
+    return failed(DecodeStatus::kSpawnFailed,
+                  std::string("cannot make the decoder's pipe: ") + std::strerror(errno));
+  }
+  ::fcntl(fds[0], F_SETPIPE_SZ, kPipeBytes);  // best effort: a smaller pipe is only slower
+  posix_spawn_file_actions_t actions;
+  posix_spawnattr_t attr;
+  posix_spawn_file_actions_init(&actions);
+  posix_spawn_file_actions_addopen(&actions, 0, "/dev/null", O_RDONLY, 0);
+  posix_spawn_file_actions_adddup2(&actions, fds[1], 1);
+#if defined(__GLIBC__) && (__GLIBC__ > 2 || (__GLIBC__ == 2 && __GLIBC_MINOR__ >= 34))
+  // Nothing else of ours (files other threads opened without O_CLOEXEC) reaches the child.
+  posix_spawn_file_actions_addclosefrom_np(&actions, 3);
+#endif
+  posix_spawnattr_init(&attr);
+  sigset_t none, all;
+  sigemptyset(&none);
+  sigfillset(&all);
+  posix_spawnattr_setsigmask(&attr, &none);
+  posix_spawnattr_setsigdefault(&attr, &all);
+  posix_spawnattr_setflags(&attr, POSIX_SPAWN_SETSIGMASK | POSIX_SPAWN_SETSIGDEF);
+  pid_t pid = -1;
+  const int spawn_error =
+      ::posix_spawn(&pid, exe.c_str(), &actions, &attr, argv.data(), envp.data());
+  posix_spawn_file_actions_destroy(&actions);
+  posix_spawnattr_destroy(&attr);
+  ::close(fds[1]);
+  if (spawn_error != 0) {
+    ::close(fds[0]);
+    return failed(DecodeStatus::kSpawnFailed,
+                  "cannot start the decoder " + exe + ": " + std::strerror(spawn_error));
+  }
+
+  const auto t0 = Clock::now();
+  const auto deadline = t0 + std::chrono::duration_cast<Clock::duration>(
+                                 std::chrono::duration<double>(options.time_limit_s));
+  read_decoded_flash(fds[0], options.time_limit_s, telemetry_path.has_value(), &result);
+  ::close(fds[0]);
+  int status = 0;
+  bool timed_out = result.status == DecodeStatus::kTimedOut;
+  const bool malformed = result.status == DecodeStatus::kMalformed;
+  if (timed_out || malformed) {
+    // A child that is already exiting keeps its own status (a crash stays a crash).
+    kill_and_reap(pid, &status);
+  } else if (!wait_child(pid, true, deadline, &status)) {
+    kill_and_reap(pid, &status);
+    timed_out = true;
+  }
+  // What happened, most telling first: a signal of the child's own (a crash stays a crash even
+  // when its output is cut short), our kill at the deadline, our kill of a child whose output was
+  // malformed, exit statuses that are not the decoder's own (a sanitizer's, a foreign program's),
+  // then the decoder's statuses, which must agree with the record that came.
+  if (WIFSIGNALED(status) && WTERMSIG(status) != SIGKILL) {
+    const int sig = WTERMSIG(status);
+    return failed(DecodeStatus::kCrashed,
+                  "decoder crashed (signal " + std::to_string(sig) + ", " + signal_name(sig) + ")");
+  }
+  if (timed_out) {
+    return failed(DecodeStatus::kTimedOut,
+                  "decoder timed out after " + seconds_text(options.time_limit_s) + " s");
+  }
+  const std::string bad_data = "decoder returned malformed data (" + result.message + ")";
+  if (WIFSIGNALED(status)) {
+    if (malformed) return failed(DecodeStatus::kMalformed, bad_data);
+    return failed(DecodeStatus::kCrashed, "decoder was killed (signal 9, SIGKILL)");
+  }
+  const int code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+  if (code == kDecoderExitOutOfMemory) {
+    return failed(DecodeStatus::kOutOfMemory, "decoder ran out of memory (limit " +
+                                                  std::to_string(options.memory_limit_bytes >> 20) +
+                                                  " MiB)");
+  }
+  if (code == kDecoderExitUsage) {
+    return failed(DecodeStatus::kInternal,
+                  "decoder " + exe + " refused its arguments (exit status 64)");
+  }
+  if (code != kDecoderExitOk && code != kDecoderExitInputError && code != kDecoderExitInternal) {
+    return failed(DecodeStatus::kCrashed,
+                  "decoder failed (exit status " + std::to_string(code) + ")");
+  }
+  if (malformed) return failed(DecodeStatus::kMalformed, bad_data);
+  const bool consistent =
+      (code == kDecoderExitOk && result.status == DecodeStatus::kOk) ||
+      (code == kDecoderExitInputError && result.status == DecodeStatus::kBadInput) ||
+      (code == kDecoderExitInternal && result.status == DecodeStatus::kInternal);
+  if (!consistent) {
+    return failed(DecodeStatus::kMalformed, "decoder returned malformed data (exit status " +
+                                                std::to_string(code) + " with a " +
+                                                to_string(result.status) + " record)");
+  }
+  if (result.status == DecodeStatus::kInternal) {
+    return failed(DecodeStatus::kInternal, "decoder failed: " + result.message);
+  }
+  return result;
+}
+
+DecodedFlash decode_flash(const std::string& frames_path,
+                          const std::optional<std::string>& telemetry_path,
+                          const IsolationOptions& options) {
+  DecodedFlash d;
+  if (!options.enabled) {
+    d.frames = lidar::read_flash_frames(frames_path);
+    if (telemetry_path) d.telemetry = lidar::read_telemetry_csv(*telemetry_path);
+    return d;
+  }
+  FlashDecodeResult r = decode_flash_isolated(frames_path, telemetry_path, options);
+  switch (r.status) {
+    case DecodeStatus::kOk:
+      d.frames = std::move(r.frames);
+      d.telemetry = std::move(r.telemetry);
+      return d;
+    case DecodeStatus::kBadInput:
+      throw lidar::InputError(r.input_error_path, r.input_error_where, r.input_error_message);
+    case DecodeStatus::kInternal:
+    case DecodeStatus::kSpawnFailed:
+      throw std::runtime_error(r.message);
+    default:
+      // r.message is "FRAMES_PATH: what happened": the same text as InputError's what().
+      throw lidar::InputError(frames_path, "", r.message.substr(frames_path.size() + 2));
+  }
+}
+
+}  // namespace xcal::pipelines

@@ -1,0 +1,117 @@
+// Decoding a flash scan's files (HDF5 frames, telemetry CSV) in a child process with memory and
+// time limits, so that a damaged file that makes libhdf5 crash, hang or allocate without bound
+// fails that scan instead of the whole run. The child is a fresh process (the xcal executable's
+// hidden `decode-flash` subcommand, spawned, never forked from the multithreaded parent); it
+// sends the decoded arrays back through a pipe in a small versioned framing that the parent
+// checks in full before it trusts a byte of it. See docs/pipeline.md and docs/formats.md.
+#pragma once
+
+#include <cstddef>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "lidar/flash_frames.hpp"
+#include "lidar/telemetry.hpp"
+
+namespace xcal::pipelines {
+
+/// Limits of the decoder child. Defaults documented in docs/pipeline.md.
+struct IsolationOptions {
+  /// false: decode in this process (debugging, `xcal run --no-isolation`); same results.
+  bool enabled = true;
+  /// RLIMIT_AS of the child, bytes; 0: none. The largest file the reader accepts (2^28 pixel
+  /// samples, 1.6 GB of arrays) decodes within the default with room for libhdf5's buffers.
+  std::size_t memory_limit_bytes = std::size_t{4} << 30;
+  /// Wall-clock limit of one decode, seconds; the child is killed (SIGKILL) when it is reached.
+  /// The 7200-frame benchmark file decodes in 0.3 s; the default leaves room for a loaded host.
+  double time_limit_s = 120.0;
+  /// The program spawned with `decode-flash` arguments; "" means /proc/self/exe (the running
+  /// xcal). Tests name the xcal executable (XCAL_EXE) here.
+  std::string executable;
+  /// One message per broken rule, e.g. "time_limit_s = 0: must be > 0".
+  std::vector<std::string> validate() const;
+};
+
+/// How a decode ended.
+enum class DecodeStatus {
+  kOk,           ///< frames (and telemetry) decoded and checked
+  kBadInput,     ///< the decoder refused the file cleanly: input_error_* hold its InputError
+  kCrashed,      ///< the child died by a signal or exited with an unexpected status
+  kOutOfMemory,  ///< the child ran out of memory under its limit
+  kTimedOut,     ///< the child was killed at the time limit
+  kMalformed,    ///< the child's output is not a complete, consistent framing
+  kInternal,     ///< the child failed with an internal error (message from the child)
+  kSpawnFailed,  ///< the child could not be started (no executable, no pipe)
+};
+
+/// Human words for a status ("ok", "bad input", "crashed", ...).
+const char* to_string(DecodeStatus status);
+
+struct FlashDecodeResult {
+  DecodeStatus status = DecodeStatus::kSpawnFailed;
+  /// "" when ok; else "PATH: what happened", e.g. "lidar/gnc1_1.h5: decoder crashed (signal
+  /// 11, SIGSEGV)"; for kBadInput the child's InputError what(), unchanged.
+  std::string message;
+  lidar::FlashFrames frames;                   ///< when ok, validate() is empty
+  std::vector<lidar::TelemetryRow> telemetry;  ///< when ok and a telemetry file was given
+  std::string input_error_path;                ///< kBadInput: InputError::path()
+  std::string input_error_where;               ///< kBadInput: InputError::where()
+  std::string input_error_message;             ///< kBadInput: the message after PATH:WHERE:
+  bool ok() const { return status == DecodeStatus::kOk; }
+};
+
+/// Decodes `frames_path` (and `telemetry_path` when given) in a child process under `options`'
+/// limits, never throwing for anything the child does: read status and message. Reads the
+/// frames first and the telemetry only when they decoded, as the in-process readers would.
+/// Throws std::invalid_argument when options.validate() is not empty.
+FlashDecodeResult decode_flash_isolated(const std::string& frames_path,
+                                        const std::optional<std::string>& telemetry_path,
+                                        const IsolationOptions& options);
+
+/// A flash scan's decoded files, for the pipeline.
+struct DecodedFlash {
+  lidar::FlashFrames frames;
+  std::vector<lidar::TelemetryRow> telemetry;  ///< empty without a telemetry file
+};
+
+/// The pipeline's decode: isolated when options.enabled, else lidar::read_flash_frames and
+/// lidar::read_telemetry_csv in this process. Throws lidar::InputError: the reader's own
+/// (path, where and message unchanged) for a file it refuses, and InputError(frames_path, "",
+/// "decoder crashed (signal 11, SIGSEGV)" / "decoder ran out of memory (limit 4096 MiB)" /
+/// "decoder timed out after 120 s" / "decoder returned malformed data (...)") for the rest;
+/// std::runtime_error for kInternal and kSpawnFailed (an internal failure of xcal).
+DecodedFlash decode_flash(const std::string& frames_path,
+                          const std::optional<std::string>& telemetry_path,
+                          const IsolationOptions& options);
+
+/// Exit statuses of the decoder child.
+inline constexpr int kDecoderExitOk = 0;
+inline constexpr int kDecoderExitInputError = 2;
+inline constexpr int kDecoderExitOutOfMemory = 3;
+inline constexpr int kDecoderExitInternal = 4;
+inline constexpr int kDecoderExitUsage = 64;
+
+/// The child's side, for `xcal decode-flash [--memory-limit-bytes N] FRAMES [TELEMETRY]`
+/// (argv[1] is "decode-flash"; not in --help): applies the memory limit, RLIMIT_CORE 0 and
+/// death with the parent to itself, decodes, and writes the framing to the original stdout
+/// (stray output of libraries goes to stderr). Returns the exit status. `before_decode`, when
+/// given, runs after the limits are set, inside the decoder's error handling, with the framing's
+/// file descriptor and the paths (test builds inject faults there).
+using DecoderHook = void (*)(int out_fd, const std::vector<std::string>& paths);
+int flash_decoder_main(int argc, char** argv, DecoderHook before_decode = nullptr);
+
+/// Writes the framing of a decoded scan to `fd` (docs/formats.md, "Isolated decoding"). Returns
+/// false when the write fails (the parent went away).
+bool write_decoded_flash(int fd, const lidar::FlashFrames& frames,
+                         const std::vector<lidar::TelemetryRow>* telemetry);
+
+/// Reads and checks one framing from `fd` until end of file, for at most `time_limit_s` (<= 0:
+/// no limit); `expect_telemetry`: whether the frames must come with telemetry rows. Sets
+/// `result` status kOk with frames/telemetry, kBadInput with the input_error_* parts, kInternal
+/// with message, or kMalformed / kTimedOut with a message saying what is wrong (without the
+/// file: the caller adds it). Public for the tests of the framing.
+void read_decoded_flash(int fd, double time_limit_s, bool expect_telemetry,
+                        FlashDecodeResult* result);
+
+}  // namespace xcal::pipelines
