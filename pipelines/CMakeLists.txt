@@ -17,6 +17,12 @@ target_compile_definitions(xcal_pipelines PRIVATE XCAL_SCRIPTS_DIR="${PROJECT_SO
 
 add_executable(xcal main.cpp)
 target_link_libraries(xcal PRIVATE xcal_pipelines CLI11::CLI11 fmt::fmt TBB::tbb)
+# The flash decoder child of `xcal run` (pipelines/isolated_decode.hpp), beside xcal: only what
+# decoding needs (--as-needed drops the libraries no object uses), so that it starts fast.
+add_executable(xcal-decode-flash decoder/main.cpp isolated_decode.cpp)
+target_link_libraries(xcal-decode-flash PRIVATE xcal_lidar)
+target_link_options(xcal-decode-flash PRIVATE -Wl,--as-needed)
+add_dependencies(xcal xcal-decode-flash)
 
 if(XCAL_BUILD_BENCHMARKS)
   add_subdirectory(bench)

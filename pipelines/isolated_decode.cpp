@@ -20,6 +20,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
+#include <filesystem>
 #include <new>
 #include <stdexcept>
 #include <thread>
@@ -32,6 +33,7 @@ namespace xcal::pipelines {
 namespace {
 
 using Clock = std::chrono::steady_clock;
+namespace fs = std::filesystem;
 
 // The framing (docs/formats.md, "Isolated decoding"): native byte order (parent and child are
 // the same build on the same host), a 16-byte head, a body by kind, a 16-byte tail that repeats
@@ -399,6 +401,20 @@ void kill_and_reap(pid_t pid, int* status) {
 
 }  // namespace
 
+std::string decoder_executable(const IsolationOptions& options) {
+  if (!options.executable.empty()) return options.executable;
+  static const std::string resolved = [] {
+    std::error_code ec;
+    const fs::path self = fs::read_symlink("/proc/self/exe", ec);
+    if (!ec) {
+      const fs::path beside = self.parent_path() / kDecoderExecutableName;
+      if (::access(beside.c_str(), X_OK) == 0) return beside.string();
+    }
+    return std::string("/proc/self/exe");
+  }();
+  return resolved;
+}
+
 std::vector<std::string> IsolationOptions::validate() const {
   std::vector<std::string> errors;
   if (!(time_limit_s > 0) || !std::isfinite(time_limit_s) || time_limit_s > 1e6) {
@@ -555,7 +571,7 @@ FlashDecodeResult decode_flash_isolated(const std::string& frames_path,
     result.telemetry.clear();
     return result;
   };
-  const std::string exe = options.executable.empty() ? "/proc/self/exe" : options.executable;
+  const std::string exe = decoder_executable(options);
   std::vector<std::string> args = {exe, "decode-flash"};
   if (options.memory_limit_bytes > 0) {
     args.push_back("--memory-limit-bytes");

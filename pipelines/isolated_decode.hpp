@@ -26,8 +26,9 @@ struct IsolationOptions {
   /// Wall-clock limit of one decode, seconds; the child is killed (SIGKILL) when it is reached.
   /// The 7200-frame benchmark file decodes in 0.3 s; the default leaves room for a loaded host.
   double time_limit_s = 120.0;
-  /// The program spawned with `decode-flash` arguments; "" means /proc/self/exe (the running
-  /// xcal). Tests name the xcal executable (XCAL_EXE) here.
+  /// The program spawned with `decode-flash` arguments. "": xcal-decode-flash beside the running
+  /// executable when it is there (it starts in milliseconds), else the running executable itself
+  /// (/proc/self/exe: xcal's hidden subcommand). Tests name the xcal executable (XCAL_EXE).
   std::string executable;
   /// One message per broken rule, e.g. "time_limit_s = 0: must be > 0".
   std::vector<std::string> validate() const;
@@ -44,6 +45,12 @@ enum class DecodeStatus {
   kInternal,     ///< the child failed with an internal error (message from the child)
   kSpawnFailed,  ///< the child could not be started (no executable, no pipe)
 };
+
+/// The lean decoder executable's file name (pipelines/decoder/main.cpp), installed beside xcal.
+inline constexpr const char* kDecoderExecutableName = "xcal-decode-flash";
+
+/// The program decode_flash_isolated spawns for `options` (see IsolationOptions::executable).
+std::string decoder_executable(const IsolationOptions& options);
 
 /// Human words for a status ("ok", "bad input", "crashed", ...).
 const char* to_string(DecodeStatus status);

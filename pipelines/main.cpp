@@ -113,6 +113,9 @@ int main(int argc, char** argv) {
   simulate->add_option("--out", sim.out_dir, "output folder (created)")->required();
 
   xcal::pipelines::RunOptions run;
+#ifdef XCAL_DECODER_FAULT_INJECTION
+  run.decoder.executable = "/proc/self/exe";  // this test build's own child, which obeys
+#endif
   auto* run_cmd = app.add_subcommand("run", "calibrate a campaign");
   run_cmd->add_option("campaign", run.campaign_path, "campaign.toml")->required();
   run_cmd->add_option("--out", run.out_dir, "output folder (created)")->required();

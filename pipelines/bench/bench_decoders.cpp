@@ -71,6 +71,14 @@ std::string xcal_exe() {
   const char* env = std::getenv("XCAL_EXE");
   return env ? env : "";
 }
+// What `xcal run` spawns: xcal-decode-flash beside xcal, else xcal itself.
+// XCAL_BENCH_DECODER names another (e.g. the xcal executable, to compare).
+std::string decoder_exe() {
+  if (const char* env = std::getenv("XCAL_BENCH_DECODER")) return env;
+  const fs::path beside =
+      fs::path(xcal_exe()).parent_path() / xcal::pipelines::kDecoderExecutableName;
+  return fs::exists(beside) ? beside.string() : xcal_exe();
+}
 bool all_flash_isolated() {
   const char* env = std::getenv("XCAL_BENCH_FLASH_ISOLATED");
   return env != nullptr && std::string(env) == "1" && !xcal_exe().empty();
@@ -78,7 +86,7 @@ bool all_flash_isolated() {
 FlashFrames read_flash(const std::string& path, bool isolated) {
   if (!isolated) return read_flash_frames(path);
   xcal::pipelines::IsolationOptions o;
-  o.executable = xcal_exe();
+  o.executable = decoder_exe();
   return xcal::pipelines::decode_flash(path, std::nullopt, o).frames;
 }
 
@@ -336,7 +344,7 @@ int main(int argc, char** argv) {
       "flash_read_s=%.3f flash_to_shots_ns_per_shot=%.0f flash_repeat_s=%.3f "
       "flash_repeat_to_shots_ns_per_shot=%.0f flash_bytes_per_shot=%.1f flash_uncompressed_s=%.3f "
       "peak_rss_mb=%.0f load_avg_1min=%.1f flash_isolated=%d flash_warm_s=%.3f "
-      "flash_warm_isolated_s=%.3f isolation_overhead_pct=%.1f\n",
+      "flash_warm_isolated_s=%.3f isolation_overhead_pct=%.1f decoder=%s\n",
       ola_rate, flash_rate, g.table_bytes_per_shot, g.ola_s, g.ola_1thread_s,
       g.ola_1thread_s / g.ola_s, g.naive_records / g.naive_s,
       ola_rate / (g.naive_records / g.naive_s), g.naive_bytes_per_record, g.rss_bytes_per_shot,
@@ -344,6 +352,7 @@ int main(int argc, char** argv) {
       g.flash_repeat_s, 1e9 * (g.flash_repeat_s - g.flash_repeat_read_s) / g.flash_shots,
       g.flash_bytes_per_shot, g.flash_raw_s, max_rss_kb() / 1024.0, load_1min,
       all_flash_isolated() ? 1 : 0, median(g.warm_in_process_s), median(g.warm_isolated_s),
-      100.0 * (median(g.warm_isolated_s) / median(g.warm_in_process_s) - 1.0));
+      100.0 * (median(g.warm_isolated_s) / median(g.warm_in_process_s) - 1.0),
+      fs::path(decoder_exe()).filename().c_str());
   return 0;
 }

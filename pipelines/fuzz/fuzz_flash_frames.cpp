@@ -92,6 +92,7 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   pipelines::IsolationOptions options;
   options.memory_limit_bytes = 0;  // AddressSanitizer maps terabytes of shadow: no RLIMIT_AS
   options.time_limit_s = kChildTimeLimitS;
+  options.executable = "/proc/self/exe";  // this fuzzer, ASan and all
   const pipelines::FlashDecodeResult r =
       pipelines::decode_flash_isolated(path, std::nullopt, options);
   switch (r.status) {

@@ -243,7 +243,7 @@ INSTANTIATE_TEST_SUITE_P(
     Faults, IsolatedRunFault,
     ::testing::Values(Fault{"segv", 1, "", "decoder crashed (signal 11, SIGSEGV)"},
                       Fault{"abort", 2, "", "decoder crashed (signal 6, SIGABRT)"},
-                      Fault{"hang", 1, "--decoder-timeout-s 2", "decoder timed out after 2 s"},
+                      Fault{"hang", 1, "--decoder-timeout-s 10", "decoder timed out after 10 s"},
                       Fault{"alloc", 2, "--decoder-memory-mb 1024",
                             "decoder ran out of memory (limit 1024 MiB)"},
                       Fault{"garbage", 1, "", "decoder returned malformed data"}),
