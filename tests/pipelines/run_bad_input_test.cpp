@@ -16,7 +16,6 @@
 //      the test's own folder are unchanged by a run.
 // Five `xcal run`s in all (the one of (a) stops at the campaign file).
 #include <fcntl.h>
-#include <gtest/gtest.h>
 #include <sys/file.h>
 #include <sys/stat.h>
 #include <sys/wait.h>
@@ -31,11 +30,13 @@
 #include <functional>
 #include <limits>
 #include <map>
-#include <nlohmann/json.hpp>
 #include <set>
 #include <sstream>
 #include <string>
 #include <vector>
+
+#include <gtest/gtest.h>
+#include <nlohmann/json.hpp>
 
 #include "lidar/flash_frames.hpp"
 #include "lidar/telemetry.hpp"
@@ -96,8 +97,7 @@ std::map<std::string, std::string> listing(const fs::path& dir) {
     struct stat st {};
     ::lstat(e.path().c_str(), &st);
     std::string what = S_ISDIR(st.st_mode) ? "dir" : std::to_string(st.st_size) + " bytes";
-    what +=
-        " mtime " + std::to_string(st.st_mtim.tv_sec) + "." + std::to_string(st.st_mtim.tv_nsec);
+    what += " mtime " + std::to_string(st.st_mtim.tv_sec) + "." + std::to_string(st.st_mtim.tv_nsec);
     m[fs::relative(e.path(), dir).string()] = what;
   }
   return m;
@@ -108,10 +108,8 @@ std::string diff(const std::map<std::string, std::string>& before,
   std::string d;
   for (const auto& [k, v] : after) {
     auto it = before.find(k);
-    if (it == before.end())
-      d += "  new: " + k + "\n";
-    else if (it->second != v)
-      d += "  changed: " + k + " (" + it->second + " -> " + v + ")\n";
+    if (it == before.end()) d += "  new: " + k + "\n";
+    else if (it->second != v) d += "  changed: " + k + " (" + it->second + " -> " + v + ")\n";
   }
   for (const auto& [k, v] : before) {
     if (!after.count(k)) d += "  removed: " + k + "\n";
@@ -126,10 +124,8 @@ std::string non_strict_token(const std::string& text) {
   for (std::size_t i = 0; i < text.size(); ++i) {
     const char ch = text[i];
     if (in_string) {
-      if (ch == '\\')
-        ++i;
-      else if (ch == '"')
-        in_string = false;
+      if (ch == '\\') ++i;
+      else if (ch == '"') in_string = false;
       continue;
     }
     if (ch == '"') {
@@ -196,7 +192,8 @@ int line_of(const fs::path& path, const std::string& needle) {
 // writer; the rest (epochs, windows, intensities) unchanged.
 void blank_frames(const fs::path& from, const fs::path& to) {
   lidar::FlashFrames frames = lidar::read_flash_frames(from.string());
-  std::fill(frames.range_m.begin(), frames.range_m.end(), std::numeric_limits<float>::quiet_NaN());
+  std::fill(frames.range_m.begin(), frames.range_m.end(),
+            std::numeric_limits<float>::quiet_NaN());
   lidar::write_flash_frames(to.string(), frames);
 }
 
@@ -222,8 +219,7 @@ class RunBadInput : public ::testing::Test {
       fs::remove_all(campaign_, ec);
       Command sim;
       const std::string cmd = sh_quote(xcal_exe()) + " simulate --preset quick --seed 11 --out " +
-                              sh_quote(campaign_) + " >" + sh_quote(cache / "simulate.log") +
-                              " 2>&1";
+                              sh_quote(campaign_) + " >" + sh_quote(cache / "simulate.log") + " 2>&1";
       const int rc = std::system(cmd.c_str());
       sim_status_ = (rc != -1 && WIFEXITED(rc)) ? WEXITSTATUS(rc) : -1;
       sim_output_ = slurp(cache / "simulate.log");
@@ -255,19 +251,17 @@ class RunBadInput : public ::testing::Test {
     const fs::path out = root_ / name;
     const auto campaign_before = listing(root_ / "campaign");
     std::set<std::string> top_before;
-    for (const auto& e : fs::directory_iterator(root_))
-      top_before.insert(e.path().filename().string());
-    const Command c =
-        run_xcal("run " + sh_quote(toml_) + " --out " + sh_quote(out) + " --no-figures " + extra,
-                 root_ / "cwd", root_ / "tmp", root_ / "logs" / name);
+    for (const auto& e : fs::directory_iterator(root_)) top_before.insert(e.path().filename().string());
+    const Command c = run_xcal("run " + sh_quote(toml_) + " --out " + sh_quote(out) +
+                                   " --no-figures " + extra,
+                               root_ / "cwd", root_ / "tmp", root_ / "logs" / name);
     // (f) nothing outside OUT.
     EXPECT_EQ(diff(campaign_before, listing(root_ / "campaign")), "")
         << name << ": the campaign folder changed";
     EXPECT_TRUE(fs::is_empty(root_ / "cwd")) << name << ": wrote into the working directory";
     EXPECT_TRUE(fs::is_empty(root_ / "tmp")) << name << ": left files in TMPDIR";
     std::set<std::string> top_after;
-    for (const auto& e : fs::directory_iterator(root_))
-      top_after.insert(e.path().filename().string());
+    for (const auto& e : fs::directory_iterator(root_)) top_after.insert(e.path().filename().string());
     top_before.insert(name);
     for (const auto& n : top_after) {
       EXPECT_TRUE(top_before.count(n)) << name << ": wrote " << (root_ / n) << " outside OUT";
@@ -348,9 +342,8 @@ TEST_F(RunBadInput, FlashScanWithoutAnyReturnFailsInWordsAndTheRunSucceeds) {
   // reports ranges (it disagrees with the frames: a warning, not an error).
   blank_frames(lidar / "gnc2_1.h5", lidar / "gnc2_9.h5");
   std::string toml = slurp(toml_);
-  toml +=
-      "\n[[scan]]\nid = \"GNC-2-9\"\ninstrument = \"GNC-2\"\nframes = \"lidar/gnc2_9.h5\"\n"
-      "telemetry = \"lidar/gnc2_1_telemetry.csv\"\n";
+  toml += "\n[[scan]]\nid = \"GNC-2-9\"\ninstrument = \"GNC-2\"\nframes = \"lidar/gnc2_9.h5\"\n"
+          "telemetry = \"lidar/gnc2_1_telemetry.csv\"\n";
   spit(toml_, toml);
 
   const Command c = run("out");
