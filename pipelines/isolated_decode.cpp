@@ -1,12 +1,14 @@
 // The isolated flash decoder: the parent spawns the child (posix_spawn: no fork of the
-// multithreaded parent), reads and checks the framing, waits with a deadline and turns the
-// child's end into a status; the child applies its limits, decodes and writes the framing.
+// multithreaded parent), waits for it with a deadline, reads and checks the framing it left in
+// a memory file and turns the child's end into a status; the child applies its limits, decodes
+// and writes the framing.
 #include "pipelines/isolated_decode.hpp"
 
 #include <fcntl.h>
 #include <poll.h>
 #include <signal.h>
 #include <spawn.h>
+#include <sys/mman.h>
 #include <sys/prctl.h>
 #include <sys/resource.h>
 #include <sys/syscall.h>
@@ -54,9 +56,11 @@ constexpr std::uint64_t kMaxPixelsPerFrame = 65536;
 constexpr std::uint64_t kMaxTelemetryRows = std::uint64_t{1} << 26;
 constexpr std::uint32_t kMaxStringBytes = 1u << 16;
 
-// Pipe capacity asked for (the default 64 KiB costs a context switch per 64 KiB).
-constexpr int kPipeBytes = 1 << 20;
-// Grace after end of file for the child to be reaped before the deadline logic takes over.
+// The largest framing of frames the parent accepts (the bounds above): the child's
+// RLIMIT_FSIZE, so that a runaway child cannot fill memory through its output file.
+constexpr std::uint64_t kMaxFramingBytes = 16 + 40 + kMaxStringBytes + kMaxFrames * 19 +
+                                           kMaxPixelSamples * 6 + kMaxTelemetryRows * 24 + 16;
+// The waitpid polling step on kernels without pidfds (before 5.3).
 constexpr auto kPollStep = std::chrono::milliseconds(1);
 
 struct Head {
@@ -339,6 +343,8 @@ const char* signal_name(int sig) {
       return "SIGTRAP";
     case SIGPIPE:
       return "SIGPIPE";
+    case SIGXFSZ:
+      return "SIGXFSZ";
     case SIGXCPU:
       return "SIGXCPU";
     case SIGSYS:
@@ -524,6 +530,8 @@ int flash_decoder_main(int argc, char** argv, DecoderHook before_decode) {
   ::prctl(PR_SET_PDEATHSIG, SIGKILL);
   const rlimit no_core{0, 0};
   ::setrlimit(RLIMIT_CORE, &no_core);
+  const rlimit output{kMaxFramingBytes, kMaxFramingBytes};
+  ::setrlimit(RLIMIT_FSIZE, &output);
   if (memory_limit_bytes > 0) {
     const rlimit as{memory_limit_bytes, memory_limit_bytes};
     if (::setrlimit(RLIMIT_AS, &as) != 0) {
@@ -594,19 +602,20 @@ FlashDecodeResult decode_flash_isolated(const std::string& frames_path,
   if (!tuned) envp.push_back(tuned_var.data());
   envp.push_back(nullptr);
 
-  // Both ends close-on-exec, so that a decoder spawned at the same time for another scan does
-  // not inherit this pipe (its end of file would then wait for that other child).
-  int fds[2];
-  if (::pipe2(fds, O_CLOEXEC) != 0) {
+  // The child's stdout is an anonymous memory file, read when the child has ended: the child
+  // runs through without waiting for us (a pipe made child and parent take turns every pipe's
+  // worth, which on a loaded machine cost a scheduler wait each: 3x the decode). Close-on-exec,
+  // so that a decoder spawned at the same time for another scan does not inherit it.
+  const int out = ::memfd_create("xcal-decode-flash", MFD_CLOEXEC);
+  if (out < 0) {
     return failed(DecodeStatus::kSpawnFailed,
-                  std::string("cannot make the decoder's pipe: ") + std::strerror(errno));
+                  std::string("cannot make the decoder's output file: ") + std::strerror(errno));
   }
-  ::fcntl(fds[0], F_SETPIPE_SZ, kPipeBytes);  // best effort: a smaller pipe is only slower
   posix_spawn_file_actions_t actions;
   posix_spawnattr_t attr;
   posix_spawn_file_actions_init(&actions);
   posix_spawn_file_actions_addopen(&actions, 0, "/dev/null", O_RDONLY, 0);
-  posix_spawn_file_actions_adddup2(&actions, fds[1], 1);
+  posix_spawn_file_actions_adddup2(&actions, out, 1);
 #if defined(__GLIBC__) && (__GLIBC__ > 2 || (__GLIBC__ == 2 && __GLIBC_MINOR__ >= 34))
   // Nothing else of ours (files other threads opened without O_CLOEXEC) reaches the child.
   posix_spawn_file_actions_addclosefrom_np(&actions, 3);
@@ -619,36 +628,35 @@ FlashDecodeResult decode_flash_isolated(const std::string& frames_path,
   posix_spawnattr_setsigdefault(&attr, &all);
   posix_spawnattr_setflags(&attr, POSIX_SPAWN_SETSIGMASK | POSIX_SPAWN_SETSIGDEF);
   pid_t pid = -1;
+  const auto t0 = Clock::now();
   const int spawn_error =
       ::posix_spawn(&pid, exe.c_str(), &actions, &attr, argv.data(), envp.data());
   posix_spawn_file_actions_destroy(&actions);
   posix_spawnattr_destroy(&attr);
-  ::close(fds[1]);
   if (spawn_error != 0) {
-    ::close(fds[0]);
+    ::close(out);
     return failed(DecodeStatus::kSpawnFailed,
                   "cannot start the decoder " + exe + ": " + std::strerror(spawn_error));
   }
-
-  const auto t0 = Clock::now();
   const auto deadline = t0 + std::chrono::duration_cast<Clock::duration>(
                                  std::chrono::duration<double>(options.time_limit_s));
-  read_decoded_flash(fds[0], options.time_limit_s, telemetry_path.has_value(), &result);
-  ::close(fds[0]);
   int status = 0;
-  bool timed_out = result.status == DecodeStatus::kTimedOut;
-  const bool malformed = result.status == DecodeStatus::kMalformed;
-  if (timed_out || malformed) {
-    // A child that is already exiting keeps its own status (a crash stays a crash).
-    kill_and_reap(pid, &status);
-  } else if (!wait_child(pid, true, deadline, &status)) {
+  bool timed_out = false;
+  if (!wait_child(pid, true, deadline, &status)) {
     kill_and_reap(pid, &status);
     timed_out = true;
   }
+  bool malformed = false;
+  if (!timed_out) {
+    ::lseek(out, 0, SEEK_SET);
+    read_decoded_flash(out, 0.0, telemetry_path.has_value(), &result);
+    malformed = result.status == DecodeStatus::kMalformed;
+  }
+  ::close(out);
   // What happened, most telling first: a signal of the child's own (a crash stays a crash even
-  // when its output is cut short), our kill at the deadline, our kill of a child whose output was
-  // malformed, exit statuses that are not the decoder's own (a sanitizer's, a foreign program's),
-  // then the decoder's statuses, which must agree with the record that came.
+  // when its output is cut short), our kill at the deadline, a kill by someone else (the
+  // kernel's out-of-memory killer), exit statuses that are not the decoder's own (a sanitizer's,
+  // a foreign program's), then the decoder's statuses, which must agree with the record.
   if (WIFSIGNALED(status) && WTERMSIG(status) != SIGKILL) {
     const int sig = WTERMSIG(status);
     return failed(DecodeStatus::kCrashed,
@@ -660,7 +668,6 @@ FlashDecodeResult decode_flash_isolated(const std::string& frames_path,
   }
   const std::string bad_data = "decoder returned malformed data (" + result.message + ")";
   if (WIFSIGNALED(status)) {
-    if (malformed) return failed(DecodeStatus::kMalformed, bad_data);
     return failed(DecodeStatus::kCrashed, "decoder was killed (signal 9, SIGKILL)");
   }
   const int code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;

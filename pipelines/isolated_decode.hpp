@@ -2,8 +2,9 @@
 // time limits, so that a damaged file that makes libhdf5 crash, hang or allocate without bound
 // fails that scan instead of the whole run. The child is a fresh process (the xcal executable's
 // hidden `decode-flash` subcommand, spawned, never forked from the multithreaded parent); it
-// sends the decoded arrays back through a pipe in a small versioned framing that the parent
-// checks in full before it trusts a byte of it. See docs/pipeline.md and docs/formats.md.
+// writes the decoded arrays to its stdout, an anonymous memory file (memfd), in a small versioned
+// framing that the parent checks in full before it trusts a byte of it. See docs/pipeline.md and
+// docs/formats.md.
 #pragma once
 
 #include <cstddef>
@@ -101,7 +102,8 @@ inline constexpr int kDecoderExitUsage = 64;
 
 /// The child's side, for `xcal decode-flash [--memory-limit-bytes N] FRAMES [TELEMETRY]`
 /// (argv[1] is "decode-flash"; not in --help): applies the memory limit, RLIMIT_CORE 0 and
-/// death with the parent to itself, decodes, and writes the framing to the original stdout
+/// death with the parent and RLIMIT_FSIZE (the largest framing) to itself, decodes, and writes
+/// the framing to the original stdout
 /// (stray output of libraries goes to stderr). Returns the exit status. `before_decode`, when
 /// given, runs after the limits are set, inside the decoder's error handling, with the framing's
 /// file descriptor and the paths (test builds inject faults there).
