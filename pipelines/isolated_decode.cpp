@@ -60,6 +60,12 @@ constexpr std::uint32_t kMaxStringBytes = 1u << 16;
 // RLIMIT_FSIZE, so that a runaway child cannot fill memory through its output file.
 constexpr std::uint64_t kMaxFramingBytes = 16 + 40 + kMaxStringBytes + kMaxFrames * 19 +
                                            kMaxPixelSamples * 6 + kMaxTelemetryRows * 24 + 16;
+// The child's allocator, unless the user set GLIBC_TUNABLES: its arrays from one heap backed by
+// transparent huge pages (no mmap per array), so that a fresh process faults its memory in 2 MiB
+// at a time: 4538 -> 1507 page faults and 0.13 -> 0.10 s of CPU for the quick campaign's 1500
+// frames (2026-12-17). The child's heap is its own; nothing it decodes depends on it.
+constexpr const char* kChildMallocTunables =
+    "glibc.malloc.hugetlb=1:glibc.malloc.mmap_max=0:glibc.malloc.top_pad=67108864";
 // The waitpid polling step on kernels without pidfds (before 5.3).
 constexpr auto kPollStep = std::chrono::milliseconds(1);
 
@@ -593,13 +599,16 @@ FlashDecodeResult decode_flash_isolated(const std::string& frames_path,
   // The child's environment: ours, with the allocator re-exec of main.cpp switched off (the
   // decoder is short-lived; its allocator does not change what it decodes).
   std::vector<char*> envp;
-  bool tuned = false;
+  bool tuned = false, tunables = false;
   for (char** e = environ; e && *e; ++e) {
     if (std::strncmp(*e, "XCAL_MALLOC_TUNED=", 18) == 0) tuned = true;
+    if (std::strncmp(*e, "GLIBC_TUNABLES=", 15) == 0) tunables = true;
     envp.push_back(*e);
   }
   std::string tuned_var = "XCAL_MALLOC_TUNED=1";
+  std::string tunables_var = std::string("GLIBC_TUNABLES=") + kChildMallocTunables;
   if (!tuned) envp.push_back(tuned_var.data());
+  if (!tunables) envp.push_back(tunables_var.data());
   envp.push_back(nullptr);
 
   // The child's stdout is an anonymous memory file, read when the child has ended: the child

@@ -16,6 +16,7 @@
 #include <cstring>
 #include <filesystem>
 #include <optional>
+#include <string>
 
 #include "lidar/errors.hpp"
 #include "lidar/flash_frames.hpp"
@@ -68,6 +69,11 @@ extern "C" int LLVMFuzzerInitialize(int* argc, char*** argv) {
   if (*argc >= 2 && std::strcmp((*argv)[1], "decode-flash") == 0) {
     std::exit(pipelines::flash_decoder_main(*argc, *argv));
   }
+  // The children's leaks are not findings (whatever a child does is contained): no leak check at
+  // their exit, which costs more than their decode.
+  const char* asan = std::getenv("ASAN_OPTIONS");
+  ::setenv("ASAN_OPTIONS",
+           ((asan ? std::string(asan) + ":" : std::string()) + "detect_leaks=0").c_str(), 1);
   const std::string seeds = xcal::fuzz::seed_dir_requested();
   if (!seeds.empty()) {
     std::filesystem::create_directories(seeds);

@@ -72,8 +72,15 @@ Command run_xcal(const std::string& exe, const fs::path& toml, const fs::path& o
   return c;
 }
 
-json report_of(const fs::path& out) {
-  json r = json::parse(slurp(out / "report.json"), nullptr, /*allow_exceptions=*/false);
+// report.json without "stages_s" (times) and with the campaign folder `from` written as `to`
+// (each test runs a copy of the campaign; the clean run read the cached one).
+json report_of(const fs::path& out, const std::string& from = "", const std::string& to = "") {
+  std::string text = slurp(out / "report.json");
+  for (std::size_t at = 0; !from.empty() && (at = text.find(from, at)) != std::string::npos;
+       at += to.size()) {
+    text.replace(at, from.size(), to);
+  }
+  json r = json::parse(text, nullptr, /*allow_exceptions=*/false);
   if (!r.is_discarded()) r.erase("stages_s");
   return r;
 }
@@ -172,7 +179,7 @@ class IsolatedRun : public ::testing::Test {
   // or (when `may_decode`) exactly as in the clean run. Returns how many failed.
   int expect_others_clean(const fs::path& out, const std::map<std::string, std::string>& failed,
                           bool may_decode) {
-    const json r = report_of(out);
+    const json r = report(out);
     EXPECT_FALSE(r.is_discarded()) << "no report.json in " << out;
     if (r.is_discarded()) return 0;
     EXPECT_EQ(r["scans"].size(), clean_["scans"].size());
@@ -196,6 +203,11 @@ class IsolatedRun : public ::testing::Test {
     return n_failed;
   }
 
+  // A report of this test's copy of the campaign, its paths written as the clean run's.
+  json report(const fs::path& out) const {
+    return report_of(out, (root_ / "campaign").string(), (cache_ / "campaign").string());
+  }
+
   static inline fs::path cache_;
   static inline std::string setup_error_;
   fs::path root_, toml_;
@@ -206,7 +218,7 @@ class IsolatedRun : public ::testing::Test {
 TEST_F(IsolatedRun, ResultsAreIdenticalWithAndWithoutIsolation) {
   const Command c = run_xcal(xcal_exe(), toml_, root_ / "out", "--no-isolation");
   ASSERT_EQ(c.status, 0) << c.log;
-  const json r = report_of(root_ / "out");
+  const json r = report(root_ / "out");
   EXPECT_TRUE(r == clean_) << json::diff(clean_, r).dump(1).substr(0, 4000);
   const auto a = csvs_of(cache_ / "clean"), b = csvs_of(root_ / "out");
   EXPECT_GT(a.size(), 4u);
@@ -234,7 +246,7 @@ TEST_P(IsolatedRunFault, FailsThatScanWithItsReasonAndLeavesTheOthersAsInTheClea
   const std::string id = flash_id_of(f.instrument);
   ASSERT_FALSE(id.empty());
   EXPECT_EQ(expect_others_clean(root_ / "out", {{id, h5.filename().string()}}, false), 1);
-  const std::string reason = scan_of(report_of(root_ / "out"), id).value("reason", "");
+  const std::string reason = scan_of(report(root_ / "out"), id).value("reason", "");
   EXPECT_NE(reason.find(f.reason), std::string::npos) << reason;
   EXPECT_NE(c.log.find(h5.filename().string() + ": " + f.reason), std::string::npos) << c.log;
 }
@@ -271,6 +283,18 @@ TEST_F(IsolatedRun, FuzzerCrashArtifactsFailTheirScanOnly) {
     EXPECT_EQ(c.log.find("internal failure"), std::string::npos) << c.log;
     EXPECT_EQ(expect_others_clean(out, failed, false), static_cast<int>(failed.size()))
         << artifacts[i];
+    // Refused by the reader, or a crash of the decoder contained (crash-79191a89.h5 segfaults
+    // the Release build's libhdf5).
+    const json r = report(out);
+    for (const auto& [id, file] : failed) {
+      const std::string reason = scan_of(r, id).value("reason", "");
+      EXPECT_EQ(reason.rfind("bad input: ", 0), 0u) << reason;
+      if (file == frames_of(1).filename().string() &&
+          artifacts[i].filename() == "crash-79191a89.h5") {
+        EXPECT_NE(reason.find("decoder crashed (signal 11, SIGSEGV)"), std::string::npos)
+            << reason;
+      }
+    }
     fs::copy(cache_ / "campaign" / "lidar", root_ / "campaign" / "lidar",
              fs::copy_options::overwrite_existing | fs::copy_options::recursive);
   }
