@@ -157,6 +157,14 @@ bool write_error(int fd, std::uint32_t kind, const std::string& path, const std:
          out.put(w.data(), w.size()) && out.put(m.data(), m.size()) && out.put_tail();
 }
 
+// The message part of an InputError's what() ("PATH[:WHERE]: MESSAGE").
+std::string message_of(const lidar::InputError& e) {
+  const std::string prefix = e.path() + (e.where().empty() ? "" : ":" + e.where()) + ": ";
+  std::string message = e.what();
+  if (message.compare(0, prefix.size(), prefix) == 0) message.erase(0, prefix.size());
+  return message;
+}
+
 // ---- reading (parent) ---------------------------------------------------------------------
 
 class Reader {
@@ -316,6 +324,9 @@ void read_error_body(Reader& in, std::uint32_t kind, FlashDecodeResult* result) 
     return;
   }
   if (kind == kKindInputError) {
+    // A damaged file's bytes can reach the reader's message (an attribute quoted as read).
+    where = printable_text(where);
+    message = printable_text(message);
     result->status = DecodeStatus::kBadInput;
     result->message = lidar::InputError(path, where, message).what();
     result->input_error_path = std::move(path);
@@ -323,7 +334,7 @@ void read_error_body(Reader& in, std::uint32_t kind, FlashDecodeResult* result) 
     result->input_error_message = std::move(message);
   } else {
     result->status = DecodeStatus::kInternal;
-    result->message = std::move(message);
+    result->message = printable_text(message);
   }
 }
 
@@ -412,6 +423,56 @@ void kill_and_reap(pid_t pid, int* status) {
 }
 
 }  // namespace
+
+std::string printable_text(const std::string& text) {
+  std::string out;
+  out.reserve(text.size());
+  const auto* p = reinterpret_cast<const unsigned char*>(text.data());
+  const std::size_t n = text.size();
+  auto escape = [&](unsigned char c) {
+    char buf[8];
+    std::snprintf(buf, sizeof buf, "\\x%02x", c);
+    out += buf;
+  };
+  for (std::size_t i = 0; i < n;) {
+    const unsigned char c = p[i];
+    if (c < 0x80) {
+      if (c < 0x20 || c == 0x7f)
+        escape(c);
+      else
+        out += static_cast<char>(c);
+      ++i;
+      continue;
+    }
+    // A well-formed UTF-8 sequence (RFC 3629: no overlongs, no surrogates, <= U+10FFFF).
+    std::size_t len = 0;
+    unsigned char lo = 0x80, hi = 0xbf;
+    if (c >= 0xc2 && c <= 0xdf)
+      len = 2;
+    else if (c >= 0xe0 && c <= 0xef) {
+      len = 3;
+      if (c == 0xe0) lo = 0xa0;
+      if (c == 0xed) hi = 0x9f;
+    } else if (c >= 0xf0 && c <= 0xf4) {
+      len = 4;
+      if (c == 0xf0) lo = 0x90;
+      if (c == 0xf4) hi = 0x8f;
+    }
+    bool ok = len > 0 && i + len <= n;
+    for (std::size_t k = 1; ok && k < len; ++k) {
+      const unsigned char b = p[i + k];
+      ok = k == 1 ? (b >= lo && b <= hi) : (b >= 0x80 && b <= 0xbf);
+    }
+    if (ok) {
+      out.append(text, i, len);
+      i += len;
+    } else {
+      escape(c);
+      ++i;
+    }
+  }
+  return out;
+}
 
 std::string decoder_executable(const IsolationOptions& options) {
   if (!options.executable.empty()) return options.executable;
@@ -557,11 +618,8 @@ int flash_decoder_main(int argc, char** argv, DecoderHook before_decode) {
     }
     return write_decoded_flash(out, frames, nullptr) ? kDecoderExitOk : kDecoderExitInternal;
   } catch (const lidar::InputError& e) {
-    // what() is "PATH[:WHERE]: MESSAGE"; the parent rebuilds the same InputError.
-    const std::string prefix = e.path() + (e.where().empty() ? "" : ":" + e.where()) + ": ";
-    std::string message = e.what();
-    if (message.compare(0, prefix.size(), prefix) == 0) message.erase(0, prefix.size());
-    write_error(out, kKindInputError, e.path(), e.where(), message);
+    // The parent rebuilds the same InputError from its parts.
+    write_error(out, kKindInputError, e.path(), e.where(), message_of(e));
     return kDecoderExitInputError;
   } catch (const std::bad_alloc&) {
     return kDecoderExitOutOfMemory;
@@ -714,8 +772,13 @@ DecodedFlash decode_flash(const std::string& frames_path,
                           const IsolationOptions& options) {
   DecodedFlash d;
   if (!options.enabled) {
-    d.frames = lidar::read_flash_frames(frames_path);
-    if (telemetry_path) d.telemetry = lidar::read_telemetry_csv(*telemetry_path);
+    try {
+      d.frames = lidar::read_flash_frames(frames_path);
+      if (telemetry_path) d.telemetry = lidar::read_telemetry_csv(*telemetry_path);
+    } catch (const lidar::InputError& e) {
+      // As the isolated decoder does: the same message either way.
+      throw lidar::InputError(e.path(), printable_text(e.where()), printable_text(message_of(e)));
+    }
     return d;
   }
   FlashDecodeResult r = decode_flash_isolated(frames_path, telemetry_path, options);

@@ -59,7 +59,8 @@ const char* to_string(DecodeStatus status);
 struct FlashDecodeResult {
   DecodeStatus status = DecodeStatus::kSpawnFailed;
   /// "" when ok; else "PATH: what happened", e.g. "lidar/gnc1_1.h5: decoder crashed (signal
-  /// 11, SIGSEGV)"; for kBadInput the child's InputError what(), unchanged.
+  /// 11, SIGSEGV)"; for kBadInput the child's InputError what() (place and message through
+  /// printable_text).
   std::string message;
   lidar::FlashFrames frames;                   ///< when ok, validate() is empty
   std::vector<lidar::TelemetryRow> telemetry;  ///< when ok and a telemetry file was given
@@ -92,6 +93,11 @@ struct DecodedFlash {
 DecodedFlash decode_flash(const std::string& frames_path,
                           const std::optional<std::string>& telemetry_path,
                           const IsolationOptions& options);
+
+/// `text` with every byte that is not part of well-formed UTF-8, and every control character,
+/// written as "\xNN": a damaged file's bytes quoted in a reader's message must not break the
+/// report (strict JSON) or the one-line error. Printable UTF-8 is unchanged.
+std::string printable_text(const std::string& text);
 
 /// Exit statuses of the decoder child.
 inline constexpr int kDecoderExitOk = 0;

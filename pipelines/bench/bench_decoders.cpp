@@ -61,7 +61,8 @@ struct Results {
   double naive_bytes_per_record = 0;
   double flash_read_s = 0, flash_raw_read_s = 0;  // read_flash_frames alone
   double flash_repeat_s = 0, flash_repeat_read_s = 0;
-  std::vector<double> warm_in_process_s, warm_isolated_s;  // alternating pairs
+  std::vector<double> warm_in_process_s, warm_isolated_s;          // alternating pairs, wall
+  std::vector<double> warm_in_process_cpu_s, warm_isolated_cpu_s;  // and CPU
 } g;
 
 // The isolated decoder (pipelines/isolated_decode.hpp) needs the xcal executable (XCAL_EXE,
@@ -260,11 +261,26 @@ void BM_FlashUncompressed(benchmark::State& state) {
 }
 // Warm memory, in-process and isolated in turn (the load of a shared machine drifts; pairs
 // see about the same): the cost of the child process, its start and the pipe.
+// CPU seconds of this process and its ended children (the decoder), user + system: on a
+// loaded machine the wall time mostly measures the other users.
+double cpu_s() {
+  double s = 0;
+  for (const int who : {RUSAGE_SELF, RUSAGE_CHILDREN}) {
+    rusage u{};
+    getrusage(who, &u);
+    s += u.ru_utime.tv_sec + u.ru_stime.tv_sec + 1e-6 * (u.ru_utime.tv_usec + u.ru_stime.tv_usec);
+  }
+  return s;
+}
 void BM_FlashWarmPair(benchmark::State& state) {
   const bool isolated = state.range(0) == 1;
   double s = 0, read_s = 0;
+  const double cpu0 = cpu_s();
   flash_decode(state, g_flash, s, read_s, isolated);
+  const double cpu = cpu_s() - cpu0;
+  state.counters["cpu_s"] = cpu;
   (isolated ? g.warm_isolated_s : g.warm_in_process_s).push_back(s);
+  (isolated ? g.warm_isolated_cpu_s : g.warm_in_process_cpu_s).push_back(cpu);
 }
 double median(std::vector<double> v) {
   if (v.empty()) return std::nan("");
@@ -344,7 +360,8 @@ int main(int argc, char** argv) {
       "flash_read_s=%.3f flash_to_shots_ns_per_shot=%.0f flash_repeat_s=%.3f "
       "flash_repeat_to_shots_ns_per_shot=%.0f flash_bytes_per_shot=%.1f flash_uncompressed_s=%.3f "
       "peak_rss_mb=%.0f load_avg_1min=%.1f flash_isolated=%d flash_warm_s=%.3f "
-      "flash_warm_isolated_s=%.3f isolation_overhead_pct=%.1f decoder=%s\n",
+      "flash_warm_isolated_s=%.3f isolation_overhead_pct=%.1f flash_warm_cpu_s=%.3f "
+      "flash_warm_isolated_cpu_s=%.3f isolation_cpu_overhead_pct=%.1f decoder=%s\n",
       ola_rate, flash_rate, g.table_bytes_per_shot, g.ola_s, g.ola_1thread_s,
       g.ola_1thread_s / g.ola_s, g.naive_records / g.naive_s,
       ola_rate / (g.naive_records / g.naive_s), g.naive_bytes_per_record, g.rss_bytes_per_shot,
@@ -353,6 +370,8 @@ int main(int argc, char** argv) {
       g.flash_bytes_per_shot, g.flash_raw_s, max_rss_kb() / 1024.0, load_1min,
       all_flash_isolated() ? 1 : 0, median(g.warm_in_process_s), median(g.warm_isolated_s),
       100.0 * (median(g.warm_isolated_s) / median(g.warm_in_process_s) - 1.0),
+      median(g.warm_in_process_cpu_s), median(g.warm_isolated_cpu_s),
+      100.0 * (median(g.warm_isolated_cpu_s) / median(g.warm_in_process_cpu_s) - 1.0),
       fs::path(decoder_exe()).filename().c_str());
   return 0;
 }

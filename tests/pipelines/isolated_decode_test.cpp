@@ -329,6 +329,19 @@ TEST(IsolatedDecode, MissingExecutableFailsToStartAndAForeignOneIsMalformed) {
       std::runtime_error);
 }
 
+TEST(IsolatedDecode, PrintableTextKeepsUtf8AndEscapesEverythingElse) {
+  using xcal::pipelines::printable_text;
+  const std::string utf8 = "GNC-1 \xc3\xa9 \xe2\x82\xac \xf0\x9d\x84\x9e";  // e-acute, euro, G clef
+  EXPECT_EQ(printable_text(utf8), utf8);
+  EXPECT_EQ(printable_text("a\x98z"), "a\\x98z");
+  EXPECT_EQ(printable_text("line\nnext\t"), "line\\x0anext\\x09");
+  EXPECT_EQ(printable_text("\xc0\xaf"), "\\xc0\\xaf");                    // overlong '/'
+  EXPECT_EQ(printable_text("\xed\xa0\x80"), "\\xed\\xa0\\x80");           // a surrogate
+  EXPECT_EQ(printable_text("\xe2\x82"), "\\xe2\\x82");                    // cut short
+  EXPECT_EQ(printable_text("\xf4\x90\x80\x80"), "\\xf4\\x90\\x80\\x80");  // > U+10FFFF
+  EXPECT_EQ(printable_text(std::string("a\0b", 3)), "a\\x00b");
+}
+
 TEST(IsolatedDecode, OptionsValidateNamesEveryBrokenRule) {
   IsolationOptions o;
   EXPECT_TRUE(o.validate().empty());

@@ -286,13 +286,13 @@ TEST_F(IsolatedRun, FuzzerCrashArtifactsFailTheirScanOnly) {
     // Refused by the reader, or a crash of the decoder contained (crash-79191a89.h5 segfaults
     // the Release build's libhdf5).
     const json r = report(out);
+    ASSERT_FALSE(r.is_discarded()) << artifacts[i] << ": no report.json";
     for (const auto& [id, file] : failed) {
       const std::string reason = scan_of(r, id).value("reason", "");
       EXPECT_EQ(reason.rfind("bad input: ", 0), 0u) << reason;
       if (file == frames_of(1).filename().string() &&
           artifacts[i].filename() == "crash-79191a89.h5") {
-        EXPECT_NE(reason.find("decoder crashed (signal 11, SIGSEGV)"), std::string::npos)
-            << reason;
+        EXPECT_NE(reason.find("decoder crashed (signal 11, SIGSEGV)"), std::string::npos) << reason;
       }
     }
     fs::copy(cache_ / "campaign" / "lidar", root_ / "campaign" / "lidar",
