@@ -20,6 +20,10 @@
 //   user's jobs): first call flash_s 0.67-1.42 s, median 1.04 -> 0.31-0.87 s, median 0.60
 //   (flash_to_shots_ns_per_shot median 114 -> 56); warm repeats 11-26 ns/shot either way; OLA
 //   unchanged (63 B/shot). The next 8 B/shot would be the epoch, also one per frame.
+// - isolated decoding (pipelines/isolated_decode.hpp, 2026-12-17, load 12-14, three runs each
+//   way alternating): flash_s median 5.28 s in-process, 6.84 s with XCAL_BENCH_FLASH_ISOLATED=1;
+//   warm pairs, CPU of parent and child: 0.31 -> 0.69 s (the child's start, its page faults, the
+//   44 MB through the memory file and out again). docs/performance.md has the table.
 #include <benchmark/benchmark.h>
 #include <sys/resource.h>
 #include <tbb/global_control.h>
