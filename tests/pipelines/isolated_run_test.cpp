@@ -283,17 +283,15 @@ TEST_F(IsolatedRun, FuzzerCrashArtifactsFailTheirScanOnly) {
     EXPECT_EQ(c.log.find("internal failure"), std::string::npos) << c.log;
     EXPECT_EQ(expect_others_clean(out, failed, false), static_cast<int>(failed.size()))
         << artifacts[i];
-    // Refused by the reader, or a crash of the decoder contained (crash-79191a89.h5 segfaults
-    // the Release build's libhdf5).
+    // Refused by the reader or a crash of the decoder contained, both "bad input: PATH: ...".
+    // Which one depends on the heap under libhdf5's out-of-bounds read (crash-79191a89.h5
+    // segfaults the Release xcal-decode-flash with glibc's default allocator, and is refused
+    // for its garbage epochs with the decoder's own heap tuning).
     const json r = report(out);
     ASSERT_FALSE(r.is_discarded()) << artifacts[i] << ": no report.json";
-    for (const auto& [id, file] : failed) {
-      const std::string reason = scan_of(r, id).value("reason", "");
+    for (const auto& entry : failed) {
+      const std::string reason = scan_of(r, entry.first).value("reason", "");
       EXPECT_EQ(reason.rfind("bad input: ", 0), 0u) << reason;
-      if (file == frames_of(1).filename().string() &&
-          artifacts[i].filename() == "crash-79191a89.h5") {
-        EXPECT_NE(reason.find("decoder crashed (signal 11, SIGSEGV)"), std::string::npos) << reason;
-      }
     }
     fs::copy(cache_ / "campaign" / "lidar", root_ / "campaign" / "lidar",
              fs::copy_options::overwrite_existing | fs::copy_options::recursive);
