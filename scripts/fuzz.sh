@@ -11,12 +11,13 @@
 # the HDF5 C API into well-formed files with hostile content, see fuzz_flash_structure.cpp)
 # and flash_frames (raw bytes -> .h5 -> the isolated flash decoder of `xcal run`,
 # pipelines/isolated_decode.hpp: the decoder child is the fuzzer binary itself), ITER runs each
-# without a finding; flash_frames runs ITER / FLASH_FRAMES_DIVISOR (default 10) times, as every
+# without a finding; flash_frames runs ITER / FLASH_FRAMES_DIVISOR (default 20) times, as every
 # run starts a child process. scripts/test.sh runs this after ctest with ITER = 10000
 # (measured 2026-12 on the shared 2-core VM, load 4: 2 min 15 s in all, 1.5 min of it the
-# clean clang build, then ola_l2 4 s, telemetry 2 s, flash_structure 42 s; flash_frames,
-# 1000 runs, see docs/performance.md); the default ITER here, 20000, is the longer run to make
-# before a release (flash_structure about 2.5 min).
+# clean clang build, then ola_l2 4 s, telemetry 2 s, flash_structure 42 s; flash_frames, 500
+# runs: 300 took 118 s at load 13 on 2026-12-17, 1000 about 10 min at load 14, each run an
+# AddressSanitizer process start); the default ITER here, 20000, is the longer run to make
+# before a release (flash_structure about 2.5 min, flash_frames 1000 runs).
 #
 # flash_frames: on its own, in one process, raw bytes find within some 10^3-10^4 runs
 # heap-buffer-overflow reads inside Debian's libhdf5 1.10.8 itself (H5Aexists ->
@@ -75,7 +76,7 @@ for n in "${names[@]}"; do
   XCAL_FUZZ_MAKE_SEEDS="$seeds" "$exe" >/dev/null 2>&1 || { echo "fuzz.sh: $n: seeds failed"; status=1; continue; }
   runs=$iter
   if [ "$n" = flash_frames ] && [ "${XCAL_FUZZ_IN_PROCESS:-0}" != 1 ]; then
-    runs=$((iter / ${FLASH_FRAMES_DIVISOR:-10}))
+    runs=$((iter / ${FLASH_FRAMES_DIVISOR:-20}))
     [ "$runs" -lt 1 ] && runs=1
   fi
   echo "== fuzz $n: $runs runs from $(ls "$seeds" | wc -l) seeds"
