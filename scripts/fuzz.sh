@@ -74,6 +74,11 @@ for n in "${names[@]}"; do
   work="$build/corpus/$n"
   rm -rf "$seeds" && mkdir -p "$seeds" "$work"
   XCAL_FUZZ_MAKE_SEEDS="$seeds" "$exe" >/dev/null 2>&1 || { echo "fuzz.sh: $n: seeds failed"; status=1; continue; }
+  # Through the isolated decoder, the inputs known to crash libhdf5 come first: each must be
+  # contained.
+  if [ "$n" = flash_frames ] && [ "${XCAL_FUZZ_IN_PROCESS:-0}" != 1 ]; then
+    cp "$root"/fixtures/flash_crashes/*.h5 "$seeds"/
+  fi
   runs=$iter
   if [ "$n" = flash_frames ] && [ "${XCAL_FUZZ_IN_PROCESS:-0}" != 1 ]; then
     runs=$((iter / ${FLASH_FRAMES_DIVISOR:-20}))
