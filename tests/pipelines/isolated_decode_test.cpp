@@ -360,10 +360,9 @@ TEST(IsolatedDecode, OptionsValidateNamesEveryBrokenRule) {
                std::invalid_argument);
 }
 
-// The fault-injecting test build of xcal as the child, XCAL_DECODER_FAULT=KIND:NEEDLE.
+// XCAL_DECODER_FAULT=KIND:NEEDLE for one decode by the child `o` names (the test build obeys it).
 FlashDecodeResult decode_with_fault(const std::string& kind, const std::string& h5,
                                     IsolationOptions o) {
-  o.executable = faults_exe();
   ::setenv("XCAL_DECODER_FAULT", (kind + ":" + fs::path(h5).filename().string()).c_str(), 1);
   FlashDecodeResult r = xcal::pipelines::decode_flash_isolated(h5, std::nullopt, o);
   ::unsetenv("XCAL_DECODER_FAULT");
@@ -384,6 +383,12 @@ TEST(IsolatedDecodeFaults, CrashingAbortingAndBabblingChildrenEndWithTheirReason
   r = decode_with_fault("garbage", h5, o);
   EXPECT_EQ(r.status, DecodeStatus::kMalformed);
   EXPECT_NE(r.message.find("decoder returned malformed data"), std::string::npos) << r.message;
+  // The shipped executables are built without the switch: they ignore the variable.
+  for (const std::string& exe :
+       {xcal_exe(), (fs::path(xcal_exe()).parent_path() / "xcal-decode-flash").string()}) {
+    r = decode_with_fault("segv", h5, options_for(exe));
+    EXPECT_TRUE(r.ok()) << exe << ": " << r.message;
+  }
   // A fault aimed at another file leaves this one alone.
   ::setenv("XCAL_DECODER_FAULT", "segv:some_other_file.h5", 1);
   r = xcal::pipelines::decode_flash_isolated(h5, std::nullopt, o);
