@@ -10,6 +10,7 @@
 #include "lidar/flash_frames.hpp"
 #include "lidar/measurement_model.hpp"
 #include "lidar/telemetry.hpp"
+#include "pipelines/isolated_decode.hpp"
 #include "registration/outliers.hpp"
 #include "registration/savitzky_golay.hpp"
 #include "registration/statistics.hpp"
@@ -45,18 +46,21 @@ struct FlashPixels {
 
 // Decodes the frames and the telemetry; the telemetry's un-filtered channel replaces the one
 // recomputed from the frames when it matches them frame for frame.
-FlashData decode_flash(const RunContext& ctx, const lidar::ScanConfig& scan,
+FlashData decode_scan(const RunContext& ctx, const lidar::ScanConfig& scan,
                        const lidar::InstrumentConfig& instrument, FlashScanResult* r,
                        std::vector<std::string>* warnings) {
   StageTimer timer(ctx, "decode");
   const FlashScanSettings& settings = ctx.settings.flash;
   FlashData d;
-  d.frames = lidar::read_flash_frames(scan.frames_path);
+  // Frames and telemetry, decoded in a child process with limits (isolated_decode.hpp): a file
+  // that crashes libhdf5 fails this scan with an InputError, like any bad file.
+  DecodedFlash decoded = decode_flash(scan.frames_path, scan.telemetry_path, ctx.decoder);
+  d.frames = std::move(decoded.frames);
   d.shots = lidar::flash_to_shots(d.frames, instrument);
   d.channel_m = lidar::unfiltered_channel(d.frames, instrument.intensity_threshold_dn);
   r->channel_note = "recomputed from the frames (no telemetry file)";
   if (scan.telemetry_path) {
-    const auto rows = lidar::read_telemetry_csv(*scan.telemetry_path);
+    const auto rows = std::move(decoded.telemetry);
     const auto check = lidar::check_telemetry(d.frames, rows, instrument.intensity_threshold_dn,
                                               settings.telemetry_range_tolerance_m,
                                               settings.telemetry_epoch_tolerance_s);
@@ -368,7 +372,7 @@ FlashScanResult process_flash_scan(const RunContext& ctx, const lidar::ScanConfi
   r.header.id = scan.id;
   r.header.instrument = instrument.name;
   r.header.flash = true;
-  const FlashData d = decode_flash(ctx, scan, instrument, &r, warnings);
+  const FlashData d = decode_scan(ctx, scan, instrument, &r, warnings);
   prefit_telemetry(ctx, instrument, d, &r);
   const std::size_t n_frames_prefit = static_cast<std::size_t>(
       std::count_if(r.frame_rows.residual_m.begin(), r.frame_rows.residual_m.end(),

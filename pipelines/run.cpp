@@ -317,6 +317,7 @@ std::vector<std::string> RunOptions::validate() const {
   if (out_dir.empty()) errors.push_back("out_dir is empty: name an output folder");
   if (threads < 0) errors.push_back("threads = " + std::to_string(threads) + ": must be >= 0");
   append_prefixed(&errors, "settings.", settings.validate());
+  append_prefixed(&errors, "", decoder.validate());
   return errors;
 }
 
@@ -340,6 +341,7 @@ RunSummary run_campaign(const RunOptions& options) {
   ctx.settings = options.settings;
   ctx.progress = progress;
   ctx.out_dir = options.out_dir;
+  ctx.decoder = options.decoder;
   ctx.times = &times;
   fs::create_directories(options.out_dir + "/scans");
 

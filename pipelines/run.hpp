@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "pipelines/scan_settings.hpp"
+#include "pipelines/isolated_decode.hpp"
 
 namespace xcal::pipelines {
 
@@ -24,6 +25,9 @@ struct RunOptions {
   /// limits) and the estimators' options, e.g. settings.flash.calibration.clock for the flash
   /// clock-drift terms (`--estimate-clock`).
   ScanSettings settings;
+  /// The flash decoder's child process and its limits (`--decoder-memory-mb`,
+  /// `--decoder-timeout-s`, `--no-isolation`); results do not depend on it.
+  IsolationOptions decoder;
   std::vector<std::string> validate() const;
 };
 

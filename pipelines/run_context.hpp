@@ -16,6 +16,7 @@
 #include "lidar/campaign.hpp"
 #include "lidar/measurement_model.hpp"
 #include "lidar/world.hpp"
+#include "pipelines/isolated_decode.hpp"
 #include "pipelines/scan_results.hpp"
 #include "pipelines/scan_settings.hpp"
 
@@ -47,6 +48,7 @@ struct RunContext {
   ScanSettings settings;
   Progress progress;
   std::string out_dir;
+  IsolationOptions decoder;  ///< how flash files are decoded (a child process by default)
   StageTimes* times = nullptr;
 
   /// The facets of a mesh on a coarse grid, built on first use: a registration target then
