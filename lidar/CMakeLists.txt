@@ -1,6 +1,9 @@
 # xcal_lidar: time, frames, ephemerides, the campaign file, the decoders and the measurement
 # models (the ray-traced model reaches the DTM only through lidar::SurfaceIntersector).
 file(GLOB XCAL_LIDAR_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cpp)
+# The native SPICE kernel reader (lidar/spice/, namespace xcal::lidar::spice).
+file(GLOB XCAL_LIDAR_SPICE_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/spice/*.cpp)
+list(APPEND XCAL_LIDAR_SOURCES ${XCAL_LIDAR_SPICE_SOURCES})
 add_library(xcal_lidar ${XCAL_LIDAR_SOURCES})
 target_link_libraries(xcal_lidar
   PUBLIC Eigen3::Eigen
