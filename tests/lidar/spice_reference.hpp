@@ -32,3 +32,19 @@ inline const nlohmann::json& reference() {
     if (!::xcal::lidar::spice::testing::have_spice_data())                                        \
       GTEST_SKIP() << "shared SPICE data absent: " << ::xcal::lidar::spice::testing::spice_dir(); \
   } while (0)
+
+#include "lidar/spice/kernel_set.hpp"
+
+namespace xcal::lidar::spice::testing {
+
+/// Every shared test kernel, loaded once through the meta-kernel.
+inline const KernelSet& test_kernels() {
+  static const KernelSet set = [] {
+    KernelSet k;
+    k.load(kernel("xcal_test.tm"));
+    return k;
+  }();
+  return set;
+}
+
+}  // namespace xcal::lidar::spice::testing
