@@ -333,7 +333,7 @@ const Sclk& KernelSet::sclk(int sclk_id) const {
 }
 
 bool KernelSet::chain(int body, double et, std::vector<Link>* links, std::string* why) const {
-  // links[i].wrt_root first holds body i's state wrt body i+1, then is summed from the root.
+  // links[i].wrt_root holds body i's state wrt body i+1 (the next centre); the last is zero.
   links->clear();
   links->push_back({body, StateKm::Zero()});
   int b = body;
@@ -367,8 +367,6 @@ bool KernelSet::chain(int body, double et, std::vector<Link>* links, std::string
     *why = "SPK centres of body " + std::to_string(body) + " form a loop";
     return false;
   }
-  for (int i = static_cast<int>(links->size()) - 2; i >= 0; --i)
-    (*links)[i].wrt_root += (*links)[i + 1].wrt_root;
   return true;
 }
 
@@ -388,8 +386,12 @@ StateResult KernelSet::relative_km(int target, int observer, double et_t, double
     if (et_t != et_o && a.body != 0) continue;
     for (const Link& b : lo) {
       if (a.body == b.body) {
-        const StateKm base_t = a.wrt_root, base_o = b.wrt_root;
-        *out = (lt.front().wrt_root - base_t) - (lo.front().wrt_root - base_o);
+        // Sum only the links below the common body, so that no large state of a distant
+        // centre enters a small difference.
+        StateKm t = StateKm::Zero(), o = StateKm::Zero();
+        for (const Link* l = &lt.front(); l != &a; ++l) t += l->wrt_root;
+        for (const Link* l = &lo.front(); l != &b; ++l) o += l->wrt_root;
+        *out = t - o;
         return r;
       }
     }

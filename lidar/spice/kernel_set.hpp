@@ -117,7 +117,7 @@ class KernelSet {
   Transform tk_from_relative(const FrameDef& f, double et, int depth) const;
   Transform pck_from_j2000(const FrameDef& f, double et) const;
   Transform ck_from_j2000(const FrameDef& f, double et, int depth) const;
-  // State of `body` wrt the root of its chain, in J2000 km, link by link.
+  // The chain of centres of `body`: each link's state wrt the next centre, J2000 km.
   struct Link {
     int body;
     StateKm wrt_root;
