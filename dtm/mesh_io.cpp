@@ -18,6 +18,7 @@
 #include "dtm/mesh_checks.hpp"
 #include "lidar/errors.hpp"
 #include "lidar/io_util.hpp"
+#include "lidar/spice/dsk.hpp"
 
 namespace xcal::dtm {
 namespace {
@@ -778,13 +779,33 @@ TriangleMesh read_icq(const std::string& path, double units_to_m, bool weld) {
   return mesh;
 }
 
+// ---------------------------------------------------------------------------------------- DSK
+// A SPICE DSK (type 2 plate model segments, read by lidar/spice): the file gives its own unit
+// (km, converted to metres by the reader), so units_to_m does not apply. Every segment's plates
+// join one mesh.
+namespace {
+TriangleMesh read_dsk_mesh(const std::string& path, bool weld) {
+  TriangleMesh mesh;
+  mesh.source = path;
+  for (const lidar::spice::DskPlateModel& m : lidar::spice::read_dsk(path)) {
+    const std::uint32_t base = static_cast<std::uint32_t>(mesh.vertices_m.size());
+    mesh.vertices_m.insert(mesh.vertices_m.end(), m.vertices_m.begin(), m.vertices_m.end());
+    for (const auto& p : m.plates) mesh.facets.push_back({p[0] + base, p[1] + base, p[2] + base});
+  }
+  finish(&mesh, weld);
+  return mesh;
+}
+}  // namespace
+
 TriangleMesh read_mesh(const std::string& path, double units_to_m, bool weld) {
   const std::string ext = lower_extension(path);
+  if (ext == "bds") return read_dsk_mesh(path, weld);
   if (ext == "obj") return read_obj(path, units_to_m, weld);
   if (ext == "ply") return read_ply(path, units_to_m, weld);
   if (ext == "icq" || ext == "txt") return read_icq(path, units_to_m, weld);
   throw InputError(
-      path, "", "unknown shape-model extension '." + ext + "' (expected .obj, .ply, .icq or .txt)");
+      path, "",
+      "unknown shape-model extension '." + ext + "' (expected .obj, .ply, .icq, .txt or .bds)");
 }
 
 void write_ply(const std::string& path, const TriangleMesh& mesh) {
