@@ -21,6 +21,15 @@ constexpr std::size_t kRecordBytes = 1024;
 // Interpolating polynomials of more states than this are not something SPICE writes either
 // (MAXDEG 27 for types 8/9, window 2..28 for types 12/13).
 constexpr int kMaxWindow = 28;
+// Chebyshev coefficients per component accepted for SPK types 2 and 3 (degree 63; SPICE's own
+// writers stop well below).
+constexpr int kMaxChebyshevCoefficients = 64;
+// Largest table of per-window Hermite coefficients kept for an SPK type 12/13 segment (doubles:
+// 32 MB); beyond it windows are solved per lookup.
+constexpr std::size_t kMaxHermiteCacheDoubles = 4u << 20;
+// Below this angle between two CK records slerp's weights lose digits: interpolate linearly
+// (the difference is below 1e-16 rad there).
+constexpr double kSmallAngle_rad = 1e-8;
 
 bool host_is_little() {
   const std::uint16_t one = 1;
@@ -73,11 +82,10 @@ double lagrange(const double* ts, const double* ys, int n, double t, double* wor
   return work[0];
 }
 
-// Hermite interpolation through values f and derivatives df at ts: the value and derivative of
-// the degree 2n-1 polynomial (Newton form over doubled nodes).
-void hermite(const double* ts, const double* f, const double* df, int n, double t, double* value,
-             double* deriv) {
-  double z[2 * kMaxWindow], q[2 * kMaxWindow];
+// Hermite interpolation through values f and derivatives df at ts: the Newton coefficients q of
+// the degree 2n-1 polynomial over the doubled nodes z (2n each).
+void hermite_coefficients(const double* ts, const double* f, const double* df, int n, double* z,
+                          double* q) {
   const int m = 2 * n;
   for (int i = 0; i < n; ++i) {
     z[2 * i] = z[2 * i + 1] = ts[i];
@@ -93,6 +101,10 @@ void hermite(const double* ts, const double* f, const double* df, int n, double 
       }
     }
   }
+}
+
+// Value and derivative at t of the Newton form (nodes z, coefficients q, m terms).
+void newton_eval(const double* z, const double* q, int m, double t, double* value, double* deriv) {
   double p = q[m - 1], dp = 0.0;
   for (int k = m - 2; k >= 0; --k) {
     dp = dp * (t - z[k]) + p;
@@ -268,6 +280,10 @@ SpkSegment::SpkSegment(const DafFile& daf, const DafSummary& s) {
     rsize_ = static_cast<int>(rsize);
     n_ = static_cast<int>(n);
     ncoef_ = (rsize_ - 2) / per_axis;
+    if (ncoef_ > kMaxChebyshevCoefficients) {
+      bad("Chebyshev degree " + std::to_string(ncoef_ - 1) + " above the supported " +
+          std::to_string(kMaxChebyshevCoefficients - 1));
+    }
     return;
   }
   if (type_ == 8 || type_ == 12) {
@@ -294,6 +310,40 @@ SpkSegment::SpkSegment(const DafFile& daf, const DafSummary& s) {
   }
   if (window_ > n_) window_ = n_;
   if (window_ < 1) bad("window of no states");
+  // Hermite types: the Newton coefficients of every window, once (the per-lookup cost is then a
+  // Horner sum), unless that table would be large.
+  const std::size_t per_window = 8 * static_cast<std::size_t>(window_);
+  if ((type_ == 12 || type_ == 13) &&
+      static_cast<std::size_t>(n_ - window_ + 1) * per_window <= kMaxHermiteCacheDoubles) {
+    hermite_cache_.resize(static_cast<std::size_t>(n_ - window_ + 1) * per_window);
+    for (int first = 0; first + window_ <= n_; ++first) {
+      double* block = &hermite_cache_[static_cast<std::size_t>(first) * per_window];
+      window_coefficients(first, block, block + 2 * window_);
+    }
+  }
+}
+
+double SpkSegment::window_nodes(int first, double* ts) const {
+  if (type_ == 8 || type_ == 12) {
+    for (int k = 0; k < window_; ++k) ts[k] = k * step_;
+    return begin_ + first * step_;
+  }
+  const double t0 = epochs_[first];
+  for (int k = 0; k < window_; ++k) ts[k] = epochs_[first + k] - t0;
+  return t0;
+}
+
+void SpkSegment::window_coefficients(int first, double* z, double* q) const {
+  double ts[kMaxWindow], ys[kMaxWindow], dys[kMaxWindow];
+  window_nodes(first, ts);
+  for (int c = 0; c < 3; ++c) {
+    for (int k = 0; k < window_; ++k) {
+      ys[k] = data_[static_cast<std::size_t>(first + k) * 6 + c];
+      dys[k] = data_[static_cast<std::size_t>(first + k) * 6 + c + 3];
+    }
+    // Every component shares the nodes z; its coefficients follow in q.
+    hermite_coefficients(ts, ys, dys, window_, z, q + c * 2 * window_);
+  }
 }
 
 StateKm SpkSegment::state(double et) const {
@@ -301,14 +351,15 @@ StateKm SpkSegment::state(double et) const {
 }
 
 StateKm SpkSegment::chebyshev(double et) const {
-  int rec = static_cast<int>(std::floor((et - init_) / intlen_));
-  rec = std::clamp(rec, 0, n_ - 1);
+  // Clamped as a double first: an epoch far outside (or NaN) must not overflow the cast.
+  const double x = std::floor((et - init_) / intlen_);
+  const int rec = x >= 0.0 ? static_cast<int>(std::min(x, static_cast<double>(n_ - 1))) : 0;
   const double* r = &data_[static_cast<std::size_t>(rec) * rsize_];
   const double mid = r[0], radius = r[1];
   const double s = (et - mid) / radius;
   // T_k(s) and T_k'(s) by the three-term recurrences.
-  double t[64], dt[64];
-  const int n = std::min(ncoef_, 64);
+  double t[kMaxChebyshevCoefficients], dt[kMaxChebyshevCoefficients];
+  const int n = ncoef_;
   t[0] = 1.0;
   dt[0] = 0.0;
   if (n > 1) {
@@ -343,15 +394,11 @@ StateKm SpkSegment::chebyshev(double et) const {
 
 StateKm SpkSegment::discrete(double et) const {
   int first;
-  double ts[kMaxWindow];
   if (type_ == 8 || type_ == 12) {
     const double x = (et - begin_) / step_;
-    const int below = std::clamp(static_cast<int>(std::floor(x)), 0, n_ - 1);
+    const double fx = std::floor(x);
+    const int below = fx >= 0.0 ? static_cast<int>(std::min(fx, static_cast<double>(n_ - 1))) : 0;
     first = window_start(below, x - below > 0.5, window_, n_);
-    // Epochs relative to the window's first, so that differences are exact.
-    for (int k = 0; k < window_; ++k) ts[k] = (first + k) * step_;
-    et = et - (begin_ + first * step_);
-    for (int k = 0; k < window_; ++k) ts[k] -= first * step_;
   } else {
     const int below = std::max(
         0,
@@ -360,23 +407,32 @@ StateKm SpkSegment::discrete(double et) const {
     const bool next_nearer =
         below + 1 < n_ && std::abs(epochs_[below + 1] - et) < std::abs(et - epochs_[below]);
     first = window_start(below, next_nearer, window_, n_);
-    const double t0 = epochs_[first];
-    for (int k = 0; k < window_; ++k) ts[k] = epochs_[first + k] - t0;
-    et -= t0;
   }
+  // Epochs relative to the window's first, so that the node differences are exact.
+  double ts[kMaxWindow];
+  const double t = et - window_nodes(first, ts);
   StateKm out;
+  if (type_ == 12 || type_ == 13) {
+    const int m = 2 * window_;
+    double zq[8 * kMaxWindow];
+    const double* z = zq;
+    if (!hermite_cache_.empty()) {
+      z = &hermite_cache_[static_cast<std::size_t>(first) * 8 * window_];
+    } else {
+      window_coefficients(first, zq, zq + m);
+    }
+    for (int c = 0; c < 3; ++c) newton_eval(z, z + m + c * m, m, t, &out[c], &out[c + 3]);
+    return out;
+  }
   double ys[kMaxWindow], dys[kMaxWindow], work[kMaxWindow];
   for (int c = 0; c < 3; ++c) {
     for (int k = 0; k < window_; ++k) {
       ys[k] = data_[static_cast<std::size_t>(first + k) * 6 + c];
       dys[k] = data_[static_cast<std::size_t>(first + k) * 6 + c + 3];
     }
-    if (type_ == 8 || type_ == 9) {
-      out[c] = lagrange(ts, ys, window_, et, work);
-      out[c + 3] = lagrange(ts, dys, window_, et, work);
-    } else {
-      hermite(ts, ys, dys, window_, et, &out[c], &out[c + 3]);
-    }
+    // Types 8 and 9 interpolate positions and velocities each on their own.
+    out[c] = lagrange(ts, ys, window_, t, work);
+    out[c + 3] = lagrange(ts, dys, window_, t, work);
   }
   return out;
 }
@@ -471,11 +527,10 @@ CkPointing CkSegment::pointing(double ticks) const {
                        interval_starts_.begin()) -
       1;
   if (interval < 0) return out;
-  const Eigen::Matrix3d C1 = spice_quaternion_to_matrix(r[0], r[1], r[2], r[3]);
   const Eigen::Vector3d av1 = has_av_ ? Eigen::Vector3d(r[4], r[5], r[6]) : Eigen::Vector3d::Zero();
   if (times_[below] == ticks) {
     out.found = true;
-    out.C_ck_from_base = C1;
+    out.C_ck_from_base = spice_quaternion_to_matrix(r[0], r[1], r[2], r[3]);
     out.av_base_rad_s = av1;
     out.has_av = has_av_;
     return out;
@@ -488,11 +543,27 @@ CkPointing CkSegment::pointing(double ticks) const {
     return out;  // after the interval's last record: a gap, no pointing
   }
   const double* r2 = r + record_size_;
-  const Eigen::Matrix3d C2 = spice_quaternion_to_matrix(r2[0], r2[1], r2[2], r2[3]);
   const double frac = (ticks - times_[below]) / (times_[below + 1] - times_[below]);
-  // Constant angular rate between the records: turn C1 toward C2 by the fraction of the angle.
-  const Eigen::AngleAxisd step(Eigen::Matrix3d(C2 * C1.transpose()));
-  out.C_ck_from_base = Eigen::AngleAxisd(frac * step.angle(), step.axis()).toRotationMatrix() * C1;
+  // Constant angular rate between the records: the rotation from C1 toward C2 by the fraction
+  // of their angle (the shorter way), i.e. the slerp of their unit quaternions.
+  Eigen::Quaterniond q1(r[0], r[1], r[2], r[3]), q2(r2[0], r2[1], r2[2], r2[3]);
+  q1.normalize();
+  q2.normalize();
+  double dot = q1.dot(q2);
+  if (dot < 0.0) {
+    q2.coeffs() = -q2.coeffs();
+    dot = -dot;
+  }
+  const double theta = std::acos(std::min(dot, 1.0));
+  Eigen::Quaterniond q;
+  if (theta < kSmallAngle_rad) {
+    q.coeffs() = (1.0 - frac) * q1.coeffs() + frac * q2.coeffs();
+  } else {
+    const double s = std::sin(theta);
+    q.coeffs() = (std::sin((1.0 - frac) * theta) / s) * q1.coeffs() +
+                 (std::sin(frac * theta) / s) * q2.coeffs();
+  }
+  out.C_ck_from_base = q.normalized().toRotationMatrix();
   if (has_av_) {
     const Eigen::Vector3d av2(r2[4], r2[5], r2[6]);
     out.av_base_rad_s = av1 + frac * (av2 - av1);

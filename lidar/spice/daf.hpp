@@ -73,6 +73,10 @@ class SpkSegment {
  private:
   StateKm chebyshev(double et) const;
   StateKm discrete(double et) const;
+  // Window nodes relative to the window's first epoch (returned) and the Hermite nodes z (2W)
+  // and coefficients q (3 x 2W) of the window starting at state `first`.
+  double window_nodes(int first, double* ts) const;
+  void window_coefficients(int first, double* z, double* q) const;
   int target_ = 0, center_ = 0, frame_ = 0, type_ = 0, index_ = 0;
   double start_et_ = 0.0, end_et_ = 0.0;
   std::string file_;
@@ -84,6 +88,7 @@ class SpkSegment {
   double begin_ = 0.0, step_ = 0.0;
   int window_ = 0;
   std::vector<double> epochs_;
+  std::vector<double> hermite_cache_;  // per window start: z (2W), then q (3 x 2W)
 };
 
 /// Pointing from one CK segment: the C-matrix (base frame -> CK frame coordinates) and the

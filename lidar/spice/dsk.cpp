@@ -13,6 +13,7 @@
 #include <cstring>
 #include <fstream>
 #include <iterator>
+#include <set>
 
 #include "lidar/errors.hpp"
 
@@ -84,6 +85,11 @@ class DasReader {
         if (count == 0) break;
         if (k > 9) type = count > 0 ? type % 3 + 1 : (type + 1) % 3 + 1;
         const std::int64_t n = std::abs(static_cast<std::int64_t>(count));
+        if (record + n - 1 > static_cast<std::int64_t>(n_records)) {
+          throw InputError(path, "record " + std::to_string(dir),
+                           "directory: a cluster of " + std::to_string(n) +
+                               " records runs past the end of the file (truncated?)");
+        }
         for (std::int64_t r = 0; r < n; ++r) records_[type - 1].push_back(record + r);
         record += n;
       }
@@ -118,6 +124,9 @@ class DasReader {
     }
     return off;
   }
+  std::int64_t words(int type) const {
+    return static_cast<std::int64_t>(records_[type - 1].size()) * (type == 2 ? 128 : 256);
+  }
   std::int32_t integer(std::int64_t address, const std::string& what) const {
     return i32_at(offset_of(3, address, what));
   }
@@ -144,11 +153,11 @@ std::vector<DskPlateModel> parse_dsk(const std::vector<unsigned char>& bytes,
   const DasReader das(bytes, path);
   std::vector<DskPlateModel> out;
   std::int64_t descriptor = das.integer(2, "DLA header");
-  const std::size_t max_segments = bytes.size() / 32 + 1;
+  std::set<std::int64_t> seen;
   while (descriptor != -1) {
     const int index = static_cast<int>(out.size());
     const std::string where = "segment " + std::to_string(index);
-    if (out.size() > max_segments) throw InputError(path, where, "segment list loops");
+    if (!seen.insert(descriptor).second) throw InputError(path, where, "segment list loops");
     std::int32_t d[kDlaDescriptorSize];
     for (int k = 0; k < kDlaDescriptorSize; ++k) d[k] = das.integer(descriptor + k, where);
     const std::int64_t ibase = d[2], isize = d[3], dbase = d[4], dsize = d[5];
@@ -174,7 +183,8 @@ std::vector<DskPlateModel> parse_dsk(const std::vector<unsigned char>& bytes,
     // Double layout after the DSK descriptor: vertex bounds (6), voxel origin (3), voxel size,
     // then the vertices (3 per vertex, km).
     constexpr int kVertexOffset = kDskDescriptorSize + 10;
-    if (nv < 3 || np < 1 || kPlateOffset + 3 * np > isize || kVertexOffset + 3 * nv > dsize) {
+    if (nv < 3 || np < 1 || kPlateOffset + 3 * np > isize || kVertexOffset + 3 * nv > dsize ||
+        ibase + isize > das.words(3) || dbase + dsize > das.words(2)) {
       throw InputError(path, where + " (type 2)",
                        "NV = " + std::to_string(nv) + ", NP = " + std::to_string(np) +
                            " do not fit the segment's " + std::to_string(isize) + " integers and " +

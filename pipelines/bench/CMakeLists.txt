@@ -3,6 +3,10 @@
 find_package(benchmark REQUIRED)
 find_package(PCL QUIET COMPONENTS common kdtree search filters features registration)
 file(GLOB XCAL_BENCH_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/bench_*.cpp)
+# The SPICE reader's benchmark needs xcal_lidar only (no scene, no pipelines).
+list(FILTER XCAL_BENCH_SOURCES EXCLUDE REGEX "bench_spice\\.cpp$")
+add_executable(xcal_bench_spice bench_spice.cpp)
+target_link_libraries(xcal_bench_spice PRIVATE xcal_lidar TBB::tbb)
 foreach(src ${XCAL_BENCH_SOURCES})
   get_filename_component(name ${src} NAME_WE)
   string(REPLACE "bench_" "" subject ${name})
