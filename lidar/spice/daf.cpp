@@ -497,6 +497,23 @@ CkSegment::CkSegment(const DafFile& daf, const DafSummary& s) {
   }
   for (int k = 1; k < n_; ++k)
     if (!(times_[k] >= times_[k - 1])) bad("time " + std::to_string(k) + " not increasing");
+  if (type_ == 3) {
+    arc_theta_.resize(n_ > 1 ? n_ - 1 : 0);
+    for (int k = 0; k + 1 < n_; ++k) {
+      const double* a = &records_[static_cast<std::size_t>(k) * record_size_];
+      const double* b = a + record_size_;
+      const double na = std::sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2] + a[3] * a[3]);
+      const double nb = std::sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2] + b[3] * b[3]);
+      const double dot = (a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]) / (na * nb);
+      if (!std::isfinite(dot) || !(na > 0.0) || !(nb > 0.0)) {
+        bad("record " + std::to_string(k) + " or " + std::to_string(k + 1) +
+            " is not a quaternion");
+      }
+      const double theta = std::acos(std::min(std::abs(dot), 1.0));
+      // -0.0 keeps the sign for a zero angle between opposite quaternions.
+      arc_theta_[k] = dot < 0.0 ? -theta - 0.0 : theta;
+    }
+  }
 }
 
 CkPointing CkSegment::pointing(double ticks) const {
@@ -546,15 +563,12 @@ CkPointing CkSegment::pointing(double ticks) const {
   const double frac = (ticks - times_[below]) / (times_[below + 1] - times_[below]);
   // Constant angular rate between the records: the rotation from C1 toward C2 by the fraction
   // of their angle (the shorter way), i.e. the slerp of their unit quaternions.
-  Eigen::Quaterniond q1(r[0], r[1], r[2], r[3]), q2(r2[0], r2[1], r2[2], r2[3]);
-  q1.normalize();
-  q2.normalize();
-  double dot = q1.dot(q2);
-  if (dot < 0.0) {
-    q2.coeffs() = -q2.coeffs();
-    dot = -dot;
-  }
-  const double theta = std::acos(std::min(dot, 1.0));
+  const Eigen::Quaterniond q1(r[0], r[1], r[2], r[3]);
+  Eigen::Quaterniond q2(r2[0], r2[1], r2[2], r2[3]);
+  // The half-angle of the pair was solved at load; its sign says q2 is taken negated.
+  const double signed_theta = arc_theta_[below];
+  if (std::signbit(signed_theta)) q2.coeffs() = -q2.coeffs();
+  const double theta = std::abs(signed_theta);
   Eigen::Quaterniond q;
   if (theta < kSmallAngle_rad) {
     q.coeffs() = (1.0 - frac) * q1.coeffs() + frac * q2.coeffs();

@@ -126,6 +126,7 @@ class CkSegment {
   std::vector<double> times_;            // type 3 record times, type 2 interval starts
   std::vector<double> stops_;            // type 2 interval stops
   std::vector<double> interval_starts_;  // type 3
+  std::vector<double> arc_theta_;        // type 3: half-angle to the next record, < 0: negate it
 };
 
 /// Quaternion (SPICE order: cos(a/2), then the axis * sin(a/2)) -> its rotation matrix.

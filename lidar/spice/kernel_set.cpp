@@ -28,10 +28,11 @@ constexpr double kSecondsPerCentury = kSecondsPerDay * kDaysPerJulianCentury;
 constexpr double kObliquityJ2000_rad = 84381.448 / 3600.0 * kDeg;
 constexpr int kJ2000 = 1;
 constexpr int kEclipJ2000 = 17;
+// No body (NAIF ids are within +-2^31 but never this one): a chain walked to its root.
+constexpr int kNoBody = -2147483647 - 1;
 // Deepest frame chain and meta-kernel nesting accepted before calling it a loop.
 constexpr int kMaxFrameDepth = 64;
 constexpr int kMaxMetaDepth = 8;
-constexpr int kMaxChainLinks = 100;
 // Converged Newtonian light time: iterations at most (SPICE's limit is of the same order) and
 // the step, in seconds, of the observer acceleration and aberration-rate differences.
 constexpr int kMaxCnIterations = 10;
@@ -263,6 +264,14 @@ void KernelSet::refresh() {
     } else if (center != nullptr && center->is_string && !center->strings.empty()) {
       f.center = body_id(center->strings.front()).value_or(0);
     }
+    if (f.frame_class == 3) {
+      const std::string key = "CK_" + std::to_string(f.class_id) + "_SCLK";
+      const PoolVariable* sv = pool_.find(key);
+      if (sv != nullptr && !sv->is_string && !sv->numbers.empty()) {
+        f.has_ck_sclk = true;
+        f.ck_sclk_id = static_cast<int>(sv->numbers.front());
+      }
+    }
     frame_ids_[f.name] = f.id;
     frames_[f.id] = f;
   }
@@ -332,74 +341,92 @@ const Sclk& KernelSet::sclk(int sclk_id) const {
   return it->second;
 }
 
-bool KernelSet::chain(int body, double et, std::vector<Link>* links, std::string* why) const {
-  // links[i].wrt_root holds body i's state wrt body i+1 (the next centre); the last is zero.
-  links->clear();
-  links->push_back({body, StateKm::Zero()});
+bool KernelSet::chain(int body, double et, int stop_at, Chain* c, std::string* why) const {
+  // Segment selection only: which segment gives each link (evaluated later, only as needed).
+  c->size = 0;
   int b = body;
-  while (links->size() < static_cast<std::size_t>(kMaxChainLinks)) {
+  while (c->size < kMaxChainLinks) {
+    Link& link = c->links[c->size++];
+    link.body = b;
+    link.segment = -1;
+    if (b == stop_at) return true;
     auto it = spk_by_target_.find(b);
-    const SpkSegment* seg = nullptr;
     if (it != spk_by_target_.end()) {
       for (int k : it->second) {
         if (spk_[k].covers(et)) {
-          seg = &spk_[k];
+          link.segment = k;
           break;
         }
       }
     }
-    if (seg == nullptr) break;
-    StateKm s = seg->state(et);
-    if (seg->frame() == kEclipJ2000) {
-      const Eigen::Matrix3d R = frame_rotation(1, kObliquityJ2000_rad).transpose();
-      s.head<3>() = R * s.head<3>().eval();
-      s.tail<3>() = R * s.tail<3>().eval();
-    } else if (seg->frame() != kJ2000) {
-      *why = seg->file() + " segment " + std::to_string(seg->index()) + ": SPK frame " +
-             std::to_string(seg->frame()) + " is not supported (J2000 or ECLIPJ2000)";
+    if (link.segment < 0) return true;
+    const SpkSegment& seg = spk_[link.segment];
+    if (seg.frame() != kJ2000 && seg.frame() != kEclipJ2000) {
+      *why = seg.file() + " segment " + std::to_string(seg.index()) + ": SPK frame " +
+             std::to_string(seg.frame()) + " is not supported (J2000 or ECLIPJ2000)";
       return false;
     }
-    links->back().wrt_root = s;
-    b = seg->center();
-    links->push_back({b, StateKm::Zero()});
+    b = seg.center();
   }
-  if (links->size() >= static_cast<std::size_t>(kMaxChainLinks)) {
-    *why = "SPK centres of body " + std::to_string(body) + " form a loop";
-    return false;
+  *why = "SPK centres of body " + std::to_string(body) + " form a loop or a chain of more than " +
+         std::to_string(kMaxChainLinks) + " links";
+  return false;
+}
+
+StateKm KernelSet::link_state(const Link& link, double et) const {
+  const SpkSegment& seg = spk_[link.segment];
+  StateKm s = seg.state(et);
+  if (seg.frame() == kEclipJ2000) {
+    const Eigen::Matrix3d R = frame_rotation(1, kObliquityJ2000_rad).transpose();
+    s.head<3>() = R * s.head<3>().eval();
+    s.tail<3>() = R * s.tail<3>().eval();
   }
-  return true;
+  return s;
 }
 
 StateResult KernelSet::relative_km(int target, int observer, double et_t, double et_o,
                                    StateKm* out) const {
   StateResult r;
-  std::vector<Link> lt, lo;
+  Chain ct, co;
   std::string why;
-  if (!chain(target, et_t, &lt, &why) || !chain(observer, et_o, &lo, &why)) {
+  if (!chain(target, et_t, et_t == et_o ? observer : kNoBody, &ct, &why)) {
+    r.status = SpiceStatus::kUnsupported;
+    r.message = why;
+    return r;
+  }
+  if (et_t == et_o) {  // the observer on the target's own chain: no second chain to walk
+    for (int i = 0; i < ct.size; ++i) {
+      if (ct.links[i].body != observer) continue;
+      StateKm t = StateKm::Zero();
+      for (int k = 0; k < i; ++k) t += link_state(ct.links[k], et_t);
+      *out = t;
+      return r;
+    }
+  }
+  if (!chain(observer, et_o, kNoBody, &co, &why)) {
     r.status = SpiceStatus::kUnsupported;
     r.message = why;
     return r;
   }
   // The lowest common body of both chains (the SSB when the epochs differ, so that the common
-  // body's own motion between them is counted).
-  for (const Link& a : lt) {
-    if (et_t != et_o && a.body != 0) continue;
-    for (const Link& b : lo) {
-      if (a.body == b.body) {
-        // Sum only the links below the common body, so that no large state of a distant
-        // centre enters a small difference.
-        StateKm t = StateKm::Zero(), o = StateKm::Zero();
-        for (const Link* l = &lt.front(); l != &a; ++l) t += l->wrt_root;
-        for (const Link* l = &lo.front(); l != &b; ++l) o += l->wrt_root;
-        *out = t - o;
-        return r;
-      }
+  // body's own motion between them is counted). Only the links below it are evaluated and
+  // summed, so that no large state of a distant centre enters a small difference.
+  for (int i = 0; i < ct.size; ++i) {
+    if (et_t != et_o && ct.links[i].body != 0) continue;
+    for (int j = 0; j < co.size; ++j) {
+      if (ct.links[i].body != co.links[j].body) continue;
+      StateKm t = StateKm::Zero(), o = StateKm::Zero();
+      for (int k = 0; k < i; ++k) t += link_state(ct.links[k], et_t);
+      for (int k = 0; k < j; ++k) o += link_state(co.links[k], et_o);
+      *out = t - o;
+      return r;
     }
   }
   r.status = SpiceStatus::kOutsideEphemeris;
   r.message = "no loaded SPK data chain body " + std::to_string(target) + " (reaches " +
-              std::to_string(lt.back().body) + ") and body " + std::to_string(observer) +
-              " (reaches " + std::to_string(lo.back().body) + ") at ET " + et_text(et_t);
+              std::to_string(ct.links[ct.size - 1].body) + ") and body " +
+              std::to_string(observer) + " (reaches " + std::to_string(co.links[co.size - 1].body) +
+              ") at ET " + et_text(et_t);
   return r;
 }
 
@@ -407,7 +434,7 @@ StateResult KernelSet::state(int target, int observer, double et, const std::str
   StateKm s;
   StateResult r = relative_km(target, observer, et, et, &s);
   if (!r.ok()) return r;
-  if (name_upper(frame) != "J2000") {
+  if (frame != "J2000" && name_upper(frame) != "J2000") {
     const RotationResult rot = rotation("J2000", frame, et);
     if (!rot.ok()) {
       r.status = rot.status;
@@ -671,19 +698,21 @@ KernelSet::Transform KernelSet::pck_from_j2000(const FrameDef& f, double et) con
 }
 
 KernelSet::Transform KernelSet::ck_from_j2000(const FrameDef& f, double et, int depth) const {
-  const std::string where = "line " + std::to_string(f.line) + ", CK frame " + f.name;
-  const std::string key = "CK_" + std::to_string(f.class_id) + "_SCLK";
-  if (!pool_.has(key)) {
-    throw InputError(f.file, where,
-                     key + " is not set: the CK frame has no spacecraft clock to read its CK with");
-  }
-  const int sclk_id = static_cast<int>(pool_.numbers(key).front());
-  if (sclks_.find(sclk_id) == sclks_.end()) {
+  auto sclk = sclks_.find(f.ck_sclk_id);
+  if (!f.has_ck_sclk || sclk == sclks_.end()) {
+    const std::string key = "CK_" + std::to_string(f.class_id) + "_SCLK";
+    const std::string where = "line " + std::to_string(f.line) + ", CK frame " + f.name;
+    if (!pool_.has(key)) {
+      throw InputError(
+          f.file, where,
+          key + " is not set: the CK frame has no spacecraft clock to read its CK with");
+    }
+    const int sclk_id = static_cast<int>(pool_.numbers(key).front());
     throw InputError(f.file, where,
                      key + " = " + std::to_string(sclk_id) + ", but no SCLK kernel for clock " +
                          std::to_string(sclk_id) + " is loaded");
   }
-  const double ticks = sclks_.at(sclk_id).et_to_ticks(et, lsk_);
+  const double ticks = sclk->second.et_to_ticks(et, lsk_);
   Transform t;
   auto it = ck_by_instrument_.find(f.class_id);
   if (it != ck_by_instrument_.end()) {

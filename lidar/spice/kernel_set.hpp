@@ -103,6 +103,8 @@ class KernelSet {
     int center = 0;
     std::string file;  // where FRAME_<id>_NAME was set
     int line = 0;
+    bool has_ck_sclk = false;  // class 3: CK_<class_id>_SCLK is set, naming clock ck_sclk_id
+    int ck_sclk_id = 0;
   };
   struct Transform {  // frame_from_J2000 and its rate
     SpiceStatus status = SpiceStatus::kOk;
@@ -117,12 +119,20 @@ class KernelSet {
   Transform tk_from_relative(const FrameDef& f, double et, int depth) const;
   Transform pck_from_j2000(const FrameDef& f, double et) const;
   Transform ck_from_j2000(const FrameDef& f, double et, int depth) const;
-  // The chain of centres of `body`: each link's state wrt the next centre, J2000 km.
+  // The chain of centres of `body` at an epoch: each link's body and the segment giving its
+  // state wrt the next link's body (-1 for the last).
+  static constexpr int kMaxChainLinks = 32;
   struct Link {
     int body;
-    StateKm wrt_root;
+    int segment;
   };
-  bool chain(int body, double et, std::vector<Link>* links, std::string* why) const;
+  struct Chain {
+    Link links[kMaxChainLinks];
+    int size = 0;
+  };
+  // Stops at `stop_at` when the chain reaches it.
+  bool chain(int body, double et, int stop_at, Chain* c, std::string* why) const;
+  StateKm link_state(const Link& link, double et) const;
   StateResult relative_km(int target, int observer, double et_target, double et_observer,
                           StateKm* out) const;
 
