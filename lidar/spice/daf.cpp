@@ -352,42 +352,41 @@ StateKm SpkSegment::state(double et) const {
 
 StateKm SpkSegment::chebyshev(double et) const {
   // Clamped as a double first: an epoch far outside (or NaN) must not overflow the cast.
-  const double x = std::floor((et - init_) / intlen_);
+  const double x = (et - init_) / intlen_;
   const int rec = x >= 0.0 ? static_cast<int>(std::min(x, static_cast<double>(n_ - 1))) : 0;
   const double* r = &data_[static_cast<std::size_t>(rec) * rsize_];
   const double mid = r[0], radius = r[1];
   const double s = (et - mid) / radius;
-  // T_k(s) and T_k'(s) by the three-term recurrences.
+  // T_k(s) and T_k'(s) by the three-term recurrences, once for the three axes.
   double t[kMaxChebyshevCoefficients], dt[kMaxChebyshevCoefficients];
   const int n = ncoef_;
   t[0] = 1.0;
   dt[0] = 0.0;
-  if (n > 1) {
-    t[1] = s;
-    dt[1] = 1.0;
-  }
+  t[1] = s;
+  dt[1] = 1.0;
   for (int k = 2; k < n; ++k) {
     t[k] = 2.0 * s * t[k - 1] - t[k - 2];
     dt[k] = 2.0 * t[k - 1] + 2.0 * s * dt[k - 1] - dt[k - 2];
   }
+  // Sums in two interleaved halves: half the latency of one running sum.
+  auto dot = [n](const double* c, const double* b) {
+    double e = 0.0, o = 0.0;
+    int k = 0;
+    for (; k + 1 < n; k += 2) {
+      e += c[k] * b[k];
+      o += c[k + 1] * b[k + 1];
+    }
+    if (k < n) e += c[k] * b[k];
+    return e + o;
+  };
   StateKm out;
-  for (int axis = 0; axis < 3; ++axis) {
-    const double* c = r + 2 + axis * ncoef_;
-    double p = 0.0, v = 0.0;
-    for (int k = n - 1; k >= 0; --k) {
-      p += c[k] * t[k];
-      v += c[k] * dt[k];
-    }
-    out[axis] = p;
-    if (type_ == 2) out[axis + 3] = v / radius;
-  }
-  if (type_ == 3) {
-    for (int axis = 0; axis < 3; ++axis) {
-      const double* c = r + 2 + (axis + 3) * ncoef_;
-      double v = 0.0;
-      for (int k = n - 1; k >= 0; --k) v += c[k] * t[k];
-      out[axis + 3] = v;
-    }
+  const double* c = r + 2;
+  for (int axis = 0; axis < 3; ++axis, c += ncoef_) out[axis] = dot(c, t);
+  if (type_ == 2) {
+    c = r + 2;
+    for (int axis = 0; axis < 3; ++axis, c += ncoef_) out[axis + 3] = dot(c, dt) / radius;
+  } else {
+    for (int axis = 0; axis < 3; ++axis, c += ncoef_) out[axis + 3] = dot(c, t);
   }
   return out;
 }

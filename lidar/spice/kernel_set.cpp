@@ -5,11 +5,14 @@
 
 #include <Eigen/Geometry>
 #include <algorithm>
+#include <atomic>
 #include <cctype>
 #include <cmath>
+#include <cstdint>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <limits>
 #include <sstream>
 
 #include "lidar/errors.hpp"
@@ -21,6 +24,7 @@ namespace {
 namespace fs = std::filesystem;
 
 constexpr double kC_km_s = kSpeedOfLight_m_s / 1000.0;
+constexpr double kSecondsPerKmOfLight = 1.0 / kC_km_s;
 constexpr double kMetresPerKm = 1000.0;
 constexpr double kDeg = M_PI / 180.0;
 constexpr double kSecondsPerCentury = kSecondsPerDay * kDaysPerJulianCentury;
@@ -110,6 +114,13 @@ std::string read_head(const std::string& path, std::size_t n) {
   in.read(&head[0], static_cast<std::streamsize>(n));
   head.resize(static_cast<std::size_t>(in.gcount()));
   return head;
+}
+
+// Every refresh of every KernelSet gets its own number, so that a per-thread cache entry never
+// outlives the kernels it was made from (nor matches a later set at the same address).
+std::uint64_t next_generation() {
+  static std::atomic<std::uint64_t> counter{0};
+  return ++counter;
 }
 
 }  // namespace
@@ -227,6 +238,7 @@ void KernelSet::load_meta(const std::string& path, const KernelPool& meta, int d
 }
 
 void KernelSet::refresh() {
+  generation_ = next_generation();
   if (pool_.has("DELTET/DELTA_AT")) lsk_ = LeapSeconds::from_pool(pool_);
   sclks_.clear();
   for (const std::string& name : pool_.names_with_prefix("SCLK_DATA_TYPE_")) {
@@ -350,15 +362,7 @@ bool KernelSet::chain(int body, double et, int stop_at, Chain* c, std::string* w
     link.body = b;
     link.segment = -1;
     if (b == stop_at) return true;
-    auto it = spk_by_target_.find(b);
-    if (it != spk_by_target_.end()) {
-      for (int k : it->second) {
-        if (spk_[k].covers(et)) {
-          link.segment = k;
-          break;
-        }
-      }
-    }
+    link.segment = select_segment(b, et);
     if (link.segment < 0) return true;
     const SpkSegment& seg = spk_[link.segment];
     if (seg.frame() != kJ2000 && seg.frame() != kEclipJ2000) {
@@ -371,6 +375,39 @@ bool KernelSet::chain(int body, double et, int stop_at, Chain* c, std::string* w
   *why = "SPK centres of body " + std::to_string(body) + " form a loop or a chain of more than " +
          std::to_string(kMaxChainLinks) + " links";
   return false;
+}
+
+int KernelSet::select_segment(int body, double et) const {
+  // A per-thread cache of the last choice for a body, valid over the epochs where no segment of
+  // higher priority covers (shots come in time order: most lookups skip the search).
+  struct Entry {
+    const KernelSet* owner = nullptr;
+    std::uint64_t generation = 0;
+    int body = 0;
+    int segment = -1;
+    double lo = 0.0, hi = -1.0;  // valid for lo <= et <= hi
+  };
+  constexpr unsigned kCacheSize = 16;
+  thread_local Entry cache[kCacheSize];
+  Entry& e = cache[(static_cast<unsigned>(body) * 2654435761u) >> 28];
+  if (e.owner == this && e.generation == generation_ && e.body == body && et >= e.lo &&
+      et <= e.hi) {
+    return e.segment;
+  }
+  auto it = spk_by_target_.find(body);
+  if (it == spk_by_target_.end()) return -1;
+  // The winner and the span around et that no higher-priority segment reaches.
+  double lo = -std::numeric_limits<double>::infinity(), hi = -lo;
+  for (int k : it->second) {
+    const SpkSegment& seg = spk_[k];
+    if (seg.covers(et)) {
+      e = {this, generation_, body, k, std::max(lo, seg.start_et()), std::min(hi, seg.end_et())};
+      return k;
+    }
+    if (seg.end_et() < et) lo = std::max(lo, std::nextafter(seg.end_et(), hi));
+    if (seg.start_et() > et) hi = std::min(hi, std::nextafter(seg.start_et(), lo));
+  }
+  return -1;
 }
 
 StateKm KernelSet::link_state(const Link& link, double et) const {
@@ -445,7 +482,7 @@ StateResult KernelSet::state(int target, int observer, double et, const std::str
   }
   r.position_m = s.head<3>() * kMetresPerKm;
   r.velocity_m_s = s.tail<3>() * kMetresPerKm;
-  r.light_time_s = s.head<3>().norm() / kC_km_s;
+  r.light_time_s = s.head<3>().norm() * kSecondsPerKmOfLight;
   return r;
 }
 
@@ -541,8 +578,17 @@ RotationResult KernelSet::rotation(int from, int to, double et) const {
     r.message = a.status != SpiceStatus::kOk ? a.message : b.message;
     return r;
   }
-  r.R_to_from = b.M * a.M.transpose();
-  const Eigen::Matrix3d dR = b.dM * a.M.transpose() + b.M * a.dM.transpose();
+  Eigen::Matrix3d dR;
+  if (to == kJ2000) {  // the common per-shot question: the products with the identity skipped
+    r.R_to_from = a.M.transpose();
+    dR = a.dM.transpose();
+  } else if (from == kJ2000) {
+    r.R_to_from = b.M;
+    dR = b.dM;
+  } else {
+    r.R_to_from = b.M * a.M.transpose();
+    dR = b.dM * a.M.transpose() + b.M * a.dM.transpose();
+  }
   r.state_transform.setZero();
   r.state_transform.topLeftCorner<3, 3>() = r.R_to_from;
   r.state_transform.bottomRightCorner<3, 3>() = r.R_to_from;
@@ -719,10 +765,15 @@ KernelSet::Transform KernelSet::ck_from_j2000(const FrameDef& f, double et, int 
     for (int k : it->second) {
       const CkPointing p = ck_[k].pointing(ticks);
       if (!p.found) continue;
-      Transform base = from_j2000(ck_[k].base_frame(), et, depth + 1);
-      if (base.status != SpiceStatus::kOk) return base;
       // The CK frame turns at av (base coordinates): dC/dt = -C [av]x.
       const Eigen::Matrix3d dC = -p.C_ck_from_base * skew(p.av_base_rad_s);
+      if (ck_[k].base_frame() == kJ2000) {
+        t.M = p.C_ck_from_base;
+        t.dM = dC;
+        return t;
+      }
+      Transform base = from_j2000(ck_[k].base_frame(), et, depth + 1);
+      if (base.status != SpiceStatus::kOk) return base;
       t.M = p.C_ck_from_base * base.M;
       t.dM = dC * base.M + p.C_ck_from_base * base.dM;
       return t;

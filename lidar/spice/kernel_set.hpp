@@ -3,6 +3,7 @@
 #pragma once
 
 #include <Eigen/Core>
+#include <cstdint>
 #include <map>
 #include <optional>
 #include <string>
@@ -133,6 +134,8 @@ class KernelSet {
   // Stops at `stop_at` when the chain reaches it.
   bool chain(int body, double et, int stop_at, Chain* c, std::string* why) const;
   StateKm link_state(const Link& link, double et) const;
+  // The highest-priority SPK segment of `body` covering et, or -1.
+  int select_segment(int body, double et) const;
   StateResult relative_km(int target, int observer, double et_target, double et_observer,
                           StateKm* out) const;
 
@@ -147,6 +150,7 @@ class KernelSet {
   std::unordered_map<int, std::vector<int>> spk_by_target_;  // highest priority first
   std::unordered_map<int, std::vector<int>> ck_by_instrument_;
   std::vector<std::string> files_;
+  std::uint64_t generation_ = 0;  // changes at every load (keys the per-thread segment cache)
 };
 
 }  // namespace xcal::lidar::spice
