@@ -571,6 +571,24 @@ RotationResult KernelSet::rotation(const std::string& from, const std::string& t
 
 RotationResult KernelSet::rotation(int from, int to, double et) const {
   RotationResult r;
+  if (from != to && from != kJ2000 && to != kJ2000) {
+    // Two frames joined by TK links below a common frame (a mount and its spacecraft, two
+    // mounts): a constant rotation that needs no CK or PCK data at the epoch, as in SPICE.
+    const TkChain a = tk_chain(from), b = tk_chain(to);
+    for (std::size_t i = 0; i < a.ids.size(); ++i) {
+      for (std::size_t j = 0; j < b.ids.size(); ++j) {
+        if (a.ids[i] != b.ids[j]) continue;
+        // from -> common -> to, with X_from_common = M_from_anchor(X) M_from_anchor(common)^T.
+        const Eigen::Matrix3d from_common = a.M_from_anchor[0] * a.M_from_anchor[i].transpose();
+        const Eigen::Matrix3d to_common = b.M_from_anchor[0] * b.M_from_anchor[j].transpose();
+        r.R_to_from = to_common * from_common.transpose();
+        r.state_transform.setZero();
+        r.state_transform.topLeftCorner<3, 3>() = r.R_to_from;
+        r.state_transform.bottomRightCorner<3, 3>() = r.R_to_from;
+        return r;
+      }
+    }
+  }
   const Transform a = from_j2000(from, et, 0);
   const Transform b = a.status == SpiceStatus::kOk ? from_j2000(to, et, 0) : a;
   if (a.status != SpiceStatus::kOk || b.status != SpiceStatus::kOk) {
@@ -635,7 +653,8 @@ KernelSet::Transform KernelSet::from_j2000(int id, double et, int depth) const {
   return t;
 }
 
-KernelSet::Transform KernelSet::tk_from_relative(const FrameDef& f, double et, int depth) const {
+bool KernelSet::tk_step(const FrameDef& f, Eigen::Matrix3d* M_out, int* relative_id,
+                        Transform* unknown) const {
   auto key = [&](const std::string& suffix) {
     const std::string by_id = "TKFRAME_" + std::to_string(f.id) + "_" + suffix;
     if (pool_.has(by_id)) return by_id;
@@ -686,17 +705,52 @@ KernelSet::Transform KernelSet::tk_from_relative(const FrameDef& f, double et, i
   }
   const auto rel = frame_id(rel_name);
   if (!rel) {
-    Transform t;
-    t.status = SpiceStatus::kUnknownName;
-    t.message =
+    unknown->status = SpiceStatus::kUnknownName;
+    unknown->message =
         "TK frame " + f.name + " is relative to '" + rel_name + "', which no loaded kernel defines";
-    return t;
+    return false;
   }
-  Transform parent = from_j2000(*rel, et, depth + 1);
+  *M_out = M;
+  *relative_id = *rel;
+  return true;
+}
+
+KernelSet::Transform KernelSet::tk_from_relative(const FrameDef& f, double et, int depth) const {
+  Transform t;
+  Eigen::Matrix3d M;
+  int rel = 0;
+  if (!tk_step(f, &M, &rel, &t)) return t;
+  Transform parent = from_j2000(rel, et, depth + 1);
   if (parent.status != SpiceStatus::kOk) return parent;
   parent.M = M * parent.M;
   parent.dM = M * parent.dM;
   return parent;
+}
+
+KernelSet::TkChain KernelSet::tk_chain(int id) const {
+  // Up the TK links to the first frame that is not a TK frame, each step's matrix composed.
+  TkChain c;
+  c.ids.push_back(id);
+  c.M_from_anchor.push_back(Eigen::Matrix3d::Identity());
+  for (int depth = 0;; ++depth) {
+    auto it = frames_.find(c.ids.back());
+    if (it == frames_.end() || it->second.frame_class != 4) break;
+    if (depth > kMaxFrameDepth) {
+      throw InputError(it->second.file,
+                       "line " + std::to_string(it->second.line) + ", frame " + it->second.name,
+                       "the frame chain loops (a TK frame is, through its RELATIVE frames, "
+                       "relative to itself)");
+    }
+    Eigen::Matrix3d M;
+    int rel = 0;
+    Transform unknown;
+    if (!tk_step(it->second, &M, &rel, &unknown)) break;
+    // Every earlier entry's matrix gains this step: X_from_rel = X_from_this * this_from_rel.
+    for (Eigen::Matrix3d& m : c.M_from_anchor) m = m * M;
+    c.ids.push_back(rel);
+    c.M_from_anchor.push_back(Eigen::Matrix3d::Identity());
+  }
+  return c;
 }
 
 KernelSet::Transform KernelSet::pck_from_j2000(const FrameDef& f, double et) const {

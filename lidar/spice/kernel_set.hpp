@@ -118,6 +118,16 @@ class KernelSet {
   void refresh();
   Transform from_j2000(int frame_id, double et, int depth) const;
   Transform tk_from_relative(const FrameDef& f, double et, int depth) const;
+  // One TK link: TK coordinates from RELATIVE coordinates, and the RELATIVE frame's id. False
+  // (with the status in `unknown`) when the RELATIVE frame is not defined.
+  bool tk_step(const FrameDef& f, Eigen::Matrix3d* M, int* relative_id, Transform* unknown) const;
+  // The TK links above a frame: ids[0] = the frame, ..., ids.back() the first non-TK frame (the
+  // anchor); M_from_anchor[k] = ids[k] coordinates from anchor coordinates.
+  struct TkChain {
+    std::vector<int> ids;
+    std::vector<Eigen::Matrix3d> M_from_anchor;
+  };
+  TkChain tk_chain(int id) const;
   Transform pck_from_j2000(const FrameDef& f, double et) const;
   Transform ck_from_j2000(const FrameDef& f, double et, int depth) const;
   // The chain of centres of `body` at an epoch: each link's body and the segment giving its
