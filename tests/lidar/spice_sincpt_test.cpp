@@ -142,10 +142,13 @@ TEST(SpiceSincpt, InterceptAndDownLegMatchToolkitXcnS) {
   });
 }
 
-// Disabled: the model's reception leg differs from reference.json's tau_up_s by 2.7e-11 to
-// 5.4e-11 s (8-16 mm of light travel) and its round-trip range by 6-8 mm, beyond the 5 mm
-// bar, while the intercept and the down leg agree. Which side (the model's up leg or the
-// reference's) is not settled yet: see docs/spice.md.
+// Disabled: the model's reception leg differs from reference.json's tau_up_s by 1e-11 to
+// 6e-11 s (3-18 mm of light travel; round trip 3-9 mm), beyond the 5 mm bar, while the
+// intercept and the down leg agree to 1e-12 s. In every entry the model's up - down asymmetry
+// is twice the reference's: for a spacecraft and body moving together at V, the legs differ by
+// 2 |D| (u . V) / c^2 (down: |D| / (c - u.V), up: |D| / (c + u.V)), which the model has; the
+// reference's half of it is what an up leg taken as |S(t_i) - P(t_i)| / c (no spacecraft motion
+// during the leg) gives. Re-enable once the reference's up leg is settled.
 TEST(SpiceSincpt, DISABLED_RoundTripRangeMatchesToolkitXcnS) {
   XCAL_REQUIRE_SPICE_DATA();
   for_each_xcn_shot([](const nlohmann::json& e, const RangeResult& r) {
