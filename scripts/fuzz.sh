@@ -10,7 +10,8 @@
 # telemetry (CSV, raw bytes) and flash_structure (structure-aware flash HDF5: the input steers
 # the HDF5 C API into well-formed files with hostile content, see fuzz_flash_structure.cpp),
 # ITER runs each without a finding; spice_daf (SPK/CK DAF and DSK DAS bytes -> lidar/spice, both
-# byte orders in the seeds) and spice_text (text kernels and meta-kernels -> KernelSet) too. scripts/test.sh runs this after ctest with ITER = 10000
+# byte orders in the seeds) and spice_text (text kernels and meta-kernels -> KernelSet) too.
+# scripts/test.sh runs this after ctest with ITER = 10000
 # (measured 2026-12 on the shared 2-core VM, load 4: 2 min 15 s in all, 1.5 min of it the
 # clean clang build, then ola_l2 4 s, telemetry 2 s, flash_structure 42 s); the default ITER
 # here, 20000, is the longer run to make before a release (flash_structure about 2.5 min).

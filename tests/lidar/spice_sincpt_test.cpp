@@ -143,7 +143,7 @@ TEST(SpiceSincpt, InterceptAndDownLegMatchToolkitXcnS) {
 }
 
 // Disabled: the model's reception leg differs from reference.json's tau_up_s by 1e-11 to
-// 6e-11 s (3-18 mm of light travel; round trip 3-9 mm), beyond the 5 mm bar, while the
+// 6e-11 s (3-18 mm of light travel; round trip 2-9 mm), beyond the 5 mm bar, while the
 // intercept and the down leg agree to 1e-12 s. In every entry the model's up - down asymmetry
 // is twice the reference's: for a spacecraft and body moving together at V, the legs differ by
 // 2 |D| (u . V) / c^2 (down: |D| / (c - u.V), up: |D| / (c + u.V)), which the model has; the
