@@ -1,4 +1,5 @@
-// SPICE kernel lookups against xcal's own tables on the same epochs, one thread: SPK type 13
+// SPICE kernel lookups against xcal's own tables on the same epochs, one thread, best of
+// interleaved rounds: SPK type 13
 // and type 2 states, CK type 3 pointing, each through lidar::spice::KernelSet (chain, segment
 // search, SCLK and frames included) and on the bare segment, against EphemerisTable (cubic
 // Hermite) and AttitudeTable (slerp) built from the same samples.
@@ -32,7 +33,8 @@ constexpr double kEt0 = 615643200.0;
 constexpr double kSpan_s = 86400.0;
 constexpr double kStep_s = 60.0;   // SPK type 13 and table sample spacing
 constexpr double kCkStep_s = 1.0;  // CK and attitude table sample spacing
-constexpr int kLookups = 2000000;
+constexpr int kLookups = 400000;   // per round
+constexpr int kRounds = 5;
 
 double seconds_since(std::chrono::steady_clock::time_point t0) {
   return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
@@ -124,31 +126,42 @@ int main() {
   const SpkSegment& seg13 = k.spk_segments()[1];
   const SpkSegment& seg2 = k.spk_segments()[0];
   const CkSegment& ck = k.ck_segments()[0];
-  const double spk13 = rate(
-      when, [&](double et) { return k.state(-64, 2101955, et).position_m.x(); }, &sum);
-  const double spk2 = rate(
-      when, [&](double et) { return k.state(2101955, 10, et).position_m.x(); }, &sum);
-  const double seg13_rate = rate(
-      when, [&](double et) { return seg13.state(et)[0]; }, &sum);
-  const double seg2_rate = rate(
-      when, [&](double et) { return seg2.state(et)[0]; }, &sum);
-  const double table_rate = rate(
-      when, [&](double et) { return eph.state(et).position_m.x(); }, &sum);
-  const double ck3 = rate(
-      when, [&](double et) { return k.rotation(-64000, 1, et).R_to_from(0, 1); }, &sum);
-  const double ck3_seg = rate(
-      when, [&](double et) { return ck.pointing(et).C_ck_from_base(0, 1); }, &sum);
-  const double atable = rate(
-      when, [&](double et) { return atab.state(et).R_N_from_S(0, 1); }, &sum);
+  // Every rate is the best of kRounds interleaved rounds: on a shared, loaded machine the best
+  // round is the one least disturbed, for the tables as for the kernels.
+  double spk13 = 0, spk2 = 0, seg13_rate = 0, seg2_rate = 0, table_rate = 0, ck3 = 0, ck3_seg = 0,
+         atable = 0;
+  auto best = [](double* b, double r) { *b = std::max(*b, r); };
+  for (int round = 0; round < kRounds; ++round) {
+    best(&spk13,
+         rate(
+             when, [&](double et) { return k.state(-64, 2101955, et).position_m.x(); }, &sum));
+    best(&table_rate, rate(
+                          when, [&](double et) { return eph.state(et).position_m.x(); }, &sum));
+    best(&spk2,
+         rate(
+             when, [&](double et) { return k.state(2101955, 10, et).position_m.x(); }, &sum));
+    best(&seg13_rate, rate(
+                          when, [&](double et) { return seg13.state(et)[0]; }, &sum));
+    best(&seg2_rate, rate(
+                         when, [&](double et) { return seg2.state(et)[0]; }, &sum));
+    best(&ck3,
+         rate(
+             when, [&](double et) { return k.rotation(-64000, 1, et).R_to_from(0, 1); }, &sum));
+    best(&atable, rate(
+                      when, [&](double et) { return atab.state(et).R_N_from_S(0, 1); }, &sum));
+    best(&ck3_seg,
+         rate(
+             when, [&](double et) { return ck.pointing(et).C_ck_from_base(0, 1); }, &sum));
+  }
   fs::remove_all(dir);
   double load_1min = 0.0;
   std::ifstream("/proc/loadavg") >> load_1min;
   std::printf(
       "bench spice: spk13_per_s=%.3g spk2_per_s=%.3g ck3_per_s=%.3g table_state_per_s=%.3g "
       "table_attitude_per_s=%.3g spk_vs_table=%.2f ck_vs_table=%.2f spk13_segment_per_s=%.3g "
-      "spk2_segment_per_s=%.3g ck3_segment_per_s=%.3g lookups=%d load_avg_1min=%.1f "
+      "spk2_segment_per_s=%.3g ck3_segment_per_s=%.3g lookups=%d rounds=%d load_avg_1min=%.1f "
       "checksum=%.6g\n",
       spk13, spk2, ck3, table_rate, atable, std::min(spk13, spk2) / table_rate, ck3 / atable,
-      seg13_rate, seg2_rate, ck3_seg, kLookups, load_1min, sum);
+      seg13_rate, seg2_rate, ck3_seg, kLookups, kRounds, load_1min, sum);
   return 0;
 }
