@@ -258,3 +258,63 @@ TEST(SpiceBadKernels, DynamicFrameAndNutationRefusedByName) {
 
 }  // namespace
 }  // namespace xcal::lidar::spice
+
+namespace xcal::lidar::spice {
+namespace {
+
+// The toolkit's little-endian file rewritten big-endian: file record integers, every summary
+// record's control words, doubles and integers, every data word; name records as they are.
+std::vector<unsigned char> to_big_endian(std::vector<unsigned char> b) {
+  auto swap = [&](std::size_t at, int n) { std::reverse(b.begin() + at, b.begin() + at + n); };
+  std::int32_t nd, ni, fward;
+  std::memcpy(&nd, &b[8], 4);
+  std::memcpy(&ni, &b[12], 4);
+  std::memcpy(&fward, &b[76], 4);
+  for (std::size_t at : {8, 12, 76, 80, 84}) swap(at, 4);
+  std::memcpy(&b[88], "BIG-IEEE", 8);
+  const int ss = nd + (ni + 1) / 2;
+  std::vector<bool> keep(b.size() / 1024, false);  // records not to swap as doubles
+  keep[0] = true;
+  for (int r = 1; r < fward - 1; ++r) keep[r] = true;  // comment records
+  for (int record = fward; record != 0;) {
+    const std::size_t base = (record - 1) * 1024;
+    double next, count;
+    std::memcpy(&next, &b[base], 8);
+    std::memcpy(&count, &b[base + 16], 8);
+    for (int k = 0; k < 3; ++k) swap(base + 8 * k, 8);
+    for (int s = 0; s < static_cast<int>(count); ++s) {
+      const std::size_t at = base + 24 + s * ss * 8;
+      for (int j = 0; j < nd; ++j) swap(at + 8 * j, 8);
+      for (int j = 0; j < ni; ++j) swap(at + 8 * nd + 4 * j, 4);
+    }
+    keep[record - 1] = keep[record] = true;  // summary and name records
+    record = static_cast<int>(next);
+  }
+  for (std::size_t r = 0; r < keep.size(); ++r)
+    if (!keep[r])
+      for (int w = 0; w < 128; ++w) swap(r * 1024 + 8 * w, 8);
+  return b;
+}
+
+TEST(SpiceDaf, ToolkitFilesReadTheSameInBigEndian) {
+  XCAL_REQUIRE_SPICE_DATA();
+  for (const char* name : {"xcal_test_a.bsp", "xcal_test_b.bsp"}) {
+    const std::string big = temp_dir() + "/big_" + name;
+    write_bytes(big, to_big_endian(bytes_of(testing::kernel(name))));
+    const DafFile a = DafFile::read(testing::kernel(name)), b = DafFile::read(big);
+    ASSERT_TRUE(b.big_endian());
+    ASSERT_EQ(a.summaries().size(), b.summaries().size());
+    for (std::size_t s = 0; s < a.summaries().size(); ++s) {
+      const SpkSegment sa(a, a.summaries()[s]), sb(b, b.summaries()[s]);
+      EXPECT_EQ(sa.type(), sb.type());
+      EXPECT_EQ(b.summaries()[s].name, a.summaries()[s].name);
+      for (double f : {0.0, 0.25, 0.5, 0.99}) {
+        const double et = sa.start_et() + f * (sa.end_et() - sa.start_et());
+        EXPECT_EQ(sa.state(et), sb.state(et)) << name << " segment " << s;
+      }
+    }
+  }
+}
+
+}  // namespace
+}  // namespace xcal::lidar::spice
