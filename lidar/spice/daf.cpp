@@ -18,6 +18,9 @@ namespace xcal::lidar::spice {
 namespace {
 
 constexpr std::size_t kRecordBytes = 1024;
+// Bookkeeping counts (records, states, intervals, record sizes) above this are not read as
+// counts: 2^31 words would be a 16 GB segment, and the sizes are then checked against the data.
+constexpr double kMaxCountInSegment = 2147483647.0;
 // Interpolating polynomials of more states than this are not something SPICE writes either
 // (MAXDEG 27 for types 8/9, window 2..28 for types 12/13).
 constexpr int kMaxWindow = 28;
@@ -271,7 +274,8 @@ SpkSegment::SpkSegment(const DafFile& daf, const DafSummary& s) {
     if (size < 4) bad("too short for its trailer");
     init_ = data_[size - 4];
     intlen_ = data_[size - 3];
-    const long long rsize = as_count(data_[size - 2], 1e6), n = as_count(data_[size - 1], 1e9);
+    const long long rsize = as_count(data_[size - 2], kMaxCountInSegment),
+                    n = as_count(data_[size - 1], kMaxCountInSegment);
     const int per_axis = type_ == 2 ? 3 : 6;
     if (rsize < 2 + per_axis || n < 1 || (rsize - 2) % per_axis != 0 || !(intlen_ > 0.0) ||
         rsize * n + 4 != size) {
@@ -290,7 +294,8 @@ SpkSegment::SpkSegment(const DafFile& daf, const DafSummary& s) {
     if (size < 4) bad("too short for its trailer");
     begin_ = data_[size - 4];
     step_ = data_[size - 3];
-    const long long w = as_count(data_[size - 2], kMaxWindow), n = as_count(data_[size - 1], 1e9);
+    const long long w = as_count(data_[size - 2], kMaxWindow),
+                    n = as_count(data_[size - 1], kMaxCountInSegment);
     if (w < 0 || n < 1 || !(step_ > 0.0) || 6 * n + 4 != size) {
       bad("step / window / state count are inconsistent with the segment's size");
     }
@@ -298,7 +303,8 @@ SpkSegment::SpkSegment(const DafFile& daf, const DafSummary& s) {
     n_ = static_cast<int>(n);
   } else {
     if (size < 2) bad("too short for its trailer");
-    const long long w = as_count(data_[size - 2], kMaxWindow), n = as_count(data_[size - 1], 1e9);
+    const long long w = as_count(data_[size - 2], kMaxWindow),
+                    n = as_count(data_[size - 1], kMaxCountInSegment);
     if (w < 0 || n < 1 || 7 * n + (n - 1) / 100 + 2 != size) {
       bad("window / state count are inconsistent with the segment's size");
     }
@@ -469,7 +475,8 @@ CkSegment::CkSegment(const DafFile& daf, const DafSummary& s) {
   auto bad = [&](const std::string& why) { throw InputError(file_, where, why); };
   if (type_ == 3) {
     if (size < 2) bad("too short for its trailer");
-    const long long nints = as_count(data[size - 2], 1e9), n = as_count(data[size - 1], 1e9);
+    const long long nints = as_count(data[size - 2], kMaxCountInSegment),
+                    n = as_count(data[size - 1], kMaxCountInSegment);
     record_size_ = has_av_ ? 7 : 4;
     if (nints < 1 || n < 1 ||
         n * (record_size_ + 1) + (n - 1) / 100 + nints + (nints - 1) / 100 + 2 != size) {

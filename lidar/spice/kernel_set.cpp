@@ -41,6 +41,9 @@ constexpr int kMaxMetaDepth = 8;
 // the step, in seconds, of the observer acceleration and aberration-rate differences.
 constexpr int kMaxCnIterations = 10;
 constexpr double kRateStep_s = 1.0;
+// Converged Newtonian light time stops when a step changes it by less than this fraction (the
+// double resolution of a light time).
+constexpr double kCnRelativeTolerance = 1e-16;
 
 std::string upper_trim(const std::string& s) {
   std::string out;
@@ -517,7 +520,7 @@ StateResult KernelSet::state_corrected(int target, int observer, const std::stri
     r = relative_km(target, 0, et + sign * lt, et + sign * lt, &targ);
     if (!r.ok()) return r;
     const double next = (targ.head<3>() - obs.head<3>()).norm() / kC_km_s;
-    const bool done = std::abs(next - lt) <= 1e-16 * next;
+    const bool done = std::abs(next - lt) <= kCnRelativeTolerance * next;
     lt = next;
     if (done) break;
   }

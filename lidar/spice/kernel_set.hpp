@@ -51,6 +51,8 @@ enum class Aberration { kNone, kLt, kLtS, kCn, kCnS, kXlt, kXltS, kXcn, kXcnS };
 /// Throws std::invalid_argument naming the string.
 Aberration parse_aberration(const std::string& text);
 
+/// Loading is not thread-safe; once loaded, every const member may be called from many threads
+/// at once (the segment cache is per thread).
 class KernelSet {
  public:
   KernelSet() = default;
