@@ -130,6 +130,31 @@ class DasReader {
   std::int32_t integer(std::int64_t address, const std::string& what) const {
     return i32_at(offset_of(3, address, what));
   }
+  // Words first..first+count-1 of type 2 (double) or 3 (integer), native order, a record's run
+  // at a time.
+  template <typename T>
+  void bulk(int type, std::int64_t first, std::int64_t count, T* out,
+            const std::string& what) const {
+    const int per_record = type == 2 ? 128 : 256;
+    std::int64_t done = 0;
+    while (done < count) {
+      const std::int64_t address = first + done;
+      const std::size_t off = offset_of(type, address, what);
+      const std::int64_t in_record = per_record - (address - 1) % per_record;
+      const std::int64_t n = std::min(in_record, count - done);
+      if (off + n * sizeof(T) > bytes_.size()) {
+        throw InputError(path_, what, "data beyond the end of the file (truncated)");
+      }
+      std::memcpy(out + done, &bytes_[off], n * sizeof(T));
+      if (big_ == host_is_little()) {
+        for (std::int64_t k = 0; k < n; ++k) {
+          unsigned char* b = reinterpret_cast<unsigned char*>(out + done + k);
+          std::reverse(b, b + sizeof(T));
+        }
+      }
+      done += n;
+    }
+  }
   double dp(std::int64_t address, const std::string& what) const {
     unsigned char b[8];
     std::memcpy(b, &bytes_[offset_of(2, address, what)], 8);
@@ -190,14 +215,17 @@ std::vector<DskPlateModel> parse_dsk(const std::vector<unsigned char>& bytes,
                            " do not fit the segment's " + std::to_string(isize) + " integers and " +
                            std::to_string(dsize) + " doubles");
     }
+    std::vector<double> xyz(3 * nv);
+    das.bulk(2, dbase + kVertexOffset + 1, 3 * nv, xyz.data(), where);
     m.vertices_m.resize(nv);
     for (std::int64_t v = 0; v < nv; ++v)
-      for (int c = 0; c < 3; ++c)
-        m.vertices_m[v][c] = das.dp(dbase + kVertexOffset + 3 * v + c + 1, where) * kMetresPerKm;
+      m.vertices_m[v] = Eigen::Vector3d(xyz[3 * v], xyz[3 * v + 1], xyz[3 * v + 2]) * kMetresPerKm;
+    std::vector<std::int32_t> corners(3 * np);
+    das.bulk(3, ibase + kPlateOffset + 1, 3 * np, corners.data(), where);
     m.plates.resize(np);
     for (std::int64_t p = 0; p < np; ++p) {
       for (int c = 0; c < 3; ++c) {
-        const std::int32_t vi = das.integer(ibase + kPlateOffset + 3 * p + c + 1, where);
+        const std::int32_t vi = corners[3 * p + c];
         if (vi < 1 || vi > nv) {
           throw InputError(
               path, where + ", plate " + std::to_string(p + 1),
