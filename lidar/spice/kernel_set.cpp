@@ -470,11 +470,22 @@ StateResult KernelSet::relative_km(int target, int observer, double et_t, double
   return r;
 }
 
-StateResult KernelSet::state(int target, int observer, double et, const std::string& frame) const {
+StateResult KernelSet::state(int target, int observer, double et) const {
   StateKm s;
   StateResult r = relative_km(target, observer, et, et, &s);
   if (!r.ok()) return r;
-  if (frame != "J2000" && name_upper(frame) != "J2000") {
+  r.position_m = s.head<3>() * kMetresPerKm;
+  r.velocity_m_s = s.tail<3>() * kMetresPerKm;
+  r.light_time_s = s.head<3>().norm() * kSecondsPerKmOfLight;
+  return r;
+}
+
+StateResult KernelSet::state(int target, int observer, double et, const std::string& frame) const {
+  if (frame == "J2000") return state(target, observer, et);
+  StateKm s;
+  StateResult r = relative_km(target, observer, et, et, &s);
+  if (!r.ok()) return r;
+  if (name_upper(frame) != "J2000") {
     const RotationResult rot = rotation("J2000", frame, et);
     if (!rot.ok()) {
       r.status = rot.status;

@@ -64,8 +64,9 @@ class KernelSet {
 
   /// Geometric state of target wrt observer at ET in `frame` (spkgeo): chains through centres,
   /// the later loaded file and the later segment winning.
-  StateResult state(int target_id, int observer_id, double et,
-                    const std::string& frame = "J2000") const;
+  StateResult state(int target_id, int observer_id, double et, const std::string& frame) const;
+  /// The same in J2000 (the per-shot form: no frame name to look at).
+  StateResult state(int target_id, int observer_id, double et) const;
   /// Apparent state (spkezr) in an inertial frame, with light time and stellar aberration.
   StateResult state_corrected(int target_id, int observer_id, const std::string& frame,
                               Aberration correction, double et) const;
