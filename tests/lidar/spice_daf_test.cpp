@@ -230,9 +230,10 @@ TEST(SpiceBadKernels, TkFrameChainWithACycle) {
 
 TEST(SpiceBadKernels, MetaKernelNamingAMissingFile) {
   const std::string mk = temp_dir() + "/missing.tm";
+  write_text(temp_dir() + "/present.tk", "\\begindata\nX = 1\n");
   write_text(mk,
              "KPL/MK\n\\begindata\nPATH_VALUES = ( '.' )\nPATH_SYMBOLS = ( 'K' )\n"
-             "KERNELS_TO_LOAD = ( '$K/cycle.tf'\n  '$K/no_such.bsp' )\n\\begintext\n");
+             "KERNELS_TO_LOAD = ( '$K/present.tk'\n  '$K/no_such.bsp' )\n\\begintext\n");
   const std::string msg = error_of([&] { KernelSet().load(mk); });
   EXPECT_NE(msg.find(mk + ":line 5, KERNELS_TO_LOAD entry 2"), std::string::npos) << msg;
   EXPECT_NE(msg.find("no_such.bsp"), std::string::npos) << msg;
