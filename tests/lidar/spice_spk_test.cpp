@@ -3,6 +3,9 @@
 // through centres, the priority of the later file, and every aberration correction.
 #include <gtest/gtest.h>
 
+#include <random>
+#include <thread>
+
 #include "lidar/spice/kernel_set.hpp"
 #include "tests/lidar/spice_reference.hpp"
 
@@ -71,6 +74,48 @@ TEST(SpiceSpk, LaterFileWinsWhereSegmentsOverlap) {
   EXPECT_EQ(b_then_a.state(-64, 2101955, inside).position_m, a.position_m);
   EXPECT_EQ(both.state(-64, 2101955, outside).position_m,
             a_only.state(-64, 2101955, outside).position_m);
+}
+
+TEST(SpiceSpk, SweepAcrossThePriorityWindowPicksTheWinnerEveryTime) {
+  XCAL_REQUIRE_SPICE_DATA();
+  // Time-ordered lookups (the per-thread segment cache's case) across both edges of file B's
+  // window: each state equals the single-file answer of the file that wins there.
+  KernelSet a_only, b_only;
+  a_only.load(testing::kernel("xcal_test_a.bsp"));
+  b_only.load(testing::kernel("xcal_test_b.bsp"));
+  const KernelSet& both = test_kernels();
+  const double b_start = 615643200.0 + 86400.0, b_end = b_start + 43200.0;
+  for (const double edge : {b_start, b_end}) {
+    for (double dt = -5.0; dt <= 5.0; dt += 0.25) {
+      const double et = edge + dt;
+      const bool in_b = et >= b_start && et <= b_end;
+      const StateResult got = both.state(-64, 2101955, et);
+      const StateResult want = (in_b ? b_only : a_only).state(-64, 2101955, et);
+      ASSERT_TRUE(got.ok() && want.ok());
+      EXPECT_EQ(got.position_m, want.position_m) << et;
+    }
+  }
+}
+
+TEST(SpiceSpk, ConcurrentLookupsEqualSerialOnes) {
+  XCAL_REQUIRE_SPICE_DATA();
+  const KernelSet& k = test_kernels();
+  std::mt19937 rng(3);
+  std::uniform_real_distribution<double> u(615643200.0 + 700.0, 615643200.0 + 2.9 * 86400.0);
+  std::vector<double> epochs(4000);
+  for (double& e : epochs) e = u(rng);
+  std::vector<Eigen::Vector3d> serial(epochs.size());
+  for (std::size_t i = 0; i < epochs.size(); ++i) serial[i] = k.state(-64, 0, epochs[i]).position_m;
+  std::vector<Eigen::Vector3d> parallel(epochs.size());
+  std::vector<std::thread> threads;
+  for (int t = 0; t < 4; ++t) {
+    threads.emplace_back([&, t] {
+      for (std::size_t i = t; i < epochs.size(); i += 4)
+        parallel[i] = k.state(-64, 0, epochs[i]).position_m;
+    });
+  }
+  for (auto& th : threads) th.join();
+  for (std::size_t i = 0; i < epochs.size(); ++i) ASSERT_EQ(parallel[i], serial[i]) << i;
 }
 
 TEST(SpiceSpk, OutsideCoverageIsAStatusNotAnException) {
