@@ -118,6 +118,26 @@ TEST(SpiceSpk, ConcurrentLookupsEqualSerialOnes) {
   for (std::size_t i = 0; i < epochs.size(); ++i) ASSERT_EQ(parallel[i], serial[i]) << i;
 }
 
+TEST(SpiceSpk, TransmissionFormsWithoutReferenceEntriesAgreeWithTheirPeers) {
+  XCAL_REQUIRE_SPICE_DATA();
+  // At 1 km the light time converges in one step: XLT = XCN and XLT+S = XCN+S (the latter in
+  // reference.json); transmission and reception light times differ by the range rate's share.
+  const KernelSet& k = test_kernels();
+  for (const auto& e : reference()["spkezr"]) {
+    if (e["abcorr"] != "XCN+S") continue;
+    const double et = e["et"];
+    const StateResult xlt = k.state_corrected(2101955, -64, "J2000", Aberration::kXlt, et);
+    const StateResult xcn = k.state_corrected(2101955, -64, "J2000", Aberration::kXcn, et);
+    const StateResult xlts = k.state_corrected(2101955, -64, "J2000", Aberration::kXltS, et);
+    ASSERT_TRUE(xlt.ok() && xcn.ok() && xlts.ok());
+    EXPECT_LT((xlt.position_m - xcn.position_m).norm(), 1e-9);
+    for (int c = 0; c < 3; ++c)
+      EXPECT_NEAR(xlts.position_m[c], e["state_km"][c].get<double>() * 1000.0,
+                  kPositionTolerance_m);
+    EXPECT_NEAR(xlt.light_time_s, e["lt_s"].get<double>(), 1e-12);
+  }
+}
+
 TEST(SpiceSpk, OutsideCoverageIsAStatusNotAnException) {
   XCAL_REQUIRE_SPICE_DATA();
   const StateResult r = test_kernels().state(-64, 2101955, 615643200.0 - 10.0);
