@@ -13,7 +13,14 @@ target_sources(xcal_lidar PRIVATE
     shots.cpp
     telemetry.cpp
     time.cpp
-    world.cpp)
+    world.cpp
+    # The native SPICE kernel reader (lidar/spice/, namespace xcal::lidar::spice).
+    spice/daf.cpp
+    spice/daf_writer.cpp
+    spice/dsk.cpp
+    spice/kernel_set.cpp
+    spice/pool.cpp
+    spice/time_kernels.cpp)
 # Includes are written from the repository root ("lidar/time.hpp"); every module links xcal_lidar.
 target_include_directories(xcal_lidar PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(xcal_lidar

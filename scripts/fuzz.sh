@@ -12,7 +12,9 @@
 # and flash_frames (raw bytes -> .h5 -> the isolated flash decoder of `xcal run`,
 # pipelines/isolated_decode.hpp: the decoder child is the fuzzer binary itself), ITER runs each
 # without a finding; flash_frames runs ITER / FLASH_FRAMES_DIVISOR (default 20) times, as every
-# run starts a child process. scripts/test.sh runs this after ctest with ITER = 10000
+# run starts a child process; spice_daf (SPK/CK DAF and DSK DAS bytes -> lidar/spice, both
+# byte orders in the seeds) and spice_text (text kernels and meta-kernels -> KernelSet) too.
+# scripts/test.sh runs this after ctest with ITER = 10000
 # (measured 2026-12 on the shared 2-core VM, load 4: 2 min 15 s in all, 1.5 min of it the
 # clean clang build, then ola_l2 4 s, telemetry 2 s, flash_structure 42 s; flash_frames, 500
 # runs: 300 took 118 s at load 13 on 2026-12-17, 1000 about 10 min at load 14, each run an
@@ -47,7 +49,7 @@ if [ ! -f "$build/CMakeCache.txt" ]; then
     -DXCAL_BUILD_TESTS=OFF -DXCAL_BUILD_BENCHMARKS=OFF >/dev/null || exit 1
 fi
 # FUZZ_TARGETS="ola_l2 telemetry" runs a subset.
-read -r -a names <<<"${FUZZ_TARGETS:-ola_l2 telemetry flash_structure flash_frames}"
+read -r -a names <<<"${FUZZ_TARGETS:-ola_l2 telemetry flash_structure flash_frames spice_daf spice_text}"
 targets=()
 for n in "${names[@]}"; do targets+=("xcal_fuzz_$n"); done
 cmake --build "$build" --parallel "${JOBS:-2}" --target "${targets[@]}" || exit 1
@@ -84,6 +86,9 @@ for n in "${names[@]}"; do
     runs=$((iter / ${FLASH_FRAMES_DIVISOR:-20}))
     [ "$runs" -lt 1 ] && runs=1
   fi
+  # The DAF/DAS reader is cheap per input and guards every binary kernel a mission delivers: at
+  # least 10^6 executions in CI's run (ITER = 10000 there), SPICE_DAF_MULTIPLIER x ITER in all.
+  if [ "$n" = spice_daf ]; then runs=$((iter * ${SPICE_DAF_MULTIPLIER:-100})); fi
   echo "== fuzz $n: $runs runs from $(ls "$seeds" | wc -l) seeds"
   t0=$SECONDS
   if "$exe" "$work" "$seeds" -runs="$runs" -timeout=20 -rss_limit_mb=3072 \

@@ -11,6 +11,12 @@ set(XCAL_LIDAR_TESTS
     lidar/frames_test.cpp
     lidar/measurement_model_test.cpp
     lidar/ola_l2_test.cpp
+    lidar/spice_daf_test.cpp
+    lidar/spice_dsk_test.cpp
+    lidar/spice_frames_test.cpp
+    lidar/spice_pool_test.cpp
+    lidar/spice_sincpt_test.cpp
+    lidar/spice_spk_test.cpp
     lidar/telemetry_test.cpp
     lidar/time_test.cpp
     lidar/world_test.cpp)
