@@ -47,8 +47,8 @@ struct FlashPixels {
 // Decodes the frames and the telemetry; the telemetry's un-filtered channel replaces the one
 // recomputed from the frames when it matches them frame for frame.
 FlashData decode_scan(const RunContext& ctx, const lidar::ScanConfig& scan,
-                       const lidar::InstrumentConfig& instrument, FlashScanResult* r,
-                       std::vector<std::string>* warnings) {
+                      const lidar::InstrumentConfig& instrument, FlashScanResult* r,
+                      std::vector<std::string>* warnings) {
   StageTimer timer(ctx, "decode");
   const FlashScanSettings& settings = ctx.settings.flash;
   FlashData d;
@@ -352,12 +352,6 @@ void tabulate(const FlashScanSettings& settings, const FlashData& d, const Flash
   }
   r->header.bins.intensity = registration::binned_stats(x_intensity, y, intensity_edges);
   r->header.bins.range = registration::binned_stats(x_range, y, range_edges);
-}
-
-FlashScanResult failed(FlashScanResult r, std::string reason) {
-  r.header.ok = false;
-  r.header.reason = std::move(reason);
-  return r;
 }
 
 }  // namespace

@@ -283,12 +283,6 @@ void tabulate(const OlaScanSettings& settings, const OlaShots& s, OlaScanResult*
   r->header.bins.range = registration::binned_stats(range_m, s.residual_corrected_m, edges);
 }
 
-OlaScanResult failed(OlaScanResult r, std::string reason) {
-  r.header.ok = false;
-  r.header.reason = std::move(reason);
-  return r;
-}
-
 }  // namespace
 
 OlaScanResult process_ola_scan(const RunContext& ctx, const lidar::ScanConfig& scan,

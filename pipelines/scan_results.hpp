@@ -137,4 +137,12 @@ struct FlashScanResult {
   FlashPixelRows pixel_rows;
 };
 
+/// A scan result marked failed with its reason (its sections as far as they were reached).
+template <typename ScanResult>
+ScanResult failed(ScanResult r, std::string reason) {
+  r.header.ok = false;
+  r.header.reason = std::move(reason);
+  return r;
+}
+
 }  // namespace xcal::pipelines

@@ -44,24 +44,54 @@ Eigen::Matrix3d R_N_from_A(const lidar::World& world, double t) {
 
 }  // namespace
 
-TrajectoryCorrection correction_at(const std::vector<TrajectoryAnchor>& anchors, double t) {
-  if (anchors.empty()) return {};
-  if (t <= anchors.front().t_mid_s) return line_of(anchors.front(), t);
-  if (anchors.size() == 1 || t >= anchors.back().t_mid_s) return line_of(anchors.back(), t);
+namespace {
+
+// c(t) = a0 c0_a + a1 c1_a + b0 c0_b + b1 c1_b and c_dot(t) likewise with the d* weights: the
+// anchor's own line before the first or after the last anchor (b absent), between two anchors
+// the cubic Hermite basis on s in [0, 1] (d/dt = d/ds / h).
+struct HermiteTerms {
+  const TrajectoryAnchor* a = nullptr;
+  const TrajectoryAnchor* b = nullptr;
+  double a0 = 0, a1 = 0, b0 = 0, b1 = 0;
+  double da0 = 0, da1 = 0, db0 = 0, db1 = 0;
+};
+
+HermiteTerms hermite_terms(const std::vector<TrajectoryAnchor>& anchors, double t) {
+  HermiteTerms w;
+  if (anchors.empty()) return w;
+  if (t <= anchors.front().t_mid_s || anchors.size() == 1 || t >= anchors.back().t_mid_s) {
+    w.a = t <= anchors.front().t_mid_s ? &anchors.front() : &anchors.back();
+    w.a0 = 1.0;
+    w.a1 = t - w.a->t_mid_s;
+    w.da1 = 1.0;
+    return w;
+  }
   std::size_t k = 0;
   while (k + 1 < anchors.size() && anchors[k + 1].t_mid_s < t) ++k;
-  const auto& a = anchors[k];
-  const auto& b = anchors[k + 1];
-  // Cubic Hermite basis on s in [0, 1] and its derivative (d/dt = d/ds / h).
-  const double h = b.t_mid_s - a.t_mid_s;
-  const double s = (t - a.t_mid_s) / h;
-  const double h00 = 2 * s * s * s - 3 * s * s + 1, h10 = s * s * s - 2 * s * s + s;
-  const double h01 = -2 * s * s * s + 3 * s * s, h11 = s * s * s - s * s;
+  w.a = &anchors[k];
+  w.b = &anchors[k + 1];
+  const double h = w.b->t_mid_s - w.a->t_mid_s;
+  const double s = (t - w.a->t_mid_s) / h;
+  w.a0 = 2 * s * s * s - 3 * s * s + 1;
+  w.a1 = (s * s * s - 2 * s * s + s) * h;
+  w.b0 = -2 * s * s * s + 3 * s * s;
+  w.b1 = (s * s * s - s * s) * h;
+  w.da0 = (6 * s * s - 6 * s) / h;
+  w.da1 = 3 * s * s - 4 * s + 1;
+  w.db0 = (-6 * s * s + 6 * s) / h;
+  w.db1 = 3 * s * s - 2 * s;
+  return w;
+}
+
+}  // namespace
+
+TrajectoryCorrection correction_at(const std::vector<TrajectoryAnchor>& anchors, double t) {
+  const HermiteTerms w = hermite_terms(anchors, t);
   TrajectoryCorrection out;
-  out.c_m = h00 * a.c0_m + h10 * h * a.c1_m_s + h01 * b.c0_m + h11 * h * b.c1_m_s;
-  const double d00 = (6 * s * s - 6 * s) / h, d10 = 3 * s * s - 4 * s + 1;
-  const double d01 = (-6 * s * s + 6 * s) / h, d11 = 3 * s * s - 2 * s;
-  out.c_dot_m_s = d00 * a.c0_m + d10 * a.c1_m_s + d01 * b.c0_m + d11 * b.c1_m_s;
+  if (w.a == nullptr) return out;
+  if (w.b == nullptr) return line_of(*w.a, t);
+  out.c_m = w.a0 * w.a->c0_m + w.a1 * w.a->c1_m_s + w.b0 * w.b->c0_m + w.b1 * w.b->c1_m_s;
+  out.c_dot_m_s = w.da0 * w.a->c0_m + w.da1 * w.a->c1_m_s + w.db0 * w.b->c0_m + w.db1 * w.b->c1_m_s;
   return out;
 }
 
@@ -222,26 +252,9 @@ void add_anchor(const TrajectoryAnchor& a, double w0, double w1, Eigen::Matrix3d
 
 Eigen::Matrix3d correction_covariance(const std::vector<TrajectoryAnchor>& anchors, double t) {
   Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();
-  if (anchors.empty()) return cov;
-  if (t <= anchors.front().t_mid_s) {
-    add_anchor(anchors.front(), 1.0, t - anchors.front().t_mid_s, &cov);
-    return cov;
-  }
-  if (anchors.size() == 1 || t >= anchors.back().t_mid_s) {
-    add_anchor(anchors.back(), 1.0, t - anchors.back().t_mid_s, &cov);
-    return cov;
-  }
-  std::size_t k = 0;
-  while (k + 1 < anchors.size() && anchors[k + 1].t_mid_s < t) ++k;
-  const auto& a = anchors[k];
-  const auto& b = anchors[k + 1];
-  const double h = b.t_mid_s - a.t_mid_s;
-  const double s = (t - a.t_mid_s) / h;
-  // The Hermite basis of correction_at.
-  const double h00 = 2 * s * s * s - 3 * s * s + 1, h10 = s * s * s - 2 * s * s + s;
-  const double h01 = -2 * s * s * s + 3 * s * s, h11 = s * s * s - s * s;
-  add_anchor(a, h00, h10 * h, &cov);
-  add_anchor(b, h01, h11 * h, &cov);
+  const HermiteTerms w = hermite_terms(anchors, t);
+  if (w.a != nullptr) add_anchor(*w.a, w.a0, w.a1, &cov);
+  if (w.b != nullptr) add_anchor(*w.b, w.b0, w.b1, &cov);
   return cov;
 }
 
