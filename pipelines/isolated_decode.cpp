@@ -767,9 +767,9 @@ FlashDecodeResult decode_flash_isolated(const std::string& frames_path,
   return result;
 }
 
-DecodedFlash decode_flash_files(const std::string& frames_path,
-                                const std::optional<std::string>& telemetry_path,
-                                const IsolationOptions& options) {
+DecodedFlash decode_flash(const std::string& frames_path,
+                          const std::optional<std::string>& telemetry_path,
+                          const IsolationOptions& options) {
   DecodedFlash d;
   if (!options.enabled) {
     try {

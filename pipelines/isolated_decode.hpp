@@ -90,9 +90,9 @@ struct DecodedFlash {
 /// "decoder crashed (signal 11, SIGSEGV)" / "decoder ran out of memory (limit 4096 MiB)" /
 /// "decoder timed out after 120 s" / "decoder returned malformed data (...)") for the rest;
 /// std::runtime_error for kInternal and kSpawnFailed (an internal failure of xcal).
-DecodedFlash decode_flash_files(const std::string& frames_path,
-                                const std::optional<std::string>& telemetry_path,
-                                const IsolationOptions& options);
+DecodedFlash decode_flash(const std::string& frames_path,
+                          const std::optional<std::string>& telemetry_path,
+                          const IsolationOptions& options);
 
 /// `text` with every byte that is not part of well-formed UTF-8, and every control character,
 /// written as "\xNN": a damaged file's bytes quoted in a reader's message must not break the

@@ -923,8 +923,7 @@ ScanReport process_flash(const Context& ctx, const lidar::ScanConfig& scan,
   auto t0 = Clock::now();
   // Frames and telemetry, decoded in a child process with limits (isolated_decode.hpp): a file
   // that crashes libhdf5 fails this scan with an InputError, like any bad file.
-  DecodedFlash decoded =
-      decode_flash_files(scan.frames_path, scan.telemetry_path, ctx.options.decoder);
+  DecodedFlash decoded = decode_flash(scan.frames_path, scan.telemetry_path, ctx.options.decoder);
   const lidar::FlashFrames frames = std::move(decoded.frames);
   const lidar::ShotTable shots = lidar::flash_to_shots(frames, inst);
   std::vector<double> channel = lidar::unfiltered_channel(frames, inst.intensity_threshold_dn);
