@@ -22,6 +22,7 @@
 #include <fstream>
 #include <map>
 #include <nlohmann/json.hpp>
+#include <ostream>
 #include <random>
 #include <sstream>
 #include <string>
@@ -231,6 +232,9 @@ struct Fault {
   const char* flags;   // limits small enough for a quick test
   const char* reason;  // in the failed scan's reason
 };
+
+// For the test names ctest lists (otherwise the struct's bytes).
+void PrintTo(const Fault& f, std::ostream* os) { *os << f.kind << " on GNC-" << f.instrument; }
 
 class IsolatedRunFault : public IsolatedRun, public ::testing::WithParamInterface<Fault> {};
 
