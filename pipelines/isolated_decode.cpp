@@ -62,8 +62,8 @@ constexpr std::uint64_t kMaxFramingBytes = 16 + 40 + kMaxStringBytes + kMaxFrame
                                            kMaxPixelSamples * 6 + kMaxTelemetryRows * 24 + 16;
 // The child's allocator, unless the user set GLIBC_TUNABLES: its arrays from one heap backed by
 // transparent huge pages (no mmap per array), so that a fresh process faults its memory in 2 MiB
-// at a time: 4538 -> 1507 page faults and 0.13 -> 0.10 s of CPU for the quick campaign's 1500
-// frames (2026-12-17). The child's heap is its own; nothing it decodes depends on it.
+// at a time (3x fewer page faults: docs/performance.md, "Isolated flash decoding"). The
+// child's heap is its own; nothing it decodes depends on it.
 constexpr const char* kChildMallocTunables =
     "glibc.malloc.hugetlb=1:glibc.malloc.mmap_max=0:glibc.malloc.top_pad=67108864";
 // The waitpid polling step on kernels without pidfds (before 5.3).

@@ -14,12 +14,9 @@
 # without a finding; flash_frames runs ITER / FLASH_FRAMES_DIVISOR (default 20) times, as every
 # run starts a child process; spice_daf (SPK/CK DAF and DSK DAS bytes -> lidar/spice, both
 # byte orders in the seeds) and spice_text (text kernels and meta-kernels -> KernelSet) too.
-# scripts/test.sh runs this after ctest with ITER = 10000
-# (measured 2026-12 on the shared 2-core VM, load 4: 2 min 15 s in all, 1.5 min of it the
-# clean clang build, then ola_l2 4 s, telemetry 2 s, flash_structure 42 s; flash_frames, 500
-# runs: 300 took 118 s at load 13 on 2026-12-17, 1000 about 10 min at load 14, each run an
-# AddressSanitizer process start); the default ITER here, 20000, is the longer run to make
-# before a release (flash_structure about 2.5 min, flash_frames 1000 runs).
+# scripts/test.sh runs this after ctest with ITER = 10000 (timings: docs/performance.md, "Tests
+# and fuzzing"; flash_frames is the slowest per run, each run an AddressSanitizer process
+# start); the default ITER here, 20000, is the longer run to make before a release.
 #
 # flash_frames: on its own, in one process, raw bytes find within some 10^3-10^4 runs
 # heap-buffer-overflow reads inside Debian's libhdf5 1.10.8 itself (H5Aexists ->
