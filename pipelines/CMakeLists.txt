@@ -13,7 +13,8 @@ target_sources(xcal_pipelines PRIVATE
     scan_outputs.cpp
     scan_settings.cpp
     sim_world.cpp
-    simulate.cpp)
+    simulate.cpp
+    validate.cpp)
 target_link_libraries(xcal_pipelines
   PUBLIC xcal_registration xcal_dtm xcal_lidar Eigen3::Eigen
   PRIVATE TBB::tbb fmt::fmt nlohmann_json::nlohmann_json PkgConfig::TOMLPP

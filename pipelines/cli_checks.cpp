@@ -87,6 +87,12 @@ std::vector<std::string> check_run_paths(const RunPaths& paths) {
   return e;
 }
 
+std::vector<std::string> check_campaign_path(const std::string& campaign_path) {
+  std::vector<std::string> e;
+  check_campaign(campaign_path, &e);
+  return e;
+}
+
 void clear_previous_run(const std::string& out_dir) {
   const fs::path out(out_dir);
   if (!fs::is_directory(out) || !holds_previous_run(out)) return;

@@ -19,6 +19,7 @@
 #include "pipelines/isolated_decode.hpp"
 #include "pipelines/run.hpp"
 #include "pipelines/simulate.hpp"
+#include "pipelines/validate.hpp"
 
 namespace {
 
@@ -157,6 +158,11 @@ int main(int argc, char** argv) {
       "--no-isolation", [&](std::int64_t) { run.decoder.enabled = false; },
       "decode flash files in the xcal process itself (debugging; a crash there ends the run)");
 
+  xcal::pipelines::ValidateOptions validate;
+  auto* validate_cmd = app.add_subcommand(
+      "validate", "check everything a run would read (files, datasets, coverage), no tracing");
+  validate_cmd->add_option("campaign", validate.campaign_path, "campaign.toml")->required();
+
   std::string report_out;
   auto* report_cmd =
       app.add_subcommand("report", "render OUT/report.html again from a run's report.json");
@@ -181,6 +187,15 @@ int main(int argc, char** argv) {
           {"--decoder-memory-mb " + std::to_string(decoder_memory_mb) + ": too large"});
     }
     run.decoder.memory_limit_bytes = decoder_memory_mb << 20;
+    if (*validate_cmd) {
+      if (auto errors = xcal::pipelines::check_campaign_path(validate.campaign_path);
+          !errors.empty()) {
+        return report_options(errors);
+      }
+      const auto summary = xcal::pipelines::validate_campaign(validate);
+      std::printf("%s", summary.text().c_str());
+      return summary.exit_status;
+    }
     if (*report_cmd) {
       const auto summary = xcal::pipelines::render_report(report_out, true);
       for (const auto& w : summary.warnings) std::fprintf(stderr, "xcal: warning: %s\n", w.c_str());

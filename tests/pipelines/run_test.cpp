@@ -312,6 +312,32 @@ TEST_F(QuickCampaign, CalibratedCampaignRunsAgainWithCorrectionsWithinSigmaOfZer
   fs::remove_all(out);
 }
 
+// `xcal validate`: every file a run reads, decoded and checked in seconds without tracing; a
+// damaged flash file is named, the exit status 2, and the other scans still checked.
+TEST_F(QuickCampaign, ValidateChecksEveryScanAndNamesADamagedFile) {
+  const Command ok = run("validate '" + (root_ / "campaign/campaign.toml").string() + "'");
+  EXPECT_EQ(ok.status, 0) << ok.output;
+  for (const auto& s : report_["scans"]) {
+    const std::string id = s["id"];
+    EXPECT_NE(ok.output.find("scan " + id), std::string::npos) << ok.output;
+  }
+  EXPECT_EQ(ok.output.find("FAILED"), std::string::npos) << ok.output;
+  EXPECT_NE(ok.output.find("0 outside the ephemeris or attitude"), std::string::npos) << ok.output;
+
+  const fs::path copy = root_ / ("validate-" + std::to_string(::getpid()));
+  fs::remove_all(copy);
+  fs::copy(root_ / "campaign", copy, fs::copy_options::recursive);
+  const fs::path h5 = copy / "lidar/gnc1_1.h5";
+  ASSERT_TRUE(fs::exists(h5));
+  fs::resize_file(h5, 100);
+  const Command bad = run("validate '" + (copy / "campaign.toml").string() + "'");
+  EXPECT_EQ(bad.status, 2) << bad.output;
+  EXPECT_NE(bad.output.find("gnc1_1.h5"), std::string::npos) << bad.output;
+  EXPECT_NE(bad.output.find("FAILED"), std::string::npos) << bad.output;
+  EXPECT_NE(bad.output.find("scan OLA-01"), std::string::npos) << bad.output;
+  fs::remove_all(copy);
+}
+
 // The report as a user sees it: rendered headless (Chromium) to a PNG by
 // scripts/check_report.sh, which checks that every scan has its four figures as embedded,
 // labelled images, the GNC-1/GNC-2/OLA comparison is there, nothing is loaded from outside the
