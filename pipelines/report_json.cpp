@@ -245,6 +245,10 @@ json flash_jumps_json(const std::optional<FlashJumps>& jumps) {
 
 json json_number(double v) { return std::isfinite(v) ? json(v) : json(nullptr); }
 
+std::string report_text(const json& report) {
+  return report.dump(2, ' ', false, json::error_handler_t::replace) + "\n";
+}
+
 std::size_t ShotCounts::rejected_total() const {
   std::size_t n = 0;
   for (const auto& [k, v] : rejected) n += v;

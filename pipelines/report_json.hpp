@@ -48,6 +48,10 @@ nlohmann::json instruments_json(const lidar::Campaign& campaign,
 nlohmann::json truth_comparison_json(const nlohmann::json& truth, const nlohmann::json& instruments,
                                      const nlohmann::json& scans);
 
+/// report.json's text: indented, and valid UTF-8 whatever a message quotes (a damaged file's
+/// bytes in an error message are replaced by U+FFFD instead of making the report unwritable).
+std::string report_text(const nlohmann::json& report);
+
 /// A JSON number, or null when it does not exist (report.json is strict JSON).
 nlohmann::json json_number(double v);
 

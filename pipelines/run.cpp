@@ -352,7 +352,7 @@ RunSummary run_campaign(const RunOptions& options) {
   report["stages_s"] = times.snapshot();
   summary.report_json = options.out_dir + "/report.json";
   lidar::write_file_atomically(summary.report_json,
-                               [&](std::ostream& o) { o << report.dump(2) << "\n"; });
+                               [&](std::ostream& o) { o << report_text(report); });
   if (!options.write_calibrated_path.empty()) {
     write_calibrated_campaign(in.campaign, report["instruments"], options.write_calibrated_path);
   }

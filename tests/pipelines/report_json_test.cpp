@@ -63,6 +63,21 @@ TEST(ReportJson, FailedFlashScanHasEveryRequiredKeyWithNulls) {
   EXPECT_EQ(s.dump().find("NaN"), std::string::npos);
 }
 
+TEST(ReportJson, AReasonQuotingInvalidUtf8StillGivesAValidReport) {
+  FlashScanResult r;
+  r.header.id = "GNC-1-1";
+  r.header.instrument = "GNC-1";
+  r.header.flash = true;
+  r.header.reason = std::string("bad input: x.h5:attribute format: \"\xff\xfe\x01ok\"");
+  const json report = {{"scans", json::array({scan_json(r, nullptr)})}};
+  EXPECT_THROW(report.dump(), json::type_error);  // what an unguarded writer would do
+  const std::string text = report_text(report);
+  const json back = json::parse(text);  // valid UTF-8, strict JSON
+  const std::string reason = back["scans"][0]["reason"];
+  EXPECT_NE(reason.find("\xEF\xBF\xBD"), std::string::npos) << reason;  // U+FFFD
+  EXPECT_NE(reason.find("ok"), std::string::npos);
+}
+
 TEST(ReportJson, OkScanningScanReportsTheReferenceAndItsTrajectoryCorrection) {
   OlaScanResult r;
   r.header.id = "OLA-01";
