@@ -629,21 +629,11 @@ int flash_decoder_main(int argc, char** argv, DecoderHook before_decode) {
   }
 }
 
-FlashDecodeResult decode_flash_isolated(const std::string& frames_path,
-                                        const std::optional<std::string>& telemetry_path,
-                                        const IsolationOptions& options) {
-  if (const auto errors = options.validate(); !errors.empty()) {
-    throw std::invalid_argument("IsolationOptions: " + errors.front());
-  }
-  FlashDecodeResult result;
-  auto failed = [&](DecodeStatus status, const std::string& what) {
-    result.status = status;
-    result.message = frames_path + ": " + what;
-    result.frames = lidar::FlashFrames{};
-    result.telemetry.clear();
-    return result;
-  };
-  const std::string exe = decoder_executable(options);
+namespace {
+
+std::vector<std::string> decoder_arguments(const std::string& exe, const std::string& frames_path,
+                                           const std::optional<std::string>& telemetry_path,
+                                           const IsolationOptions& options) {
   std::vector<std::string> args = {exe, "decode-flash"};
   if (options.memory_limit_bytes > 0) {
     args.push_back("--memory-limit-bytes");
@@ -651,11 +641,13 @@ FlashDecodeResult decode_flash_isolated(const std::string& frames_path,
   }
   args.push_back(frames_path);
   if (telemetry_path) args.push_back(*telemetry_path);
-  std::vector<char*> argv;
-  for (auto& a : args) argv.push_back(a.data());
-  argv.push_back(nullptr);
-  // The child's environment: ours, with the allocator re-exec of main.cpp switched off (the
-  // decoder is short-lived; its allocator does not change what it decodes).
+  return args;
+}
+
+// The child's environment: ours, with the allocator re-exec of main.cpp switched off (the
+// decoder is short-lived; its allocator does not change what it decodes). The added variables
+// live in *storage, which the caller keeps until the spawn.
+std::vector<char*> child_environment(std::vector<std::string>* storage) {
   std::vector<char*> envp;
   bool tuned = false, tunables = false;
   for (char** e = environ; e && *e; ++e) {
@@ -663,21 +655,23 @@ FlashDecodeResult decode_flash_isolated(const std::string& frames_path,
     if (std::strncmp(*e, "GLIBC_TUNABLES=", 15) == 0) tunables = true;
     envp.push_back(*e);
   }
-  std::string tuned_var = "XCAL_MALLOC_TUNED=1";
-  std::string tunables_var = std::string("GLIBC_TUNABLES=") + kChildMallocTunables;
-  if (!tuned) envp.push_back(tuned_var.data());
-  if (!tunables) envp.push_back(tunables_var.data());
-  envp.push_back(nullptr);
-
-  // The child's stdout is an anonymous memory file, read when the child has ended: the child
-  // runs through without waiting for us (a pipe made child and parent take turns every pipe's
-  // worth, which on a loaded machine cost a scheduler wait each: 3x the decode). Close-on-exec,
-  // so that a decoder spawned at the same time for another scan does not inherit it.
-  const int out = ::memfd_create("xcal-decode-flash", MFD_CLOEXEC);
-  if (out < 0) {
-    return failed(DecodeStatus::kSpawnFailed,
-                  std::string("cannot make the decoder's output file: ") + std::strerror(errno));
+  storage->reserve(2);
+  if (!tuned) envp.push_back(storage->emplace_back("XCAL_MALLOC_TUNED=1").data());
+  if (!tunables) {
+    envp.push_back(
+        storage->emplace_back(std::string("GLIBC_TUNABLES=") + kChildMallocTunables).data());
   }
+  envp.push_back(nullptr);
+  return envp;
+}
+
+// Starts the decoder with stdin /dev/null, stdout `out`, no other descriptor of ours, default
+// signal dispositions and an empty mask. Returns posix_spawn's error (0: started).
+int spawn_decoder(const std::string& exe, std::vector<std::string>& args, std::vector<char*>& envp,
+                  int out, pid_t* pid) {
+  std::vector<char*> argv;
+  for (auto& a : args) argv.push_back(a.data());
+  argv.push_back(nullptr);
   posix_spawn_file_actions_t actions;
   posix_spawnattr_t attr;
   posix_spawn_file_actions_init(&actions);
@@ -694,12 +688,102 @@ FlashDecodeResult decode_flash_isolated(const std::string& frames_path,
   posix_spawnattr_setsigmask(&attr, &none);
   posix_spawnattr_setsigdefault(&attr, &all);
   posix_spawnattr_setflags(&attr, POSIX_SPAWN_SETSIGMASK | POSIX_SPAWN_SETSIGDEF);
-  pid_t pid = -1;
-  const auto t0 = Clock::now();
-  const int spawn_error =
-      ::posix_spawn(&pid, exe.c_str(), &actions, &attr, argv.data(), envp.data());
+  const int error = ::posix_spawn(pid, exe.c_str(), &actions, &attr, argv.data(), envp.data());
   posix_spawn_file_actions_destroy(&actions);
   posix_spawnattr_destroy(&attr);
+  return error;
+}
+
+struct ChildFailure {
+  DecodeStatus status;
+  std::string what;
+};
+
+// What happened, most telling first: a signal of the child's own (a crash stays a crash even
+// when its output is cut short), our kill at the deadline, a kill by someone else (the kernel's
+// out-of-memory killer), exit statuses that are not the decoder's own (a sanitizer's, a foreign
+// program's), then the decoder's statuses, which must agree with the record. None: a good decode
+// or a bad-input record (the reader's own refusal).
+std::optional<ChildFailure> child_failure(int status, bool timed_out, bool malformed,
+                                          const FlashDecodeResult& result,
+                                          const IsolationOptions& options, const std::string& exe) {
+  if (WIFSIGNALED(status) && WTERMSIG(status) != SIGKILL) {
+    const int sig = WTERMSIG(status);
+    return ChildFailure{DecodeStatus::kCrashed, "decoder crashed (signal " + std::to_string(sig) +
+                                                    ", " + signal_name(sig) + ")"};
+  }
+  if (timed_out) {
+    return ChildFailure{DecodeStatus::kTimedOut,
+                        "decoder timed out after " + seconds_text(options.time_limit_s) + " s"};
+  }
+  if (WIFSIGNALED(status)) {
+    return ChildFailure{DecodeStatus::kCrashed, "decoder was killed (signal 9, SIGKILL)"};
+  }
+  const int code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+  if (code == kDecoderExitOutOfMemory) {
+    return ChildFailure{DecodeStatus::kOutOfMemory,
+                        "decoder ran out of memory (limit " +
+                            std::to_string(options.memory_limit_bytes >> 20) + " MiB)"};
+  }
+  if (code == kDecoderExitUsage) {
+    return ChildFailure{DecodeStatus::kInternal,
+                        "decoder " + exe + " refused its arguments (exit status 64)"};
+  }
+  if (code != kDecoderExitOk && code != kDecoderExitInputError && code != kDecoderExitInternal) {
+    return ChildFailure{DecodeStatus::kCrashed,
+                        "decoder failed (exit status " + std::to_string(code) + ")"};
+  }
+  if (malformed) {
+    return ChildFailure{DecodeStatus::kMalformed,
+                        "decoder returned malformed data (" + result.message + ")"};
+  }
+  const bool consistent =
+      (code == kDecoderExitOk && result.status == DecodeStatus::kOk) ||
+      (code == kDecoderExitInputError && result.status == DecodeStatus::kBadInput) ||
+      (code == kDecoderExitInternal && result.status == DecodeStatus::kInternal);
+  if (!consistent) {
+    return ChildFailure{DecodeStatus::kMalformed, "decoder returned malformed data (exit status " +
+                                                      std::to_string(code) + " with a " +
+                                                      to_string(result.status) + " record)"};
+  }
+  if (result.status == DecodeStatus::kInternal) {
+    return ChildFailure{DecodeStatus::kInternal, "decoder failed: " + result.message};
+  }
+  return std::nullopt;
+}
+
+}  // namespace
+
+FlashDecodeResult decode_flash_isolated(const std::string& frames_path,
+                                        const std::optional<std::string>& telemetry_path,
+                                        const IsolationOptions& options) {
+  if (const auto errors = options.validate(); !errors.empty()) {
+    throw std::invalid_argument("IsolationOptions: " + errors.front());
+  }
+  FlashDecodeResult result;
+  auto failed = [&](DecodeStatus status, const std::string& what) {
+    result.status = status;
+    result.message = frames_path + ": " + what;
+    result.frames = lidar::FlashFrames{};
+    result.telemetry.clear();
+    return result;
+  };
+  const std::string exe = decoder_executable(options);
+  std::vector<std::string> args = decoder_arguments(exe, frames_path, telemetry_path, options);
+  std::vector<std::string> env_storage;
+  std::vector<char*> envp = child_environment(&env_storage);
+  // The child's stdout is an anonymous memory file, read when the child has ended: the child
+  // runs through without waiting for us (a pipe made child and parent take turns every pipe's
+  // worth, which on a loaded machine cost a scheduler wait each: 3x the decode). Close-on-exec,
+  // so that a decoder spawned at the same time for another scan does not inherit it.
+  const int out = ::memfd_create("xcal-decode-flash", MFD_CLOEXEC);
+  if (out < 0) {
+    return failed(DecodeStatus::kSpawnFailed,
+                  std::string("cannot make the decoder's output file: ") + std::strerror(errno));
+  }
+  pid_t pid = -1;
+  const auto t0 = Clock::now();
+  const int spawn_error = spawn_decoder(exe, args, envp, out, &pid);
   if (spawn_error != 0) {
     ::close(out);
     return failed(DecodeStatus::kSpawnFailed,
@@ -720,50 +804,8 @@ FlashDecodeResult decode_flash_isolated(const std::string& frames_path,
     malformed = result.status == DecodeStatus::kMalformed;
   }
   ::close(out);
-  // What happened, most telling first: a signal of the child's own (a crash stays a crash even
-  // when its output is cut short), our kill at the deadline, a kill by someone else (the
-  // kernel's out-of-memory killer), exit statuses that are not the decoder's own (a sanitizer's,
-  // a foreign program's), then the decoder's statuses, which must agree with the record.
-  if (WIFSIGNALED(status) && WTERMSIG(status) != SIGKILL) {
-    const int sig = WTERMSIG(status);
-    return failed(DecodeStatus::kCrashed,
-                  "decoder crashed (signal " + std::to_string(sig) + ", " + signal_name(sig) + ")");
-  }
-  if (timed_out) {
-    return failed(DecodeStatus::kTimedOut,
-                  "decoder timed out after " + seconds_text(options.time_limit_s) + " s");
-  }
-  const std::string bad_data = "decoder returned malformed data (" + result.message + ")";
-  if (WIFSIGNALED(status)) {
-    return failed(DecodeStatus::kCrashed, "decoder was killed (signal 9, SIGKILL)");
-  }
-  const int code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-  if (code == kDecoderExitOutOfMemory) {
-    return failed(DecodeStatus::kOutOfMemory, "decoder ran out of memory (limit " +
-                                                  std::to_string(options.memory_limit_bytes >> 20) +
-                                                  " MiB)");
-  }
-  if (code == kDecoderExitUsage) {
-    return failed(DecodeStatus::kInternal,
-                  "decoder " + exe + " refused its arguments (exit status 64)");
-  }
-  if (code != kDecoderExitOk && code != kDecoderExitInputError && code != kDecoderExitInternal) {
-    return failed(DecodeStatus::kCrashed,
-                  "decoder failed (exit status " + std::to_string(code) + ")");
-  }
-  if (malformed) return failed(DecodeStatus::kMalformed, bad_data);
-  const bool consistent =
-      (code == kDecoderExitOk && result.status == DecodeStatus::kOk) ||
-      (code == kDecoderExitInputError && result.status == DecodeStatus::kBadInput) ||
-      (code == kDecoderExitInternal && result.status == DecodeStatus::kInternal);
-  if (!consistent) {
-    return failed(DecodeStatus::kMalformed, "decoder returned malformed data (exit status " +
-                                                std::to_string(code) + " with a " +
-                                                to_string(result.status) + " record)");
-  }
-  if (result.status == DecodeStatus::kInternal) {
-    return failed(DecodeStatus::kInternal, "decoder failed: " + result.message);
-  }
+  if (const auto f = child_failure(status, timed_out, malformed, result, options, exe))
+    return failed(f->status, f->what);
   return result;
 }
 

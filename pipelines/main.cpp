@@ -91,6 +91,92 @@ int report_options(const std::vector<std::string>& errors) {
   return 2;
 }
 
+// `xcal run`'s options as the command line fills them.
+struct RunCommand {
+  xcal::pipelines::RunOptions run;
+  bool force = false;
+  std::size_t decoder_memory_mb = 0;
+};
+
+CLI::App* add_run_command(CLI::App& app, RunCommand* c) {
+  xcal::pipelines::RunOptions& run = c->run;
+#ifdef XCAL_DECODER_FAULT_INJECTION
+  run.decoder.executable = "/proc/self/exe";  // this test build's own child, which obeys
+#endif
+  auto* run_cmd = app.add_subcommand("run", "calibrate a campaign");
+  run_cmd->add_option("campaign", run.campaign_path, "campaign.toml")->required();
+  run_cmd->add_option("--out", run.out_dir, "output folder (created)")->required();
+  run_cmd->add_option("--threads", run.threads, "worker threads (0: all cores)")
+      ->check(CLI::Range(0, 4096))
+      ->capture_default_str();
+  run_cmd->add_option("--write-calibrated", run.write_calibrated_path,
+                      "write a campaign.toml whose flash a-priori bias and boresight are this "
+                      "run's estimates (sigmas as comments)");
+  run_cmd->add_flag("--force", c->force,
+                    "replace an --out folder that holds a previous run (its contents are removed)");
+  run_cmd->add_option("--truth", run.truth_path,
+                      "truth.json of a simulated campaign, compared in the report");
+  static const std::map<std::string, xcal::registration::ClockTerms> kClockTerms = {
+      {"none", xcal::registration::ClockTerms::kNone},
+      {"linear", xcal::registration::ClockTerms::kLinear},
+      {"quadratic", xcal::registration::ClockTerms::kQuadratic}};
+  run_cmd
+      ->add_option("--estimate-clock", run.settings.flash.calibration.clock,
+                   "flash clock-drift terms to estimate with bias and boresight: none | linear "
+                   "(b) | quadratic (a and b)")
+      ->transform(CLI::CheckedTransformer(kClockTerms, CLI::ignore_case))
+      ->default_str("none");
+  run_cmd->add_flag(
+      "--no-figures", [&run](std::int64_t) { run.figures = false; },
+      "skip the matplotlib figures (report.html has tables only)");
+  c->decoder_memory_mb = run.decoder.memory_limit_bytes >> 20;
+  run_cmd
+      ->add_option("--decoder-memory-mb", c->decoder_memory_mb,
+                   "memory limit (address space) of the flash decoder process, MiB; 0: none")
+      ->capture_default_str();
+  run_cmd
+      ->add_option("--decoder-timeout-s", run.decoder.time_limit_s,
+                   "wall-clock limit of one flash decode, s (the decoder is then killed)")
+      ->capture_default_str();
+  run_cmd->add_flag(
+      "--no-isolation", [&run](std::int64_t) { run.decoder.enabled = false; },
+      "decode flash files in the xcal process itself (debugging; a crash there ends the run)");
+  return run_cmd;
+}
+
+int run_command(RunCommand& c) {
+  xcal::pipelines::RunOptions& run = c.run;
+  if (auto errors = xcal::pipelines::check_run_paths(
+          {run.campaign_path, run.out_dir, run.truth_path, run.write_calibrated_path, c.force});
+      !errors.empty()) {
+    return report_options(errors);
+  }
+  if (auto errors = run.validate(); !errors.empty()) return report_options(errors);
+  if (c.force) xcal::pipelines::clear_previous_run(run.out_dir);
+  const auto summary = xcal::pipelines::run_campaign(run);
+  std::printf("%s", summary.summary_table.c_str());
+  for (const auto& w : summary.warnings) std::fprintf(stderr, "xcal: warning: %s\n", w.c_str());
+  for (const auto& e : summary.errors) std::fprintf(stderr, "xcal: error: %s\n", e.c_str());
+  std::printf("%s\n", summary.report_html.c_str());
+  return summary.exit_status;
+}
+
+int validate_command(const xcal::pipelines::ValidateOptions& validate) {
+  if (auto errors = xcal::pipelines::check_campaign_path(validate.campaign_path); !errors.empty()) {
+    return report_options(errors);
+  }
+  const auto summary = xcal::pipelines::validate_campaign(validate);
+  std::printf("%s", summary.text().c_str());
+  return summary.exit_status;
+}
+
+int report_command(const std::string& out) {
+  const auto summary = xcal::pipelines::render_report(out, true);
+  for (const auto& w : summary.warnings) std::fprintf(stderr, "xcal: warning: %s\n", w.c_str());
+  std::printf("%s\n", summary.report_html.c_str());
+  return summary.warnings.empty() ? 0 : 1;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -114,49 +200,8 @@ int main(int argc, char** argv) {
   simulate->add_option("--seed", sim.seed, "random seed")->capture_default_str();
   simulate->add_option("--out", sim.out_dir, "output folder (created)")->required();
 
-  xcal::pipelines::RunOptions run;
-#ifdef XCAL_DECODER_FAULT_INJECTION
-  run.decoder.executable = "/proc/self/exe";  // this test build's own child, which obeys
-#endif
-  auto* run_cmd = app.add_subcommand("run", "calibrate a campaign");
-  run_cmd->add_option("campaign", run.campaign_path, "campaign.toml")->required();
-  run_cmd->add_option("--out", run.out_dir, "output folder (created)")->required();
-  run_cmd->add_option("--threads", run.threads, "worker threads (0: all cores)")
-      ->check(CLI::Range(0, 4096))
-      ->capture_default_str();
-  run_cmd->add_option("--write-calibrated", run.write_calibrated_path,
-                      "write a campaign.toml whose flash a-priori bias and boresight are this "
-                      "run's estimates (sigmas as comments)");
-  bool force = false;
-  run_cmd->add_flag("--force", force,
-                    "replace an --out folder that holds a previous run (its contents are removed)");
-  run_cmd->add_option("--truth", run.truth_path,
-                      "truth.json of a simulated campaign, compared in the report");
-  const std::map<std::string, xcal::registration::ClockTerms> clock_terms = {
-      {"none", xcal::registration::ClockTerms::kNone},
-      {"linear", xcal::registration::ClockTerms::kLinear},
-      {"quadratic", xcal::registration::ClockTerms::kQuadratic}};
-  run_cmd
-      ->add_option("--estimate-clock", run.settings.flash.calibration.clock,
-                   "flash clock-drift terms to estimate with bias and boresight: none | linear "
-                   "(b) | quadratic (a and b)")
-      ->transform(CLI::CheckedTransformer(clock_terms, CLI::ignore_case))
-      ->default_str("none");
-  run_cmd->add_flag(
-      "--no-figures", [&](std::int64_t) { run.figures = false; },
-      "skip the matplotlib figures (report.html has tables only)");
-  std::size_t decoder_memory_mb = run.decoder.memory_limit_bytes >> 20;
-  run_cmd
-      ->add_option("--decoder-memory-mb", decoder_memory_mb,
-                   "memory limit (address space) of the flash decoder process, MiB; 0: none")
-      ->capture_default_str();
-  run_cmd
-      ->add_option("--decoder-timeout-s", run.decoder.time_limit_s,
-                   "wall-clock limit of one flash decode, s (the decoder is then killed)")
-      ->capture_default_str();
-  run_cmd->add_flag(
-      "--no-isolation", [&](std::int64_t) { run.decoder.enabled = false; },
-      "decode flash files in the xcal process itself (debugging; a crash there ends the run)");
+  RunCommand run;
+  add_run_command(app, &run);
 
   xcal::pipelines::ValidateOptions validate;
   auto* validate_cmd = app.add_subcommand(
@@ -182,39 +227,14 @@ int main(int argc, char** argv) {
       std::printf("%s\n", summary.campaign_path.c_str());
       return 0;
     }
-    if (decoder_memory_mb > (SIZE_MAX >> 20)) {
+    if (run.decoder_memory_mb > (SIZE_MAX >> 20)) {
       return report_options(
-          {"--decoder-memory-mb " + std::to_string(decoder_memory_mb) + ": too large"});
+          {"--decoder-memory-mb " + std::to_string(run.decoder_memory_mb) + ": too large"});
     }
-    run.decoder.memory_limit_bytes = decoder_memory_mb << 20;
-    if (*validate_cmd) {
-      if (auto errors = xcal::pipelines::check_campaign_path(validate.campaign_path);
-          !errors.empty()) {
-        return report_options(errors);
-      }
-      const auto summary = xcal::pipelines::validate_campaign(validate);
-      std::printf("%s", summary.text().c_str());
-      return summary.exit_status;
-    }
-    if (*report_cmd) {
-      const auto summary = xcal::pipelines::render_report(report_out, true);
-      for (const auto& w : summary.warnings) std::fprintf(stderr, "xcal: warning: %s\n", w.c_str());
-      std::printf("%s\n", summary.report_html.c_str());
-      return summary.warnings.empty() ? 0 : 1;
-    }
-    if (auto errors = xcal::pipelines::check_run_paths(
-            {run.campaign_path, run.out_dir, run.truth_path, run.write_calibrated_path, force});
-        !errors.empty()) {
-      return report_options(errors);
-    }
-    if (auto errors = run.validate(); !errors.empty()) return report_options(errors);
-    if (force) xcal::pipelines::clear_previous_run(run.out_dir);
-    const auto summary = xcal::pipelines::run_campaign(run);
-    std::printf("%s", summary.summary_table.c_str());
-    for (const auto& w : summary.warnings) std::fprintf(stderr, "xcal: warning: %s\n", w.c_str());
-    for (const auto& e : summary.errors) std::fprintf(stderr, "xcal: error: %s\n", e.c_str());
-    std::printf("%s\n", summary.report_html.c_str());
-    return summary.exit_status;
+    run.run.decoder.memory_limit_bytes = run.decoder_memory_mb << 20;
+    if (*validate_cmd) return validate_command(validate);
+    if (*report_cmd) return report_command(report_out);
+    return run_command(run);
   } catch (const xcal::lidar::InputError& e) {
     std::fprintf(stderr, "xcal: error: %s\n", e.what());
     return 2;
