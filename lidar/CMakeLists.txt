@@ -11,6 +11,7 @@ target_sources(xcal_lidar PRIVATE
     measurement_model.cpp
     ola_l2.cpp
     shots.cpp
+    spice_tables.cpp
     telemetry.cpp
     time.cpp
     world.cpp

@@ -17,6 +17,7 @@
 
 #include "lidar/errors.hpp"
 #include "lidar/io_util.hpp"
+#include "lidar/spice/kernel_set.hpp"
 #include "lidar/time.hpp"
 
 namespace xcal::lidar {
@@ -88,6 +89,30 @@ class Reader {
 
   const std::string& path() const { return path_; }
   const std::string& directory() const { return directory_; }
+  /// The campaign's SPICE kernels, once loaded (null for a campaign of tables).
+  void set_kernels(const spice::KernelSet* kernels) { kernels_ = kernels; }
+  const spice::KernelSet* kernels() const { return kernels_; }
+
+  // A SPICE key given together with a table key it replaces is an error naming both, and a
+  // SPICE key needs [spice] kernels.
+  void check_exclusive(const toml::table& table, const std::string& prefix,
+                       const std::vector<std::string>& table_keys,
+                       const std::string& spice_key) const {
+    const toml::node* spice = table.get(spice_key);
+    if (!spice) return;
+    for (const std::string& k : table_keys) {
+      if (const toml::node* n = table.get(k)) {
+        fail(join(prefix, k), n,
+             "is given together with " + join(prefix, spice_key) + " (line " +
+                 std::to_string(spice->source().begin.line) +
+                 "), which replaces it: give one of the two");
+      }
+    }
+    if (!kernels_) {
+      fail(join(prefix, spice_key), spice,
+           "needs SPICE kernels: add a [spice] table with kernels = [...]");
+    }
+  }
 
   [[noreturn]] void fail(const std::string& key, const toml::node* node,
                          const std::string& message) const {
@@ -212,6 +237,8 @@ class Reader {
     if (node.is_string()) {
       const std::string text = *node.value<std::string>();
       try {
+        if (kernels_ && kernels_->leap_seconds().from_kernel())
+          return kernels_->leap_seconds().utc_to_et(parse_utc(text));
         return utc_to_tdb_s(parse_utc(text));
       } catch (const std::exception& e) {
         fail(key, &node, e.what());
@@ -230,6 +257,8 @@ class Reader {
       u.minute = dt.time.minute;
       u.second = dt.time.second + dt.time.nanosecond * 1e-9;
       try {
+        if (kernels_ && kernels_->leap_seconds().from_kernel())
+          return kernels_->leap_seconds().utc_to_et(u);
         return utc_to_tdb_s(u);
       } catch (const std::exception& e) {
         fail(key, &node, e.what());
@@ -282,12 +311,195 @@ class Reader {
  private:
   std::string path_;
   std::string directory_;
+  const spice::KernelSet* kernels_ = nullptr;
 };
+
+bool is_dsk_path(const std::string& path) {
+  std::string ext = fs::path(path).extension().string();
+  std::transform(ext.begin(), ext.end(), ext.begin(),
+                 [](unsigned char ch) { return static_cast<char>(std::tolower(ch)); });
+  return ext == ".bds";
+}
+
+// `[spice] kernels`: a list of files (a single string is taken as a list of one), loaded in
+// order; a bad kernel throws the reader's InputError naming the kernel and place.
+std::vector<std::string> read_spice(const Reader& r, const toml::table& t,
+                                    spice::KernelSet* kernels) {
+  r.check_keys(t, "spice", {"kernels"});
+  const toml::node& list = r.require(t, "spice", "kernels");
+  std::vector<std::string> paths;
+  if (list.is_string()) {
+    paths.push_back(r.as_existing_path(list, "spice.kernels"));
+  } else if (list.is_array()) {
+    const toml::array& files = *list.as_array();
+    if (files.empty()) r.fail("spice.kernels", &list, "must name at least one kernel");
+    for (std::size_t i = 0; i < files.size(); ++i) {
+      paths.push_back(
+          r.as_existing_path(files[i], "spice.kernels[" + std::to_string(i) + "]"));
+    }
+  } else {
+    r.fail("spice.kernels", &list,
+           std::string("must be an array of kernel file names, got ") + type_name(list));
+  }
+  for (const std::string& p : paths) kernels->load(p);
+  return paths;
+}
+
+// An SPK id that some loaded SPK segment has data for.
+int read_spk_id(const Reader& r, const toml::node& node, const std::string& key) {
+  const long long id = r.as_integer(node, key);
+  const spice::KernelSet& k = *r.kernels();
+  for (const spice::SpkSegment& seg : k.spk_segments()) {
+    if (seg.target() == id) return static_cast<int>(id);
+  }
+  std::set<int> targets;
+  for (const spice::SpkSegment& seg : k.spk_segments()) targets.insert(seg.target());
+  std::string list;
+  for (int t : targets) list += (list.empty() ? "" : ", ") + std::to_string(t);
+  r.fail(key, &node,
+         "no loaded SPK has data for id " + std::to_string(id) +
+             " (SPK targets loaded: " + (list.empty() ? "none" : list) + ")");
+}
+
+const char* frame_class_name(int frame_class) {
+  switch (frame_class) {
+    case 1:
+      return "an inertial";
+    case 2:
+      return "a PCK";
+    case 3:
+      return "a CK";
+    case 4:
+      return "a TK";
+    case 5:
+      return "a dynamic";
+    case 6:
+      return "a switch";
+    default:
+      return "an unknown";
+  }
+}
+
+spice::KernelSet::FrameInfo read_frame(const Reader& r, const toml::node& node,
+                                       const std::string& key) {
+  const std::string name = r.as_nonempty_string(node, key);
+  const std::optional<spice::KernelSet::FrameInfo> info = r.kernels()->frame_info(name);
+  if (!info) r.fail(key, &node, "no loaded kernel defines the frame \"" + name + "\"");
+  return *info;
+}
+
+// Relative difference allowed between the PCK constants evaluated by BodyRotationModel and by the
+// kernel reader: the prime meridian reaches ~1e7 deg, whose double carries ~5e-11 rad.
+constexpr double kPckAgreement_rad = 1e-9;
+
+// The body's rotation from a PCK frame: the BODYnnn_POLE_RA / POLE_DEC / PM constants of its
+// body, checked against the kernel reader's own rotation at a few epochs.
+BodyRotationModel read_pck_rotation(const Reader& r, const toml::node& node,
+                                    const std::string& key) {
+  const spice::KernelSet& k = *r.kernels();
+  const spice::KernelSet::FrameInfo f = read_frame(r, node, key);
+  if (f.frame_class != 2) {
+    r.fail(key, &node,
+           "\"" + f.name + "\" is " + frame_class_name(f.frame_class) +
+               " frame; the body frame must be a PCK (class 2) body-fixed frame");
+  }
+  // The reader refuses what it does not evaluate (nutation-precession terms, another reference
+  // frame) with the variable and file.
+  const spice::RotationResult probe = k.rotation("J2000", f.name, 0.0);
+  if (!probe.ok()) r.fail(key, &node, probe.message);
+  const std::string b = "BODY" + std::to_string(f.class_id);
+  auto poly = [&](const char* suffix) {
+    std::vector<double> c = k.pool().numbers(b + suffix);
+    c.resize(3, 0.0);
+    return c;
+  };
+  const std::vector<double> ra = poly("_POLE_RA"), dec = poly("_POLE_DEC"), pm = poly("_PM");
+  BodyRotationModel m;
+  m.pole_ra_deg = ra[0];
+  m.pole_ra_rate_deg_cy = ra[1];
+  m.pole_ra_accel_deg_cy2 = ra[2];
+  m.pole_dec_deg = dec[0];
+  m.pole_dec_rate_deg_cy = dec[1];
+  m.pole_dec_accel_deg_cy2 = dec[2];
+  m.pm_w0_deg = pm[0];
+  m.pm_rate_deg_day = pm[1];
+  m.pm_accel_deg_day2 = pm[2];
+  constexpr double kProbeEpochs_s[] = {-3.0e8, 0.0, 3.0e8, 6.0e8, 9.0e8};
+  for (const double et : kProbeEpochs_s) {
+    const Eigen::Matrix3d R = k.rotation("J2000", f.name, et).R_to_from;
+    const double err = (T_B_from_N(m, et) - R).cwiseAbs().maxCoeff();
+    if (!(err <= kPckAgreement_rad)) {
+      r.fail(key, &node,
+             "the PCK constants of " + b + " do not reproduce the frame's rotation (" +
+                 fmt17(err) + " at ET " + fmt17(et) + "): not a body-fixed frame xcal evaluates");
+    }
+  }
+  return m;
+}
+
+// The S frame: a frame whose rotation to J2000 reads CK pointing.
+std::string read_spacecraft_frame(const Reader& r, const toml::node& node,
+                                  const std::string& key) {
+  const spice::KernelSet& k = *r.kernels();
+  const spice::KernelSet::FrameInfo f = read_frame(r, node, key);
+  const std::vector<spice::KernelSet::FrameInfo> cks = k.ck_frames_below(f.name);
+  if (cks.empty()) {
+    r.fail(key, &node,
+           "\"" + f.name + "\" is " + frame_class_name(f.frame_class) +
+               " frame with no CK frame below it: the spacecraft's attitude comes from CK pointing");
+  }
+  bool have_pointing = false;
+  for (const spice::CkSegment& seg : k.ck_segments())
+    have_pointing = have_pointing || seg.instrument() == cks.front().class_id;
+  if (!have_pointing) {
+    r.fail(key, &node,
+           "no loaded CK has pointing for " + cks.front().name + " (CK id " +
+               std::to_string(cks.front().class_id) + ")");
+  }
+  return f.name;
+}
+
+// An instrument frame fixed to S (TK links only between them): R_S_from_L as mount_q_L_to_S.
+Eigen::Vector4d read_instrument_frame(const Reader& r, const toml::node& node,
+                                      const std::string& key, const SpacecraftConfig& sc,
+                                      std::string* name) {
+  const spice::KernelSet& k = *r.kernels();
+  const spice::KernelSet::FrameInfo f = read_frame(r, node, key);
+  *name = f.name;
+  if (!sc.spice_frame) {
+    r.fail(key, &node,
+           "needs spacecraft.spice_frame: the S frame the instrument frame is mounted in");
+  }
+  const auto cks_l = k.ck_frames_below(f.name), cks_s = k.ck_frames_below(*sc.spice_frame);
+  bool same = cks_l.size() == cks_s.size();
+  for (std::size_t i = 0; same && i < cks_l.size(); ++i) same = cks_l[i].id == cks_s[i].id;
+  if (!same || cks_s.empty()) {
+    r.fail(key, &node,
+           "\"" + f.name + "\" does not reach " + *sc.spice_frame +
+               " through fixed (TK) frames alone: xcal needs a fixed mounting");
+  }
+  // Any epoch with pointing will do (the CK cancels between L and S): the first record's.
+  double et = 0.0;
+  for (const spice::CkSegment& seg : k.ck_segments()) {
+    if (seg.instrument() == cks_s.front().class_id) {
+      et = k.ticks_to_et(cks_s.front().sclk_id, seg.sample_ticks().front());
+      break;
+    }
+  }
+  const spice::RotationResult rot = k.rotation(f.name, *sc.spice_frame, et);
+  if (!rot.ok()) r.fail(key, &node, rot.message);
+  return wxyz_from_rotation(rot.R_to_from);
+}
 
 DtmConfig read_dtm(const Reader& r, const toml::table& t, const std::string& prefix) {
   r.check_keys(t, prefix, {"path", "units"});
   DtmConfig d;
   d.path = r.as_existing_path(r.require(t, prefix, "path"), prefix + ".path");
+  if (is_dsk_path(d.path) && !t.get("units")) {
+    d.units = "km";  // a DSK states its own unit (km); read_mesh takes it from the file
+    d.units_to_m = 1000.0;
+    return d;
+  }
   const toml::node& units = r.require(t, prefix, "units");
   d.units = r.as_string(units, prefix + ".units");
   if (d.units == "m") {
@@ -300,31 +512,31 @@ DtmConfig read_dtm(const Reader& r, const toml::table& t, const std::string& pre
   return d;
 }
 
+void read_body_rotation(const Reader& r, const toml::table& t, BodyConfig* b);
+
 BodyConfig read_body(const Reader& r, const toml::table& t) {
   const std::string p = "body";
   r.check_keys(t, p,
                {"name", "ephemeris", "pole_ra_deg", "pole_dec_deg", "pm_w0_deg", "pm_rate_deg_day",
                 "pole_ra_rate_deg_cy", "pole_dec_rate_deg_cy", "shape_frame_ypr_mdeg",
-                "cf_offset_m", "shape_scale", "dtm"});
+                "cf_offset_m", "shape_scale", "dtm", "spice_id", "spice_frame"});
+  r.check_exclusive(t, p, {"ephemeris"}, "spice_id");
+  r.check_exclusive(t, p,
+                    {"pole_ra_deg", "pole_dec_deg", "pm_w0_deg", "pm_rate_deg_day",
+                     "pole_ra_rate_deg_cy", "pole_dec_rate_deg_cy"},
+                    "spice_frame");
   BodyConfig b;
   b.name = r.as_nonempty_string(r.require(t, p, "name"), "body.name");
-  b.ephemeris_path = r.as_existing_path(r.require(t, p, "ephemeris"), "body.ephemeris");
-  const toml::node& ra = r.require(t, p, "pole_ra_deg");
-  b.rotation.pole_ra_deg = r.as_number(ra, "body.pole_ra_deg");
-  const toml::node& dec = r.require(t, p, "pole_dec_deg");
-  b.rotation.pole_dec_deg = r.as_number(dec, "body.pole_dec_deg");
-  if (std::abs(b.rotation.pole_dec_deg) > 90.0) {
-    r.fail("body.pole_dec_deg", &dec,
-           "must be within [-90, 90], got " + fmt17(b.rotation.pole_dec_deg));
+  if (const toml::node* n = r.find(t, "spice_id")) {
+    b.spice_id = read_spk_id(r, *n, "body.spice_id");
+  } else {
+    b.ephemeris_path = r.as_existing_path(r.require(t, p, "ephemeris"), "body.ephemeris");
   }
-  b.rotation.pm_w0_deg = r.as_number(r.require(t, p, "pm_w0_deg"), "body.pm_w0_deg");
-  b.rotation.pm_rate_deg_day =
-      r.as_number(r.require(t, p, "pm_rate_deg_day"), "body.pm_rate_deg_day");
-  if (const toml::node* n = r.find(t, "pole_ra_rate_deg_cy")) {
-    b.rotation.pole_ra_rate_deg_cy = r.as_number(*n, "body.pole_ra_rate_deg_cy");
-  }
-  if (const toml::node* n = r.find(t, "pole_dec_rate_deg_cy")) {
-    b.rotation.pole_dec_rate_deg_cy = r.as_number(*n, "body.pole_dec_rate_deg_cy");
+  if (const toml::node* n = r.find(t, "spice_frame")) {
+    b.rotation = read_pck_rotation(r, *n, "body.spice_frame");
+    b.spice_frame = r.kernels()->frame_info(*n->value<std::string>())->name;
+  } else {
+    read_body_rotation(r, t, &b);
   }
   if (const toml::node* n = r.find(t, "shape_frame_ypr_mdeg")) {
     b.shape_frame_ypr_mdeg = r.as_vector<3>(*n, "body.shape_frame_ypr_mdeg");
@@ -345,13 +557,47 @@ BodyConfig read_body(const Reader& r, const toml::table& t) {
   return b;
 }
 
+// The IAU rotation model from the file's pole_* / pm_* keys.
+void read_body_rotation(const Reader& r, const toml::table& t, BodyConfig* out) {
+  const std::string p = "body";
+  BodyConfig& b = *out;
+  const toml::node& ra = r.require(t, p, "pole_ra_deg");
+  b.rotation.pole_ra_deg = r.as_number(ra, "body.pole_ra_deg");
+  const toml::node& dec = r.require(t, p, "pole_dec_deg");
+  b.rotation.pole_dec_deg = r.as_number(dec, "body.pole_dec_deg");
+  if (std::abs(b.rotation.pole_dec_deg) > 90.0) {
+    r.fail("body.pole_dec_deg", &dec,
+           "must be within [-90, 90], got " + fmt17(b.rotation.pole_dec_deg));
+  }
+  b.rotation.pm_w0_deg = r.as_number(r.require(t, p, "pm_w0_deg"), "body.pm_w0_deg");
+  b.rotation.pm_rate_deg_day =
+      r.as_number(r.require(t, p, "pm_rate_deg_day"), "body.pm_rate_deg_day");
+  if (const toml::node* n = r.find(t, "pole_ra_rate_deg_cy")) {
+    b.rotation.pole_ra_rate_deg_cy = r.as_number(*n, "body.pole_ra_rate_deg_cy");
+  }
+  if (const toml::node* n = r.find(t, "pole_dec_rate_deg_cy")) {
+    b.rotation.pole_dec_rate_deg_cy = r.as_number(*n, "body.pole_dec_rate_deg_cy");
+  }
+}
+
 SpacecraftConfig read_spacecraft(const Reader& r, const toml::table& t) {
-  r.check_keys(t, "spacecraft", {"ephemeris", "attitude", "attitude_sigma_urad"});
+  r.check_keys(t, "spacecraft",
+               {"ephemeris", "attitude", "attitude_sigma_urad", "spice_id", "spice_frame"});
+  r.check_exclusive(t, "spacecraft", {"ephemeris"}, "spice_id");
+  r.check_exclusive(t, "spacecraft", {"attitude"}, "spice_frame");
   SpacecraftConfig s;
-  s.ephemeris_path =
-      r.as_existing_path(r.require(t, "spacecraft", "ephemeris"), "spacecraft.ephemeris");
-  s.attitude_path =
-      r.as_existing_path(r.require(t, "spacecraft", "attitude"), "spacecraft.attitude");
+  if (const toml::node* n = r.find(t, "spice_id")) {
+    s.spice_id = read_spk_id(r, *n, "spacecraft.spice_id");
+  } else {
+    s.ephemeris_path =
+        r.as_existing_path(r.require(t, "spacecraft", "ephemeris"), "spacecraft.ephemeris");
+  }
+  if (const toml::node* n = r.find(t, "spice_frame")) {
+    s.spice_frame = read_spacecraft_frame(r, *n, "spacecraft.spice_frame");
+  } else {
+    s.attitude_path =
+        r.as_existing_path(r.require(t, "spacecraft", "attitude"), "spacecraft.attitude");
+  }
   if (const toml::node* n = r.find(t, "attitude_sigma_urad")) {
     s.attitude_sigma_urad = r.as_number(*n, "spacecraft.attitude_sigma_urad");
     r.require_non_negative(s.attitude_sigma_urad, *n, "spacecraft.attitude_sigma_urad");
@@ -390,12 +636,14 @@ Requirement read_requirement(const Reader& r, const toml::table& t, const std::s
 const std::vector<std::string> kFlashOnlyKeys = {"array_px", "principal_point_px", "ifov_mrad",
                                                  "intensity_threshold_dn"};
 
-InstrumentConfig read_instrument(const Reader& r, const toml::table& t, const std::string& p) {
-  std::vector<std::string> allowed = {"name",        "kind",         "mount_q_L_to_S",
-                                      "lever_arm_m", "range_bias_m", "boresight_mdeg",
-                                      "clock",       "requirement"};
+InstrumentConfig read_instrument(const Reader& r, const toml::table& t, const std::string& p,
+                                 const SpacecraftConfig& spacecraft) {
+  std::vector<std::string> allowed = {"name",         "kind",           "mount_q_L_to_S",
+                                      "lever_arm_m",  "range_bias_m",   "boresight_mdeg",
+                                      "clock",        "requirement",    "spice_frame"};
   allowed.insert(allowed.end(), kFlashOnlyKeys.begin(), kFlashOnlyKeys.end());
   r.check_keys(t, p, allowed);
+  r.check_exclusive(t, p, {"mount_q_L_to_S"}, "spice_frame");
   InstrumentConfig c;
   c.name = r.as_nonempty_string(r.require(t, p, "name"), p + ".name");
   const toml::node& kind = r.require(t, p, "kind");
@@ -407,7 +655,14 @@ InstrumentConfig read_instrument(const Reader& r, const toml::table& t, const st
   } else {
     r.fail(p + ".kind", &kind, "must be \"scanning\" or \"flash\", got \"" + kind_text + "\"");
   }
-  c.mount_q_L_to_S = r.as_unit_quaternion(r.require(t, p, "mount_q_L_to_S"), p + ".mount_q_L_to_S");
+  if (const toml::node* n = r.find(t, "spice_frame")) {
+    std::string frame;
+    c.mount_q_L_to_S = read_instrument_frame(r, *n, p + ".spice_frame", spacecraft, &frame);
+    c.spice_frame = frame;
+  } else {
+    c.mount_q_L_to_S =
+        r.as_unit_quaternion(r.require(t, p, "mount_q_L_to_S"), p + ".mount_q_L_to_S");
+  }
   c.lever_arm_m = r.as_vector<3>(r.require(t, p, "lever_arm_m"), p + ".lever_arm_m");
   if (const toml::node* n = r.find(t, "range_bias_m")) {
     c.range_bias_m = r.as_number(*n, p + ".range_bias_m");
@@ -511,11 +766,19 @@ Campaign load_campaign(const std::string& path) {
     throw InputError(path, "line " + std::to_string(e.source().begin.line),
                      "not valid TOML: " + std::string(e.description()));
   }
-  const Reader r(path);
-  r.check_keys(root, "", {"campaign", "body", "spacecraft", "instrument", "scan"});
+  Reader r(path);
+  r.check_keys(root, "", {"campaign", "body", "spacecraft", "instrument", "scan", "spice"});
   Campaign c;
   c.path = path;
   c.directory = r.directory();
+  // Kernels first: the SPICE keys below are checked against them, and an LSK among them gives
+  // the leap seconds of UTC epochs.
+  if (const toml::node* n = r.find(root, "spice")) {
+    auto kernels = std::make_shared<spice::KernelSet>();
+    c.spice_kernels = read_spice(r, r.as_table(*n, "spice"), kernels.get());
+    c.kernels = kernels;
+    r.set_kernels(c.kernels.get());
+  }
 
   const toml::table& campaign = r.as_table(r.require(root, "", "campaign"), "campaign");
   r.check_keys(campaign, "campaign", {"name"});
@@ -529,7 +792,7 @@ Campaign load_campaign(const std::string& path) {
   if (inst_tables.empty()) r.fail("instrument", &instruments, "needs at least one [[instrument]]");
   for (std::size_t i = 0; i < inst_tables.size(); ++i) {
     const std::string p = "instrument[" + std::to_string(i) + "]";
-    c.instruments.push_back(read_instrument(r, *inst_tables[i], p));
+    c.instruments.push_back(read_instrument(r, *inst_tables[i], p, c.spacecraft));
     for (std::size_t j = 0; j < i; ++j) {
       if (c.instruments[j].name == c.instruments[i].name) {
         r.fail(p + ".name", inst_tables[i]->get("name"),
@@ -626,17 +889,30 @@ void write_campaign(const std::string& path, const Campaign& campaign) {
   std::ostringstream out;
   out << "# xcal campaign (written by xcal; see docs/formats.md)\n\n";
   out << "[campaign]\nname = " << toml_string(campaign.name) << "\n\n";
+  if (!campaign.spice_kernels.empty()) {
+    out << "[spice]\nkernels = [";
+    for (std::size_t k = 0; k < campaign.spice_kernels.size(); ++k)
+      out << (k ? ", " : "") << relative_path(campaign.spice_kernels[k], folder);
+    out << "]\n\n";
+  }
   const BodyConfig& b = campaign.body;
-  out << "[body]\n"
-      << "name = " << toml_string(b.name) << "\n"
-      << "ephemeris = " << relative_path(b.ephemeris_path, folder) << "\n"
-      << "pole_ra_deg = " << toml_float(b.rotation.pole_ra_deg) << "\n"
-      << "pole_dec_deg = " << toml_float(b.rotation.pole_dec_deg) << "\n"
-      << "pm_w0_deg = " << toml_float(b.rotation.pm_w0_deg) << "\n"
-      << "pm_rate_deg_day = " << toml_float(b.rotation.pm_rate_deg_day) << "\n"
-      << "pole_ra_rate_deg_cy = " << toml_float(b.rotation.pole_ra_rate_deg_cy) << "\n"
-      << "pole_dec_rate_deg_cy = " << toml_float(b.rotation.pole_dec_rate_deg_cy) << "\n"
-      << "shape_frame_ypr_mdeg = " << toml_vector(b.shape_frame_ypr_mdeg) << "\n"
+  out << "[body]\n" << "name = " << toml_string(b.name) << "\n";
+  if (b.spice_id) {
+    out << "spice_id = " << *b.spice_id << "\n";
+  } else {
+    out << "ephemeris = " << relative_path(b.ephemeris_path, folder) << "\n";
+  }
+  if (b.spice_frame) {
+    out << "spice_frame = " << toml_string(*b.spice_frame) << "\n";
+  } else {
+    out << "pole_ra_deg = " << toml_float(b.rotation.pole_ra_deg) << "\n"
+        << "pole_dec_deg = " << toml_float(b.rotation.pole_dec_deg) << "\n"
+        << "pm_w0_deg = " << toml_float(b.rotation.pm_w0_deg) << "\n"
+        << "pm_rate_deg_day = " << toml_float(b.rotation.pm_rate_deg_day) << "\n"
+        << "pole_ra_rate_deg_cy = " << toml_float(b.rotation.pole_ra_rate_deg_cy) << "\n"
+        << "pole_dec_rate_deg_cy = " << toml_float(b.rotation.pole_dec_rate_deg_cy) << "\n";
+  }
+  out << "shape_frame_ypr_mdeg = " << toml_vector(b.shape_frame_ypr_mdeg) << "\n"
       << "cf_offset_m = " << toml_vector(b.cf_offset_m) << "\n"
       << "shape_scale = " << toml_float(b.shape_scale) << "\n\n";
   for (const DtmConfig& d : b.dtms) {
@@ -652,9 +928,18 @@ void write_campaign(const std::string& path, const Campaign& campaign) {
     out << "[[body.dtm]]\npath = " << relative_path(d.path, folder)
         << "\nunits = " << toml_string(d.units) << "\n\n";
   }
-  out << "[spacecraft]\n"
-      << "ephemeris = " << relative_path(campaign.spacecraft.ephemeris_path, folder) << "\n"
-      << "attitude = " << relative_path(campaign.spacecraft.attitude_path, folder) << "\n";
+  const SpacecraftConfig& sc = campaign.spacecraft;
+  out << "[spacecraft]\n";
+  if (sc.spice_id) {
+    out << "spice_id = " << *sc.spice_id << "\n";
+  } else {
+    out << "ephemeris = " << relative_path(sc.ephemeris_path, folder) << "\n";
+  }
+  if (sc.spice_frame) {
+    out << "spice_frame = " << toml_string(*sc.spice_frame) << "\n";
+  } else {
+    out << "attitude = " << relative_path(sc.attitude_path, folder) << "\n";
+  }
   // Written only when stated, so campaigns without it keep their text.
   if (campaign.spacecraft.attitude_sigma_urad != 0.0)
     out << "attitude_sigma_urad = " << toml_float(campaign.spacecraft.attitude_sigma_urad) << "\n";
@@ -663,9 +948,13 @@ void write_campaign(const std::string& path, const Campaign& campaign) {
     const bool flash = i.kind == InstrumentKind::kFlash;
     out << "[[instrument]]\n"
         << "name = " << toml_string(i.name) << "\n"
-        << "kind = " << (flash ? "\"flash\"" : "\"scanning\"") << "\n"
-        << "mount_q_L_to_S = " << toml_vector(i.mount_q_L_to_S) << "\n"
-        << "lever_arm_m = " << toml_vector(i.lever_arm_m) << "\n"
+        << "kind = " << (flash ? "\"flash\"" : "\"scanning\"") << "\n";
+    if (i.spice_frame) {
+      out << "spice_frame = " << toml_string(*i.spice_frame) << "\n";
+    } else {
+      out << "mount_q_L_to_S = " << toml_vector(i.mount_q_L_to_S) << "\n";
+    }
+    out << "lever_arm_m = " << toml_vector(i.lever_arm_m) << "\n"
         << "range_bias_m = " << toml_float(i.range_bias_m) << "\n"
         << "boresight_mdeg = " << toml_vector(i.boresight_mdeg) << "\n"
         << "clock = { a = " << toml_float(i.clock.a) << ", b = " << toml_float(i.clock.b)

@@ -3,6 +3,7 @@
 // InputError naming the file, the key and the line.
 #pragma once
 
+#include <memory>
 #include <optional>
 #include <string>
 #include <vector>
@@ -12,6 +13,10 @@
 #include "lidar/frames.hpp"
 
 namespace xcal::lidar {
+
+namespace spice {
+class KernelSet;
+}
 
 enum class InstrumentKind { kScanning, kFlash };
 
@@ -36,7 +41,9 @@ struct Requirement {
 struct InstrumentConfig {
   std::string name;
   InstrumentKind kind = InstrumentKind::kScanning;
+  /// From the file, or from `spice_frame` (R_S_from_L of the kernels) when that is given.
   Eigen::Vector4d mount_q_L_to_S = Eigen::Vector4d(1, 0, 0, 0);
+  std::optional<std::string> spice_frame;  ///< L is this SPICE frame (+Z boresight)
   Eigen::Vector3d lever_arm_m = Eigen::Vector3d::Zero();  ///< L origin in S
   double range_bias_m = 0.0;                              ///< a-priori bias
   Eigen::Vector2d boresight_mdeg = Eigen::Vector2d::Zero();  ///< a-priori correction (dx, dy)
@@ -58,7 +65,11 @@ struct DtmConfig {
 
 struct BodyConfig {
   std::string name;
-  std::string ephemeris_path;  ///< absolute; body centre of mass wrt SSB, N frame
+  std::string ephemeris_path;  ///< absolute; body centre of mass wrt SSB, N frame (empty: SPICE)
+  std::optional<int> spice_id;  ///< instead of `ephemeris`: the body's SPK id (state wrt SSB)
+  /// Instead of pole_* / pm_*: the B frame, a PCK frame of the kernels. `rotation` then holds the
+  /// PCK's constants (quadratic terms included).
+  std::optional<std::string> spice_frame;
   BodyRotationModel rotation;
   Eigen::Vector3d shape_frame_ypr_mdeg = Eigen::Vector3d::Zero();  ///< T_B^A, 3-2-1
   Eigen::Vector3d cf_offset_m = Eigen::Vector3d::Zero();            ///< R_CF, B frame
@@ -69,6 +80,8 @@ struct BodyConfig {
 struct SpacecraftConfig {
   std::string ephemeris_path;  ///< absolute; s/c centre of mass wrt body centre of mass, N
   std::string attitude_path;   ///< absolute; q_S_to_N
+  std::optional<int> spice_id;             ///< instead of `ephemeris`: the spacecraft's SPK id
+  std::optional<std::string> spice_frame;  ///< instead of `attitude`: S, from the CKs and FK
   /// 1-sigma attitude knowledge error per axis (microradians), constant over a scan and
   /// independent between scans; optional `attitude_sigma_urad`, default 0, must be >= 0.
   double attitude_sigma_urad = 0.0;
@@ -90,14 +103,23 @@ struct Campaign {
   SpacecraftConfig spacecraft;
   std::vector<InstrumentConfig> instruments;
   std::vector<ScanConfig> scans;
+  /// `[spice] kernels`: absolute paths in load order (empty: a campaign of tables only), and the
+  /// kernels loaded from them while the file was read.
+  std::vector<std::string> spice_kernels;
+  std::shared_ptr<const spice::KernelSet> kernels;
 
   /// The instrument called `name`; throws std::out_of_range when there is none.
   const InstrumentConfig& instrument(const std::string& name) const;
 };
 
 /// Reads and checks a campaign.toml. Epoch-valued keys (clock t_ref) accept TDB seconds or UTC
-/// strings. Relative paths are resolved against the file's folder and must exist.
-/// Throws InputError("campaign.toml", "key K (line L)", what is wrong).
+/// strings (with the leap seconds of an LSK among the kernels, if any). Relative paths are
+/// resolved against the file's folder and must exist. `[spice] kernels` are loaded here, and
+/// every SPICE key is checked against them (an id without SPK data, a frame no kernel defines or
+/// of the wrong class, an instrument frame that does not reach S through fixed frames), and an
+/// instrument's `spice_frame` resolved into its mount_q_L_to_S.
+/// Throws InputError("campaign.toml", "key K (line L)", what is wrong); a bad kernel throws the
+/// kernel reader's InputError naming the kernel file and place.
 Campaign load_campaign(const std::string& path);
 
 /// Writes a campaign back as TOML (paths written relative to the folder of `path`), whole or

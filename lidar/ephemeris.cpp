@@ -5,6 +5,7 @@
 #include "lidar/ephemeris.hpp"
 
 #include <algorithm>
+#include <limits>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
@@ -101,11 +102,41 @@ Eigen::Vector3d increment(const Cubic& c, double s, double d) {
 }
 }  // namespace
 
-EphemerisTable::EphemerisTable(std::vector<StateSample> samples) : samples_(std::move(samples)) {
+void check_gaps(const std::vector<double>& t, const std::vector<CoverageGap>& gaps,
+                const char* table) {
+  double previous_end = -std::numeric_limits<double>::infinity();
+  for (std::size_t g = 0; g < gaps.size(); ++g) {
+    const CoverageGap& gap = gaps[g];
+    const auto it = std::lower_bound(t.begin(), t.end(), gap.begin_tdb_s);
+    const bool consecutive = it != t.end() && *it == gap.begin_tdb_s && it + 1 != t.end() &&
+                             *(it + 1) == gap.end_tdb_s;
+    if (!consecutive || gap.begin_tdb_s < previous_end) {
+      throw std::invalid_argument(std::string(table) + ": gap " + std::to_string(g) +
+                                  " is not between two consecutive samples (in order)");
+    }
+    previous_end = gap.end_tdb_s;
+  }
+}
+
+namespace {
+// True when t + dt lies strictly inside one of the sorted gaps.
+bool in_gap(const std::vector<CoverageGap>& gaps, double t_tdb_s, double dt_s) {
+  if (gaps.empty()) return false;
+  const double t = t_tdb_s + dt_s;  // a gap is seconds long: the sum's rounding cannot matter
+  const auto it = std::upper_bound(gaps.begin(), gaps.end(), t, [](double x, const CoverageGap& g) {
+    return x < g.end_tdb_s;
+  });
+  return it != gaps.end() && t > it->begin_tdb_s && t < it->end_tdb_s;
+}
+}  // namespace
+
+EphemerisTable::EphemerisTable(std::vector<StateSample> samples, std::vector<CoverageGap> gaps)
+    : samples_(std::move(samples)), gaps_(std::move(gaps)) {
   std::vector<double> t;
   t.reserve(samples_.size());
   for (const StateSample& s : samples_) t.push_back(s.t_tdb_s);
   check_times(t, "EphemerisTable");
+  check_gaps(t, gaps_, "EphemerisTable");
 }
 
 double EphemerisTable::t_begin_s() const {
@@ -121,7 +152,7 @@ double EphemerisTable::t_end_s() const {
 bool EphemerisTable::covers(double t_tdb_s, double dt_s) const {
   if (samples_.size() < 2) return false;
   return (t_tdb_s - samples_.front().t_tdb_s) + dt_s >= 0.0 &&
-         (t_tdb_s - samples_.back().t_tdb_s) + dt_s <= 0.0;
+         (t_tdb_s - samples_.back().t_tdb_s) + dt_s <= 0.0 && !in_gap(gaps_, t_tdb_s, dt_s);
 }
 
 std::size_t EphemerisTable::interval(double t_tdb_s, std::size_t hint) const {
@@ -193,11 +224,13 @@ Eigen::Vector3d slerp_rate_S(const Eigen::Vector4d& q0, const Eigen::Vector4d& q
 }
 }  // namespace
 
-AttitudeTable::AttitudeTable(std::vector<AttitudeSample> samples) : samples_(std::move(samples)) {
+AttitudeTable::AttitudeTable(std::vector<AttitudeSample> samples, std::vector<CoverageGap> gaps)
+    : samples_(std::move(samples)), gaps_(std::move(gaps)) {
   std::vector<double> t;
   t.reserve(samples_.size());
   for (const AttitudeSample& s : samples_) t.push_back(s.t_tdb_s);
   check_times(t, "AttitudeTable");
+  check_gaps(t, gaps_, "AttitudeTable");
   for (std::size_t i = 0; i < samples_.size(); ++i) {
     const double norm = samples_[i].q_wxyz.norm();
     if (!(norm > 0.0) || !std::isfinite(norm)) {
@@ -231,7 +264,7 @@ double AttitudeTable::t_end_s() const {
 bool AttitudeTable::covers(double t_tdb_s, double dt_s) const {
   if (samples_.size() < 2) return false;
   return (t_tdb_s - samples_.front().t_tdb_s) + dt_s >= 0.0 &&
-         (t_tdb_s - samples_.back().t_tdb_s) + dt_s <= 0.0;
+         (t_tdb_s - samples_.back().t_tdb_s) + dt_s <= 0.0 && !in_gap(gaps_, t_tdb_s, dt_s);
 }
 
 std::size_t AttitudeTable::interval(double t_tdb_s, std::size_t hint) const {

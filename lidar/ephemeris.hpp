@@ -22,18 +22,33 @@ struct State {
   Eigen::Vector3d velocity_m_s = Eigen::Vector3d::Zero();
 };
 
+/// An open interval (begin, end) between two consecutive samples of a table that the table's
+/// source does not cover (a gap between SPK segments or CK interpolation intervals): an epoch
+/// inside it is not covered, and nothing is interpolated across it.
+struct CoverageGap {
+  double begin_tdb_s = 0.0;
+  double end_tdb_s = 0.0;
+};
+
+/// Checks gaps against sample epochs: each gap's ends are two consecutive samples' epochs, gaps
+/// sorted. Throws std::invalid_argument naming the table and the first bad gap.
+void check_gaps(const std::vector<double>& sample_times_s, const std::vector<CoverageGap>& gaps,
+                const char* table);
+
 /// Cubic Hermite interpolation of position from the samples' positions and velocities; the
 /// velocity is the derivative of that interpolant. Invariant: at least two samples, strictly
 /// increasing times (the constructor throws std::invalid_argument otherwise).
 class EphemerisTable {
  public:
   EphemerisTable() = default;
-  explicit EphemerisTable(std::vector<StateSample> samples);
+  explicit EphemerisTable(std::vector<StateSample> samples, std::vector<CoverageGap> gaps = {});
 
   const std::vector<StateSample>& samples() const { return samples_; }
+  const std::vector<CoverageGap>& gaps() const { return gaps_; }
   double t_begin_s() const;
   double t_end_s() const;
-  /// True when t_tdb_s + dt_s lies in [t_begin, t_end] (dt_s kept apart from t_tdb_s).
+  /// True when t_tdb_s + dt_s lies in [t_begin, t_end] (dt_s kept apart from t_tdb_s) and in
+  /// no gap.
   bool covers(double t_tdb_s, double dt_s = 0.0) const;
   /// The interval k (samples k and k + 1) that state(t_tdb_s) evaluates: the last sample at or
   /// before t_tdb_s, at most n - 2. The search starts at `hint` (any value: the answer does not
@@ -49,6 +64,7 @@ class EphemerisTable {
 
  private:
   std::vector<StateSample> samples_;
+  std::vector<CoverageGap> gaps_;
 };
 
 struct AttitudeSample {
@@ -73,9 +89,10 @@ struct AttitudeState {
 class AttitudeTable {
  public:
   AttitudeTable() = default;
-  explicit AttitudeTable(std::vector<AttitudeSample> samples);
+  explicit AttitudeTable(std::vector<AttitudeSample> samples, std::vector<CoverageGap> gaps = {});
 
   const std::vector<AttitudeSample>& samples() const { return samples_; }
+  const std::vector<CoverageGap>& gaps() const { return gaps_; }
   double t_begin_s() const;
   double t_end_s() const;
   bool covers(double t_tdb_s, double dt_s = 0.0) const;
@@ -98,6 +115,7 @@ class AttitudeTable {
   };
   std::vector<AttitudeSample> samples_;
   std::vector<Arc> arcs_;
+  std::vector<CoverageGap> gaps_;
 };
 
 /// Readers: `t_tdb_s,x_m,y_m,z_m,vx_m_s,vy_m_s,vz_m_s` and `t_tdb_s,qw,qx,qy,qz`. `#` starts a

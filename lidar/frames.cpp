@@ -34,15 +34,27 @@ struct EulerAngles {
   double ra_rad, dec_rad, w_rad;
 };
 
+// accel * ((t + dt) / unit)^2 with dt kept apart: accel (u^2 + du (2 u + du)).
+double quadratic_deg(double accel, double unit_s, double t_s, double dt_s) {
+  if (accel == 0.0) return 0.0;
+  const double u = t_s / unit_s, du = dt_s / unit_s;
+  return accel * (u * u + du * (2.0 * u + du));
+}
+
 EulerAngles iau_angles(const BodyRotationModel& m, double t_tdb_s, double dt_s) {
-  const double ra_deg = m.pole_ra_deg +
-                        m.pole_ra_rate_deg_cy * (t_tdb_s / kSecondsPerJulianCentury) +
-                        m.pole_ra_rate_deg_cy * (dt_s / kSecondsPerJulianCentury);
-  const double dec_deg = m.pole_dec_deg +
-                         m.pole_dec_rate_deg_cy * (t_tdb_s / kSecondsPerJulianCentury) +
-                         m.pole_dec_rate_deg_cy * (dt_s / kSecondsPerJulianCentury);
-  const double w_deg =
+  double ra_deg = m.pole_ra_deg + m.pole_ra_rate_deg_cy * (t_tdb_s / kSecondsPerJulianCentury) +
+                  m.pole_ra_rate_deg_cy * (dt_s / kSecondsPerJulianCentury);
+  double dec_deg = m.pole_dec_deg +
+                   m.pole_dec_rate_deg_cy * (t_tdb_s / kSecondsPerJulianCentury) +
+                   m.pole_dec_rate_deg_cy * (dt_s / kSecondsPerJulianCentury);
+  if (m.pole_ra_accel_deg_cy2 != 0.0)
+    ra_deg += quadratic_deg(m.pole_ra_accel_deg_cy2, kSecondsPerJulianCentury, t_tdb_s, dt_s);
+  if (m.pole_dec_accel_deg_cy2 != 0.0)
+    dec_deg += quadratic_deg(m.pole_dec_accel_deg_cy2, kSecondsPerJulianCentury, t_tdb_s, dt_s);
+  double w_deg =
       wrap_deg(m.pm_w0_deg + angle_deg(m.pm_rate_deg_day, kSecondsPerDay, t_tdb_s, dt_s));
+  if (m.pm_accel_deg_day2 != 0.0)
+    w_deg = wrap_deg(w_deg + quadratic_deg(m.pm_accel_deg_day2, kSecondsPerDay, t_tdb_s, dt_s));
   return {ra_deg * kDegToRad, dec_deg * kDegToRad, w_deg * kDegToRad};
 }
 
@@ -96,9 +108,13 @@ Eigen::Matrix3d T_B_from_N(const BodyRotationModel& model, double t_tdb_s, doubl
 
 double prime_meridian_rad(const BodyRotationModel& model, double t_tdb_s, double dt_s) {
   // iau_angles' W alone (the pole angles' divisions are not needed).
-  return wrap_deg(model.pm_w0_deg +
-                  angle_deg(model.pm_rate_deg_day, kSecondsPerDay, t_tdb_s, dt_s)) *
-         kDegToRad;
+  double w_deg =
+      wrap_deg(model.pm_w0_deg + angle_deg(model.pm_rate_deg_day, kSecondsPerDay, t_tdb_s, dt_s));
+  if (model.pm_accel_deg_day2 != 0.0) {
+    w_deg =
+        wrap_deg(w_deg + quadratic_deg(model.pm_accel_deg_day2, kSecondsPerDay, t_tdb_s, dt_s));
+  }
+  return w_deg * kDegToRad;
 }
 
 Eigen::Matrix3d T_E_from_N(const BodyRotationModel& model, double t_tdb_s, double dt_s) {
@@ -112,9 +128,15 @@ Eigen::Vector3d body_angular_velocity_N(const BodyRotationModel& model, double t
   // R1(theta) about the intermediate x, R3(W) about the pole (B's z), with phi = 90 + ra and
   // theta = 90 - dec.
   const EulerAngles a = iau_angles(model, t_tdb_s, dt_s);
-  const double phi_dot = model.pole_ra_rate_deg_cy * kDegToRad / kSecondsPerJulianCentury;
-  const double theta_dot = -model.pole_dec_rate_deg_cy * kDegToRad / kSecondsPerJulianCentury;
-  const double w_dot = model.pm_rate_deg_day * kDegToRad / kSecondsPerDay;
+  // The quadratic terms' rates, 2 accel u / unit at u = (t + dt) / unit.
+  const double T = t_tdb_s / kSecondsPerJulianCentury + dt_s / kSecondsPerJulianCentury;
+  const double d = t_tdb_s / kSecondsPerDay + dt_s / kSecondsPerDay;
+  const double phi_dot = (model.pole_ra_rate_deg_cy + 2.0 * model.pole_ra_accel_deg_cy2 * T) *
+                         kDegToRad / kSecondsPerJulianCentury;
+  const double theta_dot = -(model.pole_dec_rate_deg_cy + 2.0 * model.pole_dec_accel_deg_cy2 * T) *
+                           kDegToRad / kSecondsPerJulianCentury;
+  const double w_dot =
+      (model.pm_rate_deg_day + 2.0 * model.pm_accel_deg_day2 * d) * kDegToRad / kSecondsPerDay;
   const Eigen::Matrix3d r_phi = R3(kPi / 2 + a.ra_rad);
   const Eigen::Matrix3d r_theta_phi = R1(kPi / 2 - a.dec_rad) * r_phi;
   return phi_dot * Eigen::Vector3d::UnitZ() +

@@ -35,6 +35,17 @@ struct BodyRotationModel {
   double pm_rate_deg_day = 0.0;
   double pole_ra_rate_deg_cy = 0.0;
   double pole_dec_rate_deg_cy = 0.0;
+  /// Quadratic terms, as a PCK's third coefficients (deg per century^2, deg per day^2: e.g. a
+  /// YORP spin-up). Not campaign-file keys: set from a SPICE PCK (docs/spice.md).
+  double pole_ra_accel_deg_cy2 = 0.0;
+  double pole_dec_accel_deg_cy2 = 0.0;
+  double pm_accel_deg_day2 = 0.0;
+  /// True when the pole angles are constant and W is linear in time.
+  bool uniform_spin() const {
+    return pole_ra_rate_deg_cy == 0.0 && pole_dec_rate_deg_cy == 0.0 &&
+           pole_ra_accel_deg_cy2 == 0.0 && pole_dec_accel_deg_cy2 == 0.0 &&
+           pm_accel_deg_day2 == 0.0;
+  }
 };
 
 /// T_N^B(t) = R3(W) R1(90 deg - dec) R3(90 deg + ra) at the epoch t_tdb_s + dt_s. The two parts

@@ -58,7 +58,7 @@ struct Batch {
     Ry_dy = Ry(instrument.boresight_rad.y());
     R_S_from_L_dx = instrument.R_S_from_L * Rx(instrument.boresight_rad.x());
     const BodyRotationModel& rotation = world.body.rotation;
-    constant_pole = rotation.pole_ra_rate_deg_cy == 0.0 && rotation.pole_dec_rate_deg_cy == 0.0;
+    constant_pole = rotation.uniform_spin();
     w_dot_rad_s = rotation.pm_rate_deg_day * kDegToRad / kSecondsPerDay;
     if (constant_pole) {
       // Without pole rates the angles are the constants themselves at every epoch.
@@ -422,9 +422,28 @@ void boresight_partials(const Shot& shot, const Eigen::Vector3d& S, const Eigen:
   r->d_range_d_dy_m_per_rad = partial(dlos_ddy);
 }
 
-bool outside_tables(const World& world, double t_e) {
-  return !world.body.ephemeris_ssb.covers(t_e) || !world.spacecraft.ephemeris_body.covers(t_e) ||
-         !world.spacecraft.attitude.covers(t_e);
+// Light time past t_e within which a table gap also rejects the shot: the Tracks check their
+// tables' spans only, so a leg is never interpolated across a gap (1500 km of round trip).
+constexpr double kGapGuard_s = 0.01;
+
+// Why the tables cannot model a shot emitted at t_e, or kValid: the ephemerides' spans and gaps
+// (outside_ephemeris), then the attitude's (the world's attitude_uncovered status).
+ShotStatus table_status(const World& world, double t_e) {
+  const EphemerisTable& body = world.body.ephemeris_ssb;
+  const EphemerisTable& sc = world.spacecraft.ephemeris_body;
+  const AttitudeTable& attitude = world.spacecraft.attitude;
+  if (!body.covers(t_e) || !sc.covers(t_e)) return ShotStatus::kOutsideEphemeris;
+  if (!attitude.covers(t_e)) return world.spacecraft.attitude_uncovered;
+  const bool guard_in_span = body.covers(t_e, kGapGuard_s) && sc.covers(t_e, kGapGuard_s);
+  if ((!body.gaps().empty() || !sc.gaps().empty()) && !guard_in_span &&
+      t_e + kGapGuard_s < std::min(body.t_end_s(), sc.t_end_s())) {
+    return ShotStatus::kOutsideEphemeris;
+  }
+  if (!attitude.gaps().empty() && !attitude.covers(t_e, kGapGuard_s) &&
+      t_e + kGapGuard_s < attitude.t_end_s()) {
+    return world.spacecraft.attitude_uncovered;
+  }
+  return ShotStatus::kValid;
 }
 
 // The light-time legs are fixed points tau = g(tau) of maps that contract by ~1e-4 (|v| / c).
@@ -615,7 +634,8 @@ std::optional<RangeResult> prepare_shot(const Batch& batch, Cursor* cursor, doub
                                         std::optional<Shot>* shot, FirstRay* first) {
   shot->reset();
   if (bad_shot(t_e, los_L)) return rejected(ShotStatus::kBadValue);
-  if (outside_tables(batch.world, t_e)) return rejected(ShotStatus::kOutsideEphemeris);
+  if (const ShotStatus st = table_status(batch.world, t_e); st != ShotStatus::kValid)
+    return rejected(st);
   const Shot& s = shot->emplace(batch, cursor, t_e, los_L);
   const double tau = first_tau(s, tau_guess_s);
   if (!s.body.covers(tau)) {
@@ -645,7 +665,8 @@ ProjectionResult project_range_from(const Batch& batch, Cursor* cursor, double t
       !(range_m - instrument.range_bias_m > 0.0)) {
     return rejected_projection(ShotStatus::kBadValue);
   }
-  if (outside_tables(batch.world, t_e)) return rejected_projection(ShotStatus::kOutsideEphemeris);
+  if (const ShotStatus st = table_status(batch.world, t_e); st != ShotStatus::kValid)
+    return rejected_projection(st);
   const Shot shot(batch, cursor, t_e, los_L);
 
   // RTLT = 2 (rho - b_L) / c - delta_clock(t_e, RTLT): delta_clock depends on t_d, so iterate

@@ -63,6 +63,8 @@ const char* shot_status_name(ShotStatus status) {
       return "statistical";
     case ShotStatus::kBelowThreshold:
       return "below_threshold";
+    case ShotStatus::kNoPointing:
+      return "no_pointing";
     case ShotStatus::kCount:
       break;
   }

@@ -27,6 +27,7 @@ enum class ShotStatus : std::uint8_t {
   kOutlier5m,         ///< more than 5 m from the terrain
   kStatistical,       ///< statistical outlier (k nearest neighbours, n sigma)
   kBelowThreshold,    ///< flash return below the intensity threshold (where a step uses it)
+  kNoPointing,        ///< epoch outside the CK coverage or in a gap between its intervals
   kCount
 };
 

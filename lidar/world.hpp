@@ -8,6 +8,7 @@
 #include "lidar/campaign.hpp"
 #include "lidar/ephemeris.hpp"
 #include "lidar/frames.hpp"
+#include "lidar/shots.hpp"
 
 namespace xcal::lidar {
 
@@ -24,6 +25,9 @@ struct BodyGeometry {
 struct SpacecraftGeometry {
   EphemerisTable ephemeris_body;  ///< s/c centre of mass wrt the body centre of mass, N axes
   AttitudeTable attitude;         ///< q_S_to_N
+  /// Why a shot the attitude does not cover is rejected: outside_ephemeris for a table,
+  /// no_pointing for attitude from a CK.
+  ShotStatus attitude_uncovered = ShotStatus::kOutsideEphemeris;
 };
 
 struct World {

@@ -14,6 +14,7 @@ set(XCAL_LIDAR_TESTS
     lidar/spice_daf_test.cpp
     lidar/spice_dsk_test.cpp
     lidar/spice_frames_test.cpp
+    lidar/spice_campaign_test.cpp
     lidar/spice_pool_test.cpp
     lidar/spice_sincpt_test.cpp
     lidar/spice_spk_test.cpp

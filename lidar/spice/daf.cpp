@@ -232,6 +232,14 @@ std::vector<double> DafFile::doubles(std::int64_t first, std::int64_t last) cons
   return out;
 }
 
+std::vector<double> CkSegment::sample_ticks() const {
+  std::vector<double> out(times_.begin(), times_.end());
+  out.insert(out.end(), stops_.begin(), stops_.end());
+  std::sort(out.begin(), out.end());
+  out.erase(std::unique(out.begin(), out.end()), out.end());
+  return out;
+}
+
 Eigen::Matrix3d spice_quaternion_to_matrix(double w, double x, double y, double z) {
   // SPICE quaternions are Hamilton quaternions with the scalar first; the matrix is the one
   // Eigen builds for the same (normalised) quaternion.

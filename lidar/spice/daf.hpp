@@ -115,6 +115,10 @@ class CkSegment {
   /// Pointing at encoded SCLK `ticks`; found = false outside the segment, in a gap between
   /// interpolation intervals (type 3) or between constant-rate intervals (type 2).
   CkPointing pointing(double ticks) const;
+  /// The encoded SCLK epochs where the pointing is given: type 3 record times, type 2 interval
+  /// starts and stops; sorted. Between two consecutive ones the rotation turns about one axis at
+  /// a constant rate (type 3 within an interval, type 2 within its interval) or is not covered.
+  std::vector<double> sample_ticks() const;
 
  private:
   int instrument_ = 0, base_frame_ = 0, type_ = 0, index_ = 0;

@@ -309,6 +309,51 @@ std::optional<int> KernelSet::frame_id(const std::string& name) const {
   return std::nullopt;
 }
 
+std::optional<KernelSet::FrameInfo> KernelSet::frame_info(const std::string& name) const {
+  const std::optional<int> id = frame_id(name);
+  if (!id) return std::nullopt;
+  FrameInfo info;
+  info.id = *id;
+  if (*id == kJ2000 || *id == kEclipJ2000) {
+    info.name = *id == kJ2000 ? "J2000" : "ECLIPJ2000";
+    info.frame_class = 1;
+    info.class_id = *id;
+    return info;
+  }
+  auto it = frames_.find(*id);
+  if (it == frames_.end()) return std::nullopt;
+  const FrameDef& f = it->second;
+  info.name = f.name;
+  info.frame_class = f.frame_class;
+  info.class_id = f.class_id;
+  info.center = f.center;
+  info.sclk_id = f.has_ck_sclk ? f.ck_sclk_id : 0;
+  info.file = f.file;
+  info.line = f.line;
+  return info;
+}
+
+std::vector<KernelSet::FrameInfo> KernelSet::ck_frames_below(const std::string& name) const {
+  std::vector<FrameInfo> out;
+  std::optional<FrameInfo> f = frame_info(name);
+  // A chain longer than the frames defined loops (from_j2000 reports that with its place).
+  for (std::size_t step = 0; f && step <= frames_.size() + 2; ++step) {
+    if (f->frame_class == 4) {
+      const TkChain chain = tk_chain(f->id);
+      f = frame_name(chain.ids.back()) ? frame_info(*frame_name(chain.ids.back())) : std::nullopt;
+      if (f && f->frame_class == 4) return out;  // the chain's anchor is undefined
+      continue;
+    }
+    if (f->frame_class != 3) return out;
+    out.push_back(*f);
+    auto it = ck_by_instrument_.find(f->class_id);
+    if (it == ck_by_instrument_.end() || it->second.empty()) return out;
+    const std::optional<std::string> base = frame_name(ck_[it->second.front()].base_frame());
+    f = base ? frame_info(*base) : std::nullopt;
+  }
+  return out;
+}
+
 std::optional<std::string> KernelSet::frame_name(int id) const {
   if (id == kJ2000) return std::string("J2000");
   if (id == kEclipJ2000) return std::string("ECLIPJ2000");

@@ -76,6 +76,22 @@ class KernelSet {
                           double et) const;
   RotationResult rotation(int from_frame_id, int to_frame_id, double et) const;
 
+  /// A frame as its FK defines it; J2000 and ECLIPJ2000 are built in (class 1).
+  struct FrameInfo {
+    int id = 0;
+    std::string name;
+    int frame_class = 0;  ///< 1 inertial, 2 PCK, 3 CK, 4 TK, 5 dynamic, 6 switch
+    int class_id = 0;     ///< PCK: the body; CK: the CK id
+    int center = 0;
+    int sclk_id = 0;      ///< CK frames: the clock their CK is read with (0: none set)
+    std::string file;     ///< where FRAME_<id>_NAME was set (empty for the built-ins)
+    int line = 0;
+  };
+  std::optional<FrameInfo> frame_info(const std::string& name) const;
+  /// The CK frames a frame's rotation to J2000 reads: those on its TK chain and below it (through
+  /// each CK's base frame), nearest first. Empty for a frame fixed to J2000 or a PCK frame.
+  std::vector<FrameInfo> ck_frames_below(const std::string& name) const;
+
   std::optional<int> frame_id(const std::string& name) const;
   std::optional<std::string> frame_name(int id) const;
   /// NAIF body codes: NAIF_BODY_NAME/CODE pairs, a few built-ins, or a number in the string.
