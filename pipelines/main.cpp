@@ -199,6 +199,8 @@ int main(int argc, char** argv) {
   simulate->add_option("--preset", sim.preset, "quick | orbital-b | hard")->capture_default_str();
   simulate->add_option("--seed", sim.seed, "random seed")->capture_default_str();
   simulate->add_option("--out", sim.out_dir, "output folder (created)")->required();
+  simulate->add_flag("--spice", sim.spice,
+                     "write the geometry as SPICE kernels (OUT/kernels) instead of tables");
 
   RunCommand run;
   add_run_command(app, &run);

@@ -29,6 +29,7 @@
 #include "lidar/ola_l2.hpp"
 #include "lidar/telemetry.hpp"
 #include "lidar/time.hpp"
+#include "pipelines/sim_spice.hpp"
 #include "pipelines/sim_world.hpp"
 
 namespace xcal::pipelines {
@@ -1498,16 +1499,21 @@ SimulateSummary simulate_campaign(const SimulateOptions& options,
 
   const fs::path out = fs::absolute(fs::path(options.out_dir)).lexically_normal();
   const std::string out_dir = out.string();
-  for (const char* sub : {"", "/ephemeris", "/dtm", "/lidar"})
-    fs::create_directories(out_dir + sub);
+  for (const char* sub : {"", "/dtm", "/lidar"}) fs::create_directories(out_dir + sub);
+  if (!options.spice) fs::create_directories(out_dir + "/ephemeris");
 
   SimulateSummary summary;
   progress.stage("world");
   const Tables tables = build_world(truth.get());
-  const TablePaths table_paths = write_tables(tables, out_dir, &summary.bytes_written);
+  const TablePaths table_paths =
+      options.spice ? TablePaths{} : write_tables(tables, out_dir, &summary.bytes_written);
   const TerrainProducts terrain = build_terrain(truth.get(), out_dir, &progress);
   summary.bytes_written += terrain.bytes;
   lidar::Campaign campaign = campaign_of(*truth, out_dir, table_paths, terrain);
+  if (options.spice) {
+    write_spice_geometry(tables.body, tables.sc_od, tables.attitude_written, out_dir, &campaign,
+                         &summary.bytes_written);
+  }
 
   for (const ScanPlan& scan : truth->schedule) {
     WrittenScan w = scan.flash ? simulate_gnc(*truth, scan, out_dir, &progress)

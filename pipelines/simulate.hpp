@@ -18,6 +18,8 @@ struct SimulateOptions {
   std::uint64_t seed = 1;        ///< everything is a deterministic function of it
   std::string out_dir;           ///< created if missing; must not be empty
   bool progress = true;          ///< progress on stderr (only when stderr is a terminal)
+  /// Geometry as SPICE kernels (OUT/kernels, pipelines/sim_spice.hpp) instead of CSV tables.
+  bool spice = false;
   /// One message per broken rule, e.g. "preset = 'x': must be one of quick, orbital-b, hard".
   std::vector<std::string> validate() const;
 };

@@ -43,6 +43,7 @@ set(XCAL_PIPELINES_TESTS
     pipelines/report_json_test.cpp
     pipelines/run_bad_input_test.cpp
     pipelines/run_test.cpp
+    pipelines/sim_spice_test.cpp
     pipelines/simulate_test.cpp)
 foreach(module lidar dtm registration pipelines)
   string(TOUPPER ${module} MODULE)

@@ -312,6 +312,40 @@ TEST_F(QuickCampaign, CalibratedCampaignRunsAgainWithCorrectionsWithinSigmaOfZer
   fs::remove_all(out);
 }
 
+// `xcal simulate --spice`: the same seed's geometry as SPICE kernels (PCK, FK, SCLK, SPK, CK)
+// gives the same calibration as the tables, to a small part of each sigma (the kernels are
+// resampled into tables within 0.1 mm, docs/spice.md).
+TEST_F(QuickCampaign, SpiceCampaignGivesTheSameCalibrationAsTheTables) {
+  const fs::path dir = root_ / ("spice-" + std::to_string(::getpid()));
+  const Command sim = run("simulate --preset quick --seed 7 --spice --out '" +
+                          (dir / "campaign").string() + "'");
+  ASSERT_EQ(sim.status, 0) << sim.output;
+  EXPECT_TRUE(fs::exists(dir / "campaign/kernels/sim.bc"));
+  EXPECT_FALSE(fs::exists(dir / "campaign/ephemeris"));
+  const Command r = run("run '" + (dir / "campaign/campaign.toml").string() + "' --out '" +
+                        (dir / "out").string() + "' --threads 2 --no-figures");
+  ASSERT_EQ(r.status, 0) << r.output;
+  const json spice = read_json((dir / "out/report.json").string());
+  constexpr double kFractionOfSigma = 0.02;
+  int compared = 0;
+  for (const auto& i : spice["instruments"]) {
+    if (i.value("reference", false)) continue;
+    const json& tables = instrument(i["name"].get<std::string>());
+    EXPECT_LT(std::abs(i["range_bias_m"].get<double>() - tables["range_bias_m"].get<double>()),
+              kFractionOfSigma * tables["range_bias_sigma_m"].get<double>())
+        << i["name"];
+    for (int k = 0; k < 2; ++k) {
+      EXPECT_LT(std::abs(i["boresight_mdeg"][k].get<double>() -
+                         tables["boresight_mdeg"][k].get<double>()),
+                kFractionOfSigma * tables["boresight_sigma_mdeg"][k].get<double>())
+          << i["name"] << " axis " << k;
+    }
+    ++compared;
+  }
+  EXPECT_EQ(compared, 2);
+  fs::remove_all(dir);
+}
+
 // `xcal validate`: every file a run reads, decoded and checked in seconds without tracing; a
 // damaged flash file is named, the exit status 2, and the other scans still checked.
 TEST_F(QuickCampaign, ValidateChecksEveryScanAndNamesADamagedFile) {
