@@ -33,6 +33,10 @@ double ClockModel::delta_s(double t_tdb_s, double dt_s) const {
   return dt_s * (a * (2.0 * u + dt_s) + b);
 }
 
+const char* scan_activity_name(ScanActivity activity) {
+  return activity == ScanActivity::kLimbCrossing ? "limb-crossing" : "cross-calibration";
+}
+
 const InstrumentConfig& Campaign::instrument(const std::string& name) const {
   for (const InstrumentConfig& i : instruments) {
     if (i.name == name) return i;
@@ -712,9 +716,20 @@ InstrumentConfig read_instrument(const Reader& r, const toml::table& t, const st
 
 ScanConfig read_scan(const Reader& r, const toml::table& t, const std::string& p,
                      const std::vector<InstrumentConfig>& instruments) {
-  r.check_keys(t, p, {"id", "instrument", "l2", "frames", "telemetry"});
+  r.check_keys(t, p, {"id", "instrument", "l2", "frames", "telemetry", "activity"});
   ScanConfig s;
   s.id = r.as_nonempty_string(r.require(t, p, "id"), p + ".id");
+  if (const toml::node* n = r.find(t, "activity")) {
+    const std::string a = r.as_string(*n, p + ".activity");
+    if (a == "cross-calibration") {
+      s.activity = ScanActivity::kCrossCalibration;
+    } else if (a == "limb-crossing") {
+      s.activity = ScanActivity::kLimbCrossing;
+    } else {
+      r.fail(p + ".activity", n,
+             "must be \"cross-calibration\" or \"limb-crossing\", got \"" + a + "\"");
+    }
+  }
   const toml::node& inst = r.require(t, p, "instrument");
   s.instrument = r.as_nonempty_string(inst, p + ".instrument");
   const InstrumentConfig* config = nullptr;
@@ -747,7 +762,21 @@ ScanConfig read_scan(const Reader& r, const toml::table& t, const std::string& p
   if (const toml::node* n = r.find(t, "l2")) {
     r.fail(p + ".l2", n, "is a scanning scan key; \"" + s.instrument + "\" is a flash LIDAR");
   }
-  s.frames_path = r.as_existing_path(r.require(t, p, "frames"), p + ".frames");
+  const toml::node& frames = r.require(t, p, "frames");
+  if (frames.is_array()) {
+    const toml::array& files = *frames.as_array();
+    if (files.empty()) r.fail(p + ".frames", &frames, "must name at least one frames file");
+    for (std::size_t i = 0; i < files.size(); ++i) {
+      const std::string key = p + ".frames[" + std::to_string(i) + "]";
+      s.frames_paths.push_back(r.as_existing_path(files[i], key));
+      for (std::size_t j = 0; j < i; ++j) {
+        if (s.frames_paths[j] == s.frames_paths[i])
+          r.fail(key, &files[i], "names the same file as " + p + ".frames[" + std::to_string(j) + "]");
+      }
+    }
+  } else {
+    s.frames_paths.push_back(r.as_existing_path(frames, p + ".frames"));
+  }
   if (const toml::node* n = r.find(t, "telemetry")) {
     s.telemetry_path = r.as_existing_path(*n, p + ".telemetry");
   }
@@ -982,7 +1011,16 @@ void write_campaign(const std::string& path, const Campaign& campaign) {
       }
       out << "]\n";
     }
-    if (!s.frames_path.empty()) out << "frames = " << relative_path(s.frames_path, folder) << "\n";
+    if (s.activity != ScanActivity::kCrossCalibration)
+      out << "activity = " << toml_string(scan_activity_name(s.activity)) << "\n";
+    if (s.frames_paths.size() == 1) {
+      out << "frames = " << relative_path(s.frames_paths.front(), folder) << "\n";
+    } else if (!s.frames_paths.empty()) {
+      out << "frames = [";
+      for (std::size_t k = 0; k < s.frames_paths.size(); ++k)
+        out << (k ? ", " : "") << relative_path(s.frames_paths[k], folder);
+      out << "]\n";
+    }
     if (s.telemetry_path) {
       out << "telemetry = " << relative_path(*s.telemetry_path, folder) << "\n";
     }

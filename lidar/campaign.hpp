@@ -87,11 +87,19 @@ struct SpacecraftConfig {
   double attitude_sigma_urad = 0.0;
 };
 
+/// What a scan is for (`activity`).
+enum class ScanActivity { kCrossCalibration, kLimbCrossing };
+/// "cross-calibration" / "limb-crossing".
+const char* scan_activity_name(ScanActivity activity);
+
 struct ScanConfig {
   std::string id;
   std::string instrument;               ///< name of an [[instrument]]
+  ScanActivity activity = ScanActivity::kCrossCalibration;
   std::vector<std::string> l2_paths;    ///< scanning: OLA Level 2 files, absolute, in order
-  std::string frames_path;              ///< flash: HDF5 frames, absolute
+  /// flash: HDF5 frames files, absolute, as listed (`frames` is one path or a list; the files
+  /// are merged in epoch order into one scan, lidar::merge_flash_frames).
+  std::vector<std::string> frames_paths;
   std::optional<std::string> telemetry_path;  ///< flash, optional
 };
 

@@ -24,6 +24,15 @@ class InputError : public std::runtime_error {
   std::string where_;
 };
 
+/// Input the format allows but this version of xcal cannot process (a limb-crossing scan, flash
+/// frames files of different window sizes in one scan): the scan it belongs to is reported as
+/// not analysed, with this reason, and the run goes on; unlike InputError it does not make the
+/// run's exit status 2.
+class UnsupportedInput : public std::runtime_error {
+ public:
+  using std::runtime_error::runtime_error;
+};
+
 /// Throws std::invalid_argument("WHAT: rule 1; rule 2") when `errors` (one message per broken
 /// rule, as Options::validate() returns them) is not empty: invalid options are a programming
 /// error of the caller, not bad input.

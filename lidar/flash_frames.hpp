@@ -52,6 +52,15 @@ FlashFrames read_flash_frames(const std::string& path);
 /// outside 0..9; std::runtime_error when HDF5 cannot write.
 void write_flash_frames(const std::string& path, const FlashFrames& frames, int deflate_level = 4);
 
+/// One scan's frames from several files (`frames = [...]`), merged in epoch order: the parts
+/// sorted by their first epoch and concatenated. parts[k] was read from paths[k]. Throws
+/// InputError naming the file for parts that name different instruments ("attribute
+/// instrument") or overlap in time ("dataset /t_emit_tdb_s": the later part starts at or before
+/// the end of the earlier one), and lidar::UnsupportedInput for parts of different window sizes
+/// (one FlashFrames has one H x W). A single part is returned as it is.
+FlashFrames merge_flash_frames(std::vector<FlashFrames> parts,
+                               const std::vector<std::string>& paths);
+
 /// A pixel sample is a valid return when its range is finite and > 0.
 bool is_valid_return(float range_m);
 

@@ -54,7 +54,7 @@ FlashData decode_scan(const RunContext& ctx, const lidar::ScanConfig& scan,
   FlashData d;
   // Frames and telemetry, decoded in a child process with limits (isolated_decode.hpp): a file
   // that crashes libhdf5 fails this scan with an InputError, like any bad file.
-  DecodedFlash decoded = decode_flash(scan.frames_path, scan.telemetry_path, ctx.decoder);
+  DecodedFlash decoded = decode_flash(scan.frames_paths, scan.telemetry_path, ctx.decoder);
   d.frames = std::move(decoded.frames);
   d.shots = lidar::flash_to_shots(d.frames, instrument);
   d.channel_m = lidar::unfiltered_channel(d.frames, instrument.intensity_threshold_dn);

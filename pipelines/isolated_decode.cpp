@@ -809,9 +809,12 @@ FlashDecodeResult decode_flash_isolated(const std::string& frames_path,
   return result;
 }
 
-DecodedFlash decode_flash(const std::string& frames_path,
-                          const std::optional<std::string>& telemetry_path,
-                          const IsolationOptions& options) {
+namespace {
+
+// One frames file (and the telemetry, when given), as decode_flash says.
+DecodedFlash decode_flash_file(const std::string& frames_path,
+                               const std::optional<std::string>& telemetry_path,
+                               const IsolationOptions& options) {
   DecodedFlash d;
   if (!options.enabled) {
     try {
@@ -838,6 +841,23 @@ DecodedFlash decode_flash(const std::string& frames_path,
       // r.message is "FRAMES_PATH: what happened": the same text as InputError's what().
       throw lidar::InputError(frames_path, "", r.message.substr(frames_path.size() + 2));
   }
+}
+
+}  // namespace
+
+DecodedFlash decode_flash(const std::vector<std::string>& frames_paths,
+                          const std::optional<std::string>& telemetry_path,
+                          const IsolationOptions& options) {
+  if (frames_paths.empty()) throw std::invalid_argument("decode_flash: no frames file");
+  DecodedFlash d = decode_flash_file(frames_paths.front(), telemetry_path, options);
+  if (frames_paths.size() == 1) return d;
+  // Each file in its own child (one file's crash names that file), then merged here.
+  std::vector<lidar::FlashFrames> parts;
+  parts.push_back(std::move(d.frames));
+  for (std::size_t k = 1; k < frames_paths.size(); ++k)
+    parts.push_back(decode_flash_file(frames_paths[k], std::nullopt, options).frames);
+  d.frames = lidar::merge_flash_frames(std::move(parts), frames_paths);
+  return d;
 }
 
 }  // namespace xcal::pipelines

@@ -84,13 +84,16 @@ struct DecodedFlash {
   std::vector<lidar::TelemetryRow> telemetry;  ///< empty without a telemetry file
 };
 
-/// The pipeline's decode: isolated when options.enabled, else lidar::read_flash_frames and
+/// The pipeline's decode of a flash scan's frames files (one child per file when isolated) and
+/// its telemetry, the files merged by lidar::merge_flash_frames (which throws InputError for
+/// files that overlap or name different instruments, UnsupportedInput for mixed window sizes).
+/// Isolated when options.enabled, else lidar::read_flash_frames and
 /// lidar::read_telemetry_csv in this process. Throws lidar::InputError: the reader's own
 /// (path, where and message unchanged) for a file it refuses, and InputError(frames_path, "",
 /// "decoder crashed (signal 11, SIGSEGV)" / "decoder ran out of memory (limit 4096 MiB)" /
 /// "decoder timed out after 120 s" / "decoder returned malformed data (...)") for the rest;
 /// std::runtime_error for kInternal and kSpawnFailed (an internal failure of xcal).
-DecodedFlash decode_flash(const std::string& frames_path,
+DecodedFlash decode_flash(const std::vector<std::string>& frames_paths,
                           const std::optional<std::string>& telemetry_path,
                           const IsolationOptions& options);
 

@@ -141,12 +141,22 @@ void process_scan(const RunContext& ctx, const lidar::ScanConfig& scan,
   const bool flash = inst.kind == lidar::InstrumentKind::kFlash;
   std::string reason;
   try {
+    if (scan.activity == lidar::ScanActivity::kLimbCrossing) {
+      throw lidar::UnsupportedInput(
+          "activity \"limb-crossing\": the limb-crossing checkout is not analysed by this "
+          "version of xcal (docs/formats.md)");
+    }
     if (flash) {
       process_flash(ctx, scan, inst, anchors, clouds, out);
     } else {
       process_ola(ctx, scan, inst, out);
     }
     return;
+  } catch (const lidar::UnsupportedInput& e) {
+    // Valid input this version cannot analyse: the scan is reported as not analysed, the exit
+    // status is not that of bad input.
+    out->warnings.push_back(scan.id + ": not analysed: " + e.what());
+    reason = std::string("not analysed: ") + e.what();
   } catch (const lidar::InputError& e) {
     out->errors.push_back(e.what());
     out->exit_status = 2;

@@ -1229,7 +1229,7 @@ WrittenScan simulate_gnc(const SimulationTruth& truth, const ScanPlan& scan,
   lidar::write_telemetry_csv(tel_path,
                              lidar::telemetry_from_frames(frames, config.intensity_threshold_dn));
   w.bytes = file_bytes(frames_path) + file_bytes(tel_path);
-  w.config.frames_path = frames_path;
+  w.config.frames_paths = {frames_path};
   w.config.telemetry_path = tel_path;
   w.truth = gnc_scan_truth(scan, frames, seq, st);
   return w;

@@ -46,13 +46,17 @@ ValidateItem check_scan(const lidar::Campaign& campaign, const lidar::World& wor
   ValidateItem item{"scan " + scan.id, false, ""};
   const lidar::InstrumentConfig& inst = campaign.instrument(scan.instrument);
   std::size_t outside = 0;
+  const std::string activity =
+      scan.activity == lidar::ScanActivity::kLimbCrossing
+          ? "; activity limb-crossing: not analysed by a run of this version"
+          : "";
   if (inst.kind == lidar::InstrumentKind::kScanning) {
     const lidar::OlaScan ola = lidar::read_ola_scan(scan.l2_paths, inst);
     item.message =
         fmt::format("{} records; ", ola.shots.size()) + coverage(world, ola.shots, &outside);
     for (const auto& w : ola.warnings) item.message += "; warning: " + w;
   } else {
-    const DecodedFlash d = decode_flash(scan.frames_path, scan.telemetry_path, options.decoder);
+    const DecodedFlash d = decode_flash(scan.frames_paths, scan.telemetry_path, options.decoder);
     const lidar::ShotTable shots = lidar::flash_to_shots(d.frames, inst);
     item.message = fmt::format("{} frames of {}x{}; ", d.frames.num_frames(), d.frames.width,
                                d.frames.height) +
@@ -62,6 +66,7 @@ ValidateItem check_scan(const lidar::Campaign& campaign, const lidar::World& wor
       item.message += "; telemetry " + check.message;
     }
   }
+  item.message += activity;
   item.ok = true;
   return item;
 }
@@ -105,6 +110,9 @@ ValidateSummary validate_campaign(const ValidateOptions& options) {
   for (const auto& scan : campaign.scans) {
     try {
       s.items.push_back(check_scan(campaign, world, scan, options));
+    } catch (const lidar::UnsupportedInput& e) {
+      // Valid, but a run will not analyse it: said, not an error.
+      s.items.push_back({"scan " + scan.id, true, std::string("not analysed by a run: ") + e.what()});
     } catch (const lidar::InputError& e) {
       s.items.push_back({"scan " + scan.id, false, e.what()});
       s.exit_status = 2;

@@ -74,7 +74,7 @@ FlashFrames read_flash(const std::string& path, bool isolated) {
   if (!isolated) return read_flash_frames(path);
   xcal::pipelines::IsolationOptions o;
   o.executable = decoder_exe();
-  return xcal::pipelines::decode_flash(path, std::nullopt, o).frames;
+  return xcal::pipelines::decode_flash({path}, std::nullopt, o).frames;
 }
 
 std::string g_dir, g_ola, g_flash, g_flash_raw;

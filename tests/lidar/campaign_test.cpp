@@ -108,11 +108,11 @@ TEST(Campaign, FullFixtureReadsEveryKey) {
   ASSERT_EQ(c.scans[0].l2_paths.size(), 2u);
   EXPECT_EQ(c.scans[0].l2_paths[0], full_path("lidar/ola_01a.dat"));
   EXPECT_EQ(c.scans[0].l2_paths[1], full_path("lidar/ola_01b.dat"));
-  EXPECT_TRUE(c.scans[0].frames_path.empty());
-  EXPECT_EQ(c.scans[1].frames_path, full_path("lidar/gnc1_1.h5"));
+  EXPECT_TRUE(c.scans[0].frames_paths.empty());
+  EXPECT_EQ(c.scans[1].frames_paths, std::vector<std::string>{full_path("lidar/gnc1_1.h5")});
   ASSERT_TRUE(c.scans[1].telemetry_path.has_value());
   EXPECT_EQ(*c.scans[1].telemetry_path, full_path("lidar/gnc1_1_telemetry.csv"));
-  EXPECT_EQ(c.scans[2].frames_path, full_path("lidar/gnc2_1.h5"));
+  EXPECT_EQ(c.scans[2].frames_paths, std::vector<std::string>{full_path("lidar/gnc2_1.h5")});
   EXPECT_FALSE(c.scans[2].telemetry_path.has_value());
 }
 
@@ -188,7 +188,8 @@ void expect_same(const Campaign& a, const Campaign& b) {
     EXPECT_EQ(a.scans[i].id, b.scans[i].id);
     EXPECT_EQ(a.scans[i].instrument, b.scans[i].instrument);
     EXPECT_EQ(a.scans[i].l2_paths, b.scans[i].l2_paths);
-    EXPECT_EQ(a.scans[i].frames_path, b.scans[i].frames_path);
+    EXPECT_EQ(a.scans[i].frames_paths, b.scans[i].frames_paths);
+    EXPECT_EQ(a.scans[i].activity, b.scans[i].activity);
     EXPECT_EQ(a.scans[i].telemetry_path, b.scans[i].telemetry_path);
   }
 }
@@ -221,6 +222,22 @@ TEST(Campaign, WriteThenLoadGivesTheSameCampaign) {
   write_campaign(out2, back);
   expect_same(c, load_campaign(out2));
   EXPECT_FALSE(fs::exists(out + ".tmp-" + std::to_string(::getpid())));
+}
+
+TEST(Campaign, FramesListAndActivityReadBackAsWritten) {
+  Campaign c = load_campaign(kFixtures + "/campaign_full/campaign.toml");
+  ASSERT_GE(c.scans.size(), 3u);
+  ASSERT_EQ(c.scans[1].frames_paths.size(), 1u);
+  EXPECT_EQ(c.scans[1].activity, ScanActivity::kCrossCalibration);
+  // Two files (listed in any order: the run merges them by epoch) and a limb-crossing scan.
+  c.scans[1].frames_paths = {c.scans[2].frames_paths.front(), c.scans[1].frames_paths.front()};
+  c.scans[2].activity = ScanActivity::kLimbCrossing;
+  const std::string out = (temp_dir() / "frames_list.toml").string();
+  write_campaign(out, c);
+  const Campaign d = load_campaign(out);
+  EXPECT_EQ(d.scans[1].frames_paths, c.scans[1].frames_paths);
+  EXPECT_EQ(d.scans[2].activity, ScanActivity::kLimbCrossing);
+  EXPECT_EQ(d.scans[0].activity, ScanActivity::kCrossCalibration);
 }
 
 TEST(Campaign, AttitudeSigmaIsReadAndAnIntegerIsAccepted) {
@@ -283,6 +300,8 @@ const BadCase kBadCases[] = {
     {"negative_attitude_sigma", "spacecraft.attitude_sigma_urad", 25, "must be >= 0, got -20"},
     {"attitude_sigma_not_a_number", "spacecraft.attitude_sigma_urad", 25,
      "must be a number, got a string"},
+    {"bad_activity", "scan[1].activity", 50, "must be \"cross-calibration\" or \"limb-crossing\""},
+    {"duplicate_frames", "scan[1].frames[1]", 50, "names the same file as scan[1].frames[0]"},
 };
 
 class BadCampaign : public testing::TestWithParam<BadCase> {};

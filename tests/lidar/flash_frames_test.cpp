@@ -204,6 +204,62 @@ TEST(FlashFrames, RoundTripIsIdenticalWithAndWithoutCompression) {
   EXPECT_FALSE(fs::exists(dir.file("frames_4.h5") + ".tmp-" + std::to_string(::getpid())));
 }
 
+// Frames k0 .. k1 - 1 of `f`.
+FlashFrames slice(const FlashFrames& f, std::size_t k0, std::size_t k1) {
+  FlashFrames s;
+  s.instrument = f.instrument;
+  s.height = f.height;
+  s.width = f.width;
+  const std::size_t ppf = f.pixels_per_frame();
+  s.t_emit_tdb_s.assign(f.t_emit_tdb_s.begin() + k0, f.t_emit_tdb_s.begin() + k1);
+  s.range_m.assign(f.range_m.begin() + k0 * ppf, f.range_m.begin() + k1 * ppf);
+  s.intensity_dn.assign(f.intensity_dn.begin() + k0 * ppf, f.intensity_dn.begin() + k1 * ppf);
+  s.window_origin_px.assign(f.window_origin_px.begin() + k0, f.window_origin_px.begin() + k1);
+  s.gain.assign(f.gain.begin() + k0, f.gain.begin() + k1);
+  s.doe_mode.assign(f.doe_mode.begin() + k0, f.doe_mode.begin() + k1);
+  return s;
+}
+
+TEST(FlashFrames, FilesOfOneScanMergeInEpochOrderWhateverTheirListOrder) {
+  TempDir dir;
+  const FlashFrames whole = make_frames(30, 32, 32, 21);
+  const std::vector<FlashFrames> parts = {slice(whole, 20, 30), slice(whole, 0, 8),
+                                          slice(whole, 8, 20)};
+  std::vector<FlashFrames> read;
+  std::vector<std::string> paths;
+  for (std::size_t k = 0; k < parts.size(); ++k) {
+    paths.push_back(dir.file("part" + std::to_string(k) + ".h5"));
+    write_flash_frames(paths.back(), parts[k], 1);
+    read.push_back(read_flash_frames(paths.back()));
+  }
+  expect_same_frames(merge_flash_frames(read, paths), whole);
+}
+
+TEST(FlashFrames, MergeRefusesOverlapAndOtherInstrumentsAndSaysMixedSizesAreUnsupported) {
+  const FlashFrames whole = make_frames(20, 32, 32, 22);
+  const std::vector<std::string> paths = {"a.h5", "b.h5"};
+  try {
+    merge_flash_frames({slice(whole, 0, 12), slice(whole, 11, 20)}, paths);
+    FAIL() << "overlap accepted";
+  } catch (const InputError& e) {
+    EXPECT_EQ(e.path(), "b.h5");
+    EXPECT_EQ(e.where(), "dataset /t_emit_tdb_s");
+    EXPECT_NE(std::string(e.what()).find("overlaps in time with a.h5"), std::string::npos);
+  }
+  FlashFrames other = slice(whole, 10, 20);
+  other.instrument = "GNC-2";
+  try {
+    merge_flash_frames({slice(whole, 0, 10), other}, paths);
+    FAIL() << "two instruments accepted";
+  } catch (const InputError& e) {
+    EXPECT_EQ(e.path(), "b.h5");
+    EXPECT_EQ(e.where(), "attribute instrument");
+  }
+  FlashFrames full = make_frames(3, 64, 64, 23);
+  for (double& t : full.t_emit_tdb_s) t += 100.0;
+  EXPECT_THROW(merge_flash_frames({slice(whole, 0, 10), full}, paths), UnsupportedInput);
+}
+
 TEST(FlashFrames, RoundTripGivesIdenticalShots) {
   TempDir dir;
   const FlashFrames frames = make_frames(12, 32, 32, 11);

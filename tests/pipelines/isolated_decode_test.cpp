@@ -219,7 +219,7 @@ TEST(IsolatedDecode, RefusedFileComesBackAsTheReadersOwnInputError) {
       IsolationOptions o = options_for(xcal_exe());
       o.enabled = enabled;
       try {
-        (void)xcal::pipelines::decode_flash(c.frames, c.telemetry, o);
+        (void)xcal::pipelines::decode_flash({c.frames}, c.telemetry, o);
         ADD_FAILURE() << "no InputError for " << c.frames;
       } catch (const lidar::InputError& e) {
         EXPECT_EQ(std::string(e.what()), expected) << "enabled " << enabled;
@@ -322,10 +322,10 @@ TEST(IsolatedDecode, MissingExecutableFailsToStartAndAForeignOneIsMalformed) {
   EXPECT_EQ(r.status, DecodeStatus::kMalformed);
   EXPECT_EQ(r.message, h5 + ": decoder returned malformed data (truncated: end of data at byte 0 "
                             "in the head)");
-  EXPECT_THROW((void)xcal::pipelines::decode_flash(h5, std::nullopt, options_for("/bin/true")),
+  EXPECT_THROW((void)xcal::pipelines::decode_flash({h5}, std::nullopt, options_for("/bin/true")),
                lidar::InputError);
   EXPECT_THROW(
-      (void)xcal::pipelines::decode_flash(h5, std::nullopt, options_for("/nonexistent/xcal")),
+      (void)xcal::pipelines::decode_flash({h5}, std::nullopt, options_for("/nonexistent/xcal")),
       std::runtime_error);
 }
 

@@ -19,6 +19,8 @@
 #include <set>
 #include <string>
 
+#include "lidar/flash_frames.hpp"
+
 namespace {
 
 namespace fs = std::filesystem;
@@ -343,6 +345,67 @@ TEST_F(QuickCampaign, SpiceCampaignGivesTheSameCalibrationAsTheTables) {
     ++compared;
   }
   EXPECT_EQ(compared, 2);
+  fs::remove_all(dir);
+}
+
+// A flash scan's frames split over two files listed out of order (`frames = [...]`) give the
+// same calibration bit for bit; a scan marked `activity = "limb-crossing"` is reported as not
+// analysed, and the run still succeeds.
+TEST_F(QuickCampaign, FramesInSeveralFilesAndALimbCrossingScan) {
+  const fs::path dir = root_ / ("split-" + std::to_string(::getpid()));
+  fs::create_directories(dir);
+  fs::copy(root_ / "campaign", dir / "campaign", fs::copy_options::recursive);
+  const fs::path h5 = dir / "campaign/lidar/gnc1_1.h5";
+  ASSERT_TRUE(fs::exists(h5));
+  const xcal::lidar::FlashFrames f = xcal::lidar::read_flash_frames(h5.string());
+  const std::size_t cut = f.num_frames() / 3, ppf = f.pixels_per_frame();
+  auto part = [&](std::size_t k0, std::size_t k1) {
+    xcal::lidar::FlashFrames p = f;
+    p.t_emit_tdb_s.assign(f.t_emit_tdb_s.begin() + k0, f.t_emit_tdb_s.begin() + k1);
+    p.range_m.assign(f.range_m.begin() + k0 * ppf, f.range_m.begin() + k1 * ppf);
+    p.intensity_dn.assign(f.intensity_dn.begin() + k0 * ppf, f.intensity_dn.begin() + k1 * ppf);
+    p.window_origin_px.assign(f.window_origin_px.begin() + k0, f.window_origin_px.begin() + k1);
+    p.gain.assign(f.gain.begin() + k0, f.gain.begin() + k1);
+    p.doe_mode.assign(f.doe_mode.begin() + k0, f.doe_mode.begin() + k1);
+    return p;
+  };
+  xcal::lidar::write_flash_frames((dir / "campaign/lidar/gnc1_1_a.h5").string(), part(0, cut));
+  xcal::lidar::write_flash_frames((dir / "campaign/lidar/gnc1_1_b.h5").string(),
+                                  part(cut, f.num_frames()));
+  std::string text;
+  {
+    std::ifstream in(dir / "campaign/campaign.toml");
+    std::stringstream ss;
+    ss << in.rdbuf();
+    text = ss.str();
+  }
+  auto replace = [&text](const std::string& a, const std::string& b) {
+    const auto at = text.find(a);
+    ASSERT_NE(at, std::string::npos) << a;
+    text.replace(at, a.size(), b);
+  };
+  replace("frames = \"lidar/gnc1_1.h5\"",
+          "frames = [\"lidar/gnc1_1_b.h5\", \"lidar/gnc1_1_a.h5\"]");
+  replace("frames = \"lidar/gnc2_1.h5\"",
+          "activity = \"limb-crossing\"\nframes = \"lidar/gnc2_1.h5\"");
+  std::ofstream(dir / "campaign/campaign.toml") << text;
+  fs::remove(h5);
+  const Command r = run("run '" + (dir / "campaign/campaign.toml").string() + "' --out '" +
+                        (dir / "out").string() + "' --threads 2 --no-figures");
+  ASSERT_EQ(r.status, 0) << r.output;
+  const json split = read_json((dir / "out/report.json").string());
+  for (const auto& s : split["scans"]) {
+    if (s["id"] == "GNC-1-1") {
+      EXPECT_EQ(s["n_shots"], scan("GNC-1-1")["n_shots"]);
+      EXPECT_EQ(s["calibration"]["range_bias_m"], scan("GNC-1-1")["calibration"]["range_bias_m"]);
+      EXPECT_EQ(s["calibration"]["boresight_mdeg"],
+                scan("GNC-1-1")["calibration"]["boresight_mdeg"]);
+    }
+    if (s["id"] == "GNC-2-1") {
+      EXPECT_EQ(s["status"], "failed");
+      EXPECT_NE(s["reason"].get<std::string>().find("limb-crossing"), std::string::npos);
+    }
+  }
   fs::remove_all(dir);
 }
 

@@ -172,7 +172,7 @@ TEST_F(SimulateQuick, CampaignReadsBackThroughTheProjectReaders) {
   for (const auto& s : c.scans) {
     const lidar::InstrumentConfig& ins = c.instrument(s.instrument);
     if (ins.kind == lidar::InstrumentKind::kFlash) {
-      const lidar::FlashFrames f = lidar::read_flash_frames(s.frames_path);
+      const lidar::FlashFrames f = lidar::read_flash_frames(s.frames_paths.front());
       EXPECT_TRUE(f.validate().empty());
       EXPECT_EQ(f.num_frames(), 1500u);  // 150 s at 10 Hz
       EXPECT_EQ(f.height, 32);
@@ -297,7 +297,7 @@ TEST_F(SimulateQuick, FlashTelemetryResidualGivesTheTruthBiasNoiseAndJumps) {
     const double jump_m = s.instrument == "GNC-2" ? it["jump_m"].get<double>() : 0.0;
     std::set<int> jumps;
     for (int f : st["jump_frames"]) jumps.insert(f);
-    const lidar::FlashFrames f = lidar::read_flash_frames(s.frames_path);
+    const lidar::FlashFrames f = lidar::read_flash_frames(s.frames_paths.front());
     const auto rows = lidar::read_telemetry_csv(*s.telemetry_path);
     ASSERT_EQ(rows.size(), f.num_frames());
     lidar::InstrumentGeometry clean = truth_geometry(s.instrument);
@@ -357,7 +357,7 @@ TEST_F(SimulateQuick, FlashTelemetryResidualGivesTheTruthBiasNoiseAndJumps) {
 TEST_F(SimulateQuick, FlashPixelsHaveTheJitterAndIntensityNoiseAskedFor) {
   const SimulationTruth& t = truth();
   const lidar::ScanConfig& s = scan("GNC-1-1");
-  const lidar::FlashFrames f = lidar::read_flash_frames(s.frames_path);
+  const lidar::FlashFrames f = lidar::read_flash_frames(s.frames_paths.front());
   lidar::InstrumentGeometry geom = truth_geometry(s.instrument);
   geom.range_bias_m = 0.0;  // so that the residuals keep the bias
   const lidar::InstrumentConfig& ins = campaign_->instrument(s.instrument);
@@ -569,7 +569,7 @@ TEST_F(SimulateHard, GncUnitsHaveTheirOwnPixelNoise) {
   for (int u = 0; u < 2; ++u) {
     const std::string id = u == 0 ? "GNC-1-1" : "GNC-2-1";
     const lidar::ScanConfig& s = scan(id);
-    const lidar::FlashFrames f = lidar::read_flash_frames(s.frames_path);
+    const lidar::FlashFrames f = lidar::read_flash_frames(s.frames_paths.front());
     lidar::InstrumentGeometry geom = u == 0 ? t.instruments.gnc1_truth : t.instruments.gnc2_truth;
     geom.range_bias_m = 0.0;
     const lidar::InstrumentConfig& ins = campaign_->instrument(s.instrument);
