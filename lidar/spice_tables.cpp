@@ -126,6 +126,14 @@ EphemerisTable tabulate_spk(const spice::KernelSet& k, int target, int observer,
     for (const double t : {seg.start_et(), seg.end_et()})
       if (t > span.begin_s && t < span.end_s) cuts.insert(t);
   }
+  // The target's own discrete states as samples too: where its segment interpolates only two
+  // states at a time (type 13 with a window of 2, as xcal simulate --spice writes) the table is
+  // then that segment exactly, and elsewhere it costs a few samples more.
+  for (const spice::SpkSegment& seg : k.spk_segments()) {
+    if (seg.target() != target) continue;
+    for (const double t : seg.state_epochs())
+      if (t > span.begin_s && t < span.end_s) cuts.insert(t);
+  }
   std::vector<StateSample> samples;
   std::vector<CoverageGap> gaps;
   bool in_gap = false;

@@ -11,6 +11,7 @@
 #include "lidar/frames.hpp"
 #include "lidar/io_util.hpp"
 #include "lidar/spice/daf_writer.hpp"
+#include "lidar/spice/time_kernels.hpp"
 
 namespace xcal::pipelines {
 namespace {
@@ -169,8 +170,10 @@ void write_spice_geometry(const std::vector<lidar::StateSample>& body_ssb,
   fs::create_directories(dir);
   // The clock starts on a whole second before the first pointing.
   const double et0 = std::floor(attitude.front().t_tdb_s);
-  const std::string pck = dir + "/sim.tpc", fk = dir + "/sim.tf", sclk = dir + "/sim.tsc",
-                    spk = dir + "/sim.bsp", ck = dir + "/sim.bc";
+  const std::string lsk = dir + "/sim.tls", pck = dir + "/sim.tpc", fk = dir + "/sim.tf",
+                    sclk = dir + "/sim.tsc", spk = dir + "/sim.bsp", ck = dir + "/sim.bc",
+                    meta = dir + "/sim.tm";
+  write_text(lsk, lidar::spice::LeapSeconds().lsk_text());
   write_text(pck, pck_text(campaign->body, ids));
   write_text(fk, fk_text(*campaign, ids));
   write_text(sclk, sclk_text(ids.spacecraft_id, et0));
@@ -178,9 +181,19 @@ void write_spice_geometry(const std::vector<lidar::StateSample>& body_ssb,
                           {spk_of(ids.body_id, 0, body_ssb),
                            spk_of(ids.spacecraft_id, ids.body_id, spacecraft_body)});
   lidar::spice::write_daf(ck, "DAF/CK", {ck_of(ids.spacecraft_frame_id, attitude, et0)});
-  for (const std::string& f : {pck, fk, sclk, spk, ck}) *bytes += size_of(f);
+  // The meta-kernel names the others relative to itself through a path symbol (xcal takes
+  // relative names from the meta-kernel's folder; the toolkit from the working directory, so
+  // run it from OUT/kernels or edit PATH_VALUES).
+  std::string mk =
+      "KPL/MK\n\nxcal simulate: every kernel of the campaign, in load order.\n\n\\begindata\n"
+      "PATH_VALUES = ( '.' )\nPATH_SYMBOLS = ( 'K' )\nKERNELS_TO_LOAD = (";
+  for (const std::string& f : {lsk, pck, fk, sclk, spk, ck})
+    mk += "\n  '$K/" + fs::path(f).filename().string() + "'";
+  mk += " )\n\\begintext\n";
+  write_text(meta, mk);
+  for (const std::string& f : {lsk, pck, fk, sclk, spk, ck, meta}) *bytes += size_of(f);
 
-  campaign->spice_kernels = {pck, fk, sclk, spk, ck};
+  campaign->spice_kernels = {meta};
   campaign->body.ephemeris_path.clear();
   campaign->body.spice_id = ids.body_id;
   campaign->body.spice_frame = ids.body_frame;

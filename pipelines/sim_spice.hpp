@@ -23,12 +23,14 @@ struct SimSpiceIds {
   std::string instrument_frame_prefix = "XCAL_SIM_";  ///< + the name, '-' as '_'
 };
 
-/// Writes OUT/kernels/sim.{tpc,tf,tsc,bsp,bc}: the body's rotation (PCK), the frames (FK: the
+/// Writes OUT/kernels/sim.{tls,tpc,tf,tsc,bsp,bc} and the meta-kernel sim.tm loading them: the
+/// built-in leap seconds (LSK), the body's rotation (PCK), the frames (FK: the
 /// body-fixed PCK frame, the spacecraft's CK frame, one TK frame per instrument holding its
 /// mount_q_L_to_S), a spacecraft clock (SCLK type 1, 65536 ticks per second of TDB), the body
 /// wrt the SSB and the spacecraft wrt the body (SPK type 13 with a window of 2: the tables' own
 /// cubic Hermite interpolants), and q_S_to_N (CK type 3, one interpolation interval, the
-/// tables' slerp). Then points `campaign` at them: [spice] kernels, spice_id and spice_frame in
+/// tables' slerp). Then points `campaign` at them: [spice] kernels = the meta-kernel, spice_id
+/// and spice_frame in
 /// place of the tables and rotation constants, each instrument's spice_frame. Adds the bytes
 /// written to *bytes. Throws std::runtime_error when a file cannot be written.
 void write_spice_geometry(const std::vector<lidar::StateSample>& body_ssb,

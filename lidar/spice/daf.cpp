@@ -232,6 +232,16 @@ std::vector<double> DafFile::doubles(std::int64_t first, std::int64_t last) cons
   return out;
 }
 
+std::vector<double> SpkSegment::state_epochs() const {
+  if (type_ == 9 || type_ == 13) return epochs_;
+  std::vector<double> out;
+  if (type_ == 8 || type_ == 12) {
+    out.reserve(static_cast<std::size_t>(n_));
+    for (int k = 0; k < n_; ++k) out.push_back(begin_ + k * step_);
+  }
+  return out;
+}
+
 std::vector<double> CkSegment::sample_ticks() const {
   std::vector<double> out(times_.begin(), times_.end());
   out.insert(out.end(), stops_.begin(), stops_.end());

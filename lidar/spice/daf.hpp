@@ -69,6 +69,9 @@ class SpkSegment {
   int index() const { return index_; }
   /// State at et (which covers() must accept).
   StateKm state(double et) const;
+  /// The epochs of the states of a discrete segment (types 8, 9, 12, 13), in order; empty for
+  /// the Chebyshev types.
+  std::vector<double> state_epochs() const;
 
  private:
   StateKm chebyshev(double et) const;

@@ -69,6 +69,31 @@ LeapSeconds LeapSeconds::from_pool(const KernelPool& pool) {
   return out;
 }
 
+std::string LeapSeconds::lsk_text() const {
+  static const char* kMonths[] = {"JAN", "FEB", "MAR", "APR", "MAY", "JUN",
+                                  "JUL", "AUG", "SEP", "OCT", "NOV", "DEC"};
+  auto num = [](double v) {
+    char b[40];
+    std::snprintf(b, sizeof b, "%.17g", v);
+    return std::string(b);
+  };
+  std::string t = "KPL/LSK\n\nLeap seconds and the TDB - TT constants (written by xcal).\n\n"
+                  "\\begindata\n";
+  t += "DELTET/DELTA_T_A = " + num(delta_t_a_s_) + "\nDELTET/K = " + num(k_s_) +
+       "\nDELTET/EB = " + num(eb_) + "\nDELTET/M = ( " + num(m0_) + " " + num(m1_) + " )\n";
+  t += "DELTET/DELTA_AT = (";
+  for (const Entry& e : table_) {
+    int y = 0, m = 0, d = 0;
+    date_from_days_2000(floor_div(e.formal_s + static_cast<long long>(kHalfDay_s),
+                                  static_cast<long long>(kDay_s)),
+                        &y, &m, &d);
+    t += "\n  " + std::to_string(e.tai_minus_utc_s) + ", @" + std::to_string(y) + "-" +
+         kMonths[m - 1] + "-" + std::to_string(d);
+  }
+  t += " )\n\\begintext\n";
+  return t;
+}
+
 double LeapSeconds::tdb_minus_tt_s(double tt_s) const {
   const double m = m0_ + m1_ * tt_s;
   return k_s_ * std::sin(m + eb_ * std::sin(m));

@@ -32,6 +32,9 @@ class LeapSeconds {
   /// ET -> "YYYY-MM-DDThh:mm:ss.ffffff" (SPICE's ISOC with `digits` decimals, rounded).
   std::string et2utc(double et, int digits = 6) const;
   bool from_kernel() const { return !source_.empty(); }
+  /// These leap seconds and constants as the text of an LSK (DELTET/...), which from_pool reads
+  /// back to the same values.
+  std::string lsk_text() const;
   const std::string& source() const { return source_; }
 
  private:

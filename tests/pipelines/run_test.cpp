@@ -14,6 +14,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <sstream>
 #include <nlohmann/json.hpp>
 #include <set>
@@ -314,37 +315,46 @@ TEST_F(QuickCampaign, CalibratedCampaignRunsAgainWithCorrectionsWithinSigmaOfZer
   fs::remove_all(out);
 }
 
-// `xcal simulate --spice`: the same seed's geometry as SPICE kernels (PCK, FK, SCLK, SPK, CK)
-// gives the same calibration as the tables, to a small part of each sigma (the kernels are
-// resampled into tables within 0.1 mm, docs/spice.md).
-TEST_F(QuickCampaign, SpiceCampaignGivesTheSameCalibrationAsTheTables) {
+// `xcal simulate --spice`: the same seed's geometry as SPICE kernels (LSK, PCK, FK, SCLK, SPK,
+// CK, a meta-kernel) gives the table campaign's report.json: every number within 1e-6 (m, mdeg,
+// and the rest in their units), every count equal (the SPK's own states are the resampled
+// table's samples, docs/spice.md).
+TEST_F(QuickCampaign, SpiceCampaignGivesTheSameReportAsTheTables) {
   const fs::path dir = root_ / ("spice-" + std::to_string(::getpid()));
   const Command sim = run("simulate --preset quick --seed 7 --spice --out '" +
                           (dir / "campaign").string() + "'");
   ASSERT_EQ(sim.status, 0) << sim.output;
-  EXPECT_TRUE(fs::exists(dir / "campaign/kernels/sim.bc"));
+  EXPECT_TRUE(fs::exists(dir / "campaign/kernels/sim.tm"));
   EXPECT_FALSE(fs::exists(dir / "campaign/ephemeris"));
   const Command r = run("run '" + (dir / "campaign/campaign.toml").string() + "' --out '" +
-                        (dir / "out").string() + "' --threads 2 --no-figures");
+                        (dir / "out").string() + "' --threads 2 --write-calibrated '" +
+                        (dir / "calibrated.toml").string() + "'");
   ASSERT_EQ(r.status, 0) << r.output;
   const json spice = read_json((dir / "out/report.json").string());
-  constexpr double kFractionOfSigma = 0.02;
-  int compared = 0;
-  for (const auto& i : spice["instruments"]) {
-    if (i.value("reference", false)) continue;
-    const json& tables = instrument(i["name"].get<std::string>());
-    EXPECT_LT(std::abs(i["range_bias_m"].get<double>() - tables["range_bias_m"].get<double>()),
-              kFractionOfSigma * tables["range_bias_sigma_m"].get<double>())
-        << i["name"];
-    for (int k = 0; k < 2; ++k) {
-      EXPECT_LT(std::abs(i["boresight_mdeg"][k].get<double>() -
-                         tables["boresight_mdeg"][k].get<double>()),
-                kFractionOfSigma * tables["boresight_sigma_mdeg"][k].get<double>())
-          << i["name"] << " axis " << k;
-    }
-    ++compared;
-  }
-  EXPECT_EQ(compared, 2);
+  constexpr double kTolerance = 1e-6;
+  int numbers = 0;
+  std::function<void(const json&, const json&, const std::string&)> same =
+      [&](const json& a, const json& b, const std::string& at) {
+        if (at == "/stages_s" || at == "/campaign_path" || at == "/out") return;
+        if (a.is_object()) {
+          for (auto it = a.begin(); it != a.end(); ++it) {
+            ASSERT_TRUE(b.contains(it.key())) << at << "/" << it.key();
+            same(it.value(), b[it.key()], at + "/" + it.key());
+          }
+        } else if (a.is_array()) {
+          ASSERT_EQ(a.size(), b.size()) << at;
+          for (std::size_t i = 0; i < a.size(); ++i)
+            same(a[i], b[i], at + "[" + std::to_string(i) + "]");
+        } else if (a.is_number_integer() || a.is_boolean()) {
+          EXPECT_EQ(a, b) << at;
+        } else if (a.is_number()) {
+          EXPECT_NEAR(a.get<double>(), b.get<double>(), kTolerance) << at;
+          ++numbers;
+        }
+      };
+  same(report_["scans"], spice["scans"], "/scans");
+  same(report_["instruments"], spice["instruments"], "/instruments");
+  EXPECT_GT(numbers, 100);
   fs::remove_all(dir);
 }
 

@@ -71,13 +71,17 @@ TEST(SimSpice, KernelsReadBackAsTheTablesTheyWereWrittenFrom) {
   std::uint64_t bytes = 0;
   write_spice_geometry(t.body, t.sc, t.attitude, dir.string(), &c, &bytes);
   EXPECT_GT(bytes, 0u);
-  ASSERT_EQ(c.spice_kernels.size(), 5u);
+  ASSERT_EQ(c.spice_kernels.size(), 1u);  // the meta-kernel
   EXPECT_EQ(c.body.spice_id, 2101955);
   EXPECT_EQ(c.spacecraft.spice_id, -64);
   ASSERT_TRUE(c.instruments[0].spice_frame);
 
   lidar::spice::KernelSet k;
-  for (const std::string& f : c.spice_kernels) k.load(f);
+  k.load(c.spice_kernels.front());
+  EXPECT_EQ(k.loaded_files().size(), 7u);
+  EXPECT_TRUE(k.leap_seconds().from_kernel());
+  // The LSK holds the built-in table: the same ET for a UTC epoch.
+  EXPECT_EQ(k.str2et("2019-07-06T12:00:00"), lidar::spice::LeapSeconds().str2et("2019-07-06T12:00:00"));
   const lidar::EphemerisTable body(t.body), sc(t.sc);
   const lidar::AttitudeTable att(t.attitude);
   std::mt19937_64 rng(11);
