@@ -482,15 +482,8 @@ Eigen::Vector4d read_instrument_frame(const Reader& r, const toml::node& node,
            "\"" + f.name + "\" does not reach " + *sc.spice_frame +
                " through fixed (TK) frames alone: xcal needs a fixed mounting");
   }
-  // Any epoch with pointing will do (the CK cancels between L and S): the first record's.
-  double et = 0.0;
-  for (const spice::CkSegment& seg : k.ck_segments()) {
-    if (seg.instrument() == cks_s.front().class_id) {
-      et = k.ticks_to_et(cks_s.front().sclk_id, seg.sample_ticks().front());
-      break;
-    }
-  }
-  const spice::RotationResult rot = k.rotation(f.name, *sc.spice_frame, et);
+  // Any epoch with pointing will do: the CK cancels between L and S.
+  const spice::RotationResult rot = spice::fixed_rotation(k, f.name, *sc.spice_frame);
   if (!rot.ok()) r.fail(key, &node, rot.message);
   return wxyz_from_rotation(rot.R_to_from);
 }

@@ -13,7 +13,13 @@ namespace xcal::pipelines {
 
 /// Writes the calibrated campaign to `path` (whole or not at all; paths relative to its folder).
 /// An instrument without an estimate keeps its a-priori values (said in the header comment).
+/// For a SPICE campaign whose calibrated flash LIDARs have a `spice_frame` (a TK frame), also
+/// writes calibrated_fk_path(path): an FK fragment redefining each such frame with the boresight
+/// estimate folded in, for the mission's SPICE users (docs/formats.md).
 void write_calibrated_campaign(const lidar::Campaign& campaign, const nlohmann::json& instruments,
                                const std::string& path);
+
+/// FILE with its extension replaced by ".tf": where the FK fragment goes.
+std::string calibrated_fk_path(const std::string& campaign_path);
 
 }  // namespace xcal::pipelines

@@ -900,4 +900,19 @@ KernelSet::Transform KernelSet::ck_from_j2000(const FrameDef& f, double et, int 
   return t;
 }
 
+RotationResult fixed_rotation(const KernelSet& k, const std::string& from, const std::string& to) {
+  double et = 0.0;
+  const std::vector<KernelSet::FrameInfo> cks = k.ck_frames_below(to);
+  if (!cks.empty() && cks.front().sclk_id != 0) {
+    for (const CkSegment& seg : k.ck_segments()) {
+      if (seg.instrument() != cks.front().class_id) continue;
+      const std::vector<double> ticks = seg.sample_ticks();
+      if (ticks.empty()) continue;
+      et = k.ticks_to_et(cks.front().sclk_id, ticks.front());
+      break;
+    }
+  }
+  return k.rotation(from, to, et);
+}
+
 }  // namespace xcal::lidar::spice

@@ -182,4 +182,10 @@ class KernelSet {
   std::uint64_t generation_ = 0;  // changes at every load (keys the per-thread segment cache)
 };
 
+/// The rotation between two frames fixed to each other (TK links only between them, the same
+/// CK frames below both), evaluated at the first CK record of the CK frames below `to` (any
+/// epoch with pointing gives the same matrix) or at ET 0 when there are none.
+RotationResult fixed_rotation(const KernelSet& kernels, const std::string& from,
+                              const std::string& to);
+
 }  // namespace xcal::lidar::spice

@@ -20,7 +20,10 @@
 #include <set>
 #include <string>
 
+#include "lidar/campaign.hpp"
 #include "lidar/flash_frames.hpp"
+#include "lidar/frames.hpp"
+#include "lidar/spice/kernel_set.hpp"
 
 namespace {
 
@@ -355,6 +358,32 @@ TEST_F(QuickCampaign, SpiceCampaignGivesTheSameReportAsTheTables) {
   same(report_["scans"], spice["scans"], "/scans");
   same(report_["instruments"], spice["instruments"], "/instruments");
   EXPECT_GT(numbers, 100);
+
+  // The calibration product's FK fragment: each GNC frame redefined so that its +Z is the
+  // corrected line of sight R_S_from_L Rx(dx) Ry(dy) z of the estimates.
+  const fs::path fragment = dir / "calibrated.tf";
+  ASSERT_TRUE(fs::exists(fragment));
+  const xcal::lidar::Campaign c =
+      xcal::lidar::load_campaign((dir / "campaign/campaign.toml").string());
+  xcal::lidar::spice::KernelSet k;
+  k.load(c.spice_kernels.front());
+  k.load(fragment.string());
+  int frames = 0;
+  for (const auto& inst : c.instruments) {
+    if (inst.kind != xcal::lidar::InstrumentKind::kFlash) continue;
+    const json& e = instrument(inst.name);
+    const double dx = e["boresight_mdeg"][0].get<double>() * xcal::lidar::kMdegToRad;
+    const double dy = e["boresight_mdeg"][1].get<double>() * xcal::lidar::kMdegToRad;
+    const Eigen::Vector3d expected = xcal::lidar::rotation_from_wxyz(inst.mount_q_L_to_S) *
+                                     (xcal::lidar::Rx(dx) * (xcal::lidar::Ry(dy) *
+                                                             Eigen::Vector3d::UnitZ()));
+    const auto r = xcal::lidar::spice::fixed_rotation(k, *inst.spice_frame,
+                                                      *c.spacecraft.spice_frame);
+    ASSERT_TRUE(r.ok()) << r.message;
+    EXPECT_LT((r.R_to_from * Eigen::Vector3d::UnitZ() - expected).norm(), 1e-12) << inst.name;
+    ++frames;
+  }
+  EXPECT_EQ(frames, 2);
   fs::remove_all(dir);
 }
 
