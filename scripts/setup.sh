@@ -10,7 +10,7 @@ packages=(
   libfmt-dev libspdlog-dev libgtest-dev libgmock-dev libbenchmark-dev libgmp-dev libmpfr-dev
   python3-matplotlib python3-numpy
 )
-optional=(clang libclang-rt-14-dev chromium)
+optional=(clang libclang-rt-14-dev chromium snakemake)
 
 missing=()
 for p in "${packages[@]}"; do
@@ -37,8 +37,9 @@ if [ ${#missing[@]} -gt 0 ]; then
   $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}"
 fi
 if [ ${#want_optional[@]} -gt 0 ]; then
-  # Optional tools (fuzzing with clang, headless rendering of report.html): a failure here does
-  # not stop the build, and the tests that need them skip with a message.
+  # Optional tools (fuzzing with clang, headless rendering of report.html, the Snakemake
+  # workflow of pipelines/workflows): a failure here does not stop the build, and the tests
+  # that need them skip with a message.
   $SUDO apt-get install -y -qq --no-install-recommends "${want_optional[@]}" ||
     echo "setup: optional packages not installed: ${want_optional[*]}"
 fi

@@ -44,7 +44,8 @@ set(XCAL_PIPELINES_TESTS
     pipelines/run_bad_input_test.cpp
     pipelines/run_test.cpp
     pipelines/sim_spice_test.cpp
-    pipelines/simulate_test.cpp)
+    pipelines/simulate_test.cpp
+    pipelines/workflow_test.cpp)
 foreach(module lidar dtm registration pipelines)
   string(TOUPPER ${module} MODULE)
   set(sources ${XCAL_${MODULE}_TESTS})
