@@ -127,6 +127,9 @@ CLI::App* add_run_command(CLI::App& app, RunCommand* c) {
       ->transform(CLI::CheckedTransformer(kClockTerms, CLI::ignore_case))
       ->default_str("none");
   run_cmd->add_flag(
+      "--quiet", [&run](std::int64_t) { run.progress = false; },
+      "no progress bar or stage lines on the terminal (never shown when stderr is not one)");
+  run_cmd->add_flag(
       "--no-figures", [&run](std::int64_t) { run.figures = false; },
       "skip the matplotlib figures (report.html has tables only)");
   c->decoder_memory_mb = run.decoder.memory_limit_bytes >> 20;
@@ -199,6 +202,9 @@ int main(int argc, char** argv) {
   simulate->add_option("--preset", sim.preset, "quick | orbital-b | hard")->capture_default_str();
   simulate->add_option("--seed", sim.seed, "random seed")->capture_default_str();
   simulate->add_option("--out", sim.out_dir, "output folder (created)")->required();
+  simulate->add_flag(
+      "--quiet", [&sim](std::int64_t) { sim.progress = false; },
+      "no progress on the terminal");
   simulate->add_flag("--spice", sim.spice,
                      "write the geometry as SPICE kernels (OUT/kernels) instead of tables");
 

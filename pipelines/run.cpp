@@ -180,6 +180,18 @@ void process_scan(const RunContext& ctx, const lidar::ScanConfig& scan,
 std::vector<ScanOutcome> run_scans(const RunContext& ctx, RunSummary* summary) {
   const lidar::Campaign& campaign = *ctx.campaign;
   std::vector<ScanOutcome> outcomes(campaign.scans.size());
+  // The bar's weight of a scan: the bytes of its input files (the work grows with its shots).
+  std::vector<double> weights(campaign.scans.size(), 0.0);
+  for (std::size_t s = 0; s < campaign.scans.size(); ++s) {
+    const lidar::ScanConfig& scan = campaign.scans[s];
+    for (const auto* list : {&scan.l2_paths, &scan.frames_paths}) {
+      for (const std::string& f : *list) {
+        std::error_code ec;
+        const auto n = fs::file_size(f, ec);
+        weights[s] += ec ? 0.0 : static_cast<double>(n);
+      }
+    }
+  }
   std::vector<registration::TrajectoryAnchor> anchors;
   std::vector<OlaCloud> clouds;
   for (const bool flash_pass : {false, true}) {
@@ -189,18 +201,23 @@ std::vector<ScanOutcome> run_scans(const RunContext& ctx, RunSummary* summary) {
           campaign.instrument(campaign.scans[s].instrument).kind == lidar::InstrumentKind::kFlash;
       if (flash == flash_pass) todo.push_back(s);
     }
+    // One bar per pass: within a kind, the work per input byte is about the same.
+    double total = 0.0;
+    for (std::size_t s : todo) total += weights[s];
+    ctx.progress.start(fmt::format("{} {} scans", todo.size(), flash_pass ? "flash" : "OLA"),
+                       total);
     tbb::parallel_for(
         tbb::blocked_range<std::size_t>(0, todo.size(), 1),
         [&](const tbb::blocked_range<std::size_t>& range) {
           for (std::size_t i = range.begin(); i != range.end(); ++i) {
             const std::size_t s = todo[i];
-            ctx.progress.say(
-                fmt::format("scan {} ({}/{})", campaign.scans[s].id, s + 1, campaign.scans.size()));
             tbb::this_task_arena::isolate(
                 [&] { process_scan(ctx, campaign.scans[s], anchors, clouds, &outcomes[s]); });
+            ctx.progress.advance(weights[s], campaign.scans[s].id + " done");
           }
         },
         tbb::simple_partitioner());
+    ctx.progress.finish();
     for (std::size_t s : todo) {
       ScanOutcome& out = outcomes[s];
       for (auto& a : out.anchors) anchors.push_back(std::move(a));
@@ -341,8 +358,7 @@ RunSummary run_campaign(const RunOptions& options) {
   }
   const json truth = read_truth(options.truth_path);
   StageTimes times;
-  Progress progress;
-  progress.on = options.progress && ::isatty(2);
+  const Progress progress(options.progress);
   const Inputs in = load_inputs(options, progress, &times);
   RunContext ctx;
   ctx.campaign = &in.campaign;
@@ -377,8 +393,7 @@ RunSummary render_report(const std::string& out_dir, bool progress) {
   const std::string path = out_dir + "/report.json";
   const json report = read_truth(path);  // the same reading: a file, JSON, named on failure
   if (report.is_null()) throw lidar::InputError(path, "", "missing");
-  Progress p;
-  p.on = progress && ::isatty(2);
+  const Progress p(progress);
   RunSummary summary;
   summary.report_json = path;
   render_html(options, p, report, &summary);

@@ -1,11 +1,67 @@
 #include "pipelines/run_context.hpp"
 
+#include <fmt/format.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <chrono>
 #include <cstdio>
 
 namespace xcal::pipelines {
 
+struct Progress::State {
+  std::mutex mutex;
+  std::string what;
+  double total = 0.0, done = 0.0;
+  bool bar = false;  // a bar line is on the terminal (a say() first ends it)
+  std::chrono::steady_clock::time_point t0 = std::chrono::steady_clock::now();
+};
+
+Progress::Progress(bool wanted) {
+  if (wanted && ::isatty(2)) state_ = std::make_shared<State>();
+}
+
 void Progress::say(const std::string& line) const {
-  if (on) std::fprintf(stderr, "xcal run: %s\n", line.c_str());  // one call: whole lines
+  if (!state_) return;
+  const std::lock_guard<std::mutex> lock(state_->mutex);
+  std::fprintf(stderr, "%sxcal run: %s\n", state_->bar ? "\n" : "", line.c_str());
+  state_->bar = false;
+}
+
+void Progress::start(const std::string& what, double total) const {
+  if (!state_) return;
+  const std::lock_guard<std::mutex> lock(state_->mutex);
+  state_->what = what;
+  state_->total = total > 0.0 ? total : 1.0;
+  state_->done = 0.0;
+  state_->t0 = std::chrono::steady_clock::now();
+}
+
+void Progress::advance(double units, const std::string& label) const {
+  if (!state_) return;
+  const std::lock_guard<std::mutex> lock(state_->mutex);
+  State& st = *state_;
+  st.done = std::min(st.total, st.done + units);
+  const double f = st.done / st.total;
+  const double elapsed =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - st.t0).count();
+  constexpr int kBarWidth = 24;
+  const int filled = static_cast<int>(f * kBarWidth + 0.5);
+  const std::string bar = std::string(filled, '#') + std::string(kBarWidth - filled, '.');
+  const std::string left = f > 0.0 && f < 1.0
+                               ? fmt::format(", about {:.0f} s left", elapsed * (1.0 - f) / f)
+                               : "";
+  // \r and clear to the end of the line: one line redrawn in place.
+  std::fprintf(stderr, "\rxcal run: %s [%s] %3.0f%% %.0f s%s (%s)\033[K", st.what.c_str(),
+               bar.c_str(), 100.0 * f, elapsed, left.c_str(), label.c_str());
+  st.bar = true;
+}
+
+void Progress::finish() const {
+  if (!state_) return;
+  const std::lock_guard<std::mutex> lock(state_->mutex);
+  if (state_->bar) std::fprintf(stderr, "\n");
+  state_->bar = false;
 }
 
 void StageTimes::add(const std::string& stage, double seconds) {

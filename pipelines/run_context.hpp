@@ -23,9 +23,27 @@
 namespace xcal::pipelines {
 
 /// Progress lines on stderr, only for a person at a terminal.
-struct Progress {
-  bool on = false;
+/// Progress on stderr, on a terminal only (a pipe or a log stays clean): whole lines (say) and a
+/// bar with the time left, redrawn in place (start, advance). Copies share one bar; every call
+/// is thread-safe (scans finish on worker threads).
+class Progress {
+ public:
+  Progress() = default;
+  /// On when `wanted` and stderr is a terminal.
+  explicit Progress(bool wanted);
+  bool on() const { return state_ != nullptr; }
   void say(const std::string& line) const;
+  /// A bar over `total` units of work (input bytes, say) named `what`.
+  void start(const std::string& what, double total) const;
+  /// `units` more done (the last finished item `label`): the bar, the elapsed time and the time
+  /// left at the mean rate so far.
+  void advance(double units, const std::string& label) const;
+  /// Ends the bar's line.
+  void finish() const;
+
+ private:
+  struct State;
+  std::shared_ptr<State> state_;
 };
 
 /// Seconds per stage, summed over the scans (scans of a pass run concurrently: a sum can exceed

@@ -101,6 +101,7 @@ class Progress {
     if (!enabled_) return;
     std::lock_guard<std::mutex> lock(mutex_);
     what_ = what;
+    stage_start_ = Clock::now();
     std::fprintf(stderr, "\r\033[Ksimulate: %s", what_.c_str());
     std::fflush(stderr);
     open_ = true;
@@ -111,7 +112,14 @@ class Progress {
     std::lock_guard<std::mutex> lock(mutex_);
     if (now - last_ < std::chrono::milliseconds(200)) return;
     last_ = now;
-    std::fprintf(stderr, "\r\033[Ksimulate: %s %3.0f%%", what_.c_str(), 100.0 * f);
+    // The time left of this stage at its mean rate so far.
+    const double elapsed = std::chrono::duration<double>(now - stage_start_).count();
+    if (f > 0.0 && f < 1.0) {
+      std::fprintf(stderr, "\r\033[Ksimulate: %s %3.0f%%, about %.0f s left", what_.c_str(),
+                   100.0 * f, elapsed * (1.0 - f) / f);
+    } else {
+      std::fprintf(stderr, "\r\033[Ksimulate: %s %3.0f%%", what_.c_str(), 100.0 * f);
+    }
     std::fflush(stderr);
   }
   void finish() {
@@ -127,6 +135,7 @@ class Progress {
   std::string what_;
   std::mutex mutex_;
   Clock::time_point last_{};
+  Clock::time_point stage_start_{};
 };
 
 // ----------------------------------------------------------------------------------------------
