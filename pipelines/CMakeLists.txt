@@ -39,3 +39,21 @@ endif()
 if(XCAL_FUZZ)
   add_subdirectory(fuzz)
 endif()
+
+# The Python package `xcal` (pybind11 from Debian, docs/python.md): build/python/xcal/, with
+# the pure-Python half copied beside the extension. Debian's interpreter, which has numpy.
+if(EXISTS /usr/bin/python3 AND NOT PYTHON_EXECUTABLE)
+  set(PYTHON_EXECUTABLE /usr/bin/python3 CACHE FILEPATH "Python for the xcal module")
+endif()
+find_package(pybind11 CONFIG QUIET)
+if(pybind11_FOUND)
+  # NO_EXTRAS: no link-time optimisation (its serial LTRANS warning) and no stripping.
+  pybind11_add_module(_xcal NO_EXTRAS python/xcal_module.cpp)
+  target_link_libraries(_xcal PRIVATE xcal_pipelines)
+  set_target_properties(_xcal PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/python/xcal)
+  configure_file(python/xcal/__init__.py ${PROJECT_BINARY_DIR}/python/xcal/__init__.py COPYONLY)
+  add_dependencies(_xcal xcal-decode-flash)
+  target_compile_definitions(_xcal PRIVATE XCAL_DECODER_EXE="$<TARGET_FILE:xcal-decode-flash>")
+else()
+  message(STATUS "pybind11 not found: the Python module xcal is not built")
+endif()

@@ -8,7 +8,7 @@ packages=(
   libeigen3-dev libembree-dev libcgal-dev libpcl-dev libopencv-dev libtbb-dev
   libtomlplusplus-dev libhdf5-dev hdf5-tools libnanoflann-dev libcli11-dev nlohmann-json3-dev
   libfmt-dev libspdlog-dev libgtest-dev libgmock-dev libbenchmark-dev libgmp-dev libmpfr-dev
-  python3-matplotlib python3-numpy
+  python3-matplotlib python3-numpy python3-dev pybind11-dev python3-pytest
 )
 optional=(clang libclang-rt-14-dev chromium snakemake)
 

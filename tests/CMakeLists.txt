@@ -72,3 +72,19 @@ foreach(module lidar dtm registration pipelines)
     endif()
   endif()
 endforeach()
+
+# The Python package (pipelines/python): pytest with Debian's interpreter, when both exist.
+if(TARGET _xcal AND EXISTS /usr/bin/python3)
+  execute_process(COMMAND /usr/bin/python3 -c "import pytest, numpy"
+                  RESULT_VARIABLE xcal_pytest_missing OUTPUT_QUIET ERROR_QUIET)
+  if(xcal_pytest_missing EQUAL 0)
+    add_test(NAME python_module
+             COMMAND /usr/bin/python3 -m pytest -q -p no:cacheprovider
+                     ${CMAKE_CURRENT_SOURCE_DIR}/python)
+    set_tests_properties(python_module PROPERTIES
+      ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/python;XCAL_BINARY_DIR=${PROJECT_BINARY_DIR};XCAL_SOURCE_DIR=${PROJECT_SOURCE_DIR}"
+      TIMEOUT 600)
+  else()
+    message(STATUS "pytest or numpy missing for /usr/bin/python3: the Python module's tests are off")
+  endif()
+endif()
