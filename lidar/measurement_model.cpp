@@ -850,6 +850,12 @@ std::vector<std::string> ModelOptions::validate() const {
   return problems;
 }
 
+std::vector<double> model_ranges_m(const std::vector<RangeResult>& results) {
+  std::vector<double> out(results.size());
+  for (std::size_t i = 0; i < results.size(); ++i) out[i] = results[i].range_m;
+  return out;
+}
+
 RangeResult compute_range(const World& world, const InstrumentGeometry& instrument,
                           const SurfaceIntersector& surface, double t_emit_tdb_s,
                           const Eigen::Vector3d& los_L, const ModelOptions& options) {

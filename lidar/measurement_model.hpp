@@ -104,6 +104,9 @@ std::vector<RangeResult> compute_ranges(const World& world, const InstrumentGeom
                                         const std::vector<Eigen::Vector3d>& los_L,
                                         const std::vector<double>& range_guess_m,
                                         const ModelOptions& options = {});
+/// The ranges of earlier results (NaN where a shot was rejected): the range_guess_m of a later
+/// compute_ranges over the same shots.
+std::vector<double> model_ranges_m(const std::vector<RangeResult>& results);
 std::vector<ProjectionResult> project_ranges(const World& world,
                                              const InstrumentGeometry& instrument,
                                              const std::vector<double>& t_emit_tdb_s,

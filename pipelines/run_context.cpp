@@ -95,12 +95,6 @@ void StageTimer::stop() {
   }
 }
 
-std::vector<double> model_ranges_m(const std::vector<lidar::RangeResult>& results) {
-  std::vector<double> out(results.size());
-  for (std::size_t i = 0; i < results.size(); ++i) out[i] = results[i].range_m;
-  return out;
-}
-
 int dominant_mesh(const std::vector<lidar::RangeResult>& results) {
   std::map<int, std::size_t> count;
   for (const auto& r : results) {

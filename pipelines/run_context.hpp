@@ -95,9 +95,6 @@ class StageTimer {
   bool running_ = true;
 };
 
-/// An earlier model run's ranges (NaN where it rejected the shot): the guesses with which
-/// compute_ranges traces each chunk's first rays together (ray streams).
-std::vector<double> model_ranges_m(const std::vector<lidar::RangeResult>& results);
 
 /// The mesh hit most often (ties: the higher priority, i.e. the lower index); -1 without hits.
 int dominant_mesh(const std::vector<lidar::RangeResult>& results);
