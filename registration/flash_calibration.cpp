@@ -141,12 +141,6 @@ GroupedLsqProblem design(const FlashFitRows& rows, const std::vector<lidar::Rang
   return prob;
 }
 
-std::vector<double> model_ranges_m(const std::vector<lidar::RangeResult>& results) {
-  std::vector<double> out(results.size());
-  for (std::size_t i = 0; i < results.size(); ++i) out[i] = results[i].range_m;
-  return out;
-}
-
 bool solved(const GroupedLsqResult& fit) {
   return fit.status == LsqStatus::kConverged || fit.status == LsqStatus::kMaxIterations;
 }
@@ -244,7 +238,7 @@ FlashCalibrationResult fit_flash_calibration(const lidar::World& world,
     if (pass + 1 < options.max_passes) {
       point.boresight_rad = out.geometry.boresight_rad;
       out.model = lidar::compute_ranges(world, point, surface, rows.t_tdb_s, rows.los_L,
-                                        model_ranges_m(out.model), model);
+                                        lidar::model_ranges_m(out.model), model);
     }
   }
   if (options.jackknife && out.ok()) {

@@ -177,12 +177,6 @@ GroupedLsqProblem trajectory_step_problem(const lidar::World& world,
   return lsq;
 }
 
-std::vector<double> model_ranges_m(const std::vector<lidar::RangeResult>& results) {
-  std::vector<double> out(results.size());
-  for (std::size_t i = 0; i < results.size(); ++i) out[i] = results[i].range_m;
-  return out;
-}
-
 }  // namespace
 
 TrajectoryFitResult fit_trajectory_correction(const lidar::World& world,
@@ -219,7 +213,7 @@ TrajectoryFitResult fit_trajectory_correction(const lidar::World& world,
     }
     const lidar::World world_k = corrected_world(world, {out.anchor});
     shots.model = lidar::compute_ranges(world_k, instrument, surface, shots.t_tdb_s, shots.los_L,
-                                        model_ranges_m(shots.model), model);
+                                        lidar::model_ranges_m(shots.model), model);
   }
   if (options.jackknife && out.ok()) {
     out.jackknife = jackknife_covariance(lsq, GroupedLsqOptions{}, options.jackknife_options);
