@@ -40,6 +40,7 @@ struct FlashPixels {
   std::vector<lidar::ProjectionResult> projected;
   std::vector<std::size_t> on_model;       // indices into valid: traced and projected
   std::vector<Eigen::Vector3d> points_A;   // per on_model
+  std::vector<double> gate_m;              // per on_model: distance gate (noise_scaled_gates)
   std::vector<ShotStatus> outlier_status;  // per on_model
   std::vector<std::size_t> kept;           // indices into valid, outlier filter passed
 };
@@ -192,6 +193,15 @@ FlashPixels trace_pixels(const RunContext& ctx, const lidar::InstrumentConfig& i
       px.points_A.push_back(px.projected[k].point_A);
     }
   }
+  // The outlier gate widens with the pixel's noise class (its line-of-sight residual's spread).
+  std::vector<double> residual_m;
+  std::vector<int> noise_class;
+  for (std::size_t k : px.on_model) {
+    residual_m.push_back(px.rho_fit[k] - px.model[k].range_m);
+    noise_class.push_back(registration::intensity_class(
+        d.shots.intensity_dn[px.valid[k]], ctx.settings.flash.calibration.intensity_class_edges_dn));
+  }
+  px.gate_m = registration::noise_scaled_gates(residual_m, noise_class, ctx.settings.flash.gate);
   return px;
 }
 
@@ -222,7 +232,7 @@ bool register_cloud(const RunContext& ctx, const std::vector<OlaCloud>& ola_clou
   const registration::PlaneTarget plane(target);
   {
     StageTimer timer(ctx, "outliers");
-    const registration::OutlierResult outl = registration::remove_outliers(px->points_A, plane);
+    const registration::OutlierResult outl = registration::remove_outliers(px->points_A, plane, {}, px->gate_m);
     px->outlier_status = outl.status;
   }
   std::vector<Eigen::Vector3d> kept_points;

@@ -58,6 +58,7 @@ std::vector<std::string> FlashScanSettings::validate() const {
   require_positive(&e, "intensity_max_dn", intensity_max_dn);
   require_positive(&e, "range_bin_m", range_bin_m);
   append_prefixed(&e, "icp.", icp.validate());
+  append_prefixed(&e, "gate.", gate.validate());
   append_prefixed(&e, "jumps.", jumps.validate());
   append_prefixed(&e, "calibration.", calibration.validate());
   return e;

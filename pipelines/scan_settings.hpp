@@ -9,6 +9,7 @@
 
 #include "registration/flash_calibration.hpp"
 #include "registration/icp.hpp"
+#include "registration/outliers.hpp"
 #include "registration/range_jumps.hpp"
 #include "registration/trajectory_correction.hpp"
 
@@ -72,6 +73,9 @@ struct FlashScanSettings {
   double intensity_bin_dn = 100.0;  ///< residual-vs-intensity bins from 0 to intensity_max_dn
   double intensity_max_dn = 1500.0;
   double range_bin_m = 5.0;  ///< residual-vs-range bins
+  /// The outlier gate (`outlier_5m`): 5 m from the terrain, or 5 SDs of the pixel's intensity
+  /// class when wider (a noisy unit's core would otherwise be cut; docs/registration.md).
+  registration::NoiseScaledGateOptions gate;
   registration::RangeJumpOptions jumps;
   registration::FlashCalibrationOptions calibration;
   std::vector<std::string> validate() const;

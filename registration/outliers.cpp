@@ -12,7 +12,9 @@
 #include <cmath>
 #include <stdexcept>
 
+#include "lidar/errors.hpp"
 #include "registration/kdtree.hpp"
+#include "registration/robust_stats.hpp"
 
 namespace xcal::registration {
 namespace {
@@ -55,6 +57,23 @@ std::vector<std::string> OutlierOptions::validate() const {
 
 OutlierResult remove_outliers(const std::vector<Eigen::Vector3d>& points_A,
                               const PlaneTarget& target, const OutlierOptions& options) {
+  return remove_outliers(points_A, target, options,
+                         std::vector<double>(points_A.size(), options.max_distance_to_terrain_m));
+}
+
+OutlierResult remove_outliers(const std::vector<Eigen::Vector3d>& points_A,
+                              const PlaneTarget& target, const OutlierOptions& options,
+                              const std::vector<double>& max_distance_m) {
+  if (max_distance_m.size() != points_A.size()) {
+    throw std::invalid_argument(fmt::format("remove_outliers: {} points but {} gates",
+                                            points_A.size(), max_distance_m.size()));
+  }
+  for (std::size_t i = 0; i < max_distance_m.size(); ++i) {
+    if (!(max_distance_m[i] > 0.0) || !std::isfinite(max_distance_m[i])) {
+      throw std::invalid_argument(fmt::format(
+          "remove_outliers: gate {} = {}: must be > 0 and finite", i, max_distance_m[i]));
+    }
+  }
   const std::vector<std::string> errors = options.validate();
   if (!errors.empty()) {
     std::string text;
@@ -74,7 +93,7 @@ OutlierResult remove_outliers(const std::vector<Eigen::Vector3d>& points_A,
         continue;
       }
       const PlaneTarget::Neighbour nn = target.nearest(points_A[i]);
-      if (nn.index == PlaneTarget::kNoIndex || nn.distance_m > options.max_distance_to_terrain_m) {
+      if (nn.index == PlaneTarget::kNoIndex || nn.distance_m > max_distance_m[i]) {
         result.status[i] = lidar::ShotStatus::kOutlier5m;
       }
     }
@@ -144,6 +163,51 @@ OutlierResult remove_outliers(const std::vector<Eigen::Vector3d>& points_A,
     }
   }
   return result;
+}
+
+std::vector<std::string> NoiseScaledGateOptions::validate() const {
+  std::vector<std::string> errors;
+  if (!(base_m > 0.0) || !std::isfinite(base_m))
+    errors.push_back(fmt::format("base_m = {}: must be > 0 and finite", base_m));
+  if (!(sigma_multiple > 0.0) || !std::isfinite(sigma_multiple))
+    errors.push_back(fmt::format("sigma_multiple = {}: must be > 0 and finite", sigma_multiple));
+  return errors;
+}
+
+std::vector<double> noise_scaled_gates(const std::vector<double>& residual_m,
+                                       const std::vector<int>& noise_class,
+                                       const NoiseScaledGateOptions& options) {
+  lidar::throw_if_invalid("NoiseScaledGateOptions", options.validate());
+  if (residual_m.size() != noise_class.size()) {
+    throw std::invalid_argument(fmt::format("noise_scaled_gates: {} residuals but {} classes",
+                                            residual_m.size(), noise_class.size()));
+  }
+  std::vector<double> finite;
+  int num_classes = 0;
+  for (std::size_t i = 0; i < residual_m.size(); ++i) {
+    if (noise_class[i] < 0)
+      throw std::invalid_argument(fmt::format("noise_scaled_gates: class {} < 0", noise_class[i]));
+    num_classes = std::max(num_classes, noise_class[i] + 1);
+    if (std::isfinite(residual_m[i])) finite.push_back(residual_m[i]);
+  }
+  const double centre = finite.empty() ? 0.0 : median_in_place(finite);
+  std::vector<std::vector<double>> by_class(static_cast<std::size_t>(num_classes));
+  for (std::size_t i = 0; i < residual_m.size(); ++i) {
+    if (std::isfinite(residual_m[i]))
+      by_class[static_cast<std::size_t>(noise_class[i])].push_back(residual_m[i] - centre);
+  }
+  std::vector<double> gate_of_class(by_class.size(), options.base_m);
+  for (std::size_t c = 0; c < by_class.size(); ++c) {
+    if (by_class[c].empty()) continue;
+    const double sd = mad_sd_about_zero_in_place(by_class[c]);
+    if (std::isfinite(sd)) gate_of_class[c] = std::max(options.base_m, options.sigma_multiple * sd);
+  }
+  std::vector<double> gates(residual_m.size(), options.base_m);
+  for (std::size_t i = 0; i < residual_m.size(); ++i) {
+    if (std::isfinite(residual_m[i]))
+      gates[i] = gate_of_class[static_cast<std::size_t>(noise_class[i])];
+  }
+  return gates;
 }
 
 std::vector<Eigen::Vector3d> kept_points(const std::vector<Eigen::Vector3d>& points_A,

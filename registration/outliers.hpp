@@ -42,6 +42,33 @@ struct OutlierResult {
 OutlierResult remove_outliers(const std::vector<Eigen::Vector3d>& points_A,
                               const PlaneTarget& target, const OutlierOptions& options = {});
 
+/// The same with one distance gate per point (max_distance_m[i] replaces
+/// options.max_distance_to_terrain_m for point i; see noise_scaled_gates). Throws
+/// std::invalid_argument when the sizes differ or a gate is not finite and > 0.
+OutlierResult remove_outliers(const std::vector<Eigen::Vector3d>& points_A,
+                              const PlaneTarget& target, const OutlierOptions& options,
+                              const std::vector<double>& max_distance_m);
+
+/// Distance gates that widen with a point's noise (docs/registration.md, "Noise-scaled gate"):
+/// a fixed gate of a few metres cuts the Gaussian core of a noisy class (pixel SD 1.5-3.6 m on
+/// a noisy flash unit) at 1.4-3 sigma, and since the cut is made about the a-priori geometry
+/// rather than the true bias, and the near-side outliers fill one tail, what survives has a
+/// location pulled toward the a-priori value (seen: -14 cm range bias). The gate of class c is
+/// max(base_m, sigma_multiple x SD_c) with SD_c the MAD SD of the class's residuals about the
+/// median of all of them: the core is then cut beyond 5 sigma only (a 6e-7 fraction), and a
+/// quiet class keeps the fixed gate.
+struct NoiseScaledGateOptions {
+  double base_m = 5.0;          ///< the fixed gate (the paper's 5 m); never narrower. > 0
+  double sigma_multiple = 5.0;  ///< class SDs of the core kept inside the gate. > 0
+  std::vector<std::string> validate() const;
+};
+
+/// One gate per point from its line-of-sight residual (m, NaN: base_m) and noise class (>= 0).
+/// Throws std::invalid_argument on invalid options or differing sizes.
+std::vector<double> noise_scaled_gates(const std::vector<double>& residual_m,
+                                       const std::vector<int>& noise_class,
+                                       const NoiseScaledGateOptions& options = {});
+
 /// The points whose status is kValid, in input order.
 std::vector<Eigen::Vector3d> kept_points(const std::vector<Eigen::Vector3d>& points_A,
                                          const OutlierResult& result);
