@@ -198,8 +198,9 @@ FlashPixels trace_pixels(const RunContext& ctx, const lidar::InstrumentConfig& i
   std::vector<int> noise_class;
   for (std::size_t k : px.on_model) {
     residual_m.push_back(px.rho_fit[k] - px.model[k].range_m);
-    noise_class.push_back(registration::intensity_class(
-        d.shots.intensity_dn[px.valid[k]], ctx.settings.flash.calibration.intensity_class_edges_dn));
+    noise_class.push_back(
+        registration::intensity_class(d.shots.intensity_dn[px.valid[k]],
+                                      ctx.settings.flash.calibration.intensity_class_edges_dn));
   }
   px.gate_m = registration::noise_scaled_gates(residual_m, noise_class, ctx.settings.flash.gate);
   return px;
@@ -232,7 +233,8 @@ bool register_cloud(const RunContext& ctx, const std::vector<OlaCloud>& ola_clou
   const registration::PlaneTarget plane(target);
   {
     StageTimer timer(ctx, "outliers");
-    const registration::OutlierResult outl = registration::remove_outliers(px->points_A, plane, {}, px->gate_m);
+    const registration::OutlierResult outl =
+        registration::remove_outliers(px->points_A, plane, {}, px->gate_m);
     px->outlier_status = outl.status;
   }
   std::vector<Eigen::Vector3d> kept_points;

@@ -133,14 +133,13 @@ Eigen::Vector3d OdErrorModel::rate_m_s(double t) const {
   return e;
 }
 
-Eigen::Vector3d AttitudeErrorModel::drift_urad(double t) const {
-  Eigen::Vector3d e = Eigen::Vector3d::Zero();
-  for (const Term& term : terms) {
-    const double w = 2.0 * kPi / term.period_s;
-    for (int a = 0; a < 3; ++a)
-      e[a] += term.amplitude_urad[a] * std::sin(w * (t - t_ref_tdb_s) + term.phase_rad[a]);
+Eigen::Vector3d AttitudeErrorModel::error_urad(double t) const {
+  for (std::size_t k = 0; k < segments.size(); ++k) {
+    const Segment& seg = segments[k];
+    if (k + 1 < segments.size() && t >= seg.t_to_tdb_s) continue;
+    return seg.offset_urad + seg.drift_urad * ((t - seg.t_mid_tdb_s) / seg.half_duration_s);
   }
-  return e;
+  return Eigen::Vector3d::Zero();
 }
 
 double FlashNoiseModel::pixel_sd_m(double intensity_dn) const {

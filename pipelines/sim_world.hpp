@@ -164,11 +164,15 @@ struct HardConditions {
   double track_boulder_height_min_m = 1.0, track_boulder_height_max_m = 4.0;
   double track_boulder_ratio_min = 0.3, track_boulder_ratio_max = 0.55;  ///< height / diameter
   double track_boulder_offset_m = 1.0;  ///< centre within +-this of a track point
-  // Attitude knowledge: sigma per campaign; drift (sinusoids) plus white jitter per sample.
+  // Attitude knowledge, as the format states it (docs/formats.md, `attitude_sigma_urad`):
+  // per campaign a sigma; per scan an offset N(0, sigma^2) per axis, constant over the scan and
+  // independent between scans, plus within the scan a linear drift through the offset (zero
+  // mean over the scan; its end value N(0, (drift_fraction sigma)^2)) and white jitter per
+  // sample (SD jitter_fraction sigma). Both average out over a scan's frames, so the offset is
+  // what a boresight estimate inherits.
   double attitude_sigma_min_urad = 10.0, attitude_sigma_max_urad = 50.0;
-  double attitude_drift_variance_fraction = 0.8;  ///< the rest is jitter
-  int attitude_drift_terms = 2;
-  double attitude_drift_period_min_s = 600.0, attitude_drift_period_max_s = 2400.0;
+  double attitude_drift_fraction = 0.3;
+  double attitude_jitter_fraction = 0.2;
   // Momentum desaturations: a velocity step of the OD error within some GNC periods.
   double desat_probability = 0.5;
   double desat_dv_min_m_s = 0.2e-3, desat_dv_max_m_s = 1.0e-3;
@@ -238,18 +242,23 @@ struct SimInstruments {
 };
 
 /// Attitude knowledge error (hard preset): the written attitude is the truth rotated by
-/// e(t) (S axes, rad): per axis sum_k A sin(2 pi (t - t_ref) / P_k + phi_k) + white jitter.
+/// e(t) (S axes, rad). Time is cut into one segment per scan (edges half-way between scans);
+/// in the segment of scan s, e(t) = offset_s + drift_s (t - t_mid_s) / half_duration_s + white
+/// jitter: the offset constant over the scan and independent between scans, as the format says.
 struct AttitudeErrorModel {
-  double sigma_urad = 0.0;  ///< 1-sigma per axis, written to the campaign
-  double t_ref_tdb_s = 0.0;
-  double jitter_sd_urad = 0.0;
-  struct Term {
-    Eigen::Vector3d amplitude_urad = Eigen::Vector3d::Zero();
-    Eigen::Vector3d phase_rad = Eigen::Vector3d::Zero();
-    double period_s = 1000.0;
+  double sigma_urad = 0.0;     ///< 1-sigma per axis of the per-scan offset, written to the campaign
+  double drift_sd_urad = 0.0;  ///< SD per axis of the drift's value at a scan's ends
+  double jitter_sd_urad = 0.0;  ///< white, per attitude sample
+  struct Segment {
+    std::string scan_id;
+    double t_from_tdb_s = 0.0, t_to_tdb_s = 0.0;  ///< the segment (the first and last unbounded)
+    double t_mid_tdb_s = 0.0, half_duration_s = 1.0;  ///< the scan's middle and half length
+    Eigen::Vector3d offset_urad = Eigen::Vector3d::Zero();
+    Eigen::Vector3d drift_urad = Eigen::Vector3d::Zero();
   };
-  std::vector<Term> terms;
-  Eigen::Vector3d drift_urad(double t_tdb_s) const;
+  std::vector<Segment> segments;  ///< in time order
+  /// offset + drift of the segment holding t (no jitter); zero without segments.
+  Eigen::Vector3d error_urad(double t_tdb_s) const;
   Eigen::Vector3d realised_rms_urad = Eigen::Vector3d::Zero();  ///< over the written table
 };
 

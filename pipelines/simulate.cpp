@@ -41,7 +41,6 @@ constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 constexpr std::size_t kOlaShotGrain = 2048;  // OLA shots per parallel task
 constexpr std::size_t kGncFrameGrain = 8;    // GNC frames per parallel task
 constexpr int kMaxGammaShape = 8;            // largest gamma shape of the outlier draws
-constexpr int kAttitudeScanSamples = 64;     // samples of a scan's mean attitude drift
 
 // ----------------------------------------------------------------------------------------------
 // Random numbers.
@@ -330,33 +329,40 @@ void sample_attitude(Tables* tables, const TerminatorOrbit& orbit, const TableSp
   tables->attitude_written = tables->attitude;
 }
 
-// Hard: attitude knowledge error. Per campaign a 1-sigma per axis; the error is a slow drift
-// (sinusoids of random phase, carrying drift_variance_fraction of the variance) plus white
-// jitter per sample. The written attitude is R_N_from_S_true exp([e]x) (S axes).
-void draw_attitude_error(SimulationTruth* truth, Tables* tables, double t0) {
+// Hard: attitude knowledge error as the format states it: per campaign a 1-sigma per axis; per
+// scan a constant offset, independent between scans, plus a linear drift through it and white
+// jitter per sample (AttitudeErrorModel). The written attitude is R_N_from_S_true exp([e]x) (S
+// axes).
+void draw_attitude_error(SimulationTruth* truth, Tables* tables) {
   const HardConditions& hc = truth->preset.hard;
   std::mt19937_64 g(mix(truth->seed, 0xA771));
   AttitudeErrorModel& m = truth->attitude_error;
   m.sigma_urad = uniform(g, hc.attitude_sigma_min_urad, hc.attitude_sigma_max_urad);
-  m.t_ref_tdb_s = t0;
-  m.jitter_sd_urad = m.sigma_urad * std::sqrt(1.0 - hc.attitude_drift_variance_fraction);
-  // A sinusoid of random phase has variance A^2 / 2: K terms of amplitude A give K A^2 / 2.
-  const double amplitude = m.sigma_urad * std::sqrt(2.0 * hc.attitude_drift_variance_fraction /
-                                                    std::max(1, hc.attitude_drift_terms));
-  for (int k = 0; k < hc.attitude_drift_terms; ++k) {
-    AttitudeErrorModel::Term term;
-    term.period_s = uniform(g, hc.attitude_drift_period_min_s, hc.attitude_drift_period_max_s);
+  m.drift_sd_urad = hc.attitude_drift_fraction * m.sigma_urad;
+  m.jitter_sd_urad = hc.attitude_jitter_fraction * m.sigma_urad;
+  const std::vector<ScanPlan>& plan = truth->schedule;
+  for (std::size_t k = 0; k < plan.size(); ++k) {
+    AttitudeErrorModel::Segment seg;
+    seg.scan_id = plan[k].id;
+    const double t_end = plan[k].t_begin_tdb_s + plan[k].duration_s;
+    seg.t_mid_tdb_s = 0.5 * (plan[k].t_begin_tdb_s + t_end);
+    seg.half_duration_s = std::max(0.5 * plan[k].duration_s, 1e-3);
+    seg.t_from_tdb_s = k == 0 ? -std::numeric_limits<double>::infinity()
+                              : 0.5 * (m.segments.back().t_to_tdb_s + plan[k].t_begin_tdb_s);
+    if (k > 0) m.segments.back().t_to_tdb_s = seg.t_from_tdb_s;
+    seg.t_to_tdb_s = t_end;  // moved to half-way to the next scan by the next one
     for (int a = 0; a < 3; ++a) {
-      term.amplitude_urad[a] = amplitude;
-      term.phase_rad[a] = uniform(g, 0.0, 2.0 * kPi);
+      seg.offset_urad[a] = m.sigma_urad * normal(g);
+      seg.drift_urad[a] = m.drift_sd_urad * normal(g);
     }
-    m.terms.push_back(term);
+    m.segments.push_back(seg);
   }
+  if (!m.segments.empty()) m.segments.back().t_to_tdb_s = std::numeric_limits<double>::infinity();
   Eigen::Vector3d sum_sq = Eigen::Vector3d::Zero();
   for (lidar::AttitudeSample& s : tables->attitude_written) {
     const double jx = normal(g), jy = normal(g), jz = normal(g);
     const Eigen::Vector3d e_urad =
-        m.drift_urad(s.t_tdb_s) + m.jitter_sd_urad * Eigen::Vector3d(jx, jy, jz);
+        m.error_urad(s.t_tdb_s) + m.jitter_sd_urad * Eigen::Vector3d(jx, jy, jz);
     sum_sq += e_urad.cwiseAbs2();
     const Eigen::Vector3d e_rad = e_urad * kMicro;
     if (!(e_rad.norm() > 0.0)) continue;
@@ -463,7 +469,7 @@ Tables build_world(SimulationTruth* truth) {
   Tables tables;
   sample_trajectories(&tables, orbit, truth->od_error, span, preset.world);
   sample_attitude(&tables, orbit, span, preset.world);
-  if (preset.hard.enabled) draw_attitude_error(truth, &tables, span.t0);
+  if (preset.hard.enabled) draw_attitude_error(truth, &tables);
   set_worlds(truth, tables);
   draw_instruments(&truth->instruments, preset.instruments, span.t0, g);
   draw_flash_noise(truth);
@@ -1339,33 +1345,25 @@ nlohmann::json trajectory_error_json(const OdErrorModel& od, bool hard) {
   return j;
 }
 
-// Hard: attitude knowledge error, its mean per scan (what a per-scan constant would be) and
-// the track boulders.
+// Hard: attitude knowledge error (its per-scan offsets and drifts) and the track boulders.
 void add_hard_json(const SimulationTruth& t, nlohmann::json* j) {
   const AttitudeErrorModel& a = t.attitude_error;
-  nlohmann::json terms = nlohmann::json::array();
-  for (const auto& term : a.terms)
-    terms.push_back({{"period_s", term.period_s},
-                     {"amplitude_urad", vec(term.amplitude_urad)},
-                     {"phase_rad", vec(term.phase_rad)}});
-  nlohmann::json per_scan = nlohmann::json::object();
-  for (const ScanTruth& s : t.scans) {
-    Eigen::Vector3d sum = Eigen::Vector3d::Zero();
-    const int n = kAttitudeScanSamples;
-    for (int i = 0; i < n; ++i)
-      sum += a.drift_urad(s.t_begin_tdb_s + (s.t_end_tdb_s - s.t_begin_tdb_s) * (i + 0.5) / n);
-    per_scan[s.id] = vec(Eigen::Vector3d(sum / n));
+  nlohmann::json offsets = nlohmann::json::object(), drifts = nlohmann::json::object();
+  for (const auto& seg : a.segments) {
+    offsets[seg.scan_id] = vec(seg.offset_urad);
+    drifts[seg.scan_id] = vec(seg.drift_urad);
   }
   (*j)["attitude_error"] = {
       {"model",
-       "R_written = R_true exp([e]x), e per S axis = sum_k A sin(2 pi (t - t_ref) / P_k "
-       "+ phi_k) + white jitter per sample"},
+       "R_written = R_true exp([e]x), e per S axis = offset_s + drift_s (t - t_mid_s) / "
+       "(duration_s / 2) + white jitter per sample, s the scan whose segment holds t (segment "
+       "edges half-way between scans); offsets and drifts independent between scans"},
       {"sigma_urad", a.sigma_urad},
-      {"t_ref_tdb_s", a.t_ref_tdb_s},
+      {"drift_sd_urad", a.drift_sd_urad},
       {"jitter_sd_urad", a.jitter_sd_urad},
-      {"terms", terms},
       {"realised_rms_urad", vec(a.realised_rms_urad)},
-      {"scan_mean_drift_urad", per_scan}};
+      {"scan_offset_urad", offsets},
+      {"scan_drift_urad", drifts}};
   nlohmann::json boulders = nlohmann::json::array();
   for (const auto& [scan, b] : t.track_boulders)
     boulders.push_back({{"scan", scan},

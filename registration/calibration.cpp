@@ -43,92 +43,218 @@ std::vector<int> dense_ids(const std::vector<int>& ids, std::size_t n, std::vect
 }
 
 // The near-side outlier component (GroupedLsqOptions::near_side_outliers): e = n - X with
-// n ~ N(0, s^2) and X ~ Exp(mean lambda), so v = -e is exponentially modified Gaussian,
-//   g(v) = (1/lambda) exp(s^2 / (2 lambda^2) - v / lambda) Phi(v / s - s / lambda),
-// and the clean component is N(0, s^2). One fraction f and one lambda for every noise class
-// (the displacement is a property of the returns, not of the class's noise level).
-struct NearSideMixture {
-  double f = 0.01;
-  double lambda_m = std::numeric_limits<double>::quiet_NaN();  // set from the first SDs
+// n ~ N(0, s_c^2) (the clean core of noise class c) and X >= 0 a displacement toward the
+// instrument of unknown shape, shared in metres by every class (a property of the returns, not
+// of a class's noise level). Its distribution G is nonparametric: atoms x_k = k dx (k = 1..K)
+// with weights pi_k, f = sum pi_k, fitted by EM (the grid NPMLE); the clean component is the
+// atom at 0 with weight 1 - f. Why not a parametric X: an exponential fitted to gamma-shaped
+// displacements (a mode away from zero) put its mass near zero, ate into the core's near side
+// and pushed the bias the other way (+4 cm on a hard campaign). The grid spacing is a fraction
+// of the smallest class SD, so the atoms' comb is smooth after the convolution with any class's
+// noise; a displacement beyond the residuals' extent is not needed.
+constexpr double kAtomSpacingPerSd = 1.0;       // dx / (smallest class SD)
+constexpr int kMaxAtoms = 160;                  // K at most (dx widens instead)
+constexpr double kFirstOutlierFraction = 0.01;  // f before any residual is seen
+constexpr double kMaxOutlierFraction = 0.5;     // the clean core is the majority
+constexpr int kNearSideEmSteps = 100;  // SQUAREM cycles (3 EM steps each) per pass, warm start
+constexpr double kNearSideEmTolerance = 1e-7;  // stop when no weight moves by more than this
+// The per-class tables of the clean posterior: z = u / s from kTableLo in kTableStep steps.
+constexpr double kTableLo = -12.0, kTableStep = 0.05;
+constexpr int kTableBins = 400;  // up to kTableLo + kTableBins kTableStep = 8
 
-  // exp(a^2 / 2) Phi(a), without overflow or underflow in the tails: the one transcendental of
-  // both the posterior and the E-step (phi(a) / Phi(a) = 1 / (sqrt(2 pi) h(a))). Infinity above
-  // a = 37, where exp overflows.
-  static double h(double a) {
-    if (a > 37.0) return std::numeric_limits<double>::infinity();
-    if (a > -25.0) return std::exp(0.5 * a * a) * 0.5 * std::erfc(-a / std::sqrt(2.0));
-    // Mills ratio: Phi(a) ~ phi(a) / -a (1 - 1/a^2 + 3/a^4)
-    const double ia2 = 1.0 / (a * a);
-    return (1.0 - ia2 + 3.0 * ia2 * ia2) / (-a * std::sqrt(2.0 * M_PI));
+struct NearSideMixture {
+  double dx_m = 0.0;       // atom spacing; 0 until the first fit
+  std::vector<double> pi;  // atom weights (x_k = (k + 1) dx_m)
+  double f() const {
+    double t = 0.0;
+    for (double p : pi) t += p;
+    return t;
   }
-  // P(outlier | e) for a residual e of a class with clean SD s, given h(a) at a = -e / s -
-  // s / lambda. With v = -e the exponents of g and of the Gaussian combine into a^2 / 2, so
-  // the odds are g / phi = (f / (1 - f)) (s sqrt(2 pi) / lambda) h(a).
-  double posterior_from_h(double h_a, double s) const {
-    if (!(f > 0.0)) return 0.0;
-    if (std::isinf(h_a)) return 1.0;  // the odds are astronomically for the outlier
-    const double odds = f / (1.0 - f) * (s * std::sqrt(2.0 * M_PI) / lambda_m) * h_a;
-    return odds / (1.0 + odds);
+  double mean_m() const {
+    double t = 0.0, m = 0.0;
+    for (std::size_t k = 0; k < pi.size(); ++k) {
+      t += pi[k];
+      m += pi[k] * static_cast<double>(k + 1) * dx_m;
+    }
+    return t > 0.0 ? m / t : std::numeric_limits<double>::quiet_NaN();
   }
-  // P(outlier | e) (one exp and one erfc per observation: this runs on every observation of
-  // every pass).
-  double outlier_posterior(double e, double s) const {
-    return posterior_from_h(h(-e / s - s / lambda_m), s);
+  // log of sum_k pi_k phi_s(u + x_k) / ((1 - f) phi_s(u)): the log odds of the outlier.
+  double log_odds(double u, double s) const {
+    const double f_out = f();
+    if (!(f_out > 0.0)) return -std::numeric_limits<double>::infinity();
+    double m = -std::numeric_limits<double>::infinity();
+    thread_local std::vector<double> t;
+    t.resize(pi.size());
+    for (std::size_t k = 0; k < pi.size(); ++k) {
+      const double x = static_cast<double>(k + 1) * dx_m;
+      t[k] = pi[k] > 0.0 ? std::log(pi[k]) - (2.0 * u * x + x * x) / (2.0 * s * s)
+                         : -std::numeric_limits<double>::infinity();
+      m = std::max(m, t[k]);
+    }
+    if (!std::isfinite(m)) return m;
+    double sum = 0.0;
+    for (double v : t) sum += std::exp(v - m);
+    return m + std::log(sum) - std::log(1.0 - f_out);
   }
 };
 
-// EM for (f, lambda) on the residuals u, run to convergence on per-class histograms of u / s
-// (0.05 s bins over [-12 s, 8 s), each bin represented by the mean of its members, the ends
-// catching the rest): a step costs classes x 400 evaluations instead of one per observation, so
-// the mixture is converged in every reweighting pass (one EM step per pass left the passes
-// chasing a drifting mixture and never converging). M-step for lambda: the posterior mean of X
-// given an outlier, X | v ~ N(v - s^2 / lambda, s^2) truncated to X >= 0.
+double posterior_from_log_odds(double z) {
+  if (z == -std::numeric_limits<double>::infinity()) return 0.0;
+  return z > 0.0 ? 1.0 / (1.0 + std::exp(-z)) : std::exp(z) / (1.0 + std::exp(z));
+}
+
+// EM for the atom weights on per-class histograms of z = u / s (kTableStep bins, each bin at
+// the mean of its members, the ends catching the rest): a step costs classes x bins x atoms
+// multiply-adds, the kernels computed once per call. Warm-started from the previous pass's
+// weights; run to convergence (kNearSideEmTolerance) or kNearSideEmSteps.
 void near_side_em(const std::vector<double>& u, const std::vector<int>& class_of,
                   const std::vector<double>& sigma_c, NearSideMixture* mix) {
-  constexpr double kLo = -12.0, kWidth = 0.05;
-  constexpr int kBins = 400;  // up to kLo + kBins kWidth = 8
   const std::size_t num_classes = sigma_c.size();
-  std::vector<double> count(num_classes * kBins, 0.0), sum_z(num_classes * kBins, 0.0);
-  double s_sum = 0.0;
+  std::vector<double> count(num_classes * kTableBins, 0.0), sum_z(num_classes * kTableBins, 0.0);
+  double extent_m = 0.0;
   for (std::size_t i = 0; i < u.size(); ++i) {
     const std::size_t c = static_cast<std::size_t>(class_of[i]);
     const double z = u[i] / sigma_c[c];
-    const int b = std::clamp(static_cast<int>(std::floor((z - kLo) / kWidth)), 0, kBins - 1);
-    count[c * kBins + static_cast<std::size_t>(b)] += 1.0;
-    sum_z[c * kBins + static_cast<std::size_t>(b)] += z;
-    s_sum += sigma_c[c];
+    const int b =
+        std::clamp(static_cast<int>(std::floor((z - kTableLo) / kTableStep)), 0, kTableBins - 1);
+    count[c * kTableBins + static_cast<std::size_t>(b)] += 1.0;
+    sum_z[c * kTableBins + static_cast<std::size_t>(b)] += z;
+    extent_m = std::max(extent_m, -u[i]);
   }
   const double n = static_cast<double>(std::max<std::size_t>(1, u.size()));
-  if (!std::isfinite(mix->lambda_m)) mix->lambda_m = 3.0 * s_sum / n;
-  // Bounds keep the component identifiable: a fraction of at most a half, and a displacement
-  // of at least a tenth of the smallest class SD.
-  double s_min = std::numeric_limits<double>::infinity();
-  for (double s : sigma_c) s_min = std::min(s_min, s);
-  for (int step = 0; step < 100; ++step) {
-    double sum_p = 0.0, sum_px = 0.0;
-    for (std::size_t c = 0; c < num_classes; ++c) {
-      const double s = sigma_c[c];
-      for (std::size_t b = 0; b < kBins; ++b) {
-        const double k = count[c * kBins + b];
-        if (k == 0.0) continue;
-        const double e = s * sum_z[c * kBins + b] / k;
-        const double mu = -e - s * s / mix->lambda_m;
-        const double h_a = NearSideMixture::h(mu / s);  // a = mu / s, the posterior's argument
-        const double p = mix->posterior_from_h(h_a, s);
-        // E[X] = mu + s phi(a) / Phi(a) = mu + s / (sqrt(2 pi) h(a)).
-        const double ratio = 1.0 / (std::sqrt(2.0 * M_PI) * h_a);
-        sum_p += k * p;
-        sum_px += k * p * std::max(0.0, mu + s * ratio);
-      }
-    }
-    const double f = std::clamp(sum_p / n, 1e-6, 0.5);
-    const double lambda = sum_p > 0.0 ? std::max(0.1 * s_min, sum_px / sum_p) : mix->lambda_m;
-    const bool settled =
-        std::abs(f - mix->f) <= 1e-5 * f && std::abs(lambda - mix->lambda_m) <= 1e-5 * lambda;
-    mix->f = f;
-    mix->lambda_m = lambda;
-    if (settled) break;
+  if (mix->pi.empty()) {
+    double s_min = std::numeric_limits<double>::infinity();
+    for (double s : sigma_c) s_min = std::min(s_min, s);
+    mix->dx_m = std::max(kAtomSpacingPerSd * s_min, extent_m / kMaxAtoms);
+    const int k_atoms = std::clamp(static_cast<int>(std::ceil(extent_m / mix->dx_m)), 1, kMaxAtoms);
+    mix->pi.assign(static_cast<std::size_t>(k_atoms), kFirstOutlierFraction / k_atoms);
   }
+  const std::size_t k_atoms = mix->pi.size();
+  // Kernel rows: a_0 (clean) and a_k (atom k) relative to their largest, per occupied bin.
+  struct Row {
+    double count;
+    std::vector<double> a;  // [0] clean, [k + 1] atom k
+  };
+  std::vector<Row> rows;
+  for (std::size_t c = 0; c < num_classes; ++c) {
+    const double s = sigma_c[c];
+    for (std::size_t b = 0; b < kTableBins; ++b) {
+      const double k = count[c * kTableBins + b];
+      if (k == 0.0) continue;
+      const double e = s * sum_z[c * kTableBins + b] / k;
+      Row row{k, std::vector<double>(k_atoms + 1)};
+      double m = 0.0;  // log a_0 = 0
+      for (std::size_t j = 0; j < k_atoms; ++j) {
+        const double x = static_cast<double>(j + 1) * mix->dx_m;
+        row.a[j + 1] = -(2.0 * e * x + x * x) / (2.0 * s * s);
+        m = std::max(m, row.a[j + 1]);
+      }
+      row.a[0] = std::exp(-m);
+      for (std::size_t j = 1; j <= k_atoms; ++j) row.a[j] = std::exp(row.a[j] - m);
+      rows.push_back(std::move(row));
+    }
+  }
+  // One EM step pi -> *next; returns the log-likelihood at pi (up to a constant).
+  auto em_step = [&](const std::vector<double>& pi, std::vector<double>* next) {
+    double f_in = 0.0;
+    for (double v : pi) f_in += v;
+    const double clean = 1.0 - f_in;
+    next->assign(k_atoms, 0.0);
+    double ll = 0.0;
+    for (const Row& row : rows) {
+      double d = clean * row.a[0];
+      for (std::size_t j = 0; j < k_atoms; ++j) d += pi[j] * row.a[j + 1];
+      if (!(d > 0.0)) continue;
+      ll += row.count * std::log(d);
+      const double scale = row.count / (d * n);
+      for (std::size_t j = 0; j < k_atoms; ++j) (*next)[j] += pi[j] * row.a[j + 1] * scale;
+    }
+    double f = 0.0;
+    for (double v : *next) f += v;
+    if (f > kMaxOutlierFraction) {
+      for (double& v : *next) v *= kMaxOutlierFraction / f;
+    }
+    return ll;
+  };
+  // The grid NPMLE's EM crawls along the likelihood's flat directions; SQUAREM (Varadhan and
+  // Roland 2008, scheme S3: two EM steps, a squared extrapolation, one EM step from there,
+  // kept only when the likelihood did not fall) speeds it up without changing its fixed point.
+  std::vector<double> p1, p2, p3, extrapolated(k_atoms);
+  for (int step = 0; step < kNearSideEmSteps; ++step) {
+    const double ll0 = em_step(mix->pi, &p1);
+    em_step(p1, &p2);
+    double rr = 0.0, vv = 0.0;
+    for (std::size_t j = 0; j < k_atoms; ++j) {
+      const double r = p1[j] - mix->pi[j], v = p2[j] - p1[j] - r;
+      rr += r * r;
+      vv += v * v;
+    }
+    std::vector<double> accepted = p2;
+    if (vv > 0.0) {
+      const double alpha = std::min(-1.0, -std::sqrt(rr / vv));
+      double f = 0.0;
+      for (std::size_t j = 0; j < k_atoms; ++j) {
+        const double r = p1[j] - mix->pi[j], v = p2[j] - p1[j] - r;
+        extrapolated[j] = std::max(0.0, mix->pi[j] - 2.0 * alpha * r + alpha * alpha * v);
+        f += extrapolated[j];
+      }
+      if (f > kMaxOutlierFraction) {
+        for (double& v : extrapolated) v *= kMaxOutlierFraction / f;
+      }
+      if (em_step(extrapolated, &p3) >= ll0) accepted = p3;
+    }
+    double moved = 0.0;
+    for (std::size_t j = 0; j < k_atoms; ++j)
+      moved = std::max(moved, std::abs(accepted[j] - mix->pi[j]));
+    mix->pi = accepted;
+    if (moved < kNearSideEmTolerance) break;
+  }
+}
+
+// Per class, the clean posterior on a z grid (kTableStep apart): log odds interpolated
+// linearly in z (the log odds is a smooth log-sum-exp of lines), so the per-observation cost
+// is one interpolation instead of K exponentials.
+struct PosteriorTable {
+  std::vector<double> log_odds;  // num_classes x (kTableBins + 1)
+  double outlier_posterior(std::size_t c, double z) const {
+    const double t = std::clamp((z - kTableLo) / kTableStep, 0.0, static_cast<double>(kTableBins));
+    const std::size_t i = std::min<std::size_t>(static_cast<std::size_t>(t), kTableBins - 1);
+    const double w = t - static_cast<double>(i);
+    const double* row = &log_odds[c * (kTableBins + 1)];
+    const double lo = row[i], hi = row[i + 1];
+    if (!std::isfinite(lo) || !std::isfinite(hi)) return posterior_from_log_odds(w < 0.5 ? lo : hi);
+    return posterior_from_log_odds(lo + w * (hi - lo));
+  }
+};
+
+PosteriorTable posterior_table(const NearSideMixture& mix, const std::vector<double>& sigma_c) {
+  PosteriorTable t;
+  t.log_odds.resize(sigma_c.size() * (kTableBins + 1));
+  for (std::size_t c = 0; c < sigma_c.size(); ++c) {
+    for (int i = 0; i <= kTableBins; ++i) {
+      const double z = kTableLo + kTableStep * i;
+      t.log_odds[c * (kTableBins + 1) + static_cast<std::size_t>(i)] =
+          mix.log_odds(z * sigma_c[c], sigma_c[c]);
+    }
+  }
+  return t;
+}
+
+// kMadToSd x the p-weighted median of |u| in one class: the clean core's SD (the clean
+// posterior times the mixture density is the core's density, so the weighted sample is the
+// core's, without the outliers that inflate a plain MAD).
+double weighted_mad_sd(std::vector<std::pair<double, double>>& abs_u_and_weight) {
+  if (abs_u_and_weight.empty()) return std::numeric_limits<double>::quiet_NaN();
+  std::sort(abs_u_and_weight.begin(), abs_u_and_weight.end());
+  double total = 0.0;
+  for (const auto& [v, w] : abs_u_and_weight) total += w;
+  if (!(total > 0.0)) return std::numeric_limits<double>::quiet_NaN();
+  double acc = 0.0;
+  for (const auto& [v, w] : abs_u_and_weight) {
+    acc += w;
+    if (acc >= 0.5 * total) return kMadToSd * v;
+  }
+  return kMadToSd * abs_u_and_weight.back().first;
 }
 
 // EM for the fraction eps of outlying groups (GroupedLsqOptions::frame_outliers) on the groups'
@@ -279,6 +405,7 @@ GroupedLsqResult solve_grouped_lsq(const GroupedLsqProblem& problem,
   std::vector<double> frame_q(static_cast<std::size_t>(num_groups), 0.0);  // P(outlying group)
   double frame_eps = kFrameEpsStart;
   NearSideMixture mix;
+  std::vector<double> clean_p(n, 1.0);  // P(clean | residual) of the near-side mixture
   Eigen::VectorXd w = Eigen::VectorXd::Ones(static_cast<Eigen::Index>(n));
   Eigen::VectorXd x = Eigen::VectorXd::Zero(p);
   Eigen::MatrixXd info(p, p);
@@ -369,6 +496,7 @@ GroupedLsqResult solve_grouped_lsq(const GroupedLsqProblem& problem,
       group_var[static_cast<std::size_t>(g)] = a > 0.0 ? 1.0 / a : 0.0;
     }
     std::vector<std::vector<double>> u_by_class(num_classes);
+    std::vector<std::vector<std::pair<double, double>>> weighted_by_class(num_classes);
     std::vector<double> u(n);
     for (std::size_t i = 0; i < n; ++i) {
       const std::size_t g = static_cast<std::size_t>(group_of[i]);
@@ -377,10 +505,18 @@ GroupedLsqResult solve_grouped_lsq(const GroupedLsqProblem& problem,
       const double h = grouped ? std::min(0.95, gamma[g] * w[i] / (s * s)) : 0.0;
       u[i] = (e[i] - offset[g]) / std::sqrt(1.0 - h);
       u_by_class[static_cast<std::size_t>(class_of[i])].push_back(std::abs(u[i]));
+      if (options.near_side_outliers && iter > 1) {
+        weighted_by_class[static_cast<std::size_t>(class_of[i])].emplace_back(std::abs(u[i]),
+                                                                              clean_p[i]);
+      }
     }
     for (std::size_t c = 0; c < num_classes; ++c) {
-      if (!u_by_class[c].empty())
+      const double core = weighted_mad_sd(weighted_by_class[c]);
+      if (std::isfinite(core)) {
+        sigma_c[c] = std::max(1e-9, core);
+      } else if (!u_by_class[c].empty()) {
         sigma_c[c] = std::max(1e-9, kMadToSd * median_in_place(u_by_class[c]));
+      }
     }
     if (grouped) {
       // Moment estimate of the group variance from the weighted group means (robust: median of
@@ -401,12 +537,19 @@ GroupedLsqResult solve_grouped_lsq(const GroupedLsqProblem& problem,
       frame_eps =
           frame_outlier_em(group_mean, group_var, members, sigma_g2, kappa2, frame_eps, &frame_q);
     }
-    if (options.near_side_outliers) near_side_em(u, class_of, sigma_c, &mix);
+    PosteriorTable table;
+    if (options.near_side_outliers) {
+      near_side_em(u, class_of, sigma_c, &mix);
+      table = posterior_table(mix, sigma_c);
+    }
     for (std::size_t i = 0; i < n; ++i) {
-      const double s = sigma_c[static_cast<std::size_t>(class_of[i])];
-      const double z = std::abs(u[i]) / s;
-      w[i] = z <= options.huber_k ? 1.0 : options.huber_k / z;
-      if (options.near_side_outliers) w[i] *= 1.0 - mix.outlier_posterior(u[i], s);
+      const std::size_t c = static_cast<std::size_t>(class_of[i]);
+      const double z = u[i] / sigma_c[c];
+      w[i] = std::abs(z) <= options.huber_k ? 1.0 : options.huber_k / std::abs(z);
+      if (options.near_side_outliers) {
+        clean_p[i] = 1.0 - table.outlier_posterior(c, z);
+        w[i] *= clean_p[i];
+      }
     }
     if (iter >= 4 && max_step < options.tolerance) {
       result.status = LsqStatus::kConverged;
@@ -417,8 +560,8 @@ GroupedLsqResult solve_grouped_lsq(const GroupedLsqProblem& problem,
   result.sigma_group_m = std::sqrt(sigma_g2);
   result.sigma_class_m = sigma_c;
   if (options.near_side_outliers) {
-    result.outlier_fraction = mix.f;
-    result.outlier_mean_m = mix.lambda_m;
+    result.outlier_fraction = mix.f();
+    result.outlier_mean_m = mix.mean_m();
   }
   if (frame_robust) {
     result.frame_outlier_fraction = frame_eps;

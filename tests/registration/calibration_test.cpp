@@ -20,12 +20,15 @@ struct Synthetic {
 // Flash-like: frames of 36 pixels sharing a jitter; pixel noise by intensity class; partials that
 // vary from frame to frame (terrain slope) and within a frame (roughness); outliers skewed to
 // shorter ranges (negative residuals), as the GNC LIDAR's.
+// The outliers' displacement is Gamma(shape, mean outlier_mean_m / shape): shape 1 is an
+// exponential, shape 2 has its mode away from zero (the hard simulator's).
 Synthetic make_flash_like(std::uint64_t seed, int frames, double jitter_sd_m,
-                          double outlier_fraction, double jitter_dof = 0.0) {
+                          double outlier_fraction, double jitter_dof = 0.0,
+                          double outlier_shape = 1.0, double outlier_mean_m = 3.0) {
   std::mt19937_64 rng(seed);
   std::normal_distribution<double> gauss(0.0, 1.0);
   std::uniform_real_distribution<double> uni(0.0, 1.0);
-  std::exponential_distribution<double> expo(1.0 / 3.0);
+  std::gamma_distribution<double> expo(outlier_shape, outlier_mean_m / outlier_shape);
   const double class_sd[3] = {0.3, 0.6, 1.5};
   Synthetic s;
   s.truth = Eigen::Vector3d(0.42, 2.0e-4, -1.5e-4);  // bias m, dx rad, dy rad
@@ -116,10 +119,47 @@ TEST(GroupedLsq, NearSideMixtureRemovesTheOneSidedOutliersPullOnTheBias) {
   for (int k = 1; k < 3; ++k) {
     EXPECT_LT(std::abs(mixed.x[k] - s.truth[k]), 4.0 * std::sqrt(mixed.covariance(k, k)));
   }
-  // The fitted component is the injected one.
-  EXPECT_NEAR(mixed.outlier_fraction, 0.06, 0.01);
-  EXPECT_NEAR(mixed.outlier_mean_m, 3.0, 0.4);
+  // The fitted component carries the injected mean displacement per pixel, f x mean = 0.18 m
+  // (the smallest displacements are not told from the core, so f alone is lower than 6 %).
+  EXPECT_NEAR(mixed.outlier_fraction * mixed.outlier_mean_m, 0.06 * 3.0, 0.018);
+  EXPECT_GT(mixed.outlier_fraction, 0.03);
+  EXPECT_LT(mixed.outlier_fraction, 0.07);
   EXPECT_TRUE(std::isnan(huber.outlier_fraction));
+}
+
+// The near-side component's shape is not assumed: none, exponential, gamma with a mode away from
+// zero, and a noisy class of 1.5 m; over 8 seeds each the bias error stays within 3 sigma and
+// its RMS(error / sigma) near 1 (the displacement distribution is a free grid shared in metres
+// by the classes).
+TEST(GroupedLsq, NearSideMixtureIsUnbiasedWhateverTheOutliersShape) {
+  struct Case {
+    const char* name;
+    double fraction, shape, mean_m;
+  };
+  const Case cases[] = {{"none", 0.0, 1.0, 1.0},
+                        {"exponential 1.5 m", 0.04, 1.0, 1.5},
+                        {"gamma(2) 2 m", 0.04, 2.0, 2.0},
+                        {"gamma(4) 3 m", 0.05, 4.0, 3.0}};
+  GroupedLsqOptions options;
+  options.near_side_outliers = true;
+  for (const Case& c : cases) {
+    double sum_z2 = 0.0, max_z = 0.0;
+    const int seeds = 8;
+    for (int seed = 0; seed < seeds; ++seed) {
+      const Synthetic s = make_flash_like(300 + static_cast<std::uint64_t>(seed), 400, 0.3,
+                                          c.fraction, 0.0, c.shape, c.mean_m);
+      const GroupedLsqResult r = solve_grouped_lsq(s.problem, options);
+      ASSERT_TRUE(r.status == LsqStatus::kConverged || r.status == LsqStatus::kMaxIterations)
+          << r.message;
+      const double z = (r.x[0] - s.truth[0]) / std::sqrt(r.covariance(0, 0));
+      sum_z2 += z * z;
+      max_z = std::max(max_z, std::abs(z));
+    }
+    const double rms = std::sqrt(sum_z2 / seeds);
+    std::cout << c.name << ": bias RMS(error / sigma) " << rms << ", max " << max_z << "\n";
+    EXPECT_LT(max_z, 3.0) << c.name;
+    EXPECT_LT(rms, 1.5) << c.name;
+  }
 }
 
 TEST(GroupedLsq, NearSideMixtureLeavesCleanDataAlone) {
@@ -169,7 +209,9 @@ TEST(GroupedLsq, FrameWideOffsetsMoveTheEstimatesByLessThanTheirSigma) {
         const double sigma = sigma_of(ref, k);
         worst_shift = std::max(worst_shift, std::abs(res.x[k] - ref.x[k]) / sigma);
         worst_ratio = std::max(worst_ratio, std::abs(sigma_of(res, k) / sigma - 1.0));
-        EXPECT_LT(std::abs(res.x[k] - ref.x[k]), 0.3 * sigma)
+        // Half a sigma (the requirement is one): the near-side component is re-fitted on pixels
+        // that moved with their frames, and its free shape follows them a little.
+        EXPECT_LT(std::abs(res.x[k] - ref.x[k]), 0.5 * sigma)
             << "seed " << seed << ", " << c.count << " x " << c.offset_m << " m, parameter " << k;
         EXPECT_LT(std::abs(res.x[k] - s.truth[k]), 4.0 * sigma_of(res, k));
         EXPECT_NEAR(sigma_of(res, k), sigma, 0.1 * sigma)
