@@ -169,9 +169,11 @@ struct HardConditions {
   // independent between scans, plus within the scan a linear drift through the offset (zero
   // mean over the scan; its end value N(0, (drift_fraction sigma)^2)) and white jitter per
   // sample (SD jitter_fraction sigma). Both average out over a scan's frames, so the offset is
-  // what a boresight estimate inherits.
+  // what a boresight estimate inherits. The drift is 0 by default: the format says constant
+  // over a scan, and a drift within an OLA scan enters the fitted correction's rate, which the
+  // anchor's covariance (built on the format's model) does not carry.
   double attitude_sigma_min_urad = 10.0, attitude_sigma_max_urad = 50.0;
-  double attitude_drift_fraction = 0.3;
+  double attitude_drift_fraction = 0.0;
   double attitude_jitter_fraction = 0.2;
   // Momentum desaturations: a velocity step of the OD error within some GNC periods.
   double desat_probability = 0.5;

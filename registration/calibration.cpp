@@ -240,21 +240,21 @@ PosteriorTable posterior_table(const NearSideMixture& mix, const std::vector<dou
   return t;
 }
 
-// kMadToSd x the p-weighted median of |u| in one class: the clean core's SD (the clean
-// posterior times the mixture density is the core's density, so the weighted sample is the
-// core's, without the outliers that inflate a plain MAD).
-double weighted_mad_sd(std::vector<std::pair<double, double>>& abs_u_and_weight) {
-  if (abs_u_and_weight.empty()) return std::numeric_limits<double>::quiet_NaN();
-  std::sort(abs_u_and_weight.begin(), abs_u_and_weight.end());
-  double total = 0.0;
-  for (const auto& [v, w] : abs_u_and_weight) total += w;
-  if (!(total > 0.0)) return std::numeric_limits<double>::quiet_NaN();
-  double acc = 0.0;
-  for (const auto& [v, w] : abs_u_and_weight) {
-    acc += w;
-    if (acc >= 0.5 * total) return kMadToSd * v;
+// The SD of the clean core from the far side (see the reweighting loop): the upper quartile q of
+// the residuals u (reordered in place) and the near-side fraction f give s = q / z with
+// Phi(z) = 1 - 1 / (4 (1 - f)); z by Newton's method from the normal's quartile.
+double far_side_sd(std::vector<double>& u, double f) {
+  const std::size_t k = (3 * u.size()) / 4;
+  std::nth_element(u.begin(), u.begin() + static_cast<std::ptrdiff_t>(k), u.end());
+  const double q = u[k];
+  const double p = 1.0 - 0.25 / (1.0 - std::min(f, kMaxOutlierFraction));
+  double z = 0.6744897501960817;  // Phi^-1(3/4)
+  for (int step = 0; step < 8; ++step) {
+    const double cdf = 0.5 * std::erfc(-z / std::sqrt(2.0));
+    const double pdf = std::exp(-0.5 * z * z) / std::sqrt(2.0 * M_PI);
+    z -= (cdf - p) / pdf;
   }
-  return kMadToSd * abs_u_and_weight.back().first;
+  return q > 0.0 && z > 0.0 ? q / z : std::numeric_limits<double>::quiet_NaN();
 }
 
 // EM for the fraction eps of outlying groups (GroupedLsqOptions::frame_outliers) on the groups'
@@ -405,7 +405,6 @@ GroupedLsqResult solve_grouped_lsq(const GroupedLsqProblem& problem,
   std::vector<double> frame_q(static_cast<std::size_t>(num_groups), 0.0);  // P(outlying group)
   double frame_eps = kFrameEpsStart;
   NearSideMixture mix;
-  std::vector<double> clean_p(n, 1.0);  // P(clean | residual) of the near-side mixture
   Eigen::VectorXd w = Eigen::VectorXd::Ones(static_cast<Eigen::Index>(n));
   Eigen::VectorXd x = Eigen::VectorXd::Zero(p);
   Eigen::MatrixXd info(p, p);
@@ -496,7 +495,14 @@ GroupedLsqResult solve_grouped_lsq(const GroupedLsqProblem& problem,
       group_var[static_cast<std::size_t>(g)] = a > 0.0 ? 1.0 / a : 0.0;
     }
     std::vector<std::vector<double>> u_by_class(num_classes);
-    std::vector<std::vector<std::pair<double, double>>> weighted_by_class(num_classes);
+    // With the near-side component, each class's SD is read from its far side, where the
+    // near-side outliers do not reach: the upper quartile q of the class's residuals satisfies
+    // (1 - f) (1 - Phi(q / s)) = 1/4, so s = q / Phi^-1(1 - 1 / (4 (1 - f))). An order statistic
+    // of a fixed set moves continuously with the residuals (a median of the u > 0 subset jumps as
+    // points cross zero and kept the passes cycling), and the core's width cannot be traded for
+    // atoms near zero (a clean-posterior-weighted scale let the core shrink and the component
+    // grow on leave-one-out refits, inflating the jackknife tenfold).
+    std::vector<std::vector<double>> signed_by_class(num_classes);
     std::vector<double> u(n);
     for (std::size_t i = 0; i < n; ++i) {
       const std::size_t g = static_cast<std::size_t>(group_of[i]);
@@ -505,18 +511,16 @@ GroupedLsqResult solve_grouped_lsq(const GroupedLsqProblem& problem,
       const double h = grouped ? std::min(0.95, gamma[g] * w[i] / (s * s)) : 0.0;
       u[i] = (e[i] - offset[g]) / std::sqrt(1.0 - h);
       u_by_class[static_cast<std::size_t>(class_of[i])].push_back(std::abs(u[i]));
-      if (options.near_side_outliers && iter > 1) {
-        weighted_by_class[static_cast<std::size_t>(class_of[i])].emplace_back(std::abs(u[i]),
-                                                                              clean_p[i]);
-      }
+      if (options.near_side_outliers)
+        signed_by_class[static_cast<std::size_t>(class_of[i])].push_back(u[i]);
     }
     for (std::size_t c = 0; c < num_classes; ++c) {
-      const double core = weighted_mad_sd(weighted_by_class[c]);
-      if (std::isfinite(core)) {
-        sigma_c[c] = std::max(1e-9, core);
-      } else if (!u_by_class[c].empty()) {
-        sigma_c[c] = std::max(1e-9, kMadToSd * median_in_place(u_by_class[c]));
-      }
+      if (u_by_class[c].empty()) continue;
+      const double far = options.near_side_outliers && iter > 1
+                             ? far_side_sd(signed_by_class[c], mix.f())
+                             : std::numeric_limits<double>::quiet_NaN();
+      sigma_c[c] =
+          std::max(1e-9, std::isfinite(far) ? far : kMadToSd * median_in_place(u_by_class[c]));
     }
     if (grouped) {
       // Moment estimate of the group variance from the weighted group means (robust: median of
@@ -547,8 +551,7 @@ GroupedLsqResult solve_grouped_lsq(const GroupedLsqProblem& problem,
       const double z = u[i] / sigma_c[c];
       w[i] = std::abs(z) <= options.huber_k ? 1.0 : options.huber_k / std::abs(z);
       if (options.near_side_outliers) {
-        clean_p[i] = 1.0 - table.outlier_posterior(c, z);
-        w[i] *= clean_p[i];
+        w[i] *= 1.0 - table.outlier_posterior(c, z);
       }
     }
     if (iter >= 4 && max_step < options.tolerance) {

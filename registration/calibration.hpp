@@ -30,12 +30,16 @@ struct GroupedLsqOptions {
                             ///< the outliers skewed above the surface)
   /// Model the outliers on the near side (negative residuals: returns short of the surface,
   /// docs/formats.md section 8's "outliers skewed above the surface") as a mixture component: e = n
-  /// - X with probability f, X >= 0 exponential of mean lambda, both fitted by EM on the
-  /// standardised residuals, and weight each observation by its posterior probability of being
-  /// clean (times the Huber weight). Why: Huber weights only bound a one-sided outlier's pull, and
+  /// - X with probability f, X >= 0 a displacement of unknown shape (a grid of atoms one smallest
+  /// class SD apart, weights fitted by EM: the nonparametric maximum likelihood), shared in metres
+  /// by every noise class, and weight each observation by its posterior probability of being
+  /// clean (times the Huber weight); the class SDs are then those of the clean core (the
+  /// clean-posterior-weighted MAD). Why: Huber weights only bound a one-sided outlier's pull, and
   /// 3 % of near-side outliers at 1.5 m pulled a flash bias by -1.5 to -2 cm (6-8 sigma on
   /// orbital-b); with the clean posterior the estimating equation is unbiased when the mixture fits
-  /// (E[(1 - p) e] = (1 - f) E_clean[e] = 0). false: Huber alone (the OLA trajectory fit).
+  /// (E[(1 - p) e] = (1 - f) E_clean[e] = 0), and a free shape fits whatever the returns do (an
+  /// exponential fitted to gamma-shaped displacements biased a hard campaign by +4 cm). false:
+  /// Huber alone (the OLA trajectory fit).
   bool near_side_outliers = false;
   bool estimate_group_variance = true;  ///< false: sigma_group = 0 (independent observations)
   /// Frame-robust group term (docs/statistics.md): the group-common offset j_g is
@@ -62,8 +66,9 @@ struct GroupedLsqResult {
   Eigen::MatrixXd covariance;         ///< p x p formal covariance (GLS with the fitted noise model)
   double sigma_group_m = 0.0;         ///< estimated SD of the group-common offset
   std::vector<double> sigma_class_m;  ///< estimated SD of e per noise class
-  /// With near_side_outliers: the fitted outlier fraction f and mean displacement lambda (m,
-  /// toward the instrument); NaN otherwise.
+  /// With near_side_outliers: the fitted outlier fraction f and the mean displacement of the
+  /// fitted component (m, toward the instrument); NaN otherwise. Displacements well under the
+  /// core's SD are not told from the core, so f counts the resolvable ones.
   double outlier_fraction = std::numeric_limits<double>::quiet_NaN();
   double outlier_mean_m = std::numeric_limits<double>::quiet_NaN();
   /// With frame_outliers (and groups): the fitted fraction eps of outlying groups, the groups

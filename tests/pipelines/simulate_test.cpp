@@ -672,6 +672,33 @@ TEST_F(SimulateHard, WrittenAttitudeDiffersFromTheTruthByTheStatedSigma) {
     EXPECT_GT(rms[a], sigma / 3.0) << "axis " << a;
     EXPECT_LT(rms[a], 3.0 * sigma) << "axis " << a;
   }
+  // Constant over a scan, as the format says: the written error's mean over each scan's span is
+  // the scan's recorded offset, up to the white jitter's share (4 SDs of a mean of n samples)
+  // and the drift's (zero over the span, up to its sampling at 1 s).
+  const json& att = tj()["attitude_error"];
+  const double jitter = att["jitter_sd_urad"].get<double>();
+  const double drift = att["drift_sd_urad"].get<double>();
+  std::set<std::string> offsets_seen;
+  for (const auto& [id, st] : tj()["scans"].items()) {
+    const double t0 = st["t_begin_tdb_s"].get<double>(), t1 = st["t_end_tdb_s"].get<double>();
+    Eigen::Vector3d sum = Eigen::Vector3d::Zero();
+    int n = 0;
+    for (const auto& s : written) {
+      if (s.t_tdb_s < t0 || s.t_tdb_s > t1) continue;
+      const Eigen::AngleAxisd aa(truth_att.R_N_from_S(s.t_tdb_s).transpose() *
+                                 lidar::rotation_from_wxyz(s.q_wxyz));
+      sum += aa.angle() * aa.axis() * 1e6;
+      ++n;
+    }
+    ASSERT_GT(n, 10) << id;
+    const auto offset = att["scan_offset_urad"][id].get<std::vector<double>>();
+    for (int a = 0; a < 3; ++a) {
+      EXPECT_NEAR(sum[a] / n, offset[a], 4.0 * jitter / std::sqrt(n) + 0.05 * drift)
+          << id << " axis " << a;
+    }
+    offsets_seen.insert(id);
+  }
+  EXPECT_EQ(offsets_seen.size(), att["scan_offset_urad"].size());
   // The campaign file states it.
   std::ifstream in(summary_->campaign_path);
   const std::string text((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());

@@ -7,7 +7,9 @@
 #include <tbb/global_control.h>
 
 #include <cmath>
+#include <limits>
 #include <random>
+#include <stdexcept>
 
 namespace xcal::registration {
 namespace {
@@ -104,6 +106,47 @@ TEST(RemoveOutliers, FarRuleIsEuclideanToTheNearestTargetPoint) {
   EXPECT_EQ(result.status[1], ShotStatus::kOutlier5m);
   EXPECT_EQ(result.status[2], ShotStatus::kOutlier5m);
   EXPECT_EQ(result.num_statistical, 0u);
+}
+
+TEST(RemoveOutliers, PerPointGatesReplaceTheFixedOne) {
+  // The same 7 m point is far under a 5 m gate and kept under a 10 m one; sizes must match.
+  const PlaneTarget target(make_tile(5.0));
+  const Vec3 p = target.points_A()[1234] + Vec3(0.0, 0.0, 7.0);
+  OutlierOptions options;
+  options.statistical = false;
+  const OutlierResult r = remove_outliers({p, p}, target, options, {5.0, 10.0});
+  EXPECT_EQ(r.status[0], ShotStatus::kOutlier5m);
+  EXPECT_EQ(r.status[1], ShotStatus::kValid);
+  EXPECT_THROW(remove_outliers({p, p}, target, options, {5.0}), std::invalid_argument);
+  EXPECT_THROW(remove_outliers({p}, target, options, {0.0}), std::invalid_argument);
+}
+
+TEST(NoiseScaledGates, WidenToFiveClassSdsAndNeverNarrowerThanTheBase) {
+  // Class 0: SD 0.3 m (5 SDs = 1.5 m: the 5 m base holds); class 1: SD 3 m (gate 15 m, the MAD
+  // SD's sampling error about 1 % at 20000 residuals); both about a common offset of 0.4 m
+  // (the gates are about the median, not zero); a NaN residual gets the base.
+  std::mt19937 rng(11);
+  std::normal_distribution<double> gauss(0.0, 1.0);
+  std::vector<double> residual;
+  std::vector<int> cls;
+  for (int i = 0; i < 40000; ++i) {
+    const int c = i % 2;
+    residual.push_back(0.4 + (c == 0 ? 0.3 : 3.0) * gauss(rng));
+    cls.push_back(c);
+  }
+  residual.push_back(std::numeric_limits<double>::quiet_NaN());
+  cls.push_back(1);
+  const std::vector<double> gates = noise_scaled_gates(residual, cls);
+  ASSERT_EQ(gates.size(), residual.size());
+  EXPECT_EQ(gates[0], 5.0);
+  EXPECT_NEAR(gates[1], 15.0, 0.05 * 15.0);
+  EXPECT_EQ(gates.back(), 5.0);
+  NoiseScaledGateOptions bad;
+  bad.sigma_multiple = 0.0;
+  bad.base_m = -1.0;
+  EXPECT_EQ(bad.validate().size(), 2u);
+  EXPECT_THROW(noise_scaled_gates(residual, cls, bad), std::invalid_argument);
+  EXPECT_THROW(noise_scaled_gates({1.0}, {0, 1}), std::invalid_argument);
 }
 
 TEST(RemoveOutliers, NonFinitePointsAreCountedAsBadValues) {
