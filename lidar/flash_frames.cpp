@@ -492,6 +492,28 @@ void write_flash_frames(const std::string& path, const FlashFrames& frames, int 
   }
 }
 
+FlashFrames frames_subset(const FlashFrames& f, std::size_t first, std::size_t last) {
+  if (first > last || last > f.num_frames()) {
+    throw std::out_of_range("frames_subset: frames " + std::to_string(first) + ".." +
+                            std::to_string(last) + " of " + std::to_string(f.num_frames()));
+  }
+  FlashFrames s;
+  s.instrument = f.instrument;
+  s.height = f.height;
+  s.width = f.width;
+  const std::size_t ppf = f.pixels_per_frame();
+  auto cut = [&](auto& to, const auto& from, std::size_t per) {
+    to.assign(from.begin() + first * per, from.begin() + last * per);
+  };
+  cut(s.t_emit_tdb_s, f.t_emit_tdb_s, 1);
+  cut(s.range_m, f.range_m, ppf);
+  cut(s.intensity_dn, f.intensity_dn, ppf);
+  cut(s.window_origin_px, f.window_origin_px, 1);
+  cut(s.gain, f.gain, 1);
+  cut(s.doe_mode, f.doe_mode, 1);
+  return s;
+}
+
 FlashFrames merge_flash_frames(std::vector<FlashFrames> parts,
                                const std::vector<std::string>& paths) {
   if (parts.size() != paths.size() || parts.empty()) {

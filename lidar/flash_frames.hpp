@@ -52,6 +52,10 @@ FlashFrames read_flash_frames(const std::string& path);
 /// outside 0..9; std::runtime_error when HDF5 cannot write.
 void write_flash_frames(const std::string& path, const FlashFrames& frames, int deflate_level = 4);
 
+/// Frames first .. last - 1 of `frames` (first <= last <= num_frames(), else
+/// std::out_of_range), every per-frame and per-pixel array cut alike: a part of a scan.
+FlashFrames frames_subset(const FlashFrames& frames, std::size_t first, std::size_t last);
+
 /// One scan's frames from several files (`frames = [...]`), merged in epoch order: the parts
 /// sorted by their first epoch and concatenated. parts[k] was read from paths[k]. Throws
 /// InputError naming the file for parts that name different instruments ("attribute

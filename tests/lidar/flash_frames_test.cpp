@@ -204,27 +204,11 @@ TEST(FlashFrames, RoundTripIsIdenticalWithAndWithoutCompression) {
   EXPECT_FALSE(fs::exists(dir.file("frames_4.h5") + ".tmp-" + std::to_string(::getpid())));
 }
 
-// Frames k0 .. k1 - 1 of `f`.
-FlashFrames slice(const FlashFrames& f, std::size_t k0, std::size_t k1) {
-  FlashFrames s;
-  s.instrument = f.instrument;
-  s.height = f.height;
-  s.width = f.width;
-  const std::size_t ppf = f.pixels_per_frame();
-  s.t_emit_tdb_s.assign(f.t_emit_tdb_s.begin() + k0, f.t_emit_tdb_s.begin() + k1);
-  s.range_m.assign(f.range_m.begin() + k0 * ppf, f.range_m.begin() + k1 * ppf);
-  s.intensity_dn.assign(f.intensity_dn.begin() + k0 * ppf, f.intensity_dn.begin() + k1 * ppf);
-  s.window_origin_px.assign(f.window_origin_px.begin() + k0, f.window_origin_px.begin() + k1);
-  s.gain.assign(f.gain.begin() + k0, f.gain.begin() + k1);
-  s.doe_mode.assign(f.doe_mode.begin() + k0, f.doe_mode.begin() + k1);
-  return s;
-}
-
 TEST(FlashFrames, FilesOfOneScanMergeInEpochOrderWhateverTheirListOrder) {
   TempDir dir;
   const FlashFrames whole = make_frames(30, 32, 32, 21);
-  const std::vector<FlashFrames> parts = {slice(whole, 20, 30), slice(whole, 0, 8),
-                                          slice(whole, 8, 20)};
+  const std::vector<FlashFrames> parts = {frames_subset(whole, 20, 30), frames_subset(whole, 0, 8),
+                                          frames_subset(whole, 8, 20)};
   std::vector<FlashFrames> read;
   std::vector<std::string> paths;
   for (std::size_t k = 0; k < parts.size(); ++k) {
@@ -239,17 +223,17 @@ TEST(FlashFrames, MergeRefusesOverlapAndOtherInstrumentsAndSaysMixedSizesAreUnsu
   const FlashFrames whole = make_frames(20, 32, 32, 22);
   const std::vector<std::string> paths = {"a.h5", "b.h5"};
   try {
-    merge_flash_frames({slice(whole, 0, 12), slice(whole, 11, 20)}, paths);
+    merge_flash_frames({frames_subset(whole, 0, 12), frames_subset(whole, 11, 20)}, paths);
     FAIL() << "overlap accepted";
   } catch (const InputError& e) {
     EXPECT_EQ(e.path(), "b.h5");
     EXPECT_EQ(e.where(), "dataset /t_emit_tdb_s");
     EXPECT_NE(std::string(e.what()).find("overlaps in time with a.h5"), std::string::npos);
   }
-  FlashFrames other = slice(whole, 10, 20);
+  FlashFrames other = frames_subset(whole, 10, 20);
   other.instrument = "GNC-2";
   try {
-    merge_flash_frames({slice(whole, 0, 10), other}, paths);
+    merge_flash_frames({frames_subset(whole, 0, 10), other}, paths);
     FAIL() << "two instruments accepted";
   } catch (const InputError& e) {
     EXPECT_EQ(e.path(), "b.h5");
@@ -257,7 +241,8 @@ TEST(FlashFrames, MergeRefusesOverlapAndOtherInstrumentsAndSaysMixedSizesAreUnsu
   }
   FlashFrames full = make_frames(3, 64, 64, 23);
   for (double& t : full.t_emit_tdb_s) t += 100.0;
-  EXPECT_THROW(merge_flash_frames({slice(whole, 0, 10), full}, paths), UnsupportedInput);
+  EXPECT_THROW(merge_flash_frames({frames_subset(whole, 0, 10), full}, paths), UnsupportedInput);
+  EXPECT_THROW(frames_subset(whole, 5, 21), std::out_of_range);
 }
 
 TEST(FlashFrames, RoundTripGivesIdenticalShots) {

@@ -24,6 +24,7 @@
 #include "lidar/flash_frames.hpp"
 #include "lidar/frames.hpp"
 #include "lidar/spice/kernel_set.hpp"
+#include "tests/pipelines/shell_command.hpp"
 
 namespace {
 
@@ -35,21 +36,10 @@ std::string xcal_exe() {
   return env ? env : std::string(XCAL_BINARY_DIR) + "/pipelines/xcal";
 }
 
-struct Command {
-  int status = -1;
-  std::string output;  // stdout and stderr
-};
+using xcal::pipelines::testing::Command;
 
 Command run(const std::string& args) {
-  Command c;
-  const std::string cmd = "'" + xcal_exe() + "' " + args + " 2>&1";
-  FILE* pipe = ::popen(cmd.c_str(), "r");
-  if (!pipe) return c;
-  char buf[4096];
-  while (std::fgets(buf, sizeof buf, pipe)) c.output += buf;
-  const int rc = ::pclose(pipe);
-  c.status = WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
-  return c;
+  return xcal::pipelines::testing::shell("'" + xcal_exe() + "' " + args);
 }
 
 json read_json(const std::string& path) {
@@ -397,20 +387,11 @@ TEST_F(QuickCampaign, FramesInSeveralFilesAndALimbCrossingScan) {
   const fs::path h5 = dir / "campaign/lidar/gnc1_1.h5";
   ASSERT_TRUE(fs::exists(h5));
   const xcal::lidar::FlashFrames f = xcal::lidar::read_flash_frames(h5.string());
-  const std::size_t cut = f.num_frames() / 3, ppf = f.pixels_per_frame();
-  auto part = [&](std::size_t k0, std::size_t k1) {
-    xcal::lidar::FlashFrames p = f;
-    p.t_emit_tdb_s.assign(f.t_emit_tdb_s.begin() + k0, f.t_emit_tdb_s.begin() + k1);
-    p.range_m.assign(f.range_m.begin() + k0 * ppf, f.range_m.begin() + k1 * ppf);
-    p.intensity_dn.assign(f.intensity_dn.begin() + k0 * ppf, f.intensity_dn.begin() + k1 * ppf);
-    p.window_origin_px.assign(f.window_origin_px.begin() + k0, f.window_origin_px.begin() + k1);
-    p.gain.assign(f.gain.begin() + k0, f.gain.begin() + k1);
-    p.doe_mode.assign(f.doe_mode.begin() + k0, f.doe_mode.begin() + k1);
-    return p;
-  };
-  xcal::lidar::write_flash_frames((dir / "campaign/lidar/gnc1_1_a.h5").string(), part(0, cut));
+  const std::size_t cut = f.num_frames() / 3;
+  xcal::lidar::write_flash_frames((dir / "campaign/lidar/gnc1_1_a.h5").string(),
+                                  xcal::lidar::frames_subset(f, 0, cut));
   xcal::lidar::write_flash_frames((dir / "campaign/lidar/gnc1_1_b.h5").string(),
-                                  part(cut, f.num_frames()));
+                                  xcal::lidar::frames_subset(f, cut, f.num_frames()));
   std::string text;
   {
     std::ifstream in(dir / "campaign/campaign.toml");
@@ -482,15 +463,10 @@ TEST_F(QuickCampaign, ReportHtmlRendersHeadlessWithEveryFigure) {
   if (!fs::exists("/usr/bin/chromium")) GTEST_SKIP() << "no /usr/bin/chromium to render with";
   if (std::system("/usr/bin/python3 -c 'import matplotlib' >/dev/null 2>&1") != 0)
     GTEST_SKIP() << "no Debian matplotlib: report.html has no figures to check";
-  const std::string cmd = "'" + std::string(XCAL_SOURCE_DIR) + "/scripts/check_report.sh' '" +
-                          (root_ / "out").string() + "' 2>&1";
-  FILE* pipe = ::popen(cmd.c_str(), "r");
-  ASSERT_NE(pipe, nullptr);
-  std::string output;
-  char buf[4096];
-  while (std::fgets(buf, sizeof buf, pipe)) output += buf;
-  const int rc = ::pclose(pipe);
-  EXPECT_TRUE(WIFEXITED(rc) && WEXITSTATUS(rc) == 0) << output;
+  const Command c = xcal::pipelines::testing::shell(
+      "'" + std::string(XCAL_SOURCE_DIR) + "/scripts/check_report.sh' '" +
+      (root_ / "out").string() + "'");
+  EXPECT_EQ(c.status, 0) << c.output;
   EXPECT_GT(fs::file_size(root_ / "out/report_screenshot.png"), 10000u);
 }
 

@@ -15,25 +15,14 @@
 #include <string>
 #include <vector>
 
+#include "tests/pipelines/shell_command.hpp"
+
 namespace {
 
 namespace fs = std::filesystem;
 
-struct Command {
-  int status = -1;
-  std::string output;
-};
-
-Command shell(const std::string& cmd) {
-  Command c;
-  FILE* pipe = ::popen((cmd + " 2>&1").c_str(), "r");
-  if (!pipe) return c;
-  char buf[4096];
-  while (std::fgets(buf, sizeof buf, pipe)) c.output += buf;
-  const int rc = ::pclose(pipe);
-  c.status = WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
-  return c;
-}
+using xcal::pipelines::testing::Command;
+using xcal::pipelines::testing::shell;
 
 std::vector<std::map<std::string, std::string>> read_csv(const fs::path& path) {
   std::ifstream in(path);
