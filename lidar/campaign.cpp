@@ -893,9 +893,17 @@ std::string relative_path(const std::string& path, const fs::path& folder) {
   return toml_string(rel.empty() ? p.generic_string() : rel.generic_string());
 }
 
-// ifov_mrad such that ifov_mrad / 1000 gives back ifov_rad exactly (the reader's division).
+// ifov_mrad such that ifov_mrad / 1000 gives back ifov_rad exactly (the reader's division): the
+// one with the fewest digits (0.818, not 0.8180000000000001 = 0.818e-3 * 1000), else the nearest
+// double that does.
 double ifov_mrad_for(double ifov_rad) {
   const double guess = ifov_rad * 1000.0;
+  for (int digits = 1; digits <= 17; ++digits) {
+    char buffer[40];
+    std::snprintf(buffer, sizeof buffer, "%.*g", digits, guess);
+    const double shortest = std::strtod(buffer, nullptr);
+    if (shortest / 1000.0 == ifov_rad) return shortest;
+  }
   double candidate = guess;
   for (int step = 0; step < 8; ++step) {
     if (candidate / 1000.0 == ifov_rad) return candidate;

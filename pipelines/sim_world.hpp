@@ -135,7 +135,7 @@ struct InstrumentSettings {
   Eigen::Vector3d gnc2_lever_arm_m = Eigen::Vector3d(0.50, -0.80, 1.20);
   int array_px = 128;
   double principal_point_px = 63.5;
-  double ifov_rad = 0.818e-3;
+  double ifov_rad = 0.818 / 1000.0;  ///< as the reader forms it from ifov_mrad = 0.818
   double intensity_threshold_dn = 500.0;
   double clock_b_min = 0.5e-7, clock_b_max = 2.0e-7;  ///< |b|, random sign
   double clock_c_max_s = 1e-3;                        ///< c uniform in +-this
