@@ -28,6 +28,7 @@ set(XCAL_DTM_TESTS
     dtm/terrain_test.cpp
     dtm/voxel_dtm_test.cpp)
 set(XCAL_REGISTRATION_TESTS
+    registration/calibration_icp_test.cpp
     registration/calibration_test.cpp
     registration/icp_test.cpp
     registration/outliers_test.cpp

@@ -1,0 +1,102 @@
+// The calibration ICP (docs/registration.md, "Calibration ICP"): a robust L1 point-to-plane
+// registration of a flash scan's pixels to the terrain whose unknowns are the instrument's own,
+// the range bias and the boresight (dx, dy), instead of a rigid transform of the cloud. Every
+// iteration re-projects every pixel with the point-cloud projection model at the current
+// parameters (eqs. 10-11, lidar::project_ranges), pairs each point with the nearest plane of a
+// VoxelPlaneMap, and solves the IRLS L1 point-to-plane problem in the three parameters. A second
+// estimate beside the line-of-sight GLS (registration/flash_calibration.hpp) from the same pixels.
+#pragma once
+
+#include <Eigen/Core>
+#include <cstddef>
+#include <limits>
+#include <string>
+#include <vector>
+
+#include "lidar/measurement_model.hpp"
+#include "lidar/world.hpp"
+#include "registration/voxel_plane_map.hpp"
+
+namespace xcal::registration {
+
+struct CalibrationIcpOptions {
+  double weight_floor_m = 0.02;  ///< L1 weight 1 / max(|r|, floor); > 0
+  /// No pair beyond this distance from the plane's centroid; the cut used is the smaller of
+  /// this and the map's cell (the 27 cells hold every centroid within one cell: the search is
+  /// then exact and the cut symmetric about the surface). Also cuts near-side returns metres
+  /// short of the surface. > 0.
+  double max_correspondence_m = 3.0;
+  int max_iterations = 20;     ///< re-projections and correspondence searches; >= 1
+  int reweighting_passes = 8;  ///< IRLS solves per search (pairs and Jacobian fixed); >= 1
+  /// Converged when one iteration changes each parameter by less than its tolerance or by less
+  /// than step_sigma_fraction of its current formal sigma, whichever is larger (0.1 mm and
+  /// 0.1 urad: a hundredth of a flash scan's sigmas). The fraction ends the limit cycle of a
+  /// direction the terrain barely sees (on a level plane the angles swing by ~0.03 sigma per
+  /// iteration as pixels change planes). > 0.
+  double bias_tol_m = 1e-4;
+  double boresight_tol_rad = 1e-7;
+  double step_sigma_fraction = 0.05;
+  std::size_t min_correspondences = 50;  ///< fewer pairs: kTooFewPoints; >= 3
+  /// Finite-difference steps of the projection's partials (the projection is linear in the bias
+  /// and, over these steps, in the boresight to ~1e-4 relative; the rounding of A-frame points
+  /// is ~1e-13 m). > 0.
+  double bias_step_m = 0.1;
+  double boresight_step_rad = 1e-4;
+  /// Below this relative information (smallest over largest eigenvalue of the 3x3 normal matrix
+  /// in [m, m, m] units: angles times the mean range) the problem is kDegenerate. In (0, 1).
+  double degenerate_ratio = 1e-8;
+  std::vector<std::string> validate() const;
+};
+
+/// The pixels: emission epoch, line of sight (L frame, nominal mounting) and observed range
+/// (jump frames already corrected or left out by the caller); equal sizes.
+struct CalibrationIcpRows {
+  std::vector<double> t_tdb_s;
+  std::vector<Eigen::Vector3d> los_L;
+  std::vector<double> range_m;
+};
+
+enum class CalibrationIcpStatus { kConverged, kMaxIterations, kTooFewPoints, kDegenerate };
+/// "converged", "max_iterations", "too_few_points", "degenerate".
+const char* calibration_icp_status_name(CalibrationIcpStatus status);
+
+struct CalibrationIcpResult {
+  CalibrationIcpStatus status = CalibrationIcpStatus::kTooFewPoints;
+  std::string message;  ///< why it stopped, pairs, residual scale, the estimate in words
+  /// Totals (a priori included), as lidar::InstrumentGeometry holds them.
+  double range_bias_m = std::numeric_limits<double>::quiet_NaN();
+  Eigen::Vector2d boresight_rad =
+      Eigen::Vector2d::Constant(std::numeric_limits<double>::quiet_NaN());
+  /// Formal covariance of (bias m, dx rad, dy rad): the L1 sandwich A^-1 B A^-1 with the robust
+  /// residual scale (docs/registration.md); the sigmas are its diagonal's roots.
+  Eigen::Matrix3d covariance = Eigen::Matrix3d::Constant(std::numeric_limits<double>::quiet_NaN());
+  double range_bias_sigma_m = std::numeric_limits<double>::quiet_NaN();
+  Eigen::Vector2d boresight_sigma_rad =
+      Eigen::Vector2d::Constant(std::numeric_limits<double>::quiet_NaN());
+  int iterations = 0;                   ///< projections + searches done
+  std::size_t num_correspondences = 0;  ///< pairs at the final parameters
+  std::size_t num_projected = 0;        ///< rows projected (valid) at the final parameters
+  double residual_scale_m = std::numeric_limits<double>::quiet_NaN();  ///< 1.4826 MAD
+  double median_abs_point_to_plane_m = std::numeric_limits<double>::quiet_NaN();
+  /// Per row at the final parameters: the projected point (NaN when not projected) and its
+  /// signed point-to-plane distance (NaN without a pair).
+  std::vector<Eigen::Vector3d> points_A;
+  std::vector<double> point_to_plane_m;
+
+  bool ok() const {
+    return status == CalibrationIcpStatus::kConverged ||
+           status == CalibrationIcpStatus::kMaxIterations;
+  }
+};
+
+/// Estimates the range bias and boresight of `apriori` (the starting point; its clock model and
+/// mounting are held) from the rows against the target. Deterministic for any number of TBB
+/// threads. Bad data never throws (read status); throws std::invalid_argument when the options
+/// are invalid or the rows' sizes differ.
+CalibrationIcpResult calibration_icp(const lidar::World& world,
+                                     const lidar::InstrumentGeometry& apriori,
+                                     const lidar::ModelOptions& model,
+                                     const CalibrationIcpRows& rows, const VoxelPlaneMap& target,
+                                     const CalibrationIcpOptions& options = {});
+
+}  // namespace xcal::registration
