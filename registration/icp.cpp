@@ -220,6 +220,14 @@ std::vector<std::string> IcpOptions::validate() const {
     errors.push_back(
         fmt::format("min_correspondences = {}: must be >= 6 (6 unknowns)", min_correspondences));
   }
+  if (!(prior_sigma_translation_m >= 0.0) || !std::isfinite(prior_sigma_translation_m)) {
+    errors.push_back(fmt::format("prior_sigma_translation_m = {}: must be >= 0 (0: no prior)",
+                                 prior_sigma_translation_m));
+  }
+  if (!(prior_sigma_rotation_rad >= 0.0) || !std::isfinite(prior_sigma_rotation_rad)) {
+    errors.push_back(fmt::format("prior_sigma_rotation_rad = {}: must be >= 0 (0: no prior)",
+                                 prior_sigma_rotation_rad));
+  }
   if (!(weak_ratio > 0.0 && weak_ratio < 1.0)) {
     errors.push_back(fmt::format("weak_ratio = {}: must be in (0, 1)", weak_ratio));
   }
@@ -499,6 +507,34 @@ IcpResult align(const std::vector<Eigen::Vector3d>& scan_points_A, const PlaneTa
     return total;
   };
 
+  // The prior's information in the scaled unknowns [dt; L w] (zero where there is no prior).
+  Vector6d prior_info = Vector6d::Zero();
+  if (options.prior_sigma_translation_m > 0.0) {
+    prior_info.head<3>().setConstant(
+        1.0 / (options.prior_sigma_translation_m * options.prior_sigma_translation_m));
+  }
+  if (options.prior_sigma_rotation_rad > 0.0) {
+    const double s_scaled = L * options.prior_sigma_rotation_rad;
+    prior_info.tail<3>().setConstant(1.0 / (s_scaled * s_scaled));
+  }
+  const bool with_prior = prior_info.maxCoeff() > 0.0;
+  // The data's information at the current pairs (the sandwich A B^-1 A, scaled unknowns).
+  auto data_information = [&](const RobustFunction& f) {
+    const Partial sums = accumulate(f, true);
+    const Matrix6d info = sums.H * pseudo_inverse(sums.B, 1e-12) * sums.H;
+    return Matrix6d(0.5 * (info + info.transpose()));
+  };
+  // The state's departure from the initial guess in the scaled unknowns (the prior's residual).
+  const Eigen::Matrix3d R0 = R;
+  const Eigen::Vector3d m0 = m;
+  auto departure = [&]() {
+    Vector6d d;
+    d.head<3>() = m - m0;
+    const Eigen::AngleAxisd aa(R * R0.transpose());
+    d.tail<3>() = L * aa.angle() * aa.axis();
+    return d;
+  };
+
   bool converged = false;
   bool too_few = false;
   for (int iteration = 0; iteration < options.max_iterations; ++iteration) {
@@ -508,11 +544,26 @@ IcpResult align(const std::vector<Eigen::Vector3d>& scan_points_A, const PlaneTa
       too_few = true;
       break;
     }
+    // The prior enters the IRLS system in the system's own units: the IRLS matrix is the data
+    // information times k = tr(H) / tr(information) (for L1, about (pi/2) s^2 E[w]).
+    double k_prior = 0.0;
+    if (with_prior) {
+      const RobustFunction f = residuals().first;
+      const double tr_info = data_information(f).trace();
+      const double tr_h = accumulate(f, false).H.trace();
+      k_prior = tr_info > 0.0 ? tr_h / tr_info : 0.0;
+    }
     Eigen::Vector3d step_t = Eigen::Vector3d::Zero();
     double step_w = 0.0;
     for (int pass = 0; pass < options.reweighting_passes; ++pass) {
       const RobustFunction f = residuals().first;
-      const Partial total = accumulate(f, false);
+      Partial total = accumulate(f, false);
+      // MAP with the Gaussian prior about the initial guess: a direction the data see less
+      // well than the prior stays within the prior instead of wandering on a biased pull.
+      if (with_prior) {
+        total.H += k_prior * Matrix6d(prior_info.asDiagonal());
+        total.g += k_prior * prior_info.cwiseProduct(departure());
+      }
       // Solve H x = -g on the observable subspace only: an unobservable direction (a flat
       // plane's in-plane translation) stays at the initial guess instead of drifting.
       Eigen::SelfAdjointEigenSolver<Matrix6d> eig(total.H);
@@ -573,11 +624,13 @@ IcpResult align(const std::vector<Eigen::Vector3d>& scan_points_A, const PlaneTa
 
   // Sandwich covariance of an M-estimator in the scaled unknowns:
   // C = A^-1 B A^-1, A = sum psi'(r) J J^T, B = sum psi(r)^2 J J^T; information = A B^-1 A.
-  const Partial sums = accumulate(f, true);
-  const Matrix6d info_scaled = sums.H * pseudo_inverse(sums.B, 1e-12) * sums.H;
-  Eigen::SelfAdjointEigenSolver<Matrix6d> eig(0.5 * (info_scaled + info_scaled.transpose()));
+  const Matrix6d info_scaled = data_information(f);
+  Eigen::SelfAdjointEigenSolver<Matrix6d> eig(info_scaled);
   const double max_ev = eig.eigenvalues().maxCoeff();
-  const Matrix6d cov_scaled = pseudo_inverse(info_scaled, options.degenerate_ratio);
+  // With a prior: the posterior covariance (data and prior information).
+  const Matrix6d cov_scaled =
+      with_prior ? pseudo_inverse(info_scaled + Matrix6d(prior_info.asDiagonal()), 1e-15)
+                 : pseudo_inverse(info_scaled, options.degenerate_ratio);
   Vector6d unscale;  // x = S^-1 x_scaled with S = diag(1, 1, 1, L, L, L)
   unscale << 1.0, 1.0, 1.0, 1.0 / L, 1.0 / L, 1.0 / L;
   result.covariance = unscale.asDiagonal() * cov_scaled * unscale.asDiagonal();
@@ -588,19 +641,24 @@ IcpResult align(const std::vector<Eigen::Vector3d>& scan_points_A, const PlaneTa
   std::vector<std::string> weak_words;
   for (int e = 0; e < 6 && max_ev > 0.0; ++e) {  // eigenvalues ascending: weakest first
     const double ratio = eig.eigenvalues()(e) / max_ev;
-    if (ratio >= options.weak_ratio) break;
     const Vector6d v_scaled = eig.eigenvectors().col(e);
+    const bool is_held =
+        with_prior && eig.eigenvalues()(e) < v_scaled.dot(prior_info.asDiagonal() * v_scaled);
+    if (ratio >= options.weak_ratio && !is_held) continue;
     // Sign convention: the largest component positive, so that reports read the same.
     Eigen::Index largest = 0;
     v_scaled.cwiseAbs().maxCoeff(&largest);
     const Vector6d v_s = v_scaled(largest) < 0.0 ? Vector6d(-v_scaled) : v_scaled;
     result.weak_directions.push_back((unscale.asDiagonal() * v_s).normalized());
     result.weak_ratios.push_back(std::max(ratio, 0.0));
-    if (ratio < options.degenerate_ratio) degenerate = true;
-    weak_words.push_back(
-        fmt::format("{} {} (relative information {:.1e})", describe_direction(v_s),
-                    ratio < options.degenerate_ratio ? "unobservable" : "weakly constrained",
-                    std::max(ratio, 0.0)));
+    result.weak_held.push_back(is_held);
+    // Below the prior, a direction is held whatever its ratio: not a degenerate fit.
+    if (ratio < options.degenerate_ratio && !is_held) degenerate = true;
+    weak_words.push_back(fmt::format(
+        "{} {} (relative information {:.1e})", describe_direction(v_s),
+        is_held ? "held at the prior (the data see it less well)"
+                : (ratio < options.degenerate_ratio ? "unobservable" : "weakly constrained"),
+        std::max(ratio, 0.0)));
   }
 
   const std::string summary = fmt::format(

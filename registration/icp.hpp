@@ -102,6 +102,13 @@ struct IcpOptions {
   /// Below this relative information a direction is unobservable: the solve leaves it at the
   /// initial guess and the result terminates kDegenerate. In (0, weak_ratio].
   double degenerate_ratio = 1e-6;
+  /// A-priori sigmas of the transform about the initial guess (0: no prior). With a prior the
+  /// solve is the MAP one (the prior's information added to the IRLS system in its units), a
+  /// direction whose data information is below the prior's along it (the data cannot see it
+  /// better than it was known) is held near the initial guess and listed in weak_directions as
+  /// "held at the prior", and the covariance is the posterior's. >= 0.
+  double prior_sigma_translation_m = 0.0;
+  double prior_sigma_rotation_rad = 0.0;
   /// One message per broken rule, e.g. "weight_floor_m = -1: must be > 0".
   std::vector<std::string> validate() const;
 };
@@ -127,6 +134,9 @@ struct IcpResult {
   /// of the largest eigenvalue, weakest first; also named in words in `message`.
   std::vector<Vector6d> weak_directions;
   std::vector<double> weak_ratios;  ///< relative information of each weak direction
+  /// Per weak direction: true when the data see it less well than the prior
+  /// (IcpOptions::prior_sigma_*), which then holds it near the initial guess.
+  std::vector<bool> weak_held;
   Termination termination = Termination::kMaxIterations;
   std::string message;                       ///< Why it stopped, in words a user can act on.
   int iterations = 0;                        ///< correspondence searches done

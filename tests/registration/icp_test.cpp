@@ -86,6 +86,17 @@ struct RoughTerrain {
   }
 };
 
+/// A cylinder of radius radius_m with its axis along x, its top at the tile's origin.
+struct CylinderTerrain {
+  double radius_m = 15.0;
+  Vec3 point_A(double x, double y) const {
+    return kTileOrigin_A + Vec3(x, y, std::sqrt(radius_m * radius_m - y * y) - radius_m);
+  }
+  Vec3 normal_A(double, double y) const {
+    return Vec3(0.0, y, std::sqrt(radius_m * radius_m - y * y)).normalized();
+  }
+};
+
 struct FlatTerrain {
   Vec3 point_A(double x, double y) const { return kTileOrigin_A + Vec3(x, y, 0.0); }
   Vec3 normal_A(double, double) const { return Vec3::UnitZ(); }
@@ -412,6 +423,65 @@ TEST(Icp, StripOverLinearTerrainReportsAlongStripTranslationAsWeak) {
   EXPECT_GT(fraction_in_weak_span(result, axis6(0)), 0.999) << result.message;
   EXPECT_NE(result.message.find("translation along (1.00,0.00,0.00)"), std::string::npos)
       << result.message;
+}
+
+TEST(Icp, NarrowNoisyStripOnACylinderHoldsTheAlongAxisDirectionsAtThePrior) {
+  // A 40 m x 3 m strip along a 15 m cylinder's axis with 0.5 m noise: translation along the
+  // axis is unobservable, the roll about it has a 0.9 m lever arm (data sigma ~0.5 deg), the
+  // other tilts see only the 0-6 deg slopes. With a prior of 1 m (a flash cloud's range bias is
+  // not known better) and 10 mdeg the data see the height better than the prior, and the
+  // along-axis translation, every rotation and their mixtures with the across translation
+  // less well.
+  const CylinderTerrain cylinder;
+  const PlaneTarget target(make_tile(cylinder, 25.0, 6.0));
+  const Scan scan = make_scan(cylinder, 8000, 20.0, 1.5, 0.5, 0.0, 21);
+  const Eigen::Isometry3d T_true = make_offset(Vec3(0.03, -0.02, 0.3), Vec3(1e-4, 0.0, 0.0));
+  const std::vector<Vec3> points = transform(T_true.inverse(), scan.noisy_A);
+  IcpOptions options;
+  options.prior_sigma_translation_m = 1.0;
+  options.prior_sigma_rotation_rad = 10.0e-3 * M_PI / 180.0;
+  const IcpResult result = align(points, target, Eigen::Isometry3d::Identity(), options);
+  EXPECT_EQ(result.termination, Termination::kConverged) << result.message;
+  EXPECT_GT(fraction_in_weak_span(result, axis6(0)), 0.999) << result.message;  // along x
+  EXPECT_GT(fraction_in_weak_span(result, axis6(3)), 0.999) << result.message;  // about x
+  ASSERT_EQ(result.weak_held.size(), result.weak_directions.size());
+  for (bool held : result.weak_held) EXPECT_TRUE(held) << result.message;
+  EXPECT_NE(result.message.find("held at the prior"), std::string::npos) << result.message;
+  // Held: the rotation stays within the prior of the initial guess (the truth's 6 mdeg roll
+  // is not seen), far under 50 mdeg; the unobservable translation does not move at all.
+  const Eigen::AngleAxisd aa(result.T_target_from_scan.linear());
+  EXPECT_LT(aa.angle(), 2.0 * options.prior_sigma_rotation_rad) << result.message;
+  const Vec3 c = centroid(points);
+  EXPECT_LT(std::abs((result.T_target_from_scan * c - c).x()), 1e-6) << result.message;
+  // The height is seen: recovered within 3 sigma, its sigma the data's; the sigmas of the
+  // unobservable directions are the prior's.
+  const Vector6d error = pose_error(result.T_target_from_scan, T_true, c);
+  const double sigma_z = std::sqrt(result.covariance(2, 2));
+  EXPECT_LT(std::abs(error(2)), 3.0 * sigma_z) << result.message;
+  EXPECT_LT(sigma_z, 0.02) << result.message;
+  EXPECT_NEAR(std::sqrt(result.covariance(0, 0)), 1.0, 1e-6) << result.message;
+  EXPECT_NEAR(std::sqrt(result.covariance(3, 3)) / options.prior_sigma_rotation_rad, 1.0, 0.01)
+      << result.message;
+}
+
+TEST(Icp, APriorHoldsNothingTheDataSeeWell) {
+  const RoughTerrain terrain(71);
+  const PlaneTarget target(make_tile(terrain, 20.0, 20.0));
+  const Scan scan = make_scan(terrain, 20000, 16.0, 16.0, 0.3, 0.0, 14);
+  const Eigen::Isometry3d T_true = make_offset(Vec3(0.2, 0.1, -0.3), Vec3(1e-3, 1e-3, -2e-3));
+  const std::vector<Vec3> points = transform(T_true.inverse(), scan.noisy_A);
+  IcpOptions with_prior;
+  with_prior.prior_sigma_translation_m = 1.0;
+  with_prior.prior_sigma_rotation_rad = 0.1;
+  const IcpResult a = align(points, target, Eigen::Isometry3d::Identity(), with_prior);
+  const IcpResult b = align(points, target, Eigen::Isometry3d::Identity());
+  EXPECT_TRUE(a.weak_directions.empty()) << a.message;
+  // The wide prior moves the answer by a small fraction of its sigma.
+  const Vec3 c = centroid(points);
+  const Vector6d d = pose_error(a.T_target_from_scan, b.T_target_from_scan, c);
+  for (int k = 0; k < 6; ++k) {
+    EXPECT_LT(std::abs(d(k)), 0.1 * std::sqrt(b.covariance(k, k))) << k << ": " << a.message;
+  }
 }
 
 TEST(Icp, ResultIsBitwiseIdenticalWithOneAndTwoThreads) {
