@@ -6,14 +6,17 @@
 #include <cmath>
 #include <filesystem>
 #include <limits>
+#include <optional>
 
 #include "lidar/flash_frames.hpp"
 #include "lidar/measurement_model.hpp"
 #include "lidar/telemetry.hpp"
 #include "pipelines/isolated_decode.hpp"
+#include "registration/calibration_icp.hpp"
 #include "registration/outliers.hpp"
 #include "registration/savitzky_golay.hpp"
 #include "registration/statistics.hpp"
+#include "registration/voxel_plane_map.hpp"
 
 namespace xcal::pipelines {
 
@@ -195,11 +198,12 @@ FlashPixels trace_pixels(const RunContext& ctx, const lidar::InstrumentConfig& i
   return px;
 }
 
-// Target (voxelised DTM + nearby OLA clouds), outliers (5 m from the terrain, statistical) and
-// the rigid ICP of the kept points (reported, not used). False when the target or the cloud is
-// too small.
+// Target (voxelised DTM + nearby OLA clouds, and its voxel plane map for the calibration ICP),
+// outliers (5 m from the terrain, statistical) and the rigid ICP of the kept points (reported,
+// not used). False when the target or the cloud is too small.
 bool register_cloud(const RunContext& ctx, const std::vector<OlaCloud>& ola_clouds, FlashPixels* px,
-                    FlashScanResult* r, std::size_t* target_voxels) {
+                    FlashScanResult* r, std::size_t* target_voxels,
+                    std::optional<registration::VoxelPlaneMap>* map) {
   const FlashScanSettings& settings = ctx.settings.flash;
   std::vector<const OlaCloud*> near;
   for (const auto& c : ola_clouds) {
@@ -214,6 +218,8 @@ bool register_cloud(const RunContext& ctx, const std::vector<OlaCloud>& ola_clou
                    {dominant_mesh(px->model), bounding_box(px->points_A, settings.target_margin_m),
                     settings.target_voxel_m, settings.target_samples_per_voxel},
                    near);
+  if (target.size() >= settings.min_target_voxels)
+    map->emplace(target, settings.calibration_icp_map);
   target_timer.stop();
   *target_voxels = target.size();
   if (target.size() < settings.min_target_voxels ||
@@ -241,10 +247,7 @@ bool register_cloud(const RunContext& ctx, const std::vector<OlaCloud>& ola_clou
   for (std::size_t i = 0; i < kept_points.size(); i += stride) icp_points.push_back(kept_points[i]);
   RegistrationCheck c;
   c.icp = registration::align(icp_points, plane, Eigen::Isometry3d::Identity(), settings.icp);
-  c.points_A.resize(kept_points.size());
-  for (std::size_t i = 0; i < kept_points.size(); ++i)
-    c.points_A[i] = c.icp.T_target_from_scan * kept_points[i];
-  c.point_to_plane_m = registration::point_to_plane_distances(c.points_A, plane);
+  // The figures' cloud is the calibration ICP's (set by check_with_icp).
   r->header.registration = std::move(c);
   return true;
 }
@@ -303,6 +306,76 @@ void add_shared_errors(const RunContext& ctx, const lidar::InstrumentConfig& ins
   const Eigen::Matrix3d cov_L = R_N_from_L.transpose() * cov_N * R_N_from_L;
   registration::add_shared_errors(cov_L, r->header.range.mean_m, attitude_sigma_rad(ctx),
                                   &r->calibration->fit);
+}
+
+// The GLS's statistical sigmas (bias m, dx rad, dy rad): max(formal, jackknife) per parameter.
+// The trajectory and attitude parts of its budget are shared by both estimates (the same
+// corrected world and pointing), so they do not enter their difference.
+Eigen::Vector3d gls_statistical_sigma(const registration::FlashCalibrationResult& fit) {
+  const registration::SigmaBudget& b = fit.sigma_budget;
+  return {std::max(b.formal.bias_m, b.jackknife.bias_m),
+          std::max(b.formal.dx_rad, b.jackknife.dx_rad),
+          std::max(b.formal.dy_rad, b.jackknife.dy_rad)};
+}
+
+// The calibration ICP of the kept pixels (jump frames left out) at the corrected trajectory,
+// its agreement with the GLS, and the figures' cloud at its parameters. A disagreement beyond
+// the threshold, or an ICP that does not converge, is a warning naming the scan.
+void check_with_icp(const RunContext& ctx, const lidar::InstrumentConfig& instrument,
+                    const lidar::World& world_c, const FlashData& d, const FlashPixels& px,
+                    const registration::VoxelPlaneMap& map, FlashScanResult* r,
+                    std::vector<std::string>* warnings) {
+  StageTimer timer(ctx, "calibration_icp");
+  const FlashScanSettings& settings = ctx.settings.flash;
+  const bool with_jumps = jumps_found(*r);
+  std::vector<std::size_t> use;
+  for (std::size_t k : px.kept) {
+    if (!(with_jumps && r->frame_rows.jump[d.shots.index[px.valid[k]]])) use.push_back(k);
+  }
+  const std::size_t stride =
+      std::max<std::size_t>(1, (use.size() + settings.max_calibration_icp_pixels - 1) /
+                                   settings.max_calibration_icp_pixels);
+  registration::CalibrationIcpRows rows;
+  for (std::size_t u = 0; u < use.size(); u += stride) {
+    const std::size_t k = use[u];
+    rows.t_tdb_s.push_back(px.t[k]);
+    rows.los_L.push_back(px.los[k]);
+    rows.range_m.push_back(px.rho_fit[k]);
+    rows.group.push_back(d.shots.index[px.valid[k]]);  // the frame: its jitter is shared
+  }
+  CalibrationIcpCheck c;
+  c.map_cell_across_m = map.cell_across_m();
+  c.map_cell_along_m = map.cell_along_m();
+  c.map_cells = map.num_cells();
+  c.map_samples = map.size();
+  c.threshold_sigmas = settings.icp_agreement_sigmas;
+  c.icp = registration::calibration_icp(world_c, lidar::instrument_geometry(instrument), ctx.model,
+                                        rows, map, settings.calibration_icp);
+  const registration::FlashCalibrationResult& fit = r->calibration->fit;
+  if (!c.icp.ok()) {
+    warnings->push_back(r->header.id + ": calibration ICP: " + c.icp.message);
+  } else if (fit.ok()) {
+    const Eigen::Vector3d icp(c.icp.range_bias_m, c.icp.boresight_rad.x(), c.icp.boresight_rad.y());
+    const Eigen::Vector3d gls(fit.range_bias_m, fit.boresight_rad.x(), fit.boresight_rad.y());
+    const Eigen::Vector3d icp_sigma(c.icp.range_bias_sigma_m, c.icp.boresight_sigma_rad.x(),
+                                    c.icp.boresight_sigma_rad.y());
+    c.difference = icp - gls;
+    c.combined_sigma = (icp_sigma.cwiseAbs2() + gls_statistical_sigma(fit).cwiseAbs2()).cwiseSqrt();
+    c.difference_sigmas = c.difference.cwiseQuotient(c.combined_sigma);
+    c.agrees = (c.difference_sigmas.cwiseAbs().array() <= c.threshold_sigmas).all();
+    if (!c.agrees) {
+      warnings->push_back(fmt::format(
+          "{}: the calibration ICP disagrees with the GLS beyond {} combined sigmas: bias {:+.1f}, "
+          "boresight dx {:+.1f}, dy {:+.1f} sigmas (ICP: {})",
+          r->header.id, c.threshold_sigmas, c.difference_sigmas(0), c.difference_sigmas(1),
+          c.difference_sigmas(2), c.icp.message));
+    }
+  }
+  if (r->header.registration) {
+    r->header.registration->points_A = c.icp.points_A;
+    r->header.registration->point_to_plane_m = c.icp.point_to_plane_m;
+  }
+  r->calibration_icp = std::move(c);
 }
 
 // pixels.csv's rows and the residual-vs-intensity and -range bins (post-fit pixel residuals:
@@ -395,13 +468,15 @@ FlashScanResult process_flash_scan(const RunContext& ctx, const lidar::ScanConfi
                                             px.valid.size(), d.shots.size()));
   }
   std::size_t target_voxels = 0;
-  if (!register_cloud(ctx, ola_clouds, &px, &r, &target_voxels)) {
+  std::optional<registration::VoxelPlaneMap> map;
+  if (!register_cloud(ctx, ola_clouds, &px, &r, &target_voxels, &map)) {
     return failed(std::move(r), fmt::format("degenerate: {} projected returns, {} DTM voxels "
                                             "under them",
                                             px.points_A.size(), target_voxels));
   }
   calibrate(ctx, instrument, world_c, d, bracket.scan_ids, &px, &r);
   add_shared_errors(ctx, instrument, bracket, &r);
+  check_with_icp(ctx, instrument, world_c, d, px, *map, &r, warnings);
   tabulate(settings, d, px, &r);
   const auto& fit = r.calibration->fit;
   r.header.requirement =

@@ -241,6 +241,47 @@ json flash_jumps_json(const std::optional<FlashJumps>& jumps) {
           {"message", d.message}};
 }
 
+// The calibration ICP beside the GLS (docs/formats.md, "registration" of flash scans).
+json calibration_icp_json(const CalibrationIcpCheck& c) {
+  const registration::CalibrationIcpResult& f = c.icp;
+  return {{"range_bias_m", json_number(f.range_bias_m)},
+          {"range_bias_sigma_m", json_number(f.range_bias_sigma_m)},
+          {"boresight_mdeg", vec2(f.boresight_rad * kRadToMdeg)},
+          {"boresight_sigma_mdeg", vec2(f.boresight_sigma_rad * kRadToMdeg)},
+          {"formal_sigma",
+           {{"range_bias_m", json_number(std::sqrt(f.covariance_formal(0, 0)))},
+            {"boresight_mdeg",
+             {json_number(std::sqrt(f.covariance_formal(1, 1)) * kRadToMdeg),
+              json_number(std::sqrt(f.covariance_formal(2, 2)) * kRadToMdeg)}}}},
+          {"iterations", f.iterations},
+          {"converged", f.status == registration::CalibrationIcpStatus::kConverged},
+          {"status", registration::calibration_icp_status_name(f.status)},
+          {"message", f.message},
+          {"num_pixels", f.points_A.size()},
+          {"num_correspondences", f.num_correspondences},
+          {"residual_scale_m", json_number(f.residual_scale_m)},
+          {"median_abs_point_to_plane_m", json_number(f.median_abs_point_to_plane_m)},
+          {"projections", f.num_projections},
+          {"map_cell_m", {c.map_cell_across_m, c.map_cell_along_m}},
+          {"map_cells", c.map_cells},
+          {"map_samples", c.map_samples}};
+}
+
+json agreement_json(const CalibrationIcpCheck& c) {
+  return {{"range_bias_difference_m", json_number(c.difference(0))},
+          {"boresight_difference_mdeg",
+           {json_number(c.difference(1) * kRadToMdeg), json_number(c.difference(2) * kRadToMdeg)}},
+          {"range_bias_combined_sigma_m", json_number(c.combined_sigma(0))},
+          {"boresight_combined_sigma_mdeg",
+           {json_number(c.combined_sigma(1) * kRadToMdeg),
+            json_number(c.combined_sigma(2) * kRadToMdeg)}},
+          {"range_bias_sigmas", json_number(c.difference_sigmas(0))},
+          {"boresight_sigmas",
+           {json_number(c.difference_sigmas(1)), json_number(c.difference_sigmas(2))}},
+          {"threshold_sigmas", c.threshold_sigmas},
+          {"agrees", c.agrees}};
+}
+
 }  // namespace
 
 json json_number(double v) { return std::isfinite(v) ? json(v) : json(nullptr); }
@@ -273,6 +314,10 @@ json scan_json(const FlashScanResult& r, const json& tables) {
   if (r.precision) j["precision"] = precision_json(*r.precision);
   j["calibration"] = flash_calibration_json(r.calibration);
   j["range_jumps"] = flash_jumps_json(r.jumps);
+  j["registration"]["calibration_icp"] =
+      r.calibration_icp ? calibration_icp_json(*r.calibration_icp) : json(nullptr);
+  j["registration"]["agreement"] =
+      r.calibration_icp ? agreement_json(*r.calibration_icp) : json(nullptr);
   if (r.calibration) {
     j["residuals_vs_intensity"] = bins_json(r.header.bins.intensity);
     j["residuals_vs_range"] = bins_json(r.header.bins.range);

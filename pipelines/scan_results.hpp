@@ -14,6 +14,7 @@
 #include <vector>
 
 #include "lidar/shots.hpp"
+#include "registration/calibration_icp.hpp"
 #include "registration/flash_calibration.hpp"
 #include "registration/icp.hpp"
 #include "registration/range_jumps.hpp"
@@ -40,10 +41,13 @@ struct RangeSpan {
   double mean_m = std::numeric_limits<double>::quiet_NaN();
 };
 
-/// The rigid ICP of a scan's cloud against the DTM (a check; reported, not used).
+/// The rigid ICP of a scan's cloud against the DTM (a check; reported, not used), and the cloud
+/// of the figures: for an OLA scan the cloud after the rigid ICP with its distances to the
+/// nearest target point's plane; for a flash scan the cloud after the calibration ICP (the
+/// pixels re-projected at its bias and boresight) with its distances to the voxel map's planes.
 struct RegistrationCheck {
   registration::IcpResult icp;
-  std::vector<Eigen::Vector3d> points_A;  ///< the registered cloud (after the ICP)
+  std::vector<Eigen::Vector3d> points_A;  ///< the registered cloud
   std::vector<double> point_to_plane_m;   ///< per point, NaN without a plane
 };
 
@@ -126,6 +130,25 @@ struct FlashCalibration {
   std::string trajectory_from;  ///< the bracketing OLA scans
 };
 
+/// The calibration ICP of a flash scan and its agreement with the GLS (docs/registration.md,
+/// "Agreement"): per parameter (bias m, dx rad, dy rad) the ICP's estimate minus the GLS's,
+/// the combined sigma sqrt(sigma_icp^2 + sigma_gls_statistical^2) and their ratio. NaN where
+/// either estimate is missing.
+struct CalibrationIcpCheck {
+  registration::CalibrationIcpResult icp;
+  double map_cell_across_m = 0.0;  ///< the voxel map's cells (across, along the view)
+  double map_cell_along_m = 0.0;
+  std::size_t map_cells = 0;    ///< occupied cells
+  std::size_t map_samples = 0;  ///< target samples (planes) in them
+  Eigen::Vector3d difference = Eigen::Vector3d::Constant(std::numeric_limits<double>::quiet_NaN());
+  Eigen::Vector3d combined_sigma =
+      Eigen::Vector3d::Constant(std::numeric_limits<double>::quiet_NaN());
+  Eigen::Vector3d difference_sigmas =
+      Eigen::Vector3d::Constant(std::numeric_limits<double>::quiet_NaN());
+  double threshold_sigmas = 3.0;
+  bool agrees = false;  ///< every |difference_sigmas| <= threshold_sigmas (false when NaN)
+};
+
 struct FlashScanResult {
   ScanHeader header;
   std::size_t n_frames = 0;
@@ -133,6 +156,7 @@ struct FlashScanResult {
   std::optional<registration::DetrendedPrecision> precision;
   std::optional<FlashJumps> jumps;
   std::optional<FlashCalibration> calibration;
+  std::optional<CalibrationIcpCheck> calibration_icp;
   FlashFrameRows frame_rows;
   FlashPixelRows pixel_rows;
 };

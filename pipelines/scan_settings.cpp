@@ -58,6 +58,10 @@ std::vector<std::string> FlashScanSettings::validate() const {
   require_positive(&e, "intensity_max_dn", intensity_max_dn);
   require_positive(&e, "range_bin_m", range_bin_m);
   append_prefixed(&e, "icp.", icp.validate());
+  require_at_least<std::size_t>(&e, "max_calibration_icp_pixels", max_calibration_icp_pixels, 1000);
+  append_prefixed(&e, "calibration_icp_map.", calibration_icp_map.validate());
+  append_prefixed(&e, "calibration_icp.", calibration_icp.validate());
+  require_positive(&e, "icp_agreement_sigmas", icp_agreement_sigmas);
   append_prefixed(&e, "jumps.", jumps.validate());
   append_prefixed(&e, "calibration.", calibration.validate());
   return e;

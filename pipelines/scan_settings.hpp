@@ -7,10 +7,12 @@
 #include <string>
 #include <vector>
 
+#include "registration/calibration_icp.hpp"
 #include "registration/flash_calibration.hpp"
 #include "registration/icp.hpp"
 #include "registration/range_jumps.hpp"
 #include "registration/trajectory_correction.hpp"
+#include "registration/voxel_plane_map.hpp"
 
 namespace xcal::pipelines {
 
@@ -62,13 +64,30 @@ struct FlashScanSettings {
   double target_cloud_window_s = 3600.0;
   std::size_t min_target_voxels = 100;  ///< smaller target, or fewer projected points: failed
   /// The rigid ICP of the strip (reported, not used): a narrow strip of metre-noise points is
-  /// weakly constrained about its axis and may creep along it; 30 searches bound the cost.
+  /// weakly constrained about its axis and may creep along it; 30 searches bound the cost. Its
+  /// prior (docs/registration.md) holds what the strip cannot see: 1 m of translation (the range
+  /// bias, a priori unknown to a metre, moves the cloud along the lines of sight) and 10 mdeg of
+  /// rotation (a flash boresight is known a priori to a few mdeg; a roll of the strip about its
+  /// axis, seen through a lever of a metre or two against metre noise, ended at 6-14 deg).
   std::size_t max_icp_points = 20000;
   registration::IcpOptions icp = [] {
     registration::IcpOptions o;
     o.max_iterations = 30;
+    o.prior_sigma_translation_m = 1.0;
+    o.prior_sigma_rotation_rad = 10.0e-3 * 3.14159265358979323846 / 180.0;
     return o;
   }();
+  /// The calibration ICP (docs/registration.md): range bias and boresight from the kept pixels
+  /// (detected jump frames left out: the ICP does not estimate the jump size) against the
+  /// target as a voxel plane map; a second estimate beside the GLS. It disagrees when a
+  /// parameter differs from the GLS's by more than icp_agreement_sigmas combined sigmas: a
+  /// warning naming the scan.
+  /// At most this many pixels (uniform decimation): each exact projection costs ~11 us a pixel,
+  /// and the frames' shared jitter, not the pixel count, bounds the bias's precision.
+  std::size_t max_calibration_icp_pixels = 30000;
+  registration::VoxelPlaneMapOptions calibration_icp_map;
+  registration::CalibrationIcpOptions calibration_icp;
+  double icp_agreement_sigmas = 3.0;
   double intensity_bin_dn = 100.0;  ///< residual-vs-intensity bins from 0 to intensity_max_dn
   double intensity_max_dn = 1500.0;
   double range_bin_m = 5.0;  ///< residual-vs-range bins

@@ -98,6 +98,8 @@ std::vector<std::string> CalibrationIcpOptions::validate() const {
   positive("boresight_tol_rad", boresight_tol_rad);
   positive("step_sigma_fraction", step_sigma_fraction);
   positive("bias_step_m", bias_step_m);
+  positive("reproject_bias_m", reproject_bias_m);
+  positive("reproject_rad", reproject_rad);
   positive("boresight_step_rad", boresight_step_rad);
   if (max_iterations < 1) {
     errors.push_back(fmt::format("max_iterations = {}: must be >= 1", max_iterations));
@@ -132,6 +134,24 @@ CalibrationIcpResult calibration_icp(const lidar::World& world,
         fmt::format("calibration_icp: {} epochs, {} lines of sight and {} ranges (must be equal)",
                     n, rows.los_L.size(), rows.range_m.size()));
   }
+  if (!rows.group.empty() && rows.group.size() != n) {
+    throw std::invalid_argument(
+        fmt::format("calibration_icp: {} rows but {} group ids (must be equal, or none)", n,
+                    rows.group.size()));
+  }
+  // Dense group indices (in the order of the sorted ids).
+  std::vector<std::uint32_t> group_index(rows.group.size());
+  std::size_t num_groups = 0;
+  if (!rows.group.empty()) {
+    std::vector<std::uint32_t> ids = rows.group;
+    std::sort(ids.begin(), ids.end());
+    ids.erase(std::unique(ids.begin(), ids.end()), ids.end());
+    num_groups = ids.size();
+    for (std::size_t i = 0; i < n; ++i) {
+      group_index[i] = static_cast<std::uint32_t>(
+          std::lower_bound(ids.begin(), ids.end(), rows.group[i]) - ids.begin());
+    }
+  }
   CalibrationIcpResult result;
   result.points_A.assign(n, Eigen::Vector3d::Constant(kNaN));
   result.point_to_plane_m.assign(n, kNaN);
@@ -150,7 +170,10 @@ CalibrationIcpResult calibration_icp(const lidar::World& world,
   const Eigen::Vector3d scale(1.0, range_scale_m, range_scale_m);
 
   Eigen::Vector3d theta(apriori.range_bias_m, apriori.boresight_rad.x(), apriori.boresight_rad.y());
-  std::vector<Eigen::Vector3d> points = project(world, apriori, model, rows, theta);
+  std::vector<Eigen::Vector3d> projected = project(world, apriori, model, rows, theta);
+  std::vector<Eigen::Vector3d> points = projected;
+  Eigen::Vector3d theta_projected = theta;
+  result.num_projections = 4;  // the start and the three partials
   // d point / d theta per row (columns bias, dx, dy), by forward differences at the start.
   std::vector<Eigen::Matrix3d> jacobian(n, Eigen::Matrix3d::Constant(kNaN));
   {
@@ -160,14 +183,16 @@ CalibrationIcpResult calibration_icp(const lidar::World& world,
       Eigen::Vector3d theta_k = theta;
       theta_k(k) += steps(k);
       const std::vector<Eigen::Vector3d> moved = project(world, apriori, model, rows, theta_k);
-      for (std::size_t i = 0; i < n; ++i) jacobian[i].col(k) = (moved[i] - points[i]) / steps(k);
+      for (std::size_t i = 0; i < n; ++i) {
+        jacobian[i].col(k) = (moved[i] - projected[i]) / steps(k);
+      }
     }
   }
 
-  // Every centroid within one cell of a point is in the 27 cells around it, so with the cut at
-  // most a cell the search is exact and the cut symmetric above and below the surface (a wider
-  // cut would keep points up to 2 cells on one side and 1 on the other: a biased median).
-  const double cut_m = std::min(options.max_correspondence_m, target.cell_m());
+  // Every sample within one cell along the view direction is in the 27 cells around a point,
+  // so with the cut at most that the cut is symmetric above and below the surface (a wider one
+  // would reach 2 cells on one side and 1 on the other: a biased median).
+  const double cut_m = std::min(options.max_correspondence_m, target.cell_along_m());
   const std::size_t num_chunks = (n + kChunk - 1) / kChunk;
   std::vector<std::uint32_t> pair(n, VoxelPlaneMap::kNoPlane);
   std::vector<double> r0(n, kNaN);    // n . (p - c) at the iteration's parameters
@@ -185,10 +210,8 @@ CalibrationIcpResult calibration_icp(const lidar::World& world,
         pair[i] = VoxelPlaneMap::kNoPlane;
         r0[i] = kNaN;
         if (!points[i].allFinite() || !jacobian[i].allFinite()) continue;
-        const VoxelPlaneMap::Match m = target.nearest(points[i]);
-        if (m.plane == VoxelPlaneMap::kNoPlane || m.distance_m > cut_m) {
-          continue;
-        }
+        const VoxelPlaneMap::Match m = target.under(points[i], cut_m);
+        if (m.plane == VoxelPlaneMap::kNoPlane) continue;
         const VoxelPlane& plane = target.planes()[m.plane];
         pair[i] = m.plane;
         r0[i] = plane.normal_A.dot(points[i] - plane.centroid_A);
@@ -243,7 +266,19 @@ CalibrationIcpResult calibration_icp(const lidar::World& world,
   bool degenerate = false;
   double min_relative_information = 1.0;
   for (int iteration = 0; iteration < options.max_iterations; ++iteration) {
-    if (iteration > 0) points = project(world, apriori, model, rows, theta);
+    // Exact re-projection once the parameters are far from the last one; in between the
+    // linearisation, whose neglected term rho |d theta|^2 / 2 is 0.08 mm at 0.5 mrad and 650 m.
+    const Eigen::Vector3d moved = theta - theta_projected;
+    if (std::abs(moved(0)) > options.reproject_bias_m ||
+        moved.tail<2>().cwiseAbs().maxCoeff() > options.reproject_rad) {
+      projected = project(world, apriori, model, rows, theta);
+      theta_projected = theta;
+      ++result.num_projections;
+    }
+    const Eigen::Vector3d offset = theta - theta_projected;
+    for_each_chunk(n, [&](std::size_t, std::size_t begin, std::size_t end) {
+      for (std::size_t i = begin; i < end; ++i) points[i] = projected[i] + jacobian[i] * offset;
+    });
     result.iterations = iteration + 1;
     result.num_correspondences = search();
     if (result.num_correspondences < options.min_correspondences) break;
@@ -279,8 +314,10 @@ CalibrationIcpResult calibration_icp(const lidar::World& world,
     }
   }
 
-  // The final state: points, pairs, residuals and the covariance at the final parameters.
+  // The final state: points, pairs, residuals and the covariance at the final parameters,
+  // exactly re-projected.
   points = project(world, apriori, model, rows, theta);
+  ++result.num_projections;
   result.num_correspondences = search();
   result.range_bias_m = theta(0);
   result.boresight_rad = theta.tail<2>();
@@ -307,9 +344,22 @@ CalibrationIcpResult calibration_icp(const lidar::World& world,
   result.residual_scale_m = s;
   const Normal3 sums = accumulate(Eigen::Vector3d::Zero(), true, s);
   const Eigen::Matrix3d A_inv = sums.H.inverse();
-  const Eigen::Matrix3d cov_scaled = A_inv * sums.B * A_inv;
   const Eigen::Matrix3d unscale = scale.cwiseInverse().asDiagonal();
-  result.covariance = unscale * cov_scaled * unscale;
+  result.covariance_formal = unscale * (A_inv * sums.B * A_inv) * unscale;
+  result.covariance = result.covariance_formal;
+  if (!rows.group.empty()) {
+    // Cluster-robust sandwich: B over the groups' summed scores, so that an error shared by a
+    // group's rows (a frame's range jitter) counts once per group, not once per row.
+    std::vector<Eigen::Vector3d> score(num_groups, Eigen::Vector3d::Zero());
+    for (std::size_t i = 0; i < n; ++i) {
+      if (pair[i] == VoxelPlaneMap::kNoPlane) continue;
+      const double psi = r0[i] / std::max(std::abs(r0[i]), options.weight_floor_m);
+      score[group_index[i]] += psi * a[i];
+    }
+    Eigen::Matrix3d B = Eigen::Matrix3d::Zero();
+    for (const Eigen::Vector3d& g : score) B += g * g.transpose();
+    result.covariance = unscale * (A_inv * B * A_inv) * unscale;
+  }
   result.range_bias_sigma_m = std::sqrt(result.covariance(0, 0));
   result.boresight_sigma_rad = {std::sqrt(result.covariance(1, 1)),
                                 std::sqrt(result.covariance(2, 2))};

@@ -9,6 +9,7 @@
 
 #include <Eigen/Core>
 #include <cstddef>
+#include <cstdint>
 #include <limits>
 #include <string>
 #include <vector>
@@ -21,11 +22,11 @@ namespace xcal::registration {
 
 struct CalibrationIcpOptions {
   double weight_floor_m = 0.02;  ///< L1 weight 1 / max(|r|, floor); > 0
-  /// No pair beyond this distance from the plane's centroid; the cut used is the smaller of
-  /// this and the map's cell (the 27 cells hold every centroid within one cell: the search is
-  /// then exact and the cut symmetric about the surface). Also cuts near-side returns metres
-  /// short of the surface. > 0.
-  double max_correspondence_m = 3.0;
+  /// No pair beyond this point-to-plane distance; the cut used is the smaller of this and the
+  /// map's cell along the view direction (the 27 cells hold every sample within one cell: the
+  /// cut is then symmetric about the surface). 2 m: 3 SD of a GNC pixel's noise; cuts the
+  /// near-side returns metres short of the surface. > 0.
+  double max_correspondence_m = 2.0;
   int max_iterations = 20;     ///< re-projections and correspondence searches; >= 1
   int reweighting_passes = 8;  ///< IRLS solves per search (pairs and Jacobian fixed); >= 1
   /// Converged when one iteration changes each parameter by less than its tolerance or by less
@@ -42,6 +43,13 @@ struct CalibrationIcpOptions {
   /// is ~1e-13 m). > 0.
   double bias_step_m = 0.1;
   double boresight_step_rad = 1e-4;
+  /// Between exact re-projections the points move by the partials (the projection is ~11 us a
+  /// pixel: re-projecting 50 000 pixels at each of 20 iterations cost 7 s a scan). A pixel is
+  /// re-projected when the parameters have moved this far from its last projection (the
+  /// linearisation then errs by rho |d theta|^2 / 2 <= 0.08 mm at 650 m), and always at the
+  /// end. > 0.
+  double reproject_bias_m = 1.0;
+  double reproject_rad = 5e-4;
   /// Below this relative information (smallest over largest eigenvalue of the 3x3 normal matrix
   /// in [m, m, m] units: angles times the mean range) the problem is kDegenerate. In (0, 1).
   double degenerate_ratio = 1e-8;
@@ -49,11 +57,14 @@ struct CalibrationIcpOptions {
 };
 
 /// The pixels: emission epoch, line of sight (L frame, nominal mounting) and observed range
-/// (jump frames already corrected or left out by the caller); equal sizes.
+/// (jump frames already corrected or left out by the caller); equal sizes. `group` (optional:
+/// empty, or one id per row) names rows that share an error, a flash frame's range jitter:
+/// the covariance is then the cluster-robust sandwich over the groups.
 struct CalibrationIcpRows {
   std::vector<double> t_tdb_s;
   std::vector<Eigen::Vector3d> los_L;
   std::vector<double> range_m;
+  std::vector<std::uint32_t> group;
 };
 
 enum class CalibrationIcpStatus { kConverged, kMaxIterations, kTooFewPoints, kDegenerate };
@@ -67,13 +78,18 @@ struct CalibrationIcpResult {
   double range_bias_m = std::numeric_limits<double>::quiet_NaN();
   Eigen::Vector2d boresight_rad =
       Eigen::Vector2d::Constant(std::numeric_limits<double>::quiet_NaN());
-  /// Formal covariance of (bias m, dx rad, dy rad): the L1 sandwich A^-1 B A^-1 with the robust
-  /// residual scale (docs/registration.md); the sigmas are its diagonal's roots.
+  /// Covariance of (bias m, dx rad, dy rad): the L1 sandwich A^-1 B A^-1 with the robust residual
+  /// scale (docs/registration.md), B summed over the rows' groups when they are given (else
+  /// equal to covariance_formal); the sigmas are its diagonal's roots.
   Eigen::Matrix3d covariance = Eigen::Matrix3d::Constant(std::numeric_limits<double>::quiet_NaN());
+  /// The same with every row independent (B summed over rows).
+  Eigen::Matrix3d covariance_formal =
+      Eigen::Matrix3d::Constant(std::numeric_limits<double>::quiet_NaN());
   double range_bias_sigma_m = std::numeric_limits<double>::quiet_NaN();
   Eigen::Vector2d boresight_sigma_rad =
       Eigen::Vector2d::Constant(std::numeric_limits<double>::quiet_NaN());
-  int iterations = 0;                   ///< projections + searches done
+  int iterations = 0;                   ///< correspondence searches (+ IRLS solves) done
+  int num_projections = 0;              ///< exact projections of every row (eqs. 10-11)
   std::size_t num_correspondences = 0;  ///< pairs at the final parameters
   std::size_t num_projected = 0;        ///< rows projected (valid) at the final parameters
   double residual_scale_m = std::numeric_limits<double>::quiet_NaN();  ///< 1.4826 MAD

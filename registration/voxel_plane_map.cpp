@@ -1,9 +1,11 @@
-// VoxelPlaneMap: per-cell sums in the target's order (deterministic), an open-addressing hash of
-// 64-bit cell keys (three 21-bit indices), and the 27-cell nearest-centroid query.
+// VoxelPlaneMap: samples binned in a frame whose third axis is the target's mean normal, cells
+// sorted by key (a counting layout: each cell's samples contiguous, in the target's order), an
+// open-addressing hash of the 64-bit cell keys (three 21-bit indices), and the 27-cell query.
 #include "registration/voxel_plane_map.hpp"
 
 #include <fmt/format.h>
 
+#include <algorithm>
 #include <cmath>
 #include <stdexcept>
 
@@ -15,7 +17,6 @@ constexpr int kKeyBits = 21;
 constexpr std::int64_t kIndexOffset = std::int64_t{1} << (kKeyBits - 1);
 constexpr std::int64_t kIndexMask = (std::int64_t{1} << kKeyBits) - 1;
 
-// The cell's indices, offset into 21 bits each; false outside the key range.
 bool pack(const Eigen::Matrix<std::int64_t, 3, 1>& cell, std::uint64_t* key) {
   std::uint64_t k = 0;
   for (int a = 0; a < 3; ++a) {
@@ -33,30 +34,32 @@ std::uint64_t hash(std::uint64_t key) { return key * 0x9E3779B97F4A7C15ULL; }
 
 std::vector<std::string> VoxelPlaneMapOptions::validate() const {
   std::vector<std::string> errors;
-  if (!(cell_m > 0.0) || !std::isfinite(cell_m)) {
-    errors.push_back(fmt::format("cell_m = {}: must be > 0 and finite", cell_m));
+  if (!(cell_across_m > 0.0) || !std::isfinite(cell_across_m)) {
+    errors.push_back(fmt::format("cell_across_m = {}: must be > 0 and finite", cell_across_m));
   }
-  if (min_points < 1) errors.push_back(fmt::format("min_points = {}: must be >= 1", min_points));
+  if (!(cell_along_m > 0.0) || !std::isfinite(cell_along_m)) {
+    errors.push_back(fmt::format("cell_along_m = {}: must be > 0 and finite", cell_along_m));
+  }
   return errors;
 }
 
 bool VoxelPlaneMap::cell_of(const Eigen::Vector3d& point_A,
                             Eigen::Matrix<std::int64_t, 3, 1>* cell) const {
-  const Eigen::Vector3d u = (point_A - origin_A_) / cell_m_;
+  const Eigen::Vector3d local = axes_.transpose() * (point_A - origin_A_);
+  const Eigen::Vector3d size(cell_across_m_, cell_across_m_, cell_along_m_);
   for (int a = 0; a < 3; ++a) {
-    if (!std::isfinite(u(a)) || std::abs(u(a)) >= static_cast<double>(kIndexOffset - 2)) {
-      return false;
-    }
-    (*cell)(a) = static_cast<std::int64_t>(std::floor(u(a)));
+    const double u = local(a) / size(a);
+    if (!std::isfinite(u) || std::abs(u) >= static_cast<double>(kIndexOffset - 2)) return false;
+    (*cell)(a) = static_cast<std::int64_t>(std::floor(u));
   }
   return true;
 }
 
 std::uint32_t VoxelPlaneMap::find(std::uint64_t key) const {
-  if (keys_.empty()) return kNoPlane;
+  if (slot_keys_.empty()) return kNoPlane;
   for (std::uint64_t slot = hash(key) & mask_;; slot = (slot + 1) & mask_) {
-    if (keys_[slot] == key) return slots_[slot];
-    if (keys_[slot] == kEmpty) return kNoPlane;
+    if (slot_keys_[slot] == key) return slot_cells_[slot];
+    if (slot_keys_[slot] == kEmpty) return kNoPlane;
   }
 }
 
@@ -71,89 +74,74 @@ VoxelPlaneMap::VoxelPlaneMap(const dtm::VoxelDtm& target, const VoxelPlaneMapOpt
     throw std::invalid_argument(fmt::format("VoxelPlaneMap: {} points but {} normals",
                                             target.points_A.size(), target.normals_A.size()));
   }
-  cell_m_ = options.cell_m;
-  num_target_points_ = target.points_A.size();
   const std::size_t n = target.points_A.size();
+  if (n >= kNoPlane) {
+    throw std::invalid_argument(
+        fmt::format("VoxelPlaneMap: {} samples (at most {})", n, kNoPlane - 1));
+  }
+  cell_across_m_ = options.cell_across_m;
+  cell_along_m_ = options.cell_along_m;
   if (n == 0) return;
-  Eigen::Vector3d lo = Eigen::Vector3d::Constant(std::numeric_limits<double>::infinity());
+  Eigen::Vector3d sum_p = Eigen::Vector3d::Zero(), sum_n = Eigen::Vector3d::Zero();
   for (std::size_t i = 0; i < n; ++i) {
     if (!target.points_A[i].allFinite() || !target.normals_A[i].allFinite()) {
       throw std::invalid_argument(
           fmt::format("VoxelPlaneMap: point or normal {} is not finite", i));
     }
-    lo = lo.cwiseMin(target.points_A[i]);
+    sum_p += target.points_A[i];
+    sum_n += target.normals_A[i];
   }
-  // The grid's corner on a multiple of the cell: the same cells whatever part of a target.
-  origin_A_ = (lo / cell_m_).array().floor().matrix() * cell_m_;
+  // The frame: origin at the samples' centroid (a few hundred metres from any sample at most),
+  // third axis the mean normal (or A's z when the normals cancel), the other two across it.
+  origin_A_ = sum_p / static_cast<double>(n);
+  const Eigen::Vector3d view =
+      sum_n.norm() > 1e-9 * static_cast<double>(n) ? sum_n.normalized() : Eigen::Vector3d::UnitZ();
+  const Eigen::Vector3d seed =
+      std::abs(view.x()) < 0.9 ? Eigen::Vector3d::UnitX() : Eigen::Vector3d::UnitY();
+  const Eigen::Vector3d e1 = (seed - view * view.dot(seed)).normalized();
+  axes_.col(0) = e1;
+  axes_.col(1) = view.cross(e1);
+  axes_.col(2) = view;
 
-  // Cells in order of first appearance; sums relative to the origin (a few hundred metres at
-  // most from every sample: no loss of the samples' resolution).
-  struct Sum {
-    Eigen::Vector3d position = Eigen::Vector3d::Zero();
-    Eigen::Vector3d normal = Eigen::Vector3d::Zero();
-    std::uint32_t count = 0;
-  };
-  std::vector<Sum> sums;
-  std::size_t capacity = 16;
-  while (capacity < 2 * n / 8 + 16) capacity *= 2;  // a first guess; grown below when needed
-  auto rebuild = [&](std::size_t new_capacity, const std::vector<std::uint64_t>& cell_keys) {
-    keys_.assign(new_capacity, kEmpty);
-    slots_.assign(new_capacity, kNoPlane);
-    mask_ = new_capacity - 1;
-    for (std::uint32_t c = 0; c < cell_keys.size(); ++c) {
-      std::uint64_t slot = hash(cell_keys[c]) & mask_;
-      while (keys_[slot] != kEmpty) slot = (slot + 1) & mask_;
-      keys_[slot] = cell_keys[c];
-      slots_[slot] = c;
-    }
-  };
-  std::vector<std::uint64_t> cell_keys;
-  rebuild(capacity, cell_keys);
+  planes_.resize(n);
+  std::vector<std::pair<std::uint64_t, std::uint32_t>> keyed(n);
   for (std::size_t i = 0; i < n; ++i) {
+    planes_[i].centroid_A = target.points_A[i];
+    const double norm = target.normals_A[i].norm();
+    planes_[i].normal_A = norm > 0.0 ? Eigen::Vector3d(target.normals_A[i] / norm) : view;
     Eigen::Matrix<std::int64_t, 3, 1> cell;
     std::uint64_t key = 0;
     if (!cell_of(target.points_A[i], &cell) || !pack(cell, &key)) {
       throw std::invalid_argument(fmt::format(
-          "VoxelPlaneMap: point {} is more than 2^20 cells of {} m from the target's corner", i,
-          cell_m_));
+          "VoxelPlaneMap: sample {} is more than 2^20 cells from the target's centroid", i));
     }
-    std::uint32_t c = find(key);
-    if (c == kNoPlane) {
-      c = static_cast<std::uint32_t>(cell_keys.size());
-      cell_keys.push_back(key);
-      sums.emplace_back();
-      if (2 * cell_keys.size() > keys_.size()) {
-        rebuild(2 * keys_.size(), cell_keys);
-      } else {
-        std::uint64_t slot = hash(key) & mask_;
-        while (keys_[slot] != kEmpty) slot = (slot + 1) & mask_;
-        keys_[slot] = key;
-        slots_[slot] = c;
-      }
+    keyed[i] = {key, static_cast<std::uint32_t>(i)};
+  }
+  std::sort(keyed.begin(), keyed.end());  // by key, then by sample index: deterministic
+  members_.resize(n);
+  for (std::size_t i = 0; i < n; ++i) {
+    if (i == 0 || keyed[i].first != keyed[i - 1].first) {
+      cell_keys_.push_back(keyed[i].first);
+      cell_begin_.push_back(static_cast<std::uint32_t>(i));
     }
-    sums[c].position += target.points_A[i] - origin_A_;
-    sums[c].normal += target.normals_A[i];
-    ++sums[c].count;
+    members_[i] = keyed[i].second;
   }
-  // Planes of the cells with enough samples and a defined mean normal; the others leave the map.
-  std::vector<std::uint64_t> kept_keys;
-  for (std::size_t c = 0; c < sums.size(); ++c) {
-    const Sum& s = sums[c];
-    const double normal_norm = s.normal.norm();
-    if (s.count < options.min_points || !(normal_norm > 0.0)) continue;
-    VoxelPlane p;
-    p.centroid_A = origin_A_ + s.position / static_cast<double>(s.count);
-    p.normal_A = s.normal / normal_norm;
-    p.num_points = s.count;
-    planes_.push_back(p);
-    kept_keys.push_back(cell_keys[c]);
+  cell_begin_.push_back(static_cast<std::uint32_t>(n));
+  std::size_t capacity = 16;
+  while (capacity < 2 * cell_keys_.size()) capacity *= 2;
+  slot_keys_.assign(capacity, kEmpty);
+  slot_cells_.assign(capacity, kNoPlane);
+  mask_ = capacity - 1;
+  for (std::uint32_t c = 0; c < cell_keys_.size(); ++c) {
+    std::uint64_t slot = hash(cell_keys_[c]) & mask_;
+    while (slot_keys_[slot] != kEmpty) slot = (slot + 1) & mask_;
+    slot_keys_[slot] = cell_keys_[c];
+    slot_cells_[slot] = c;
   }
-  capacity = 16;
-  while (capacity < 2 * kept_keys.size()) capacity *= 2;
-  rebuild(capacity, kept_keys);
 }
 
-VoxelPlaneMap::Match VoxelPlaneMap::nearest(const Eigen::Vector3d& point_A) const {
+VoxelPlaneMap::Match VoxelPlaneMap::under(const Eigen::Vector3d& point_A,
+                                          double max_normal_m) const {
   Match best;
   Eigen::Matrix<std::int64_t, 3, 1> cell;
   if (planes_.empty() || !cell_of(point_A, &cell)) return best;
@@ -165,10 +153,16 @@ VoxelPlaneMap::Match VoxelPlaneMap::nearest(const Eigen::Vector3d& point_A) cons
         if (!pack(cell + Eigen::Matrix<std::int64_t, 3, 1>(dx, dy, dz), &key)) continue;
         const std::uint32_t c = find(key);
         if (c == kNoPlane) continue;
-        const double d2 = (point_A - planes_[c].centroid_A).squaredNorm();
-        if (d2 < best_d2 || (d2 == best_d2 && c < best.plane)) {
-          best_d2 = d2;
-          best.plane = c;
+        for (std::uint32_t m = cell_begin_[c]; m < cell_begin_[c + 1]; ++m) {
+          const std::uint32_t j = members_[m];
+          const Eigen::Vector3d d = point_A - planes_[j].centroid_A;
+          const double h = planes_[j].normal_A.dot(d);
+          if (std::abs(h) > max_normal_m) continue;
+          const double d2 = std::max(0.0, d.squaredNorm() - h * h);
+          if (d2 < best_d2 || (d2 == best_d2 && j < best.plane)) {
+            best_d2 = d2;
+            best.plane = j;
+          }
         }
       }
     }

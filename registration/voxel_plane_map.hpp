@@ -1,9 +1,12 @@
-// The registration target as a voxel hash map of local planes (kiss-icp style correspondences):
-// the voxelised DTM's points (10 cm samples with normals, OLA clouds merged in) binned into
-// coarser cells, each cell holding the plane of its samples (centroid and mean normal). A query
-// looks up the point's cell and its 26 neighbours by key and returns the plane with the nearest
-// centroid: 27 hash probes instead of a tree descent. Built once per target; const queries are
-// thread-safe. Equations and the choice of the cell size: docs/registration.md.
+// The registration target as a voxel hash map (kiss-icp style correspondences): the voxelised
+// DTM's samples (10 cm, each with its unit normal, OLA clouds merged in) binned into cells keyed
+// by 64-bit integers, so that a query looks up the point's cell and its 26 neighbours instead of
+// descending a tree. The cells are anisotropic, elongated along the target's mean normal (the
+// view direction of a nadir-pointed instrument): a narrow reach across, where the answer is one
+// of the nearest samples, and a long one along, where a flash pixel's metre-level noise lies.
+// The answer is the sample "under" the point: the one whose tangent plane's foot of the point is
+// nearest, among those within a normal distance. Built once per target; const queries are
+// thread-safe. Rules and the choice of the sizes: docs/registration.md.
 #pragma once
 
 #include <Eigen/Core>
@@ -18,42 +21,46 @@
 namespace xcal::registration {
 
 struct VoxelPlaneMapOptions {
-  /// Cell edge (m). The 27 cells around a point hold every centroid within one cell of it, so
-  /// the cell is the symmetric correspondence reach: 1.5 m is 3 SD of a flash scan's ~0.5 m
-  /// noise along the normal, and keeps the planes local (a 1.5 m cell of a 250 m sphere sags
-  /// 1 mm). > 0.
-  double cell_m = 1.5;
-  /// A cell with fewer target samples has no plane (a corner clipped by the region's box or a
-  /// sliver of surface: its centroid and normal would rest on one or two samples). >= 1.
-  std::size_t min_points = 3;
+  /// Cell size across the view direction (m): every sample within this of a point across the
+  /// view direction is in the 27 cells; 3 samples of a 10 cm target, so the sample under the
+  /// point (within 7 cm on the grid, within the point's tangential noise of ~0.3 m on a 30 deg
+  /// slope) is always among them while a query sees ~100 samples. > 0.
+  double cell_across_m = 0.3;
+  /// Cell size along the view direction (m): the symmetric normal-distance reach of a query,
+  /// 3 m, 4.5 SD of a flash pixel's noise (the GNC scans' ~0.65 m). > 0.
+  double cell_along_m = 3.0;
   /// One message per broken rule.
   std::vector<std::string> validate() const;
 };
 
-/// A cell's plane: centroid and unit normal (outward) of the target samples in it.
+/// A target sample's tangent plane: a point on it and the unit outward normal.
 struct VoxelPlane {
   Eigen::Vector3d centroid_A = Eigen::Vector3d::Zero();
   Eigen::Vector3d normal_A = Eigen::Vector3d::UnitZ();
-  std::uint32_t num_points = 0;
 };
 
 class VoxelPlaneMap {
  public:
   static constexpr std::uint32_t kNoPlane = std::numeric_limits<std::uint32_t>::max();
 
-  /// Bins the target's samples (in their order: the planes do not depend on threads). Throws
-  /// std::invalid_argument when the options are invalid, points and normals differ in size, a
-  /// point or normal is not finite, or the target spans more than 2^20 cells along an axis.
+  /// Bins the target's samples (the order of the planes and of each cell's list is the
+  /// target's: nothing depends on threads). The view direction is the normalised sum of the
+  /// target's normals. Throws std::invalid_argument when the options are invalid, points and
+  /// normals differ in size, a point or normal is not finite, the target has more than 2^32 - 1
+  /// samples or spans more than 2^20 cells along an axis.
   explicit VoxelPlaneMap(const dtm::VoxelDtm& target, const VoxelPlaneMapOptions& options = {});
 
   struct Match {
-    std::uint32_t plane = kNoPlane;  ///< into planes(); kNoPlane: no plane in the 27 cells
-    double distance_m = std::numeric_limits<double>::infinity();  ///< point to centroid
+    std::uint32_t plane = kNoPlane;  ///< into planes(); kNoPlane: nothing within reach
+    double distance_m = std::numeric_limits<double>::infinity();  ///< tangential, see under()
   };
-  /// The plane whose centroid is nearest to point_A among the point's cell and its 26
-  /// neighbours (ties: the lower plane index). Non-finite points match nothing.
-  Match nearest(const Eigen::Vector3d& point_A) const;
-  /// Signed distance n . (point_A - centroid) to plane `plane` (positive outside the surface).
+  /// The sample "under" point_A: among the samples of the point's cell and its 26 neighbours
+  /// whose signed distance |n . (p - q)| is at most max_normal_m, the one minimising the
+  /// tangential distance |(p - q) - n (n . (p - q))| (ties: the lower index). A point moved
+  /// along the normal by noise keeps its sample (the Euclidean nearest sample of a point above a
+  /// slope or a boulder would lie up-slope). Non-finite points match nothing.
+  Match under(const Eigen::Vector3d& point_A, double max_normal_m) const;
+  /// Signed distance n . (point_A - q) to the tangent plane of sample `plane` (positive outside).
   double point_to_plane_m(const Eigen::Vector3d& point_A, std::uint32_t plane) const {
     const VoxelPlane& p = planes_[plane];
     return p.normal_A.dot(point_A - p.centroid_A);
@@ -62,21 +69,28 @@ class VoxelPlaneMap {
   const std::vector<VoxelPlane>& planes() const { return planes_; }
   std::size_t size() const { return planes_.size(); }
   bool empty() const { return planes_.empty(); }
-  double cell_m() const { return cell_m_; }
-  std::size_t num_target_points() const { return num_target_points_; }
+  std::size_t num_cells() const { return cell_keys_.size(); }
+  double cell_across_m() const { return cell_across_m_; }
+  double cell_along_m() const { return cell_along_m_; }
+  Eigen::Vector3d view_A() const { return axes_.col(2); }
 
  private:
   bool cell_of(const Eigen::Vector3d& point_A, Eigen::Matrix<std::int64_t, 3, 1>* cell) const;
   std::uint32_t find(std::uint64_t key) const;
 
-  double cell_m_ = 1.0;
-  Eigen::Vector3d origin_A_ = Eigen::Vector3d::Zero();  // corner of cell (0, 0, 0)
+  double cell_across_m_ = 0.3;
+  double cell_along_m_ = 3.0;
+  Eigen::Vector3d origin_A_ = Eigen::Vector3d::Zero();
+  Eigen::Matrix3d axes_ = Eigen::Matrix3d::Identity();  // columns: across, across, view
   std::vector<VoxelPlane> planes_;
-  // Open addressing, linear probing: keys_[slot] (kEmpty when free) -> slots_[slot] plane index.
-  std::vector<std::uint64_t> keys_;
-  std::vector<std::uint32_t> slots_;
+  // Cells: keys, and their samples as ranges [cell_begin_[c], cell_begin_[c + 1]) of members_.
+  std::vector<std::uint64_t> cell_keys_;
+  std::vector<std::uint32_t> cell_begin_;
+  std::vector<std::uint32_t> members_;
+  // Open addressing, linear probing: slot_keys_[slot] (kEmpty when free) -> cell index.
+  std::vector<std::uint64_t> slot_keys_;
+  std::vector<std::uint32_t> slot_cells_;
   std::uint64_t mask_ = 0;
-  std::size_t num_target_points_ = 0;
 };
 
 }  // namespace xcal::registration

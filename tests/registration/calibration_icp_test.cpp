@@ -241,44 +241,45 @@ dtm::VoxelDtm random_samples(std::uint64_t seed, std::size_t n) {
   return t;
 }
 
-TEST(VoxelPlaneMap, NearestIsTheNearestCentroidAmongTheNeighbouringCells) {
+TEST(VoxelPlaneMap, UnderIsAtLeastAsGoodAsEverySampleWithinOneCell) {
   const dtm::VoxelDtm t = random_samples(3, 20000);
   VoxelPlaneMapOptions options;
-  options.cell_m = 1.5;
+  options.cell_across_m = 0.8;
+  options.cell_along_m = 2.0;
   const VoxelPlaneMap map(t, options);
-  ASSERT_GT(map.size(), 100u);
-  std::size_t total = 0;
-  for (const VoxelPlane& p : map.planes()) {
-    total += p.num_points;
-    EXPECT_NEAR(p.normal_A.norm(), 1.0, 1e-12);
-  }
-  EXPECT_LE(total, t.points_A.size());
+  ASSERT_EQ(map.size(), t.points_A.size());
+  const Eigen::Matrix3d axes = [&] {
+    Eigen::Matrix3d m;
+    const Eigen::Vector3d v = map.view_A();
+    const Eigen::Vector3d e1 = (Eigen::Vector3d::UnitX() - v * v.x()).normalized();
+    m << e1, v.cross(e1), v;
+    return m;
+  }();
   std::mt19937_64 rng(5);
   std::uniform_real_distribution<double> u(-5.0, 5.0);
-  for (int q = 0; q < 500; ++q) {
+  const double max_normal_m = 1.5;
+  for (int q = 0; q < 300; ++q) {
     const Eigen::Vector3d p(120.0 + u(rng), -80.0 + u(rng), 230.0 + u(rng));
-    // Brute force: the nearest centroid among the planes whose cell is within one of p's.
-    const Eigen::Vector3d lo = Eigen::Vector3d(114.0, -86.0, 224.0);
-    const Eigen::Vector3d origin = (lo / 1.5).array().floor().matrix() * 1.5;
-    Eigen::Vector3d cp = ((p - origin) / 1.5).array().floor().matrix();
+    // Brute force over the samples less than a cell away along every axis of the map's frame
+    // (all of them lie in the 27 cells around p): the answer is at least as near as their best.
     double best = std::numeric_limits<double>::infinity();
-    for (const VoxelPlane& pl : map.planes()) {
-      // The cell of a centroid is its plane's cell (the centroid of points in a box is inside it).
-      const Eigen::Vector3d cc = ((pl.centroid_A - origin) / 1.5).array().floor().matrix();
-      if ((cc - cp).cwiseAbs().maxCoeff() > 1.0) continue;
-      best = std::min(best, (p - pl.centroid_A).norm());
+    for (std::size_t j = 0; j < t.points_A.size(); ++j) {
+      const Eigen::Vector3d local = axes.transpose() * (p - t.points_A[j]);
+      if (std::abs(local.x()) >= 0.8 || std::abs(local.y()) >= 0.8 || std::abs(local.z()) >= 2.0)
+        continue;
+      const double h = t.normals_A[j].dot(p - t.points_A[j]);
+      if (std::abs(h) > max_normal_m) continue;
+      best = std::min(best, std::sqrt(std::max(0.0, (p - t.points_A[j]).squaredNorm() - h * h)));
     }
-    const VoxelPlaneMap::Match m = map.nearest(p);
-    if (std::isinf(best)) {
-      EXPECT_EQ(m.plane, VoxelPlaneMap::kNoPlane);
-    } else {
-      ASSERT_NE(m.plane, VoxelPlaneMap::kNoPlane);
-      EXPECT_DOUBLE_EQ(m.distance_m, best);
-    }
+    const VoxelPlaneMap::Match m = map.under(p, max_normal_m);
+    if (std::isinf(best)) continue;
+    ASSERT_NE(m.plane, VoxelPlaneMap::kNoPlane);
+    EXPECT_LE(m.distance_m, best + 1e-12);
+    EXPECT_LE(std::abs(map.point_to_plane_m(p, m.plane)), max_normal_m);
   }
 }
 
-TEST(VoxelPlaneMap, PlanesOfAFlatTargetGiveTheHeightAndBadInputThrows) {
+TEST(VoxelPlaneMap, AFlatTargetAnswersTheSampleBelowAndBadInputThrows) {
   dtm::VoxelDtm t;
   for (int i = 0; i < 100; ++i) {
     for (int j = 0; j < 100; ++j) {
@@ -287,18 +288,21 @@ TEST(VoxelPlaneMap, PlanesOfAFlatTargetGiveTheHeightAndBadInputThrows) {
     }
   }
   const VoxelPlaneMap map(t);
-  EXPECT_EQ(map.size(), 64u);  // 8 x 8 cells of 1.5 m from x = 99, y = 39 (multiples of 1.5)
-  const Eigen::Vector3d p(104.3, 45.7, 230.8);
-  const VoxelPlaneMap::Match m = map.nearest(p);
+  EXPECT_NEAR(map.view_A().z(), 1.0, 1e-15);
+  const Eigen::Vector3d p(104.31, 45.72, 231.8);  // nearest sample (43, 57) at (104.35, 45.75)
+  const VoxelPlaneMap::Match m = map.under(p, 2.0);
   ASSERT_NE(m.plane, VoxelPlaneMap::kNoPlane);
-  EXPECT_NEAR(map.point_to_plane_m(p, m.plane), 0.8, 1e-12);
-  EXPECT_EQ(map.nearest(Eigen::Vector3d(104.3, 45.7, 233.5)).plane, VoxelPlaneMap::kNoPlane);
-  EXPECT_EQ(VoxelPlaneMap(dtm::VoxelDtm{}).nearest(p).plane, VoxelPlaneMap::kNoPlane);
+  EXPECT_EQ(m.plane, 43u * 100u + 57u);
+  EXPECT_NEAR(m.distance_m, 0.05, 1e-9);
+  EXPECT_NEAR(map.point_to_plane_m(p, m.plane), 1.8, 1e-12);
+  EXPECT_EQ(map.under(p, 1.7).plane, VoxelPlaneMap::kNoPlane);  // beyond the normal cut
+  EXPECT_EQ(map.under(Eigen::Vector3d(104.3, 45.7, 237.5), 9.0).plane, VoxelPlaneMap::kNoPlane);
+  EXPECT_EQ(VoxelPlaneMap(dtm::VoxelDtm{}).under(p, 2.0).plane, VoxelPlaneMap::kNoPlane);
   dtm::VoxelDtm bad = t;
   bad.normals_A.pop_back();
   EXPECT_THROW(VoxelPlaneMap{bad}, std::invalid_argument);
   VoxelPlaneMapOptions o;
-  o.cell_m = -1.0;
+  o.cell_across_m = -1.0;
   EXPECT_EQ(o.validate().size(), 1u);
   EXPECT_THROW(VoxelPlaneMap(t, o), std::invalid_argument);
 }
