@@ -198,11 +198,39 @@ FlashPixels trace_pixels(const RunContext& ctx, const lidar::InstrumentConfig& i
   return px;
 }
 
+// The scan's mean line of sight in A (unit, instrument to surface; zero without pixels), from a
+// few hundred pixels projected at their range and 1 m further: the voxel map's cells are
+// elongated along it, the direction of the pixels' noise.
+Eigen::Vector3d mean_line_of_sight_A(const RunContext& ctx,
+                                     const lidar::InstrumentConfig& instrument,
+                                     const lidar::World& world_c, const FlashPixels& px) {
+  constexpr std::size_t kSamples = 256;
+  std::vector<double> t, near_m, far_m;
+  std::vector<Eigen::Vector3d> los;
+  const std::size_t step = std::max<std::size_t>(1, px.on_model.size() / kSamples);
+  for (std::size_t k = 0; k < px.on_model.size(); k += step) {
+    const std::size_t i = px.on_model[k];
+    t.push_back(px.t[i]);
+    los.push_back(px.los[i]);
+    near_m.push_back(px.rho_fit[i]);
+    far_m.push_back(px.rho_fit[i] + 1.0);
+  }
+  const lidar::InstrumentGeometry geom = lidar::instrument_geometry(instrument);
+  const auto a = lidar::project_ranges(world_c, geom, t, los, near_m, ctx.model);
+  const auto b = lidar::project_ranges(world_c, geom, t, los, far_m, ctx.model);
+  Eigen::Vector3d sum = Eigen::Vector3d::Zero();
+  for (std::size_t k = 0; k < a.size(); ++k) {
+    if (a[k].status == ShotStatus::kValid && b[k].status == ShotStatus::kValid)
+      sum += b[k].point_A - a[k].point_A;
+  }
+  return sum.squaredNorm() > 0.0 ? Eigen::Vector3d(sum.normalized()) : Eigen::Vector3d::Zero();
+}
+
 // Target (voxelised DTM + nearby OLA clouds, and its voxel plane map for the calibration ICP),
 // outliers (5 m from the terrain, statistical) and the rigid ICP of the kept points (reported,
 // not used). False when the target or the cloud is too small.
 bool register_cloud(const RunContext& ctx, const std::vector<OlaCloud>& ola_clouds, FlashPixels* px,
-                    FlashScanResult* r, std::size_t* target_voxels,
+                    FlashScanResult* r, std::size_t* target_voxels, const Eigen::Vector3d& view_A,
                     std::optional<registration::VoxelPlaneMap>* map) {
   const FlashScanSettings& settings = ctx.settings.flash;
   std::vector<const OlaCloud*> near;
@@ -218,8 +246,11 @@ bool register_cloud(const RunContext& ctx, const std::vector<OlaCloud>& ola_clou
                    {dominant_mesh(px->model), bounding_box(px->points_A, settings.target_margin_m),
                     settings.target_voxel_m, settings.target_samples_per_voxel},
                    near);
-  if (target.size() >= settings.min_target_voxels)
-    map->emplace(target, settings.calibration_icp_map);
+  if (target.size() >= settings.min_target_voxels) {
+    registration::VoxelPlaneMapOptions map_options = settings.calibration_icp_map;
+    if (!(map_options.view_A.squaredNorm() > 0.0)) map_options.view_A = view_A;
+    map->emplace(target, map_options);
+  }
   target_timer.stop();
   *target_voxels = target.size();
   if (target.size() < settings.min_target_voxels ||
@@ -469,7 +500,8 @@ FlashScanResult process_flash_scan(const RunContext& ctx, const lidar::ScanConfi
   }
   std::size_t target_voxels = 0;
   std::optional<registration::VoxelPlaneMap> map;
-  if (!register_cloud(ctx, ola_clouds, &px, &r, &target_voxels, &map)) {
+  if (!register_cloud(ctx, ola_clouds, &px, &r, &target_voxels,
+                      mean_line_of_sight_A(ctx, instrument, world_c, px), &map)) {
     return failed(std::move(r), fmt::format("degenerate: {} projected returns, {} DTM voxels "
                                             "under them",
                                             px.points_A.size(), target_voxels));

@@ -99,6 +99,9 @@ std::vector<std::string> CalibrationIcpOptions::validate() const {
   positive("step_sigma_fraction", step_sigma_fraction);
   positive("bias_step_m", bias_step_m);
   positive("reproject_bias_m", reproject_bias_m);
+  if (!(min_cos_incidence > 0.0 && min_cos_incidence < 1.0)) {
+    errors.push_back(fmt::format("min_cos_incidence = {}: must be in (0, 1)", min_cos_incidence));
+  }
   positive("reproject_rad", reproject_rad);
   positive("boresight_step_rad", boresight_step_rad);
   if (max_iterations < 1) {
@@ -195,8 +198,9 @@ CalibrationIcpResult calibration_icp(const lidar::World& world,
   const double cut_m = std::min(options.max_correspondence_m, target.cell_along_m());
   const std::size_t num_chunks = (n + kChunk - 1) / kChunk;
   std::vector<std::uint32_t> pair(n, VoxelPlaneMap::kNoPlane);
-  std::vector<double> r0(n, kNaN);    // n . (p - c) at the iteration's parameters
-  std::vector<Eigen::Vector3d> a(n);  // n^T dp/dtheta, scaled columns
+  std::vector<double> r0(n, kNaN);          // n . (p - c) / |n . u| at the iteration's parameters
+  std::vector<double> los_factor(n, kNaN);  // 1 / |n . u|
+  std::vector<Eigen::Vector3d> a(n);        // n^T dp/dtheta, scaled columns
   std::vector<Normal3> partial(num_chunks);
   std::vector<double> abs_r;
   abs_r.reserve(n);
@@ -210,12 +214,22 @@ CalibrationIcpResult calibration_icp(const lidar::World& world,
         pair[i] = VoxelPlaneMap::kNoPlane;
         r0[i] = kNaN;
         if (!points[i].allFinite() || !jacobian[i].allFinite()) continue;
-        const VoxelPlaneMap::Match m = target.under(points[i], cut_m);
+        // The sample nearest the pixel's line of sight through its point (d point / d bias is
+        // that line, backwards): the noise moves the point along it, not along the normal.
+        const VoxelPlaneMap::Match m =
+            target.under(points[i], jacobian[i].col(0).normalized(), cut_m);
         if (m.plane == VoxelPlaneMap::kNoPlane) continue;
         const VoxelPlane& plane = target.planes()[m.plane];
+        // |n . u|: d point / d bias is the line of sight backwards (unit), so the pixel's noise
+        // along the normal is its range noise times this. Dividing by it makes the residual
+        // the line-of-sight one, of the same noise for every pixel (the L1 fit and its single
+        // scale then weight steep facets, where the boresight shows, as they deserve).
+        const double cos_incidence = std::abs(plane.normal_A.dot(jacobian[i].col(0)));
+        if (cos_incidence < options.min_cos_incidence) continue;
         pair[i] = m.plane;
-        r0[i] = plane.normal_A.dot(points[i] - plane.centroid_A);
-        a[i] = (jacobian[i].transpose() * plane.normal_A).cwiseQuotient(scale);
+        los_factor[i] = 1.0 / cos_incidence;
+        r0[i] = plane.normal_A.dot(points[i] - plane.centroid_A) * los_factor[i];
+        a[i] = (jacobian[i].transpose() * plane.normal_A).cwiseQuotient(scale) * los_factor[i];
         ++count;
       }
       counts[c] = count;
@@ -326,7 +340,7 @@ CalibrationIcpResult calibration_icp(const lidar::World& world,
     result.points_A[i] = points[i];
     if (points[i].allFinite()) ++result.num_projected;
     if (pair[i] == VoxelPlaneMap::kNoPlane) continue;
-    result.point_to_plane_m[i] = r0[i];
+    result.point_to_plane_m[i] = r0[i] / los_factor[i];
     abs_r.push_back(std::abs(r0[i]));
   }
   if (result.num_correspondences < options.min_correspondences) {
@@ -337,8 +351,15 @@ CalibrationIcpResult calibration_icp(const lidar::World& world,
         result.num_correspondences, n, cut_m, result.iterations, options.min_correspondences);
     return result;
   }
-  const double mad = median_in_place(abs_r);
-  result.median_abs_point_to_plane_m = mad;
+  const double mad = median_in_place(abs_r);  // line-of-sight residuals
+  {
+    std::vector<double> abs_p2p;
+    for (std::size_t i = 0; i < n; ++i) {
+      if (pair[i] != VoxelPlaneMap::kNoPlane)
+        abs_p2p.push_back(std::abs(result.point_to_plane_m[i]));
+    }
+    result.median_abs_point_to_plane_m = median_in_place(abs_p2p);
+  }
   // A perfect fit (s = 0) would make psi' infinite: keep s above a small fraction of the floor.
   const double s = std::max(kMadToSd * mad, 1e-6 * options.weight_floor_m);
   result.residual_scale_m = s;
@@ -365,11 +386,13 @@ CalibrationIcpResult calibration_icp(const lidar::World& world,
                                 std::sqrt(result.covariance(2, 2))};
 
   const std::string summary = fmt::format(
-      "{} of {} pixels paired, median |point-to-plane| {:.3f} m, scale {:.3f} m; bias {:+.4f} +- "
+      "{} of {} pixels paired, median |point-to-plane| {:.3f} m, line-of-sight scale {:.3f} m; "
+      "bias {:+.4f} +- "
       "{:.4f} m, boresight [{:+.3f} +- {:.3f}, {:+.3f} +- {:.3f}] mdeg",
-      result.num_correspondences, n, mad, s, result.range_bias_m, result.range_bias_sigma_m,
-      result.boresight_rad.x() * kRadToMdeg, result.boresight_sigma_rad.x() * kRadToMdeg,
-      result.boresight_rad.y() * kRadToMdeg, result.boresight_sigma_rad.y() * kRadToMdeg);
+      result.num_correspondences, n, result.median_abs_point_to_plane_m, s, result.range_bias_m,
+      result.range_bias_sigma_m, result.boresight_rad.x() * kRadToMdeg,
+      result.boresight_sigma_rad.x() * kRadToMdeg, result.boresight_rad.y() * kRadToMdeg,
+      result.boresight_sigma_rad.y() * kRadToMdeg);
   if (degenerate) {
     result.status = CalibrationIcpStatus::kDegenerate;
     result.message = fmt::format(

@@ -27,16 +27,21 @@ struct CalibrationIcpOptions {
   /// cut is then symmetric about the surface). 2 m: 3 SD of a GNC pixel's noise; cuts the
   /// near-side returns metres short of the surface. > 0.
   double max_correspondence_m = 2.0;
-  int max_iterations = 20;     ///< re-projections and correspondence searches; >= 1
+  /// Residuals are point-to-plane distances divided by |n . u| (line-of-sight units, the
+  /// pixels' noise being along the line of sight); a pair seen more obliquely than this cosine
+  /// (78 deg) is left out: its division would amplify the plane's own errors. In (0, 1).
+  double min_cos_incidence = 0.2;
+  int max_iterations = 30;     ///< correspondence searches; >= 1
   int reweighting_passes = 8;  ///< IRLS solves per search (pairs and Jacobian fixed); >= 1
   /// Converged when one iteration changes each parameter by less than its tolerance or by less
   /// than step_sigma_fraction of its current formal sigma, whichever is larger (0.1 mm and
-  /// 0.1 urad: a hundredth of a flash scan's sigmas). The fraction ends the limit cycle of a
-  /// direction the terrain barely sees (on a level plane the angles swing by ~0.03 sigma per
-  /// iteration as pixels change planes). > 0.
+  /// 0.1 urad: a hundredth of a flash scan's sigmas). The fraction ends the limit cycle of
+  /// pixels changing samples between iterations (on a level plane the angles swing by ~0.03
+  /// sigma per iteration; on a 15 m GNC strip the boresight by up to ~0.08 sigma): a tenth of a
+  /// sigma moves nothing that matters. > 0.
   double bias_tol_m = 1e-4;
   double boresight_tol_rad = 1e-7;
-  double step_sigma_fraction = 0.05;
+  double step_sigma_fraction = 0.1;
   std::size_t min_correspondences = 50;  ///< fewer pairs: kTooFewPoints; >= 3
   /// Finite-difference steps of the projection's partials (the projection is linear in the bias
   /// and, over these steps, in the boresight to ~1e-4 relative; the rounding of A-frame points
@@ -92,7 +97,8 @@ struct CalibrationIcpResult {
   int num_projections = 0;              ///< exact projections of every row (eqs. 10-11)
   std::size_t num_correspondences = 0;  ///< pairs at the final parameters
   std::size_t num_projected = 0;        ///< rows projected (valid) at the final parameters
-  double residual_scale_m = std::numeric_limits<double>::quiet_NaN();  ///< 1.4826 MAD
+  /// 1.4826 MAD of the line-of-sight residuals (point-to-plane / |n . u|): the pixels' noise
+  double residual_scale_m = std::numeric_limits<double>::quiet_NaN();
   double median_abs_point_to_plane_m = std::numeric_limits<double>::quiet_NaN();
   /// Per row at the final parameters: the projected point (NaN when not projected) and its
   /// signed point-to-plane distance (NaN without a pair).

@@ -40,6 +40,7 @@ std::vector<std::string> VoxelPlaneMapOptions::validate() const {
   if (!(cell_along_m > 0.0) || !std::isfinite(cell_along_m)) {
     errors.push_back(fmt::format("cell_along_m = {}: must be > 0 and finite", cell_along_m));
   }
+  if (!view_A.allFinite()) errors.push_back("view_A: must be finite (zero: the mean normal)");
   return errors;
 }
 
@@ -94,8 +95,10 @@ VoxelPlaneMap::VoxelPlaneMap(const dtm::VoxelDtm& target, const VoxelPlaneMapOpt
   // The frame: origin at the samples' centroid (a few hundred metres from any sample at most),
   // third axis the mean normal (or A's z when the normals cancel), the other two across it.
   origin_A_ = sum_p / static_cast<double>(n);
-  const Eigen::Vector3d view =
-      sum_n.norm() > 1e-9 * static_cast<double>(n) ? sum_n.normalized() : Eigen::Vector3d::UnitZ();
+  const Eigen::Vector3d view = options.view_A.norm() > 0.0 ? options.view_A.normalized()
+                               : sum_n.norm() > 1e-9 * static_cast<double>(n)
+                                   ? sum_n.normalized()
+                                   : Eigen::Vector3d::UnitZ();
   const Eigen::Vector3d seed =
       std::abs(view.x()) < 0.9 ? Eigen::Vector3d::UnitX() : Eigen::Vector3d::UnitY();
   const Eigen::Vector3d e1 = (seed - view * view.dot(seed)).normalized();
@@ -142,9 +145,16 @@ VoxelPlaneMap::VoxelPlaneMap(const dtm::VoxelDtm& target, const VoxelPlaneMapOpt
 
 VoxelPlaneMap::Match VoxelPlaneMap::under(const Eigen::Vector3d& point_A,
                                           double max_normal_m) const {
+  return under(point_A, Eigen::Vector3d::Zero(), max_normal_m);
+}
+
+VoxelPlaneMap::Match VoxelPlaneMap::under(const Eigen::Vector3d& point_A,
+                                          const Eigen::Vector3d& axis_A,
+                                          double max_normal_m) const {
   Match best;
   Eigen::Matrix<std::int64_t, 3, 1> cell;
   if (planes_.empty() || !cell_of(point_A, &cell)) return best;
+  const bool own_normal = !(axis_A.squaredNorm() > 0.0);
   double best_d2 = std::numeric_limits<double>::infinity();
   for (std::int64_t dz = -1; dz <= 1; ++dz) {
     for (std::int64_t dy = -1; dy <= 1; ++dy) {
@@ -158,7 +168,8 @@ VoxelPlaneMap::Match VoxelPlaneMap::under(const Eigen::Vector3d& point_A,
           const Eigen::Vector3d d = point_A - planes_[j].centroid_A;
           const double h = planes_[j].normal_A.dot(d);
           if (std::abs(h) > max_normal_m) continue;
-          const double d2 = std::max(0.0, d.squaredNorm() - h * h);
+          const double along = own_normal ? h : axis_A.dot(d);
+          const double d2 = std::max(0.0, d.squaredNorm() - along * along);
           if (d2 < best_d2 || (d2 == best_d2 && j < best.plane)) {
             best_d2 = d2;
             best.plane = j;

@@ -29,6 +29,9 @@ struct VoxelPlaneMapOptions {
   /// Cell size along the view direction (m): the symmetric normal-distance reach of a query,
   /// 3 m, 4.5 SD of a flash pixel's noise (the GNC scans' ~0.65 m). > 0.
   double cell_along_m = 3.0;
+  /// The cells' long axis (A frame; normalised here): the direction along which queries are
+  /// displaced, e.g. a scan's mean line of sight. Zero: the target's mean normal.
+  Eigen::Vector3d view_A = Eigen::Vector3d::Zero();
   /// One message per broken rule.
   std::vector<std::string> validate() const;
 };
@@ -60,6 +63,11 @@ class VoxelPlaneMap {
   /// along the normal by noise keeps its sample (the Euclidean nearest sample of a point above a
   /// slope or a boulder would lie up-slope). Non-finite points match nothing.
   Match under(const Eigen::Vector3d& point_A, double max_normal_m) const;
+  /// The same with the tangential distance taken across `axis_A` (unit) instead of each
+  /// sample's normal: the sample nearest to the line through the point along axis_A, for a
+  /// point whose error lies along that line (a pixel's range noise: axis = its line of sight).
+  Match under(const Eigen::Vector3d& point_A, const Eigen::Vector3d& axis_A,
+              double max_normal_m) const;
   /// Signed distance n . (point_A - q) to the tangent plane of sample `plane` (positive outside).
   double point_to_plane_m(const Eigen::Vector3d& point_A, std::uint32_t plane) const {
     const VoxelPlane& p = planes_[plane];

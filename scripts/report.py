@@ -761,7 +761,9 @@ def fig_cloud(ctx, scan):
     ax.grid(False)
     ax.set_xlabel("map east (m)")
     ax.set_ylabel("map north (m)")
-    med = num(get(scan, "registration", "median_abs_point_to_plane_m"))
+    med = num(get(scan, "registration", "calibration_icp", "median_abs_point_to_plane_m")
+              if scan.get("kind") == "flash" else
+              get(scan, "registration", "median_abs_point_to_plane_m"))
     ax.set_title("%s: registered cloud, point-to-plane distance\nmedian |d| %s m, colour "
                  "limits \u00b1%s m (95th percentile)"
                  % (scan_label(scan), fmt(med if med is not None else np.median(np.abs(d)), 3),
@@ -773,9 +775,13 @@ def fig_cloud(ctx, scan):
     step = int(t.get("_step", 1))
     plotted += (" (every %d-th of the table's %s rows)." % (step, fmt_int(t.get("_rows_total")))
                 if step > 1 else ".")
-    cap = ("Registered point cloud of %s%s (north up), coloured by the signed point-to-plane "
+    which = (" after the calibration ICP (its pixels re-projected at the ICP's bias and "
+             "boresight; distances to the tangent planes of the target samples under them)"
+             if scan.get("kind") == "flash" else " after the rigid ICP")
+    cap = ("Registered point cloud of %s%s%s (north up), coloured by the signed point-to-plane "
            "distance to the DTM; colour limits are symmetric at the 95th percentile of "
-           "|distance|.%s%s" % (esc(scan_label(scan)), " over the DTM hillshade" if ext else "",
+           "|distance|.%s%s" % (esc(scan_label(scan)), which,
+                                " over the DTM hillshade" if ext else "",
                                 esc(plotted), esc(note)))
     return data, "%s: registered cloud coloured by point-to-plane distance" % scan_label(scan), cap
 
@@ -1655,6 +1661,7 @@ def section_calibration(ctx):
                   "boresight dx \u00b1 1\u03c3", "boresight dy \u00b1 1\u03c3",
                   "trajectory correction (x, y, z) \u00b1 1\u03c3", "near-side outliers"],
                  rows, left=(0, 1))]
+    out.append(calibration_icp_table(ctx))
     out.append("<h3 id='trajectory'>Trajectory correction over the campaign</h3>")
     out.append(figure(ctx, fig_trajectory, "Trajectory correction over the campaign",
                       "campaign", "trajectory"))
@@ -1694,6 +1701,52 @@ def section_calibration(ctx):
     return "\n".join(out)
 
 
+def calibration_icp_table(ctx):
+    """The calibration ICP's bias and boresight beside the GLS's, per flash scan, with their
+    difference in combined sigmas (report.json registration.calibration_icp / agreement)."""
+    rows = []
+    for s in ctx.scans:
+        if s.get("kind") != "flash":
+            continue
+        c = s.get("calibration")
+        icp = get(s, "registration", "calibration_icp")
+        ag = get(s, "registration", "agreement")
+        if not isinstance(icp, dict):
+            rows.append([scan_id_cell(s)] + [DASH] * 8)
+            continue
+        gb, gbs = vec(get(c, "boresight_mdeg"), 2), vec(get(c, "boresight_sigma_mdeg"), 2)
+        ib, ibs = vec(icp.get("boresight_mdeg"), 2), vec(icp.get("boresight_sigma_mdeg"), 2)
+        ds = vec(get(ag, "boresight_sigmas"), 2)
+        sig = lambda v: fmt(v, 1, "σ", signed=True)
+        agrees = get(ag, "agrees")
+        rows.append([scan_id_cell(s),
+                     fmt_pm(get(c, "range_bias_m"), get(c, "range_bias_sigma_m"), None, "m"),
+                     fmt_pm(icp.get("range_bias_m"), icp.get("range_bias_sigma_m"), None, "m"),
+                     fmt_pm(gb[0], gbs[0], None, "mdeg") + " / " +
+                     fmt_pm(gb[1], gbs[1], None, "mdeg"),
+                     fmt_pm(ib[0], ibs[0], None, "mdeg") + " / " +
+                     fmt_pm(ib[1], ibs[1], None, "mdeg"),
+                     "%s, %s / %s" % (sig(get(ag, "range_bias_sigmas")), sig(ds[0]), sig(ds[1])),
+                     "%s (%s)" % (esc(icp.get("status") or DASH), fmt_int(icp.get("iterations"))),
+                     fmt_int(icp.get("num_correspondences")),
+                     badge(agrees).replace("PASS", "yes").replace("FAIL", "no")
+                     if isinstance(agrees, bool) else DASH])
+    if not rows:
+        return ""
+    return ("<h3 id='calibration-icp'>Calibration ICP beside the GLS (flash scans)</h3>"
+            "<p class='note'>A second estimate of each flash scan's bias and boresight: the "
+            "robust L1 point-to-plane ICP whose unknowns are the instrument's (every pixel "
+            "re-projected at its parameters against the voxelised DTM and the OLA clouds; "
+            "docs/registration.md). GLS sigmas are the totals of the table above; ICP sigmas "
+            "are cluster-robust over frames. The difference is in combined sigmas, "
+            "√(σ_ICP² + σ_GLS,stat²) (the trajectory and attitude "
+            "terms are shared by both); beyond 3 it is a warning.</p>" +
+            table(["scan", "GLS bias ± 1σ", "ICP bias ± 1σ",
+                   "GLS boresight dx / dy", "ICP boresight dx / dy",
+                   "ICP − GLS (bias, dx / dy)", "ICP status (iterations)", "pairs",
+                   "agree"], rows, left=(0,)))
+
+
 def section_registration(ctx):
     rows = []
     for s in ctx.scans:
@@ -1721,8 +1774,10 @@ def section_registration(ctx):
                      badge(conv).replace("PASS", "yes").replace("FAIL", "no"),
                      fmt(get(r, "median_abs_point_to_plane_m"), None, "m"), esc(wd_txt)])
     return ("<h2 id='registration'>Registration to the DTM</h2>"
-            "<p class='note'>ICP of each scan's cloud to the DTM (reported, not used for the "
-            "estimate): translation and rotation \u00b1 1\u03c3 (from "
+            "<p class='note'>Rigid ICP of each scan's cloud to the DTM (reported, not used for "
+            "the estimate; flash scans with a prior of 1 m and 10 mdeg: the directions a strip "
+            "cannot see are held at the prior and listed as weak): translation and rotation "
+            "\u00b1 1\u03c3 (from "
             "sigma_rotation_rad_translation_m, which holds the translation (m) first, then the "
             "rotation (rad), the order of registration/icp.hpp); weak directions are unit "
             "6-vectors in the same order.</p>" +
@@ -1982,6 +2037,7 @@ def scan_notes(s):
     for label, path in (("pre-fit channel", ("prefit", "channel")),
                         ("registration", ("registration", "termination")),
                         ("registration message", ("registration", "message")),
+                        ("calibration ICP", ("registration", "calibration_icp", "message")),
                         ("precision", ("precision", "message")),
                         ("range jumps", ("range_jumps", "message")),
                         ("calibration fit", ("calibration", "fit")),
