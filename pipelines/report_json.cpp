@@ -59,6 +59,10 @@ json registration_json(const std::optional<RegistrationCheck>& reg) {
   json weak = json::array();
   for (const auto& d : icp.weak_directions) weak.push_back({d[0], d[1], d[2], d[3], d[4], d[5]});
   j["weak_directions"] = weak;
+  json held = json::array();
+  for (std::size_t k = 0; k < icp.weak_directions.size(); ++k)
+    held.push_back(k < icp.weak_held.size() && icp.weak_held[k]);
+  j["weak_directions_held"] = held;
   j["median_abs_point_to_plane_m"] = json_number(icp.median_abs_point_to_plane_m);
   j["num_correspondences"] = icp.num_correspondences;
   j["num_above_surface"] = icp.num_above;
@@ -298,6 +302,8 @@ std::size_t ShotCounts::rejected_total() const {
 
 json scan_json(const OlaScanResult& r, const json& tables) {
   json j = header_json(r.header, tables);
+  j["registration"]["calibration_icp"] = nullptr;  // flash scans only
+  j["registration"]["agreement"] = nullptr;
   if (r.precision) {
     j["precision"] = precision_json(r.precision->sg);
     j["precision"]["trajectory_corrected"] = r.precision->trajectory_corrected;

@@ -1,7 +1,7 @@
-// Calibration ICP: exact re-projection at every iteration, the projection's partials by finite
-// differences at the a-priori parameters (a chord Gauss-Newton: the residuals are exact, the
-// Jacobian is the start's), nearest planes from the voxel map, IRLS L1 on the linearised
-// point-to-plane residuals in (bias, dx, dy), sums over fixed chunks added in chunk order.
+// Calibration ICP: the projection's partials by finite differences at the a-priori parameters,
+// points moved by them between exact re-projections (a chord Gauss-Newton), pairs from the voxel
+// map along each line of sight, IRLS L1 on the line-of-sight residuals in (bias, dx, dy), sums
+// over fixed chunks added in chunk order (thread-count independent).
 #include "registration/calibration_icp.hpp"
 
 #include <fmt/format.h>

@@ -1,10 +1,12 @@
 // The calibration ICP (docs/registration.md, "Calibration ICP"): a robust L1 point-to-plane
 // registration of a flash scan's pixels to the terrain whose unknowns are the instrument's own,
 // the range bias and the boresight (dx, dy), instead of a rigid transform of the cloud. Every
-// iteration re-projects every pixel with the point-cloud projection model at the current
-// parameters (eqs. 10-11, lidar::project_ranges), pairs each point with the nearest plane of a
-// VoxelPlaneMap, and solves the IRLS L1 point-to-plane problem in the three parameters. A second
-// estimate beside the line-of-sight GLS (registration/flash_calibration.hpp) from the same pixels.
+// iteration places every pixel at the current parameters (the point-cloud projection model,
+// eqs. 10-11, lidar::project_ranges: exactly when the parameters have moved by more than
+// reproject_*, else by its per-pixel linearisation, and exactly at the end), pairs each point
+// with the target sample nearest its line of sight in a VoxelPlaneMap, and solves the IRLS L1
+// point-to-plane problem in the three parameters. A second estimate beside the line-of-sight
+// GLS (registration/flash_calibration.hpp) from the same pixels.
 #pragma once
 
 #include <Eigen/Core>
