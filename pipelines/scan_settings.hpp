@@ -69,7 +69,9 @@ struct FlashScanSettings {
   /// bias, a priori unknown to a metre, moves the cloud along the lines of sight) and 10 mdeg of
   /// rotation (a flash boresight is known a priori to a few mdeg; a roll of the strip about its
   /// axis, seen through a lever of a metre or two against metre noise, ended at 6-14 deg).
-  std::size_t max_icp_points = 20000;
+  /// 10 000 points: the prior holds all but the height and a tilt or two, which 10 000
+  /// metre-noise points measure to a centimetre; the calibration ICP took the time saved.
+  std::size_t max_icp_points = 10000;
   registration::IcpOptions icp = [] {
     registration::IcpOptions o;
     o.max_iterations = 30;

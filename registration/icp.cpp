@@ -639,12 +639,8 @@ IcpResult align(const std::vector<Eigen::Vector3d>& scan_points_A, const PlaneTa
 
   bool degenerate = !(max_ev > 0.0);
   std::vector<std::string> weak_words;
-  for (int e = 0; e < 6 && max_ev > 0.0; ++e) {  // eigenvalues ascending: weakest first
-    const double ratio = eig.eigenvalues()(e) / max_ev;
-    const Vector6d v_scaled = eig.eigenvectors().col(e);
-    const bool is_held =
-        with_prior && eig.eigenvalues()(e) < v_scaled.dot(prior_info.asDiagonal() * v_scaled);
-    if (ratio >= options.weak_ratio && !is_held) continue;
+  auto add_weak = [&](const Vector6d& v_scaled, double ratio, bool is_held,
+                      const std::string& words) {
     // Sign convention: the largest component positive, so that reports read the same.
     Eigen::Index largest = 0;
     v_scaled.cwiseAbs().maxCoeff(&largest);
@@ -652,13 +648,36 @@ IcpResult align(const std::vector<Eigen::Vector3d>& scan_points_A, const PlaneTa
     result.weak_directions.push_back((unscale.asDiagonal() * v_s).normalized());
     result.weak_ratios.push_back(std::max(ratio, 0.0));
     result.weak_held.push_back(is_held);
-    // Below the prior, a direction is held whatever its ratio: not a degenerate fit.
-    if (ratio < options.degenerate_ratio && !is_held) degenerate = true;
-    weak_words.push_back(fmt::format(
-        "{} {} (relative information {:.1e})", describe_direction(v_s),
-        is_held ? "held at the prior (the data see it less well)"
-                : (ratio < options.degenerate_ratio ? "unobservable" : "weakly constrained"),
-        std::max(ratio, 0.0)));
+    weak_words.push_back(describe_direction(v_s.normalized()) + " " + words);
+  };
+  if (with_prior && max_ev > 0.0) {
+    // The directions the prior dominates: the generalised eigenproblem I v = lambda P v, i.e.
+    // the eigenvectors w of P^-1/2 I P^-1/2 (v = P^-1/2 w): lambda < 1 where the data's
+    // information is below the prior's. (Eigenvectors of I alone mix the well-seen height with
+    // a trace of the tightly known rotation and would all read as held.)
+    const Vector6d p_floor = prior_info.cwiseMax(1e-12 * prior_info.maxCoeff());
+    const Vector6d p_inv_sqrt = p_floor.cwiseSqrt().cwiseInverse();
+    const Matrix6d M = p_inv_sqrt.asDiagonal() * info_scaled * p_inv_sqrt.asDiagonal();
+    Eigen::SelfAdjointEigenSolver<Matrix6d> geig(0.5 * (M + M.transpose()));
+    for (int e = 0; e < 6; ++e) {  // ascending: the prior's strongest hold first
+      const double lambda = geig.eigenvalues()(e);
+      if (!(lambda < 1.0)) break;
+      const Vector6d v = (p_inv_sqrt.asDiagonal() * geig.eigenvectors().col(e)).normalized();
+      add_weak(v, lambda, true,
+               fmt::format("held at the prior (the data see it less well: data / prior "
+                           "information {:.1e})",
+                           std::max(lambda, 0.0)));
+    }
+  } else {
+    for (int e = 0; e < 6 && max_ev > 0.0; ++e) {  // eigenvalues ascending: weakest first
+      const double ratio = eig.eigenvalues()(e) / max_ev;
+      if (ratio >= options.weak_ratio) break;
+      if (ratio < options.degenerate_ratio) degenerate = true;
+      add_weak(eig.eigenvectors().col(e), ratio, false,
+               fmt::format("{} (relative information {:.1e})",
+                           ratio < options.degenerate_ratio ? "unobservable" : "weakly constrained",
+                           std::max(ratio, 0.0)));
+    }
   }
 
   const std::string summary = fmt::format(

@@ -133,7 +133,9 @@ struct IcpResult {
   /// Unit 6-vectors (order above) of eigenvectors of the scaled information below weak_ratio
   /// of the largest eigenvalue, weakest first; also named in words in `message`.
   std::vector<Vector6d> weak_directions;
-  std::vector<double> weak_ratios;  ///< relative information of each weak direction
+  /// Per weak direction: its relative information (no prior), or with a prior the ratio of the
+  /// data's information to the prior's along it (generalised eigenvalue, < 1 when held).
+  std::vector<double> weak_ratios;
   /// Per weak direction: true when the data see it less well than the prior
   /// (IcpOptions::prior_sigma_*), which then holds it near the initial guess.
   std::vector<bool> weak_held;

@@ -427,11 +427,10 @@ TEST(Icp, StripOverLinearTerrainReportsAlongStripTranslationAsWeak) {
 
 TEST(Icp, NarrowNoisyStripOnACylinderHoldsTheAlongAxisDirectionsAtThePrior) {
   // A 40 m x 3 m strip along a 15 m cylinder's axis with 0.5 m noise: translation along the
-  // axis is unobservable, the roll about it has a 0.9 m lever arm (data sigma ~0.5 deg), the
-  // other tilts see only the 0-6 deg slopes. With a prior of 1 m (a flash cloud's range bias is
-  // not known better) and 10 mdeg the data see the height better than the prior, and the
-  // along-axis translation, every rotation and their mixtures with the across translation
-  // less well.
+  // axis and rotation about it are symmetries (unobservable); the tilts see only the 0-6 deg
+  // slopes and a 12 m lever against the noise. With a prior of 1 m (a flash cloud's range bias
+  // is not known better) and 10 mdeg the data see the height better than the prior, and the
+  // two symmetries and the tilts less well: those are held.
   const CylinderTerrain cylinder;
   const PlaneTarget target(make_tile(cylinder, 25.0, 6.0));
   const Scan scan = make_scan(cylinder, 8000, 20.0, 1.5, 0.5, 0.0, 21);
@@ -443,7 +442,11 @@ TEST(Icp, NarrowNoisyStripOnACylinderHoldsTheAlongAxisDirectionsAtThePrior) {
   const IcpResult result = align(points, target, Eigen::Isometry3d::Identity(), options);
   EXPECT_EQ(result.termination, Termination::kConverged) << result.message;
   EXPECT_GT(fraction_in_weak_span(result, axis6(0)), 0.999) << result.message;  // along x
-  EXPECT_GT(fraction_in_weak_span(result, axis6(3)), 0.999) << result.message;  // about x
+  // The rotation about the cylinder's own axis, 15 m under the strip's centroid: at the
+  // centroid a roll w with a displacement -15 w along y ([dt; w] = (0, -15, 0, 1, 0, 0) w).
+  Vector6d about_axis;
+  about_axis << 0.0, -cylinder.radius_m, 0.0, 1.0, 0.0, 0.0;
+  EXPECT_GT(fraction_in_weak_span(result, about_axis.normalized()), 0.99) << result.message;
   ASSERT_EQ(result.weak_held.size(), result.weak_directions.size());
   for (bool held : result.weak_held) EXPECT_TRUE(held) << result.message;
   EXPECT_NE(result.message.find("held at the prior"), std::string::npos) << result.message;
