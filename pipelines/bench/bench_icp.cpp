@@ -1,10 +1,19 @@
-// Benchmark of the robust point-to-plane ICP against PCL's IterativeClosestPointWithNormals on
-// the same clouds: a GNC-like scan (250 k points, 1 m line-of-sight noise, 2 % gross outliers
-// skewed above the surface) against a 150 m x 150 m, 10 cm target (2.25 M points with normals),
-// with a known rigid offset. Both get the same maximum correspondence distance and iteration
-// cap; PCL works in float32, so its clouds are centred on the target centroid first (its
-// traps). Also the raw nearest-neighbour query rate of both KD-trees. Ends with
-// `bench icp: speed_vs_pcl=R error_vs_pcl=E nn_queries_per_s=Q`.
+// Benchmarks of the registration against PCL's IterativeClosestPointWithNormals, each on the same
+// clouds and target in the same run.
+// 1. The rigid robust point-to-plane ICP: a GNC-like scan (250 k points, 1 m line-of-sight noise,
+//    2 % gross outliers skewed above the surface) against a 150 m x 150 m, 10 cm target (2.25 M
+//    points with normals), with a known rigid offset. Both get the same maximum correspondence
+//    distance and iteration cap; PCL works in float32, so its clouds are centred on the target
+//    centroid first (its traps). Also the raw nearest-neighbour query rate of both KD-trees.
+// 2. The calibration ICP (range bias and boresight) of a ray-traced flash strip over the same
+//    rough terrain: 150 frames of 14 x 14 pixels at 700 m (29 400 pixels, the pipeline's cap of
+//    30 000), a known bias and boresight, 0.65 m line-of-sight noise and 2 % near-side returns;
+//    the target is the terrain mesh voxelised at 10 cm, its voxel plane map built once. The GLS
+//    (registration::fit_flash_calibration) fits the same pixels; PCL aligns the same pixels,
+//    projected at the a-priori geometry, to the same target samples with the same cut (2 m) and
+//    iteration cap (30).
+// Ends with `bench icp: speed_vs_pcl=R error_vs_pcl=E nn_queries_per_s=Q ... calib_icp_s=S
+// calib_icp_vs_pcl=V calib_icp_bias_err_mm=B calib_icp_boresight_err_mdeg=A gls_bias_err_mm=...`.
 #include <benchmark/benchmark.h>
 #include <fmt/format.h>
 #include <sys/resource.h>
@@ -16,7 +25,15 @@
 #include <random>
 #include <vector>
 
+#include "dtm/ray_scene.hpp"
+#include "dtm/voxel_dtm.hpp"
+#include "lidar/frames.hpp"
+#include "lidar/measurement_model.hpp"
+#include "lidar/world.hpp"
+#include "registration/calibration_icp.hpp"
+#include "registration/flash_calibration.hpp"
 #include "registration/icp.hpp"
+#include "registration/voxel_plane_map.hpp"
 
 #ifdef XCAL_HAVE_PCL
 #include <pcl/kdtree/kdtree_flann.h>
@@ -30,6 +47,7 @@ namespace {
 
 using Vec3 = Eigen::Vector3d;
 namespace reg = xcal::registration;
+namespace lidar = xcal::lidar;
 
 constexpr int kMaxIterations = 30;
 constexpr double kMaxCorrespondence_m = 5.0;
@@ -152,6 +170,143 @@ double cpu_s() {
   return double(ts.tv_sec) + 1e-9 * double(ts.tv_nsec);
 }
 
+// --- The flash strip of the calibration ICP (benchmark 2) ---------------------------------------
+
+constexpr double kT0_s = 6.2e8;  // TDB, mid-strip
+constexpr int kFrames = 150;
+constexpr int kPixelsPerSide = 14;
+constexpr double kFramePeriod_s = 1.0;
+constexpr double kPixelPitch_rad = 2.0e-3;  // 14 x 2 mrad: an 18 m wide strip at 700 m
+constexpr double kAltitude_m = 700.0;
+constexpr double kSpeed_m_s = 0.2;  // a 30 m long strip
+constexpr double kPixelNoise_m = 0.65;
+constexpr double kNearSideFraction = 0.02;  // returns 1-2.5 m short of the surface
+constexpr double kTrueBias_m = 0.42;
+const Eigen::Vector2d kTrueBoresight_mdeg(4.1, -2.7);
+constexpr double kRadToMdeg = 180.0e3 / M_PI;
+constexpr double kCalibCut_m = 2.0;  // the calibration ICP's default max_correspondence_m
+constexpr double kTerrainHalf_m = 40.0;
+constexpr double kMeshCell_m = 0.25;
+
+struct FlashStrip {
+  lidar::World world;
+  std::unique_ptr<xcal::dtm::RayScene> scene;
+  xcal::dtm::VoxelDtm target;
+  reg::CalibrationIcpRows rows;    ///< group = frame
+  reg::FlashFitRows fit_rows;      ///< the same pixels, a-priori model results
+  std::vector<Vec3> apriori_A;     ///< the pixels projected at the a-priori (zero) geometry
+  Vec3 view_A = Vec3::Zero();      ///< mean line of sight
+  double generate_s = 0.0;
+};
+
+// A body at rest with A = B = N (as tests/registration/calibration_icp_test.cpp), the spacecraft
+// 700 m above the tile origin moving along +x, nadir pointing (S +z down).
+lidar::World strip_world() {
+  lidar::World w;
+  w.body.rotation.pole_ra_deg = -90.0;
+  std::vector<lidar::StateSample> body, sc;
+  const Vec3 v_sc(kSpeed_m_s, 0.0, 0.0);
+  const double half_s = 0.5 * kFrames * kFramePeriod_s;
+  for (double dt = -2 * half_s; dt <= 2 * half_s; dt += 10.0) {
+    body.push_back({kT0_s + dt, Vec3(1.2e11, -8.0e10, -3.5e10), Vec3::Zero()});
+    sc.push_back({kT0_s + dt, kTileOrigin_A + Vec3(0, 0, kAltitude_m) + dt * v_sc, v_sc});
+  }
+  w.body.ephemeris_ssb = lidar::EphemerisTable(body);
+  w.spacecraft.ephemeris_body = lidar::EphemerisTable(sc);
+  Eigen::Matrix3d R_N_from_S;
+  R_N_from_S << 1, 0, 0, 0, -1, 0, 0, 0, -1;
+  const Eigen::Vector4d q = lidar::wxyz_from_rotation(R_N_from_S);
+  w.spacecraft.attitude = lidar::AttitudeTable({{kT0_s - 2 * half_s, q}, {kT0_s + 2 * half_s, q}});
+  return w;
+}
+
+FlashStrip& flash_strip() {
+  static FlashStrip s = [] {
+    const auto t0 = std::chrono::steady_clock::now();
+    FlashStrip out;
+    out.world = strip_world();
+    const Terrain terrain;
+    xcal::dtm::TriangleMesh mesh;
+    const int n = static_cast<int>(std::lround(2.0 * kTerrainHalf_m / kMeshCell_m));
+    for (int j = 0; j <= n; ++j) {
+      for (int i = 0; i <= n; ++i) {
+        const double x = -kTerrainHalf_m + i * kMeshCell_m, y = -kTerrainHalf_m + j * kMeshCell_m;
+        double gx, gy;
+        mesh.vertices_m.push_back(kTileOrigin_A + Vec3(x, y, terrain.height(x, y, &gx, &gy)));
+      }
+    }
+    for (int j = 0; j < n; ++j) {
+      for (int i = 0; i < n; ++i) {
+        const std::uint32_t a = j * (n + 1) + i, b = a + 1, c = a + n + 1, d = c + 1;
+        mesh.facets.push_back({a, b, d});
+        mesh.facets.push_back({a, d, c});
+      }
+    }
+    std::vector<xcal::dtm::TriangleMesh> meshes{mesh};
+    out.scene = std::make_unique<xcal::dtm::RayScene>(std::move(meshes));
+    for (int f = 0; f < kFrames; ++f) {
+      const double t = kT0_s + (f - 0.5 * (kFrames - 1)) * kFramePeriod_s;
+      for (int r = 0; r < kPixelsPerSide; ++r) {
+        for (int c = 0; c < kPixelsPerSide; ++c) {
+          const double half = 0.5 * (kPixelsPerSide - 1);
+          out.rows.t_tdb_s.push_back(t);
+          out.rows.los_L.push_back(Vec3(std::tan((c - half) * kPixelPitch_rad),
+                                        std::tan((r - half) * kPixelPitch_rad), 1.0)
+                                       .normalized());
+          out.rows.group.push_back(static_cast<std::uint32_t>(f));
+        }
+      }
+    }
+    lidar::InstrumentGeometry truth;
+    truth.range_bias_m = kTrueBias_m;
+    truth.boresight_rad = kTrueBoresight_mdeg / kRadToMdeg;
+    lidar::ModelOptions ranges_only;
+    ranges_only.compute_partials = false;
+    const auto traced = lidar::compute_ranges(out.world, truth, *out.scene, out.rows.t_tdb_s,
+                                              out.rows.los_L, ranges_only);
+    std::mt19937_64 rng(2026);
+    std::normal_distribution<double> noise(0.0, kPixelNoise_m);
+    std::uniform_real_distribution<double> u01(0.0, 1.0);
+    for (const auto& t : traced) {
+      double e = noise(rng);
+      if (u01(rng) < kNearSideFraction) e = -(1.0 + 1.5 * u01(rng));
+      out.rows.range_m.push_back(t.range_m + e);  // NaN where the ray missed (none here)
+    }
+    // The GLS's rows: the same pixels with the a-priori model results (partials on).
+    const lidar::InstrumentGeometry apriori;
+    reg::FlashFitRows& fr = out.fit_rows;
+    fr.t_tdb_s = out.rows.t_tdb_s;
+    fr.los_L = out.rows.los_L;
+    fr.range_m = out.rows.range_m;
+    fr.frame = out.rows.group;
+    fr.intensity_dn.assign(fr.t_tdb_s.size(), 500.0);
+    fr.on_jump_frame.assign(fr.t_tdb_s.size(), 0);
+    fr.model = lidar::compute_ranges(out.world, apriori, *out.scene, fr.t_tdb_s, fr.los_L,
+                                     lidar::model_ranges_m(traced), lidar::ModelOptions{});
+    // PCL's source and the target's extent: the pixels at the a-priori geometry.
+    const auto projected = lidar::project_ranges(out.world, apriori, out.rows.t_tdb_s,
+                                                 out.rows.los_L, out.rows.range_m);
+    Eigen::AlignedBox3d box;
+    for (std::size_t i = 0; i < projected.size(); ++i) {
+      if (projected[i].status != lidar::ShotStatus::kValid) continue;
+      out.apriori_A.push_back(projected[i].point_A);
+      box.extend(projected[i].point_A);
+      const double dt = out.rows.t_tdb_s[i] - kT0_s;
+      const Vec3 sensor = kTileOrigin_A + Vec3(kSpeed_m_s * dt, 0.0, kAltitude_m);
+      out.view_A += (projected[i].point_A - sensor).normalized();
+    }
+    out.view_A.normalize();
+    box.min().array() -= 3.0;  // the pipeline's target_margin_m
+    box.max().array() += 3.0;
+    xcal::dtm::VoxelDtmOptions voxel;
+    voxel.voxel_m = 0.10;
+    out.target = xcal::dtm::voxelize_mesh(out.scene->mesh(0), box, voxel);
+    out.generate_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    return out;
+  }();
+  return s;
+}
+
 struct Outcome {
   double build_s = 0, align_s = 0, align_cpu_s = 0, error_m = 0, nn_per_s = 0;
   int iterations = 0;
@@ -193,6 +348,82 @@ void BM_XcalIcp(benchmark::State& state) {
   state.SetItemsProcessed(int64_t(state.iterations()) * int64_t(w.scan_points.size()));
 }
 BENCHMARK(BM_XcalIcp)->Unit(benchmark::kSecond)->Iterations(1)->UseRealTime();
+
+struct CalibOutcome {
+  double map_s = 0, icp_s = 0, icp_cpu_s = 0, gls_s = 0;
+  /// |estimate - truth|: the bias in mm, the boresight as the norm of the (dx, dy) error in mdeg.
+  double icp_bias_err_mm = 0, icp_boresight_err_mdeg = 0, gls_bias_err_mm = 0,
+         gls_boresight_err_mdeg = 0;
+  double icp_bias_sigma_mm = 0, icp_boresight_sigma_mdeg = 0, gls_bias_sigma_mm = 0,
+         gls_boresight_sigma_mdeg = 0;  ///< the sigma norms alike
+  double projection_s = 0, projection_cpu_s = 0;  ///< one exact projection of the pixels
+  int icp_iterations = 0, icp_projections = 0;
+  std::string icp_status, gls_status;
+  double pcl_tree_s = 0, pcl_align_s = 0, pcl_align_cpu_s = 0;
+  int pcl_iterations = 0;
+  std::string pcl_status;
+};
+CalibOutcome g_calib;
+
+void BM_CalibrationIcp(benchmark::State& state) {
+  const FlashStrip& s = flash_strip();
+  for (auto _ : state) {
+    auto t0 = std::chrono::steady_clock::now();
+    reg::VoxelPlaneMapOptions map_options;
+    map_options.view_A = s.view_A;
+    const reg::VoxelPlaneMap map(s.target, map_options);
+    g_calib.map_s = seconds_since(t0);
+    t0 = std::chrono::steady_clock::now();
+    const double c0 = cpu_s();
+    const reg::CalibrationIcpResult r = reg::calibration_icp(
+        s.world, lidar::InstrumentGeometry{}, lidar::ModelOptions{}, s.rows, map);
+    g_calib.icp_s = seconds_since(t0);
+    g_calib.icp_cpu_s = cpu_s() - c0;
+    g_calib.icp_status = reg::calibration_icp_status_name(r.status);
+    g_calib.icp_iterations = r.iterations;
+    g_calib.icp_projections = r.num_projections;
+    g_calib.icp_bias_err_mm = 1e3 * std::abs(r.range_bias_m - kTrueBias_m);
+    g_calib.icp_boresight_err_mdeg = (r.boresight_rad * kRadToMdeg - kTrueBoresight_mdeg).norm();
+    g_calib.icp_bias_sigma_mm = 1e3 * r.range_bias_sigma_m;
+    g_calib.icp_boresight_sigma_mdeg = (r.boresight_sigma_rad * kRadToMdeg).norm();
+    benchmark::DoNotOptimize(r.range_bias_m);
+    // Where its time goes: one exact projection of every pixel (eqs. 10-11) on its own.
+    const double c1 = cpu_s();
+    t0 = std::chrono::steady_clock::now();
+    const auto projected = lidar::project_ranges(s.world, lidar::InstrumentGeometry{},
+                                                 s.rows.t_tdb_s, s.rows.los_L, s.rows.range_m);
+    g_calib.projection_s = seconds_since(t0);
+    g_calib.projection_cpu_s = cpu_s() - c1;
+    benchmark::DoNotOptimize(projected.data());
+  }
+  state.counters["map_s"] = g_calib.map_s;
+  state.counters["icp_s"] = g_calib.icp_s;
+  state.counters["iterations"] = g_calib.icp_iterations;
+  state.counters["bias_err_mm"] = g_calib.icp_bias_err_mm;
+  state.counters["boresight_err_mdeg"] = g_calib.icp_boresight_err_mdeg;
+}
+BENCHMARK(BM_CalibrationIcp)->Unit(benchmark::kSecond)->Iterations(1)->UseRealTime();
+
+void BM_FlashGls(benchmark::State& state) {
+  const FlashStrip& s = flash_strip();
+  for (auto _ : state) {
+    const auto t0 = std::chrono::steady_clock::now();
+    const reg::FlashCalibrationResult fit = reg::fit_flash_calibration(
+        s.world, lidar::InstrumentGeometry{}, *s.scene, lidar::ModelOptions{}, s.fit_rows);
+    g_calib.gls_s = seconds_since(t0);
+    g_calib.gls_status = xcal::registration::lsq_status_name(fit.fit.status);
+    g_calib.gls_bias_err_mm = 1e3 * std::abs(fit.range_bias_m - kTrueBias_m);
+    g_calib.gls_boresight_err_mdeg =
+        (fit.boresight_rad * kRadToMdeg - kTrueBoresight_mdeg).norm();
+    g_calib.gls_bias_sigma_mm = 1e3 * fit.range_bias_sigma_m;
+    g_calib.gls_boresight_sigma_mdeg = (fit.boresight_sigma_rad * kRadToMdeg).norm();
+    benchmark::DoNotOptimize(fit.range_bias_m);
+  }
+  state.counters["gls_s"] = g_calib.gls_s;
+  state.counters["bias_err_mm"] = g_calib.gls_bias_err_mm;
+  state.counters["boresight_err_mdeg"] = g_calib.gls_boresight_err_mdeg;
+}
+BENCHMARK(BM_FlashGls)->Unit(benchmark::kSecond)->Iterations(1)->UseRealTime();
 
 #ifdef XCAL_HAVE_PCL
 /// PCL keeps the iteration count protected.
@@ -271,7 +502,97 @@ void BM_PclIcpWithNormals(benchmark::State& state) {
   state.SetItemsProcessed(int64_t(state.iterations()) * int64_t(w.scan_points.size()));
 }
 BENCHMARK(BM_PclIcpWithNormals)->Unit(benchmark::kSecond)->Iterations(1)->UseRealTime();
+
+/// PCL's point-to-plane ICP on the flash strip: the pixels at the a-priori geometry against the
+/// calibration ICP's target samples, the same cut and iteration cap.
+void BM_PclCalibStrip(benchmark::State& state) {
+  const FlashStrip& s = flash_strip();
+  using Cloud = pcl::PointCloud<pcl::PointNormal>;
+  Vec3 c = Vec3::Zero();
+  for (const Vec3& p : s.target.points_A) c += p;
+  c /= double(s.target.points_A.size());
+  Cloud::Ptr target(new Cloud), source(new Cloud);
+  target->resize(s.target.size());
+  for (std::size_t i = 0; i < s.target.size(); ++i) {
+    const Vec3 p = s.target.points_A[i] - c;
+    const Vec3& n = s.target.normals_A[i];
+    pcl::PointNormal& q = (*target)[i];
+    q.x = float(p.x()), q.y = float(p.y()), q.z = float(p.z());
+    q.normal_x = float(n.x()), q.normal_y = float(n.y()), q.normal_z = float(n.z());
+  }
+  source->resize(s.apriori_A.size());
+  for (std::size_t i = 0; i < s.apriori_A.size(); ++i) {
+    const Vec3 p = s.apriori_A[i] - c;
+    pcl::PointNormal& q = (*source)[i];
+    q.x = float(p.x()), q.y = float(p.y()), q.z = float(p.z());
+    q.normal_x = 0.f, q.normal_y = 0.f, q.normal_z = 1.f;
+  }
+  for (auto _ : state) {
+    auto t0 = std::chrono::steady_clock::now();
+    pcl::search::KdTree<pcl::PointNormal>::Ptr tree(new pcl::search::KdTree<pcl::PointNormal>);
+    tree->setInputCloud(target);
+    g_calib.pcl_tree_s = seconds_since(t0);
+    CountingIcp icp;
+    icp.setInputSource(source);
+    icp.setInputTarget(target);
+    icp.setSearchMethodTarget(tree, /*force_no_recompute=*/true);
+    icp.setMaxCorrespondenceDistance(kCalibCut_m);
+    icp.setMaximumIterations(kMaxIterations);
+    icp.setTransformationEpsilon(1e-8);
+    icp.setTransformationRotationEpsilon(std::cos(1e-6));
+    Cloud aligned;
+    t0 = std::chrono::steady_clock::now();
+    const double c0 = cpu_s();
+    icp.align(aligned);
+    g_calib.pcl_align_s = seconds_since(t0);
+    g_calib.pcl_align_cpu_s = cpu_s() - c0;
+    g_calib.pcl_iterations = icp.iterations();
+    g_calib.pcl_status = icp.hasConverged() ? "converged" : "not_converged";
+  }
+  state.counters["tree_s"] = g_calib.pcl_tree_s;
+  state.counters["align_s"] = g_calib.pcl_align_s;
+  state.counters["iterations"] = g_calib.pcl_iterations;
+}
+BENCHMARK(BM_PclCalibStrip)->Unit(benchmark::kSecond)->Iterations(1)->UseRealTime();
 #endif
+
+/// The calibration part of the summary: a table and the keys (appended to the bench line).
+std::string calibration_summary(double pcl_align_s, double pcl_align_cpu_s) {
+  const CalibOutcome& g = g_calib;
+  // The ICP's CPU time without its exact projections (estimated: their count times one
+  // projection's CPU time): the pairing and the solves, what PCL's time is made of.
+  const double rest_cpu_s = std::max(1e-6, g.icp_cpu_s - g.icp_projections * g.projection_cpu_s);
+  std::printf(
+      "flash strip: %zu pixels, target %zu samples (%.1f s to generate); map build %.3f s\n",
+      flash_strip().rows.range_m.size(), flash_strip().target.size(), flash_strip().generate_s,
+      g.map_s);
+  std::printf("%-10s %8s %8s %6s %12s %10s %16s %14s %s\n", "", "wall_s", "cpu_s", "iter",
+              "bias_err_mm", "sigma_mm", "boresight_mdeg", "sigma_mdeg", "status");
+  std::printf("%-10s %8.3f %8.3f %6d %12.2f %10.2f %16.3f %14.3f %s (%d projections)\n",
+              "calib_icp", g.icp_s, g.icp_cpu_s, g.icp_iterations, g.icp_bias_err_mm,
+              g.icp_bias_sigma_mm, g.icp_boresight_err_mdeg, g.icp_boresight_sigma_mdeg,
+              g.icp_status.c_str(), g.icp_projections);
+  std::printf("%-10s %8.3f %8.3f %6s (one exact projection of every pixel)\n", "projection",
+              g.projection_s, g.projection_cpu_s, "");
+  std::printf("%-10s %8.3f %8s %6s %12.2f %10.2f %16.3f %14.3f %s\n", "gls", g.gls_s, "", "",
+              g.gls_bias_err_mm, g.gls_bias_sigma_mm, g.gls_boresight_err_mdeg,
+              g.gls_boresight_sigma_mdeg, g.gls_status.c_str());
+  std::printf("%-10s %8.3f %8.3f %6d %12s %10s %16s %14s %s (tree %.3f s)\n", "pcl", pcl_align_s,
+              pcl_align_cpu_s, g.pcl_iterations, "", "", "", "", g.pcl_status.c_str(),
+              g.pcl_tree_s);
+  return fmt::format(
+      " calib_icp_s={:.3f} calib_icp_cpu_s={:.3f} calib_icp_vs_pcl={:.2f} calib_icp_cpu_vs_pcl={:.2f}"
+      " calib_map_build_s={:.3f} calib_icp_bias_err_mm={:.2f} calib_icp_boresight_err_mdeg={:.3f}"
+      " gls_bias_err_mm={:.2f} gls_boresight_err_mdeg={:.3f} calib_icp_bias_sigma_mm={:.2f}"
+      " gls_bias_sigma_mm={:.2f} calib_icp_iterations={} calib_icp_projections={}"
+      " calib_projection_cpu_s={:.3f} calib_icp_without_projections_cpu_s={:.3f}"
+      " calib_icp_without_projections_cpu_vs_pcl={:.2f} pcl_calib_align_s={:.3f}"
+      " pcl_calib_align_cpu_s={:.3f}",
+      g.icp_s, g.icp_cpu_s, pcl_align_s / g.icp_s, pcl_align_cpu_s / g.icp_cpu_s, g.map_s,
+      g.icp_bias_err_mm, g.icp_boresight_err_mdeg, g.gls_bias_err_mm, g.gls_boresight_err_mdeg,
+      g.icp_bias_sigma_mm, g.gls_bias_sigma_mm, g.icp_iterations, g.icp_projections,
+      g.projection_cpu_s, rest_cpu_s, pcl_align_cpu_s / rest_cpu_s, pcl_align_s, pcl_align_cpu_s);
+}
 
 }  // namespace
 
@@ -281,6 +602,7 @@ int main(int argc, char** argv) {
   world();
   std::printf("clouds: target %zu points with normals, scan %zu points (%.1f s to generate)\n",
               world().target.size(), world().scan_points.size(), seconds_since(t0));
+  flash_strip();
   benchmark::RunSpecifiedBenchmarks();
   benchmark::Shutdown();
   rusage usage{};
@@ -299,20 +621,22 @@ int main(int argc, char** argv) {
   const double speed_total = (g_pcl.build_s + g_pcl.align_s) / (g_xcal.build_s + g_xcal.align_s);
   const double error_ratio = g_xcal.error_m / g_pcl.error_m;
   const double cpu_ratio = g_pcl.align_cpu_s / g_xcal.align_cpu_s;
+  const std::string calib = calibration_summary(g_calib.pcl_align_s, g_calib.pcl_align_cpu_s);
   std::printf(
       "align time ratio pcl/xcal %.2f (with tree builds %.2f, CPU %.2f); error xcal/pcl %.3f\n",
       speed, speed_total, cpu_ratio, error_ratio);
   std::printf(
       "bench icp: speed_vs_pcl=%.2f speed_with_build_vs_pcl=%.2f error_vs_pcl=%.3f "
       "nn_queries_per_s=%.0f xcal_align_s=%.3f pcl_align_s=%.3f xcal_error_mm=%.2f "
-      "pcl_error_mm=%.2f peak_rss_mb=%.0f\n",
+      "pcl_error_mm=%.2f peak_rss_mb=%.0f%s\n",
       speed, speed_total, error_ratio, g_xcal.nn_per_s, g_xcal.align_s, g_pcl.align_s,
-      1e3 * g_xcal.error_m, 1e3 * g_pcl.error_m, peak_mb);
+      1e3 * g_xcal.error_m, 1e3 * g_pcl.error_m, peak_mb, calib.c_str());
 #else
   std::printf(
       "bench icp: speed_vs_pcl=nan error_vs_pcl=nan nn_queries_per_s=%.0f "
-      "xcal_align_s=%.3f xcal_error_mm=%.2f peak_rss_mb=%.0f (PCL not found)\n",
-      g_xcal.nn_per_s, g_xcal.align_s, 1e3 * g_xcal.error_m, peak_mb);
+      "xcal_align_s=%.3f xcal_error_mm=%.2f peak_rss_mb=%.0f%s (PCL not found)\n",
+      g_xcal.nn_per_s, g_xcal.align_s, 1e3 * g_xcal.error_m, peak_mb,
+      calibration_summary(std::nan(""), std::nan("")).c_str());
 #endif
   return 0;
 }
