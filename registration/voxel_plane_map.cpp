@@ -1,6 +1,8 @@
 // VoxelPlaneMap: samples binned in a frame whose third axis is the target's mean normal, cells
-// sorted by key (a counting layout: each cell's samples contiguous, in the target's order), an
-// open-addressing hash of the 64-bit cell keys (three 21-bit indices), and the 27-cell query.
+// sorted by key (a counting layout: each cell's samples contiguous, in the target's order, with
+// a copy of their planes in that order), a dense index of the cells' starts over their index
+// box when it is small (a query then reads nine contiguous ranges), else an open-addressing hash
+// of the 64-bit cell keys (three 21-bit indices), and the 27-cell query.
 #include "registration/voxel_plane_map.hpp"
 
 #include <fmt/format.h>
@@ -16,6 +18,13 @@ constexpr std::uint64_t kEmpty = std::numeric_limits<std::uint64_t>::max();
 constexpr int kKeyBits = 21;
 constexpr std::int64_t kIndexOffset = std::int64_t{1} << (kKeyBits - 1);
 constexpr std::int64_t kIndexMask = (std::int64_t{1} << kKeyBits) - 1;
+/// The dense layout's largest index box: 4 M cells, 16 MB of offsets (a flash strip's 10 cm
+/// target spans about 0.6 M cells of 0.3 m x 0.3 m x 3 m); beyond it the hash alone.
+constexpr std::int64_t kMaxDenseCells = std::int64_t{1} << 22;
+
+std::int64_t unpack(std::uint64_t key, int axis) {
+  return static_cast<std::int64_t>((key >> (kKeyBits * axis)) & kIndexMask) - kIndexOffset;
+}
 
 bool pack(const Eigen::Matrix<std::int64_t, 3, 1>& cell, std::uint64_t* key) {
   std::uint64_t k = 0;
@@ -130,6 +139,41 @@ VoxelPlaneMap::VoxelPlaneMap(const dtm::VoxelDtm& target, const VoxelPlaneMapOpt
     members_[i] = keyed[i].second;
   }
   cell_begin_.push_back(static_cast<std::uint32_t>(n));
+  member_planes_.resize(n);
+  for (std::size_t m = 0; m < n; ++m) member_planes_[m] = planes_[members_[m]];
+  // The dense layout over the cells' index box, when it is small enough.
+  Eigen::Matrix<std::int64_t, 3, 1> lo, hi;
+  for (int a = 0; a < 3; ++a) lo(a) = hi(a) = unpack(cell_keys_.front(), a);
+  for (std::uint64_t key : cell_keys_) {
+    for (int a = 0; a < 3; ++a) {
+      lo(a) = std::min(lo(a), unpack(key, a));
+      hi(a) = std::max(hi(a), unpack(key, a));
+    }
+  }
+  const Eigen::Matrix<std::int64_t, 3, 1> size = hi - lo + Eigen::Matrix<std::int64_t, 3, 1>::Ones();
+  if (size(0) * size(1) * size(2) <= kMaxDenseCells) {
+    dense_ = true;
+    dense_lo_ = lo;
+    dense_size_ = size;
+    const std::int64_t num_dense = size(0) * size(1) * size(2);
+    dense_begin_.assign(static_cast<std::size_t>(num_dense) + 1, static_cast<std::uint32_t>(n));
+    // Keys sort by (z, y, x), as the dense index does: fill each cell's start backwards so that
+    // an empty cell starts where the next non-empty one does.
+    std::size_t c = cell_keys_.size();
+    std::uint32_t next = static_cast<std::uint32_t>(n);
+    for (std::int64_t d = num_dense - 1; d >= 0; --d) {
+      if (c > 0) {
+        const std::uint64_t key = cell_keys_[c - 1];
+        const std::int64_t dk = (unpack(key, 0) - lo(0)) +
+                                size(0) * ((unpack(key, 1) - lo(1)) + size(1) * (unpack(key, 2) - lo(2)));
+        if (dk == d) {
+          next = cell_begin_[c - 1];
+          --c;
+        }
+      }
+      dense_begin_[static_cast<std::size_t>(d)] = next;
+    }
+  }
   std::size_t capacity = 16;
   while (capacity < 2 * cell_keys_.size()) capacity *= 2;
   slot_keys_.assign(capacity, kEmpty);
@@ -148,6 +192,37 @@ VoxelPlaneMap::Match VoxelPlaneMap::under(const Eigen::Vector3d& point_A,
   return under(point_A, Eigen::Vector3d::Zero(), max_normal_m);
 }
 
+template <class Visit>
+void VoxelPlaneMap::for_each_neighbour_range(const Eigen::Matrix<std::int64_t, 3, 1>& cell,
+                                             const Visit& visit) const {
+  if (dense_) {
+    const Eigen::Matrix<std::int64_t, 3, 1> c = cell - dense_lo_;
+    const std::int64_t x0 = std::max<std::int64_t>(c(0) - 1, 0);
+    const std::int64_t x1 = std::min<std::int64_t>(c(0) + 1, dense_size_(0) - 1);
+    if (x0 > x1) return;
+    for (std::int64_t z = c(2) - 1; z <= c(2) + 1; ++z) {
+      if (z < 0 || z >= dense_size_(2)) continue;
+      for (std::int64_t y = c(1) - 1; y <= c(1) + 1; ++y) {
+        if (y < 0 || y >= dense_size_(1)) continue;
+        const std::int64_t row = dense_size_(0) * (y + dense_size_(1) * z);
+        visit(dense_begin_[static_cast<std::size_t>(row + x0)],
+              dense_begin_[static_cast<std::size_t>(row + x1 + 1)]);
+      }
+    }
+    return;
+  }
+  for (std::int64_t dz = -1; dz <= 1; ++dz) {
+    for (std::int64_t dy = -1; dy <= 1; ++dy) {
+      for (std::int64_t dx = -1; dx <= 1; ++dx) {
+        std::uint64_t key = 0;
+        if (!pack(cell + Eigen::Matrix<std::int64_t, 3, 1>(dx, dy, dz), &key)) continue;
+        const std::uint32_t c = find(key);
+        if (c != kNoPlane) visit(cell_begin_[c], cell_begin_[c + 1]);
+      }
+    }
+  }
+}
+
 VoxelPlaneMap::Match VoxelPlaneMap::under(const Eigen::Vector3d& point_A,
                                           const Eigen::Vector3d& axis_A,
                                           double max_normal_m) const {
@@ -156,28 +231,21 @@ VoxelPlaneMap::Match VoxelPlaneMap::under(const Eigen::Vector3d& point_A,
   if (planes_.empty() || !cell_of(point_A, &cell)) return best;
   const bool own_normal = !(axis_A.squaredNorm() > 0.0);
   double best_d2 = std::numeric_limits<double>::infinity();
-  for (std::int64_t dz = -1; dz <= 1; ++dz) {
-    for (std::int64_t dy = -1; dy <= 1; ++dy) {
-      for (std::int64_t dx = -1; dx <= 1; ++dx) {
-        std::uint64_t key = 0;
-        if (!pack(cell + Eigen::Matrix<std::int64_t, 3, 1>(dx, dy, dz), &key)) continue;
-        const std::uint32_t c = find(key);
-        if (c == kNoPlane) continue;
-        for (std::uint32_t m = cell_begin_[c]; m < cell_begin_[c + 1]; ++m) {
-          const std::uint32_t j = members_[m];
-          const Eigen::Vector3d d = point_A - planes_[j].centroid_A;
-          const double h = planes_[j].normal_A.dot(d);
-          if (std::abs(h) > max_normal_m) continue;
-          const double along = own_normal ? h : axis_A.dot(d);
-          const double d2 = std::max(0.0, d.squaredNorm() - along * along);
-          if (d2 < best_d2 || (d2 == best_d2 && j < best.plane)) {
-            best_d2 = d2;
-            best.plane = j;
-          }
-        }
+  for_each_neighbour_range(cell, [&](std::uint32_t begin, std::uint32_t end) {
+    for (std::uint32_t m = begin; m < end; ++m) {
+      const VoxelPlane& plane = member_planes_[m];
+      const Eigen::Vector3d d = point_A - plane.centroid_A;
+      const double h = plane.normal_A.dot(d);
+      if (std::abs(h) > max_normal_m) continue;
+      const double along = own_normal ? h : axis_A.dot(d);
+      const double d2 = std::max(0.0, d.squaredNorm() - along * along);
+      const std::uint32_t j = members_[m];
+      if (d2 < best_d2 || (d2 == best_d2 && j < best.plane)) {
+        best_d2 = d2;
+        best.plane = j;
       }
     }
-  }
+  });
   if (best.plane != kNoPlane) best.distance_m = std::sqrt(best_d2);
   return best;
 }

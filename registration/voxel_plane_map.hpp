@@ -81,10 +81,18 @@ class VoxelPlaneMap {
   double cell_across_m() const { return cell_across_m_; }
   double cell_along_m() const { return cell_along_m_; }
   Eigen::Vector3d view_A() const { return axes_.col(2); }
+  /// True when the cells' starts are a dense index over their index box (small targets), false
+  /// when a query hashes each cell key; the answers are the same.
+  bool dense() const { return dense_; }
 
  private:
   bool cell_of(const Eigen::Vector3d& point_A, Eigen::Matrix<std::int64_t, 3, 1>* cell) const;
   std::uint32_t find(std::uint64_t key) const;
+  /// Calls visit(begin, end) for the member ranges of the 27 cells around `cell` (three rows of
+  /// three cells along the first axis each when the layout is dense, else cell by cell).
+  template <class Visit>
+  void for_each_neighbour_range(const Eigen::Matrix<std::int64_t, 3, 1>& cell,
+                                const Visit& visit) const;
 
   double cell_across_m_ = 0.3;
   double cell_along_m_ = 3.0;
@@ -95,6 +103,16 @@ class VoxelPlaneMap {
   std::vector<std::uint64_t> cell_keys_;
   std::vector<std::uint32_t> cell_begin_;
   std::vector<std::uint32_t> members_;
+  // The planes in members_' order: a query reads each cell's planes sequentially.
+  std::vector<VoxelPlane> member_planes_;
+  // Dense layout (when the cells' index box holds at most kMaxDenseCells cells): dense_begin_[d]
+  // is the first member of dense cell d = (ix - lo0) + nx (iy - lo1) + nx ny (iz - lo2), in
+  // members_' order (the keys sort by z, y, x: the same order), so the three cells of a row
+  // along x are one contiguous range and a query needs nine ranges and no hashing.
+  bool dense_ = false;
+  Eigen::Matrix<std::int64_t, 3, 1> dense_lo_ = Eigen::Matrix<std::int64_t, 3, 1>::Zero();
+  Eigen::Matrix<std::int64_t, 3, 1> dense_size_ = Eigen::Matrix<std::int64_t, 3, 1>::Zero();
+  std::vector<std::uint32_t> dense_begin_;
   // Open addressing, linear probing: slot_keys_[slot] (kEmpty when free) -> cell index.
   std::vector<std::uint64_t> slot_keys_;
   std::vector<std::uint32_t> slot_cells_;

@@ -241,13 +241,15 @@ dtm::VoxelDtm random_samples(std::uint64_t seed, std::size_t n) {
   return t;
 }
 
-TEST(VoxelPlaneMap, UnderIsAtLeastAsGoodAsEverySampleWithinOneCell) {
-  const dtm::VoxelDtm t = random_samples(3, 20000);
+// The brute-force check of under() on a map of `t` (cells 0.8 m across, 2 m along).
+void expect_under_at_least_as_good_as_every_sample_within_one_cell(const dtm::VoxelDtm& t,
+                                                                   bool dense) {
   VoxelPlaneMapOptions options;
   options.cell_across_m = 0.8;
   options.cell_along_m = 2.0;
   const VoxelPlaneMap map(t, options);
   ASSERT_EQ(map.size(), t.points_A.size());
+  ASSERT_EQ(map.dense(), dense);
   const Eigen::Matrix3d axes = [&] {
     Eigen::Matrix3d m;
     const Eigen::Vector3d v = map.view_A();
@@ -277,6 +279,19 @@ TEST(VoxelPlaneMap, UnderIsAtLeastAsGoodAsEverySampleWithinOneCell) {
     EXPECT_LE(m.distance_m, best + 1e-12);
     EXPECT_LE(std::abs(map.point_to_plane_m(p, m.plane)), max_normal_m);
   }
+}
+
+TEST(VoxelPlaneMap, UnderIsAtLeastAsGoodAsEverySampleWithinOneCell) {
+  expect_under_at_least_as_good_as_every_sample_within_one_cell(random_samples(3, 20000), true);
+}
+
+TEST(VoxelPlaneMap, UnderIsAtLeastAsGoodAsEverySampleWithinOneCellWhenHashed) {
+  // One sample 3 km away on every axis: the cells' index box (about 10^10 cells) is too large
+  // for the dense layout, so the queries hash the keys.
+  dtm::VoxelDtm t = random_samples(3, 20000);
+  t.points_A.push_back(t.points_A.front() + Eigen::Vector3d(3000.0, 3000.0, 3000.0));
+  t.normals_A.push_back(t.normals_A.front());
+  expect_under_at_least_as_good_as_every_sample_within_one_cell(t, false);
 }
 
 TEST(VoxelPlaneMap, AFlatTargetAnswersTheSampleBelowAndBadInputThrows) {
