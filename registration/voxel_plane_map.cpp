@@ -150,7 +150,8 @@ VoxelPlaneMap::VoxelPlaneMap(const dtm::VoxelDtm& target, const VoxelPlaneMapOpt
       hi(a) = std::max(hi(a), unpack(key, a));
     }
   }
-  const Eigen::Matrix<std::int64_t, 3, 1> size = hi - lo + Eigen::Matrix<std::int64_t, 3, 1>::Ones();
+  const Eigen::Matrix<std::int64_t, 3, 1> size =
+      hi - lo + Eigen::Matrix<std::int64_t, 3, 1>::Ones();
   if (size(0) * size(1) * size(2) <= kMaxDenseCells) {
     dense_ = true;
     dense_lo_ = lo;
@@ -164,8 +165,9 @@ VoxelPlaneMap::VoxelPlaneMap(const dtm::VoxelDtm& target, const VoxelPlaneMapOpt
     for (std::int64_t d = num_dense - 1; d >= 0; --d) {
       if (c > 0) {
         const std::uint64_t key = cell_keys_[c - 1];
-        const std::int64_t dk = (unpack(key, 0) - lo(0)) +
-                                size(0) * ((unpack(key, 1) - lo(1)) + size(1) * (unpack(key, 2) - lo(2)));
+        const std::int64_t dk =
+            (unpack(key, 0) - lo(0)) +
+            size(0) * ((unpack(key, 1) - lo(1)) + size(1) * (unpack(key, 2) - lo(2)));
         if (dk == d) {
           next = cell_begin_[c - 1];
           --c;

@@ -192,10 +192,10 @@ struct FlashStrip {
   lidar::World world;
   std::unique_ptr<xcal::dtm::RayScene> scene;
   xcal::dtm::VoxelDtm target;
-  reg::CalibrationIcpRows rows;    ///< group = frame
-  reg::FlashFitRows fit_rows;      ///< the same pixels, a-priori model results
-  std::vector<Vec3> apriori_A;     ///< the pixels projected at the a-priori (zero) geometry
-  Vec3 view_A = Vec3::Zero();      ///< mean line of sight
+  reg::CalibrationIcpRows rows;  ///< group = frame
+  reg::FlashFitRows fit_rows;    ///< the same pixels, a-priori model results
+  std::vector<Vec3> apriori_A;   ///< the pixels projected at the a-priori (zero) geometry
+  Vec3 view_A = Vec3::Zero();    ///< mean line of sight
   double generate_s = 0.0;
 };
 
@@ -355,7 +355,7 @@ struct CalibOutcome {
   double icp_bias_err_mm = 0, icp_boresight_err_mdeg = 0, gls_bias_err_mm = 0,
          gls_boresight_err_mdeg = 0;
   double icp_bias_sigma_mm = 0, icp_boresight_sigma_mdeg = 0, gls_bias_sigma_mm = 0,
-         gls_boresight_sigma_mdeg = 0;  ///< the sigma norms alike
+         gls_boresight_sigma_mdeg = 0;            ///< the sigma norms alike
   double projection_s = 0, projection_cpu_s = 0;  ///< one exact projection of the pixels
   int icp_iterations = 0, icp_projections = 0;
   std::string icp_status, gls_status;
@@ -375,8 +375,8 @@ void BM_CalibrationIcp(benchmark::State& state) {
     g_calib.map_s = seconds_since(t0);
     t0 = std::chrono::steady_clock::now();
     const double c0 = cpu_s();
-    const reg::CalibrationIcpResult r = reg::calibration_icp(
-        s.world, lidar::InstrumentGeometry{}, lidar::ModelOptions{}, s.rows, map);
+    const reg::CalibrationIcpResult r = reg::calibration_icp(s.world, lidar::InstrumentGeometry{},
+                                                             lidar::ModelOptions{}, s.rows, map);
     g_calib.icp_s = seconds_since(t0);
     g_calib.icp_cpu_s = cpu_s() - c0;
     g_calib.icp_status = reg::calibration_icp_status_name(r.status);
@@ -413,8 +413,7 @@ void BM_FlashGls(benchmark::State& state) {
     g_calib.gls_s = seconds_since(t0);
     g_calib.gls_status = xcal::registration::lsq_status_name(fit.fit.status);
     g_calib.gls_bias_err_mm = 1e3 * std::abs(fit.range_bias_m - kTrueBias_m);
-    g_calib.gls_boresight_err_mdeg =
-        (fit.boresight_rad * kRadToMdeg - kTrueBoresight_mdeg).norm();
+    g_calib.gls_boresight_err_mdeg = (fit.boresight_rad * kRadToMdeg - kTrueBoresight_mdeg).norm();
     g_calib.gls_bias_sigma_mm = 1e3 * fit.range_bias_sigma_m;
     g_calib.gls_boresight_sigma_mdeg = (fit.boresight_sigma_rad * kRadToMdeg).norm();
     benchmark::DoNotOptimize(fit.range_bias_m);
@@ -581,7 +580,8 @@ std::string calibration_summary(double pcl_align_s, double pcl_align_cpu_s) {
               pcl_align_cpu_s, g.pcl_iterations, "", "", "", "", g.pcl_status.c_str(),
               g.pcl_tree_s);
   return fmt::format(
-      " calib_icp_s={:.3f} calib_icp_cpu_s={:.3f} calib_icp_vs_pcl={:.2f} calib_icp_cpu_vs_pcl={:.2f}"
+      " calib_icp_s={:.3f} calib_icp_cpu_s={:.3f} calib_icp_vs_pcl={:.2f} "
+      "calib_icp_cpu_vs_pcl={:.2f}"
       " calib_map_build_s={:.3f} calib_icp_bias_err_mm={:.2f} calib_icp_boresight_err_mdeg={:.3f}"
       " gls_bias_err_mm={:.2f} gls_boresight_err_mdeg={:.3f} calib_icp_bias_sigma_mm={:.2f}"
       " gls_bias_sigma_mm={:.2f} calib_icp_iterations={} calib_icp_projections={}"
