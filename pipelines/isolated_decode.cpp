@@ -6,6 +6,7 @@
 
 #include <fcntl.h>
 #include <poll.h>
+#include <sys/stat.h>
 #include <signal.h>
 #include <spawn.h>
 #include <sys/mman.h>
@@ -42,7 +43,7 @@ namespace fs = std::filesystem;
 // the byte count before it, then end of file.
 constexpr char kHeadMagic[8] = {'x', 'c', 'a', 'l', 'F', 'L', 'S', 'H'};
 constexpr char kTailMagic[8] = {'x', 'c', 'a', 'l', 'E', 'N', 'D', '.'};
-constexpr std::uint32_t kFramingVersion = 1;
+constexpr std::uint32_t kFramingVersion = 2;
 constexpr std::uint32_t kKindFrames = 1;
 constexpr std::uint32_t kKindInputError = 2;
 constexpr std::uint32_t kKindInternal = 3;
@@ -56,10 +57,6 @@ constexpr std::uint64_t kMaxPixelsPerFrame = 65536;
 constexpr std::uint64_t kMaxTelemetryRows = std::uint64_t{1} << 26;
 constexpr std::uint32_t kMaxStringBytes = 1u << 16;
 
-// The largest framing of frames the parent accepts (the bounds above): the child's
-// RLIMIT_FSIZE, so that a runaway child cannot fill memory through its output file.
-constexpr std::uint64_t kMaxFramingBytes = 16 + 40 + kMaxStringBytes + kMaxFrames * 19 +
-                                           kMaxPixelSamples * 6 + kMaxTelemetryRows * 24 + 16;
 // The child's allocator, unless the user set GLIBC_TUNABLES: its arrays from one heap backed by
 // transparent huge pages (no mmap per array), so that a fresh process faults its memory in 2 MiB
 // at a time (3x fewer page faults: docs/performance.md, "Isolated flash decoding"). The
@@ -98,42 +95,50 @@ static_assert(sizeof(Head) == 16 && sizeof(FramesBody) == 40 && sizeof(ErrorBody
 static_assert(sizeof(lidar::TelemetryRow) == 3 * sizeof(double));
 static_assert(sizeof(std::array<std::int32_t, 2>) == 8);
 
+// The frames record's layout (version 2): every array at a multiple of 8 bytes from the start
+// (zero padding after the instrument and after each array whose bytes are not), so that the
+// parent can read each array straight into its vector.
+constexpr std::uint64_t padded(std::uint64_t bytes) { return (bytes + 7) / 8 * 8; }
+struct FramesLayout {
+  std::uint64_t instrument = 0, t = 0, range = 0, intensity = 0, origin = 0, gain = 0, doe = 0,
+                telemetry = 0, tail = 0, total = 0;
+};
+constexpr FramesLayout layout_of(std::uint64_t instrument_bytes, std::uint64_t n_frames,
+                                 std::uint64_t n_samples, std::uint64_t n_telemetry_rows) {
+  FramesLayout l;
+  l.instrument = sizeof(Head) + sizeof(FramesBody);
+  l.t = l.instrument + padded(instrument_bytes);
+  l.range = l.t + 8 * n_frames;
+  l.intensity = l.range + padded(4 * n_samples);
+  l.origin = l.intensity + padded(2 * n_samples);
+  l.gain = l.origin + 8 * n_frames;
+  l.doe = l.gain + padded(2 * n_frames);
+  l.telemetry = l.doe + padded(n_frames);
+  l.tail = l.telemetry + sizeof(lidar::TelemetryRow) * n_telemetry_rows;
+  l.total = l.tail + sizeof(Tail);
+  return l;
+}
+
+// The largest framing of frames the parent accepts (the bounds above): the child's
+// RLIMIT_FSIZE, so that a runaway child cannot fill memory through its output file.
+constexpr std::uint64_t kMaxFramingBytes =
+    layout_of(kMaxStringBytes, kMaxFrames, kMaxPixelSamples, kMaxTelemetryRows).total;
+
 // ---- writing (child) ----------------------------------------------------------------------
 
-class Writer {
- public:
-  explicit Writer(int fd) : fd_(fd) {}
-  bool put(const void* data, std::size_t n) {
-    const char* p = static_cast<const char*>(data);
-    while (n > 0 && ok_) {
-      const ssize_t w = ::write(fd_, p, n);
-      if (w < 0 && errno == EINTR) continue;
-      if (w <= 0) {
-        ok_ = false;
-        break;
-      }
-      p += w;
-      n -= static_cast<std::size_t>(w);
-      bytes_ += static_cast<std::uint64_t>(w);
-    }
-    return ok_;
+// Writes at an explicit offset (the frames record's parts go to their layout's places).
+bool put_at(int fd, std::uint64_t offset, const void* data, std::size_t n) {
+  const char* p = static_cast<const char*>(data);
+  while (n > 0) {
+    const ssize_t w = ::pwrite(fd, p, n, static_cast<off_t>(offset));
+    if (w < 0 && errno == EINTR) continue;
+    if (w <= 0) return false;
+    p += w;
+    n -= static_cast<std::size_t>(w);
+    offset += static_cast<std::uint64_t>(w);
   }
-  template <typename T>
-  bool put_vector(const std::vector<T>& v) {
-    return put(v.data(), v.size() * sizeof(T));
-  }
-  bool put_tail() {
-    Tail t{};
-    std::memcpy(t.magic, kTailMagic, sizeof t.magic);
-    t.bytes_before = bytes_;
-    return put(&t, sizeof t);
-  }
-
- private:
-  int fd_;
-  bool ok_ = true;
-  std::uint64_t bytes_ = 0;
-};
+  return true;
+}
 
 Head head_of(std::uint32_t kind) {
   Head h{};
@@ -143,18 +148,28 @@ Head head_of(std::uint32_t kind) {
   return h;
 }
 
+Tail tail_of(std::uint64_t bytes_before) {
+  Tail t{};
+  std::memcpy(t.magic, kTailMagic, sizeof t.magic);
+  t.bytes_before = bytes_before;
+  return t;
+}
+
 bool write_error(int fd, std::uint32_t kind, const std::string& path, const std::string& where,
                  const std::string& message) {
   auto clip = [](const std::string& s) { return s.substr(0, kMaxStringBytes); };
   const std::string p = clip(path), w = clip(where), m = clip(message);
-  Writer out(fd);
   const Head h = head_of(kind);
   ErrorBody b{};
   b.path_bytes = static_cast<std::uint32_t>(p.size());
   b.where_bytes = static_cast<std::uint32_t>(w.size());
   b.message_bytes = static_cast<std::uint32_t>(m.size());
-  return out.put(&h, sizeof h) && out.put(&b, sizeof b) && out.put(p.data(), p.size()) &&
-         out.put(w.data(), w.size()) && out.put(m.data(), m.size()) && out.put_tail();
+  std::string bytes(reinterpret_cast<const char*>(&h), sizeof h);
+  bytes.append(reinterpret_cast<const char*>(&b), sizeof b);
+  bytes += p + w + m;
+  const Tail t = tail_of(bytes.size());
+  bytes.append(reinterpret_cast<const char*>(&t), sizeof t);
+  return ::ftruncate(fd, 0) == 0 && put_at(fd, 0, bytes.data(), bytes.size());
 }
 
 // The message part of an InputError's what() ("PATH[:WHERE]: MESSAGE").
@@ -167,99 +182,82 @@ std::string message_of(const lidar::InputError& e) {
 
 // ---- reading (parent) ---------------------------------------------------------------------
 
-class Reader {
+// The framing's bytes, read at their layout's offsets (pread) with every length checked
+// against the file's size first.
+class Cursor {
  public:
-  Reader(int fd, double time_limit_s) : fd_(fd) {
-    if (time_limit_s > 0) {
-      deadline_ = Clock::now() + std::chrono::duration_cast<Clock::duration>(
-                                     std::chrono::duration<double>(time_limit_s));
-      has_deadline_ = true;
-    }
+  Cursor(int fd, std::uint64_t size) : fd_(fd), size_(size) {}
+  // Whether the data holds [at, at + n) (else error() says where it ends).
+  bool has(std::uint64_t at, std::uint64_t n, const char* what) {
+    if (at + n <= size_) return true;
+    return fail("truncated: end of data at byte " + std::to_string(size_) + " in " + what);
   }
-  // Reads exactly n bytes; false at end of file (error() says where), timeout or read error.
-  bool get(void* data, std::size_t n, const char* what) {
-    char* p = static_cast<char*>(data);
+  bool get(void* out, std::uint64_t at, std::size_t n, const char* what) {
+    if (!has(at, n, what)) return false;
+    char* p = static_cast<char*>(out);
     while (n > 0) {
-      if (!wait_readable()) return false;
-      const ssize_t r = ::read(fd_, p, n);
+      const ssize_t r = ::pread(fd_, p, n, static_cast<off_t>(at));
       if (r < 0 && errno == EINTR) continue;
       if (r < 0) return fail(std::string("read error: ") + std::strerror(errno));
-      if (r == 0) {
-        return fail("truncated: end of data at byte " + std::to_string(bytes_) + " in " + what);
-      }
+      if (r == 0) return fail(std::string("read error: end of file in ") + what);
       p += r;
       n -= static_cast<std::size_t>(r);
-      bytes_ += static_cast<std::uint64_t>(r);
+      at += static_cast<std::uint64_t>(r);
     }
     return true;
   }
   template <typename T>
-  bool get_vector(std::vector<T>* v, std::uint64_t count, const char* what) {
+  bool get_vector(std::vector<T>* v, std::uint64_t at, std::uint64_t count, const char* what) {
+    if (!has(at, count * sizeof(T), what)) return false;
+    // Huge pages before the first touch, as the readers do: on this project's VM a page fault
+    // costs more than the copy (the kernel's, from the memory file's pages).
+    v->reserve(static_cast<std::size_t>(count));
+    lidar::advise_huge_pages(v->data(), v->capacity() * sizeof(T));
     v->resize(static_cast<std::size_t>(count));
-    return get(v->data(), v->size() * sizeof(T), what);
+    return get(v->data(), at, v->size() * sizeof(T), what);
   }
-  bool get_string(std::string* s, std::uint32_t n, const char* what) {
+  bool get_string(std::string* s, std::uint64_t at, std::uint32_t n, const char* what) {
     s->resize(n);
-    return get(s->data(), n, what);
+    return get(s->data(), at, n, what);
   }
-  // The tail, then end of file.
-  bool get_tail() {
-    const std::uint64_t before = bytes_;
+  // Zero bytes in [begin, end), fewer than 8: the padding after `what`.
+  bool zeros(std::uint64_t begin, std::uint64_t end, const char* what) {
+    char pad[8] = {};
+    if (!get(pad, begin, static_cast<std::size_t>(end - begin), what)) return false;
+    for (std::uint64_t i = 0; i < end - begin; ++i) {
+      if (pad[i] != 0) return fail(std::string("padding after ") + what + " is not zero");
+    }
+    return true;
+  }
+  // The tail at `at`, then end of data.
+  bool get_tail(std::uint64_t at) {
     Tail t{};
-    if (!get(&t, sizeof t, "the tail")) return false;
+    if (!get(&t, at, sizeof t, "the tail")) return false;
     if (std::memcmp(t.magic, kTailMagic, sizeof t.magic) != 0) return fail("bad tail magic");
-    if (t.bytes_before != before) {
+    if (t.bytes_before != at) {
       return fail("tail counts " + std::to_string(t.bytes_before) + " bytes, " +
-                  std::to_string(before) + " came");
+                  std::to_string(at) + " came");
     }
-    char extra = 0;
-    while (true) {
-      if (!wait_readable()) return false;
-      const ssize_t r = ::read(fd_, &extra, 1);
-      if (r < 0 && errno == EINTR) continue;
-      if (r == 0) return true;
-      if (r < 0) return fail(std::string("read error: ") + std::strerror(errno));
-      return fail("data after the tail (byte " + std::to_string(bytes_) + ")");
+    if (size_ > at + sizeof t) {
+      return fail("data after the tail (byte " + std::to_string(at + sizeof t) + ")");
     }
+    return true;
   }
   bool fail(std::string message) {
     if (error_.empty()) error_ = std::move(message);
     return false;
   }
   const std::string& error() const { return error_; }
-  bool timed_out() const { return timed_out_; }
 
  private:
-  bool wait_readable() {
-    while (true) {
-      int timeout_ms = -1;
-      if (has_deadline_) {
-        const auto left = deadline_ - Clock::now();
-        if (left <= Clock::duration::zero()) {
-          timed_out_ = true;
-          return fail("timed out");
-        }
-        timeout_ms = static_cast<int>(std::chrono::ceil<std::chrono::milliseconds>(left).count());
-      }
-      pollfd p{fd_, POLLIN, 0};
-      const int r = ::poll(&p, 1, timeout_ms);
-      if (r < 0 && errno == EINTR) continue;
-      if (r < 0) return fail(std::string("poll error: ") + std::strerror(errno));
-      if (r > 0) return true;  // readable, hung up or error: read() tells which
-    }
-  }
-
   int fd_;
-  bool has_deadline_ = false;
-  Clock::time_point deadline_{};
-  std::uint64_t bytes_ = 0;
+  std::uint64_t size_;
   std::string error_;
-  bool timed_out_ = false;
 };
 
-void read_frames_body(Reader& in, bool expect_telemetry, FlashDecodeResult* result) {
+void read_frames_body(Cursor& in, bool expect_telemetry, FlashDecodeResult* result) {
   FramesBody b{};
-  if (!in.get(&b, sizeof b, "the frames head")) return;
+  if (!in.get(&b, sizeof(Head), sizeof b, "the frames head")) return;
   const std::uint64_t ppf = std::uint64_t{b.height} * b.width;
   if (b.height < 1 || b.width < 1 || ppf > kMaxPixelsPerFrame) {
     in.fail("frames of " + std::to_string(b.height) + " x " + std::to_string(b.width) + " pixels");
@@ -279,17 +277,24 @@ void read_frames_body(Reader& in, bool expect_telemetry, FlashDecodeResult* resu
             " rows (" + (expect_telemetry ? "telemetry" : "no telemetry") + " asked for)");
     return;
   }
+  const std::uint64_t n = b.n_frames, s = b.n_samples;
+  const FramesLayout l = layout_of(b.instrument_bytes, n, s, b.n_telemetry_rows);
   lidar::FlashFrames& f = result->frames;
   f.height = static_cast<int>(b.height);
   f.width = static_cast<int>(b.width);
-  if (!in.get_string(&f.instrument, b.instrument_bytes, "the instrument") ||
-      !in.get_vector(&f.t_emit_tdb_s, b.n_frames, "t_emit_tdb_s") ||
-      !in.get_vector(&f.range_m, b.n_samples, "range_m") ||
-      !in.get_vector(&f.intensity_dn, b.n_samples, "intensity_dn") ||
-      !in.get_vector(&f.window_origin_px, b.n_frames, "window_origin_px") ||
-      !in.get_vector(&f.gain, b.n_frames, "gain") ||
-      !in.get_vector(&f.doe_mode, b.n_frames, "doe_mode") ||
-      !in.get_vector(&result->telemetry, b.n_telemetry_rows, "the telemetry") || !in.get_tail()) {
+  if (!in.get_string(&f.instrument, l.instrument, b.instrument_bytes, "the instrument") ||
+      !in.zeros(l.instrument + b.instrument_bytes, l.t, "the instrument") ||
+      !in.get_vector(&f.t_emit_tdb_s, l.t, n, "t_emit_tdb_s") ||
+      !in.get_vector(&f.range_m, l.range, s, "range_m") ||
+      !in.zeros(l.range + 4 * s, l.intensity, "range_m") ||
+      !in.get_vector(&f.intensity_dn, l.intensity, s, "intensity_dn") ||
+      !in.zeros(l.intensity + 2 * s, l.origin, "intensity_dn") ||
+      !in.get_vector(&f.window_origin_px, l.origin, n, "window_origin_px") ||
+      !in.get_vector(&f.gain, l.gain, n, "gain") || !in.zeros(l.gain + 2 * n, l.doe, "gain") ||
+      !in.get_vector(&f.doe_mode, l.doe, n, "doe_mode") ||
+      !in.zeros(l.doe + n, l.telemetry, "doe_mode") ||
+      !in.get_vector(&result->telemetry, l.telemetry, b.n_telemetry_rows, "the telemetry") ||
+      !in.get_tail(l.tail)) {
     return;
   }
   if (const auto errors = f.validate(); !errors.empty()) {
@@ -307,9 +312,9 @@ void read_frames_body(Reader& in, bool expect_telemetry, FlashDecodeResult* resu
   result->status = DecodeStatus::kOk;
 }
 
-void read_error_body(Reader& in, std::uint32_t kind, FlashDecodeResult* result) {
+void read_error_body(Cursor& in, std::uint32_t kind, FlashDecodeResult* result) {
   ErrorBody b{};
-  if (!in.get(&b, sizeof b, "the error head")) return;
+  if (!in.get(&b, sizeof(Head), sizeof b, "the error head")) return;
   if (b.path_bytes > kMaxStringBytes || b.where_bytes > kMaxStringBytes ||
       b.message_bytes > kMaxStringBytes || b.reserved != 0 ||
       (kind == kKindInternal && (b.path_bytes || b.where_bytes))) {
@@ -318,9 +323,11 @@ void read_error_body(Reader& in, std::uint32_t kind, FlashDecodeResult* result) 
     return;
   }
   std::string path, where, message;
-  if (!in.get_string(&path, b.path_bytes, "the error's path") ||
-      !in.get_string(&where, b.where_bytes, "the error's place") ||
-      !in.get_string(&message, b.message_bytes, "the error's message") || !in.get_tail()) {
+  std::uint64_t at = sizeof(Head) + sizeof b;
+  if (!in.get_string(&path, at, b.path_bytes, "the error's path") ||
+      !in.get_string(&where, at += b.path_bytes, b.where_bytes, "the error's place") ||
+      !in.get_string(&message, at += b.where_bytes, b.message_bytes, "the error's message") ||
+      !in.get_tail(at + b.message_bytes)) {
     return;
   }
   if (kind == kKindInputError) {
@@ -525,32 +532,43 @@ const char* to_string(DecodeStatus status) {
 
 bool write_decoded_flash(int fd, const lidar::FlashFrames& frames,
                          const std::vector<lidar::TelemetryRow>* telemetry) {
-  Writer out(fd);
+  const std::uint64_t n = frames.num_frames(), s = frames.range_m.size();
+  const FramesLayout l =
+      layout_of(frames.instrument.size(), n, s, telemetry ? telemetry->size() : 0);
   const Head h = head_of(kKindFrames);
   FramesBody b{};
-  b.n_frames = frames.num_frames();
-  b.n_samples = frames.range_m.size();
+  b.n_frames = n;
+  b.n_samples = s;
   b.n_telemetry_rows = telemetry ? telemetry->size() : 0;
   b.height = static_cast<std::uint32_t>(frames.height);
   b.width = static_cast<std::uint32_t>(frames.width);
   b.instrument_bytes = static_cast<std::uint32_t>(frames.instrument.size());
   b.has_telemetry = telemetry ? 1 : 0;
-  bool ok = out.put(&h, sizeof h) && out.put(&b, sizeof b) &&
-            out.put(frames.instrument.data(), frames.instrument.size()) &&
-            out.put_vector(frames.t_emit_tdb_s) && out.put_vector(frames.range_m) &&
-            out.put_vector(frames.intensity_dn) && out.put_vector(frames.window_origin_px) &&
-            out.put_vector(frames.gain) && out.put_vector(frames.doe_mode);
-  if (ok && telemetry) ok = out.put_vector(*telemetry);
-  return ok && out.put_tail();
+  const Tail t = tail_of(l.tail);
+  auto put = [&](std::uint64_t at, const auto& v) {
+    return put_at(fd, at, v.data(), v.size() * sizeof(v[0]));
+  };
+  // Emptied, then sized: the padding reads as zeros.
+  return ::ftruncate(fd, 0) == 0 && ::ftruncate(fd, static_cast<off_t>(l.total)) == 0 &&
+         put_at(fd, 0, &h, sizeof h) && put_at(fd, sizeof h, &b, sizeof b) &&
+         put(l.instrument, frames.instrument) && put(l.t, frames.t_emit_tdb_s) &&
+         put(l.range, frames.range_m) && put(l.intensity, frames.intensity_dn) &&
+         put(l.origin, frames.window_origin_px) && put(l.gain, frames.gain) &&
+         put(l.doe, frames.doe_mode) && (!telemetry || put(l.telemetry, *telemetry)) &&
+         put_at(fd, l.tail, &t, sizeof t);
 }
 
-void read_decoded_flash(int fd, double time_limit_s, bool expect_telemetry,
-                        FlashDecodeResult* result) {
+void read_decoded_flash(int fd, bool expect_telemetry, FlashDecodeResult* result) {
   result->status = DecodeStatus::kMalformed;
   result->message.clear();
-  Reader in(fd, time_limit_s);
+  struct stat st {};
+  if (::fstat(fd, &st) != 0) {
+    result->message = std::string("cannot read the output: ") + std::strerror(errno);
+    return;
+  }
+  Cursor in(fd, static_cast<std::uint64_t>(st.st_size));
   Head h{};
-  if (in.get(&h, sizeof h, "the head")) {
+  if (in.get(&h, 0, sizeof h, "the head")) {
     if (std::memcmp(h.magic, kHeadMagic, sizeof h.magic) != 0) {
       in.fail("bad magic (not the decoder's framing)");
     } else if (h.version != kFramingVersion) {
@@ -565,7 +583,7 @@ void read_decoded_flash(int fd, double time_limit_s, bool expect_telemetry,
     }
   }
   if (result->status == DecodeStatus::kMalformed || !in.error().empty()) {
-    result->status = in.timed_out() ? DecodeStatus::kTimedOut : DecodeStatus::kMalformed;
+    result->status = DecodeStatus::kMalformed;
     result->message = in.error();
     result->frames = lidar::FlashFrames{};
     result->telemetry.clear();
@@ -611,6 +629,10 @@ int flash_decoder_main(int argc, char** argv, DecoderHook before_decode) {
   if (out < 0 || ::dup2(2, 1) < 0) return kDecoderExitInternal;
   try {
     if (before_decode) before_decode(out, paths);
+    // Decoded into this process's own memory (huge pages: lidar::advise_huge_pages and the
+    // allocator settings above), then written to the output by the kernel: on this project's VM
+    // a page fault costs more than the copy, and the memory file's pages mapped here would
+    // come 4 KiB at a time (docs/performance.md, "Isolated flash decoding").
     const lidar::FlashFrames frames = lidar::read_flash_frames(paths[0]);
     if (paths.size() == 2) {
       const std::vector<lidar::TelemetryRow> rows = lidar::read_telemetry_csv(paths[1]);
@@ -776,7 +798,7 @@ FlashDecodeResult decode_flash_isolated(const std::string& frames_path,
   // runs through without waiting for us (a pipe made child and parent take turns every pipe's
   // worth, which on a loaded machine cost a scheduler wait each: 3x the decode). Close-on-exec,
   // so that a decoder spawned at the same time for another scan does not inherit it.
-  const int out = ::memfd_create("xcal-decode-flash", MFD_CLOEXEC);
+  const int out = ::memfd_create("xcal-decode-flash", MFD_CLOEXEC | MFD_ALLOW_SEALING);
   if (out < 0) {
     return failed(DecodeStatus::kSpawnFailed,
                   std::string("cannot make the decoder's output file: ") + std::strerror(errno));
@@ -799,8 +821,14 @@ FlashDecodeResult decode_flash_isolated(const std::string& frames_path,
   }
   bool malformed = false;
   if (!timed_out) {
-    ::lseek(out, 0, SEEK_SET);
-    read_decoded_flash(out, 0.0, telemetry_path.has_value(), &result);
+    // The child has ended (and its mappings with it); sealed, the output can no longer change
+    // while it is checked and read, whoever else holds it (a process the child left behind).
+    if (::fcntl(out, F_ADD_SEALS, F_SEAL_SHRINK | F_SEAL_GROW | F_SEAL_WRITE) != 0) {
+      result.status = DecodeStatus::kMalformed;
+      result.message = std::string("cannot seal the output: ") + std::strerror(errno);
+    } else {
+      read_decoded_flash(out, telemetry_path.has_value(), &result);
+    }
     malformed = result.status == DecodeStatus::kMalformed;
   }
   ::close(out);

@@ -3,7 +3,8 @@
 // fails that scan instead of the whole run. The child is a fresh process (the xcal executable's
 // hidden `decode-flash` subcommand, spawned, never forked from the multithreaded parent); it
 // writes the decoded arrays to its stdout, an anonymous memory file (memfd), in a small versioned
-// framing that the parent checks in full before it trusts a byte of it. See docs/pipeline.md and
+// framing (each array at a multiple of 8 bytes) that the parent seals and checks in full before
+// it trusts a byte of it. See docs/pipeline.md and
 // docs/formats.md.
 #pragma once
 
@@ -119,17 +120,17 @@ inline constexpr int kDecoderExitUsage = 64;
 using DecoderHook = void (*)(int out_fd, const std::vector<std::string>& paths);
 int flash_decoder_main(int argc, char** argv, DecoderHook before_decode = nullptr);
 
-/// Writes the framing of a decoded scan to `fd` (docs/formats.md, "Isolated decoding"). Returns
-/// false when the write fails (the parent went away).
+/// Writes the framing of a decoded scan to `fd` from its start, replacing what was there
+/// (docs/formats.md, "Isolated decoding"; the decoder child writes the same bytes, its arrays
+/// decoded in place). Returns false when a write fails.
 bool write_decoded_flash(int fd, const lidar::FlashFrames& frames,
                          const std::vector<lidar::TelemetryRow>* telemetry);
 
-/// Reads and checks one framing from `fd` until end of file, for at most `time_limit_s` (<= 0:
-/// no limit); `expect_telemetry`: whether the frames must come with telemetry rows. Sets
-/// `result` status kOk with frames/telemetry, kBadInput with the input_error_* parts, kInternal
-/// with message, or kMalformed / kTimedOut with a message saying what is wrong (without the
-/// file: the caller adds it). Public for the tests of the framing.
-void read_decoded_flash(int fd, double time_limit_s, bool expect_telemetry,
-                        FlashDecodeResult* result);
+/// Reads and checks the framing that is the whole of the file `fd` (a memory file or a regular
+/// file; read at offsets, from its start to its size); `expect_telemetry`: whether the frames must come with telemetry
+/// rows. Sets `result` status kOk with frames/telemetry, kBadInput with the input_error_*
+/// parts, kInternal with message, or kMalformed with a message saying what is wrong (without
+/// the file: the caller adds it). Public for the tests of the framing.
+void read_decoded_flash(int fd, bool expect_telemetry, FlashDecodeResult* result);
 
 }  // namespace xcal::pipelines

@@ -4,8 +4,11 @@
 // into full OlaRecord structs; flash frames deflate-compressed vs uncompressed.
 // Last line: `bench decoders: ola_shots_per_s=A flash_shots_per_s=B bytes_per_shot=C ...`.
 // Quote the load average with any number (the first call in a process first-touches its whole
-// shot table, which a shared VM makes slow: the flash_repeat_* keys time warm memory). Results
-// and their history: docs/performance.md.
+// shot table, which a shared VM makes slow: the flash_repeat_* keys time warm memory). The
+// isolated decoder's cost: flash_s and flash_isolated_s are medians of the first call in fresh
+// processes (this program re-run with --cold-flash), in-process and isolated in turn, and
+// isolation_overhead = flash_isolated_s / flash_s - 1 (wall; *_cpu the same in CPU seconds).
+// Results and their history: docs/performance.md.
 #include <benchmark/benchmark.h>
 #include <sys/resource.h>
 #include <tbb/global_control.h>
@@ -41,7 +44,7 @@ constexpr std::size_t kFlashFrames = 7200;
 constexpr double kNaiveFraction = 0.1;  // the naive peer reads a tenth (its memory is large)
 
 struct Results {
-  double ola_s = 0, ola_1thread_s = 0, naive_s = 0, flash_s = 0, flash_raw_s = 0;
+  double ola_s = 0, ola_1thread_s = 0, naive_s = 0, flash_in_bench_s = 0, flash_raw_s = 0;
   std::size_t ola_shots = 0, flash_shots = 0, naive_records = 0;
   double table_bytes_per_shot = 0, rss_bytes_per_shot = 0, flash_bytes_per_shot = 0;
   double naive_bytes_per_record = 0;
@@ -53,7 +56,8 @@ struct Results {
 
 // The isolated decoder (pipelines/isolated_decode.hpp) needs the xcal executable (XCAL_EXE,
 // set by scripts/bench.sh). XCAL_BENCH_FLASH_ISOLATED=1 sends every flash benchmark through
-// it (flash_s then includes the child); without it, only the alternating warm pairs use it.
+// it (flash_in_bench_s etc. then include the child); without it, only the alternating warm pairs
+// and the isolated cold runs use it.
 std::string xcal_exe() {
   const char* env = std::getenv("XCAL_EXE");
   return env ? env : "";
@@ -214,6 +218,15 @@ void BM_OlaNaiveRecordByRecord(benchmark::State& state) {
   state.counters["bytes_per_record"] = g.naive_bytes_per_record;
 }
 
+// CPU seconds of this process and of its ended children (the decoder), user + system: on a
+// loaded machine the wall time mostly measures the other users.
+double cpu_of(int who) {
+  rusage u{};
+  getrusage(who, &u);
+  return u.ru_utime.tv_sec + u.ru_stime.tv_sec + 1e-6 * (u.ru_utime.tv_usec + u.ru_stime.tv_usec);
+}
+double cpu_s() { return cpu_of(RUSAGE_SELF) + cpu_of(RUSAGE_CHILDREN); }
+
 void flash_decode(benchmark::State& state, const std::string& path, double& seconds,
                   double& read_seconds, bool isolated = all_flash_isolated()) {
   InstrumentConfig gnc;
@@ -221,8 +234,11 @@ void flash_decode(benchmark::State& state, const std::string& path, double& seco
   gnc.kind = InstrumentKind::kFlash;
   for (auto _ : state) {
     const auto t0 = std::chrono::steady_clock::now();
+    const double self0 = cpu_of(RUSAGE_SELF), child0 = cpu_of(RUSAGE_CHILDREN);
     const FlashFrames frames = read_flash(path, isolated);
     const double read_s = seconds_since(t0);
+    state.counters["read_self_cpu_s"] = cpu_of(RUSAGE_SELF) - self0;
+    state.counters["read_child_cpu_s"] = cpu_of(RUSAGE_CHILDREN) - child0;
     const ShotTable shots = flash_to_shots(frames, gnc);
     seconds = seconds_since(t0);
     state.counters["read_s"] = read_s;
@@ -235,7 +251,7 @@ void flash_decode(benchmark::State& state, const std::string& path, double& seco
   state.SetItemsProcessed(static_cast<int64_t>(state.iterations() * g.flash_shots));
 }
 void BM_FlashDeflate4(benchmark::State& state) {
-  flash_decode(state, g_flash, g.flash_s, g.flash_read_s);
+  flash_decode(state, g_flash, g.flash_in_bench_s, g.flash_read_s);
 }
 // The same file again: the first call pays for memory this process never touched (on a VM that
 // can dominate, see lidar::advise_huge_pages); a repeat measures the decoder on warm memory.
@@ -246,18 +262,7 @@ void BM_FlashUncompressed(benchmark::State& state) {
   flash_decode(state, g_flash_raw, g.flash_raw_s, g.flash_raw_read_s);
 }
 // Warm memory, in-process and isolated in turn (the load of a shared machine drifts; pairs
-// see about the same): the cost of the child process, its start and the pipe.
-// CPU seconds of this process and its ended children (the decoder), user + system: on a
-// loaded machine the wall time mostly measures the other users.
-double cpu_s() {
-  double s = 0;
-  for (const int who : {RUSAGE_SELF, RUSAGE_CHILDREN}) {
-    rusage u{};
-    getrusage(who, &u);
-    s += u.ru_utime.tv_sec + u.ru_stime.tv_sec + 1e-6 * (u.ru_utime.tv_usec + u.ru_stime.tv_usec);
-  }
-  return s;
-}
+// see about the same): the cost of the child process, its start and the memory file.
 void BM_FlashWarmPair(benchmark::State& state) {
   const bool isolated = state.range(0) == 1;
   double s = 0, read_s = 0;
@@ -274,9 +279,43 @@ double median(std::vector<double> v) {
   return v[v.size() / 2];
 }
 
+// One cold decode (read + flash_to_shots), the first call of this fresh process: prints
+// `cold wall_s=W cpu_s=C` (CPU of this process and its ended children: the decoder).
+int cold_flash_main(const std::string& mode, const std::string& path) {
+  InstrumentConfig gnc;
+  gnc.name = "GNC-1";
+  gnc.kind = InstrumentKind::kFlash;
+  const double cpu0 = cpu_s();
+  const auto t0 = std::chrono::steady_clock::now();
+  const FlashFrames frames = read_flash(path, mode == "isolated");
+  const ShotTable shots = flash_to_shots(frames, gnc);
+  const double wall = seconds_since(t0);
+  std::printf("cold wall_s=%.6f cpu_s=%.6f shots=%zu\n", wall, cpu_s() - cpu0, shots.size());
+  return 0;
+}
+
+struct Cold {
+  double wall_s = 0, cpu_s = 0;
+};
+// The cold decode of `path` in a fresh copy of this program.
+Cold cold_flash(const std::string& mode, const std::string& path) {
+  const std::string command = "/proc/" + std::to_string(::getpid()) + "/exe --cold-flash " + mode +
+                              " '" + path + "'";
+  Cold c;
+  FILE* p = ::popen(command.c_str(), "r");
+  if (!p) return c;
+  char line[256];
+  while (std::fgets(line, sizeof line, p)) {
+    std::sscanf(line, "cold wall_s=%lf cpu_s=%lf", &c.wall_s, &c.cpu_s);
+  }
+  ::pclose(p);
+  return c;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
+  if (argc == 4 && std::string(argv[1]) == "--cold-flash") return cold_flash_main(argv[2], argv[3]);
   g_dir =
       (fs::temp_directory_path() / ("xcal_bench_decoders_" + std::to_string(::getpid()))).string();
   fs::create_directories(g_dir);
@@ -331,6 +370,22 @@ int main(int argc, char** argv) {
   benchmark::Initialize(&argc, argv);
   benchmark::RunSpecifiedBenchmarks();
   benchmark::Shutdown();
+  // Cold pairs, in-process and isolated in turn (the load of a shared machine drifts; a pair
+  // sees about the same), each in a fresh process: the cost `xcal run` sees for a scan.
+  std::vector<double> cold_s, cold_isolated_s, cold_cpu_s, cold_isolated_cpu_s;
+  const int pairs = xcal_exe().empty() ? 0 : 7;
+  for (int pair = 0; pair < pairs; ++pair) {
+    const Cold a = cold_flash("in-process", g_flash);
+    const Cold b = cold_flash("isolated", g_flash);
+    std::printf("cold pair %d: in-process %.3f s (CPU %.3f s), isolated %.3f s (CPU %.3f s)\n",
+                pair, a.wall_s, a.cpu_s, b.wall_s, b.cpu_s);
+    cold_s.push_back(a.wall_s);
+    cold_cpu_s.push_back(a.cpu_s);
+    cold_isolated_s.push_back(b.wall_s);
+    cold_isolated_cpu_s.push_back(b.cpu_s);
+  }
+  const double flash_s = median(cold_s), flash_isolated_s = median(cold_isolated_s);
+  const double flash_cpu_s = median(cold_cpu_s), flash_isolated_cpu_s = median(cold_isolated_cpu_s);
   fs::remove_all(g_dir);
 
   // Wall-clock rates: on a shared, loaded machine they understate the decoders; the load
@@ -338,26 +393,30 @@ int main(int argc, char** argv) {
   double load_1min = 0.0;
   std::ifstream("/proc/loadavg") >> load_1min;
   const double ola_rate = g.ola_shots / g.ola_s;
-  const double flash_rate = g.flash_shots / g.flash_s;
+  const double flash_rate = g.flash_shots / flash_s;
   std::printf(
       "bench decoders: ola_shots_per_s=%.3g flash_shots_per_s=%.3g bytes_per_shot=%.1f "
       "ola_s=%.3f ola_1thread_s=%.3f ola_parallel_speedup=%.2f naive_shots_per_s=%.3g "
       "xcal_over_naive=%.1f naive_bytes_per_record=%.0f rss_bytes_per_shot=%.1f flash_s=%.3f "
+      "flash_isolated_s=%.3f isolation_overhead=%.3f flash_cpu_s=%.3f flash_isolated_cpu_s=%.3f "
+      "isolation_overhead_cpu=%.3f flash_in_bench_s=%.3f "
       "flash_read_s=%.3f flash_to_shots_ns_per_shot=%.0f flash_repeat_s=%.3f "
       "flash_repeat_to_shots_ns_per_shot=%.0f flash_bytes_per_shot=%.1f flash_uncompressed_s=%.3f "
       "peak_rss_mb=%.0f load_avg_1min=%.1f flash_isolated=%d flash_warm_s=%.3f "
-      "flash_warm_isolated_s=%.3f isolation_overhead_pct=%.1f flash_warm_cpu_s=%.3f "
-      "flash_warm_isolated_cpu_s=%.3f isolation_cpu_overhead_pct=%.1f decoder=%s\n",
+      "flash_warm_isolated_s=%.3f warm_isolation_overhead=%.3f flash_warm_cpu_s=%.3f "
+      "flash_warm_isolated_cpu_s=%.3f warm_isolation_overhead_cpu=%.3f decoder=%s\n",
       ola_rate, flash_rate, g.table_bytes_per_shot, g.ola_s, g.ola_1thread_s,
       g.ola_1thread_s / g.ola_s, g.naive_records / g.naive_s,
       ola_rate / (g.naive_records / g.naive_s), g.naive_bytes_per_record, g.rss_bytes_per_shot,
-      g.flash_s, g.flash_read_s, 1e9 * (g.flash_s - g.flash_read_s) / g.flash_shots,
+      flash_s, flash_isolated_s, flash_isolated_s / flash_s - 1.0, flash_cpu_s,
+      flash_isolated_cpu_s, flash_isolated_cpu_s / flash_cpu_s - 1.0, g.flash_in_bench_s,
+      g.flash_read_s, 1e9 * (g.flash_in_bench_s - g.flash_read_s) / g.flash_shots,
       g.flash_repeat_s, 1e9 * (g.flash_repeat_s - g.flash_repeat_read_s) / g.flash_shots,
       g.flash_bytes_per_shot, g.flash_raw_s, max_rss_kb() / 1024.0, load_1min,
       all_flash_isolated() ? 1 : 0, median(g.warm_in_process_s), median(g.warm_isolated_s),
-      100.0 * (median(g.warm_isolated_s) / median(g.warm_in_process_s) - 1.0),
+      median(g.warm_isolated_s) / median(g.warm_in_process_s) - 1.0,
       median(g.warm_in_process_cpu_s), median(g.warm_isolated_cpu_s),
-      100.0 * (median(g.warm_isolated_cpu_s) / median(g.warm_in_process_cpu_s) - 1.0),
+      median(g.warm_isolated_cpu_s) / median(g.warm_in_process_cpu_s) - 1.0,
       fs::path(decoder_exe()).filename().c_str());
   return 0;
 }

@@ -144,7 +144,7 @@ FlashDecodeResult read_framing(const fs::path& file, const std::string& bytes,
   spit(file, bytes);
   const int fd = ::open(file.c_str(), O_RDONLY);
   FlashDecodeResult r;
-  xcal::pipelines::read_decoded_flash(fd, 5.0, expect_telemetry, &r);
+  xcal::pipelines::read_decoded_flash(fd, expect_telemetry, &r);
   ::close(fd);
   return r;
 }
@@ -251,8 +251,9 @@ TEST(IsolatedDecode, EveryTruncationOfTheFramingIsMalformed) {
   const lidar::FlashFrames f = random_frames(5, 3, 2, 2);
   const std::vector<lidar::TelemetryRow> rows = lidar::telemetry_from_frames(f, 100.0);
   const std::string bytes = framing_bytes(dir / "w", f, &rows);
-  // 16 head + 40 body + 5 instrument + 3*(8+8+2+1) + 12*(4+2) + 3*24 + 16 tail.
-  ASSERT_EQ(bytes.size(), 16u + 40 + 5 + 3 * 19 + 12 * 6 + 3 * 24 + 16);
+  // 16 head + 40 body + 5 instrument (8 with padding), 3 epochs, 12 ranges and intensities
+  // (48, 24), 3 origins (24), gains (6: 8) and modes (3: 8), 3 telemetry rows, 16 tail.
+  ASSERT_EQ(bytes.size(), 16u + 40 + 8 + 24 + 48 + 24 + 24 + 8 + 8 + 3 * 24 + 16);
   for (std::size_t n = 0; n < bytes.size(); ++n) {
     const FlashDecodeResult r = read_framing(dir / "r", bytes.substr(0, n), true);
     EXPECT_EQ(r.status, DecodeStatus::kMalformed) << n << " bytes";
@@ -293,6 +294,8 @@ TEST(IsolatedDecode, BrokenHeadFieldsAndInconsistentArraysAreMalformed) {
       {"height 0", 40, &u32_0, 4, "frames of 0 x 2"},
       {"width too large", 44, &u32_big, 4, "frames of 2 x 70000"},
       {"has_telemetry", 52, &u32_2, 4, "telemetry flag 2"},
+      // "GNC-1" ends at byte 61; the epochs start at 64.
+      {"padding", 62, &x, 1, "padding after the instrument is not zero"},
       {"tail count", bytes.size() - 8, &n_frames_4, 8, "tail counts 4 bytes"},
       {"tail magic", bytes.size() - 16, &x, 1, "bad tail magic"},
   };
