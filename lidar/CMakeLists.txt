@@ -6,6 +6,7 @@ target_sources(xcal_lidar PRIVATE
     campaign.cpp
     ephemeris.cpp
     flash_frames.cpp
+    flash_frames_io.cpp
     frames.cpp
     io_util.cpp
     measurement_model.cpp
@@ -13,6 +14,7 @@ target_sources(xcal_lidar PRIVATE
     shots.cpp
     spice_tables.cpp
     telemetry.cpp
+    telemetry_csv.cpp
     time.cpp
     world.cpp
     # The native SPICE kernel reader (lidar/spice/, namespace xcal::lidar::spice).

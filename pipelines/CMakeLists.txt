@@ -26,10 +26,29 @@ target_compile_definitions(xcal_pipelines PRIVATE XCAL_SCRIPTS_DIR="${PROJECT_SO
 
 add_executable(xcal main.cpp)
 target_link_libraries(xcal PRIVATE xcal_pipelines CLI11::CLI11 fmt::fmt TBB::tbb)
-# The flash decoder child of `xcal run` (pipelines/isolated_decode.hpp), beside xcal: only what
-# decoding needs (--as-needed drops the libraries no object uses), so that it starts fast.
-add_executable(xcal-decode-flash decoder/main.cpp isolated_decode.cpp)
-target_link_libraries(xcal-decode-flash PRIVATE xcal_lidar)
+# The flash decoder child of `xcal run` (pipelines/isolated_decode.hpp), beside xcal, built to
+# start fast (every decode starts one; docs/performance.md, "Isolated flash decoding"): from the
+# few lidar sources decoding needs (they use neither TBB nor OpenCV), with Debian's static
+# libhdf5 (1.10.8 like the shared one; 3 ms to start against 13 ms for the shared library and the
+# 35 libraries it loads, curl's and OpenSSL's among them), else the shared one.
+add_executable(xcal-decode-flash decoder/main.cpp isolated_decode.cpp
+    ${PROJECT_SOURCE_DIR}/lidar/flash_frames_io.cpp ${PROJECT_SOURCE_DIR}/lidar/io_util.cpp
+    ${PROJECT_SOURCE_DIR}/lidar/shots.cpp ${PROJECT_SOURCE_DIR}/lidar/telemetry_csv.cpp)
+target_include_directories(xcal-decode-flash PRIVATE ${PROJECT_SOURCE_DIR})
+target_link_libraries(xcal-decode-flash PRIVATE Eigen3::Eigen)
+get_filename_component(xcal_hdf5_dir "${HDF5_C_LIBRARY_hdf5}" DIRECTORY)
+find_library(XCAL_HDF5_STATIC NAMES libhdf5.a HINTS ${xcal_hdf5_dir} NO_DEFAULT_PATH)
+find_library(XCAL_SZ_STATIC NAMES libsz.a)
+find_library(XCAL_AEC_STATIC NAMES libaec.a)
+find_library(XCAL_Z_STATIC NAMES libz.a)
+if(XCAL_HDF5_STATIC AND XCAL_SZ_STATIC AND XCAL_AEC_STATIC AND XCAL_Z_STATIC)
+  target_include_directories(xcal-decode-flash PRIVATE ${HDF5_INCLUDE_DIRS})
+  target_link_libraries(xcal-decode-flash PRIVATE ${XCAL_HDF5_STATIC} ${XCAL_SZ_STATIC}
+                        ${XCAL_AEC_STATIC} ${XCAL_Z_STATIC} m dl)
+else()
+  message(STATUS "no static libhdf5: xcal-decode-flash links the shared one (slower to start)")
+  target_link_libraries(xcal-decode-flash PRIVATE HDF5::HDF5)
+endif()
 target_link_options(xcal-decode-flash PRIVATE -Wl,--as-needed)
 add_dependencies(xcal xcal-decode-flash)
 

@@ -127,10 +127,10 @@ bool write_decoded_flash(int fd, const lidar::FlashFrames& frames,
                          const std::vector<lidar::TelemetryRow>* telemetry);
 
 /// Reads and checks the framing that is the whole of the file `fd` (a memory file or a regular
-/// file; read at offsets, from its start to its size); `expect_telemetry`: whether the frames must come with telemetry
-/// rows. Sets `result` status kOk with frames/telemetry, kBadInput with the input_error_*
-/// parts, kInternal with message, or kMalformed with a message saying what is wrong (without
-/// the file: the caller adds it). Public for the tests of the framing.
+/// file; read at offsets, from its start to its size); `expect_telemetry`: whether the frames must
+/// come with telemetry rows. Sets `result` status kOk with frames/telemetry, kBadInput with the
+/// input_error_* parts, kInternal with message, or kMalformed with a message saying what is wrong
+/// (without the file: the caller adds it). Public for the tests of the framing.
 void read_decoded_flash(int fd, bool expect_telemetry, FlashDecodeResult* result);
 
 }  // namespace xcal::pipelines

@@ -299,8 +299,8 @@ struct Cold {
 };
 // The cold decode of `path` in a fresh copy of this program.
 Cold cold_flash(const std::string& mode, const std::string& path) {
-  const std::string command = "/proc/" + std::to_string(::getpid()) + "/exe --cold-flash " + mode +
-                              " '" + path + "'";
+  const std::string command =
+      "/proc/" + std::to_string(::getpid()) + "/exe --cold-flash " + mode + " '" + path + "'";
   Cold c;
   FILE* p = ::popen(command.c_str(), "r");
   if (!p) return c;
@@ -373,7 +373,7 @@ int main(int argc, char** argv) {
   // Cold pairs, in-process and isolated in turn (the load of a shared machine drifts; a pair
   // sees about the same), each in a fresh process: the cost `xcal run` sees for a scan.
   std::vector<double> cold_s, cold_isolated_s, cold_cpu_s, cold_isolated_cpu_s;
-  const int pairs = xcal_exe().empty() ? 0 : 7;
+  const int pairs = xcal_exe().empty() ? 0 : 9;
   for (int pair = 0; pair < pairs; ++pair) {
     const Cold a = cold_flash("in-process", g_flash);
     const Cold b = cold_flash("isolated", g_flash);
@@ -410,10 +410,10 @@ int main(int argc, char** argv) {
       ola_rate / (g.naive_records / g.naive_s), g.naive_bytes_per_record, g.rss_bytes_per_shot,
       flash_s, flash_isolated_s, flash_isolated_s / flash_s - 1.0, flash_cpu_s,
       flash_isolated_cpu_s, flash_isolated_cpu_s / flash_cpu_s - 1.0, g.flash_in_bench_s,
-      g.flash_read_s, 1e9 * (g.flash_in_bench_s - g.flash_read_s) / g.flash_shots,
-      g.flash_repeat_s, 1e9 * (g.flash_repeat_s - g.flash_repeat_read_s) / g.flash_shots,
-      g.flash_bytes_per_shot, g.flash_raw_s, max_rss_kb() / 1024.0, load_1min,
-      all_flash_isolated() ? 1 : 0, median(g.warm_in_process_s), median(g.warm_isolated_s),
+      g.flash_read_s, 1e9 * (g.flash_in_bench_s - g.flash_read_s) / g.flash_shots, g.flash_repeat_s,
+      1e9 * (g.flash_repeat_s - g.flash_repeat_read_s) / g.flash_shots, g.flash_bytes_per_shot,
+      g.flash_raw_s, max_rss_kb() / 1024.0, load_1min, all_flash_isolated() ? 1 : 0,
+      median(g.warm_in_process_s), median(g.warm_isolated_s),
       median(g.warm_isolated_s) / median(g.warm_in_process_s) - 1.0,
       median(g.warm_in_process_cpu_s), median(g.warm_isolated_cpu_s),
       median(g.warm_isolated_cpu_s) / median(g.warm_in_process_cpu_s) - 1.0,

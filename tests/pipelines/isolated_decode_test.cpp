@@ -44,6 +44,11 @@ std::string faults_exe() {
   const char* env = std::getenv("XCAL_FAULTS_EXE");
   return env ? env : std::string(XCAL_BINARY_DIR) + "/tests/xcal_decoder_faults";
 }
+// What `xcal run` spawns: the lean decoder beside xcal (its own build of the readers, with the
+// static libhdf5 where there is one).
+std::string lean_decoder_exe() {
+  return (fs::path(xcal_exe()).parent_path() / xcal::pipelines::kDecoderExecutableName).string();
+}
 
 std::string slurp(const fs::path& path) {
   std::ifstream in(path, std::ios::binary);
@@ -159,20 +164,23 @@ TEST(IsolatedDecode, ReturnsTheInProcessFramesAndTelemetryBitForBit) {
     lidar::write_telemetry_csv(csv, lidar::telemetry_from_frames(in_process, 500.0));
     const auto rows = lidar::read_telemetry_csv(csv);
 
-    const FlashDecodeResult with =
-        xcal::pipelines::decode_flash_isolated(h5, csv, options_for(xcal_exe()));
-    ASSERT_TRUE(with.ok()) << with.message;
-    expect_same_frames(with.frames, in_process);
-    ASSERT_EQ(with.telemetry.size(), rows.size());
-    EXPECT_EQ(
-        std::memcmp(with.telemetry.data(), rows.data(), rows.size() * sizeof(lidar::TelemetryRow)),
-        0);
+    for (const std::string& exe : {xcal_exe(), lean_decoder_exe()}) {
+      ASSERT_TRUE(fs::exists(exe)) << exe;
+      const FlashDecodeResult with =
+          xcal::pipelines::decode_flash_isolated(h5, csv, options_for(exe));
+      ASSERT_TRUE(with.ok()) << exe << ": " << with.message;
+      expect_same_frames(with.frames, in_process);
+      ASSERT_EQ(with.telemetry.size(), rows.size());
+      EXPECT_EQ(std::memcmp(with.telemetry.data(), rows.data(),
+                            rows.size() * sizeof(lidar::TelemetryRow)),
+                0);
 
-    const FlashDecodeResult without =
-        xcal::pipelines::decode_flash_isolated(h5, std::nullopt, options_for(xcal_exe()));
-    ASSERT_TRUE(without.ok()) << without.message;
-    expect_same_frames(without.frames, in_process);
-    EXPECT_TRUE(without.telemetry.empty());
+      const FlashDecodeResult without =
+          xcal::pipelines::decode_flash_isolated(h5, std::nullopt, options_for(exe));
+      ASSERT_TRUE(without.ok()) << exe << ": " << without.message;
+      expect_same_frames(without.frames, in_process);
+      EXPECT_TRUE(without.telemetry.empty());
+    }
   }
   // An empty file (no frames) is data too.
   const std::string empty = (dir / "empty.h5").string();
