@@ -29,8 +29,8 @@ target_link_libraries(xcal PRIVATE xcal_pipelines CLI11::CLI11 fmt::fmt TBB::tbb
 # The flash decoder child of `xcal run` (pipelines/isolated_decode.hpp), beside xcal, built to
 # start fast (every decode starts one; docs/performance.md, "Isolated flash decoding"): from the
 # few lidar sources decoding needs (they use neither TBB nor OpenCV), with Debian's static
-# libhdf5 (1.10.8 like the shared one; 3 ms to start against 13 ms for the shared library and the
-# 35 libraries it loads, curl's and OpenSSL's among them), else the shared one.
+# libhdf5 (1.10.8 like the shared one, which loads 35 other libraries, curl's and OpenSSL's among
+# them), else the shared one, and a static libstdc++: its start 19 -> 2 ms of CPU.
 add_executable(xcal-decode-flash decoder/main.cpp isolated_decode.cpp
     ${PROJECT_SOURCE_DIR}/lidar/flash_frames_io.cpp ${PROJECT_SOURCE_DIR}/lidar/io_util.cpp
     ${PROJECT_SOURCE_DIR}/lidar/shots.cpp ${PROJECT_SOURCE_DIR}/lidar/telemetry_csv.cpp)
@@ -49,7 +49,7 @@ else()
   message(STATUS "no static libhdf5: xcal-decode-flash links the shared one (slower to start)")
   target_link_libraries(xcal-decode-flash PRIVATE HDF5::HDF5)
 endif()
-target_link_options(xcal-decode-flash PRIVATE -Wl,--as-needed)
+target_link_options(xcal-decode-flash PRIVATE -Wl,--as-needed -static-libstdc++ -static-libgcc)
 add_dependencies(xcal xcal-decode-flash)
 
 if(XCAL_BUILD_BENCHMARKS)
