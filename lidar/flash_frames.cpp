@@ -514,12 +514,11 @@ FlashFrames frames_subset(const FlashFrames& f, std::size_t first, std::size_t l
   return s;
 }
 
-FlashFrames merge_flash_frames(std::vector<FlashFrames> parts,
-                               const std::vector<std::string>& paths) {
+std::vector<std::size_t> order_flash_parts(const std::vector<FlashFrames>& parts,
+                                           const std::vector<std::string>& paths) {
   if (parts.size() != paths.size() || parts.empty()) {
-    throw std::invalid_argument("merge_flash_frames: one path per part, at least one part");
+    throw std::invalid_argument("order_flash_parts: one path per part, at least one part");
   }
-  if (parts.size() == 1) return std::move(parts.front());
   std::vector<std::size_t> order(parts.size());
   for (std::size_t k = 0; k < order.size(); ++k) order[k] = k;
   auto first_epoch = [&](std::size_t k) {
@@ -529,19 +528,45 @@ FlashFrames merge_flash_frames(std::vector<FlashFrames> parts,
   std::stable_sort(order.begin(), order.end(),
                    [&](std::size_t a, std::size_t b) { return first_epoch(a) < first_epoch(b); });
   const FlashFrames& head = parts[order.front()];
-  for (std::size_t k : order) {
+  double end_s = -std::numeric_limits<double>::infinity();
+  for (std::size_t i = 0; i < order.size(); ++i) {
+    const std::size_t k = order[i];
     const FlashFrames& p = parts[k];
     if (p.instrument != head.instrument) {
       throw InputError(paths[k], "attribute instrument",
                        "names instrument \"" + p.instrument + "\" but " + paths[order.front()] +
                            " of the same scan names \"" + head.instrument + "\"");
     }
+    if (p.t_emit_tdb_s.empty()) continue;
+    if (i > 0 && !(p.t_emit_tdb_s.front() > end_s)) {
+      throw InputError(paths[k], "dataset /t_emit_tdb_s",
+                       "overlaps in time with " + paths[order[i - 1]] +
+                           " of the same scan (its frames start at " +
+                           std::to_string(p.t_emit_tdb_s.front()) + " s, before that file ends at " +
+                           std::to_string(end_s) + " s)");
+    }
+    end_s = p.t_emit_tdb_s.back();
+  }
+  return order;
+}
+
+FlashFrames merge_flash_frames(std::vector<FlashFrames> parts,
+                               const std::vector<std::string>& paths) {
+  if (parts.size() != paths.size() || parts.empty()) {
+    throw std::invalid_argument("merge_flash_frames: one path per part, at least one part");
+  }
+  if (parts.size() == 1) return std::move(parts.front());
+  const std::vector<std::size_t> order = order_flash_parts(parts, paths);
+  const FlashFrames& head = parts[order.front()];
+  for (std::size_t k : order) {
+    const FlashFrames& p = parts[k];
     if (p.height != head.height || p.width != head.width) {
       throw UnsupportedInput(
           paths[k] + ": windows of " + std::to_string(p.width) + "x" + std::to_string(p.height) +
           " pixels beside " + std::to_string(head.width) + "x" + std::to_string(head.height) +
           " in " + paths[order.front()] +
-          ": frames of different sizes in one scan are not analysed by this version of xcal");
+          ": frames of different sizes in one cross-calibration scan are not analysed by this "
+          "version of xcal (a limb-crossing scan takes them)");
     }
   }
   FlashFrames out;
@@ -550,14 +575,6 @@ FlashFrames merge_flash_frames(std::vector<FlashFrames> parts,
   out.width = head.width;
   for (std::size_t i = 0; i < order.size(); ++i) {
     FlashFrames& p = parts[order[i]];
-    if (i > 0 && !p.t_emit_tdb_s.empty() && !out.t_emit_tdb_s.empty() &&
-        !(p.t_emit_tdb_s.front() > out.t_emit_tdb_s.back())) {
-      throw InputError(paths[order[i]], "dataset /t_emit_tdb_s",
-                       "overlaps in time with " + paths[order[i - 1]] +
-                           " of the same scan (its frames start at " +
-                           std::to_string(p.t_emit_tdb_s.front()) + " s, before that file ends at " +
-                           std::to_string(out.t_emit_tdb_s.back()) + " s)");
-    }
     auto append = [](auto& to, auto& from) { to.insert(to.end(), from.begin(), from.end()); };
     append(out.t_emit_tdb_s, p.t_emit_tdb_s);
     append(out.range_m, p.range_m);

@@ -56,6 +56,14 @@ void write_flash_frames(const std::string& path, const FlashFrames& frames, int 
 /// std::out_of_range), every per-frame and per-pixel array cut alike: a part of a scan.
 FlashFrames frames_subset(const FlashFrames& frames, std::size_t first, std::size_t last);
 
+/// The order in which the parts of one scan (`frames = [...]`, parts[k] read from paths[k])
+/// follow each other: sorted by their first epoch. Throws InputError naming the file for parts
+/// that name different instruments ("attribute instrument") or overlap in time ("dataset
+/// /t_emit_tdb_s": a part starts at or before the end of the one before it). Window sizes may
+/// differ (a limb-crossing scan keeps its parts apart).
+std::vector<std::size_t> order_flash_parts(const std::vector<FlashFrames>& parts,
+                                           const std::vector<std::string>& paths);
+
 /// One scan's frames from several files (`frames = [...]`), merged in epoch order: the parts
 /// sorted by their first epoch and concatenated. parts[k] was read from paths[k]. Throws
 /// InputError naming the file for parts that name different instruments ("attribute

@@ -5,6 +5,7 @@ target_sources(xcal_pipelines PRIVATE
     calibration_product.cpp
     cli_checks.cpp
     flash_scan.cpp
+    limb_scan.cpp
     isolated_decode.cpp
     ola_scan.cpp
     report_json.cpp

@@ -314,6 +314,115 @@ json scan_json(const OlaScanResult& r, const json& tables) {
   return j;
 }
 
+namespace {
+
+json limb_bin_json(const LimbBin& b, const char* lo_key, const char* hi_key) {
+  json j = {{lo_key, b.lo},
+            {hi_key, b.hi},
+            {"n", b.n},
+            {"median_m", json_number(b.median_m)},
+            {"robust_sd_m", json_number(b.robust_sd_m)},
+            {"median_sigma_m", json_number(b.median_sigma_m)}};
+  if (b.requirement) {
+    j["mean_range_m"] = json_number(b.mean_x);
+    j["limit_3sigma_m"] = json_number(b.requirement->limit_3sigma_m);
+    j["mean_error_ok"] = b.requirement->mean_error_ok;
+    j["variation_ok"] = b.requirement->variation_ok;
+  }
+  return j;
+}
+
+json limb_json(const LimbAnalysis& a) {
+  json crossings = json::array();
+  for (const auto& c : a.crossings) {
+    crossings.push_back({{"kind", c.kind},
+                         {"t_predicted_tdb_s", json_number(c.t_predicted_tdb_s)},
+                         {"t_observed_tdb_s", json_number(c.t_observed_tdb_s)},
+                         {"sigma_s", json_number(c.sigma_s)},
+                         {"pointing_offset_mdeg", json_number(c.pointing_offset_mdeg)},
+                         {"dt_d_boresight_s_per_mdeg",
+                          vec2(c.dt_d_param.head<2>() / kRadToMdeg)},
+                         {"dt_d_size_s", json_number(c.dt_d_param(2))},
+                         {"frames_used", c.frames_used},
+                         {"note", c.note}});
+  }
+  const auto& f = a.pointing;
+  const Eigen::Vector2d correction = f.boresight_rad * kRadToMdeg;
+  const Eigen::Vector2d sigma = f.boresight_sigma_rad * kRadToMdeg;
+  const Eigen::Vector2d total = a.apriori_boresight_mdeg + correction;
+  Eigen::Vector2d diff_sigmas;
+  for (int k = 0; k < 2; ++k) {
+    const double s = std::hypot(sigma(k), a.xcal_boresight_sigma_mdeg(k));
+    diff_sigmas(k) = (total(k) - a.xcal_boresight_mdeg(k)) / s;
+  }
+  json confusion = json::array();
+  for (const auto& row : a.confusion) {
+    confusion.push_back(
+        {{"where", row.where}, {"return", row.return_seen}, {"no_return", row.no_return}});
+  }
+  json weak = f.weak;
+  return {{"crossings", crossings},
+          {"timing_offset_s", json_number(f.timing_offset_s)},
+          {"timing_offset_sigma_s", json_number(f.timing_offset_sigma_s)},
+          {"boresight_mdeg", vec2(total)},
+          {"boresight_sigma_mdeg", vec2(sigma)},
+          {"boresight_correction_mdeg", vec2(correction)},
+          {"size_offset", json_number(f.size_offset)},
+          {"size_offset_sigma", json_number(f.size_offset_sigma)},
+          {"reduced_chi2", json_number(f.reduced_chi2)},
+          {"weak", weak},
+          {"fit", f.ok ? f.message : "not fitted: " + f.message},
+          {"cross_calibration",
+           {{"boresight_mdeg", vec2(a.xcal_boresight_mdeg)},
+            {"boresight_sigma_mdeg", vec2(a.xcal_boresight_sigma_mdeg)},
+            {"difference_sigmas", vec2(diff_sigmas)}}},
+          {"false_return_rate", json_number(a.false_return_rate)},
+          {"missed_return_rate", json_number(a.missed_return_rate)},
+          {"confusion", confusion},
+          {"n_files", a.n_parts}};
+}
+
+void add_limb_json(const LimbAnalysis& a, json* j) {
+  json inc = json::array(), range = json::array(), gains = json::array(), agc = json::array();
+  for (const auto& b : a.incidence_bins) {
+    inc.push_back(limb_bin_json(b, "incidence_deg_min", "incidence_deg_max"));
+  }
+  for (const auto& b : a.range_bins) range.push_back(limb_bin_json(b, "range_m_min", "range_m_max"));
+  for (const auto& g : a.gain_states) {
+    gains.push_back({{"gain", g.gain},
+                     {"n_frames", g.n_frames},
+                     {"n_residuals", g.n_residuals},
+                     {"median_m", json_number(g.median_m)},
+                     {"robust_sd_m", json_number(g.robust_sd_m)},
+                     {"mean_intensity_dn", json_number(g.mean_intensity_dn)},
+                     {"mean_valid_pixels", json_number(g.mean_valid_pixels)}});
+  }
+  for (const auto& s : a.agc) {
+    agc.push_back({{"t_start_tdb_s", s.t_start_tdb_s},
+                   {"t_settled_tdb_s", s.t_settled_tdb_s},
+                   {"settling_s", s.t_settled_tdb_s - s.t_start_tdb_s},
+                   {"gain_from", s.gain_from},
+                   {"gain_to", s.gain_to},
+                   {"changes", s.changes}});
+  }
+  const auto& w = a.range_walk;
+  (*j)["incidence_bins"] = inc;
+  (*j)["range_bins"] = range;
+  (*j)["gain_states"] = gains;
+  (*j)["agc"] = agc;
+  (*j)["range_walk"] = {{"law", "residual_m = offset_m + coefficient * range_m * ifov_rad * "
+                                "tan(incidence)"},
+                        {"offset_m", json_number(w.offset_m)},
+                        {"offset_sigma_m", json_number(w.offset_sigma_m)},
+                        {"coefficient", json_number(w.coefficient)},
+                        {"coefficient_sigma", json_number(w.coefficient_sigma)},
+                        {"reduced_chi2", json_number(w.reduced_chi2)},
+                        {"fit", w.ok ? w.message : "not fitted: " + w.message},
+                        {"bias_removed_m", json_number(a.bias_removed_m)}};
+}
+
+}  // namespace
+
 json scan_json(const FlashScanResult& r, const json& tables) {
   json j = header_json(r.header, tables);
   if (r.header.prefit) j["prefit"]["channel"] = r.channel_note;
@@ -329,6 +438,11 @@ json scan_json(const FlashScanResult& r, const json& tables) {
     j["residuals_vs_range"] = bins_json(r.header.bins.range);
   }
   if (r.n_frames > 0) j["n_frames"] = r.n_frames;
+  if (r.limb) {
+    j["activity"] = "limb-crossing";
+    j["limb"] = limb_json(*r.limb);
+    add_limb_json(*r.limb, &j);
+  }
   return j;
 }
 
@@ -349,7 +463,8 @@ ScanEstimate scan_estimate(const OlaScanResult& r) {
 ScanEstimate scan_estimate(const FlashScanResult& r) {
   ScanEstimate e;
   e.instrument = r.header.instrument;
-  e.ok = r.header.ok;
+  // A limb-crossing scan does not calibrate the instrument: it is set beside the calibration.
+  e.ok = r.header.ok && !r.limb;
   if (r.calibration) {
     const auto& f = r.calibration->fit;
     e.bias_m = f.range_bias_m;

@@ -32,6 +32,7 @@
 #include "pipelines/brief_report.hpp"
 #include "pipelines/calibration_product.hpp"
 #include "pipelines/flash_scan.hpp"
+#include "pipelines/limb_scan.hpp"
 #include "pipelines/ola_scan.hpp"
 #include "pipelines/report_json.hpp"
 #include "pipelines/run_context.hpp"
@@ -136,15 +137,26 @@ void process_flash(const RunContext& ctx, const lidar::ScanConfig& scan,
 // One scan, its bad input or internal failure caught: the run goes on without it.
 void process_scan(const RunContext& ctx, const lidar::ScanConfig& scan,
                   const std::vector<registration::TrajectoryAnchor>& anchors,
-                  const std::vector<OlaCloud>& clouds, ScanOutcome* out) {
+                  const std::vector<OlaCloud>& clouds,
+                  const std::map<std::string, InstrumentCalibration>& calibrations,
+                  ScanOutcome* out) {
   const auto& inst = ctx.campaign->instrument(scan.instrument);
   const bool flash = inst.kind == lidar::InstrumentKind::kFlash;
   std::string reason;
   try {
     if (scan.activity == lidar::ScanActivity::kLimbCrossing) {
-      throw lidar::UnsupportedInput(
-          "activity \"limb-crossing\": the limb-crossing checkout is not analysed by this "
-          "version of xcal (docs/formats.md)");
+      if (!flash) {
+        throw lidar::UnsupportedInput(
+            "activity \"limb-crossing\" of a scanning LIDAR: the limb-crossing checkout is "
+            "analysed for flash LIDARs (docs/formats.md)");
+      }
+      const auto it = calibrations.find(scan.instrument);
+      const FlashScanResult r =
+          process_limb_scan(ctx, scan, inst,
+                            it == calibrations.end() ? InstrumentCalibration{} : it->second,
+                            &out->warnings);
+      package(ctx, r, r.limb.has_value(), out);
+      return;
     }
     if (flash) {
       process_flash(ctx, scan, inst, anchors, clouds, out);
@@ -173,6 +185,50 @@ void process_scan(const RunContext& ctx, const lidar::ScanConfig& scan,
   }
 }
 
+enum class Pass { kOla, kFlash, kLimb };
+
+Pass pass_of(const lidar::Campaign& campaign, const lidar::ScanConfig& scan) {
+  if (campaign.instrument(scan.instrument).kind != lidar::InstrumentKind::kFlash) {
+    return Pass::kOla;
+  }
+  return scan.activity == lidar::ScanActivity::kLimbCrossing ? Pass::kLimb : Pass::kFlash;
+}
+
+const char* pass_name(Pass pass) {
+  switch (pass) {
+    case Pass::kOla:
+      return "OLA";
+    case Pass::kFlash:
+      return "flash";
+    case Pass::kLimb:
+      return "limb-crossing";
+  }
+  return "";
+}
+
+// Each flash instrument's combined cross-calibration so far (report.json's `instruments`
+// combination of the scans done), for the limb-crossing scans.
+std::map<std::string, InstrumentCalibration> instrument_calibrations(
+    const lidar::Campaign& campaign, const std::vector<ScanOutcome>& outcomes) {
+  std::vector<ScanEstimate> estimates;
+  for (const auto& o : outcomes) estimates.push_back(o.estimate);
+  std::map<std::string, InstrumentCalibration> out;
+  auto number = [](const json& v) {
+    return v.is_number() ? v.get<double>() : std::numeric_limits<double>::quiet_NaN();
+  };
+  for (const json& ji : instruments_json(campaign, estimates)) {
+    if (ji.value("kind", "") != "flash") continue;
+    InstrumentCalibration c;
+    c.range_bias_m = number(ji["range_bias_m"]);
+    for (int k = 0; k < 2; ++k) {
+      c.boresight_mdeg(k) = number(ji["boresight_mdeg"][k]);
+      c.boresight_sigma_mdeg(k) = number(ji["boresight_sigma_mdeg"][k]);
+    }
+    out[ji["name"].get<std::string>()] = c;
+  }
+  return out;
+}
+
 // Every scan: OLA first (reference, trajectory), then the flash scans, which use every OLA
 // scan's cloud and trajectory correction. Each scan is an isolated task, so that a thread
 // waiting inside one scan's parallel loops does not start another scan (at most one scan per
@@ -194,25 +250,29 @@ std::vector<ScanOutcome> run_scans(const RunContext& ctx, RunSummary* summary) {
   }
   std::vector<registration::TrajectoryAnchor> anchors;
   std::vector<OlaCloud> clouds;
-  for (const bool flash_pass : {false, true}) {
+  std::map<std::string, InstrumentCalibration> calibrations;
+  // Passes: OLA (the reference and the trajectory), the flash cross-calibration scans (they use
+  // every OLA scan), then the limb-crossing scans (their residuals lose the cross-calibration's
+  // bias, their boresight is set beside it).
+  for (const Pass pass : {Pass::kOla, Pass::kFlash, Pass::kLimb}) {
     std::vector<std::size_t> todo;
     for (std::size_t s = 0; s < campaign.scans.size(); ++s) {
-      const bool flash =
-          campaign.instrument(campaign.scans[s].instrument).kind == lidar::InstrumentKind::kFlash;
-      if (flash == flash_pass) todo.push_back(s);
+      if (pass_of(campaign, campaign.scans[s]) == pass) todo.push_back(s);
     }
+    if (todo.empty()) continue;
+    if (pass == Pass::kLimb) calibrations = instrument_calibrations(campaign, outcomes);
     // One bar per pass: within a kind, the work per input byte is about the same.
     double total = 0.0;
     for (std::size_t s : todo) total += weights[s];
-    ctx.progress.start(fmt::format("{} {} scans", todo.size(), flash_pass ? "flash" : "OLA"),
-                       total);
+    ctx.progress.start(fmt::format("{} {} scans", todo.size(), pass_name(pass)), total);
     tbb::parallel_for(
         tbb::blocked_range<std::size_t>(0, todo.size(), 1),
         [&](const tbb::blocked_range<std::size_t>& range) {
           for (std::size_t i = range.begin(); i != range.end(); ++i) {
             const std::size_t s = todo[i];
-            tbb::this_task_arena::isolate(
-                [&] { process_scan(ctx, campaign.scans[s], anchors, clouds, &outcomes[s]); });
+            tbb::this_task_arena::isolate([&] {
+              process_scan(ctx, campaign.scans[s], anchors, clouds, calibrations, &outcomes[s]);
+            });
             ctx.progress.advance(weights[s], campaign.scans[s].id + " done");
           }
         },

@@ -236,9 +236,47 @@ json write_scan_outputs(const RunContext& ctx, const OlaScanResult& r) {
   return tables;
 }
 
+namespace {
+
+// A limb-crossing scan's tables: its frames, its crossings and a decimated pixel sample.
+json write_limb_outputs(const std::string& dir, const LimbAnalysis& a) {
+  json tables = json::object();
+  const LimbFrameRows& f = a.frame_rows;
+  write_csv(dir + "/limb_frames.csv",
+            "t_tdb_s,file,width,gain,n_valid,n_predicted,centre_hit,mean_intensity_dn",
+            f.t_tdb_s.size(), [&](fmt::memory_buffer& o, std::size_t i) {
+              csv_append(o, "{:.16g},{},{},{},{},{},{},{:.10g}", f.t_tdb_s[i], f.part[i],
+                         f.width[i], f.gain[i], f.n_valid[i], f.n_predicted[i], f.centre_hit[i],
+                         f.mean_intensity_dn[i]);
+            });
+  tables["limb_frames"] = "limb_frames.csv";
+  const LimbPixelRows& p = a.pixel_rows;
+  write_csv(dir + "/limb_pixels.csv",
+            "t_tdb_s,incidence_deg,model_range_m,residual_m,intensity_dn,gain,predicted_hit,"
+            "observed_return",
+            p.t_tdb_s.size(), [&](fmt::memory_buffer& o, std::size_t k) {
+              csv_append(o, "{:.16g},{:.7g},{:.10g},{:.7g},{:.10g},{},{},{}", p.t_tdb_s[k],
+                         p.incidence_deg[k], p.model_range_m[k], p.residual_m[k],
+                         p.intensity_dn[k], p.gain[k], p.predicted_hit[k], p.observed_return[k]);
+            });
+  tables["limb_pixels"] = "limb_pixels.csv";
+  write_csv(dir + "/limb_crossings.csv",
+            "kind,t_predicted_tdb_s,t_observed_tdb_s,sigma_s,pointing_offset_mdeg,frames_used",
+            a.crossings.size(), [&](fmt::memory_buffer& o, std::size_t k) {
+              const LimbCrossing& c = a.crossings[k];
+              csv_append(o, "{},{:.16g},{:.16g},{:.6g},{:.6g},{}", c.kind, c.t_predicted_tdb_s,
+                         c.t_observed_tdb_s, c.sigma_s, c.pointing_offset_mdeg, c.frames_used);
+            });
+  tables["limb_crossings"] = "limb_crossings.csv";
+  return tables;
+}
+
+}  // namespace
+
 json write_scan_outputs(const RunContext& ctx, const FlashScanResult& r) {
   StageTimer timer(ctx, "outputs");
   const std::string dir = scan_dir(ctx, r.header.id);
+  if (r.limb) return write_limb_outputs(dir, *r.limb);
   json tables = json::object();
   const FlashFrameRows& f = r.frame_rows;
   write_csv(dir + "/prefit.csv", "t_tdb_s,frame,range_m,residual_m,intensity_dn,jump",

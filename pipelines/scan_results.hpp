@@ -17,6 +17,7 @@
 #include "registration/calibration_icp.hpp"
 #include "registration/flash_calibration.hpp"
 #include "registration/icp.hpp"
+#include "registration/limb_crossings.hpp"
 #include "registration/range_jumps.hpp"
 #include "registration/savitzky_golay.hpp"
 #include "registration/statistics.hpp"
@@ -149,6 +150,88 @@ struct CalibrationIcpCheck {
   bool agrees = false;  ///< every |difference_sigmas| <= threshold_sigmas (false when NaN)
 };
 
+/// One limb crossing of the window centre's line of sight (report.json `limb.crossings`).
+struct LimbCrossing {
+  std::string kind;  ///< "off" (the returns leave the body) or "on"
+  double t_predicted_tdb_s = std::numeric_limits<double>::quiet_NaN();
+  double t_observed_tdb_s = std::numeric_limits<double>::quiet_NaN();
+  double sigma_s = std::numeric_limits<double>::quiet_NaN();
+  /// The pointing offset the delay implies: delay / |d t / d boresight| (mdeg, along the
+  /// direction in which the boresight moves the crossing).
+  double pointing_offset_mdeg = std::numeric_limits<double>::quiet_NaN();
+  Eigen::Vector3d dt_d_param = Eigen::Vector3d::Constant(std::numeric_limits<double>::quiet_NaN());
+  int frames_used = 0;
+  std::string note;  ///< why the observed epoch is missing, when it is
+};
+
+/// A residual bin of a limb scan: median, robust SD (1.4826 MAD) and the median's sigma
+/// (1.2533 robust SD / sqrt(n)); for range bins the requirement at the bin's mean range.
+struct LimbBin {
+  double lo = 0.0, hi = 0.0;
+  std::size_t n = 0;
+  double median_m = std::numeric_limits<double>::quiet_NaN();
+  double robust_sd_m = std::numeric_limits<double>::quiet_NaN();
+  double median_sigma_m = std::numeric_limits<double>::quiet_NaN();
+  double mean_x = std::numeric_limits<double>::quiet_NaN();  ///< mean footprint tan(inc) (m) or range
+  std::optional<registration::RequirementCheck> requirement;
+};
+
+/// Predicted hit or miss against observed return or none, by incidence bin (hits) and off body.
+struct LimbConfusionRow {
+  std::string where;  ///< "0-10 deg", ... or "off body"
+  std::size_t return_seen = 0, no_return = 0;
+};
+
+struct LimbGainState {
+  int gain = 0;
+  std::size_t n_frames = 0, n_residuals = 0;
+  double median_m = std::numeric_limits<double>::quiet_NaN();
+  double robust_sd_m = std::numeric_limits<double>::quiet_NaN();
+  double mean_intensity_dn = std::numeric_limits<double>::quiet_NaN();
+  double mean_valid_pixels = std::numeric_limits<double>::quiet_NaN();
+};
+
+/// A run of AGC gain changes: from its first change until the gain stays put for agc_quiet_s.
+struct AgcSettling {
+  double t_start_tdb_s = 0.0, t_settled_tdb_s = 0.0;
+  int gain_from = 0, gain_to = 0, changes = 0;
+};
+
+/// limb_frames.csv: one row per frame of every file of the scan, in time order.
+struct LimbFrameRows {
+  std::vector<double> t_tdb_s, mean_intensity_dn;
+  std::vector<int> part, width, gain, n_valid, n_predicted, centre_hit;
+};
+
+/// limb_pixels.csv (decimated): the samples the figures draw.
+struct LimbPixelRows {
+  std::vector<double> t_tdb_s, incidence_deg, model_range_m, residual_m, intensity_dn;
+  std::vector<int> gain, predicted_hit, observed_return;
+};
+
+struct LimbAnalysis {
+  std::vector<LimbCrossing> crossings;
+  registration::LimbPointingFit pointing;
+  Eigen::Vector2d apriori_boresight_mdeg = Eigen::Vector2d::Zero();
+  double false_return_rate = std::numeric_limits<double>::quiet_NaN();
+  double missed_return_rate = std::numeric_limits<double>::quiet_NaN();
+  std::vector<LimbConfusionRow> confusion;
+  std::vector<LimbBin> incidence_bins, range_bins;
+  std::vector<LimbGainState> gain_states;
+  std::vector<AgcSettling> agc;
+  registration::RangeWalkFit range_walk;
+  /// The cross-calibration estimate of the instrument removed from the residuals (NaN: none in
+  /// this campaign; the a-priori values then).
+  double bias_removed_m = std::numeric_limits<double>::quiet_NaN();
+  Eigen::Vector2d xcal_boresight_mdeg =
+      Eigen::Vector2d::Constant(std::numeric_limits<double>::quiet_NaN());
+  Eigen::Vector2d xcal_boresight_sigma_mdeg =
+      Eigen::Vector2d::Constant(std::numeric_limits<double>::quiet_NaN());
+  std::size_t n_parts = 0;
+  LimbFrameRows frame_rows;
+  LimbPixelRows pixel_rows;
+};
+
 struct FlashScanResult {
   ScanHeader header;
   std::size_t n_frames = 0;
@@ -157,6 +240,7 @@ struct FlashScanResult {
   std::optional<FlashJumps> jumps;
   std::optional<FlashCalibration> calibration;
   std::optional<CalibrationIcpCheck> calibration_icp;
+  std::optional<LimbAnalysis> limb;  ///< a limb-crossing scan (activity), instead of calibration
   FlashFrameRows frame_rows;
   FlashPixelRows pixel_rows;
 };

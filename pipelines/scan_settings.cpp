@@ -68,6 +68,29 @@ std::vector<std::string> FlashScanSettings::validate() const {
   return e;
 }
 
+std::vector<std::string> LimbScanSettings::validate() const {
+  std::vector<std::string> e;
+  require_positive(&e, "incidence_bin_deg", incidence_bin_deg);
+  if (!(incidence_max_deg > 0.0 && incidence_max_deg <= 90.0)) {
+    e.push_back(fmt::format("incidence_max_deg = {}: must be in (0, 90]", incidence_max_deg));
+  }
+  require_positive(&e, "range_bin_m", range_bin_m);
+  require_positive(&e, "missed_return_max_incidence_deg", missed_return_max_incidence_deg);
+  require_positive(&e, "crossing_max_gap_s", crossing_max_gap_s);
+  require_positive(&e, "crossing_tolerance_s", crossing_tolerance_s);
+  require_positive(&e, "edge_half_window_s", edge_half_window_s);
+  require_positive(&e, "edge_rate_step_s", edge_rate_step_s);
+  require_at_least(&e, "edge_max_iterations", edge_max_iterations, 1);
+  require_positive(&e, "edge_tolerance_s", edge_tolerance_s);
+  require_positive(&e, "boresight_step_rad", boresight_step_rad);
+  require_positive(&e, "size_step", size_step);
+  require_positive(&e, "agc_quiet_s", agc_quiet_s);
+  require_at_least<std::size_t>(&e, "min_pixel_returns", min_pixel_returns, 1);
+  require_at_least<std::size_t>(&e, "max_pixel_rows", max_pixel_rows, 1);
+  append_prefixed(&e, "pointing.", pointing.validate());
+  return e;
+}
+
 std::vector<std::string> HillshadeSettings::validate() const {
   std::vector<std::string> e;
   require_at_least(&e, "margin_fraction", margin_fraction, 0.0);
@@ -83,6 +106,7 @@ std::vector<std::string> ScanSettings::validate() const {
   std::vector<std::string> e;
   append_prefixed(&e, "ola.", ola.validate());
   append_prefixed(&e, "flash.", flash.validate());
+  append_prefixed(&e, "limb.", limb.validate());
   append_prefixed(&e, "hillshade.", hillshade.validate());
   return e;
 }

@@ -10,6 +10,7 @@
 #include "registration/calibration_icp.hpp"
 #include "registration/flash_calibration.hpp"
 #include "registration/icp.hpp"
+#include "registration/limb_crossings.hpp"
 #include "registration/outliers.hpp"
 #include "registration/range_jumps.hpp"
 #include "registration/trajectory_correction.hpp"
@@ -102,6 +103,37 @@ struct FlashScanSettings {
   std::vector<std::string> validate() const;
 };
 
+/// A limb-crossing scan (docs/pipeline.md, "Limb-crossing scans"). Residual bins: incidence
+/// from 0 to incidence_max_deg in steps of incidence_bin_deg; range in steps of range_bin_m over
+/// the scan's span (whole multiples). A missed return counts below missed_return_max_incidence_deg
+/// (report.json `missed_return_rate`). Crossings: where the window centre's line of sight changes
+/// from hitting the body to missing it (or back) between two frames of one file with the same
+/// window at most crossing_max_gap_s apart, bisected on the model to crossing_tolerance_s. The
+/// observed edge is fitted on the frames within edge_half_window_s of a crossing: the model's
+/// pixel count is differentiated over +-edge_rate_step_s, at most edge_max_iterations
+/// Gauss-Newton steps (stop under edge_tolerance_s). The crossing's partials are taken over
+/// boresight_step_rad and size_step. AGC: a change of gain ends its settling once the gain has
+/// not changed for agc_quiet_s. pixels.csv: at most max_pixel_rows rows (every k-th sample).
+struct LimbScanSettings {
+  double incidence_bin_deg = 10.0;
+  double incidence_max_deg = 80.0;
+  double range_bin_m = 20.0;
+  double missed_return_max_incidence_deg = 60.0;
+  double crossing_max_gap_s = 5.0;
+  double crossing_tolerance_s = 1e-6;
+  double edge_half_window_s = 20.0;
+  double edge_rate_step_s = 0.05;
+  int edge_max_iterations = 5;
+  double edge_tolerance_s = 1e-4;
+  double boresight_step_rad = 1e-4;
+  double size_step = 1e-4;
+  double agc_quiet_s = 5.0;
+  std::size_t min_pixel_returns = 100;  ///< returns on the body; fewer: failed
+  std::size_t max_pixel_rows = 200000;
+  registration::LimbPointingOptions pointing;
+  std::vector<std::string> validate() const;
+};
+
 /// The per-scan figures' hillshade: rays straight down the map frame's up axis from
 /// origin_height_m, over the cloud's extent plus margin_fraction of it (at least min_extent_m),
 /// at most max_cells cells along the longer side and cells no finer than min_cell_m.
@@ -118,8 +150,10 @@ struct HillshadeSettings {
 struct ScanSettings {
   OlaScanSettings ola;
   FlashScanSettings flash;
+  LimbScanSettings limb;
   HillshadeSettings hillshade;
-  std::vector<std::string> validate() const;  ///< prefixed "ola.", "flash.", "hillshade."
+  /// prefixed "ola.", "flash.", "limb.", "hillshade."
+  std::vector<std::string> validate() const;
 };
 
 /// Appends each message of `part` to *all, prefixed (`prefix` + message): the validate-and-join

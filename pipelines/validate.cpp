@@ -1,6 +1,7 @@
 #include "pipelines/validate.hpp"
 
 #include <fmt/format.h>
+#include <fmt/ranges.h>
 
 #include <exception>
 #include <filesystem>
@@ -46,11 +47,32 @@ ValidateItem check_scan(const lidar::Campaign& campaign, const lidar::World& wor
   ValidateItem item{"scan " + scan.id, false, ""};
   const lidar::InstrumentConfig& inst = campaign.instrument(scan.instrument);
   std::size_t outside = 0;
-  const std::string activity =
-      scan.activity == lidar::ScanActivity::kLimbCrossing
-          ? "; activity limb-crossing: not analysed by a run of this version"
-          : "";
-  if (inst.kind == lidar::InstrumentKind::kScanning) {
+  const bool limb = scan.activity == lidar::ScanActivity::kLimbCrossing;
+  const std::string activity = !limb ? ""
+                               : inst.kind == lidar::InstrumentKind::kScanning
+                                   ? "; activity limb-crossing: not analysed for a scanning LIDAR"
+                                   : "; activity limb-crossing";
+  if (limb && inst.kind == lidar::InstrumentKind::kFlash) {
+    // A limb sequence's files keep their own window sizes (a run analyses them apart).
+    std::vector<lidar::FlashFrames> parts;
+    for (const std::string& path : scan.frames_paths) {
+      parts.push_back(decode_flash({path}, std::nullopt, options.decoder).frames);
+    }
+    std::size_t frames = 0, samples = 0;
+    std::vector<std::string> sizes;
+    for (std::size_t k : lidar::order_flash_parts(parts, scan.frames_paths)) {
+      const lidar::ShotTable shots = lidar::flash_to_shots(parts[k], inst);
+      std::size_t out_k = 0;
+      coverage(world, shots, &out_k);
+      outside += out_k;
+      frames += parts[k].num_frames();
+      samples += shots.size();
+      sizes.push_back(fmt::format("{}x{}", parts[k].width, parts[k].height));
+    }
+    item.message = fmt::format("{} frames in {} files ({}), {} pixel samples, {} valid returns "
+                               "outside the ephemeris or attitude",
+                               frames, parts.size(), fmt::join(sizes, ", "), samples, outside);
+  } else if (inst.kind == lidar::InstrumentKind::kScanning) {
     const lidar::OlaScan ola = lidar::read_ola_scan(scan.l2_paths, inst);
     item.message =
         fmt::format("{} records; ", ola.shots.size()) + coverage(world, ola.shots, &outside);

@@ -7,6 +7,7 @@ target_sources(xcal_registration PRIVATE
     flash_calibration.cpp
     icp.cpp
     jackknife.cpp
+    limb_crossings.cpp
     outliers.cpp
     range_jumps.cpp
     savitzky_golay.cpp

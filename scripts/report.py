@@ -1999,6 +1999,8 @@ def section_scan(ctx, s):
         out.append("<ul class='notes'>" + "".join(
             "<li><b>%s</b>: %s</li>" % (esc(k), esc(human_text(v)))
                                                  for k, v in notes) + "</ul>")
+    if s.get("activity") == "limb-crossing" and s.get("limb"):
+        return section_limb(ctx, s, out)
     out.append(figure(ctx, fig_prefit, "Pre-fit residuals against time", sid, "prefit", s))
     out.append(figure(ctx, fig_cloud, "Registered cloud over the hillshade", sid, "cloud", s))
     samples = None
@@ -2028,6 +2030,199 @@ def section_scan(ctx, s):
     except Exception as ex:
         ctx.warnings.append("%s campaign samples: %s: %s" % (sid, type(ex).__name__, ex))
     _CSV_CACHE.clear()  # the next scan reads other tables; keep the memory flat
+    return "\n".join(out)
+
+
+def limb_frames_table(ctx, scan):
+    p = table_path(ctx.out_dir, scan, "limb_frames", "limb_frames.csv")
+    if not p:
+        raise Unavailable("limb_frames.csv was not written for this scan")
+    t = read_csv(p, max_rows=None)
+    need(t, "limb_frames.csv", "t_tdb_s", "gain", "n_valid", "n_predicted", "width")
+    return t
+
+
+def fig_limb_residuals(ctx, scan):
+    """Residual against incidence and against range, samples and the scan's bins."""
+    import numpy as np
+
+    plt = mpl()
+    p = table_path(ctx.out_dir, scan, "limb_pixels", "limb_pixels.csv")
+    if not p:
+        raise Unavailable("limb_pixels.csv was not written for this scan")
+    t = read_csv(p)
+    need(t, "limb_pixels.csv", "incidence_deg", "model_range_m", "residual_m")
+    r = t["residual_m"]
+    ok = np.isfinite(r)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.4), sharey=True)
+    fig.subplots_adjust(left=0.07, right=0.985, top=0.9, bottom=0.14, wspace=0.06)
+    lim = robust_limits(r[ok]) if ok.any() else None
+    for ax, col, key, lo_k, hi_k, label in (
+            (axes[0], "incidence_deg", "incidence_bins", "incidence_deg_min",
+             "incidence_deg_max", "incidence angle (deg)"),
+            (axes[1], "model_range_m", "range_bins", "range_m_min", "range_m_max",
+             "model range to the surface (m)")):
+        x = t[col]
+        idx = np.flatnonzero(ok)[decimate(int(ok.sum()), MAX_SCATTER_POINTS)]
+        ax.plot(x[idx], r[idx], ".", ms=1.5, mew=0, color="#1f4e79", alpha=0.3, label="pixel")
+        bins = [b for b in (scan.get(key) or []) if num(b.get("median_m")) is not None]
+        if bins:
+            xc = [0.5 * (num(b[lo_k]) + num(b[hi_k])) for b in bins]
+            med = [num(b["median_m"]) for b in bins]
+            sd = [num(b.get("robust_sd_m")) or 0.0 for b in bins]
+            ax.errorbar(xc, med, yerr=sd, fmt="o", color="#c0392b", ms=5, capsize=3,
+                        label="bin median \u00b1 robust SD")
+        if key == "range_bins" and bins:
+            lims = [num(b.get("limit_3sigma_m")) for b in bins]
+            if all(v is not None for v in lims):
+                ax.plot(xc, lims, "--", color="#555", lw=1, label="requirement (3\u03c3 limit)")
+                ax.plot(xc, [-v for v in lims], "--", color="#555", lw=1)
+        ax.set_xlabel(label)
+        ax.legend(handles=legend_proxies(ax), loc="lower left", fontsize=9)
+    if lim:
+        axes[0].set_ylim(*lim)
+    axes[0].set_ylabel("post-fit residual (m)")
+    fig.suptitle("%s: range residual against incidence and range" % scan_label(scan),
+                 fontweight="bold")
+    data = finish(fig, ctx.figures_dir, "%s_limb_residuals.png" % safe_name(scan.get("id")))
+    walk = scan.get("range_walk") or {}
+    cap = ("Post-fit range residuals of %s (returns on the body, every k-th sample) against the "
+           "incidence angle and the model range, with the medians and robust SDs of the "
+           "report's bins and, against range, the requirement's 3-sigma limit. Range-walk law: "
+           "residual = %s + %s \u00d7 range \u00d7 IFOV \u00d7 tan(incidence)." % (
+               esc(scan_label(scan)), fmt_pm(walk.get("offset_m"), walk.get("offset_sigma_m"),
+                                             3, "m"),
+               fmt_pm(walk.get("coefficient"), walk.get("coefficient_sigma"), 3)))
+    return data, "%s: residual against incidence and range" % scan_label(scan), cap
+
+
+def fig_limb_crossings(ctx, scan):
+    """Returns seen against the model's pixels on the body around each crossing."""
+    import numpy as np
+
+    plt = mpl()
+    t = limb_frames_table(ctx, scan)
+    crossings = get(scan, "limb", "crossings") or []
+    if not crossings:
+        raise Unavailable("the window centre never crosses the limb in the model")
+    n = len(crossings)
+    cols = min(4, n)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.6 * rows), squeeze=False)
+    fig.subplots_adjust(left=0.06, right=0.99, top=0.9, bottom=0.08, hspace=0.55, wspace=0.3)
+    npix = t["width"] ** 2
+    for k, c in enumerate(crossings):
+        ax = axes[k // cols][k % cols]
+        tp = num(c.get("t_predicted_tdb_s"))
+        to = num(c.get("t_observed_tdb_s"))
+        if tp is None:
+            continue
+        sel = np.abs(t["t_tdb_s"] - tp) <= 20.0
+        x = t["t_tdb_s"][sel] - tp
+        ax.plot(x, t["n_valid"][sel] / npix[sel], ".-", ms=3, lw=0.8, color="#1f4e79",
+                label="returns")
+        ax.plot(x, t["n_predicted"][sel] / npix[sel], "-", lw=1.2, color="#c0392b",
+                label="model on body")
+        ax.axvline(0.0, color="#c0392b", lw=1, ls="--")
+        if to is not None:
+            ax.axvline(to - tp, color="#1f4e79", lw=1)
+        ax.set_title("%s %d: %s s" % (c.get("kind", "?"), k + 1,
+                                      fmt(None if to is None else to - tp, 3, signed=True)),
+                     fontsize=10)
+        ax.set_ylim(-0.05, 1.05)
+        ax.tick_params(labelsize=8)
+    for k in range(n, rows * cols):
+        axes[k // cols][k % cols].axis("off")
+    axes[0][0].legend(fontsize=7, loc="center left")
+    fig.suptitle("%s: returns across each limb crossing" % scan_label(scan), fontweight="bold")
+    data = finish(fig, ctx.figures_dir, "%s_limb_crossings.png" % safe_name(scan.get("id")))
+    cap = ("For each limb crossing of %s's window centre: the fraction of the window's pixels "
+           "with a return (blue) and the fraction the model puts on the body (red), against time "
+           "from the predicted crossing (red dashed); the observed crossing (blue line) is "
+           "fitted to the counts, and its offset in seconds is in each title." % esc(
+               scan_label(scan)))
+    return data, "%s: returns across each limb" % scan_label(scan), cap
+
+
+def fig_limb_gain(ctx, scan):
+    """AGC gain and returns per frame against time."""
+    import numpy as np
+
+    plt = mpl()
+    t = limb_frames_table(ctx, scan)
+    tt, tlabel = time_axis(scan, t["t_tdb_s"])
+    fig, ax = plt.subplots(figsize=(11, 4.0))
+    fig.subplots_adjust(left=0.075, right=0.92, top=0.9, bottom=0.15)
+    ax.step(tt, t["gain"], where="post", color="#c0392b", lw=1.2, label="gain")
+    ax.set_ylabel("AGC gain", color="#c0392b")
+    ax2 = ax.twinx()
+    npix = t["width"] ** 2
+    ax2.plot(tt, t["n_valid"] / npix, ".", ms=2, color="#1f4e79", label="returns / pixels")
+    ax2.set_ylabel("fraction of the window with a return", color="#1f4e79")
+    ax2.set_ylim(-0.02, 1.02)
+    ax2.grid(False)
+    ax.set_xlabel(tlabel)
+    ax.set_title("%s: AGC gain and returns against time" % scan_label(scan))
+    data = finish(fig, ctx.figures_dir, "%s_limb_gain.png" % safe_name(scan.get("id")))
+    settle = scan.get("agc") or []
+    cap = ("AGC gain setting (red, steps) and the fraction of the window's pixels with a return "
+           "(blue) per frame of %s; %d run%s of gain changes (report.json agc)." % (
+               esc(scan_label(scan)), len(settle), "" if len(settle) == 1 else "s"))
+    return data, "%s: gain and returns against time" % scan_label(scan), cap
+
+
+def limb_tables_html(s):
+    """The limb-crossing numbers of a scan: crossings, pointing, rates, gain states."""
+    lm = s.get("limb") or {}
+    out = []
+    rows = []
+    for k, c in enumerate(lm.get("crossings") or []):
+        tp, to = num(c.get("t_predicted_tdb_s")), num(c.get("t_observed_tdb_s"))
+        rows.append([str(k + 1), esc(c.get("kind")), fmt(tp, 3, "s"),
+                     fmt_pm(None if to is None or tp is None else to - tp, c.get("sigma_s"), 3,
+                            "s"),
+                     fmt(c.get("pointing_offset_mdeg"), 2, "mdeg", signed=True),
+                     fmt_int(c.get("frames_used")), esc(c.get("note") or "")])
+    if rows:
+        out.append(table(["#", "kind", "predicted (TDB)", "observed \u2212 predicted",
+                          "pointing offset", "frames", "note"], rows, left=(0, 1, 6)))
+    bo, bos = vec(lm.get("boresight_mdeg"), 2), vec(lm.get("boresight_sigma_mdeg"), 2)
+    xc = lm.get("cross_calibration") or {}
+    xb, xbs = vec(xc.get("boresight_mdeg"), 2), vec(xc.get("boresight_sigma_mdeg"), 2)
+    ds = vec(xc.get("difference_sigmas"), 2)
+    out.append(table(["quantity", "from the crossings", "cross-calibration", "difference"], [
+        ["boresight dx", fmt_pm(bo[0], bos[0], 2, "mdeg"), fmt_pm(xb[0], xbs[0], 2, "mdeg"),
+         "%s \u03c3" % fmt(ds[0], 1, signed=True)],
+        ["boresight dy", fmt_pm(bo[1], bos[1], 2, "mdeg"), fmt_pm(xb[1], xbs[1], 2, "mdeg"),
+         "%s \u03c3" % fmt(ds[1], 1, signed=True)],
+        ["timing offset", fmt_pm(lm.get("timing_offset_s"), lm.get("timing_offset_sigma_s"), 4,
+                                 "s"), DASH, DASH],
+        ["apparent size offset", fmt_pm(lm.get("size_offset"), lm.get("size_offset_sigma"), 5),
+         DASH, DASH],
+        ["false-return rate", fmt_pct(lm.get("false_return_rate"), 3), DASH, DASH],
+        ["missed-return rate (< 60\u00b0)", fmt_pct(lm.get("missed_return_rate"), 3), DASH,
+         DASH]]))
+    grows = [[fmt_int(g.get("gain")), fmt_int(g.get("n_frames")), fmt_int(g.get("n_residuals")),
+              fmt(g.get("median_m"), 3, "m", signed=True), fmt(g.get("robust_sd_m"), 3, "m"),
+              fmt(g.get("mean_intensity_dn"), 0, "DN"), fmt(g.get("mean_valid_pixels"), 1)]
+             for g in (s.get("gain_states") or [])]
+    if grows:
+        out.append(table(["gain", "frames", "residuals", "median", "robust SD",
+                          "mean intensity", "returns / frame"], grows))
+    return "\n".join(out)
+
+
+def section_limb(ctx, s, out):
+    sid = str(s.get("id", "?"))
+    out.append(limb_tables_html(s))
+    out.append(figure(ctx, fig_limb_residuals, "Residual against incidence and range", sid,
+                      "limb_residuals", s))
+    out.append(figure(ctx, fig_limb_crossings, "Returns across each limb", sid, "limb_crossings",
+                      s))
+    out.append(figure(ctx, fig_limb_gain, "Gain and returns against time", sid, "limb_gain", s))
+    out.append("</section>")
+    ctx.contribution = None
+    _CSV_CACHE.clear()
     return "\n".join(out)
 
 

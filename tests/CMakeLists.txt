@@ -32,6 +32,7 @@ set(XCAL_REGISTRATION_TESTS
     registration/calibration_icp_test.cpp
     registration/calibration_test.cpp
     registration/icp_test.cpp
+    registration/limb_crossings_test.cpp
     registration/outliers_test.cpp
     registration/range_jumps_test.cpp
     registration/savitzky_golay_test.cpp

@@ -108,6 +108,66 @@ TEST(ReportJson, OkScanningScanReportsTheReferenceAndItsTrajectoryCorrection) {
   EXPECT_EQ(s["tables"]["prefit"], "prefit.csv");
 }
 
+TEST(ReportJson, LimbScanCarriesTheSpecKeysAndItsBoresightBesideTheCrossCalibration) {
+  FlashScanResult r;
+  r.header.id = "GNC-1-L1";
+  r.header.instrument = "GNC-1";
+  r.header.flash = true;
+  r.header.ok = true;
+  LimbAnalysis a;
+  LimbCrossing c;
+  c.kind = "off";
+  c.t_predicted_tdb_s = 100.0;
+  c.t_observed_tdb_s = 100.25;
+  c.sigma_s = 0.02;
+  a.crossings = {c};
+  a.pointing.ok = true;
+  a.pointing.message = "ok";
+  a.pointing.timing_offset_s = 0.01;
+  a.pointing.timing_offset_sigma_s = 0.005;
+  a.pointing.boresight_rad = {1e-5, -2e-5};
+  a.pointing.boresight_sigma_rad = {1e-5, 1e-5};
+  a.apriori_boresight_mdeg = {1.0, 2.0};
+  a.xcal_boresight_mdeg = {1.5, 0.0};
+  a.xcal_boresight_sigma_mdeg = {0.3, 0.4};
+  a.false_return_rate = 0.01;
+  a.missed_return_rate = 0.02;
+  LimbBin b;
+  b.lo = 0;
+  b.hi = 10;
+  b.n = 5;
+  b.median_m = 0.1;
+  b.robust_sd_m = 0.2;
+  a.incidence_bins = {b};
+  LimbGainState g;
+  g.gain = 15;
+  g.n_frames = 3;
+  a.gain_states = {g};
+  r.limb = a;
+  const json s = scan_json(r, nullptr);
+  expect_required_keys(s);
+  EXPECT_EQ(s["activity"], "limb-crossing");
+  for (const char* k : {"crossings", "timing_offset_s", "timing_offset_sigma_s", "boresight_mdeg",
+                        "boresight_sigma_mdeg", "false_return_rate", "missed_return_rate"}) {
+    EXPECT_TRUE(s["limb"].contains(k)) << k;
+  }
+  for (const char* k : {"kind", "t_predicted_tdb_s", "t_observed_tdb_s", "sigma_s"}) {
+    EXPECT_TRUE(s["limb"]["crossings"][0].contains(k)) << k;
+  }
+  for (const char* k : {"incidence_deg_min", "incidence_deg_max", "n", "median_m", "robust_sd_m"})
+    EXPECT_TRUE(s["incidence_bins"][0].contains(k)) << k;
+  for (const char* k : {"gain", "n_frames", "median_m", "robust_sd_m"})
+    EXPECT_TRUE(s["gain_states"][0].contains(k)) << k;
+  // The boresight is the a-priori one plus the crossings' correction (1e-5 rad = 0.573 mdeg).
+  const double mdeg = 180.0e3 / 3.14159265358979323846;
+  EXPECT_NEAR(s["limb"]["boresight_mdeg"][0].get<double>(), 1.0 + 1e-5 * mdeg, 1e-12);
+  EXPECT_NEAR(s["limb"]["boresight_mdeg"][1].get<double>(), 2.0 - 2e-5 * mdeg, 1e-12);
+  const double diff = (1.0 + 1e-5 * mdeg - 1.5) / std::hypot(1e-5 * mdeg, 0.3);
+  EXPECT_NEAR(s["limb"]["cross_calibration"]["difference_sigmas"][0].get<double>(), diff, 1e-12);
+  // A limb scan is not a calibration of the instrument.
+  EXPECT_FALSE(scan_estimate(r).ok);
+}
+
 TEST(BriefReport, PrintsSigmasBesideEstimatesAndTheReferenceAsAPriori) {
   const json report = {
       {"scans",

@@ -1,0 +1,204 @@
+#include "registration/limb_crossings.hpp"
+
+#include <fmt/format.h>
+#include <fmt/ranges.h>
+
+#include <Eigen/Dense>
+#include <algorithm>
+#include <cmath>
+
+namespace xcal::registration {
+
+namespace {
+
+constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
+// A frame's count cannot be known better than one pixel (a pixel straddling the edge): the floor
+// of the per-frame residual SD, so that a noiseless simulation does not claim zero sigma.
+constexpr double kMinCountSd = 1.0;
+// Columns of the pointing design whose weighted norm is below this are absent (no crossing
+// depends on that parameter at all).
+constexpr double kTinyColumnNorm = 1e-300;
+
+}  // namespace
+
+EdgeStep edge_delay_step(const EdgeFrames& frames) {
+  EdgeStep s;
+  const std::size_t n = frames.n_predicted.size();
+  if (frames.n_rate_per_s.size() != n || frames.n_observed.size() != n) {
+    s.message = "edge frames: the three series differ in length";
+    return s;
+  }
+  double srr = 0.0, srd = 0.0;
+  int used = 0;
+  for (std::size_t f = 0; f < n; ++f) {
+    const double r = frames.n_rate_per_s[f];
+    const double d = frames.n_predicted[f] - frames.n_observed[f];
+    if (!std::isfinite(r) || !std::isfinite(d) || r == 0.0) continue;
+    srr += r * r;
+    srd += r * d;
+    ++used;
+  }
+  s.frames_used = used;
+  if (used < 2 || !(srr > 0.0)) {
+    s.message = fmt::format("{} frames with a moving edge (at least 2 needed)", used);
+    return s;
+  }
+  s.step_s = srd / srr;
+  double see = 0.0;
+  for (std::size_t f = 0; f < n; ++f) {
+    const double r = frames.n_rate_per_s[f];
+    const double d = frames.n_predicted[f] - frames.n_observed[f];
+    if (!std::isfinite(r) || !std::isfinite(d) || r == 0.0) continue;
+    const double e = d - r * s.step_s;
+    see += e * e;
+  }
+  s.rms_residual_px = std::sqrt(see / used);
+  const double sd = std::max(kMinCountSd, std::sqrt(see / std::max(1, used - 1)));
+  s.sigma_s = sd / std::sqrt(srr);
+  s.ok = true;
+  s.message = "ok";
+  return s;
+}
+
+std::vector<std::string> LimbPointingOptions::validate() const {
+  std::vector<std::string> errors;
+  if (!(weak_singular_ratio > 0.0 && weak_singular_ratio < 1.0)) {
+    errors.push_back(
+        fmt::format("weak_singular_ratio = {}: must be in (0, 1)", weak_singular_ratio));
+  }
+  return errors;
+}
+
+LimbPointingFit fit_limb_pointing(const std::vector<CrossingDelay>& crossings,
+                                  const LimbPointingOptions& options) {
+  LimbPointingFit fit;
+  static const char* kNames[] = {"timing_offset", "boresight_dx", "boresight_dy", "size_offset"};
+  const int np = options.fit_apparent_size ? 4 : 3;
+  std::vector<const CrossingDelay*> rows;
+  for (const auto& c : crossings) {
+    if (std::isfinite(c.delay_s) && c.sigma_s > 0.0 && std::isfinite(c.sigma_s) &&
+        c.dt_d_param.allFinite()) {
+      rows.push_back(&c);
+    }
+  }
+  fit.crossings = static_cast<int>(rows.size());
+  if (rows.size() < 2) {
+    fit.message = fmt::format("{} crossings with a fitted edge (at least 2 needed)", rows.size());
+    return fit;
+  }
+  const Eigen::Index n = static_cast<Eigen::Index>(rows.size());
+  Eigen::MatrixXd A(n, np);
+  Eigen::VectorXd b(n);
+  for (Eigen::Index k = 0; k < n; ++k) {
+    const CrossingDelay& c = *rows[static_cast<std::size_t>(k)];
+    A(k, 0) = 1.0 / c.sigma_s;
+    for (int j = 1; j < np; ++j) A(k, j) = c.dt_d_param(j - 1) / c.sigma_s;
+    b(k) = c.delay_s / c.sigma_s;
+  }
+  // Column equilibration: the parameters have different units (s, rad, unit scale), so the
+  // singular values are compared on columns of unit norm.
+  Eigen::VectorXd scale(np);
+  for (int j = 0; j < np; ++j) {
+    const double norm = A.col(j).norm();
+    scale(j) = norm > kTinyColumnNorm ? 1.0 / norm : 0.0;
+    A.col(j) *= scale(j);
+  }
+  Eigen::JacobiSVD<Eigen::MatrixXd> svd(A, Eigen::ComputeThinU | Eigen::ComputeThinV);
+  const Eigen::VectorXd sv = svd.singularValues();
+  const double smax = sv.size() ? sv(0) : 0.0;
+  Eigen::VectorXd inv = Eigen::VectorXd::Zero(sv.size());
+  int rank = 0;
+  for (Eigen::Index i = 0; i < sv.size(); ++i) {
+    if (sv(i) > options.weak_singular_ratio * smax) {
+      inv(i) = 1.0 / sv(i);
+      ++rank;
+    }
+  }
+  const Eigen::MatrixXd V = svd.matrixV();
+  const Eigen::VectorXd theta_scaled = V * inv.asDiagonal() * svd.matrixU().transpose() * b;
+  Eigen::MatrixXd cov_scaled = V * inv.array().square().matrix().asDiagonal() * V.transpose();
+  // A parameter is weak when an unobserved direction (a dropped singular vector) has a share of
+  // it: its value is then not determined by the crossings.
+  std::vector<bool> weak(np, false);
+  for (Eigen::Index i = 0; i < sv.size(); ++i) {
+    if (inv(i) != 0.0) continue;
+    for (int j = 0; j < np; ++j) {
+      if (std::abs(V(j, i)) > std::sqrt(options.weak_singular_ratio)) weak[j] = true;
+    }
+  }
+  for (int j = 0; j < np; ++j) {
+    if (scale(j) == 0.0) weak[j] = true;
+  }
+  const Eigen::VectorXd resid = b - A * theta_scaled;
+  const int dof = static_cast<int>(n) - rank;
+  fit.reduced_chi2 = dof > 0 ? resid.squaredNorm() / dof : kNaN;
+  if (dof > 0 && fit.reduced_chi2 > 1.0) cov_scaled *= fit.reduced_chi2;
+  fit.residual_s.resize(rows.size());
+  for (Eigen::Index k = 0; k < n; ++k) {
+    fit.residual_s[static_cast<std::size_t>(k)] = resid(k) * rows[static_cast<std::size_t>(k)]->sigma_s;
+  }
+  auto value = [&](int j) { return weak[j] ? kNaN : theta_scaled(j) * scale(j); };
+  auto sigma = [&](int j) { return weak[j] ? kNaN : std::sqrt(cov_scaled(j, j)) * scale(j); };
+  fit.timing_offset_s = value(0);
+  fit.timing_offset_sigma_s = sigma(0);
+  fit.boresight_rad = {value(1), value(2)};
+  fit.boresight_sigma_rad = {sigma(1), sigma(2)};
+  if (np == 4) {
+    fit.size_offset = value(3);
+    fit.size_offset_sigma = sigma(3);
+  }
+  for (int j = 0; j < np; ++j) {
+    if (weak[j]) fit.weak.push_back(kNames[j]);
+  }
+  fit.ok = true;
+  fit.message = fit.weak.empty() ? "ok"
+                                 : fmt::format("not observed by these crossings: {}",
+                                               fmt::join(fit.weak, ", "));
+  return fit;
+}
+
+RangeWalkFit fit_range_walk(const std::vector<double>& x_m, const std::vector<double>& median_m,
+                            const std::vector<double>& sigma_m) {
+  RangeWalkFit fit;
+  Eigen::Matrix2d N = Eigen::Matrix2d::Zero();
+  Eigen::Vector2d g = Eigen::Vector2d::Zero();
+  std::vector<std::size_t> used;
+  for (std::size_t k = 0; k < x_m.size() && k < median_m.size() && k < sigma_m.size(); ++k) {
+    if (!std::isfinite(x_m[k]) || !std::isfinite(median_m[k]) || !(sigma_m[k] > 0.0) ||
+        !std::isfinite(sigma_m[k])) {
+      continue;
+    }
+    const Eigen::Vector2d a(1.0 / sigma_m[k], x_m[k] / sigma_m[k]);
+    N += a * a.transpose();
+    g += a * (median_m[k] / sigma_m[k]);
+    used.push_back(k);
+  }
+  if (used.size() < 2) {
+    fit.message = fmt::format("{} incidence bins with data (at least 2 needed)", used.size());
+    return fit;
+  }
+  Eigen::LDLT<Eigen::Matrix2d> ldlt(N);
+  if (ldlt.info() != Eigen::Success || !(std::abs(N.determinant()) > 0.0)) {
+    fit.message = "the bins' footprints do not differ: the law is not observed";
+    return fit;
+  }
+  const Eigen::Vector2d p = ldlt.solve(g);
+  Eigen::Matrix2d cov = N.inverse();
+  double chi2 = 0.0;
+  for (std::size_t k : used) {
+    const double e = (median_m[k] - p(0) - p(1) * x_m[k]) / sigma_m[k];
+    chi2 += e * e;
+  }
+  const int dof = static_cast<int>(used.size()) - 2;
+  fit.reduced_chi2 = dof > 0 ? chi2 / dof : kNaN;
+  if (dof > 0 && fit.reduced_chi2 > 1.0) cov *= fit.reduced_chi2;
+  fit.offset_m = p(0);
+  fit.coefficient = p(1);
+  fit.offset_sigma_m = std::sqrt(cov(0, 0));
+  fit.coefficient_sigma = std::sqrt(cov(1, 1));
+  fit.ok = true;
+  fit.message = "ok";
+  return fit;
+}
+
+}  // namespace xcal::registration
