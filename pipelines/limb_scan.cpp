@@ -307,8 +307,13 @@ void bin_residuals(const LimbScanSettings& settings, const lidar::InstrumentConf
     const auto& s = samples[p];
     const std::size_t ppf = fr.pixels_per_frame();
     for (std::size_t f = 0; f < fr.num_frames(); ++f) {
-      LimbGainState& g = gains[fr.gain[f]];
-      g.gain = fr.gain[f];
+      auto [it, fresh] = gains.try_emplace(fr.gain[f]);
+      LimbGainState& g = it->second;
+      if (fresh) {
+        g.gain = fr.gain[f];
+        g.mean_intensity_dn = 0.0;  // sums until the end, then means
+        g.mean_valid_pixels = 0.0;
+      }
       ++g.n_frames;
       g.mean_valid_pixels += s.n_valid[f];
       for (std::size_t q = 0; q < ppf; ++q) {
@@ -382,9 +387,9 @@ void bin_residuals(const LimbScanSettings& settings, const lidar::InstrumentConf
     a->gain_states.push_back(g);
   }
   if (!all.empty()) {
+    r->header.prefit = registration::mean_sd(all);
     const double median = registration::median_of(all);
     const double sd = registration::mad_sd_in_place(all);
-    r->header.prefit = registration::MeanSd{median, sd};
     r->header.requirement =
         registration::check_requirement(median, sd, r->header.range.mean_m, inst.requirement);
   }
@@ -472,12 +477,12 @@ Eigen::Vector3d crossing_partials(const RunContext& ctx, const lidar::World& wor
 }
 
 // The observed epoch of one crossing: Gauss-Newton on the edge delay over the frames of its part
-// whose window the model's edge crosses (the count of predicted pixels on the body changing).
+// within edge_half_window_s (those the model's edge crosses locate it; the others give the
+// returns' level on and off the body).
 void observe_crossing(const RunContext& ctx, const lidar::InstrumentConfig& inst,
                       const lidar::InstrumentGeometry& geom, const lidar::FlashFrames& fr,
-                      const PartSamples& s, double false_rate, LimbCrossing* c) {
+                      const PartSamples& s, LimbCrossing* c) {
   const LimbScanSettings& settings = ctx.settings.limb;
-  const double ppf = static_cast<double>(fr.pixels_per_frame());
   std::vector<std::size_t> idx;
   for (std::size_t f = 0; f < fr.num_frames(); ++f) {
     if (std::abs(fr.t_emit_tdb_s[f] - c->t_predicted_tdb_s) <= settings.edge_half_window_s) {
@@ -500,11 +505,7 @@ void observe_crossing(const RunContext& ctx, const lidar::InstrumentConfig& inst
       for (std::size_t f : idx) e.n_predicted.push_back(s.n_predicted[f]);
     }
     e.n_observed.clear();
-    for (std::size_t k = 0; k < idx.size(); ++k) {
-      // The false returns expected off the body are not edge.
-      const double off = ppf - e.n_predicted[k];
-      e.n_observed.push_back(s.n_valid[idx[k]] - (std::isfinite(false_rate) ? false_rate * off : 0));
-    }
+    for (std::size_t f : idx) e.n_observed.push_back(s.n_valid[f]);
     step = registration::edge_delay_step(e);
     if (!step.ok) break;
     delay += step.step_s;
@@ -531,7 +532,7 @@ void analyse_crossings(const RunContext& ctx, const lidar::InstrumentConfig& ins
     LimbCrossing& c = a->crossings[k];
     const auto& fr = in.frames[at[k].first];
     const Eigen::Vector3d los = lidar::telemetry_los_L(fr, at[k].second, inst);
-    observe_crossing(ctx, inst, geom, fr, samples[at[k].first], a->false_return_rate, &c);
+    observe_crossing(ctx, inst, geom, fr, samples[at[k].first], &c);
     c.dt_d_param = crossing_partials(ctx, world_scaled, geom, los, c.t_predicted_tdb_s);
     if (!std::isfinite(c.t_observed_tdb_s)) continue;
     const double delay = c.t_observed_tdb_s - c.t_predicted_tdb_s;
@@ -598,6 +599,7 @@ FlashScanResult process_limb_scan(const RunContext& ctx, const lidar::ScanConfig
   r.header.instrument = instrument.name;
   r.header.flash = true;
   const LimbParts in = decode_parts(ctx, scan);
+  r.channel_note = "per-pixel residuals of the returns on the body (limb-crossing scan)";
   LimbAnalysis a;
   a.n_parts = in.frames.size();
   a.apriori_boresight_mdeg = instrument.boresight_mdeg;

@@ -28,33 +28,55 @@ EdgeStep edge_delay_step(const EdgeFrames& frames) {
     s.message = "edge frames: the three series differ in length";
     return s;
   }
-  double srr = 0.0, srd = 0.0;
-  int used = 0;
+  Eigen::Matrix3d N = Eigen::Matrix3d::Zero();
+  Eigen::Vector3d g = Eigen::Vector3d::Zero();
+  double rate2 = 0.0;
   for (std::size_t f = 0; f < n; ++f) {
-    const double r = frames.n_rate_per_s[f];
-    const double d = frames.n_predicted[f] - frames.n_observed[f];
-    if (!std::isfinite(r) || !std::isfinite(d) || r == 0.0) continue;
-    srr += r * r;
-    srd += r * d;
-    ++used;
+    const double r = frames.n_rate_per_s[f], p = frames.n_predicted[f], o = frames.n_observed[f];
+    if (!std::isfinite(r) || !std::isfinite(p) || !std::isfinite(o)) continue;
+    const Eigen::Vector3d x(1.0, p, -r);
+    N += x * x.transpose();
+    g += x * o;
+    ++s.frames_used;
+    if (r != 0.0) {
+      ++s.moving_frames;
+      rate2 += r * r;
+    }
   }
-  s.frames_used = used;
-  if (used < 2 || !(srr > 0.0)) {
-    s.message = fmt::format("{} frames with a moving edge (at least 2 needed)", used);
+  constexpr int kMinFrames = 4;  // three unknowns and one degree of freedom
+  if (s.moving_frames < 2 || s.frames_used < kMinFrames) {
+    s.message = fmt::format("{} frames, {} with a moving edge (at least {} and 2 needed)",
+                            s.frames_used, s.moving_frames, kMinFrames);
     return s;
   }
-  s.step_s = srd / srr;
+  Eigen::FullPivLU<Eigen::Matrix3d> lu(N);
+  if (lu.rank() < 3) {
+    s.message = "the frames do not tell the edge from the returns' level";
+    return s;
+  }
+  const Eigen::Vector3d b = lu.solve(g);
+  const Eigen::Matrix3d cov = lu.inverse();
+  s.background = b(0);
+  s.gain = b(1);
+  if (!(s.gain > 0.0)) {
+    s.message = fmt::format("returns do not follow the model's pixels on the body (gain {:.3g})",
+                            s.gain);
+    return s;
+  }
   double see = 0.0;
   for (std::size_t f = 0; f < n; ++f) {
-    const double r = frames.n_rate_per_s[f];
-    const double d = frames.n_predicted[f] - frames.n_observed[f];
-    if (!std::isfinite(r) || !std::isfinite(d) || r == 0.0) continue;
-    const double e = d - r * s.step_s;
+    const double r = frames.n_rate_per_s[f], p = frames.n_predicted[f], o = frames.n_observed[f];
+    if (!std::isfinite(r) || !std::isfinite(p) || !std::isfinite(o)) continue;
+    const double e = o - b(0) - b(1) * p + b(2) * r;
     see += e * e;
   }
-  s.rms_residual_px = std::sqrt(see / used);
-  const double sd = std::max(kMinCountSd, std::sqrt(see / std::max(1, used - 1)));
-  s.sigma_s = sd / std::sqrt(srr);
+  s.rms_residual_px = std::sqrt(see / s.frames_used);
+  const double sd = std::max(kMinCountSd, std::sqrt(see / (s.frames_used - 3)));
+  s.step_s = b(2) / s.gain;
+  const double sigma_fit = sd * std::sqrt(cov(2, 2)) / s.gain;
+  const double rms_rate = std::sqrt(rate2 / s.moving_frames);
+  const double sigma_quant = 1.0 / (std::sqrt(12.0) * s.gain * rms_rate);
+  s.sigma_s = std::hypot(sigma_fit, sigma_quant);
   s.ok = true;
   s.message = "ok";
   return s;
@@ -62,6 +84,9 @@ EdgeStep edge_delay_step(const EdgeFrames& frames) {
 
 std::vector<std::string> LimbPointingOptions::validate() const {
   std::vector<std::string> errors;
+  if (!(max_sigma_inflation >= 1.0)) {
+    errors.push_back(fmt::format("max_sigma_inflation = {}: must be >= 1", max_sigma_inflation));
+  }
   if (!(weak_singular_ratio > 0.0 && weak_singular_ratio < 1.0)) {
     errors.push_back(
         fmt::format("weak_singular_ratio = {}: must be in (0, 1)", weak_singular_ratio));
@@ -126,8 +151,11 @@ LimbPointingFit fit_limb_pointing(const std::vector<CrossingDelay>& crossings,
       if (std::abs(V(j, i)) > std::sqrt(options.weak_singular_ratio)) weak[j] = true;
     }
   }
+  const Eigen::MatrixXd info = A.transpose() * A;  // equilibrated: the diagonal is 1 or 0
   for (int j = 0; j < np; ++j) {
     if (scale(j) == 0.0) weak[j] = true;
+    // sigma_j / sigma_j(others known) = sqrt(cov_jj info_jj).
+    if (std::sqrt(cov_scaled(j, j) * info(j, j)) > options.max_sigma_inflation) weak[j] = true;
   }
   const Eigen::VectorXd resid = b - A * theta_scaled;
   const int dof = static_cast<int>(n) - rank;

@@ -15,24 +15,32 @@ namespace xcal::registration {
 /// The frames of one crossing, as the edge fit needs them: per frame the pixels the model says
 /// hit the body at the frame's epoch shifted by the current delay (n_predicted), the rate of
 /// change of that count with time (n_rate_per_s, from the model), and the returns seen
-/// (n_observed, less the expected false returns).
+/// (n_observed).
 struct EdgeFrames {
   std::vector<double> n_predicted;
   std::vector<double> n_rate_per_s;
   std::vector<double> n_observed;
 };
 
-/// One Gauss-Newton step of the edge delay d in n_observed(t) = n_predicted(t - d):
-/// step = sum(rate (n_pred - n_obs)) / sum(rate^2), evaluated with n_predicted at t - d_current
-/// (so the caller adds the step to d_current and re-traces). sigma_s from the scatter of the
-/// frames' residuals about the fit (at least one pixel of counting noise per frame).
+/// One Gauss-Newton step of the edge delay d in
+///   n_observed(t) = background + gain x n_predicted(t - d),
+/// background the false returns off the body and gain the fraction of the pixels on the body
+/// that return less the false-return rate (both fitted: missing returns must not read as a
+/// delay). Linearised about the caller's current delay (n_predicted evaluated at t - d), the
+/// regressors (1, n_predicted, -rate) give (background, gain, gain x step) by least squares; the
+/// caller adds the step and re-traces. sigma_s from the frames' scatter about the fit (at least
+/// one pixel a frame), and in quadrature the edge's quantisation (a count locates the edge to
+/// one pixel: 1 / sqrt(12) counts at the mean rate).
 struct EdgeStep {
   bool ok = false;
   std::string message;
   double step_s = std::numeric_limits<double>::quiet_NaN();
   double sigma_s = std::numeric_limits<double>::quiet_NaN();
+  double background = std::numeric_limits<double>::quiet_NaN();  ///< counts a frame
+  double gain = std::numeric_limits<double>::quiet_NaN();
   double rms_residual_px = std::numeric_limits<double>::quiet_NaN();
-  int frames_used = 0;
+  int frames_used = 0;  ///< frames in the fit
+  int moving_frames = 0;  ///< of them, frames where the model's edge moves (rate != 0)
 };
 EdgeStep edge_delay_step(const EdgeFrames& frames);
 
@@ -50,6 +58,10 @@ struct LimbPointingOptions {
   /// Singular values of the whitened design below this fraction of the largest mark
   /// unobserved parameter directions (reported as weak, their values and sigmas NaN).
   double weak_singular_ratio = 1e-6;
+  /// A parameter is also weak when its sigma exceeds this multiple of its sigma with every other
+  /// parameter known: it is then nearly degenerate with another (one limb per slew axis makes the
+  /// boresight along that axis and the apparent size trade almost one for one).
+  double max_sigma_inflation = 10.0;
   /// Whether the apparent-size term (returns vanishing before the geometric limb, a DTM whose
   /// limb is off) is fitted; without it that effect leaks into the boresight and timing.
   bool fit_apparent_size = true;

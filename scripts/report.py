@@ -2410,7 +2410,8 @@ def build_html(ctx):
     for i in ctx.instruments:  # results at a glance
         name = i.get("name")
         bo, bos = vec(i.get("boresight_mdeg"), 2), vec(i.get("boresight_sigma_mdeg"), 2)
-        mine = [s for s in ctx.scans if s.get("instrument") == name and s.get("status") == "ok"]
+        mine = [s for s in ctx.scans if s.get("instrument") == name and s.get("status") == "ok"
+                and s.get("activity") != "limb-crossing"]  # a limb scan does not calibrate
         verdicts = [get(s, "requirement", k) for s in mine for k in ("mean_error_ok",
                                                                      "variation_ok")]
         if mine and all(v is True for v in verdicts):

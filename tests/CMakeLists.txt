@@ -42,6 +42,7 @@ set(XCAL_PIPELINES_TESTS
     pipelines/cli_checks_test.cpp
     pipelines/isolated_decode_test.cpp
     pipelines/isolated_run_test.cpp
+    pipelines/limb_run_test.cpp
     pipelines/report_json_test.cpp
     pipelines/run_bad_input_test.cpp
     pipelines/run_test.cpp

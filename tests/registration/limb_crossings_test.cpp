@@ -40,7 +40,7 @@ std::vector<double> observed_counts(const std::vector<double>& t, double t_cross
 // Gauss-Newton as the pipeline runs it: rates from the model at t +- h, then steps re-evaluating
 // the predicted count at t - delay.
 EdgeStep fit_delay(const std::vector<double>& t, const std::vector<double>& n_obs, double t_cross,
-                   double p_return, double p_false, double* delay) {
+                   double* delay) {
   constexpr double kH = 0.25;
   EdgeFrames e;
   for (double tf : t) {
@@ -50,12 +50,11 @@ EdgeStep fit_delay(const std::vector<double>& t, const std::vector<double>& n_ob
   *delay = 0.0;
   EdgeStep step;
   for (int it = 0; it < 6; ++it) {
+    // The model's count of pixels on the body; the fit finds the returns' level itself.
     e.n_predicted.clear();
-    e.n_observed.clear();
+    e.n_observed = n_obs;
     for (std::size_t k = 0; k < t.size(); ++k) {
-      const double np = true_count(t[k] - *delay, t_cross);
-      e.n_predicted.push_back(p_return * np);
-      e.n_observed.push_back(n_obs[k] - p_false * (kPixels - np));
+      e.n_predicted.push_back(true_count(t[k] - *delay, t_cross));
     }
     step = edge_delay_step(e);
     if (!step.ok) break;
@@ -77,17 +76,17 @@ TEST(EdgeDelay, RecoversTheLagOfAMovingEdgeWithHonestSigmaOverSeeds) {
     const double truth = u(rng);  // up to three frames of lag either way
     const auto n = observed_counts(t, t_cross, truth, 1.0, 0.0, &rng);
     double delay = 0.0;
-    const EdgeStep s = fit_delay(t, n, t_cross, 1.0, 0.0, &delay);
+    const EdgeStep s = fit_delay(t, n, t_cross, &delay);
     ASSERT_TRUE(s.ok) << s.message;
     const double z = (delay - truth) / s.sigma_s;
     sum_z2 += z * z;
     max_abs_z = std::max(max_abs_z, std::abs(z));
-    EXPECT_NEAR(delay, truth, 0.05) << "seed " << seed;  // a 25th of a frame
+    EXPECT_NEAR(delay, truth, 0.01) << "seed " << seed;  // a 50th of a frame
   }
-  // Noiseless counts but for rounding: the one-pixel floor makes the sigma conservative, never
-  // optimistic.
+  // Noiseless counts but for rounding, shared by every frame (the edge moves a whole number of
+  // pixels a frame): the quantisation term covers it.
   EXPECT_LE(std::sqrt(sum_z2 / kSeeds), 1.25);
-  EXPECT_LE(max_abs_z, 4.0);
+  EXPECT_LE(max_abs_z, 2.0);
 }
 
 TEST(EdgeDelay, HonestWithMissingAndFalseReturns) {
@@ -103,7 +102,7 @@ TEST(EdgeDelay, HonestWithMissingAndFalseReturns) {
     // 70 % of the pixels on the body return, 2 % off it return falsely: counts scatter by tens.
     const auto n = observed_counts(t, t_cross, truth, 0.7, 0.02, &rng);
     double delay = 0.0;
-    const EdgeStep s = fit_delay(t, n, t_cross, 0.7, 0.02, &delay);
+    const EdgeStep s = fit_delay(t, n, t_cross, &delay);
     ASSERT_TRUE(s.ok) << s.message;
     const double z = (delay - truth) / s.sigma_s;
     sum_z2 += z * z;
@@ -121,7 +120,7 @@ TEST(EdgeDelay, RefusesFramesWithoutAMovingEdge) {
   e.n_observed = {1500, 1510, 1490};
   const EdgeStep s = edge_delay_step(e);
   EXPECT_FALSE(s.ok);
-  EXPECT_NE(s.message.find("0 frames"), std::string::npos) << s.message;
+  EXPECT_NE(s.message.find("0 with a moving edge"), std::string::npos) << s.message;
 }
 
 // Crossings of slews along +-x and +-y, off and on, at 2.6 mrad/s: d t / d boresight is
@@ -189,6 +188,33 @@ TEST(LimbPointing, ReportsTheAxisNoSlewMovesAlongAsWeak) {
   EXPECT_EQ(f.weak[0], "boresight_dy");
   EXPECT_TRUE(std::isnan(f.boresight_rad.y()));
   EXPECT_NEAR(f.boresight_rad.x(), 2e-5, 4 * f.boresight_sigma_rad.x());
+}
+
+TEST(LimbPointing, OneLimbPerSlewAxisLeavesBoresightAndSizeWeakButTimes) {
+  // Off and back across one limb per axis: a boresight ahead along the slew and a smaller body
+  // move both crossings alike.
+  constexpr double kOmega = 13.9e-3, kLimbRad = 0.35;
+  std::mt19937_64 rng(11);
+  std::normal_distribution<double> noise(0.0, 0.01);
+  std::vector<CrossingDelay> crossings;
+  for (int axis = 0; axis < 2; ++axis) {
+    for (int off : {1, 0}) {
+      CrossingDelay c;
+      c.sigma_s = 0.01;
+      const double sign = off ? 1.0 : -1.0;
+      c.dt_d_param(axis) = -sign / kOmega;
+      c.dt_d_param(2) = sign * kLimbRad / kOmega;
+      c.delay_s = 0.02 + c.dt_d_param.dot(Eigen::Vector3d(5e-5, -7e-5, -1e-3)) + noise(rng);
+      crossings.push_back(c);
+    }
+  }
+  const LimbPointingFit f = fit_limb_pointing(crossings);
+  ASSERT_TRUE(f.ok) << f.message;
+  EXPECT_EQ(f.weak, (std::vector<std::string>{"boresight_dx", "boresight_dy", "size_offset"}));
+  EXPECT_TRUE(std::isnan(f.boresight_rad.x()));
+  EXPECT_TRUE(std::isnan(f.size_offset));
+  ASSERT_TRUE(std::isfinite(f.timing_offset_sigma_s));
+  EXPECT_NEAR(f.timing_offset_s, 0.02, 4 * f.timing_offset_sigma_s);
 }
 
 TEST(LimbPointing, NeedsTwoCrossings) {
