@@ -12,6 +12,7 @@ target_sources(xcal_pipelines PRIVATE
     run_context.cpp
     scan_outputs.cpp
     scan_settings.cpp
+    sim_limb.cpp
     sim_spice.cpp
     sim_world.cpp
     simulate.cpp

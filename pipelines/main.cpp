@@ -199,7 +199,7 @@ int main(int argc, char** argv) {
   xcal::pipelines::SimulateOptions sim;
   sim.progress = ::isatty(2);
   auto* simulate = app.add_subcommand("simulate", "write a simulated campaign and its truth");
-  simulate->add_option("--preset", sim.preset, "quick | orbital-b | hard")->capture_default_str();
+  simulate->add_option("--preset", sim.preset, "quick | orbital-b | hard | limb-quick | limb-crossing")->capture_default_str();
   simulate->add_option("--seed", sim.seed, "random seed")->capture_default_str();
   simulate->add_option("--out", sim.out_dir, "output folder (created)")->required();
   simulate->add_flag(

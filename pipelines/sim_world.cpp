@@ -5,6 +5,7 @@
 #include <stdexcept>
 
 #include "lidar/frames.hpp"
+#include "pipelines/sim_limb.hpp"
 
 namespace xcal::pipelines {
 namespace {
@@ -31,6 +32,7 @@ SimPreset sim_preset(const std::string& name) {
   SimPreset p;
   p.name = name;
   if (name == "orbital-b") return p;  // the defaults are the paper's campaign
+  if (is_limb_preset(name)) return limb_preset(name);
   if (name == "quick" || name == "hard") {
     p.days = 1;  // GNC-1 then GNC-2 in one short cycle: OLA, GNC-1, OLA, GNC-2, OLA
     p.gnc_periods_per_day = 2;
@@ -59,10 +61,11 @@ SimPreset sim_preset(const std::string& name) {
     return p;
   }
   throw std::invalid_argument("simulate: unknown preset '" + name +
-                              "': must be one of quick, orbital-b, hard");
+                              "': must be one of quick, orbital-b, hard, limb-quick, limb-crossing");
 }
 
 std::vector<ScanPlan> make_schedule(const SimPreset& preset, double t0_tdb_s) {
+  if (preset.limb.enabled) return make_limb_schedule(preset, t0_tdb_s);
   std::vector<ScanPlan> scans;
   int ola_count = 0, index = 0;
   int gnc_count[2] = {0, 0};

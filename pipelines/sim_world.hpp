@@ -180,6 +180,59 @@ struct HardConditions {
   double desat_dv_min_m_s = 0.2e-3, desat_dv_max_m_s = 1.0e-3;
 };
 
+/// One slew of the limb-crossing checkout: a rotation of the spacecraft about its +X axis from
+/// from_deg to to_deg (0 = nadir) over duration_s, angle(tau) = from + (to - from) (1 - cos(pi
+/// tau / duration)) / 2 (rest to rest).
+struct LimbSlew {
+  double from_deg = 0.0, to_deg = 24.0;
+  double duration_s = 160.0;
+};
+
+/// The limb-crossing checkout (presets limb-quick and limb-crossing, pipelines/sim_limb.hpp,
+/// docs/simulate.md "The limb-crossing presets"). Off (enabled = false) in every other preset.
+/// One sequence (one scan): nadir full frames (AGC from gain 0), nadir windows (AGC on), the
+/// reconfiguration to a fixed gain, the slews; frames in two files, one per window size.
+struct LimbSettings {
+  bool enabled = false;
+  int sequences_per_day = 5;
+  double sequence_spacing_s = 3600.0;  ///< start to start
+  double nadir_full_s = 300.0;         ///< full frames at full_rate_hz, first part of nadir
+  double full_rate_hz = 0.1;
+  int full_px = 128;                ///< full array, origin (0, 0)
+  double nadir_window_s = 300.0;    ///< then windows at window_rate_hz, still AGC
+  double window_rate_hz = 2.0;
+  int window_px = 40;               ///< centred: origin (44, 44)
+  double hold_s = 10.0;             ///< after the reconfiguration, at nadir
+  int fixed_gain = 15;              ///< the reconfiguration's gain (AGC off from then on)
+  double dwell_s = 5.0;             ///< between slews
+  std::vector<LimbSlew> slews = {{0, 24, 160}, {24, 0, 160}, {0, -24, 160},
+                                 {-24, 0, 160}, {0, 24, 160}, {24, 0, 160}};
+  double end_hold_s = 5.0;  ///< at nadir after the last slew
+  // Pixel physics.
+  int subrays_per_axis = 2;       ///< n x n sub-rays over the pixel (plus the centre ray)
+  double walk_per_spread = 1.0;   ///< range walk = this x (max - min) of the sub-ray ranges
+  double walk_cap_m = 1.5;        ///< ... capped (grazing)
+  double intensity_ref_dn = 1000.0;  ///< at gain_ref, range_ref_m, normal incidence, beam centre
+  int gain_ref = 15;
+  double gain_db_per_step = 1.0;  ///< intensity x 10^((gain - gain_ref) db / 10)
+  double range_ref_m = 700.0;
+  double beam_sigma_px = 48.0;    ///< flood beam over the array, Gaussian about (63.5, 63.5)
+  double false_return_rate = 0.005;  ///< per sample whose centre line of sight misses the body
+  double false_range_min_m = 50.0, false_range_max_m = 1500.0;  ///< uniform
+  double false_dn_max = 300.0;  ///< false-return intensity uniform in [min_detect_dn, this]
+  // AGC: after each frame, from that frame's returns.
+  int agc_up_step = 4, agc_down_step = 1;
+  double agc_settle_s = 3.0;  ///< no change within this time of the last one
+  double agc_min_return_fraction = 0.5;
+  /// The median aimed above the telemetry channel's 500 DN threshold and below saturation.
+  double agc_low_median_dn = 500.0, agc_high_median_dn = 1100.0;
+  double agc_max_saturated_fraction = 0.02;
+  int max_gain = 20;
+  // Tiles along the footprints (gnomonic tiles cannot span limb to limb).
+  double tile_max_half_m = 50.0;
+  double footprint_step_s = 1.0;
+};
+
 /// Every number of a simulated campaign. sim_preset() fills it for a named preset.
 struct SimPreset {
   std::string name = "quick";                     ///< "quick", "orbital-b" or "hard"
@@ -213,9 +266,11 @@ struct SimPreset {
   OlaNoiseModel ola_noise;
   OlaRasterSettings ola_raster;
   HardConditions hard;
+  LimbSettings limb;
 };
 
-/// The preset called `name` ("quick", "orbital-b", "hard"); throws std::invalid_argument otherwise.
+/// The preset called `name` ("quick", "orbital-b", "hard", "limb-quick", "limb-crossing");
+/// throws std::invalid_argument otherwise.
 SimPreset sim_preset(const std::string& name);
 
 /// One scan of the schedule.
@@ -282,6 +337,8 @@ struct ScanTruth {
   double t_begin_tdb_s = 0.0, t_end_tdb_s = 0.0;
 };
 
+struct LimbTruth;  // pipelines/sim_limb.hpp: the limb-crossing scans' truth
+
 /// Everything the simulation knows that the campaign does not say (and what it does).
 struct SimulationTruth {
   SimPreset preset;
@@ -300,6 +357,7 @@ struct SimulationTruth {
   FlashNoiseModel flash_noise;
   OlaNoiseModel ola_noise;
   std::vector<ScanTruth> scans;
+  std::shared_ptr<LimbTruth> limb;  ///< limb presets only
 };
 
 // Geometry helpers (exposed for tests).

@@ -29,6 +29,7 @@
 #include "lidar/ola_l2.hpp"
 #include "lidar/telemetry.hpp"
 #include "lidar/time.hpp"
+#include "pipelines/sim_limb.hpp"
 #include "pipelines/sim_spice.hpp"
 #include "pipelines/sim_world.hpp"
 
@@ -327,13 +328,20 @@ void make_sign_continuous(std::vector<lidar::AttitudeSample>* samples) {
     if (a[i].q_wxyz.dot(a[i - 1].q_wxyz) < 0.0) a[i].q_wxyz = -a[i].q_wxyz;
 }
 
-// Attitude from the true position (star trackers do not need the OD).
+// Attitude from the true position (star trackers do not need the OD); limb presets: nadir
+// turned about S +X by the slew angle.
 void sample_attitude(Tables* tables, const TerminatorOrbit& orbit, const TableSpan& span,
-                     const WorldSettings& ws) {
+                     const SimulationTruth& truth) {
+  const WorldSettings& ws = truth.preset.world;
   const lidar::EphemerisTable body_table(tables->body);
   for (double t = span.t_begin; t <= span.t_end + 1e-6; t += ws.attitude_step_s) {
     const Eigen::Vector3d sun = -body_table.state(t).position_m.normalized();
-    tables->attitude.push_back({t, nadir_attitude_q(orbit.state(t).position_m, sun)});
+    Eigen::Vector4d q = nadir_attitude_q(orbit.state(t).position_m, sun);
+    const double slew = limb_slew_angle_rad(truth.preset, truth.schedule, t);
+    if (slew != 0.0)
+      q = lidar::wxyz_from_rotation(lidar::rotation_from_wxyz(q) *
+                                    Eigen::AngleAxisd(slew, Eigen::Vector3d::UnitX()).matrix());
+    tables->attitude.push_back({t, q});
   }
   make_sign_continuous(&tables->attitude);
   tables->attitude_written = tables->attitude;
@@ -478,7 +486,7 @@ Tables build_world(SimulationTruth* truth) {
   if (preset.hard.enabled) draw_desaturations(truth);
   Tables tables;
   sample_trajectories(&tables, orbit, truth->od_error, span, preset.world);
-  sample_attitude(&tables, orbit, span, preset.world);
+  sample_attitude(&tables, orbit, span, *truth);
   if (preset.hard.enabled) draw_attitude_error(truth, &tables);
   set_worlds(truth, tables);
   draw_instruments(&truth->instruments, preset.instruments, span.t0, g);
@@ -635,7 +643,8 @@ Footprints find_footprints(const SimulationTruth& truth, const dtm::TriangleMesh
   std::vector<dtm::TriangleMesh> coarse_meshes{truth_global};
   const dtm::RayScene coarse(std::move(coarse_meshes));
   for (std::size_t s = 0; s < truth.schedule.size(); ++s)
-    foot[s] = footprint_points(truth, truth.schedule[s], coarse);
+    foot[s] = truth.preset.limb.enabled ? limb_footprint_points(truth, truth.schedule[s], coarse)
+                                        : footprint_points(truth, truth.schedule[s], coarse);
   return foot;
 }
 
@@ -658,6 +667,10 @@ TilePlan plan_tiles(const SimPreset& preset, const std::vector<ScanPlan>& schedu
   };
   for (std::size_t s = 0; s < schedule.size(); ++s) {
     const ScanPlan& scan = schedule[s];
+    if (scan.flash && preset.limb.enabled) {
+      plan_limb_tiles(preset, scan, foot[s], &plan.gnc_truth, &plan.gnc_campaign);
+      continue;
+    }
     if (scan.flash) {
       plan.gnc_truth.push_back(dtm::fit_tile(foot[s], preset.gnc_strip_margin_m,
                                              preset.truth_gnc_spacing_m, "truth_" + scan.stem));
@@ -1417,6 +1430,7 @@ nlohmann::json truth_json(const SimulationTruth& t, const SimulateOptions& optio
                      {"half_extent_m", {tile.half_u_m, tile.half_v_m}}});
   j["truth_terrain"] = {{"tiles", tiles}, {"global_cells_per_edge", t.preset.truth_global_cells}};
   if (hard) add_hard_json(t, &j);
+  if (t.preset.limb.enabled) add_limb_json(t, &j);
   return j;
 }
 
@@ -1426,13 +1440,14 @@ std::vector<std::string> SimulateOptions::validate() const {
   std::vector<std::string> p;
   const auto& names = simulate_presets();
   if (std::find(names.begin(), names.end(), preset) == names.end())
-    p.push_back("preset = '" + preset + "': must be one of quick, orbital-b, hard");
+    p.push_back("preset = '" + preset + "': must be one of quick, orbital-b, hard, limb-quick, limb-crossing");
   if (out_dir.empty()) p.push_back("out_dir = '': must name a folder");
   return p;
 }
 
 const std::vector<std::string>& simulate_presets() {
-  static const std::vector<std::string> names{"quick", "orbital-b", "hard"};
+  static const std::vector<std::string> names{"quick", "orbital-b", "hard", "limb-quick",
+                                              "limb-crossing"};
   return names;
 }
 
@@ -1523,6 +1538,15 @@ SimulateSummary simulate_campaign(const SimulateOptions& options,
   }
 
   for (const ScanPlan& scan : truth->schedule) {
+    if (scan.flash && truth->preset.limb.enabled) {
+      progress.stage(scan.id);
+      LimbWrittenScan w = simulate_limb_scan(truth.get(), scan, out_dir);
+      summary.bytes_written += w.bytes;
+      summary.flash_frames += w.frames;
+      campaign.scans.push_back(w.config);
+      truth->scans.push_back(std::move(w.truth));
+      continue;
+    }
     WrittenScan w = scan.flash ? simulate_gnc(*truth, scan, out_dir, &progress)
                                : simulate_ola(*truth, scan, out_dir, &progress);
     summary.bytes_written += w.bytes;
@@ -1531,6 +1555,7 @@ SimulateSummary simulate_campaign(const SimulateOptions& options,
     truth->scans.push_back(std::move(w.truth));
   }
 
+  finish_limb_truth(truth.get());
   progress.stage("campaign.toml and truth.json");
   lidar::write_campaign(campaign.path, campaign);
   summary.bytes_written += file_bytes(campaign.path);

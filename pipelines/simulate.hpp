@@ -14,13 +14,13 @@ namespace xcal::pipelines {
 
 /// What to simulate and where. Defaults: the quick preset, seed 1.
 struct SimulateOptions {
-  std::string preset = "quick";  ///< "quick", "orbital-b" or "hard"
+  std::string preset = "quick";  ///< "quick", "orbital-b", "hard", "limb-quick", "limb-crossing"
   std::uint64_t seed = 1;        ///< everything is a deterministic function of it
   std::string out_dir;           ///< created if missing; must not be empty
   bool progress = true;          ///< progress on stderr (only when stderr is a terminal)
   /// Geometry as SPICE kernels (OUT/kernels, pipelines/sim_spice.hpp) instead of CSV tables.
   bool spice = false;
-  /// One message per broken rule, e.g. "preset = 'x': must be one of quick, orbital-b, hard".
+  /// One message per broken rule, e.g. "preset = 'x': must be one of quick, orbital-b, hard, limb-quick, limb-crossing".
   std::vector<std::string> validate() const;
 };
 
