@@ -44,6 +44,7 @@ set(XCAL_PIPELINES_TESTS
     pipelines/report_json_test.cpp
     pipelines/run_bad_input_test.cpp
     pipelines/run_test.cpp
+    pipelines/sim_limb_test.cpp
     pipelines/sim_spice_test.cpp
     pipelines/simulate_test.cpp
     pipelines/workflow_test.cpp)
