@@ -65,20 +65,27 @@ Eigen::Vector3d lidar_origin_A(const lidar::World& w, const lidar::InstrumentGeo
   return w.body.T_A_from_B * (T_BN * p_N - w.body.cf_offset_B_m) / w.body.shape_scale;
 }
 
-double slew_angle_deg(const LimbSettings& l, const LimbTimeline& tl, double tau) {
-  if (l.slews.empty() || tau < tl.slews_begin_s) return l.slews.empty() ? 0.0 : l.slews[0].from_deg;
-  double angle = l.slews[0].from_deg;
+// The slew's rotation vector (S, rad) at tau after the scan's start: between slews and after
+// the last, the previous slew's end.
+Eigen::Vector3d slew_rotation(const LimbSettings& l, const LimbTimeline& tl, double tau) {
+  auto vec = [](const LimbSlew& s, double deg) -> Eigen::Vector3d {
+    const double a = s.axis_deg * kDegToRad;
+    return Eigen::Vector3d(std::cos(a), std::sin(a), 0.0) * (deg * kDegToRad);
+  };
+  if (l.slews.empty()) return Eigen::Vector3d::Zero();
+  if (tau < tl.slews_begin_s) return vec(l.slews[0], l.slews[0].from_deg);
+  Eigen::Vector3d r = vec(l.slews[0], l.slews[0].from_deg);
   for (std::size_t k = 0; k < l.slews.size(); ++k) {
     const LimbSlew& s = l.slews[k];
     const double t0 = tl.slew_begin_s[k];
-    if (tau < t0) return angle;  // dwelling after slew k - 1
+    if (tau < t0) return r;  // dwelling after slew k - 1
     if (tau < t0 + s.duration_s) {
       const double f = 0.5 * (1.0 - std::cos(kPi * (tau - t0) / s.duration_s));
-      return s.from_deg + (s.to_deg - s.from_deg) * f;
+      return vec(s, s.from_deg + (s.to_deg - s.from_deg) * f);
     }
-    angle = s.to_deg;
+    r = vec(s, s.to_deg);
   }
-  return angle;
+  return r;
 }
 
 int window_origin(const lidar::InstrumentConfig& c, int size) {
@@ -146,7 +153,12 @@ SimPreset limb_preset(const std::string& name) {
   p.limb.hold_s = 2.0;
   p.limb.dwell_s = 2.0;
   p.limb.end_hold_s = 0.0;
-  p.limb.slews = {{0.0, 22.0, 50.0}, {22.0, -22.0, 90.0}};  // off one limb, across, off the other
+  // Off the limb and back along S Y (about +X), then along S X (about +Y): both boresight
+  // angles show in the timing.
+  p.limb.slews = {{0.0, 22.0, 40.0, 0.0},
+                  {22.0, 0.0, 40.0, 0.0},
+                  {0.0, 22.0, 40.0, 90.0},
+                  {22.0, 0.0, 40.0, 90.0}};
   p.truth_global_cells = 160;
   p.campaign_global_cells = 80;
   return p;
@@ -190,15 +202,15 @@ LimbTimeline limb_timeline(const LimbSettings& l) {
   return tl;
 }
 
-double limb_slew_angle_rad(const SimPreset& preset, const std::vector<ScanPlan>& schedule,
-                           double t_tdb_s) {
-  if (!preset.limb.enabled) return 0.0;
+Eigen::Vector3d limb_slew_rotation_S(const SimPreset& preset, const std::vector<ScanPlan>& schedule,
+                                     double t_tdb_s) {
+  if (!preset.limb.enabled) return Eigen::Vector3d::Zero();
   const LimbTimeline tl = limb_timeline(preset.limb);
   for (const ScanPlan& s : schedule) {
     const double tau = t_tdb_s - s.t_begin_tdb_s;
-    if (tau >= 0.0 && tau <= s.duration_s) return slew_angle_deg(preset.limb, tl, tau) * kDegToRad;
+    if (tau >= 0.0 && tau <= s.duration_s) return slew_rotation(preset.limb, tl, tau);
   }
-  return 0.0;
+  return Eigen::Vector3d::Zero();
 }
 
 std::vector<double> limb_frame_epochs(const LimbSettings& l, const ScanPlan& scan, int part) {
@@ -726,12 +738,16 @@ void add_limb_json(const SimulationTruth& t, nlohmann::json* out) {
   }
   json slews = json::array();
   for (const LimbSlew& s : l.slews)
-    slews.push_back({{"from_deg", s.from_deg}, {"to_deg", s.to_deg}, {"duration_s", s.duration_s}});
+    slews.push_back({{"from_deg", s.from_deg},
+                     {"to_deg", s.to_deg},
+                     {"duration_s", s.duration_s},
+                     {"axis_deg", s.axis_deg}});
   j["limb_profile"] = {
       {"sequence",
        "nadir full frames (AGC from gain 0), nadir windows (AGC on), reconfiguration to the "
-       "fixed gain, hold, slews about the spacecraft's +X axis (angle(tau) = from + (to - from) "
-       "(1 - cos(pi tau / duration)) / 2, dwell between slews), end hold"},
+       "fixed gain, hold, slews about the spacecraft axis (cos axis_deg, sin axis_deg, 0) in S "
+       "(angle(tau) = from + (to - from) (1 - cos(pi tau / duration)) / 2; attitude = nadir "
+       "attitude turned by that rotation; dwell between slews), end hold"},
       {"nadir_full_s", l.nadir_full_s},
       {"full_rate_hz", l.full_rate_hz},
       {"full_px", l.full_px},

@@ -37,9 +37,10 @@ struct LimbTimeline {
 };
 LimbTimeline limb_timeline(const LimbSettings& limb);
 
-/// The slew angle (rad, rotation about S +X) at t_tdb_s: 0 outside the slews of limb scans.
-double limb_slew_angle_rad(const SimPreset& preset, const std::vector<ScanPlan>& schedule,
-                           double t_tdb_s);
+/// The slew at t_tdb_s as a rotation vector in S (axis times angle, rad): the attitude is nadir
+/// turned by it. Zero outside the limb scans' slews (and in other presets).
+Eigen::Vector3d limb_slew_rotation_S(const SimPreset& preset, const std::vector<ScanPlan>& schedule,
+                                     double t_tdb_s);
 
 /// Frame epochs of a limb scan, per file: part 0 the full frames, part 1 the windows.
 std::vector<double> limb_frame_epochs(const LimbSettings& limb, const ScanPlan& scan, int part);

@@ -180,12 +180,14 @@ struct HardConditions {
   double desat_dv_min_m_s = 0.2e-3, desat_dv_max_m_s = 1.0e-3;
 };
 
-/// One slew of the limb-crossing checkout: a rotation of the spacecraft about its +X axis from
-/// from_deg to to_deg (0 = nadir) over duration_s, angle(tau) = from + (to - from) (1 - cos(pi
-/// tau / duration)) / 2 (rest to rest).
+/// One slew of the limb-crossing checkout: a rotation of the spacecraft about the S axis
+/// (cos axis_deg, sin axis_deg, 0) (0: +X, 90: +Y) from from_deg to to_deg (0 = nadir) over
+/// duration_s, angle(tau) = from + (to - from) (1 - cos(pi tau / duration)) / 2 (rest to rest).
+/// Slews about two axes make both boresight angles visible in the limb timing.
 struct LimbSlew {
   double from_deg = 0.0, to_deg = 24.0;
   double duration_s = 160.0;
+  double axis_deg = 0.0;
 };
 
 /// The limb-crossing checkout (presets limb-quick and limb-crossing, pipelines/sim_limb.hpp,
@@ -198,25 +200,26 @@ struct LimbSettings {
   double sequence_spacing_s = 3600.0;  ///< start to start
   double nadir_full_s = 300.0;         ///< full frames at full_rate_hz, first part of nadir
   double full_rate_hz = 0.1;
-  int full_px = 128;                ///< full array, origin (0, 0)
-  double nadir_window_s = 300.0;    ///< then windows at window_rate_hz, still AGC
+  int full_px = 128;              ///< full array, origin (0, 0)
+  double nadir_window_s = 300.0;  ///< then windows at window_rate_hz, still AGC
   double window_rate_hz = 2.0;
-  int window_px = 40;               ///< centred: origin (44, 44)
-  double hold_s = 10.0;             ///< after the reconfiguration, at nadir
-  int fixed_gain = 15;              ///< the reconfiguration's gain (AGC off from then on)
-  double dwell_s = 5.0;             ///< between slews
-  std::vector<LimbSlew> slews = {{0, 24, 160}, {24, 0, 160}, {0, -24, 160},
-                                 {-24, 0, 160}, {0, 24, 160}, {24, 0, 160}};
+  int window_px = 40;    ///< centred: origin (44, 44)
+  double hold_s = 10.0;  ///< after the reconfiguration, at nadir
+  int fixed_gain = 15;   ///< the reconfiguration's gain (AGC off from then on)
+  double dwell_s = 5.0;  ///< between slews
+  /// Both limbs along S Y (about +X), then one along S X (about +Y).
+  std::vector<LimbSlew> slews = {{0, 24, 160, 0},  {24, 0, 160, 0},  {0, -24, 160, 0},
+                                 {-24, 0, 160, 0}, {0, 24, 160, 90}, {24, 0, 160, 90}};
   double end_hold_s = 5.0;  ///< at nadir after the last slew
   // Pixel physics.
-  int subrays_per_axis = 2;       ///< n x n sub-rays over the pixel (plus the centre ray)
-  double walk_per_spread = 1.0;   ///< range walk = this x (max - min) of the sub-ray ranges
-  double walk_cap_m = 1.5;        ///< ... capped (grazing)
+  int subrays_per_axis = 2;          ///< n x n sub-rays over the pixel (plus the centre ray)
+  double walk_per_spread = 1.0;      ///< range walk = this x (max - min) of the sub-ray ranges
+  double walk_cap_m = 1.5;           ///< ... capped (grazing)
   double intensity_ref_dn = 1000.0;  ///< at gain_ref, range_ref_m, normal incidence, beam centre
   int gain_ref = 15;
   double gain_db_per_step = 1.0;  ///< intensity x 10^((gain - gain_ref) db / 10)
   double range_ref_m = 700.0;
-  double beam_sigma_px = 48.0;    ///< flood beam over the array, Gaussian about (63.5, 63.5)
+  double beam_sigma_px = 48.0;       ///< flood beam over the array, Gaussian about (63.5, 63.5)
   double false_return_rate = 0.005;  ///< per sample whose centre line of sight misses the body
   double false_range_min_m = 50.0, false_range_max_m = 1500.0;  ///< uniform
   double false_dn_max = 300.0;  ///< false-return intensity uniform in [min_detect_dn, this]

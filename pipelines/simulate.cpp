@@ -329,7 +329,7 @@ void make_sign_continuous(std::vector<lidar::AttitudeSample>* samples) {
 }
 
 // Attitude from the true position (star trackers do not need the OD); limb presets: nadir
-// turned about S +X by the slew angle.
+// turned by the slew's rotation (S axes).
 void sample_attitude(Tables* tables, const TerminatorOrbit& orbit, const TableSpan& span,
                      const SimulationTruth& truth) {
   const WorldSettings& ws = truth.preset.world;
@@ -337,10 +337,10 @@ void sample_attitude(Tables* tables, const TerminatorOrbit& orbit, const TableSp
   for (double t = span.t_begin; t <= span.t_end + 1e-6; t += ws.attitude_step_s) {
     const Eigen::Vector3d sun = -body_table.state(t).position_m.normalized();
     Eigen::Vector4d q = nadir_attitude_q(orbit.state(t).position_m, sun);
-    const double slew = limb_slew_angle_rad(truth.preset, truth.schedule, t);
-    if (slew != 0.0)
+    const Eigen::Vector3d slew = limb_slew_rotation_S(truth.preset, truth.schedule, t);
+    if (slew.norm() > 0.0)
       q = lidar::wxyz_from_rotation(lidar::rotation_from_wxyz(q) *
-                                    Eigen::AngleAxisd(slew, Eigen::Vector3d::UnitX()).matrix());
+                                    Eigen::AngleAxisd(slew.norm(), slew.normalized()).matrix());
     tables->attitude.push_back({t, q});
   }
   make_sign_continuous(&tables->attitude);
