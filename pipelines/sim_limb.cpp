@@ -137,6 +137,9 @@ SimPreset limb_preset(const std::string& name) {
   p.campaign_tile_spacing_m = 0.5;
   p.gnc_strip_margin_m = 3.0;
   p.flash_frames.doe_mode = 0;  // full-array illumination: every pixel can return
+  // Full-array illumination spreads the pulse over 16 384 pixels: the detection threshold is
+  // higher than one-spot mode's 60 DN, so that returns vanish toward grazing incidence.
+  p.flash_noise.min_detect_dn = 150.0;
   if (name == "limb-crossing") {
     p.days = 2;  // five sequences with GNC-1 on day 0, five with GNC-2 on day 1
     p.day_offset_s = 86400.0;

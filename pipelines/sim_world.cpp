@@ -60,8 +60,9 @@ SimPreset sim_preset(const std::string& name) {
     }
     return p;
   }
-  throw std::invalid_argument("simulate: unknown preset '" + name +
-                              "': must be one of quick, orbital-b, hard, limb-quick, limb-crossing");
+  throw std::invalid_argument(
+      "simulate: unknown preset '" + name +
+      "': must be one of quick, orbital-b, hard, limb-quick, limb-crossing");
 }
 
 std::vector<ScanPlan> make_schedule(const SimPreset& preset, double t0_tdb_s) {

@@ -1440,7 +1440,8 @@ std::vector<std::string> SimulateOptions::validate() const {
   std::vector<std::string> p;
   const auto& names = simulate_presets();
   if (std::find(names.begin(), names.end(), preset) == names.end())
-    p.push_back("preset = '" + preset + "': must be one of quick, orbital-b, hard, limb-quick, limb-crossing");
+    p.push_back("preset = '" + preset +
+                "': must be one of quick, orbital-b, hard, limb-quick, limb-crossing");
   if (out_dir.empty()) p.push_back("out_dir = '': must name a folder");
   return p;
 }

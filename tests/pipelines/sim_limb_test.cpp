@@ -3,7 +3,8 @@
 // not overlap in time; the truth limb crossings are where a straight ray of the window's centre
 // line of sight (traced here with the truth ray scene, no light time) changes between hit and
 // miss; the false-return rate measured on the written frames against the same straight rays; the
-// gains follow the AGC law as truth.json states it, recomputed from the written frames; the same
+// returns fade with incidence; the gains follow the AGC law as truth.json states it, recomputed
+// from the written frames; the same
 // seed gives the same bytes.
 #include <gtest/gtest.h>
 #include <unistd.h>
@@ -223,6 +224,71 @@ TEST_F(SimulateLimbQuick, FalseReturnRateOnTheWrittenFramesIsWithin20PercentOfTh
     const double rate = static_cast<double>(returns_on_misses) / misses;
     EXPECT_NEAR(rate, stated, 0.2 * stated)
         << s.id << ": " << returns_on_misses << " of " << misses;
+  }
+}
+
+// At the fixed gain, the returns of pixels on the body fade with incidence (on the truth global
+// shape, about 2.4 m facets, of a straight ray of the pixel's centre, traced here): nearly all
+// return and bright near nadir, dimmer at 60-75 deg, dimmer still and fewer toward grazing.
+TEST_F(SimulateLimbQuick, ReturnsFadeAndThinOutTowardGrazingIncidence) {
+  const dtm::RayScene& fine = *truth().truth_scene;
+  std::vector<dtm::TriangleMesh> global{fine.mesh(static_cast<int>(fine.num_meshes()) - 1)};
+  const dtm::RayScene scene(std::move(global));
+  const int fixed_gain = (*truth_json_)["instruments"]["GNC-1"]["agc"]["fixed_gain"];
+  for (const auto& s : campaign_->scans) {
+    const auto& c = campaign_->instrument(s.instrument);
+    const lidar::FlashFrames f = parts(s)[1];  // the windows
+    std::vector<Eigen::Vector3d> o, d;
+    std::vector<std::size_t> sample;
+    for (std::size_t k = 0; k < f.num_frames(); ++k) {
+      if (f.gain[k] != fixed_gain) continue;
+      for (int r = 0; r < f.height; ++r)
+        for (int col = 0; col < f.width; ++col) {
+          const StraightRay ray =
+              straight_ray(truth().truth_world, geometry(s.instrument), c, f.t_emit_tdb_s[k],
+                           f.window_origin_px[k][0] + col, f.window_origin_px[k][1] + r);
+          o.push_back(ray.origin_A);
+          d.push_back(ray.direction_A);
+          sample.push_back((k * f.height + r) * f.width + col);
+        }
+    }
+    std::vector<lidar::SurfaceHit> hits;
+    std::vector<char> flags;
+    scene.intersect_many(o, d, &hits, &flags);
+    // Bins: below 30 deg, 60-75 deg, 75-85 deg, above 85 deg.
+    double n[4] = {0, 0, 0, 0}, returned[4] = {0, 0, 0, 0};
+    std::vector<double> dn[4];
+    for (std::size_t i = 0; i < flags.size(); ++i) {
+      if (!flags[i]) continue;
+      const double inc =
+          std::acos(std::clamp(-d[i].dot(hits[i].normal_A), -1.0, 1.0)) * 180.0 / M_PI;
+      const int b = inc < 30.0 ? 0 : inc < 60.0 ? -1 : inc < 75.0 ? 1 : inc < 85.0 ? 2 : 3;
+      if (b < 0) continue;
+      n[b] += 1;
+      if (lidar::is_valid_return(f.range_m[sample[i]])) {
+        returned[b] += 1;
+        dn[b].push_back(f.intensity_dn[sample[i]]);
+      }
+    }
+    for (int b = 0; b < 4; ++b) {
+      ASSERT_GT(n[b], 200) << s.id << " bin " << b;
+      std::sort(dn[b].begin(), dn[b].end());
+    }
+    const double f0 = returned[0] / n[0], f1 = returned[1] / n[1], f2 = returned[2] / n[2],
+                 f3 = returned[3] / n[3];
+    const double m0 = dn[0][dn[0].size() / 2], m1 = dn[1][dn[1].size() / 2],
+                 m2 = dn[2].empty() ? 0.0 : dn[2][dn[2].size() / 2];
+    std::printf(
+        "%s: return fraction %.3f %.3f %.3f %.3f, median DN %.0f %.0f %.0f (n %.0f %.0f %.0f "
+        "%.0f)\n",
+        s.id.c_str(), f0, f1, f2, f3, m0, m1, m2, n[0], n[1], n[2], n[3]);
+    // Lambert per facet with a 150 DN threshold: at zero phase the facets a grazing ray meets
+    // face it more than the mean shape does, so returns thin out rather than vanish.
+    EXPECT_GT(f0, 0.97) << s.id;
+    EXPECT_LT(f2, 0.95 * f0) << s.id;
+    EXPECT_LT(f3, 0.95 * f0) << s.id;
+    EXPECT_LT(m1, 0.6 * m0) << s.id;
+    EXPECT_LT(m2, m1) << s.id;
   }
 }
 
