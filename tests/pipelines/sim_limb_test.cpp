@@ -4,8 +4,7 @@
 // line of sight (traced here with the truth ray scene, no light time) changes between hit and
 // miss; the false-return rate measured on the written frames against the same straight rays; the
 // returns fade with incidence; the gains follow the AGC law as truth.json states it, recomputed
-// from the written frames; the same
-// seed gives the same bytes.
+// from the written frames; the same seed gives the same bytes.
 #include <gtest/gtest.h>
 #include <unistd.h>
 
