@@ -1,7 +1,9 @@
 // Benchmark of `xcal simulate`: the terrain kernel (radius evaluations, tile meshing) and the two
 // presets end to end (wall time, size on disk, peak memory), side by side in one run. Ends with
-// `bench simulate: quick_s=A quick_mb=B orbital_b_s=C orbital_b_mb=D ...`.
-// XCAL_BENCH_SIMULATE_SKIP_ORBITAL_B=1 skips the orbital-b preset (minutes, ~7 GB on disk).
+// `bench simulate: quick_s=A quick_mb=B orbital_b_s=C orbital_b_mb=D ... limb_quick_s=E
+// limb_quick_mb=F limb_crossing_s=G limb_crossing_mb=H ...`.
+// XCAL_BENCH_SIMULATE_SKIP_ORBITAL_B=1 skips the orbital-b preset (minutes, ~7 GB on disk);
+// XCAL_BENCH_SIMULATE_SKIP_LIMB_CROSSING=1 the limb-crossing preset (minutes, ~0.2 GB).
 #include <benchmark/benchmark.h>
 #include <sys/resource.h>
 #include <unistd.h>
@@ -25,7 +27,7 @@ struct PresetResult {
   double megabytes = std::nan("");
   std::size_t ola_shots = 0, frames = 0;
 };
-PresetResult g_quick, g_orbital_b;
+PresetResult g_quick, g_orbital_b, g_limb_quick, g_limb_crossing;
 
 double peak_rss_mb() {
   rusage usage{};
@@ -103,6 +105,23 @@ void BM_SimulateOrbitalB(benchmark::State& state) {
 }
 BENCHMARK(BM_SimulateOrbitalB)->Iterations(1)->Unit(benchmark::kSecond)->UseRealTime();
 
+void BM_SimulateLimbQuick(benchmark::State& state) {
+  run_preset(state, "limb-quick", &g_limb_quick);
+}
+BENCHMARK(BM_SimulateLimbQuick)->Iterations(1)->Unit(benchmark::kSecond)->UseRealTime();
+
+void BM_SimulateLimbCrossing(benchmark::State& state) {
+  const char* skip = std::getenv("XCAL_BENCH_SIMULATE_SKIP_LIMB_CROSSING");
+  if (skip && std::string(skip) == "1") {
+    state.SkipWithError("skipped (XCAL_BENCH_SIMULATE_SKIP_LIMB_CROSSING=1)");
+    for (auto _ : state) {
+    }
+    return;
+  }
+  run_preset(state, "limb-crossing", &g_limb_crossing);
+}
+BENCHMARK(BM_SimulateLimbCrossing)->Iterations(1)->Unit(benchmark::kSecond)->UseRealTime();
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -114,8 +133,10 @@ int main(int argc, char** argv) {
       g_orbital_b.seconds > 0 ? g_orbital_b.ola_shots / g_orbital_b.seconds : std::nan("");
   std::printf(
       "bench simulate: quick_s=%.2f quick_mb=%.1f orbital_b_s=%.1f orbital_b_mb=%.0f "
-      "orbital_b_ola_shots=%zu orbital_b_shots_per_s=%.0f peak_rss_mb=%.0f\n",
+      "orbital_b_ola_shots=%zu orbital_b_shots_per_s=%.0f limb_quick_s=%.2f limb_quick_mb=%.1f "
+      "limb_crossing_s=%.1f limb_crossing_mb=%.0f peak_rss_mb=%.0f\n",
       g_quick.seconds, g_quick.megabytes, g_orbital_b.seconds, g_orbital_b.megabytes,
-      g_orbital_b.ola_shots, ola_rate, peak_rss_mb());
+      g_orbital_b.ola_shots, ola_rate, g_limb_quick.seconds, g_limb_quick.megabytes,
+      g_limb_crossing.seconds, g_limb_crossing.megabytes, peak_rss_mb());
   return 0;
 }
