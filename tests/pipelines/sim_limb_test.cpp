@@ -4,8 +4,9 @@
 // line of sight (traced here with the truth ray scene, no light time) changes between hit and
 // miss; the false-return rate measured on the written frames against the same straight rays; the
 // returns fade with incidence; the gains follow the AGC law as truth.json states it, recomputed
-// from the written frames; the same seed gives the same bytes.
+// from the written frames; the same seed gives the same bytes, on any number of threads.
 #include <gtest/gtest.h>
+#include <tbb/global_control.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -370,7 +371,8 @@ TEST_F(SimulateLimbQuick, RangeWalkLawInTruthGrowsWithIncidence) {
   }
 }
 
-TEST_F(SimulateLimbQuick, SameSeedGivesTheSameFramesAndTruth) {
+// Again on one thread: the same frames and truth as the suite's run on all threads.
+TEST_F(SimulateLimbQuick, SameSeedGivesTheSameFramesAndTruthOnOneThread) {
   const std::string again = *dir_ + "_again";
   fs::remove_all(again);
   SimulateOptions options;
@@ -378,7 +380,10 @@ TEST_F(SimulateLimbQuick, SameSeedGivesTheSameFramesAndTruth) {
   options.seed = 1;
   options.out_dir = again;
   options.progress = false;
-  simulate_campaign(options);
+  {
+    tbb::global_control one(tbb::global_control::max_allowed_parallelism, 1);
+    simulate_campaign(options);
+  }
   EXPECT_EQ(read_text(again + "/truth.json"), read_text(summary_->truth_path));
   EXPECT_EQ(read_text(again + "/dtm/tiles.ply"), read_text(*dir_ + "/dtm/tiles.ply"));
   for (const auto& s : campaign_->scans)
