@@ -106,8 +106,9 @@ void plan_limb_tiles(const SimPreset& preset, const ScanPlan& scan,
 std::vector<LimbCrossing> limb_crossings(const SimulationTruth& truth, const ScanPlan& scan,
                                          double t_first, double t_last);
 
-/// One limb scan simulated and written (two frames files). Fills *scan_truth (as ScanTruth of
-/// any flash scan) and appends to truth->limb.
+/// One limb scan simulated and written (OUT/lidar/STEM_full.h5 and STEM_win.h5): its campaign
+/// entry, its ScanTruth (the keys of any flash scan), bytes and frames written; appends the
+/// scan's limb truth to truth->limb and its pixels to the instrument's range-walk sums.
 struct LimbWrittenScan {
   lidar::ScanConfig config;
   ScanTruth truth;
