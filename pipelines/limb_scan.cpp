@@ -538,6 +538,7 @@ void analyse_crossings(const RunContext& ctx, const lidar::InstrumentConfig& ins
     const double delay = c.t_observed_tdb_s - c.t_predicted_tdb_s;
     const double g = c.dt_d_param.head<2>().norm();
     c.pointing_offset_mdeg = g > 0 ? delay / g * kRadToMdeg : kNaN;
+    c.sigma_s = std::hypot(c.sigma_s, ctx.settings.limb.limb_position_sigma_rad * g);
     delays.push_back({delay, c.sigma_s, c.dt_d_param});
   }
   a->pointing = registration::fit_limb_pointing(delays, ctx.settings.limb.pointing);

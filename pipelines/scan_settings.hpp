@@ -126,6 +126,11 @@ struct LimbScanSettings {
   int edge_max_iterations = 5;
   double edge_tolerance_s = 1e-4;
   double boresight_step_rad = 1e-4;
+  /// The limb's position in the model is uncertain beyond the counts' noise: the DTM's facets
+  /// cut the limb short by their sag (a 20 m facet on a 250 m body: 0.2 m, 0.2 mrad at 900 m)
+  /// and the terrain at the limb is not the model's. Added per crossing, in quadrature, as this
+  /// angle over the rate at which the boresight moves the crossing (|d t / d boresight|).
+  double limb_position_sigma_rad = 0.2e-3;
   double size_step = 1e-4;
   double agc_quiet_s = 5.0;
   std::size_t min_pixel_returns = 100;  ///< returns on the body; fewer: failed
