@@ -5,6 +5,7 @@ target_sources(xcal_pipelines PRIVATE
     calibration_product.cpp
     cli_checks.cpp
     flash_scan.cpp
+    limb_scan.cpp
     isolated_decode.cpp
     ola_scan.cpp
     report_json.cpp
@@ -12,6 +13,7 @@ target_sources(xcal_pipelines PRIVATE
     run_context.cpp
     scan_outputs.cpp
     scan_settings.cpp
+    sim_limb.cpp
     sim_spice.cpp
     sim_world.cpp
     simulate.cpp

@@ -32,6 +32,7 @@ set(XCAL_REGISTRATION_TESTS
     registration/calibration_icp_test.cpp
     registration/calibration_test.cpp
     registration/icp_test.cpp
+    registration/limb_crossings_test.cpp
     registration/outliers_test.cpp
     registration/range_jumps_test.cpp
     registration/savitzky_golay_test.cpp
@@ -41,9 +42,11 @@ set(XCAL_PIPELINES_TESTS
     pipelines/cli_checks_test.cpp
     pipelines/isolated_decode_test.cpp
     pipelines/isolated_run_test.cpp
+    pipelines/limb_run_test.cpp
     pipelines/report_json_test.cpp
     pipelines/run_bad_input_test.cpp
     pipelines/run_test.cpp
+    pipelines/sim_limb_test.cpp
     pipelines/sim_spice_test.cpp
     pipelines/simulate_test.cpp
     pipelines/workflow_test.cpp)
