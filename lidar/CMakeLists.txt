@@ -19,6 +19,7 @@ target_sources(xcal_lidar PRIVATE
     spice/daf.cpp
     spice/daf_writer.cpp
     spice/dsk.cpp
+    spice/dsk_writer.cpp
     spice/kernel_set.cpp
     spice/pool.cpp
     spice/time_kernels.cpp)

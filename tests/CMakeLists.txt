@@ -13,6 +13,7 @@ set(XCAL_LIDAR_TESTS
     lidar/ola_l2_test.cpp
     lidar/spice_daf_test.cpp
     lidar/spice_dsk_test.cpp
+    lidar/spice_dsk_writer_test.cpp
     lidar/spice_frames_test.cpp
     lidar/spice_campaign_test.cpp
     lidar/spice_pool_test.cpp

@@ -37,30 +37,73 @@ std::string rtrim(std::string s) {
   return s;
 }
 
+// Where the DAS bytes come from: memory (the fuzzer) or the file itself, so that a large DSK is
+// read straight into the plate model's arrays, never held whole as bytes.
+class ByteSource {
+ public:
+  virtual ~ByteSource() = default;
+  virtual std::uint64_t size() const = 0;
+  /// Copies n bytes at `offset` (checked by the caller to lie inside size()) to `out`.
+  virtual void read(std::uint64_t offset, void* out, std::size_t n) = 0;
+};
+
+class MemorySource : public ByteSource {
+ public:
+  explicit MemorySource(const std::vector<unsigned char>& bytes) : bytes_(bytes) {}
+  std::uint64_t size() const override { return bytes_.size(); }
+  void read(std::uint64_t offset, void* out, std::size_t n) override {
+    std::memcpy(out, bytes_.data() + offset, n);
+  }
+
+ private:
+  const std::vector<unsigned char>& bytes_;
+};
+
+class FileSource : public ByteSource {
+ public:
+  explicit FileSource(const std::string& path) : in_(path, std::ios::binary), path_(path) {
+    if (!in_) throw InputError(path, "", "cannot open the DSK file");
+    in_.seekg(0, std::ios::end);
+    size_ = static_cast<std::uint64_t>(in_.tellg());
+  }
+  std::uint64_t size() const override { return size_; }
+  void read(std::uint64_t offset, void* out, std::size_t n) override {
+    in_.seekg(static_cast<std::streamoff>(offset));
+    in_.read(static_cast<char*>(out), static_cast<std::streamsize>(n));
+    if (!in_) throw InputError(path_, "byte " + std::to_string(offset), "read failed");
+  }
+
+ private:
+  std::ifstream in_;
+  std::string path_;
+  std::uint64_t size_ = 0;
+};
+
 class DasReader {
  public:
-  DasReader(const std::vector<unsigned char>& bytes, const std::string& path)
-      : bytes_(bytes), path_(path) {
-    if (bytes.size() < kRecordBytes) {
-      throw InputError(path, "byte " + std::to_string(bytes.size()),
+  DasReader(ByteSource* source, const std::string& path) : src_(source), path_(path) {
+    if (src_->size() < kRecordBytes) {
+      throw InputError(path, "byte " + std::to_string(src_->size()),
                        "truncated: a DAS needs its 1024-byte file record");
     }
-    const std::string id = rtrim(std::string(reinterpret_cast<const char*>(bytes.data()), 8));
+    unsigned char record[kRecordBytes];
+    src_->read(0, record, kRecordBytes);
+    const std::string id = rtrim(std::string(reinterpret_cast<const char*>(record), 8));
     if (id.compare(0, 4, "DAS/") != 0) {
       throw InputError(path, "byte 0", "ID word '" + id + "' is not a DAS file's (DAS/DSK)");
     }
     if (id != "DAS/DSK") {
       throw InputError(path, "byte 0", "DAS file type '" + id + "' is not supported (DAS/DSK)");
     }
-    const std::string fmt = rtrim(std::string(reinterpret_cast<const char*>(&bytes[84]), 8));
+    const std::string fmt = rtrim(std::string(reinterpret_cast<const char*>(&record[84]), 8));
     if (fmt == "BIG-IEEE") {
       big_ = true;
     } else if (fmt != "LTL-IEEE") {
       throw InputError(path, "byte 84",
                        "binary file format '" + fmt + "' is not supported (BIG-IEEE or LTL-IEEE)");
     }
-    const std::int32_t nresvr = i32_at(68), ncomr = i32_at(76);
-    const std::size_t n_records = bytes.size() / kRecordBytes;
+    const std::int32_t nresvr = i32_in(record, 68), ncomr = i32_in(record, 76);
+    const std::size_t n_records = src_->size() / kRecordBytes;
     if (nresvr < 0 || ncomr < 0 || static_cast<std::size_t>(nresvr) + ncomr + 2 > n_records) {
       throw InputError(path, "byte 68", "reserved/comment record counts leave no directory");
     }
@@ -72,42 +115,33 @@ class DasReader {
         throw InputError(path, "record " + std::to_string(dir),
                          "directory record outside the file or looping (truncated?)");
       }
-      const std::size_t base = (dir - 1) * kRecordBytes;
-      const std::int32_t next = i32_at(base + 4);
-      int type = i32_at(base + 32);
+      src_->read((dir - 1) * kRecordBytes, record, kRecordBytes);
+      const std::int32_t next = i32_in(record, 4);
+      int type = i32_in(record, 32);
       if (type < 1 || type > 3) {
         throw InputError(path, "record " + std::to_string(dir),
                          "directory: first cluster type " + std::to_string(type) + " not 1..3");
       }
-      std::int64_t record = dir + 1;
+      std::int64_t first = dir + 1;
       for (int k = 9; k < 256; ++k) {
-        const std::int32_t count = i32_at(base + 4 * k);
+        const std::int32_t count = i32_in(record, 4 * k);
         if (count == 0) break;
         if (k > 9) type = count > 0 ? type % 3 + 1 : (type + 1) % 3 + 1;
         const std::int64_t n = std::abs(static_cast<std::int64_t>(count));
-        if (record + n - 1 > static_cast<std::int64_t>(n_records)) {
+        if (first + n - 1 > static_cast<std::int64_t>(n_records)) {
           throw InputError(path, "record " + std::to_string(dir),
                            "directory: a cluster of " + std::to_string(n) +
                                " records runs past the end of the file (truncated?)");
         }
-        for (std::int64_t r = 0; r < n; ++r) records_[type - 1].push_back(record + r);
-        record += n;
+        for (std::int64_t r = 0; r < n; ++r) records_[type - 1].push_back(first + r);
+        first += n;
       }
       dir = next;
     }
   }
 
-  std::int32_t i32_at(std::size_t offset) const {
-    unsigned char b[4];
-    std::memcpy(b, &bytes_[offset], 4);
-    if (big_ == host_is_little()) std::swap(b[0], b[3]), std::swap(b[1], b[2]);
-    std::int32_t v;
-    std::memcpy(&v, b, 4);
-    return v;
-  }
-
   // Byte offset of a 1-based logical address of type 2 (double) or 3 (integer).
-  std::size_t offset_of(int type, std::int64_t address, const std::string& what) const {
+  std::uint64_t offset_of(int type, std::int64_t address, const std::string& what) const {
     const int per_record = type == 2 ? 128 : 256;
     const int size = type == 2 ? 8 : 4;
     const std::int64_t r = (address - 1) / per_record;
@@ -117,8 +151,8 @@ class DasReader {
                            std::to_string(address) + " is beyond the file's data (truncated?)");
     }
     const std::int64_t record = records_[type - 1][r];
-    const std::size_t off = (record - 1) * kRecordBytes + ((address - 1) % per_record) * size;
-    if (off + size > bytes_.size()) {
+    const std::uint64_t off = (record - 1) * kRecordBytes + ((address - 1) % per_record) * size;
+    if (off + size > src_->size()) {
       throw InputError(path_, "record " + std::to_string(record),
                        "record beyond the end of the file (truncated)");
     }
@@ -128,24 +162,37 @@ class DasReader {
     return static_cast<std::int64_t>(records_[type - 1].size()) * (type == 2 ? 128 : 256);
   }
   std::int32_t integer(std::int64_t address, const std::string& what) const {
-    return i32_at(offset_of(3, address, what));
+    std::int32_t v;
+    bulk(3, address, 1, &v, what);
+    return v;
   }
-  // Words first..first+count-1 of type 2 (double) or 3 (integer), native order, a record's run
-  // at a time.
+  double dp(std::int64_t address, const std::string& what) const {
+    double v;
+    bulk(2, address, 1, &v, what);
+    return v;
+  }
+  // Words first..first+count-1 of type 2 (double) or 3 (integer) into `out`, native order: one
+  // read per run of consecutive records (a cluster), so a large segment is a few big reads.
   template <typename T>
   void bulk(int type, std::int64_t first, std::int64_t count, T* out,
             const std::string& what) const {
-    const int per_record = type == 2 ? 128 : 256;
+    const std::int64_t per_record = type == 2 ? 128 : 256;
+    const std::vector<std::int64_t>& records = records_[type - 1];
     std::int64_t done = 0;
     while (done < count) {
       const std::int64_t address = first + done;
-      const std::size_t off = offset_of(type, address, what);
-      const std::int64_t in_record = per_record - (address - 1) % per_record;
-      const std::int64_t n = std::min(in_record, count - done);
-      if (off + n * sizeof(T) > bytes_.size()) {
+      const std::uint64_t off = offset_of(type, address, what);
+      std::int64_t r = (address - 1) / per_record;
+      std::int64_t n = std::min(per_record - (address - 1) % per_record, count - done);
+      while (done + n < count && r + 1 < static_cast<std::int64_t>(records.size()) &&
+             records[r + 1] == records[r] + 1) {
+        ++r;
+        n = std::min(n + per_record, count - done);
+      }
+      if (off + n * sizeof(T) > src_->size()) {
         throw InputError(path_, what, "data beyond the end of the file (truncated)");
       }
-      std::memcpy(out + done, &bytes_[off], n * sizeof(T));
+      src_->read(off, out + done, n * sizeof(T));
       if (big_ == host_is_little()) {
         for (std::int64_t k = 0; k < n; ++k) {
           unsigned char* b = reinterpret_cast<unsigned char*>(out + done + k);
@@ -155,27 +202,25 @@ class DasReader {
       done += n;
     }
   }
-  double dp(std::int64_t address, const std::string& what) const {
-    unsigned char b[8];
-    std::memcpy(b, &bytes_[offset_of(2, address, what)], 8);
-    if (big_ == host_is_little()) std::reverse(b, b + 8);
-    double v;
-    std::memcpy(&v, b, 8);
+
+ private:
+  std::int32_t i32_in(const unsigned char* record, std::size_t offset) const {
+    unsigned char b[4];
+    std::memcpy(b, record + offset, 4);
+    if (big_ == host_is_little()) std::swap(b[0], b[3]), std::swap(b[1], b[2]);
+    std::int32_t v;
+    std::memcpy(&v, b, 4);
     return v;
   }
 
- private:
-  const std::vector<unsigned char>& bytes_;
+  ByteSource* src_;
   std::string path_;
   bool big_ = false;
   std::vector<std::int64_t> records_[3];
 };
 
-}  // namespace
-
-std::vector<DskPlateModel> parse_dsk(const std::vector<unsigned char>& bytes,
-                                     const std::string& path) {
-  const DasReader das(bytes, path);
+std::vector<DskPlateModel> parse_das(ByteSource* source, const std::string& path) {
+  const DasReader das(source, path);
   std::vector<DskPlateModel> out;
   std::int64_t descriptor = das.integer(2, "DLA header");
   std::set<std::int64_t> seen;
@@ -215,24 +260,25 @@ std::vector<DskPlateModel> parse_dsk(const std::vector<unsigned char>& bytes,
                            " do not fit the segment's " + std::to_string(isize) + " integers and " +
                            std::to_string(dsize) + " doubles");
     }
-    std::vector<double> xyz(3 * nv);
-    das.bulk(2, dbase + kVertexOffset + 1, 3 * nv, xyz.data(), where);
+    // Straight into the model's arrays (Vector3d and array<uint32_t, 3> are packed triples),
+    // then converted in place: no per-plate allocation, no second copy.
+    static_assert(sizeof(Eigen::Vector3d) == 3 * sizeof(double));
+    static_assert(sizeof(std::array<std::uint32_t, 3>) == 3 * sizeof(std::int32_t));
     m.vertices_m.resize(nv);
-    for (std::int64_t v = 0; v < nv; ++v)
-      m.vertices_m[v] = Eigen::Vector3d(xyz[3 * v], xyz[3 * v + 1], xyz[3 * v + 2]) * kMetresPerKm;
-    std::vector<std::int32_t> corners(3 * np);
-    das.bulk(3, ibase + kPlateOffset + 1, 3 * np, corners.data(), where);
+    double* xyz = m.vertices_m.data()->data();
+    das.bulk(2, dbase + kVertexOffset + 1, 3 * nv, xyz, where);
+    for (std::int64_t k = 0; k < 3 * nv; ++k) xyz[k] *= kMetresPerKm;
     m.plates.resize(np);
-    for (std::int64_t p = 0; p < np; ++p) {
-      for (int c = 0; c < 3; ++c) {
-        const std::int32_t vi = corners[3 * p + c];
-        if (vi < 1 || vi > nv) {
-          throw InputError(
-              path, where + ", plate " + std::to_string(p + 1),
-              "vertex index " + std::to_string(vi) + " outside 1.." + std::to_string(nv));
-        }
-        m.plates[p][c] = static_cast<std::uint32_t>(vi - 1);
+    std::uint32_t* corners = m.plates.data()->data();
+    das.bulk(3, ibase + kPlateOffset + 1, 3 * np, reinterpret_cast<std::int32_t*>(corners), where);
+    for (std::int64_t k = 0; k < 3 * np; ++k) {
+      const std::int32_t vi = static_cast<std::int32_t>(corners[k]);
+      if (vi < 1 || vi > nv) {
+        throw InputError(
+            path, where + ", plate " + std::to_string(k / 3 + 1),
+            "vertex index " + std::to_string(vi) + " outside 1.." + std::to_string(nv));
       }
+      corners[k] = static_cast<std::uint32_t>(vi - 1);
     }
     out.push_back(std::move(m));
     descriptor = d[1];
@@ -240,12 +286,17 @@ std::vector<DskPlateModel> parse_dsk(const std::vector<unsigned char>& bytes,
   return out;
 }
 
+}  // namespace
+
+std::vector<DskPlateModel> parse_dsk(const std::vector<unsigned char>& bytes,
+                                     const std::string& path) {
+  MemorySource source(bytes);
+  return parse_das(&source, path);
+}
+
 std::vector<DskPlateModel> read_dsk(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw InputError(path, "", "cannot open the DSK file");
-  const std::vector<unsigned char> bytes((std::istreambuf_iterator<char>(in)),
-                                         std::istreambuf_iterator<char>());
-  return parse_dsk(bytes, path);
+  FileSource source(path);
+  return parse_das(&source, path);
 }
 
 }  // namespace xcal::lidar::spice

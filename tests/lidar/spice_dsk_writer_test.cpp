@@ -1,0 +1,308 @@
+// The DSK writer (lidar/spice/dsk_writer.hpp) against the toolkit-written test DSK in the shared
+// data: the same plates written here give the toolkit's own file record, directory, DLA and DSK
+// descriptors and spatial index byte for byte; read back, the plates and vertices are
+// bit-identical and the toolkit's dskx02 intercepts are found again; and models built here
+// (random, seeded) round-trip in both byte orders and across several segments.
+#include <gtest/gtest.h>
+
+#include <Eigen/Geometry>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <iterator>
+#include <limits>
+#include <random>
+
+#include "lidar/errors.hpp"
+#include "lidar/spice/dsk.hpp"
+#include "lidar/spice/dsk_writer.hpp"
+#include "tests/lidar/spice_reference.hpp"
+
+namespace xcal::lidar::spice {
+namespace {
+
+namespace fs = std::filesystem;
+using testing::kernel;
+using testing::reference;
+
+std::vector<unsigned char> bytes_of(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
+}
+
+std::string temp_path(const std::string& name) {
+  const fs::path dir =
+      fs::temp_directory_path() / ("xcal_dsk_writer_" + std::to_string(::getpid()));
+  fs::create_directories(dir);
+  return (dir / name).string();
+}
+
+// Nearest intersection of origin + s dir (s >= 0) with the plates (Moller-Trumbore); -1: none.
+int intersect(const DskPlateModel& m, const Eigen::Vector3d& origin, const Eigen::Vector3d& dir,
+              Eigen::Vector3d* point) {
+  double best = std::numeric_limits<double>::infinity();
+  int hit = -1;
+  for (std::size_t p = 0; p < m.plates.size(); ++p) {
+    const Eigen::Vector3d& a = m.vertices_m[m.plates[p][0]];
+    const Eigen::Vector3d e1 = m.vertices_m[m.plates[p][1]] - a;
+    const Eigen::Vector3d e2 = m.vertices_m[m.plates[p][2]] - a;
+    const Eigen::Vector3d h = dir.cross(e2);
+    const double det = e1.dot(h);
+    if (det == 0.0) continue;
+    const Eigen::Vector3d s = origin - a;
+    const double u = s.dot(h) / det;
+    if (u < 0.0 || u > 1.0) continue;
+    const Eigen::Vector3d q = s.cross(e1);
+    const double v = dir.dot(q) / det;
+    if (v < 0.0 || u + v > 1.0) continue;
+    const double t = e2.dot(q) / det;
+    if (t >= 0.0 && t < best) {
+      best = t;
+      hit = static_cast<int>(p);
+    }
+  }
+  if (hit >= 0) *point = origin + best * dir;
+  return hit;
+}
+
+// A bumpy UV sphere of radius ~radius_m (metres), seeded.
+DskPlateModel random_model(int rings, int sectors, double radius_m, std::uint32_t seed) {
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<double> bump(-0.02, 0.02);
+  DskPlateModel m;
+  m.surface_id = 7;
+  m.center_id = 2101955;
+  m.frame_id = 1502101;
+  m.vertices_m.emplace_back(0.0, 0.0, radius_m);
+  for (int i = 1; i < rings; ++i) {
+    const double lat = M_PI / 2 - M_PI * i / rings;
+    for (int j = 0; j < sectors; ++j) {
+      const double lon = 2 * M_PI * j / sectors;
+      const double r_km = radius_m / 1000.0 * (1.0 + bump(rng));
+      // Metres from km, as every DSK vertex read is: those come back bit for bit.
+      m.vertices_m.push_back(Eigen::Vector3d(r_km * std::cos(lat) * std::cos(lon),
+                                             r_km * std::cos(lat) * std::sin(lon),
+                                             r_km * std::sin(lat)) *
+                             1000.0);
+    }
+  }
+  m.vertices_m.emplace_back(0.0, 0.0, -radius_m);
+  const std::uint32_t south = static_cast<std::uint32_t>(m.vertices_m.size() - 1);
+  auto at = [&](int ring, int j) {
+    return static_cast<std::uint32_t>(1 + (ring - 1) * sectors + (j % sectors));
+  };
+  for (int j = 0; j < sectors; ++j) m.plates.push_back({0, at(1, j), at(1, j + 1)});
+  for (int i = 1; i + 1 < rings; ++i) {
+    for (int j = 0; j < sectors; ++j) {
+      m.plates.push_back({at(i, j), at(i + 1, j), at(i + 1, j + 1)});
+      m.plates.push_back({at(i, j), at(i + 1, j + 1), at(i, j + 1)});
+    }
+  }
+  for (int j = 0; j < sectors; ++j)
+    m.plates.push_back({at(rings - 1, j), south, at(rings - 1, j + 1)});
+  return m;
+}
+
+void expect_same_model(const DskPlateModel& a, const DskPlateModel& b) {
+  EXPECT_EQ(a.surface_id, b.surface_id);
+  EXPECT_EQ(a.center_id, b.center_id);
+  EXPECT_EQ(a.frame_id, b.frame_id);
+  ASSERT_EQ(a.vertices_m.size(), b.vertices_m.size());
+  ASSERT_EQ(a.plates.size(), b.plates.size());
+  std::size_t vertex_mismatch = 0, plate_mismatch = 0;
+  for (std::size_t v = 0; v < a.vertices_m.size(); ++v)
+    vertex_mismatch += a.vertices_m[v] != b.vertices_m[v];  // bit for bit
+  for (std::size_t p = 0; p < a.plates.size(); ++p) plate_mismatch += a.plates[p] != b.plates[p];
+  EXPECT_EQ(vertex_mismatch, 0u);
+  EXPECT_EQ(plate_mismatch, 0u);
+}
+
+TEST(SpiceDskWriter, ToolkitDskWrittenBackMatchesItsLayoutAndIndex) {
+  XCAL_REQUIRE_SPICE_DATA();
+  const std::string original = kernel("xcal_test.bds");
+  const std::vector<DskPlateModel> models = read_dsk(original);
+  ASSERT_EQ(models.size(), 1u);
+  DskWriteOptions options;
+  options.internal_name = "xcal test DSK";  // the toolkit file's name, so the records compare
+  const std::string copy = temp_path("copy.bds");
+  write_dsk(copy, models, options);
+  const std::vector<unsigned char> a = bytes_of(original), b = bytes_of(copy);
+  ASSERT_EQ(a.size(), b.size());
+  // File record (ID word, internal name, record counts, binary format, FTP string) and the
+  // directory record: every byte.
+  EXPECT_TRUE(std::equal(a.begin(), a.begin() + 2048, b.begin()));
+  // The double records: the DSK descriptor (ids, class, type, frame, coordinate system and
+  // bounds, coverage) word for word except the minimum radius (the toolkit finds the plates'
+  // nearest point its own way: 1e-15 km); then the index doubles and the vertices. These hold
+  // the km whose multiple of 1000 is the metres read: the toolkit's own km or, for 2 % of the
+  // values, its neighbour (both give the same metres), so one unit in the last place at most.
+  auto dp = [](const std::vector<unsigned char>& f, std::size_t word) {
+    double v;
+    std::memcpy(&v, &f[2048 + 8 * word], 8);
+    return v;
+  };
+  for (std::size_t w = 0; w < 24; ++w) {
+    if (w == 20) {
+      EXPECT_NEAR(dp(b, w), dp(a, w), 1e-15);
+    } else {
+      EXPECT_EQ(dp(b, w), dp(a, w)) << "DSK descriptor word " << w;
+    }
+  }
+  const std::size_t dp_records = 241, dp_words = 30760, int_words = 113575;
+  std::size_t dp_equal = 0;
+  for (std::size_t w = 24; w < dp_words; ++w) {
+    const double x = dp(a, w), y = dp(b, w);
+    dp_equal += x == y;
+    EXPECT_LE(std::abs(y - x), std::abs(std::nextafter(x, 2 * x) - x)) << "double word " << w;
+  }
+  EXPECT_GT(dp_equal, (dp_words - 24) * 95 / 100);
+  // The integer records: DLA header and descriptor, counts, plates, voxel pointers, voxel-plate
+  // lists, vertex pointers and coarse grid: every byte in use (the toolkit leaves buffer residue
+  // after the last word, this writer zeros), so the spatial index is the toolkit's own.
+  const std::size_t int_start = 2048 + dp_records * 1024;
+  std::size_t int_mismatch = 0, first_bad = 0;
+  for (std::size_t k = int_start; k < int_start + 4 * int_words; ++k) {
+    if (a[k] != b[k] && int_mismatch++ == 0) first_bad = (k - int_start) / 4;
+  }
+  EXPECT_EQ(int_mismatch, 0u) << "first differing integer word " << first_bad;
+  fs::remove(copy);
+}
+
+TEST(SpiceDskWriter, RewrittenToolkitDskGivesTheSameIntercepts) {
+  XCAL_REQUIRE_SPICE_DATA();
+  const std::vector<DskPlateModel> models = read_dsk(kernel("xcal_test.bds"));
+  const std::string copy = temp_path("intercepts.bds");
+  write_dsk(copy, models);
+  const std::vector<DskPlateModel> back = read_dsk(copy);
+  ASSERT_EQ(back.size(), 1u);
+  expect_same_model(models.front(), back.front());
+  int n = 0;
+  for (const auto& e : reference()["dskx02"]) {
+    const Eigen::Vector3d origin(e["vertex_km"][0].get<double>() * 1000.0,
+                                 e["vertex_km"][1].get<double>() * 1000.0,
+                                 e["vertex_km"][2].get<double>() * 1000.0);
+    const Eigen::Vector3d dir(e["direction"][0], e["direction"][1], e["direction"][2]);
+    Eigen::Vector3d point;
+    const int plate = intersect(back.front(), origin, dir, &point);
+    ASSERT_EQ(plate >= 0, e["found"].get<bool>());
+    if (plate < 0) continue;
+    EXPECT_EQ(plate + 1, e["plate_1based"].get<int>());
+    for (int k = 0; k < 3; ++k)
+      EXPECT_NEAR(point[k], e["point_km"][k].get<double>() * 1000.0, 1e-6) << "ray " << n;
+    ++n;
+  }
+  EXPECT_GT(n, 0);
+  fs::remove(copy);
+}
+
+TEST(SpiceDskWriter, SegmentsRoundTripBitForBitInBothByteOrders) {
+  std::vector<DskPlateModel> segments = {random_model(40, 64, 250.0, 1),
+                                         random_model(12, 20, 1500.0, 2)};
+  segments[1].surface_id = 8;
+  segments[1].frame_id = 10013;
+  for (const bool big : {false, true}) {
+    DskWriteOptions options;
+    options.big_endian = big;
+    const std::string path = temp_path(big ? "big.bds" : "little.bds");
+    write_dsk(path, segments, options);
+    const std::vector<DskPlateModel> back = read_dsk(path);
+    ASSERT_EQ(back.size(), 2u);
+    for (std::size_t s = 0; s < 2; ++s) {
+      expect_same_model(segments[s], back[s]);
+      EXPECT_EQ(back[s].segment, static_cast<int>(s));
+    }
+    const std::vector<unsigned char> bytes = bytes_of(path);
+    EXPECT_EQ(bytes.size() % 1024, 0u);
+    EXPECT_EQ(std::string(bytes.begin() + 84, bytes.begin() + 92), big ? "BIG-IEEE" : "LTL-IEEE");
+    fs::remove(path);
+  }
+}
+
+// Every plate is listed in every voxel its box touches, and nowhere else: checked against a
+// direct box test on each voxel of the grid, for a model built here.
+TEST(SpiceDskWriter, IndexListsEachPlateInTheVoxelsItsBoxTouches) {
+  const DskPlateModel m = random_model(10, 16, 300.0, 3);
+  std::vector<Eigen::Vector3d> km;
+  for (const auto& v : m.vertices_m) km.push_back(v / 1000.0);
+  const DskSpatialIndex index = make_dsk_index(km, m.plates);
+  const int cg = index.coarse_scale;
+  const auto& n = index.grid_extent;
+  ASSERT_EQ(n[0] % cg, 0);
+  const double tol = 1e-3 * index.voxel_size_km;
+  std::size_t listed = 0, expected = 0;
+  for (int iz = 0; iz < n[2]; ++iz) {
+    for (int iy = 0; iy < n[1]; ++iy) {
+      for (int ix = 0; ix < n[0]; ++ix) {
+        const int cid = ix / cg + (n[0] / cg) * (iy / cg + (n[1] / cg) * (iz / cg));
+        std::vector<int> plates;
+        if (index.coarse_pointers[cid] > 0) {
+          const int ptr = index.voxel_pointers[index.coarse_pointers[cid] - 1 + ix % cg +
+                                               cg * (iy % cg + cg * (iz % cg))];
+          if (ptr > 0) {
+            for (int k = 0; k < index.voxel_plates[ptr - 1]; ++k)
+              plates.push_back(index.voxel_plates[ptr + k]);
+          }
+        }
+        listed += plates.size();
+        const Eigen::Vector3d lo =
+            index.voxel_origin_km + index.voxel_size_km * Eigen::Vector3d(ix, iy, iz);
+        const Eigen::Vector3d hi = lo + Eigen::Vector3d::Constant(index.voxel_size_km);
+        for (std::size_t p = 0; p < m.plates.size(); ++p) {
+          Eigen::Vector3d bmin = km[m.plates[p][0]], bmax = bmin;
+          for (int c = 1; c < 3; ++c) {
+            bmin = bmin.cwiseMin(km[m.plates[p][c]]);
+            bmax = bmax.cwiseMax(km[m.plates[p][c]]);
+          }
+          bmin.array() -= tol;
+          bmax.array() += tol;
+          const bool touches =
+              (bmin.array() < hi.array()).all() && (bmax.array() >= lo.array()).all();
+          if (!touches) continue;
+          ++expected;
+          EXPECT_NE(std::find(plates.begin(), plates.end(), static_cast<int>(p + 1)), plates.end())
+              << "plate " << p + 1 << " voxel " << ix << " " << iy << " " << iz;
+        }
+      }
+    }
+  }
+  EXPECT_EQ(listed, expected);
+  EXPECT_GT(listed, m.plates.size());
+}
+
+TEST(SpiceDskWriter, RefusesSegmentsItCannotWrite) {
+  DskPlateModel empty;
+  EXPECT_THROW(write_dsk(temp_path("empty.bds"), {empty}), std::invalid_argument);
+  DskPlateModel bad = random_model(4, 6, 100.0, 4);
+  bad.plates[3][1] = static_cast<std::uint32_t>(bad.vertices_m.size());
+  try {
+    write_dsk(temp_path("bad.bds"), {bad});
+    ADD_FAILURE() << "a plate naming no vertex was written";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("plate 4"), std::string::npos) << e.what();
+  }
+  DskWriteOptions options;
+  options.index.fine_scale = 0.0;
+  EXPECT_THROW(write_dsk(temp_path("opt.bds"), {random_model(4, 6, 100.0, 5)}, options),
+               std::invalid_argument);
+  EXPECT_FALSE(fs::exists(temp_path("bad.bds")));
+}
+
+// Metres that came from km (as every DSK vertex read does) come back exactly; any other metres
+// (a float PLY's: not every double is 1000 times a double) within one unit in the last place.
+TEST(SpiceDskWriter, KmForMetresReproducesTheMetres) {
+  std::mt19937_64 rng(6);
+  std::uniform_real_distribution<double> u(-300.0, 300.0);
+  std::size_t exact = 0;
+  const int n = 200000;
+  for (int k = 0; k < n; ++k) {
+    const double m = u(rng) * 1000.0;
+    exact += km_for_metres(m) * 1000.0 == m;
+    const double f = static_cast<double>(static_cast<float>(m));
+    const double back = km_for_metres(f) * 1000.0;
+    ASSERT_LE(std::abs(back - f), std::abs(std::nextafter(f, 2 * f) - f)) << f;
+  }
+  EXPECT_EQ(exact, static_cast<std::size_t>(n));
+}
+
+}  // namespace
+}  // namespace xcal::lidar::spice
