@@ -955,8 +955,10 @@ void write_campaign(const std::string& path, const Campaign& campaign) {
                                   "\" but units_to_m = " + fmt17(d.units_to_m) +
                                   " (the file can only say \"m\" or \"km\")");
     }
-    out << "[[body.dtm]]\npath = " << relative_path(d.path, folder)
-        << "\nunits = " << toml_string(d.units) << "\n\n";
+    out << "[[body.dtm]]\npath = " << relative_path(d.path, folder) << "\n";
+    // A DSK states its own unit (km), so its entry has none.
+    if (!is_dsk_path(d.path)) out << "units = " << toml_string(d.units) << "\n";
+    out << "\n";
   }
   const SpacecraftConfig& sc = campaign.spacecraft;
   out << "[spacecraft]\n";

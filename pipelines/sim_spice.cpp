@@ -1,6 +1,7 @@
 // The simulated tables as SPICE kernels (docs/simulate.md, docs/spice.md).
 #include "pipelines/sim_spice.hpp"
 
+#include <algorithm>
 #include <cctype>
 #include <cmath>
 #include <cstdio>
@@ -10,7 +11,9 @@
 
 #include "lidar/frames.hpp"
 #include "lidar/io_util.hpp"
+#include "dtm/mesh_io.hpp"
 #include "lidar/spice/daf_writer.hpp"
+#include "lidar/spice/dsk_writer.hpp"
 #include "lidar/spice/time_kernels.hpp"
 
 namespace xcal::pipelines {
@@ -203,6 +206,35 @@ void write_spice_geometry(const std::vector<lidar::StateSample>& body_ssb,
   campaign->spacecraft.spice_frame = ids.spacecraft_frame;
   for (lidar::InstrumentConfig& inst : campaign->instruments)
     inst.spice_frame = frame_name_of(ids, inst.name);
+}
+
+void write_spice_dtms(const std::string& out_dir, lidar::Campaign* campaign, std::uint64_t* bytes,
+                      const SimSpiceIds& ids) {
+  const std::string dir = out_dir + "/kernels";
+  fs::create_directories(dir);
+  int surface = 0;
+  for (lidar::DtmConfig& d : campaign->body.dtms) {
+    // Unwelded: the DSK keeps the file's vertices as they are; xcal run welds either the same.
+    dtm::TriangleMesh mesh = dtm::read_mesh(d.path, d.units_to_m, /*weld=*/false);
+    lidar::spice::DskPlateModel model;
+    model.surface_id = ++surface;
+    model.center_id = ids.body_id;
+    model.frame_id = ids.body_frame_id;
+    model.vertices_m = std::move(mesh.vertices_m);
+    model.plates = std::move(mesh.facets);
+    const std::string path = dir + "/" + fs::path(d.path).stem().string() + ".bds";
+    lidar::spice::DskWriteOptions options;
+    options.internal_name = "xcal simulate: " + fs::path(d.path).filename().string();
+    lidar::spice::write_dsk(path, lidar::spice::split_dsk_segments(std::move(model)), options);
+    *bytes += size_of(path);
+    *bytes -= std::min(*bytes, size_of(d.path));
+    fs::remove(d.path);
+    d.path = path;
+    d.units = "km";  // what the campaign reader sets for a DSK: the file gives its own unit
+    d.units_to_m = 1000.0;
+  }
+  std::error_code ec;
+  if (fs::is_empty(out_dir + "/dtm", ec)) fs::remove(out_dir + "/dtm", ec);
 }
 
 }  // namespace xcal::pipelines

@@ -13,10 +13,10 @@ namespace xcal::pipelines {
 
 /// The NAIF ids and frame names the simulator's kernels use.
 struct SimSpiceIds {
-  int body_id = 2101955;  ///< (101955) Bennu
+  int body_id = 2101955;    ///< (101955) Bennu
   int spacecraft_id = -64;  ///< OSIRIS-REx
   int body_frame_id = 1502101;
-  int spacecraft_frame_id = -64000;  ///< a CK frame; its CK id is the same number
+  int spacecraft_frame_id = -64000;        ///< a CK frame; its CK id is the same number
   int first_instrument_frame_id = -64900;  ///< instrument k: this minus k
   std::string body_frame = "XCAL_SIM_BODY_FIXED";
   std::string spacecraft_frame = "XCAL_SIM_SPACECRAFT";
@@ -38,5 +38,14 @@ void write_spice_geometry(const std::vector<lidar::StateSample>& body_ssb,
                           const std::vector<lidar::AttitudeSample>& attitude,
                           const std::string& out_dir, lidar::Campaign* campaign,
                           std::uint64_t* bytes, const SimSpiceIds& ids = {});
+
+/// Writes each of `campaign`'s DTMs as a DSK, OUT/kernels/<file stem>.bds (type 2; centre the
+/// body, frame the body-fixed frame, surface ids 1, 2, ... in the DTMs' priority order; split
+/// into segments past the toolkit's plate limit) holding the vertices the PLY/OBJ gives (the
+/// km whose multiple of 1000 is each metre value: the same metres to the bit, as the simulator
+/// writes only such metres), removes the PLY/OBJ (and OUT/dtm when that leaves it empty) and
+/// points [[body.dtm]] at the DSKs. Adds the bytes written less those removed to *bytes.
+void write_spice_dtms(const std::string& out_dir, lidar::Campaign* campaign, std::uint64_t* bytes,
+                      const SimSpiceIds& ids = {});
 
 }  // namespace xcal::pipelines

@@ -27,6 +27,7 @@
 #include "lidar/io_util.hpp"
 #include "lidar/measurement_model.hpp"
 #include "lidar/ola_l2.hpp"
+#include "lidar/spice/dsk_writer.hpp"
 #include "lidar/telemetry.hpp"
 #include "lidar/time.hpp"
 #include "pipelines/sim_spice.hpp"
@@ -720,8 +721,13 @@ void write_campaign_dtm(SimulationTruth* truth, const TilePlan& plan, const std:
       meshes.push_back(dtm::make_tile_mesh(terrain, campaign_tiles[i], preset.campaign_dtm_error_m,
                                            mix(truth->seed, 0xD7A, i)));
     }
-    const dtm::TriangleMesh tiles =
+    dtm::TriangleMesh tiles =
         merge_tiles(std::move(meshes), campaign_tiles, "tiles", preset.tile_inside_min_cos);
+    // Metres that are 1000 times a double (within one unit in the last place of the merged
+    // mesh's), so that the DSK of a --spice campaign (km) holds exactly the PLY's vertices: the
+    // two campaigns then see the same DTM to the bit.
+    for (Eigen::Vector3d& v : tiles.vertices_m)
+      for (int k = 0; k < 3; ++k) v[k] = lidar::spice::km_for_metres(v[k]) * 1000.0;
     const std::string path = dtm_dir + "/tiles.ply";
     dtm::write_ply(path, tiles);
     products->bytes += file_bytes(path);
@@ -1520,6 +1526,7 @@ SimulateSummary simulate_campaign(const SimulateOptions& options,
   if (options.spice) {
     write_spice_geometry(tables.body, tables.sc_od, tables.attitude_written, out_dir, &campaign,
                          &summary.bytes_written);
+    write_spice_dtms(out_dir, &campaign, &summary.bytes_written);
   }
 
   for (const ScanPlan& scan : truth->schedule) {

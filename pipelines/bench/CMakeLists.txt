@@ -2,9 +2,9 @@
 # PCL (peer of the ICP benchmark) is searched here only, so that the library build never needs it.
 find_package(benchmark REQUIRED)
 find_package(PCL QUIET COMPONENTS common kdtree search filters features registration)
-# The SPICE reader's benchmark needs xcal_lidar only (no scene, no pipelines).
+# The SPICE reader's benchmark needs xcal_lidar and the mesh readers (no pipelines).
 add_executable(xcal_bench_spice bench_spice.cpp)
-target_link_libraries(xcal_bench_spice PRIVATE xcal_lidar TBB::tbb)
+target_link_libraries(xcal_bench_spice PRIVATE xcal_dtm xcal_lidar TBB::tbb)
 set(XCAL_BENCH_SUBJECTS decoders dtm icp models run simulate)
 foreach(subject ${XCAL_BENCH_SUBJECTS})
   add_executable(xcal_bench_${subject} bench_${subject}.cpp)

@@ -13,13 +13,16 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <random>
 #include <vector>
 
+#include "dtm/mesh_io.hpp"
 #include "lidar/ephemeris.hpp"
 #include "lidar/spice/daf_writer.hpp"
+#include "lidar/spice/dsk_writer.hpp"
 #include "lidar/spice/kernel_set.hpp"
 
 namespace {
@@ -59,6 +62,96 @@ double rate(const std::vector<double>& epochs, F&& f, double* checksum) {
   for (double et : epochs) sum += f(et);
   *checksum += sum;
   return static_cast<double>(epochs.size()) / seconds_since(t0);
+}
+
+struct DskLoad {
+  double dsk_s = 0.0, ply_s = 0.0, write_dsk_s = 0.0, write_ply_s = 0.0;
+  std::size_t plates = 0, segments = 0;
+  std::uintmax_t dsk_bytes = 0, ply_bytes = 0;
+};
+
+// A bumpy UV sphere of about `plates_wanted` plates (radius ~250 m): rings r, 2r sectors,
+// 4 r (r - 1) plates.
+xcal::dtm::TriangleMesh uv_sphere(std::int64_t plates_wanted) {
+  const int rings =
+      std::max(3, static_cast<int>(
+                      std::lround(0.5 + std::sqrt(0.25 + static_cast<double>(plates_wanted) / 4))));
+  const int sectors = 2 * rings;
+  xcal::dtm::TriangleMesh m;
+  m.vertices_m.reserve(static_cast<std::size_t>(rings - 1) * sectors + 2);
+  m.facets.reserve(static_cast<std::size_t>(2) * sectors * (rings - 1));
+  auto radius = [](double lat, double lon) {
+    return 250.0 * (1.0 + 0.01 * std::sin(7 * lat) * std::cos(5 * lon) +
+                    0.002 * std::sin(41 * lat + 3 * lon));
+  };
+  m.vertices_m.emplace_back(0.0, 0.0, radius(M_PI / 2, 0.0));
+  for (int i = 1; i < rings; ++i) {
+    const double lat = M_PI / 2 - M_PI * i / rings;
+    for (int j = 0; j < sectors; ++j) {
+      const double lon = 2 * M_PI * j / sectors, r = radius(lat, lon);
+      m.vertices_m.emplace_back(r * std::cos(lat) * std::cos(lon),
+                                r * std::cos(lat) * std::sin(lon), r * std::sin(lat));
+    }
+  }
+  m.vertices_m.emplace_back(0.0, 0.0, -radius(-M_PI / 2, 0.0));
+  const std::uint32_t south = static_cast<std::uint32_t>(m.vertices_m.size() - 1);
+  auto at = [&](int ring, int j) {
+    return static_cast<std::uint32_t>(1 + static_cast<std::int64_t>(ring - 1) * sectors +
+                                      (j % sectors));
+  };
+  for (int j = 0; j < sectors; ++j) m.facets.push_back({0, at(1, j), at(1, j + 1)});
+  for (int i = 1; i + 1 < rings; ++i) {
+    for (int j = 0; j < sectors; ++j) {
+      m.facets.push_back({at(i, j), at(i + 1, j), at(i + 1, j + 1)});
+      m.facets.push_back({at(i, j), at(i + 1, j + 1), at(i, j + 1)});
+    }
+  }
+  for (int j = 0; j < sectors; ++j)
+    m.facets.push_back({at(rings - 1, j), south, at(rings - 1, j + 1)});
+  return m;
+}
+
+DskLoad dsk_against_ply(const std::string& dir, std::int64_t plates_wanted, double* checksum) {
+  DskLoad out;
+  const std::string dsk = dir + "/shape.bds", ply = dir + "/shape.ply";
+  {
+    xcal::dtm::TriangleMesh mesh = uv_sphere(plates_wanted);
+    out.plates = mesh.facets.size();
+    auto t0 = std::chrono::steady_clock::now();
+    xcal::dtm::write_ply(ply, mesh);
+    out.write_ply_s = seconds_since(t0);
+    DskPlateModel model;
+    model.surface_id = 1;
+    model.center_id = 2101955;
+    model.frame_id = 1502101;
+    model.vertices_m = std::move(mesh.vertices_m);
+    model.plates = std::move(mesh.facets);
+    t0 = std::chrono::steady_clock::now();
+    const std::vector<DskPlateModel> segments = split_dsk_segments(std::move(model));
+    out.segments = segments.size();
+    write_dsk(dsk, segments);
+    out.write_dsk_s = seconds_since(t0);
+  }
+  out.dsk_bytes = fs::file_size(dsk);
+  out.ply_bytes = fs::file_size(ply);
+  out.dsk_s = out.ply_s = 1e300;
+  for (int round = 0; round < 3; ++round) {
+    auto t0 = std::chrono::steady_clock::now();
+    {
+      const xcal::dtm::TriangleMesh m = xcal::dtm::read_mesh(dsk, 1.0, /*weld=*/false);
+      out.dsk_s = std::min(out.dsk_s, seconds_since(t0));
+      *checksum += static_cast<double>(m.facets.size()) + m.vertices_m.back().x();
+    }
+    t0 = std::chrono::steady_clock::now();
+    {
+      const xcal::dtm::TriangleMesh m = xcal::dtm::read_mesh(ply, 1.0, /*weld=*/false);
+      out.ply_s = std::min(out.ply_s, seconds_since(t0));
+      *checksum += static_cast<double>(m.facets.size()) + m.vertices_m.back().x();
+    }
+  }
+  fs::remove(dsk);
+  fs::remove(ply);
+  return out;
 }
 
 }  // namespace
@@ -153,15 +246,25 @@ int main() {
          rate(
              when, [&](double et) { return ck.pointing(et).C_ck_from_base(0, 1); }, &sum));
   }
+  std::int64_t dsk_plates = 40000000;
+  if (const char* e = std::getenv("XCAL_BENCH_DSK_PLATES")) dsk_plates = std::atoll(e);
+  t0 = std::chrono::steady_clock::now();
+  const DskLoad d = dsk_against_ply(dir, dsk_plates, &sum);
+  std::printf(
+      "dsk: %zu plates in %zu segments: DSK %.2f GB written in %.1f s, PLY %.2f GB in %.1f s; "
+      "whole DSK part %.1f s\n",
+      d.plates, d.segments, d.dsk_bytes / 1e9, d.write_dsk_s, d.ply_bytes / 1e9, d.write_ply_s,
+      seconds_since(t0));
   fs::remove_all(dir);
   double load_1min = 0.0;
   std::ifstream("/proc/loadavg") >> load_1min;
   std::printf(
       "bench spice: spk13_per_s=%.3g spk2_per_s=%.3g ck3_per_s=%.3g table_state_per_s=%.3g "
       "table_attitude_per_s=%.3g spk_vs_table=%.2f ck_vs_table=%.2f spk13_segment_per_s=%.3g "
-      "spk2_segment_per_s=%.3g ck3_segment_per_s=%.3g lookups=%d rounds=%d load_avg_1min=%.1f "
-      "checksum=%.6g\n",
+      "spk2_segment_per_s=%.3g ck3_segment_per_s=%.3g lookups=%d rounds=%d dsk_load_s=%.3f "
+      "ply_load_s=%.3f dsk_vs_ply=%.2f dsk_plates=%zu load_avg_1min=%.1f checksum=%.6g\n",
       spk13, spk2, ck3, table_rate, atable, std::min(spk13, spk2) / table_rate, ck3 / atable,
-      seg13_rate, seg2_rate, ck3_seg, kLookups, kRounds, load_1min, sum);
+      seg13_rate, seg2_rate, ck3_seg, kLookups, kRounds, d.dsk_s, d.ply_s, d.dsk_s / d.ply_s,
+      d.plates, load_1min, sum);
   return 0;
 }

@@ -287,6 +287,57 @@ TEST(SpiceDskWriter, RefusesSegmentsItCannotWrite) {
   EXPECT_FALSE(fs::exists(temp_path("bad.bds")));
 }
 
+// Bad DSKs are refused with the file and the place, from a file and from memory alike (the
+// file reader reads straight from disk, the fuzzer's entry from bytes).
+TEST(SpiceDskWriter, DamagedFilesAreRefusedNamingFileAndPlace) {
+  const std::string good = temp_path("good.bds");
+  write_dsk(good, {random_model(20, 32, 400.0, 7)});
+  const std::vector<unsigned char> bytes = bytes_of(good);
+  const std::vector<DskPlateModel> from_file = read_dsk(good), from_memory = parse_dsk(bytes, good);
+  ASSERT_EQ(from_file.size(), 1u);
+  ASSERT_EQ(from_memory.size(), 1u);
+  expect_same_model(from_file.front(), from_memory.front());
+  auto refusal = [&](const std::vector<unsigned char>& damaged, const std::string& name) {
+    const std::string path = temp_path(name);
+    std::ofstream(path, std::ios::binary)
+        .write(reinterpret_cast<const char*>(damaged.data()),
+               static_cast<std::streamsize>(damaged.size()));
+    std::string file_message, memory_message;
+    try {
+      read_dsk(path);
+    } catch (const InputError& e) {
+      file_message = e.what();
+    }
+    try {
+      parse_dsk(damaged, path);
+    } catch (const InputError& e) {
+      memory_message = e.what();
+    }
+    fs::remove(path);
+    EXPECT_EQ(file_message, memory_message);
+    EXPECT_EQ(file_message.rfind(path, 0), 0u) << file_message;
+    return file_message;
+  };
+  // Truncated after the first data record: the directory's clusters run past the end.
+  std::vector<unsigned char> cut(bytes.begin(), bytes.begin() + 3 * 1024);
+  EXPECT_NE(refusal(cut, "cut.bds").find("truncated"), std::string::npos);
+  std::vector<unsigned char> daf = bytes;
+  std::memcpy(daf.data(), "DAF/SPK ", 8);
+  EXPECT_NE(refusal(daf, "daf.bds").find("not a DAS file"), std::string::npos);
+  std::vector<unsigned char> format = bytes;
+  std::memcpy(format.data() + 84, "VAX-GFLT", 8);
+  EXPECT_NE(refusal(format, "vax.bds").find("VAX-GFLT"), std::string::npos);
+  // Plate 5's second corner (integer word 3 + 8 + 10 + 3 * 4 + 2, 1-based) names vertex 0.
+  std::vector<unsigned char> plate = bytes;
+  const std::size_t int_records_start =
+      2048 + 1024 * ((24 + 10 + 3 * from_file.front().vertices_m.size() + 127) / 128);
+  const std::int32_t zero = 0;
+  std::memcpy(plate.data() + int_records_start + 4 * (3 + 8 + 10 + 3 * 4 + 1), &zero, 4);
+  const std::string message = refusal(plate, "plate.bds");
+  EXPECT_NE(message.find("plate 5"), std::string::npos) << message;
+  fs::remove(good);
+}
+
 // Metres that came from km (as every DSK vertex read does) come back exactly; any other metres
 // (a float PLY's: not every double is 1000 times a double) within one unit in the last place.
 TEST(SpiceDskWriter, KmForMetresReproducesTheMetres) {

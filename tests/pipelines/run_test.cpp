@@ -20,6 +20,7 @@
 #include <set>
 #include <string>
 
+#include "dtm/mesh_io.hpp"
 #include "lidar/campaign.hpp"
 #include "lidar/flash_frames.hpp"
 #include "lidar/frames.hpp"
@@ -319,6 +320,27 @@ TEST_F(QuickCampaign, SpiceCampaignGivesTheSameReportAsTheTables) {
   ASSERT_EQ(sim.status, 0) << sim.output;
   EXPECT_TRUE(fs::exists(dir / "campaign/kernels/sim.tm"));
   EXPECT_FALSE(fs::exists(dir / "campaign/ephemeris"));
+  {
+    // The DTMs are DSKs in kernels/ holding the table campaign's facets and vertices, to the
+    // bit (the simulator writes metres that are 1000 times a double: the DSK's km).
+    const xcal::lidar::Campaign tables =
+        xcal::lidar::load_campaign((root_ / "campaign/campaign.toml").string());
+    const xcal::lidar::Campaign kernels =
+        xcal::lidar::load_campaign((dir / "campaign/campaign.toml").string());
+    ASSERT_EQ(kernels.body.dtms.size(), tables.body.dtms.size());
+    EXPECT_FALSE(fs::exists(dir / "campaign/dtm"));
+    for (std::size_t k = 0; k < tables.body.dtms.size(); ++k) {
+      const auto& d = kernels.body.dtms[k];
+      EXPECT_EQ(fs::path(d.path).extension(), ".bds") << d.path;
+      EXPECT_EQ(fs::path(d.path).parent_path().filename(), "kernels") << d.path;
+      const auto a = xcal::dtm::read_mesh(tables.body.dtms[k].path,
+                                          tables.body.dtms[k].units_to_m, false);
+      const auto b = xcal::dtm::read_mesh(d.path, d.units_to_m, false);
+      EXPECT_GT(a.facets.size(), 0u);
+      EXPECT_TRUE(a.facets == b.facets) << d.path;
+      EXPECT_TRUE(a.vertices_m == b.vertices_m) << d.path;
+    }
+  }
   const Command r = run("run '" + (dir / "campaign/campaign.toml").string() + "' --out '" +
                         (dir / "out").string() + "' --threads 2 --write-calibrated '" +
                         (dir / "calibrated.toml").string() + "'");
