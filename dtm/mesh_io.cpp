@@ -787,23 +787,9 @@ namespace {
 TriangleMesh read_dsk_mesh(const std::string& path, bool weld) {
   TriangleMesh mesh;
   mesh.source = path;
-  std::vector<lidar::spice::DskPlateModel> models = lidar::spice::read_dsk(path);
-  // The first segment's arrays become the mesh's; later segments append, their plates shifted.
-  std::size_t nv = 0, nf = 0;
-  for (const auto& m : models) nv += m.vertices_m.size(), nf += m.plates.size();
-  if (!models.empty()) {
-    mesh.vertices_m = std::move(models.front().vertices_m);
-    mesh.facets = std::move(models.front().plates);
-  }
-  mesh.vertices_m.reserve(nv);
-  mesh.facets.reserve(nf);
-  for (std::size_t s = 1; s < models.size(); ++s) {
-    const lidar::spice::DskPlateModel& m = models[s];
-    const std::uint32_t base = static_cast<std::uint32_t>(mesh.vertices_m.size());
-    mesh.vertices_m.insert(mesh.vertices_m.end(), m.vertices_m.begin(), m.vertices_m.end());
-    for (const auto& p : m.plates) mesh.facets.push_back({p[0] + base, p[1] + base, p[2] + base});
-    models[s] = lidar::spice::DskPlateModel();  // release as we go
-  }
+  lidar::spice::DskPlateModel joined = lidar::spice::read_dsk_joined(path);
+  mesh.vertices_m = std::move(joined.vertices_m);
+  mesh.facets = std::move(joined.plates);
   finish(&mesh, weld);
   return mesh;
 }

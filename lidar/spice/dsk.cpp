@@ -13,6 +13,7 @@
 #include <cstring>
 #include <fstream>
 #include <iterator>
+#include <limits>
 #include <set>
 
 #include "lidar/errors.hpp"
@@ -24,6 +25,8 @@ constexpr std::size_t kRecordBytes = 1024;
 constexpr double kMetresPerKm = 1000.0;
 constexpr int kDskDescriptorSize = 24;
 constexpr int kDlaDescriptorSize = 8;
+// Bulk reads go in pieces of this size, each converted while in cache.
+constexpr std::int64_t kChunkBytes = 1 << 20;
 
 bool host_is_little() {
   const std::uint16_t one = 1;
@@ -171,12 +174,14 @@ class DasReader {
     bulk(2, address, 1, &v, what);
     return v;
   }
-  // Words first..first+count-1 of type 2 (double) or 3 (integer) into `out`, native order: one
-  // read per run of consecutive records (a cluster), so a large segment is a few big reads.
-  template <typename T>
-  void bulk(int type, std::int64_t first, std::int64_t count, T* out,
-            const std::string& what) const {
+  // Words first..first+count-1 of type 2 (double) or 3 (integer) into `out`, native order, in
+  // reads of runs of consecutive records (a cluster) of at most kChunkBytes; `each(chunk, n)`
+  // sees every chunk right after its read (while it is in cache).
+  template <typename T, typename Each>
+  void bulk(int type, std::int64_t first, std::int64_t count, T* out, const std::string& what,
+            Each&& each) const {
     const std::int64_t per_record = type == 2 ? 128 : 256;
+    const std::int64_t max_words = kChunkBytes / static_cast<std::int64_t>(sizeof(T));
     const std::vector<std::int64_t>& records = records_[type - 1];
     std::int64_t done = 0;
     while (done < count) {
@@ -184,7 +189,8 @@ class DasReader {
       const std::uint64_t off = offset_of(type, address, what);
       std::int64_t r = (address - 1) / per_record;
       std::int64_t n = std::min(per_record - (address - 1) % per_record, count - done);
-      while (done + n < count && r + 1 < static_cast<std::int64_t>(records.size()) &&
+      while (done + n < count && n < max_words &&
+             r + 1 < static_cast<std::int64_t>(records.size()) &&
              records[r + 1] == records[r] + 1) {
         ++r;
         n = std::min(n + per_record, count - done);
@@ -199,8 +205,14 @@ class DasReader {
           std::reverse(b, b + sizeof(T));
         }
       }
+      each(out + done, n);
       done += n;
     }
+  }
+  template <typename T>
+  void bulk(int type, std::int64_t first, std::int64_t count, T* out,
+            const std::string& what) const {
+    bulk(type, first, count, out, what, [](T*, std::int64_t) {});
   }
 
  private:
@@ -219,69 +231,106 @@ class DasReader {
   std::vector<std::int64_t> records_[3];
 };
 
-std::vector<DskPlateModel> parse_das(ByteSource* source, const std::string& path) {
-  const DasReader das(source, path);
-  std::vector<DskPlateModel> out;
+// Integer layout of a type 2 segment: NV, NP, NVXTOT, voxel grid extent (3), coarse scale,
+// voxel-plate pointer and list sizes, vertex-plate list size, then the plates (3 per plate,
+// 1-based). Double layout: the DSK descriptor, vertex bounds (6), voxel origin (3), voxel size,
+// then the vertices (3 per vertex, km).
+constexpr int kPlateOffset = 10;
+constexpr int kVertexOffset = kDskDescriptorSize + 10;
+
+// Where one type 2 segment's data lie, from its DLA and DSK descriptors (checked).
+struct SegmentLayout {
+  std::int64_t ibase = 0, dbase = 0, nv = 0, np = 0;
+  int surface_id = 0, center_id = 0, frame_id = 0;
+};
+
+std::vector<SegmentLayout> segment_layouts(const DasReader& das, const std::string& path) {
+  std::vector<SegmentLayout> out;
   std::int64_t descriptor = das.integer(2, "DLA header");
   std::set<std::int64_t> seen;
   while (descriptor != -1) {
-    const int index = static_cast<int>(out.size());
-    const std::string where = "segment " + std::to_string(index);
+    const std::string where = "segment " + std::to_string(out.size());
     if (!seen.insert(descriptor).second) throw InputError(path, where, "segment list loops");
     std::int32_t d[kDlaDescriptorSize];
-    for (int k = 0; k < kDlaDescriptorSize; ++k) d[k] = das.integer(descriptor + k, where);
+    das.bulk(3, descriptor, kDlaDescriptorSize, d, where);
     const std::int64_t ibase = d[2], isize = d[3], dbase = d[4], dsize = d[5];
     if (dsize < kDskDescriptorSize || isize < 10 || ibase < 0 || dbase < 0) {
       throw InputError(path, where, "segment too small for a DSK descriptor and type 2 header");
     }
-    DskPlateModel m;
-    m.file = path;
-    m.segment = index;
-    m.surface_id = static_cast<int>(das.dp(dbase + 1, where));
-    m.center_id = static_cast<int>(das.dp(dbase + 2, where));
+    SegmentLayout s;
+    s.ibase = ibase;
+    s.dbase = dbase;
+    s.surface_id = static_cast<int>(das.dp(dbase + 1, where));
+    s.center_id = static_cast<int>(das.dp(dbase + 2, where));
     const int data_type = static_cast<int>(das.dp(dbase + 4, where));
-    m.frame_id = static_cast<int>(das.dp(dbase + 5, where));
+    s.frame_id = static_cast<int>(das.dp(dbase + 5, where));
     if (data_type != 2) {
       throw InputError(path, where + " (type " + std::to_string(data_type) + ")",
                        "DSK data type " + std::to_string(data_type) +
                            " is not supported (xcal reads type 2 plate models)");
     }
-    const std::int64_t nv = das.integer(ibase + 1, where), np = das.integer(ibase + 2, where);
-    // Integer layout: NV, NP, NVXTOT, voxel grid extent (3), coarse scale, voxel-plate pointer
-    // and list sizes, vertex-plate list size, then the plates (3 per plate, 1-based).
-    constexpr int kPlateOffset = 10;
-    // Double layout after the DSK descriptor: vertex bounds (6), voxel origin (3), voxel size,
-    // then the vertices (3 per vertex, km).
-    constexpr int kVertexOffset = kDskDescriptorSize + 10;
-    if (nv < 3 || np < 1 || kPlateOffset + 3 * np > isize || kVertexOffset + 3 * nv > dsize ||
-        ibase + isize > das.words(3) || dbase + dsize > das.words(2)) {
+    s.nv = das.integer(ibase + 1, where);
+    s.np = das.integer(ibase + 2, where);
+    if (s.nv < 3 || s.np < 1 || kPlateOffset + 3 * s.np > isize ||
+        kVertexOffset + 3 * s.nv > dsize || ibase + isize > das.words(3) ||
+        dbase + dsize > das.words(2)) {
       throw InputError(path, where + " (type 2)",
-                       "NV = " + std::to_string(nv) + ", NP = " + std::to_string(np) +
+                       "NV = " + std::to_string(s.nv) + ", NP = " + std::to_string(s.np) +
                            " do not fit the segment's " + std::to_string(isize) + " integers and " +
                            std::to_string(dsize) + " doubles");
     }
-    // Straight into the model's arrays (Vector3d and array<uint32_t, 3> are packed triples),
-    // then converted in place: no per-plate allocation, no second copy.
-    static_assert(sizeof(Eigen::Vector3d) == 3 * sizeof(double));
-    static_assert(sizeof(std::array<std::uint32_t, 3>) == 3 * sizeof(std::int32_t));
-    m.vertices_m.resize(nv);
-    double* xyz = m.vertices_m.data()->data();
-    das.bulk(2, dbase + kVertexOffset + 1, 3 * nv, xyz, where);
-    for (std::int64_t k = 0; k < 3 * nv; ++k) xyz[k] *= kMetresPerKm;
-    m.plates.resize(np);
-    std::uint32_t* corners = m.plates.data()->data();
-    das.bulk(3, ibase + kPlateOffset + 1, 3 * np, reinterpret_cast<std::int32_t*>(corners), where);
-    for (std::int64_t k = 0; k < 3 * np; ++k) {
-      const std::int32_t vi = static_cast<std::int32_t>(corners[k]);
-      if (vi < 1 || vi > nv) {
-        throw InputError(
-            path, where + ", plate " + std::to_string(k / 3 + 1),
-            "vertex index " + std::to_string(vi) + " outside 1.." + std::to_string(nv));
-      }
-      corners[k] = static_cast<std::uint32_t>(vi - 1);
-    }
-    out.push_back(std::move(m));
+    out.push_back(s);
     descriptor = d[1];
+  }
+  return out;
+}
+
+// Segment `index`'s vertices (metres) and plates (0-based, plus `first_vertex`) straight into
+// the given arrays, a chunk at a time and converted while the chunk is in cache: no per-plate
+// allocation, no second pass over memory.
+void read_segment(const DasReader& das, const SegmentLayout& s, std::size_t index,
+                  const std::string& path, Eigen::Vector3d* vertices,
+                  std::array<std::uint32_t, 3>* plates, std::uint32_t first_vertex) {
+  static_assert(sizeof(Eigen::Vector3d) == 3 * sizeof(double));
+  static_assert(sizeof(std::array<std::uint32_t, 3>) == 3 * sizeof(std::int32_t));
+  const std::string where = "segment " + std::to_string(index);
+  das.bulk(2, s.dbase + kVertexOffset + 1, 3 * s.nv, vertices->data(), where,
+           [](double* v, std::int64_t n) {
+             for (std::int64_t k = 0; k < n; ++k) v[k] *= kMetresPerKm;
+           });
+  std::int64_t done = 0;
+  const std::int64_t nv = s.nv;
+  das.bulk(3, s.ibase + kPlateOffset + 1, 3 * s.np, reinterpret_cast<std::int32_t*>(plates->data()),
+           where, [&](std::int32_t* c, std::int64_t n) {
+             for (std::int64_t k = 0; k < n; ++k) {
+               const std::int32_t vi = c[k];
+               if (vi < 1 || vi > nv) {
+                 throw InputError(
+                     path, where + ", plate " + std::to_string((done + k) / 3 + 1),
+                     "vertex index " + std::to_string(vi) + " outside 1.." + std::to_string(nv));
+               }
+               c[k] = static_cast<std::int32_t>(static_cast<std::uint32_t>(vi - 1) + first_vertex);
+             }
+             done += n;
+           });
+}
+
+std::vector<DskPlateModel> parse_das(ByteSource* source, const std::string& path) {
+  const DasReader das(source, path);
+  const std::vector<SegmentLayout> layouts = segment_layouts(das, path);
+  std::vector<DskPlateModel> out;
+  for (std::size_t i = 0; i < layouts.size(); ++i) {
+    const SegmentLayout& s = layouts[i];
+    DskPlateModel m;
+    m.file = path;
+    m.segment = static_cast<int>(i);
+    m.surface_id = s.surface_id;
+    m.center_id = s.center_id;
+    m.frame_id = s.frame_id;
+    m.vertices_m.resize(s.nv);
+    m.plates.resize(s.np);
+    read_segment(das, s, i, path, m.vertices_m.data(), m.plates.data(), 0);
+    out.push_back(std::move(m));
   }
   return out;
 }
@@ -297,6 +346,35 @@ std::vector<DskPlateModel> parse_dsk(const std::vector<unsigned char>& bytes,
 std::vector<DskPlateModel> read_dsk(const std::string& path) {
   FileSource source(path);
   return parse_das(&source, path);
+}
+
+DskPlateModel read_dsk_joined(const std::string& path) {
+  FileSource source(path);
+  const DasReader das(&source, path);
+  const std::vector<SegmentLayout> layouts = segment_layouts(das, path);
+  DskPlateModel m;
+  m.file = path;
+  std::int64_t nv = 0, np = 0;
+  for (const SegmentLayout& s : layouts) nv += s.nv, np += s.np;
+  if (nv > std::numeric_limits<std::uint32_t>::max()) {
+    throw InputError(path, "",
+                     std::to_string(nv) + " vertices in all: more than 32-bit indices hold");
+  }
+  if (!layouts.empty()) {
+    m.surface_id = layouts.front().surface_id;
+    m.center_id = layouts.front().center_id;
+    m.frame_id = layouts.front().frame_id;
+  }
+  m.vertices_m.resize(nv);
+  m.plates.resize(np);
+  std::int64_t v = 0, p = 0;
+  for (std::size_t i = 0; i < layouts.size(); ++i) {
+    read_segment(das, layouts[i], i, path, m.vertices_m.data() + v, m.plates.data() + p,
+                 static_cast<std::uint32_t>(v));
+    v += layouts[i].nv;
+    p += layouts[i].np;
+  }
+  return m;
 }
 
 }  // namespace xcal::lidar::spice

@@ -24,6 +24,10 @@ struct DskPlateModel {
 /// or segment for a truncated file, a wrong ID word, an unsupported binary format, a segment of a
 /// type other than 2, or plates that index no vertex.
 std::vector<DskPlateModel> read_dsk(const std::string& path);
+/// Every segment's plates in one model, as read_dsk reads them but straight into the joined
+/// arrays (a segment's vertex indices shifted past the earlier segments' vertices; ids and frame
+/// the first segment's; `segment` 0). The shape-model reader's entry (dtm::read_mesh).
+DskPlateModel read_dsk_joined(const std::string& path);
 /// As read_dsk, from bytes in memory (the fuzzer's entry).
 std::vector<DskPlateModel> parse_dsk(const std::vector<unsigned char>& bytes,
                                      const std::string& path);

@@ -300,44 +300,60 @@ double km_for_metres(double metres) {
   return km;
 }
 
-std::vector<DskPlateModel> split_dsk_segments(DskPlateModel model, std::int64_t max_plates) {
-  if (max_plates < 1) throw std::invalid_argument("split_dsk_segments: max_plates must be >= 1");
+std::vector<DskPlateModel> split_dsk_segments(DskPlateModel model, std::int64_t max_plates,
+                                              std::int64_t max_vertices) {
+  if (max_plates < 1 || max_vertices < 3)
+    throw std::invalid_argument("split_dsk_segments: max_plates >= 1, max_vertices >= 3");
   const std::int64_t np = static_cast<std::int64_t>(model.plates.size());
   std::vector<DskPlateModel> out;
-  if (np <= max_plates) {
+  if (np <= max_plates && static_cast<std::int64_t>(model.vertices_m.size()) <= max_vertices) {
     out.push_back(std::move(model));
     return out;
   }
   constexpr std::uint32_t kUnused = std::numeric_limits<std::uint32_t>::max();
   std::vector<std::uint32_t> local(model.vertices_m.size(), kUnused);
-  for (std::int64_t first = 0; first < np; first += max_plates) {
-    const std::int64_t last = std::min(np, first + max_plates);
+  std::int64_t first = 0;  // the current segment's first plate
+  auto start_segment = [&]() {
     DskPlateModel seg;
     seg.surface_id = model.surface_id;
     seg.center_id = model.center_id;
     seg.frame_id = model.frame_id;
     seg.file = model.file;
     seg.segment = static_cast<int>(out.size());
-    seg.plates.reserve(last - first);
-    for (std::int64_t p = first; p < last; ++p) {
-      std::array<std::uint32_t, 3> q;
-      for (int c = 0; c < 3; ++c) {
-        if (model.plates[p][c] >= local.size()) {
-          throw std::invalid_argument("split_dsk_segments: plate " + std::to_string(p + 1) +
-                                      " names a vertex beyond the " + std::to_string(local.size()));
-        }
-        std::uint32_t& l = local[model.plates[p][c]];
-        if (l == kUnused) {
-          l = static_cast<std::uint32_t>(seg.vertices_m.size());
-          seg.vertices_m.push_back(model.vertices_m[model.plates[p][c]]);
-        }
-        q[c] = l;
-      }
-      seg.plates.push_back(q);
-    }
-    for (std::int64_t p = first; p < last; ++p)
-      for (int c = 0; c < 3; ++c) local[model.plates[p][c]] = kUnused;
     out.push_back(std::move(seg));
+  };
+  auto close_segment = [&](std::int64_t end) {
+    for (std::int64_t p = first; p < end; ++p)
+      for (int c = 0; c < 3; ++c) local[model.plates[p][c]] = kUnused;
+    first = end;
+  };
+  start_segment();
+  for (std::int64_t p = 0; p < np; ++p) {
+    int fresh = 0;
+    for (int c = 0; c < 3; ++c) {
+      if (model.plates[p][c] >= local.size()) {
+        throw std::invalid_argument("split_dsk_segments: plate " + std::to_string(p + 1) +
+                                    " names a vertex beyond the " + std::to_string(local.size()));
+      }
+      fresh += local[model.plates[p][c]] == kUnused;
+    }
+    DskPlateModel* seg = &out.back();
+    if (static_cast<std::int64_t>(seg->plates.size()) == max_plates ||
+        static_cast<std::int64_t>(seg->vertices_m.size()) + fresh > max_vertices) {
+      close_segment(p);
+      start_segment();
+      seg = &out.back();
+    }
+    std::array<std::uint32_t, 3> q;
+    for (int c = 0; c < 3; ++c) {
+      std::uint32_t& l = local[model.plates[p][c]];
+      if (l == kUnused) {
+        l = static_cast<std::uint32_t>(seg->vertices_m.size());
+        seg->vertices_m.push_back(model.vertices_m[model.plates[p][c]]);
+      }
+      q[c] = l;
+    }
+    seg->plates.push_back(q);
   }
   return out;
 }

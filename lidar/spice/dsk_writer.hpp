@@ -73,11 +73,13 @@ DskSpatialIndex make_dsk_index(const std::vector<Eigen::Vector3d>& vertices_km,
 /// conversion), else metres / 1000: so a model read, written and read again keeps its metres.
 double km_for_metres(double metres);
 
-/// `model` as DSK segments of at most `max_plates` plates: itself when it fits, else its plates
-/// in order in chunks, each with the vertices its plates use (in order of first use; vertices
-/// on a chunk boundary appear in both chunks).
+/// `model` as DSK segments of at most `max_plates` plates and `max_vertices` vertices each:
+/// itself when it fits, else its plates in order, a new segment begun when the next plate would
+/// pass either limit; each segment holds the vertices its plates use (in order of first use;
+/// vertices on a cut appear in both segments).
 std::vector<DskPlateModel> split_dsk_segments(DskPlateModel model,
-                                              std::int64_t max_plates = kDskMaxPlates);
+                                              std::int64_t max_plates = kDskMaxPlates,
+                                              std::int64_t max_vertices = kDskMaxVertices);
 
 /// Writes `segments` (vertices in metres, as read_dsk gives them; ids and frame from each) as a
 /// DSK file of type 2 segments in this order. Throws std::invalid_argument for invalid options,

@@ -211,11 +211,50 @@ TEST(SpiceDskWriter, SegmentsRoundTripBitForBitInBothByteOrders) {
       expect_same_model(segments[s], back[s]);
       EXPECT_EQ(back[s].segment, static_cast<int>(s));
     }
+    // Joined (the shape-model reader's entry): the segments one after the other.
+    const DskPlateModel joined = read_dsk_joined(path);
+    ASSERT_EQ(joined.plates.size(), segments[0].plates.size() + segments[1].plates.size());
+    const std::uint32_t shift = static_cast<std::uint32_t>(segments[0].vertices_m.size());
+    std::size_t mismatch = 0;
+    for (std::size_t p = 0; p < joined.plates.size(); ++p) {
+      const bool first = p < segments[0].plates.size();
+      auto q = first ? segments[0].plates[p] : segments[1].plates[p - segments[0].plates.size()];
+      if (!first) q = {q[0] + shift, q[1] + shift, q[2] + shift};
+      mismatch += joined.plates[p] != q;
+    }
+    EXPECT_EQ(mismatch, 0u);
+    EXPECT_EQ(joined.vertices_m[shift], segments[1].vertices_m[0]);
+    EXPECT_EQ(joined.vertices_m.back(), segments[1].vertices_m.back());
     const std::vector<unsigned char> bytes = bytes_of(path);
     EXPECT_EQ(bytes.size() % 1024, 0u);
     EXPECT_EQ(std::string(bytes.begin() + 84, bytes.begin() + 92), big ? "BIG-IEEE" : "LTL-IEEE");
     fs::remove(path);
   }
+}
+
+// A model past a segment's limits is cut into segments within both limits that hold the same
+// triangles, plate for plate, and write and read back as such.
+TEST(SpiceDskWriter, SplitSegmentsKeepEveryTriangleWithinTheLimits) {
+  const DskPlateModel m = random_model(30, 40, 500.0, 8);  // 2320 plates, 1162 vertices
+  const std::vector<DskPlateModel> parts = split_dsk_segments(m, 700, 300);
+  ASSERT_GT(parts.size(), 3u);
+  const std::string path = temp_path("split.bds");
+  write_dsk(path, parts);
+  const std::vector<DskPlateModel> back = read_dsk(path);
+  ASSERT_EQ(back.size(), parts.size());
+  std::size_t p = 0;
+  for (std::size_t s = 0; s < back.size(); ++s) {
+    EXPECT_LE(back[s].plates.size(), 700u);
+    EXPECT_LE(back[s].vertices_m.size(), 300u);
+    for (const auto& q : back[s].plates) {
+      ASSERT_LT(p, m.plates.size());
+      for (int c = 0; c < 3; ++c)
+        EXPECT_EQ(back[s].vertices_m[q[c]], m.vertices_m[m.plates[p][c]]) << "plate " << p;
+      ++p;
+    }
+  }
+  EXPECT_EQ(p, m.plates.size());
+  fs::remove(path);
 }
 
 // Every plate is listed in every voxel its box touches, and nowhere else: checked against a
