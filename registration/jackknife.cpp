@@ -57,9 +57,11 @@ GroupedLsqProblem without_rows(const GroupedLsqProblem& p, Eigen::Index begin, E
   return q;
 }
 
-bool solved(const GroupedLsqResult& r) {
-  return r.status == LsqStatus::kConverged || r.status == LsqStatus::kMaxIterations;
-}
+// Only a converged leave-one-out solve is a leave-one-out estimate: one stopped at the iteration
+// limit is wherever its last reweighting pass landed, which moved by 4.4e-5 m on 1e-9 changes of
+// the input (quick's GNC-2 scan, fold 5 of 10: SPICE against table geometry) and made the
+// jackknife sigma a matter of chance. Such a fold is left out like a failed one.
+bool solved(const GroupedLsqResult& r) { return r.status == LsqStatus::kConverged; }
 
 }  // namespace
 
