@@ -379,6 +379,9 @@ void write_dsk(const std::string& path, const std::vector<DskPlateModel>& segmen
     double_words += kDskDescriptorSize + kType2FixedDoubles +
                     3 * static_cast<std::int64_t>(m.vertices_m.size());
   }
+  if (double_words > std::numeric_limits<std::int32_t>::max())
+    throw std::invalid_argument(
+        "write_dsk: double addresses overflow 32 bits; write fewer segments");
   const std::int64_t double_records = records_for(double_words, kDoublesPerRecord);
   const std::int64_t double_first_byte = 2 * kRecordBytes;
   const std::int64_t integer_first_byte = double_first_byte + double_records * kRecordBytes;
