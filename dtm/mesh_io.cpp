@@ -787,11 +787,9 @@ namespace {
 TriangleMesh read_dsk_mesh(const std::string& path, bool weld) {
   TriangleMesh mesh;
   mesh.source = path;
-  for (const lidar::spice::DskPlateModel& m : lidar::spice::read_dsk(path)) {
-    const std::uint32_t base = static_cast<std::uint32_t>(mesh.vertices_m.size());
-    mesh.vertices_m.insert(mesh.vertices_m.end(), m.vertices_m.begin(), m.vertices_m.end());
-    for (const auto& p : m.plates) mesh.facets.push_back({p[0] + base, p[1] + base, p[2] + base});
-  }
+  lidar::spice::DskPlateModel joined = lidar::spice::read_dsk_joined(path);
+  mesh.vertices_m = std::move(joined.vertices_m);
+  mesh.facets = std::move(joined.plates);
   finish(&mesh, weld);
   return mesh;
 }
