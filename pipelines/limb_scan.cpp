@@ -291,10 +291,10 @@ LimbBin make_bin(double lo, double hi, std::vector<double>& values, double sum_x
 // Residual bins by incidence and by range (with the requirement per range bin), the range-walk
 // law on the incidence bins, and the gain states.
 void bin_residuals(const LimbScanSettings& settings, const lidar::InstrumentConfig& inst,
-                   const LimbParts& in, const std::vector<PartSamples>& samples,
-                   FlashScanResult* r, LimbAnalysis* a) {
-  const int ni = static_cast<int>(std::ceil(settings.incidence_max_deg / settings.incidence_bin_deg -
-                                            1e-9));
+                   const LimbParts& in, const std::vector<PartSamples>& samples, FlashScanResult* r,
+                   LimbAnalysis* a) {
+  const int ni =
+      static_cast<int>(std::ceil(settings.incidence_max_deg / settings.incidence_bin_deg - 1e-9));
   std::vector<std::vector<double>> by_inc(ni);
   std::vector<double> walk_x(ni, 0.0);
   double rmin = 1e300, rmax = -1e300, rsum = 0.0;
@@ -340,10 +340,10 @@ void bin_residuals(const LimbScanSettings& settings, const lidar::InstrumentConf
   if (rn) r->header.range = {rmin, rmax, rsum / static_cast<double>(rn)};
   std::vector<double> x, y, sy;
   for (int b = 0; b < ni; ++b) {
-    a->incidence_bins.push_back(make_bin(b * settings.incidence_bin_deg,
-                                         std::min(settings.incidence_max_deg,
-                                                  (b + 1) * settings.incidence_bin_deg),
-                                         by_inc[b], walk_x[b]));
+    a->incidence_bins.push_back(
+        make_bin(b * settings.incidence_bin_deg,
+                 std::min(settings.incidence_max_deg, (b + 1) * settings.incidence_bin_deg),
+                 by_inc[b], walk_x[b]));
     x.push_back(a->incidence_bins.back().mean_x);
     y.push_back(a->incidence_bins.back().median_m);
     sy.push_back(a->incidence_bins.back().median_sigma_m);
@@ -368,8 +368,8 @@ void bin_residuals(const LimbScanSettings& settings, const lidar::InstrumentConf
     for (int b = 0; b < nr; ++b) {
       LimbBin bin = make_bin(lo + b * w, lo + (b + 1) * w, by_range[b], sum_range[b]);
       if (bin.n) {
-        bin.requirement = registration::check_requirement(bin.median_m, bin.robust_sd_m,
-                                                          bin.mean_x, inst.requirement);
+        bin.requirement = registration::check_requirement(bin.median_m, bin.robust_sd_m, bin.mean_x,
+                                                          inst.requirement);
       }
       a->range_bins.push_back(std::move(bin));
     }
@@ -499,8 +499,8 @@ void observe_crossing(const RunContext& ctx, const lidar::InstrumentConfig& inst
   double delay = 0.0;
   registration::EdgeStep step;
   for (int it = 0; it < settings.edge_max_iterations; ++it) {
-    e.n_predicted = it == 0 ? std::vector<double>() : predicted_counts(ctx, *ctx.world, geom, inst,
-                                                                       fr, idx, -delay);
+    e.n_predicted = it == 0 ? std::vector<double>()
+                            : predicted_counts(ctx, *ctx.world, geom, inst, fr, idx, -delay);
     if (it == 0) {
       for (std::size_t f : idx) e.n_predicted.push_back(s.n_predicted[f]);
     }
@@ -549,8 +549,8 @@ void tabulate_limb(const LimbScanSettings& settings, const LimbParts& in,
                    const std::vector<PartSamples>& samples, LimbAnalysis* a) {
   std::size_t total = 0;
   for (const auto& s : samples) total += s.sample.size();
-  const std::size_t every = std::max<std::size_t>(1, (total + settings.max_pixel_rows - 1) /
-                                                         settings.max_pixel_rows);
+  const std::size_t every =
+      std::max<std::size_t>(1, (total + settings.max_pixel_rows - 1) / settings.max_pixel_rows);
   std::size_t global = 0;
   for (std::size_t p = 0; p < in.frames.size(); ++p) {
     const auto& fr = in.frames[p];
@@ -615,21 +615,22 @@ FlashScanResult process_limb_scan(const RunContext& ctx, const lidar::ScanConfig
     warnings->push_back(scan.id + ": no cross-calibration of " + instrument.name +
                         " in this campaign: limb residuals carry its a-priori bias only");
   }
-  const double bias_correction_m = has_xcal ? calibration.range_bias_m - instrument.range_bias_m
-                                            : 0.0;
+  const double bias_correction_m =
+      has_xcal ? calibration.range_bias_m - instrument.range_bias_m : 0.0;
   std::vector<PartSamples> samples;
   {
     StageTimer timer(ctx, "limb_trace");
     std::size_t n = 0;
     for (const auto& fr : in.frames) n += fr.range_m.size();
-    ctx.progress.say(fmt::format("{}: ray tracing {} pixel samples of {} files", scan.id, n,
-                                 in.frames.size()));
+    ctx.progress.say(
+        fmt::format("{}: ray tracing {} pixel samples of {} files", scan.id, n, in.frames.size()));
     for (const auto& fr : in.frames) {
       samples.push_back(trace_part(ctx, instrument, geom, bias_correction_m, fr));
     }
   }
   for (const auto& fr : in.frames) {
-    if (r.n_frames == 0) r.header.t_begin_s = fr.t_emit_tdb_s.empty() ? kNaN : fr.t_emit_tdb_s.front();
+    if (r.n_frames == 0)
+      r.header.t_begin_s = fr.t_emit_tdb_s.empty() ? kNaN : fr.t_emit_tdb_s.front();
     r.n_frames += fr.num_frames();
     if (!fr.t_emit_tdb_s.empty()) r.header.t_end_s = fr.t_emit_tdb_s.back();
   }

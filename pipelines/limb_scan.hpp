@@ -20,7 +20,8 @@ namespace xcal::pipelines {
 /// cross-calibration scans), NaN where it has none.
 struct InstrumentCalibration {
   double range_bias_m = std::numeric_limits<double>::quiet_NaN();
-  Eigen::Vector2d boresight_mdeg = Eigen::Vector2d::Constant(std::numeric_limits<double>::quiet_NaN());
+  Eigen::Vector2d boresight_mdeg =
+      Eigen::Vector2d::Constant(std::numeric_limits<double>::quiet_NaN());
   Eigen::Vector2d boresight_sigma_mdeg =
       Eigen::Vector2d::Constant(std::numeric_limits<double>::quiet_NaN());
 };

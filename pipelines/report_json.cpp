@@ -340,8 +340,7 @@ json limb_json(const LimbAnalysis& a) {
                          {"t_observed_tdb_s", json_number(c.t_observed_tdb_s)},
                          {"sigma_s", json_number(c.sigma_s)},
                          {"pointing_offset_mdeg", json_number(c.pointing_offset_mdeg)},
-                         {"dt_d_boresight_s_per_mdeg",
-                          vec2(c.dt_d_param.head<2>() / kRadToMdeg)},
+                         {"dt_d_boresight_s_per_mdeg", vec2(c.dt_d_param.head<2>() / kRadToMdeg)},
                          {"dt_d_size_s", json_number(c.dt_d_param(2))},
                          {"frames_used", c.frames_used},
                          {"note", c.note}});
@@ -387,7 +386,8 @@ void add_limb_json(const LimbAnalysis& a, json* j) {
   for (const auto& b : a.incidence_bins) {
     inc.push_back(limb_bin_json(b, "incidence_deg_min", "incidence_deg_max"));
   }
-  for (const auto& b : a.range_bins) range.push_back(limb_bin_json(b, "range_m_min", "range_m_max"));
+  for (const auto& b : a.range_bins)
+    range.push_back(limb_bin_json(b, "range_m_min", "range_m_max"));
   for (const auto& g : a.gain_states) {
     gains.push_back({{"gain", g.gain},
                      {"n_frames", g.n_frames},
@@ -410,8 +410,9 @@ void add_limb_json(const LimbAnalysis& a, json* j) {
   (*j)["range_bins"] = range;
   (*j)["gain_states"] = gains;
   (*j)["agc"] = agc;
-  (*j)["range_walk"] = {{"law", "residual_m = offset_m + coefficient * range_m * ifov_rad * "
-                                "tan(incidence)"},
+  (*j)["range_walk"] = {{"law",
+                         "residual_m = offset_m + coefficient * range_m * ifov_rad * "
+                         "tan(incidence)"},
                         {"offset_m", json_number(w.offset_m)},
                         {"offset_sigma_m", json_number(w.offset_sigma_m)},
                         {"coefficient", json_number(w.coefficient)},

@@ -151,10 +151,9 @@ void process_scan(const RunContext& ctx, const lidar::ScanConfig& scan,
             "analysed for flash LIDARs (docs/formats.md)");
       }
       const auto it = calibrations.find(scan.instrument);
-      const FlashScanResult r =
-          process_limb_scan(ctx, scan, inst,
-                            it == calibrations.end() ? InstrumentCalibration{} : it->second,
-                            &out->warnings);
+      const FlashScanResult r = process_limb_scan(
+          ctx, scan, inst, it == calibrations.end() ? InstrumentCalibration{} : it->second,
+          &out->warnings);
       package(ctx, r, r.limb.has_value(), out);
       return;
     }

@@ -256,8 +256,8 @@ json write_limb_outputs(const std::string& dir, const LimbAnalysis& a) {
             "observed_return",
             p.t_tdb_s.size(), [&](fmt::memory_buffer& o, std::size_t k) {
               csv_append(o, "{:.16g},{:.7g},{:.10g},{:.7g},{:.10g},{},{},{}", p.t_tdb_s[k],
-                         p.incidence_deg[k], p.model_range_m[k], p.residual_m[k],
-                         p.intensity_dn[k], p.gain[k], p.predicted_hit[k], p.observed_return[k]);
+                         p.incidence_deg[k], p.model_range_m[k], p.residual_m[k], p.intensity_dn[k],
+                         p.gain[k], p.predicted_hit[k], p.observed_return[k]);
             });
   tables["limb_pixels"] = "limb_pixels.csv";
   write_csv(dir + "/limb_crossings.csv",

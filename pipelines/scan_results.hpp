@@ -172,7 +172,8 @@ struct LimbBin {
   double median_m = std::numeric_limits<double>::quiet_NaN();
   double robust_sd_m = std::numeric_limits<double>::quiet_NaN();
   double median_sigma_m = std::numeric_limits<double>::quiet_NaN();
-  double mean_x = std::numeric_limits<double>::quiet_NaN();  ///< mean footprint tan(inc) (m) or range
+  double mean_x =
+      std::numeric_limits<double>::quiet_NaN();  ///< mean footprint tan(inc) (m) or range
   std::optional<registration::RequirementCheck> requirement;
 };
 

@@ -69,9 +69,10 @@ ValidateItem check_scan(const lidar::Campaign& campaign, const lidar::World& wor
       samples += shots.size();
       sizes.push_back(fmt::format("{}x{}", parts[k].width, parts[k].height));
     }
-    item.message = fmt::format("{} frames in {} files ({}), {} pixel samples, {} valid returns "
-                               "outside the ephemeris or attitude",
-                               frames, parts.size(), fmt::join(sizes, ", "), samples, outside);
+    item.message = fmt::format(
+        "{} frames in {} files ({}), {} pixel samples, {} valid returns "
+        "outside the ephemeris or attitude",
+        frames, parts.size(), fmt::join(sizes, ", "), samples, outside);
   } else if (inst.kind == lidar::InstrumentKind::kScanning) {
     const lidar::OlaScan ola = lidar::read_ola_scan(scan.l2_paths, inst);
     item.message =
@@ -134,7 +135,8 @@ ValidateSummary validate_campaign(const ValidateOptions& options) {
       s.items.push_back(check_scan(campaign, world, scan, options));
     } catch (const lidar::UnsupportedInput& e) {
       // Valid, but a run will not analyse it: said, not an error.
-      s.items.push_back({"scan " + scan.id, true, std::string("not analysed by a run: ") + e.what()});
+      s.items.push_back(
+          {"scan " + scan.id, true, std::string("not analysed by a run: ") + e.what()});
     } catch (const lidar::InputError& e) {
       s.items.push_back({"scan " + scan.id, false, e.what()});
       s.exit_status = 2;

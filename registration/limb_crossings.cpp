@@ -59,8 +59,8 @@ EdgeStep edge_delay_step(const EdgeFrames& frames) {
   s.background = b(0);
   s.gain = b(1);
   if (!(s.gain > 0.0)) {
-    s.message = fmt::format("returns do not follow the model's pixels on the body (gain {:.3g})",
-                            s.gain);
+    s.message =
+        fmt::format("returns do not follow the model's pixels on the body (gain {:.3g})", s.gain);
     return s;
   }
   double see = 0.0;
@@ -163,7 +163,8 @@ LimbPointingFit fit_limb_pointing(const std::vector<CrossingDelay>& crossings,
   if (dof > 0 && fit.reduced_chi2 > 1.0) cov_scaled *= fit.reduced_chi2;
   fit.residual_s.resize(rows.size());
   for (Eigen::Index k = 0; k < n; ++k) {
-    fit.residual_s[static_cast<std::size_t>(k)] = resid(k) * rows[static_cast<std::size_t>(k)]->sigma_s;
+    fit.residual_s[static_cast<std::size_t>(k)] =
+        resid(k) * rows[static_cast<std::size_t>(k)]->sigma_s;
   }
   auto value = [&](int j) { return weak[j] ? kNaN : theta_scaled(j) * scale(j); };
   auto sigma = [&](int j) { return weak[j] ? kNaN : std::sqrt(cov_scaled(j, j)) * scale(j); };
@@ -179,9 +180,9 @@ LimbPointingFit fit_limb_pointing(const std::vector<CrossingDelay>& crossings,
     if (weak[j]) fit.weak.push_back(kNames[j]);
   }
   fit.ok = true;
-  fit.message = fit.weak.empty() ? "ok"
-                                 : fmt::format("not observed by these crossings: {}",
-                                               fmt::join(fit.weak, ", "));
+  fit.message = fit.weak.empty()
+                    ? "ok"
+                    : fmt::format("not observed by these crossings: {}", fmt::join(fit.weak, ", "));
   return fit;
 }
 

@@ -39,7 +39,7 @@ struct EdgeStep {
   double background = std::numeric_limits<double>::quiet_NaN();  ///< counts a frame
   double gain = std::numeric_limits<double>::quiet_NaN();
   double rms_residual_px = std::numeric_limits<double>::quiet_NaN();
-  int frames_used = 0;  ///< frames in the fit
+  int frames_used = 0;    ///< frames in the fit
   int moving_frames = 0;  ///< of them, frames where the model's edge moves (rate != 0)
 };
 EdgeStep edge_delay_step(const EdgeFrames& frames);
@@ -79,13 +79,14 @@ struct LimbPointingFit {
   int crossings = 0;
   double timing_offset_s = std::numeric_limits<double>::quiet_NaN();
   double timing_offset_sigma_s = std::numeric_limits<double>::quiet_NaN();
-  Eigen::Vector2d boresight_rad = Eigen::Vector2d::Constant(std::numeric_limits<double>::quiet_NaN());
+  Eigen::Vector2d boresight_rad =
+      Eigen::Vector2d::Constant(std::numeric_limits<double>::quiet_NaN());
   Eigen::Vector2d boresight_sigma_rad =
       Eigen::Vector2d::Constant(std::numeric_limits<double>::quiet_NaN());
   double size_offset = std::numeric_limits<double>::quiet_NaN();  ///< relative (ds)
   double size_offset_sigma = std::numeric_limits<double>::quiet_NaN();
   double reduced_chi2 = std::numeric_limits<double>::quiet_NaN();
-  std::vector<std::string> weak;  ///< parameters the crossings do not observe
+  std::vector<std::string> weak;   ///< parameters the crossings do not observe
   std::vector<double> residual_s;  ///< per crossing, observed delay minus the fit
 };
 LimbPointingFit fit_limb_pointing(const std::vector<CrossingDelay>& crossings,

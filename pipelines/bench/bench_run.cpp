@@ -9,7 +9,8 @@
 // The executable: $XCAL_EXE, else BUILD/pipelines/xcal (BUILD: two folders above this program).
 // Other settings: XCAL_BENCH_SEED (1), XCAL_BENCH_THREADS (xcal's default: all cores),
 // XCAL_BENCH_NO_FIGURES=1 (pass --no-figures), XCAL_BENCH_SIM_TIMEOUT_S (3600),
-// XCAL_BENCH_RUN_TIMEOUT_S (1800), XCAL_BENCH_SKIP_ORBITAL_B=1 (quick only).
+// XCAL_BENCH_RUN_TIMEOUT_S (1800), XCAL_BENCH_SKIP_ORBITAL_B=1 (quick only),
+// XCAL_BENCH_SKIP_LIMB_CROSSING=1 (no limb-crossing run).
 // A simulation or run that fails or times out is said so; no number is made up for it.
 // Last line: `bench run: orbital_b_s=S peak_gb=G quick_s=Q ...`.
 // Results and their history: docs/performance.md.
@@ -28,12 +29,11 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <thread>
 #include <utility>
 #include <vector>
-
-#include <nlohmann/json.hpp>
 
 namespace {
 
@@ -193,9 +193,9 @@ Campaign ensure_campaign(const std::string& preset) {
   std::printf("setup: %s: simulating into %s (seed %s, limit %.0f s) ...\n", preset.c_str(),
               dir.c_str(), seed.c_str(), timeout_s);
   std::fflush(stdout);
-  const ChildRun sim = run_child({xcal_exe(), "simulate", "--preset", preset, "--seed", seed,
-                                  "--out", partial.string()},
-                                 (cache_dir() / (preset + ".simulate.log")).string(), timeout_s);
+  const ChildRun sim = run_child(
+      {xcal_exe(), "simulate", "--preset", preset, "--seed", seed, "--out", partial.string()},
+      (cache_dir() / (preset + ".simulate.log")).string(), timeout_s);
   c.simulate_s = sim.wall_s;
   if (!sim.ok() || !fs::exists(partial / "campaign.toml", ec)) {
     c.message = "xcal simulate --preset " + preset + " failed: " + sim.what() + " after " +
@@ -306,8 +306,8 @@ void print_stages(const std::string& preset) {
     std::printf("%s: NOT MEASURED: %s\n", preset.c_str(), r.message.c_str());
     return;
   }
-  std::printf("%s: wall %.1f s, peak %.2f GB, %d of %d scans ok\n", preset.c_str(),
-              r.child.wall_s, r.child.peak_gb, r.scans_ok, r.scans);
+  std::printf("%s: wall %.1f s, peak %.2f GB, %d of %d scans ok\n", preset.c_str(), r.child.wall_s,
+              r.child.peak_gb, r.scans_ok, r.scans);
   std::vector<std::pair<std::string, double>> stages = r.stages_s;
   std::sort(stages.begin(), stages.end(),
             [](const auto& a, const auto& b) { return a.second > b.second; });
@@ -324,14 +324,17 @@ int main(int argc, char** argv) {
   std::printf("xcal: %s\ncache: %s\nload average (1 min) at start: %.1f\n", xcal_exe().c_str(),
               cache_dir().c_str(), load_avg_1min());
   if (::access(xcal_exe().c_str(), X_OK) != 0) {
-    std::printf("bench run: orbital_b_s=none peak_gb=none quick_s=none "
-                "error=\"no executable %s (set XCAL_EXE)\"\n",
-                xcal_exe().c_str());
+    std::printf(
+        "bench run: orbital_b_s=none peak_gb=none quick_s=none "
+        "error=\"no executable %s (set XCAL_EXE)\"\n",
+        xcal_exe().c_str());
     return 1;
   }
   const bool want_orbital = !env_flag("XCAL_BENCH_SKIP_ORBITAL_B");
+  const bool want_limb = !env_flag("XCAL_BENCH_SKIP_LIMB_CROSSING");
   g_campaigns["quick"] = ensure_campaign("quick");
   if (want_orbital) g_campaigns["orbital-b"] = ensure_campaign("orbital-b");
+  if (want_limb) g_campaigns["limb-crossing"] = ensure_campaign("limb-crossing");
 
   benchmark::RegisterBenchmark("xcal_run/quick", BM_XcalRun, std::string("quick"))
       ->Iterations(1)
@@ -343,11 +346,18 @@ int main(int argc, char** argv) {
         ->UseManualTime()
         ->Unit(benchmark::kSecond);
   }
+  if (want_limb) {
+    benchmark::RegisterBenchmark("xcal_run/limb-crossing", BM_XcalRun, std::string("limb-crossing"))
+        ->Iterations(1)
+        ->UseManualTime()
+        ->Unit(benchmark::kSecond);
+  }
   benchmark::RunSpecifiedBenchmarks();
   benchmark::Shutdown();
 
   print_stages("quick");
   print_stages("orbital-b");
+  print_stages("limb-crossing");
 
   // The last line: numbers only for what was measured.
   auto number = [](const std::string& preset, bool time) -> std::string {
@@ -379,11 +389,14 @@ int main(int argc, char** argv) {
     std::snprintf(buf, sizeof buf, " orbital_b_simulate_s=%.1f", ocamp.simulate_s);
     note += buf;
   }
-  std::printf("bench run: orbital_b_s=%s peak_gb=%s quick_s=%s quick_peak_gb=%s "
-              "load_avg_1min=%.1f%s\n",
-              number("orbital-b", true).c_str(), number("orbital-b", false).c_str(),
-              number("quick", true).c_str(), number("quick", false).c_str(), load_avg_1min(),
-              note.c_str());
+  // The limb-crossing checkout's bar: 60 s (docs/performance.md, "Limb-crossing runs").
+  std::printf(
+      "bench run: orbital_b_s=%s peak_gb=%s quick_s=%s quick_peak_gb=%s "
+      "limb_crossing_s=%s limb_crossing_peak_gb=%s load_avg_1min=%.1f%s\n",
+      number("orbital-b", true).c_str(), number("orbital-b", false).c_str(),
+      number("quick", true).c_str(), number("quick", false).c_str(),
+      number("limb-crossing", true).c_str(), number("limb-crossing", false).c_str(),
+      load_avg_1min(), note.c_str());
   const bool all_ok = g_results.count("quick") && g_results["quick"].ok &&
                       (!want_orbital || (ob != g_results.end() && ob->second.ok));
   return all_ok ? 0 : 1;

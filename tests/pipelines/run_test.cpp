@@ -400,8 +400,8 @@ TEST_F(QuickCampaign, SpiceCampaignGivesTheSameReportAsTheTables) {
 }
 
 // A flash scan's frames split over two files listed out of order (`frames = [...]`) give the
-// same calibration bit for bit; a scan marked `activity = "limb-crossing"` is reported as not
-// analysed, and the run still succeeds.
+// same calibration bit for bit; a scan marked `activity = "limb-crossing"` is analysed as the
+// limb-crossing checkout (nadir frames: no crossing), and the run still succeeds.
 TEST_F(QuickCampaign, FramesInSeveralFilesAndALimbCrossingScan) {
   const fs::path dir = root_ / ("split-" + std::to_string(::getpid()));
   fs::create_directories(dir);
@@ -444,8 +444,13 @@ TEST_F(QuickCampaign, FramesInSeveralFilesAndALimbCrossingScan) {
                 scan("GNC-1-1")["calibration"]["boresight_mdeg"]);
     }
     if (s["id"] == "GNC-2-1") {
-      EXPECT_EQ(s["status"], "failed");
-      EXPECT_NE(s["reason"].get<std::string>().find("limb-crossing"), std::string::npos);
+      // Analysed as a limb-crossing scan: nadir frames without a limb, every sample counted.
+      EXPECT_EQ(s["status"], "ok") << s.dump();
+      EXPECT_EQ(s["activity"], "limb-crossing");
+      EXPECT_EQ(s["n_shots"], scan("GNC-2-1")["n_shots"]);
+      EXPECT_TRUE(s["limb"]["crossings"].empty());
+      EXPECT_TRUE(s["calibration"]["range_bias_m"].is_null());
+      EXPECT_FALSE(s["incidence_bins"].empty());
     }
   }
   fs::remove_all(dir);

@@ -31,7 +31,8 @@ std::vector<double> observed_counts(const std::vector<double>& t, double t_cross
   std::vector<double> n;
   for (double tf : t) {
     const int on = static_cast<int>(std::lround(true_count(tf - delay, t_cross)));
-    std::binomial_distribution<int> hit(on, p_return), fake(static_cast<int>(kPixels) - on, p_false);
+    std::binomial_distribution<int> hit(on, p_return),
+        fake(static_cast<int>(kPixels) - on, p_false);
     n.push_back(hit(*rng) + fake(*rng));
   }
   return n;
