@@ -16,9 +16,15 @@
 #include "lidar/flash_frames.hpp"
 #include "lidar/frames.hpp"
 #include "lidar/measurement_model.hpp"
+#include "pipelines/sim_random.hpp"
 
 namespace xcal::pipelines {
 namespace {
+
+using sim_random::mix;
+using sim_random::normal;
+using sim_random::splitmix64;
+using sim_random::uniform01;
 
 constexpr double kPi = 3.14159265358979323846;
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
@@ -29,21 +35,6 @@ constexpr double kCrossingStepS = 0.05;       // coarse search step of the centr
 constexpr double kCrossingToleranceS = 1e-5;  // bisection to this
 constexpr std::size_t kRaysPerChunk = 65536;  // rays traced per compute_ranges call
 
-// Random numbers as simulate.cpp draws them (portable: no library distributions).
-std::uint64_t splitmix64(std::uint64_t x) {
-  x += 0x9E3779B97F4A7C15ULL;
-  x = (x ^ (x >> 30)) * 0xBF58476D1CE4E5B9ULL;
-  x = (x ^ (x >> 27)) * 0x94D049BB133111EBULL;
-  return x ^ (x >> 31);
-}
-std::uint64_t mix(std::uint64_t a, std::uint64_t b, std::uint64_t c = 0) {
-  return splitmix64(splitmix64(splitmix64(a) ^ b) ^ c);
-}
-double uniform01(std::mt19937_64& g) { return static_cast<double>(g() >> 11) * 0x1.0p-53; }
-double normal(std::mt19937_64& g) {
-  const double u1 = uniform01(g) + 0x1.0p-54, u2 = uniform01(g);
-  return std::sqrt(-2.0 * std::log(u1)) * std::cos(2.0 * kPi * u2);
-}
 
 const lidar::InstrumentGeometry& truth_geometry(const SimulationTruth& t, const std::string& n) {
   return n == "GNC-1" ? t.instruments.gnc1_truth : t.instruments.gnc2_truth;

@@ -31,11 +31,17 @@
 #include "lidar/telemetry.hpp"
 #include "lidar/time.hpp"
 #include "pipelines/sim_limb.hpp"
+#include "pipelines/sim_random.hpp"
 #include "pipelines/sim_spice.hpp"
 #include "pipelines/sim_world.hpp"
 
 namespace xcal::pipelines {
 namespace {
+
+using sim_random::mix;
+using sim_random::normal;
+using sim_random::splitmix64;
+using sim_random::uniform01;
 
 namespace fs = std::filesystem;
 using Clock = std::chrono::steady_clock;
@@ -46,18 +52,7 @@ constexpr std::size_t kGncFrameGrain = 8;    // GNC frames per parallel task
 constexpr int kMaxGammaShape = 8;            // largest gamma shape of the outlier draws
 
 // ----------------------------------------------------------------------------------------------
-// Random numbers.
-
-std::uint64_t splitmix64(std::uint64_t x) {
-  x += 0x9E3779B97F4A7C15ULL;
-  x = (x ^ (x >> 30)) * 0xBF58476D1CE4E5B9ULL;
-  x = (x ^ (x >> 27)) * 0x94D049BB133111EBULL;
-  return x ^ (x >> 31);
-}
-
-std::uint64_t mix(std::uint64_t a, std::uint64_t b, std::uint64_t c = 0) {
-  return splitmix64(splitmix64(splitmix64(a) ^ b) ^ c);
-}
+// Random numbers (seeds, uniform and normal draws: pipelines/sim_random.hpp).
 
 // A tiny counter-based generator for per-shot draws (one per OLA shot: constructing an
 // mt19937_64 per shot would cost more than the shot).
@@ -83,12 +78,7 @@ class ShotRng {
 
 // Portable draws from an mt19937_64 (no library-specific distribution algorithms, so the
 // campaign is the same with any standard library).
-double uniform01(std::mt19937_64& g) { return static_cast<double>(g() >> 11) * 0x1.0p-53; }
 double uniform(std::mt19937_64& g, double lo, double hi) { return lo + (hi - lo) * uniform01(g); }
-double normal(std::mt19937_64& g) {
-  const double u1 = uniform01(g) + 0x1.0p-54, u2 = uniform01(g);
-  return std::sqrt(-2.0 * std::log(u1)) * std::cos(2.0 * kPi * u2);
-}
 double sign(std::mt19937_64& g) { return uniform01(g) < 0.5 ? -1.0 : 1.0; }
 
 // ----------------------------------------------------------------------------------------------
