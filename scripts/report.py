@@ -2117,7 +2117,14 @@ def fig_limb_crossings(ctx, scan):
         to = num(c.get("t_observed_tdb_s"))
         if tp is None:
             continue
-        sel = np.abs(t["t_tdb_s"] - tp) <= 20.0
+        # The frames the edge crosses (the model's fraction strictly between 0 and 1), padded.
+        near = np.abs(t["t_tdb_s"] - tp) <= 20.0
+        frac = t["n_predicted"] / npix
+        moving = near & (frac > 0.0) & (frac < 1.0)
+        half = 20.0
+        if moving.any():
+            half = min(20.0, float(np.max(np.abs(t["t_tdb_s"][moving] - tp))) + 1.5)
+        sel = np.abs(t["t_tdb_s"] - tp) <= half
         x = t["t_tdb_s"][sel] - tp
         ax.plot(x, t["n_valid"][sel] / npix[sel], ".-", ms=3, lw=0.8, color="#1f4e79",
                 label="returns")
@@ -2131,6 +2138,8 @@ def fig_limb_crossings(ctx, scan):
                      fontsize=10)
         ax.set_ylim(-0.05, 1.05)
         ax.tick_params(labelsize=8)
+        if k // cols == rows - 1:
+            ax.set_xlabel("s from the predicted crossing", fontsize=9)
     for k in range(n, rows * cols):
         axes[k // cols][k % cols].axis("off")
     axes[0][0].legend(fontsize=7, loc="center left")
