@@ -520,6 +520,26 @@ void observe_crossing(const RunContext& ctx, const lidar::InstrumentConfig& inst
   c->sigma_s = step.sigma_s;
 }
 
+// The group of a crossing's limb point (the centre line of sight's hit on the body side of the
+// crossing, 10 ms away): an existing group's when its first point lies within
+// limb_point_group_m, else a new one; -1 when the model finds no hit there.
+int limb_point_group(const RunContext& ctx, const lidar::InstrumentGeometry& geom,
+                     const Eigen::Vector3d& los_L, const LimbCrossing& c,
+                     std::vector<Eigen::Vector3d>* group_points_A) {
+  constexpr double kBodySideS = 0.01;
+  const double t = c.t_predicted_tdb_s + (c.kind == "off" ? -kBodySideS : kBodySideS);
+  const auto r =
+      lidar::compute_range(*ctx.world, geom, *ctx.scene, t, los_L, no_partials(ctx.model));
+  if (r.status != ShotStatus::kValid) return -1;
+  for (std::size_t g = 0; g < group_points_A->size(); ++g) {
+    if (((*group_points_A)[g] - r.point_A).norm() <= ctx.settings.limb.limb_point_group_m) {
+      return static_cast<int>(g);
+    }
+  }
+  group_points_A->push_back(r.point_A);
+  return static_cast<int>(group_points_A->size()) - 1;
+}
+
 void analyse_crossings(const RunContext& ctx, const lidar::InstrumentConfig& inst,
                        const lidar::InstrumentGeometry& geom, const LimbParts& in,
                        const std::vector<PartSamples>& samples, LimbAnalysis* a) {
@@ -528,6 +548,7 @@ void analyse_crossings(const RunContext& ctx, const lidar::InstrumentConfig& ins
   lidar::World world_scaled = *ctx.world;
   world_scaled.body.shape_scale *= 1.0 + ctx.settings.limb.size_step;
   std::vector<registration::CrossingDelay> delays;
+  std::vector<Eigen::Vector3d> group_points_A;  // the first limb point of each group
   for (std::size_t k = 0; k < a->crossings.size(); ++k) {
     LimbCrossing& c = a->crossings[k];
     const auto& fr = in.frames[at[k].first];
@@ -538,8 +559,16 @@ void analyse_crossings(const RunContext& ctx, const lidar::InstrumentConfig& ins
     const double delay = c.t_observed_tdb_s - c.t_predicted_tdb_s;
     const double g = c.dt_d_param.head<2>().norm();
     c.pointing_offset_mdeg = g > 0 ? delay / g * kRadToMdeg : kNaN;
+    registration::CrossingDelay cd{delay, c.sigma_s, c.dt_d_param};
+    const int group = limb_point_group(ctx, geom, los, c, &group_points_A);
+    if (group >= 0) {
+      cd.group = group;
+      cd.shared_s = (c.kind == "off" ? -1.0 : 1.0) * ctx.settings.limb.limb_position_sigma_rad * g;
+    } else {  // no limb point: the error as this crossing's own
+      cd.sigma_s = std::hypot(cd.sigma_s, ctx.settings.limb.limb_position_sigma_rad * g);
+    }
     c.sigma_s = std::hypot(c.sigma_s, ctx.settings.limb.limb_position_sigma_rad * g);
-    delays.push_back({delay, c.sigma_s, c.dt_d_param});
+    delays.push_back(cd);
   }
   a->pointing = registration::fit_limb_pointing(delays, ctx.settings.limb.pointing);
 }

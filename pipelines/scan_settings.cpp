@@ -84,6 +84,7 @@ std::vector<std::string> LimbScanSettings::validate() const {
   require_positive(&e, "edge_tolerance_s", edge_tolerance_s);
   require_positive(&e, "boresight_step_rad", boresight_step_rad);
   require_at_least(&e, "limb_position_sigma_rad", limb_position_sigma_rad, 0.0);
+  require_positive(&e, "limb_point_group_m", limb_point_group_m);
   require_positive(&e, "size_step", size_step);
   require_positive(&e, "agc_quiet_s", agc_quiet_s);
   require_at_least<std::size_t>(&e, "min_pixel_returns", min_pixel_returns, 1);

@@ -128,9 +128,13 @@ struct LimbScanSettings {
   double boresight_step_rad = 1e-4;
   /// The limb's position in the model is uncertain beyond the counts' noise: the DTM's facets
   /// cut the limb short by their sag (a 20 m facet on a 250 m body: 0.2 m, 0.2 mrad at 900 m)
-  /// and the terrain at the limb is not the model's. Added per crossing, in quadrature, as this
-  /// angle over the rate at which the boresight moves the crossing (|d t / d boresight|).
+  /// and the terrain at the limb is not the model's. An error of this angle per limb point,
+  /// shared by the crossings whose limb points (the centre line of sight's last or first hit)
+  /// lie within limb_point_group_m of each other (off and back across one limb): an inward
+  /// shift makes the off crossing early and the on crossing late by the angle over the rate at
+  /// which the boresight moves the crossing (|d t / d boresight|).
   double limb_position_sigma_rad = 0.2e-3;
+  double limb_point_group_m = 20.0;
   double size_step = 1e-4;
   double agc_quiet_s = 5.0;
   std::size_t min_pixel_returns = 100;  ///< returns on the body; fewer: failed

@@ -112,14 +112,23 @@ LimbPointingFit fit_limb_pointing(const std::vector<CrossingDelay>& crossings,
     return fit;
   }
   const Eigen::Index n = static_cast<Eigen::Index>(rows.size());
-  Eigen::MatrixXd A(n, np);
-  Eigen::VectorXd b(n);
+  Eigen::MatrixXd A_raw(n, np), C = Eigen::MatrixXd::Zero(n, n);
+  Eigen::VectorXd d_raw(n);
   for (Eigen::Index k = 0; k < n; ++k) {
     const CrossingDelay& c = *rows[static_cast<std::size_t>(k)];
-    A(k, 0) = 1.0 / c.sigma_s;
-    for (int j = 1; j < np; ++j) A(k, j) = c.dt_d_param(j - 1) / c.sigma_s;
-    b(k) = c.delay_s / c.sigma_s;
+    A_raw(k, 0) = 1.0;
+    for (int j = 1; j < np; ++j) A_raw(k, j) = c.dt_d_param(j - 1);
+    d_raw(k) = c.delay_s;
+    C(k, k) = c.sigma_s * c.sigma_s;
+    for (Eigen::Index l = 0; l < n; ++l) {
+      const CrossingDelay& o = *rows[static_cast<std::size_t>(l)];
+      if (c.group >= 0 && o.group == c.group) C(k, l) += c.shared_s * o.shared_s;
+    }
   }
+  // Whitened by the Cholesky factor of the delays' covariance (diagonal without groups).
+  const Eigen::LLT<Eigen::MatrixXd> llt(C);
+  Eigen::MatrixXd A = llt.matrixL().solve(A_raw);
+  const Eigen::VectorXd b = llt.matrixL().solve(d_raw);
   // Column equilibration: the parameters have different units (s, rad, unit scale), so the
   // singular values are compared on columns of unit norm.
   Eigen::VectorXd scale(np);
@@ -161,11 +170,9 @@ LimbPointingFit fit_limb_pointing(const std::vector<CrossingDelay>& crossings,
   const int dof = static_cast<int>(n) - rank;
   fit.reduced_chi2 = dof > 0 ? resid.squaredNorm() / dof : kNaN;
   if (dof > 0 && fit.reduced_chi2 > 1.0) cov_scaled *= fit.reduced_chi2;
-  fit.residual_s.resize(rows.size());
-  for (Eigen::Index k = 0; k < n; ++k) {
-    fit.residual_s[static_cast<std::size_t>(k)] =
-        resid(k) * rows[static_cast<std::size_t>(k)]->sigma_s;
-  }
+  const Eigen::VectorXd theta = theta_scaled.cwiseProduct(scale);
+  const Eigen::VectorXd resid_raw = d_raw - A_raw * theta;
+  fit.residual_s.assign(resid_raw.data(), resid_raw.data() + resid_raw.size());
   auto value = [&](int j) { return weak[j] ? kNaN : theta_scaled(j) * scale(j); };
   auto sigma = [&](int j) { return weak[j] ? kNaN : std::sqrt(cov_scaled(j, j)) * scale(j); };
   fit.timing_offset_s = value(0);

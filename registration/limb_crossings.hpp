@@ -49,8 +49,13 @@ EdgeStep edge_delay_step(const EdgeFrames& frames);
 /// the boresight angles (dx, dy, rad) and the body's apparent size (relative scale).
 struct CrossingDelay {
   double delay_s = 0.0;
-  double sigma_s = 0.0;
+  double sigma_s = 0.0;                                  ///< this crossing's own error (the counts)
   Eigen::Vector3d dt_d_param = Eigen::Vector3d::Zero();  ///< s/rad, s/rad, s per unit scale
+  /// An error shared by the crossings of one group (the off and on crossings of one limb point
+  /// see the same apparent limb): 1 sigma of it in this crossing's delay (s, signed), the
+  /// covariance of two crossings of one group being shared_s_k shared_s_l. group < 0: none.
+  int group = -1;
+  double shared_s = 0.0;
 };
 
 /// Settings of the pointing fit. Defaults documented in docs/registration.md.
