@@ -559,15 +559,16 @@ void analyse_crossings(const RunContext& ctx, const lidar::InstrumentConfig& ins
     const double delay = c.t_observed_tdb_s - c.t_predicted_tdb_s;
     const double g = c.dt_d_param.head<2>().norm();
     c.pointing_offset_mdeg = g > 0 ? delay / g * kRadToMdeg : kNaN;
+    // The limb's error: its own part at each crossing (the edge seen from another side) and a
+    // part shared by the crossings of one limb point.
+    const double limb_s = ctx.settings.limb.limb_position_sigma_rad * g;
+    c.sigma_s = std::hypot(c.sigma_s, limb_s);
     registration::CrossingDelay cd{delay, c.sigma_s, c.dt_d_param};
     const int group = limb_point_group(ctx, geom, los, c, &group_points_A);
     if (group >= 0) {
       cd.group = group;
-      cd.shared_s = (c.kind == "off" ? -1.0 : 1.0) * ctx.settings.limb.limb_position_sigma_rad * g;
-    } else {  // no limb point: the error as this crossing's own
-      cd.sigma_s = std::hypot(cd.sigma_s, ctx.settings.limb.limb_position_sigma_rad * g);
+      cd.shared_s = (c.kind == "off" ? -1.0 : 1.0) * limb_s;
     }
-    c.sigma_s = std::hypot(c.sigma_s, ctx.settings.limb.limb_position_sigma_rad * g);
     delays.push_back(cd);
   }
   a->pointing = registration::fit_limb_pointing(delays, ctx.settings.limb.pointing);
