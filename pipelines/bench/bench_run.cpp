@@ -10,7 +10,8 @@
 // Other settings: XCAL_BENCH_SEED (1), XCAL_BENCH_THREADS (xcal's default: all cores),
 // XCAL_BENCH_NO_FIGURES=1 (pass --no-figures), XCAL_BENCH_SIM_TIMEOUT_S (3600),
 // XCAL_BENCH_RUN_TIMEOUT_S (1800), XCAL_BENCH_SKIP_ORBITAL_B=1 (quick only),
-// XCAL_BENCH_SKIP_LIMB_CROSSING=1 (no limb-crossing run).
+// XCAL_BENCH_SKIP_LIMB_CROSSING=1 (no limb-crossing run). quick is also run with --threads 1
+// and 2 (threads_1_s, threads_2_s: the thread scaling).
 // A simulation or run that fails or times out is said so; no number is made up for it.
 // Last line: `bench run: orbital_b_s=S peak_gb=G quick_s=Q ...`.
 // Results and their history: docs/performance.md.
@@ -230,24 +231,28 @@ struct RunResult {
 std::map<std::string, RunResult> g_results;
 std::map<std::string, Campaign> g_campaigns;
 
-RunResult run_xcal(const Campaign& c) {
+// `threads`: xcal's --threads for this run (empty: XCAL_BENCH_THREADS, else xcal's default).
+RunResult run_xcal(const Campaign& c, const std::string& threads = "") {
   RunResult r;
   r.attempted = true;
   if (!c.ok) {
     r.message = c.message;
     return r;
   }
-  const fs::path out = cache_dir() / "runs" / c.preset;
+  const std::string name = c.preset + (threads.empty() ? "" : "-threads-" + threads);
+  const fs::path out = cache_dir() / "runs" / name;
   std::error_code ec;
   fs::remove_all(out, ec);
   fs::create_directories(out.parent_path(), ec);
   std::vector<std::string> argv{xcal_exe(), "run", c.toml.string(), "--out", out.string()};
-  if (const char* t = std::getenv("XCAL_BENCH_THREADS"); t && *t) {
+  const char* env_threads = std::getenv("XCAL_BENCH_THREADS");
+  const std::string t = !threads.empty() ? threads : (env_threads ? env_threads : "");
+  if (!t.empty()) {
     argv.push_back("--threads");
     argv.push_back(t);
   }
   if (env_flag("XCAL_BENCH_NO_FIGURES")) argv.push_back("--no-figures");
-  r.child = run_child(argv, (cache_dir() / "runs" / (c.preset + ".log")).string(),
+  r.child = run_child(argv, (cache_dir() / "runs" / (name + ".log")).string(),
                       env_double("XCAL_BENCH_RUN_TIMEOUT_S", 1800));
   if (!r.child.ok()) {
     r.message = "xcal run on " + c.preset + ": " + r.child.what() + " (log " + r.child.log_path +
@@ -280,6 +285,20 @@ RunResult run_xcal(const Campaign& c) {
   }
   r.ok = true;
   return r;
+}
+
+// The run of `preset` stored as g_results[key]; `threads` as run_xcal's.
+void BM_XcalRunThreads(benchmark::State& state, std::string preset, std::string threads,
+                       std::string key) {
+  for (auto _ : state) {
+    RunResult r = run_xcal(g_campaigns[preset], threads);
+    g_results[key] = r;
+    if (!r.ok) {
+      state.SkipWithError(r.message.c_str());
+      break;
+    }
+    state.SetIterationTime(r.child.wall_s);
+  }
 }
 
 void BM_XcalRun(benchmark::State& state, std::string preset) {
@@ -346,6 +365,14 @@ int main(int argc, char** argv) {
         ->UseManualTime()
         ->Unit(benchmark::kSecond);
   }
+  // Thread scaling on quick (its results are bitwise the same at any thread count: tested).
+  for (const std::string t : {"1", "2"}) {
+    benchmark::RegisterBenchmark(("xcal_run/quick/threads:" + t).c_str(), BM_XcalRunThreads,
+                                 std::string("quick"), t, "quick-threads-" + t)
+        ->Iterations(1)
+        ->UseManualTime()
+        ->Unit(benchmark::kSecond);
+  }
   if (want_limb) {
     benchmark::RegisterBenchmark("xcal_run/limb-crossing", BM_XcalRun, std::string("limb-crossing"))
         ->Iterations(1)
@@ -392,10 +419,12 @@ int main(int argc, char** argv) {
   // The limb-crossing checkout's bar: 60 s (docs/performance.md, "Limb-crossing runs").
   std::printf(
       "bench run: orbital_b_s=%s peak_gb=%s quick_s=%s quick_peak_gb=%s "
-      "limb_crossing_s=%s limb_crossing_peak_gb=%s load_avg_1min=%.1f%s\n",
+      "limb_crossing_s=%s limb_crossing_peak_gb=%s threads_1_s=%s threads_2_s=%s "
+      "load_avg_1min=%.1f%s\n",
       number("orbital-b", true).c_str(), number("orbital-b", false).c_str(),
       number("quick", true).c_str(), number("quick", false).c_str(),
       number("limb-crossing", true).c_str(), number("limb-crossing", false).c_str(),
+      number("quick-threads-1", true).c_str(), number("quick-threads-2", true).c_str(),
       load_avg_1min(), note.c_str());
   const bool all_ok = g_results.count("quick") && g_results["quick"].ok &&
                       (!want_orbital || (ob != g_results.end() && ob->second.ok));
