@@ -38,6 +38,10 @@ EtSpan ephemeris_span(const Campaign& c, const World& w) {
 
 }  // namespace
 
+Eigen::Matrix3d R_N_from_A(const World& world, double t_tdb_s) {
+  return T_B_from_N(world.body.rotation, t_tdb_s).transpose() * world.body.T_A_from_B.transpose();
+}
+
 World load_world(const Campaign& campaign) {
   World world;
   const BodyConfig& body = campaign.body;

@@ -40,6 +40,10 @@ struct World {
 /// rotation model, shape-frame offset, centre-of-figure offset and scale.
 World load_world(const Campaign& campaign);
 
+/// The rotation shape frame A -> N at an epoch (B from the body's rotation model, A from B by
+/// the shape-frame offset): for normals and directions, never positions.
+Eigen::Matrix3d R_N_from_A(const World& world, double t_tdb_s);
+
 /// One LIDAR's fixed geometry and a-priori (or estimated) corrections.
 struct InstrumentGeometry {
   Eigen::Matrix3d R_S_from_L = Eigen::Matrix3d::Identity();  ///< mounting L -> S

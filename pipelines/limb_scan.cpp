@@ -62,11 +62,6 @@ LimbParts decode_parts(const RunContext& ctx, const lidar::ScanConfig& scan) {
   return in;
 }
 
-// Rotation A -> N at an epoch (for normals and incidence: angles, not positions).
-Eigen::Matrix3d R_N_from_A(const lidar::World& world, double t) {
-  return lidar::T_B_from_N(world.body.rotation, t).transpose() * world.body.T_A_from_B.transpose();
-}
-
 // The line of sight (L) of every pixel of a window at origin (u0, v0).
 std::vector<Eigen::Vector3d> window_los_L(const lidar::FlashFrames& frames, std::size_t frame,
                                           const lidar::InstrumentConfig& inst) {
@@ -190,7 +185,7 @@ PartSamples trace_part(const RunContext& ctx, const lidar::InstrumentConfig& ins
           s.sample[i] = Sample::kHit;
           ++s.n_predicted[f];
           if (!R_A_from_L) {
-            R_A_from_L = R_N_from_A(world, tf).transpose() *
+            R_A_from_L = lidar::R_N_from_A(world, tf).transpose() *
                          world.spacecraft.attitude.R_N_from_S(tf) * geom.R_S_from_L;
           }
           const double c = std::abs(m.normal_A.dot(*R_A_from_L * los[k]));

@@ -37,10 +37,6 @@ TrajectoryCorrection line_of(const TrajectoryAnchor& a, double t) {
   return {a.c0_m + a.c1_m_s * (t - a.t_mid_s), a.c1_m_s};
 }
 
-// Rotation A -> N at an epoch (for normals; angles, not positions).
-Eigen::Matrix3d R_N_from_A(const lidar::World& world, double t) {
-  return lidar::T_B_from_N(world.body.rotation, t).transpose() * world.body.T_A_from_B.transpose();
-}
 
 }  // namespace
 
@@ -147,7 +143,7 @@ GroupedLsqProblem trajectory_step_problem(const lidar::World& world,
                         const lidar::RangeResult& m = shots.model[k];
                         if (m.status != ShotStatus::kValid) continue;
                         const double t = shots.t_tdb_s[k];
-                        const Eigen::Vector3d n_N = R_N_from_A(world, t) * m.normal_A;
+                        const Eigen::Vector3d n_N = lidar::R_N_from_A(world, t) * m.normal_A;
                         const Eigen::Vector3d u_N = world.spacecraft.attitude.R_N_from_S(t) *
                                                     instrument.R_S_from_L * shots.los_L[k];
                         const double nu = n_N.dot(u_N);
