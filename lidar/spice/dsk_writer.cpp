@@ -161,18 +161,17 @@ std::vector<std::string> DskWriteOptions::validate() const {
   return e;
 }
 
-DskSpatialIndex make_dsk_index(const std::vector<Eigen::Vector3d>& vertices_km,
-                               const std::vector<std::array<std::uint32_t, 3>>& plates,
-                               const DskIndexOptions& options) {
-  throw_if_invalid("DskIndexOptions", options.validate());
-  if (plates.empty()) throw std::invalid_argument("DSK spatial index: no plates");
+namespace {
+
+// The vertices' bounding box (ext: x min, x max, y min, ...) and the plates' mean extent. The
+// mean is summed plate by plate in file order, as the toolkit does, so that the voxel size (and
+// with it the grid) comes out the same to the last bit.
+double bound_plates(const std::vector<Eigen::Vector3d>& vertices_km,
+                    const std::vector<std::array<std::uint32_t, 3>>& plates,
+                    std::array<double, 6>* ext) {
   const std::size_t nv = vertices_km.size();
   const double inf = std::numeric_limits<double>::infinity();
-  DskSpatialIndex index;
-  std::array<double, 6>& ext = index.vertex_bounds_km;
-  ext = {inf, -inf, inf, -inf, inf, -inf};
-  // The mean plate extent is summed plate by plate in file order, as the toolkit does, so that
-  // the voxel size (and with it the grid) comes out the same to the last bit.
+  *ext = {inf, -inf, inf, -inf, inf, -inf};
   double extent_sum = 0.0;
   for (std::size_t p = 0; p < plates.size(); ++p) {
     const auto& pl = plates[p];
@@ -184,19 +183,24 @@ DskSpatialIndex make_dsk_index(const std::vector<Eigen::Vector3d>& vertices_km,
     for (int k = 0; k < 3; ++k) {
       const double a = vertices_km[pl[0]][k], b = vertices_km[pl[1]][k], c = vertices_km[pl[2]][k];
       const double lo = std::min({a, b, c}), hi = std::max({a, b, c});
-      ext[2 * k] = std::min(ext[2 * k], lo);
-      ext[2 * k + 1] = std::max(ext[2 * k + 1], hi);
+      (*ext)[2 * k] = std::min((*ext)[2 * k], lo);
+      (*ext)[2 * k + 1] = std::max((*ext)[2 * k + 1], hi);
       box[k] = std::abs(hi - lo);
     }
     extent_sum = extent_sum + box[0] + box[1] + box[2];
   }
-  const double mean_extent = extent_sum / static_cast<double>(3 * plates.size());
+  return extent_sum / static_cast<double>(3 * plates.size());
+}
+
+// The toolkit's grid: voxels of fine_scale x the mean plate extent, grown by 1.25 while there
+// are too many voxels, the coarse scale raised while there are too many coarse voxels.
+Grid fit_grid(const std::array<double, 6>& ext, double mean_extent, const DskIndexOptions& options,
+              int* coarse) {
   double fine = options.fine_scale;
-  int coarse = options.coarse_scale;
-  Grid g;
+  *coarse = options.coarse_scale;
   for (int attempt = 0;; ++attempt) {
-    g = grid_for(ext, fine * mean_extent, coarse);
-    const std::int64_t c3 = static_cast<std::int64_t>(coarse) * coarse * coarse;
+    const Grid g = grid_for(ext, fine * mean_extent, *coarse);
+    const std::int64_t c3 = static_cast<std::int64_t>(*coarse) * *coarse * *coarse;
     if (!(g.voxel_km > 0.0) || attempt > 1000) {
       throw std::invalid_argument(
           "DSK spatial index: no voxel grid fits the toolkit's limits (degenerate plates?)");
@@ -204,22 +208,36 @@ DskSpatialIndex make_dsk_index(const std::vector<Eigen::Vector3d>& vertices_km,
     if (g.voxels() > kDskMaxVoxels) {
       fine *= 1.25;
     } else if (g.voxels() / c3 > kDskMaxCoarseVoxels) {
-      ++coarse;
+      ++*coarse;
     } else {
-      break;
+      return g;
     }
   }
-  index.voxel_size_km = g.voxel_km;
-  index.voxel_origin_km = g.origin_km;
-  for (int k = 0; k < 3; ++k) index.grid_extent[k] = static_cast<std::int32_t>(g.n[k]);
-  index.coarse_scale = coarse;
+}
 
-  const double tol = g.voxel_km * kVoxelTolerance;
-  const std::int64_t cn[3] = {g.n[0] / coarse, g.n[1] / coarse, g.n[2] / coarse};
-  const std::int64_t block = static_cast<std::int64_t>(coarse) * coarse * coarse;
-  index.coarse_pointers.assign(cn[0] * cn[1] * cn[2], 0);
-  // Voxel index range of plate p's grown box, clamped to the grown vertex box and the grid.
-  auto voxel_range = [&](std::size_t p, std::int64_t lo[3], std::int64_t hi[3]) {
+// The voxels each plate's box (grown by the toolkit's tolerance, clamped to the grown vertex box
+// and the grid) touches, as (coarse voxel, offset inside it), x fastest.
+struct PlateVoxels {
+  const std::vector<Eigen::Vector3d>& vertices_km;
+  const std::vector<std::array<std::uint32_t, 3>>& plates;
+  const std::array<double, 6>& ext;
+  const Grid& g;
+  int coarse;
+  double tol;
+  std::int64_t cn[3];
+
+  PlateVoxels(const std::vector<Eigen::Vector3d>& v,
+              const std::vector<std::array<std::uint32_t, 3>>& p, const std::array<double, 6>& e,
+              const Grid& grid, int c)
+      : vertices_km(v),
+        plates(p),
+        ext(e),
+        g(grid),
+        coarse(c),
+        tol(grid.voxel_km * kVoxelTolerance),
+        cn{grid.n[0] / c, grid.n[1] / c, grid.n[2] / c} {}
+
+  void range(std::size_t p, std::int64_t lo[3], std::int64_t hi[3]) const {
     for (int k = 0; k < 3; ++k) {
       const double a = vertices_km[plates[p][0]][k], b = vertices_km[plates[p][1]][k],
                    c = vertices_km[plates[p][2]][k];
@@ -233,14 +251,12 @@ DskSpatialIndex make_dsk_index(const std::vector<Eigen::Vector3d>& vertices_km,
       lo[k] = cell(bmin);
       hi[k] = cell(bmax);
     }
-  };
-  // Pass 1: allocate each coarse voxel's block of voxel pointers when a plate first touches it
-  // (plate order, voxels x fastest, as the toolkit does) and count the plates of every voxel.
-  std::vector<std::int32_t>& cgr = index.coarse_pointers;
-  std::vector<std::int32_t> counts;
-  auto for_each_voxel = [&](std::size_t p, auto&& visit) {
+  }
+
+  template <typename Visit>
+  void for_each(std::size_t p, Visit&& visit) const {
     std::int64_t lo[3], hi[3];
-    voxel_range(p, lo, hi);
+    range(p, lo, hi);
     for (std::int64_t iz = lo[2]; iz <= hi[2]; ++iz) {
       for (std::int64_t iy = lo[1]; iy <= hi[1]; ++iy) {
         for (std::int64_t ix = lo[0]; ix <= hi[0]; ++ix) {
@@ -250,18 +266,36 @@ DskSpatialIndex make_dsk_index(const std::vector<Eigen::Vector3d>& vertices_km,
         }
       }
     }
-  };
-  std::int64_t list_size = 0;
-  for (std::size_t p = 0; p < plates.size(); ++p) {
-    for_each_voxel(p, [&](std::int64_t cid, std::int64_t offset) {
+  }
+};
+
+// Pass 1: each coarse voxel's block of voxel pointers, allocated when a plate first touches it
+// (plate order, as the toolkit does), and the plates of every voxel counted. Returns the counts;
+// *list_size the voxel-plate pairs.
+std::vector<std::int32_t> count_voxel_plates(const PlateVoxels& walk, DskSpatialIndex* index,
+                                             std::int64_t* list_size) {
+  const std::int64_t block = static_cast<std::int64_t>(walk.coarse) * walk.coarse * walk.coarse;
+  std::vector<std::int32_t>& cgr = index->coarse_pointers;
+  cgr.assign(walk.cn[0] * walk.cn[1] * walk.cn[2], 0);
+  std::vector<std::int32_t> counts;
+  *list_size = 0;
+  for (std::size_t p = 0; p < walk.plates.size(); ++p) {
+    walk.for_each(p, [&](std::int64_t cid, std::int64_t offset) {
       if (cgr[cid] == 0) {
         cgr[cid] = static_cast<std::int32_t>(counts.size() + 1);
         counts.resize(counts.size() + block, 0);
       }
       ++counts[cgr[cid] - 1 + offset];
-      ++list_size;
+      ++*list_size;
     });
   }
+  return counts;
+}
+
+// Pass 2: each voxel's list, its count then its plates in decreasing order (the toolkit's
+// linked-list order); `counts` becomes each list's fill cursor.
+void fill_voxel_lists(const PlateVoxels& walk, std::vector<std::int32_t> counts,
+                      std::int64_t list_size, DskSpatialIndex* index) {
   std::int64_t nonempty = 0;
   for (const std::int32_t c : counts) nonempty += c > 0;
   if (list_size + nonempty > std::numeric_limits<std::int32_t>::max()) {
@@ -269,24 +303,44 @@ DskSpatialIndex make_dsk_index(const std::vector<Eigen::Vector3d>& vertices_km,
                                 std::to_string(list_size + nonempty) +
                                 " entries overflows 32-bit addresses; split the model");
   }
-  // Each voxel's list: its count, then its plates in decreasing order (the toolkit's
-  // linked-list order); `counts` becomes each list's fill cursor.
-  index.voxel_pointers.assign(counts.size(), -1);
-  index.voxel_plates.assign(list_size + nonempty, 0);
+  index->voxel_pointers.assign(counts.size(), -1);
+  index->voxel_plates.assign(list_size + nonempty, 0);
   std::int32_t at = 0;
   for (std::size_t k = 0; k < counts.size(); ++k) {
     if (counts[k] == 0) continue;
-    index.voxel_pointers[k] = at + 1;
-    index.voxel_plates[at] = counts[k];
+    index->voxel_pointers[k] = at + 1;
+    index->voxel_plates[at] = counts[k];
     const std::int32_t n = counts[k];
     counts[k] = at + 1;
     at += 1 + n;
   }
-  for (std::size_t p = plates.size(); p-- > 0;) {
-    for_each_voxel(p, [&](std::int64_t cid, std::int64_t offset) {
-      index.voxel_plates[counts[cgr[cid] - 1 + offset]++] = static_cast<std::int32_t>(p + 1);
+  const std::vector<std::int32_t>& cgr = index->coarse_pointers;
+  for (std::size_t p = walk.plates.size(); p-- > 0;) {
+    walk.for_each(p, [&](std::int64_t cid, std::int64_t offset) {
+      index->voxel_plates[counts[cgr[cid] - 1 + offset]++] = static_cast<std::int32_t>(p + 1);
     });
   }
+}
+
+}  // namespace
+
+DskSpatialIndex make_dsk_index(const std::vector<Eigen::Vector3d>& vertices_km,
+                               const std::vector<std::array<std::uint32_t, 3>>& plates,
+                               const DskIndexOptions& options) {
+  throw_if_invalid("DskIndexOptions", options.validate());
+  if (plates.empty()) throw std::invalid_argument("DSK spatial index: no plates");
+  DskSpatialIndex index;
+  const double mean_extent = bound_plates(vertices_km, plates, &index.vertex_bounds_km);
+  int coarse = 0;
+  const Grid g = fit_grid(index.vertex_bounds_km, mean_extent, options, &coarse);
+  index.voxel_size_km = g.voxel_km;
+  index.voxel_origin_km = g.origin_km;
+  for (int k = 0; k < 3; ++k) index.grid_extent[k] = static_cast<std::int32_t>(g.n[k]);
+  index.coarse_scale = coarse;
+  const PlateVoxels walk(vertices_km, plates, index.vertex_bounds_km, g, coarse);
+  std::int64_t list_size = 0;
+  std::vector<std::int32_t> counts = count_voxel_plates(walk, &index, &list_size);
+  fill_voxel_lists(walk, std::move(counts), list_size, &index);
   return index;
 }
 
