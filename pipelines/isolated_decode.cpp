@@ -63,6 +63,8 @@ constexpr std::uint32_t kMaxStringBytes = 1u << 16;
 // child's heap is its own; nothing it decodes depends on it.
 constexpr const char* kChildMallocTunables =
     "glibc.malloc.hugetlb=1:glibc.malloc.mmap_max=0:glibc.malloc.top_pad=67108864";
+// The child's descriptor for its "output complete" byte (flash_decoder_main's --done-fd).
+constexpr int kChildDoneFd = 3;
 // The waitpid polling step on kernels without pidfds (before 5.3).
 constexpr auto kPollStep = std::chrono::milliseconds(1);
 
@@ -429,6 +431,33 @@ void kill_and_reap(pid_t pid, int* status) {
   }
 }
 
+// Closes `fd` on a thread of its own: the memory file's last close frees its pages (11 000 of
+// 4 KiB for a 7200-frame file), work that need not delay the scan (docs/performance.md,
+// "Isolated flash decoding").
+void close_in_background(int fd) {
+  std::thread([fd] { ::close(fd); }).detach();
+}
+
+// Waits until the child has written its "output complete" byte on `done_fd` or closed it (it
+// ended, whichever way) or `deadline` has passed; false on timeout.
+bool wait_output(int done_fd, Clock::time_point deadline) {
+  while (true) {
+    const auto left = deadline - Clock::now();
+    if (left <= Clock::duration::zero()) return false;
+    pollfd p{done_fd, POLLIN, 0};
+    const int r =
+        ::poll(&p, 1, static_cast<int>(std::chrono::ceil<std::chrono::milliseconds>(left).count()));
+    if (r < 0 && errno == EINTR) continue;
+    if (r == 0) continue;  // the deadline is checked above
+    // Readable or hung up (or a poll error): what the output holds, and the child's end, say
+    // the rest.
+    char byte = 0;
+    while (::read(done_fd, &byte, 1) < 0 && errno == EINTR) {
+    }
+    return true;
+  }
+}
+
 }  // namespace
 
 std::string printable_text(const std::string& text) {
@@ -590,8 +619,54 @@ void read_decoded_flash(int fd, bool expect_telemetry, FlashDecodeResult* result
   }
 }
 
+namespace {
+
+// Tells the parent that the output is complete (one byte on `done_fd`, when it gave one), so
+// that it may seal and read the output while this process frees its memory and ends. A child
+// that never gets here (a crash, a hang) leaves the parent to its end or its deadline.
+void signal_done(int done_fd) {
+  if (done_fd < 0) return;
+  const char done = 1;
+  while (::write(done_fd, &done, 1) < 0 && errno == EINTR) {
+  }
+  ::close(done_fd);
+}
+
+// The child's work after its limits: decode and write the framing (or the error record) to
+// `out`, then signal_done; returns the decoder's exit status.
+int decode_to(int out, int done_fd, const std::vector<std::string>& paths,
+              DecoderHook before_decode) {
+  try {
+    if (before_decode) before_decode(out, paths);
+    // Decoded into this process's own memory (huge pages: lidar::advise_huge_pages and the
+    // allocator settings above), then written to the output by the kernel: on this project's VM
+    // a page fault costs more than the copy, and the memory file's pages mapped here would
+    // come 4 KiB at a time (docs/performance.md, "Isolated flash decoding").
+    const lidar::FlashFrames frames = lidar::read_flash_frames(paths[0]);
+    std::vector<lidar::TelemetryRow> rows;
+    if (paths.size() == 2) rows = lidar::read_telemetry_csv(paths[1]);
+    const bool written = write_decoded_flash(out, frames, paths.size() == 2 ? &rows : nullptr);
+    signal_done(done_fd);
+    return written ? kDecoderExitOk : kDecoderExitInternal;
+  } catch (const lidar::InputError& e) {
+    // The parent rebuilds the same InputError from its parts.
+    write_error(out, kKindInputError, e.path(), e.where(), message_of(e));
+    signal_done(done_fd);
+    return kDecoderExitInputError;
+  } catch (const std::bad_alloc&) {
+    return kDecoderExitOutOfMemory;
+  } catch (const std::exception& e) {
+    write_error(out, kKindInternal, "", "", e.what());
+    signal_done(done_fd);
+    return kDecoderExitInternal;
+  }
+}
+
+}  // namespace
+
 int flash_decoder_main(int argc, char** argv, DecoderHook before_decode) {
   std::size_t memory_limit_bytes = 0;
+  int done_fd = -1;
   std::vector<std::string> paths;
   bool usage_error = false;
   for (int i = 2; i < argc; ++i) {
@@ -600,14 +675,19 @@ int flash_decoder_main(int argc, char** argv, DecoderHook before_decode) {
       char* end = nullptr;
       memory_limit_bytes = std::strtoull(argv[++i], &end, 10);
       usage_error |= end == nullptr || *end != '\0';
+    } else if (a == "--done-fd" && i + 1 < argc) {
+      char* end = nullptr;
+      done_fd = static_cast<int>(std::strtol(argv[++i], &end, 10));
+      usage_error |= end == nullptr || *end != '\0' || done_fd < 3;
     } else {
       paths.push_back(a);
     }
   }
   if (usage_error || paths.empty() || paths.size() > 2) {
-    std::fprintf(stderr,
-                 "usage: xcal decode-flash [--memory-limit-bytes N] FRAMES [TELEMETRY] "
-                 "(spawned by xcal run; writes the decoder framing to stdout)\n");
+    std::fprintf(
+        stderr,
+        "usage: xcal decode-flash [--memory-limit-bytes N] [--done-fd FD] FRAMES [TELEMETRY] "
+        "(spawned by xcal run; writes the decoder framing to stdout)\n");
     return kDecoderExitUsage;
   }
   // Die with the parent (a killed `xcal run` leaves no decoder behind); no core files of
@@ -627,28 +707,8 @@ int flash_decoder_main(int argc, char** argv, DecoderHook before_decode) {
   // The framing goes to the stdout we were given; anything a library prints goes to stderr.
   const int out = ::fcntl(1, F_DUPFD_CLOEXEC, 3);
   if (out < 0 || ::dup2(2, 1) < 0) return kDecoderExitInternal;
-  try {
-    if (before_decode) before_decode(out, paths);
-    // Decoded into this process's own memory (huge pages: lidar::advise_huge_pages and the
-    // allocator settings above), then written to the output by the kernel: on this project's VM
-    // a page fault costs more than the copy, and the memory file's pages mapped here would
-    // come 4 KiB at a time (docs/performance.md, "Isolated flash decoding").
-    const lidar::FlashFrames frames = lidar::read_flash_frames(paths[0]);
-    if (paths.size() == 2) {
-      const std::vector<lidar::TelemetryRow> rows = lidar::read_telemetry_csv(paths[1]);
-      return write_decoded_flash(out, frames, &rows) ? kDecoderExitOk : kDecoderExitInternal;
-    }
-    return write_decoded_flash(out, frames, nullptr) ? kDecoderExitOk : kDecoderExitInternal;
-  } catch (const lidar::InputError& e) {
-    // The parent rebuilds the same InputError from its parts.
-    write_error(out, kKindInputError, e.path(), e.where(), message_of(e));
-    return kDecoderExitInputError;
-  } catch (const std::bad_alloc&) {
-    return kDecoderExitOutOfMemory;
-  } catch (const std::exception& e) {
-    write_error(out, kKindInternal, "", "", e.what());
-    return kDecoderExitInternal;
-  }
+  if (done_fd >= 0) ::fcntl(done_fd, F_SETFD, FD_CLOEXEC);
+  return decode_to(out, done_fd, paths, before_decode);
 }
 
 namespace {
@@ -656,7 +716,7 @@ namespace {
 std::vector<std::string> decoder_arguments(const std::string& exe, const std::string& frames_path,
                                            const std::optional<std::string>& telemetry_path,
                                            const IsolationOptions& options) {
-  std::vector<std::string> args = {exe, "decode-flash"};
+  std::vector<std::string> args = {exe, "decode-flash", "--done-fd", std::to_string(kChildDoneFd)};
   if (options.memory_limit_bytes > 0) {
     args.push_back("--memory-limit-bytes");
     args.push_back(std::to_string(options.memory_limit_bytes));
@@ -687,10 +747,11 @@ std::vector<char*> child_environment(std::vector<std::string>* storage) {
   return envp;
 }
 
-// Starts the decoder with stdin /dev/null, stdout `out`, no other descriptor of ours, default
+// Starts the decoder with stdin /dev/null, stdout `out`, `done` as kChildDoneFd, no other
+// descriptor of ours, default
 // signal dispositions and an empty mask. Returns posix_spawn's error (0: started).
 int spawn_decoder(const std::string& exe, std::vector<std::string>& args, std::vector<char*>& envp,
-                  int out, pid_t* pid) {
+                  int out, int done, pid_t* pid) {
   std::vector<char*> argv;
   for (auto& a : args) argv.push_back(a.data());
   argv.push_back(nullptr);
@@ -699,9 +760,10 @@ int spawn_decoder(const std::string& exe, std::vector<std::string>& args, std::v
   posix_spawn_file_actions_init(&actions);
   posix_spawn_file_actions_addopen(&actions, 0, "/dev/null", O_RDONLY, 0);
   posix_spawn_file_actions_adddup2(&actions, out, 1);
+  posix_spawn_file_actions_adddup2(&actions, done, kChildDoneFd);
 #if defined(__GLIBC__) && (__GLIBC__ > 2 || (__GLIBC__ == 2 && __GLIBC_MINOR__ >= 34))
   // Nothing else of ours (files other threads opened without O_CLOEXEC) reaches the child.
-  posix_spawn_file_actions_addclosefrom_np(&actions, 3);
+  posix_spawn_file_actions_addclosefrom_np(&actions, kChildDoneFd + 1);
 #endif
   posix_spawnattr_init(&attr);
   sigset_t none, all;
@@ -803,10 +865,20 @@ FlashDecodeResult decode_flash_isolated(const std::string& frames_path,
     return failed(DecodeStatus::kSpawnFailed,
                   std::string("cannot make the decoder's output file: ") + std::strerror(errno));
   }
+  // The child's "output complete" byte: its end is read here as soon as the output is written,
+  // before the child has freed its memory and ended.
+  int done[2] = {-1, -1};
+  if (::pipe2(done, O_CLOEXEC) != 0) {
+    ::close(out);
+    return failed(DecodeStatus::kSpawnFailed,
+                  std::string("cannot make the decoder's pipe: ") + std::strerror(errno));
+  }
   pid_t pid = -1;
   const auto t0 = Clock::now();
-  const int spawn_error = spawn_decoder(exe, args, envp, out, &pid);
+  const int spawn_error = spawn_decoder(exe, args, envp, out, done[1], &pid);
+  ::close(done[1]);
   if (spawn_error != 0) {
+    ::close(done[0]);
     ::close(out);
     return failed(DecodeStatus::kSpawnFailed,
                   "cannot start the decoder " + exe + ": " + std::strerror(spawn_error));
@@ -814,15 +886,13 @@ FlashDecodeResult decode_flash_isolated(const std::string& frames_path,
   const auto deadline = t0 + std::chrono::duration_cast<Clock::duration>(
                                  std::chrono::duration<double>(options.time_limit_s));
   int status = 0;
-  bool timed_out = false;
-  if (!wait_child(pid, true, deadline, &status)) {
-    kill_and_reap(pid, &status);
-    timed_out = true;
-  }
+  bool timed_out = !wait_output(done[0], deadline);
+  ::close(done[0]);
   bool malformed = false;
   if (!timed_out) {
-    // The child has ended (and its mappings with it); sealed, the output can no longer change
-    // while it is checked and read, whoever else holds it (a process the child left behind).
+    // The output is complete or the child has ended. Sealed, the output can no longer change
+    // while it is checked and read, whoever else holds it (the child, still ending; a process it
+    // left behind).
     if (::fcntl(out, F_ADD_SEALS, F_SEAL_SHRINK | F_SEAL_GROW | F_SEAL_WRITE) != 0) {
       result.status = DecodeStatus::kMalformed;
       result.message = std::string("cannot seal the output: ") + std::strerror(errno);
@@ -830,8 +900,11 @@ FlashDecodeResult decode_flash_isolated(const std::string& frames_path,
       read_decoded_flash(out, telemetry_path.has_value(), &result);
     }
     malformed = result.status == DecodeStatus::kMalformed;
+    // Its end, within the same deadline: a child that hangs after its output is still a hang.
+    timed_out = !wait_child(pid, true, deadline, &status);
   }
-  ::close(out);
+  if (timed_out) kill_and_reap(pid, &status);
+  close_in_background(out);
   if (const auto f = child_failure(status, timed_out, malformed, result, options, exe))
     return failed(f->status, f->what);
   return result;

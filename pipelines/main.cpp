@@ -52,7 +52,7 @@ void tune_allocator(char** argv) {
 // Test builds only (the xcal_decoder_faults executable of tests/CMakeLists.txt; the shipped
 // xcal has none of this): XCAL_DECODER_FAULT=KIND:NEEDLE makes the decoder child of a frames
 // (or telemetry) file whose path contains NEEDLE fail the way KIND says, after it set its limits
-// and before it reads the file.
+// and before it reads the file (`linger`: after its output).
 void inject_decoder_fault(int out_fd, const std::vector<std::string>& paths) {
   const char* spec = std::getenv("XCAL_DECODER_FAULT");
   if (spec == nullptr) return;
@@ -71,6 +71,12 @@ void inject_decoder_fault(int out_fd, const std::vector<std::string>& paths) {
     std::abort();
   } else if (kind == "hang") {
     for (;;) ::pause();
+  } else if (kind == "linger") {
+    // Decodes and writes its output as usual, then never ends (a hang in a library's exit
+    // handler): the parent has the output but must still kill the child at the time limit.
+    std::atexit([] {
+      for (;;) ::pause();
+    });
   } else if (kind == "alloc") {
     // Without bound, untouched (address space, which RLIMIT_AS counts, not resident memory):
     // ends in std::bad_alloc under the limit, as a runaway allocation in libhdf5 would.
@@ -199,12 +205,13 @@ int main(int argc, char** argv) {
   xcal::pipelines::SimulateOptions sim;
   sim.progress = ::isatty(2);
   auto* simulate = app.add_subcommand("simulate", "write a simulated campaign and its truth");
-  simulate->add_option("--preset", sim.preset, "quick | orbital-b | hard | limb-quick | limb-crossing")->capture_default_str();
+  simulate
+      ->add_option("--preset", sim.preset, "quick | orbital-b | hard | limb-quick | limb-crossing")
+      ->capture_default_str();
   simulate->add_option("--seed", sim.seed, "random seed")->capture_default_str();
   simulate->add_option("--out", sim.out_dir, "output folder (created)")->required();
   simulate->add_flag(
-      "--quiet", [&sim](std::int64_t) { sim.progress = false; },
-      "no progress on the terminal");
+      "--quiet", [&sim](std::int64_t) { sim.progress = false; }, "no progress on the terminal");
   simulate->add_flag("--spice", sim.spice,
                      "write the geometry as SPICE kernels (OUT/kernels) instead of tables");
 

@@ -353,6 +353,19 @@ TEST(IsolatedDecode, PrintableTextKeepsUtf8AndEscapesEverythingElse) {
   EXPECT_EQ(printable_text(std::string("a\0b", 3)), "a\\x00b");
 }
 
+// The child's command line is checked before it sets any limit (so this runs in the test
+// process): a "done" descriptor must be a number above the standard three.
+TEST(IsolatedDecode, DecoderRefusesADoneDescriptorThatIsNotItsOwn) {
+  for (const std::string fd : {"2", "1", "x3", ""}) {
+    std::vector<std::string> args = {"xcal", "decode-flash", "--done-fd", fd, "frames.h5"};
+    std::vector<char*> argv;
+    for (auto& a : args) argv.push_back(a.data());
+    EXPECT_EQ(xcal::pipelines::flash_decoder_main(static_cast<int>(argv.size()), argv.data()),
+              xcal::pipelines::kDecoderExitUsage)
+        << "--done-fd '" << fd << "'";
+  }
+}
+
 TEST(IsolatedDecode, OptionsValidateNamesEveryBrokenRule) {
   IsolationOptions o;
   EXPECT_TRUE(o.validate().empty());
@@ -418,6 +431,24 @@ TEST(IsolatedDecodeFaults, HangingChildIsKilledAtTheTimeLimit) {
   const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   EXPECT_EQ(r.status, DecodeStatus::kTimedOut);
   EXPECT_EQ(r.message, h5 + ": decoder timed out after 1.5 s");
+  EXPECT_GE(s, 1.5);
+  EXPECT_LT(s, 1.5 + 5.0) << "killed late";
+}
+
+// The parent reads the output as soon as the child says it is complete, while the child ends;
+// a child that then does not end is still a hang, its output not taken.
+TEST(IsolatedDecodeFaults, ChildThatLingersAfterItsOutputIsKilledAtTheTimeLimit) {
+  Scratch dir;
+  const std::string h5 = (dir / "gnc1_1.h5").string();
+  lidar::write_flash_frames(h5, random_frames(2, 4, 3, 3), 4);
+  IsolationOptions o = options_for(faults_exe());
+  o.time_limit_s = 1.5;
+  const auto t0 = std::chrono::steady_clock::now();
+  const FlashDecodeResult r = decode_with_fault("linger", h5, o);
+  const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  EXPECT_EQ(r.status, DecodeStatus::kTimedOut);
+  EXPECT_EQ(r.message, h5 + ": decoder timed out after 1.5 s");
+  EXPECT_TRUE(r.frames.t_emit_tdb_s.empty()) << "a timed-out child's output was kept";
   EXPECT_GE(s, 1.5);
   EXPECT_LT(s, 1.5 + 5.0) << "killed late";
 }
