@@ -11,8 +11,10 @@
 #include <sys/mman.h>
 #include <sys/prctl.h>
 #include <sys/resource.h>
+#include <sys/socket.h>
 #include <sys/stat.h>
 #include <sys/syscall.h>
+#include <sys/uio.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -47,6 +49,13 @@ constexpr std::uint32_t kFramingVersion = 2;
 constexpr std::uint32_t kKindFrames = 1;
 constexpr std::uint32_t kKindInputError = 2;
 constexpr std::uint32_t kKindInternal = 3;
+// The frames' head with the addresses of their arrays in the child's memory instead of the
+// arrays, for the parent to copy them out (process_vm_readv) while the child waits.
+constexpr std::uint32_t kKindFramesInMemory = 4;
+// The parent's word to a child that holds its arrays for it (one byte on the child's stdin):
+// not permitted here, write them in full to the memory file (the end of the socket, instead:
+// copied, end now).
+constexpr char kParentSendInFull = 'F';
 
 // Bounds the parent checks before it allocates anything: those of lidar::read_flash_frames
 // (frames, pixel samples, pixels per frame), and generous ones for what the readers do not
@@ -91,6 +100,13 @@ struct ErrorBody {
 struct Tail {
   char magic[8];
   std::uint64_t bytes_before;
+};
+// Kind 4's addresses, after the FramesBody: of the instrument's bytes, t_emit_tdb_s, range_m,
+// intensity_dn, window_origin_px, gain, doe_mode and the telemetry rows, in that order (the
+// order of kind 1's arrays), each u64 (0 for an empty array).
+constexpr int kArrays = 8;
+struct ArrayAddresses {
+  std::uint64_t address[kArrays];
 };
 static_assert(sizeof(Head) == 16 && sizeof(FramesBody) == 40 && sizeof(ErrorBody) == 16 &&
               sizeof(Tail) == 16);
@@ -184,6 +200,15 @@ std::string message_of(const lidar::InputError& e) {
 
 // ---- reading (parent) ---------------------------------------------------------------------
 
+// `count` elements, in huge pages before the first touch, as the readers do: on this project's
+// VM a page fault costs more than the copy into the page.
+template <typename T>
+void sized_for_copy(std::vector<T>* v, std::uint64_t count) {
+  v->reserve(static_cast<std::size_t>(count));
+  lidar::advise_huge_pages(v->data(), v->capacity() * sizeof(T));
+  v->resize(static_cast<std::size_t>(count));
+}
+
 // The framing's bytes, read at their layout's offsets (pread) with every length checked
 // against the file's size first.
 class Cursor {
@@ -211,11 +236,7 @@ class Cursor {
   template <typename T>
   bool get_vector(std::vector<T>* v, std::uint64_t at, std::uint64_t count, const char* what) {
     if (!has(at, count * sizeof(T), what)) return false;
-    // Huge pages before the first touch, as the readers do: on this project's VM a page fault
-    // costs more than the copy (the kernel's, from the memory file's pages).
-    v->reserve(static_cast<std::size_t>(count));
-    lidar::advise_huge_pages(v->data(), v->capacity() * sizeof(T));
-    v->resize(static_cast<std::size_t>(count));
+    sized_for_copy(v, count);
     return get(v->data(), at, v->size() * sizeof(T), what);
   }
   bool get_string(std::string* s, std::uint64_t at, std::uint32_t n, const char* what) {
@@ -257,28 +278,51 @@ class Cursor {
   std::string error_;
 };
 
-void read_frames_body(Cursor& in, bool expect_telemetry, FlashDecodeResult* result) {
-  FramesBody b{};
-  if (!in.get(&b, sizeof(Head), sizeof b, "the frames head")) return;
+// Kind 1's and 4's head, checked against the readers' bounds before anything is allocated.
+bool read_frames_head(Cursor& in, bool expect_telemetry, FramesBody* body) {
+  FramesBody& b = *body;
+  if (!in.get(&b, sizeof(Head), sizeof b, "the frames head")) return false;
   const std::uint64_t ppf = std::uint64_t{b.height} * b.width;
   if (b.height < 1 || b.width < 1 || ppf > kMaxPixelsPerFrame) {
-    in.fail("frames of " + std::to_string(b.height) + " x " + std::to_string(b.width) + " pixels");
-    return;
+    return in.fail("frames of " + std::to_string(b.height) + " x " + std::to_string(b.width) +
+                   " pixels");
   }
   if (b.n_frames > kMaxFrames || b.n_samples > kMaxPixelSamples ||
       b.n_samples != b.n_frames * ppf) {
-    in.fail(std::to_string(b.n_frames) + " frames with " + std::to_string(b.n_samples) +
-            " pixel samples of " + std::to_string(ppf) + " a frame");
-    return;
+    return in.fail(std::to_string(b.n_frames) + " frames with " + std::to_string(b.n_samples) +
+                   " pixel samples of " + std::to_string(ppf) + " a frame");
   }
   if (b.instrument_bytes > kMaxStringBytes || b.has_telemetry > 1 ||
       b.n_telemetry_rows > kMaxTelemetryRows || (b.has_telemetry == 0 && b.n_telemetry_rows) ||
       (b.has_telemetry == 1) != expect_telemetry) {
-    in.fail("instrument of " + std::to_string(b.instrument_bytes) + " bytes, telemetry flag " +
-            std::to_string(b.has_telemetry) + " with " + std::to_string(b.n_telemetry_rows) +
-            " rows (" + (expect_telemetry ? "telemetry" : "no telemetry") + " asked for)");
+    return in.fail("instrument of " + std::to_string(b.instrument_bytes) +
+                   " bytes, telemetry flag " + std::to_string(b.has_telemetry) + " with " +
+                   std::to_string(b.n_telemetry_rows) + " rows (" +
+                   (expect_telemetry ? "telemetry" : "no telemetry") + " asked for)");
+  }
+  return true;
+}
+
+// The checks of the readers' own results on what came, then kOk.
+void check_frames(Cursor& in, FlashDecodeResult* result) {
+  if (const auto errors = result->frames.validate(); !errors.empty()) {
+    in.fail("inconsistent frames: " + errors.front());
     return;
   }
+  // What lidar::read_telemetry_csv guarantees: finite, strictly increasing epochs.
+  for (std::size_t i = 0; i < result->telemetry.size(); ++i) {
+    const double t = result->telemetry[i].t_emit_tdb_s;
+    if (!std::isfinite(t) || (i > 0 && !(t > result->telemetry[i - 1].t_emit_tdb_s))) {
+      in.fail("telemetry row " + std::to_string(i) + ": epoch not finite and increasing");
+      return;
+    }
+  }
+  result->status = DecodeStatus::kOk;
+}
+
+void read_frames_body(Cursor& in, bool expect_telemetry, FlashDecodeResult* result) {
+  FramesBody b{};
+  if (!read_frames_head(in, expect_telemetry, &b)) return;
   const std::uint64_t n = b.n_frames, s = b.n_samples;
   const FramesLayout l = layout_of(b.instrument_bytes, n, s, b.n_telemetry_rows);
   lidar::FlashFrames& f = result->frames;
@@ -299,19 +343,64 @@ void read_frames_body(Cursor& in, bool expect_telemetry, FlashDecodeResult* resu
       !in.get_tail(l.tail)) {
     return;
   }
-  if (const auto errors = f.validate(); !errors.empty()) {
-    in.fail("inconsistent frames: " + errors.front());
-    return;
+  check_frames(in, result);
+}
+
+// Whether kind 4's arrays could be copied out of the child.
+enum class CopyOutcome { kDone, kNotPermitted };
+
+// Kind 4: the arrays copied straight out of the child's memory at the addresses it gave, one
+// process_vm_readv a array (each at most 1 GiB, below the call's 2 GiB cap); what came is then
+// checked as kind 1's is. kNotPermitted when the system refuses the access itself.
+CopyOutcome read_frames_in_memory(Cursor& in, pid_t pid, bool expect_telemetry,
+                                  FlashDecodeResult* result) {
+  FramesBody b{};
+  if (!read_frames_head(in, expect_telemetry, &b)) return CopyOutcome::kDone;
+  ArrayAddresses a{};
+  const std::uint64_t at = sizeof(Head) + sizeof(FramesBody);
+  if (!in.get(&a, at, sizeof a, "the array addresses") || !in.get_tail(at + sizeof a)) {
+    return CopyOutcome::kDone;
   }
-  // What lidar::read_telemetry_csv guarantees: finite, strictly increasing epochs.
-  for (std::size_t i = 0; i < result->telemetry.size(); ++i) {
-    const double t = result->telemetry[i].t_emit_tdb_s;
-    if (!std::isfinite(t) || (i > 0 && !(t > result->telemetry[i - 1].t_emit_tdb_s))) {
-      in.fail("telemetry row " + std::to_string(i) + ": epoch not finite and increasing");
-      return;
+  const std::uint64_t n = b.n_frames, s = b.n_samples;
+  lidar::FlashFrames& f = result->frames;
+  f.height = static_cast<int>(b.height);
+  f.width = static_cast<int>(b.width);
+  f.instrument.resize(b.instrument_bytes);
+  sized_for_copy(&f.t_emit_tdb_s, n);
+  sized_for_copy(&f.range_m, s);
+  sized_for_copy(&f.intensity_dn, s);
+  sized_for_copy(&f.window_origin_px, n);
+  sized_for_copy(&f.gain, n);
+  sized_for_copy(&f.doe_mode, n);
+  sized_for_copy(&result->telemetry, b.n_telemetry_rows);
+  const std::pair<void*, std::size_t> local[kArrays] = {
+      {f.instrument.data(), f.instrument.size()},
+      {f.t_emit_tdb_s.data(), 8 * n},
+      {f.range_m.data(), 4 * s},
+      {f.intensity_dn.data(), 2 * s},
+      {f.window_origin_px.data(), 8 * n},
+      {f.gain.data(), 2 * n},
+      {f.doe_mode.data(), n},
+      {result->telemetry.data(), sizeof(lidar::TelemetryRow) * result->telemetry.size()}};
+  for (int k = 0; k < kArrays; ++k) {
+    if (local[k].second == 0) continue;
+    iovec here{local[k].first, local[k].second};
+    iovec there{reinterpret_cast<void*>(static_cast<std::uintptr_t>(a.address[k])),
+                local[k].second};
+    const ssize_t r = ::process_vm_readv(pid, &here, 1, &there, 1, 0);
+    if (r < 0 && (errno == EPERM || errno == EACCES || errno == ENOSYS)) {
+      return CopyOutcome::kNotPermitted;
+    }
+    if (r != static_cast<ssize_t>(local[k].second)) {
+      in.fail(r < 0 ? std::string("cannot read the decoder's memory: ") + std::strerror(errno)
+                    : "the decoder's memory held " + std::to_string(r) + " of " +
+                          std::to_string(local[k].second) + " bytes of array " + std::to_string(k));
+      return CopyOutcome::kDone;
     }
   }
-  result->status = DecodeStatus::kOk;
+  check_frames(in, result);
+  result->from_child_memory = result->status == DecodeStatus::kOk;
+  return CopyOutcome::kDone;
 }
 
 void read_error_body(Cursor& in, std::uint32_t kind, FlashDecodeResult* result) {
@@ -587,16 +676,51 @@ bool write_decoded_flash(int fd, const lidar::FlashFrames& frames,
          put_at(fd, l.tail, &t, sizeof t);
 }
 
-void read_decoded_flash(int fd, bool expect_telemetry, FlashDecodeResult* result) {
+namespace {
+
+// Kind 4: the frames' head and the addresses of their arrays in this process (the child), which
+// must then stay as they are until the parent's word (decode_to).
+bool write_frames_in_memory(int fd, const lidar::FlashFrames& frames,
+                            const std::vector<lidar::TelemetryRow>* telemetry) {
+  const Head h = head_of(kKindFramesInMemory);
+  FramesBody b{};
+  b.n_frames = frames.num_frames();
+  b.n_samples = frames.range_m.size();
+  b.n_telemetry_rows = telemetry ? telemetry->size() : 0;
+  b.height = static_cast<std::uint32_t>(frames.height);
+  b.width = static_cast<std::uint32_t>(frames.width);
+  b.instrument_bytes = static_cast<std::uint32_t>(frames.instrument.size());
+  b.has_telemetry = telemetry ? 1 : 0;
+  auto at = [](const auto& v) {
+    return v.empty() ? std::uint64_t{0} : reinterpret_cast<std::uintptr_t>(v.data());
+  };
+  const ArrayAddresses a{{at(frames.instrument), at(frames.t_emit_tdb_s), at(frames.range_m),
+                          at(frames.intensity_dn), at(frames.window_origin_px), at(frames.gain),
+                          at(frames.doe_mode), telemetry ? at(*telemetry) : std::uint64_t{0}}};
+  const std::uint64_t tail_at = sizeof h + sizeof b + sizeof a;
+  const Tail t = tail_of(tail_at);
+  return ::ftruncate(fd, 0) == 0 && put_at(fd, 0, &h, sizeof h) &&
+         put_at(fd, sizeof h, &b, sizeof b) && put_at(fd, sizeof h + sizeof b, &a, sizeof a) &&
+         put_at(fd, tail_at, &t, sizeof t);
+}
+
+}  // namespace
+
+namespace {
+
+// The output's record, checked; kind 4 (the arrays held in the child `holder`) only when
+// holder > 0, copied out of it. kNotPermitted: kind 4 could not be copied, nothing else done.
+CopyOutcome read_output(int fd, pid_t holder, bool expect_telemetry, FlashDecodeResult* result) {
   result->status = DecodeStatus::kMalformed;
   result->message.clear();
   struct stat st {};
   if (::fstat(fd, &st) != 0) {
     result->message = std::string("cannot read the output: ") + std::strerror(errno);
-    return;
+    return CopyOutcome::kDone;
   }
   Cursor in(fd, static_cast<std::uint64_t>(st.st_size));
   Head h{};
+  CopyOutcome outcome = CopyOutcome::kDone;
   if (in.get(&h, 0, sizeof h, "the head")) {
     if (std::memcmp(h.magic, kHeadMagic, sizeof h.magic) != 0) {
       in.fail("bad magic (not the decoder's framing)");
@@ -605,6 +729,8 @@ void read_decoded_flash(int fd, bool expect_telemetry, FlashDecodeResult* result
               std::to_string(kFramingVersion));
     } else if (h.kind == kKindFrames) {
       read_frames_body(in, expect_telemetry, result);
+    } else if (h.kind == kKindFramesInMemory && holder > 0) {
+      outcome = read_frames_in_memory(in, holder, expect_telemetry, result);
     } else if (h.kind == kKindInputError || h.kind == kKindInternal) {
       read_error_body(in, h.kind, result);
     } else {
@@ -616,25 +742,55 @@ void read_decoded_flash(int fd, bool expect_telemetry, FlashDecodeResult* result
     result->message = in.error();
     result->frames = lidar::FlashFrames{};
     result->telemetry.clear();
+    result->from_child_memory = false;
   }
+  return outcome;
+}
+
+}  // namespace
+
+void read_decoded_flash(int fd, bool expect_telemetry, FlashDecodeResult* result) {
+  read_output(fd, -1, expect_telemetry, result);
 }
 
 namespace {
 
 // Tells the parent that the output is complete (one byte on `done_fd`, when it gave one), so
-// that it may seal and read the output while this process frees its memory and ends. A child
-// that never gets here (a crash, a hang) leaves the parent to its end or its deadline.
+// that it may read the output while this process frees its memory and ends. A child that never
+// gets here (a crash, a hang) leaves the parent to its end or its deadline.
 void signal_done(int done_fd) {
   if (done_fd < 0) return;
   const char done = 1;
   while (::write(done_fd, &done, 1) < 0 && errno == EINTR) {
   }
-  ::close(done_fd);
+}
+
+// The parent's word on the done socket after kind 4: kParentSendInFull, or end of file (the
+// arrays are copied, or the parent has gone: nothing more to do).
+char parent_word(int done_fd) {
+  char word = 0;
+  while (::read(done_fd, &word, 1) < 0 && errno == EINTR) {
+  }
+  return word;
+}
+
+// Decoded frames out: kind 1 to the memory file, or (hold_for_read) kind 4 and the arrays held
+// here for the parent to copy, in full to the memory file when it says it may not.
+bool deliver(int out, int done_fd, bool hold_for_read, const lidar::FlashFrames& frames,
+             const std::vector<lidar::TelemetryRow>* telemetry) {
+  if (hold_for_read) {
+    if (!write_frames_in_memory(out, frames, telemetry)) return false;
+    signal_done(done_fd);
+    if (parent_word(done_fd) != kParentSendInFull) return true;
+  }
+  const bool written = write_decoded_flash(out, frames, telemetry);
+  signal_done(done_fd);
+  return written;
 }
 
 // The child's work after its limits: decode and write the framing (or the error record) to
 // `out`, then signal_done; returns the decoder's exit status.
-int decode_to(int out, int done_fd, const std::vector<std::string>& paths,
+int decode_to(int out, int done_fd, bool hold_for_read, const std::vector<std::string>& paths,
               DecoderHook before_decode) {
   try {
     if (before_decode) before_decode(out, paths);
@@ -645,9 +801,9 @@ int decode_to(int out, int done_fd, const std::vector<std::string>& paths,
     const lidar::FlashFrames frames = lidar::read_flash_frames(paths[0]);
     std::vector<lidar::TelemetryRow> rows;
     if (paths.size() == 2) rows = lidar::read_telemetry_csv(paths[1]);
-    const bool written = write_decoded_flash(out, frames, paths.size() == 2 ? &rows : nullptr);
-    signal_done(done_fd);
-    return written ? kDecoderExitOk : kDecoderExitInternal;
+    return deliver(out, done_fd, hold_for_read, frames, paths.size() == 2 ? &rows : nullptr)
+               ? kDecoderExitOk
+               : kDecoderExitInternal;
   } catch (const lidar::InputError& e) {
     // The parent rebuilds the same InputError from its parts.
     write_error(out, kKindInputError, e.path(), e.where(), message_of(e));
@@ -667,6 +823,7 @@ int decode_to(int out, int done_fd, const std::vector<std::string>& paths,
 int flash_decoder_main(int argc, char** argv, DecoderHook before_decode) {
   std::size_t memory_limit_bytes = 0;
   int done_fd = -1;
+  bool hold_for_read = false;
   std::vector<std::string> paths;
   bool usage_error = false;
   for (int i = 2; i < argc; ++i) {
@@ -679,14 +836,19 @@ int flash_decoder_main(int argc, char** argv, DecoderHook before_decode) {
       char* end = nullptr;
       done_fd = static_cast<int>(std::strtol(argv[++i], &end, 10));
       usage_error |= end == nullptr || *end != '\0' || done_fd < 3;
+    } else if (a == "--hold-for-read") {
+      hold_for_read = true;
     } else {
       paths.push_back(a);
     }
   }
+  // Holding the arrays needs someone told that they are ready.
+  usage_error |= hold_for_read && done_fd < 0;
   if (usage_error || paths.empty() || paths.size() > 2) {
     std::fprintf(
         stderr,
-        "usage: xcal decode-flash [--memory-limit-bytes N] [--done-fd FD] FRAMES [TELEMETRY] "
+        "usage: xcal decode-flash [--memory-limit-bytes N] [--done-fd FD [--hold-for-read]] FRAMES "
+        "[TELEMETRY] "
         "(spawned by xcal run; writes the decoder framing to stdout)\n");
     return kDecoderExitUsage;
   }
@@ -708,7 +870,7 @@ int flash_decoder_main(int argc, char** argv, DecoderHook before_decode) {
   const int out = ::fcntl(1, F_DUPFD_CLOEXEC, 3);
   if (out < 0 || ::dup2(2, 1) < 0) return kDecoderExitInternal;
   if (done_fd >= 0) ::fcntl(done_fd, F_SETFD, FD_CLOEXEC);
-  return decode_to(out, done_fd, paths, before_decode);
+  return decode_to(out, done_fd, hold_for_read, paths, before_decode);
 }
 
 namespace {
@@ -838,6 +1000,69 @@ std::optional<ChildFailure> child_failure(int status, bool timed_out, bool malfo
 
 }  // namespace
 
+namespace {
+
+// A running decoder child and this side's descriptors of it.
+struct Child {
+  pid_t pid = -1;
+  int out = -1;   ///< its stdout: the memory file
+  int talk = -1;  ///< this end of its kChildDoneFd socket: its "done" bytes, our word to it
+  bool holds = false;
+};
+
+// The memory file, the socket and the child; "" when it runs, else what failed. The output is
+// an anonymous memory file that the child writes through without waiting for us (a pipe made
+// child and parent take turns every pipe's worth, which on a loaded machine cost a scheduler
+// wait each: 3x the decode). All close-on-exec, so that a decoder spawned at the same time for
+// another scan inherits none of them.
+std::string start_child(const std::string& exe, std::vector<std::string>& args,
+                        std::vector<char*>& envp, bool hold, Child* c) {
+  c->out = ::memfd_create("xcal-decode-flash", MFD_CLOEXEC | MFD_ALLOW_SEALING);
+  if (c->out < 0)
+    return std::string("cannot make the decoder's output file: ") + std::strerror(errno);
+  int talk[2] = {-1, -1};
+  if (::socketpair(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0, talk) != 0) {
+    return std::string("cannot make the decoder's socket: ") + std::strerror(errno);
+  }
+  if (hold) args.insert(args.begin() + 2, "--hold-for-read");
+  const int error = spawn_decoder(exe, args, envp, c->out, talk[1], &c->pid);
+  ::close(talk[1]);
+  c->talk = talk[0];
+  c->holds = hold;
+  if (error != 0) return "cannot start the decoder " + exe + ": " + std::strerror(error);
+  return "";
+}
+
+// One byte to the child, never a SIGPIPE when it has gone.
+void tell(int fd, char word) {
+  while (::send(fd, &word, 1, MSG_NOSIGNAL) < 0 && errno == EINTR) {
+  }
+}
+
+// The child's output into *result once it is complete (its "done" byte) or the child has ended:
+// its arrays copied out of its memory while it waits (kind 4), or, where the system does not
+// permit that, asked for in full and read from the memory file, sealed first, so that it can no
+// longer change while it is checked and read, whoever else holds it (the child, still ending; a
+// process it left behind). False on timeout.
+bool collect_output(Child& c, bool expect_telemetry, Clock::time_point deadline,
+                    FlashDecodeResult* result) {
+  if (!wait_output(c.talk, deadline)) return false;
+  if (c.holds) {
+    if (read_output(c.out, c.pid, expect_telemetry, result) == CopyOutcome::kDone) return true;
+    tell(c.talk, kParentSendInFull);
+    if (!wait_output(c.talk, deadline)) return false;
+  }
+  if (::fcntl(c.out, F_ADD_SEALS, F_SEAL_SHRINK | F_SEAL_GROW | F_SEAL_WRITE) != 0) {
+    result->status = DecodeStatus::kMalformed;
+    result->message = std::string("cannot seal the output: ") + std::strerror(errno);
+    return true;
+  }
+  read_decoded_flash(c.out, expect_telemetry, result);
+  return true;
+}
+
+}  // namespace
+
 FlashDecodeResult decode_flash_isolated(const std::string& frames_path,
                                         const std::optional<std::string>& telemetry_path,
                                         const IsolationOptions& options) {
@@ -850,61 +1075,32 @@ FlashDecodeResult decode_flash_isolated(const std::string& frames_path,
     result.message = frames_path + ": " + what;
     result.frames = lidar::FlashFrames{};
     result.telemetry.clear();
+    result.from_child_memory = false;
     return result;
   };
   const std::string exe = decoder_executable(options);
   std::vector<std::string> args = decoder_arguments(exe, frames_path, telemetry_path, options);
   std::vector<std::string> env_storage;
   std::vector<char*> envp = child_environment(&env_storage);
-  // The child's stdout is an anonymous memory file, read when the child has ended: the child
-  // runs through without waiting for us (a pipe made child and parent take turns every pipe's
-  // worth, which on a loaded machine cost a scheduler wait each: 3x the decode). Close-on-exec,
-  // so that a decoder spawned at the same time for another scan does not inherit it.
-  const int out = ::memfd_create("xcal-decode-flash", MFD_CLOEXEC | MFD_ALLOW_SEALING);
-  if (out < 0) {
-    return failed(DecodeStatus::kSpawnFailed,
-                  std::string("cannot make the decoder's output file: ") + std::strerror(errno));
-  }
-  // The child's "output complete" byte: its end is read here as soon as the output is written,
-  // before the child has freed its memory and ended.
-  int done[2] = {-1, -1};
-  if (::pipe2(done, O_CLOEXEC) != 0) {
-    ::close(out);
-    return failed(DecodeStatus::kSpawnFailed,
-                  std::string("cannot make the decoder's pipe: ") + std::strerror(errno));
-  }
-  pid_t pid = -1;
+  Child child;
   const auto t0 = Clock::now();
-  const int spawn_error = spawn_decoder(exe, args, envp, out, done[1], &pid);
-  ::close(done[1]);
-  if (spawn_error != 0) {
-    ::close(done[0]);
-    ::close(out);
-    return failed(DecodeStatus::kSpawnFailed,
-                  "cannot start the decoder " + exe + ": " + std::strerror(spawn_error));
+  const std::string not_started = start_child(exe, args, envp, options.read_child_memory, &child);
+  if (!not_started.empty()) {
+    if (child.talk >= 0) ::close(child.talk);
+    if (child.out >= 0) ::close(child.out);
+    return failed(DecodeStatus::kSpawnFailed, not_started);
   }
   const auto deadline = t0 + std::chrono::duration_cast<Clock::duration>(
                                  std::chrono::duration<double>(options.time_limit_s));
   int status = 0;
-  bool timed_out = !wait_output(done[0], deadline);
-  ::close(done[0]);
-  bool malformed = false;
-  if (!timed_out) {
-    // The output is complete or the child has ended. Sealed, the output can no longer change
-    // while it is checked and read, whoever else holds it (the child, still ending; a process it
-    // left behind).
-    if (::fcntl(out, F_ADD_SEALS, F_SEAL_SHRINK | F_SEAL_GROW | F_SEAL_WRITE) != 0) {
-      result.status = DecodeStatus::kMalformed;
-      result.message = std::string("cannot seal the output: ") + std::strerror(errno);
-    } else {
-      read_decoded_flash(out, telemetry_path.has_value(), &result);
-    }
-    malformed = result.status == DecodeStatus::kMalformed;
-    // Its end, within the same deadline: a child that hangs after its output is still a hang.
-    timed_out = !wait_child(pid, true, deadline, &status);
-  }
-  if (timed_out) kill_and_reap(pid, &status);
-  close_in_background(out);
+  bool timed_out = !collect_output(child, telemetry_path.has_value(), deadline, &result);
+  // Closed, the socket lets a child that holds its arrays end (they are copied).
+  ::close(child.talk);
+  const bool malformed = !timed_out && result.status == DecodeStatus::kMalformed;
+  // Its end, within the same deadline: a child that hangs after its output is still a hang.
+  if (!timed_out) timed_out = !wait_child(child.pid, true, deadline, &status);
+  if (timed_out) kill_and_reap(child.pid, &status);
+  close_in_background(child.out);
   if (const auto f = child_failure(status, timed_out, malformed, result, options, exe))
     return failed(f->status, f->what);
   return result;

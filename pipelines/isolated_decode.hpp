@@ -32,6 +32,12 @@ struct IsolationOptions {
   /// executable when it is there (it starts in milliseconds), else the running executable itself
   /// (/proc/self/exe: xcal's hidden subcommand). Tests name the xcal executable (XCAL_EXE).
   std::string executable;
+  /// true: the decoded arrays are copied straight out of the child's memory
+  /// (process_vm_readv: one copy, no pages of a memory file to allocate and free) while the
+  /// child waits, when the system permits it (ptrace access to one's own child; a container's
+  /// seccomp profile may deny it), else written by the child into the memory file and read
+  /// from there. false: always the memory file. Same frames either way.
+  bool read_child_memory = true;
   /// One message per broken rule, e.g. "time_limit_s = 0: must be > 0".
   std::vector<std::string> validate() const;
 };
@@ -68,6 +74,8 @@ struct FlashDecodeResult {
   std::string input_error_path;                ///< kBadInput: InputError::path()
   std::string input_error_where;               ///< kBadInput: InputError::where()
   std::string input_error_message;             ///< kBadInput: the message after PATH:WHERE:
+  /// When ok: whether the arrays came straight from the child's memory (else its memory file).
+  bool from_child_memory = false;
   bool ok() const { return status == DecodeStatus::kOk; }
 };
 

@@ -9,6 +9,9 @@
 
 #include <fcntl.h>
 #include <gtest/gtest.h>
+#include <signal.h>
+#include <sys/uio.h>
+#include <sys/wait.h>
 #include <unistd.h>
 
 #include <chrono>
@@ -154,6 +157,25 @@ FlashDecodeResult read_framing(const fs::path& file, const std::string& bytes,
   return r;
 }
 
+// Whether this system lets a process read its child's memory (process_vm_readv; a container's
+// seccomp profile may refuse it), probed on a child of our own.
+bool child_memory_readable() {
+  static const bool readable = [] {
+    static volatile std::uint64_t word = 0x5843414c;
+    const pid_t pid = ::fork();
+    if (pid == 0) {
+      for (;;) ::pause();
+    }
+    std::uint64_t got = 0;
+    iovec here{&got, sizeof got}, there{const_cast<std::uint64_t*>(&word), sizeof word};
+    const bool ok = ::process_vm_readv(pid, &here, 1, &there, 1, 0) == sizeof got && got == word;
+    ::kill(pid, SIGKILL);
+    ::waitpid(pid, nullptr, 0);
+    return ok;
+  }();
+  return readable;
+}
+
 TEST(IsolatedDecode, ReturnsTheInProcessFramesAndTelemetryBitForBit) {
   Scratch dir;
   for (const int level : {0, 4}) {
@@ -166,20 +188,25 @@ TEST(IsolatedDecode, ReturnsTheInProcessFramesAndTelemetryBitForBit) {
 
     for (const std::string& exe : {xcal_exe(), lean_decoder_exe()}) {
       ASSERT_TRUE(fs::exists(exe)) << exe;
-      const FlashDecodeResult with =
-          xcal::pipelines::decode_flash_isolated(h5, csv, options_for(exe));
-      ASSERT_TRUE(with.ok()) << exe << ": " << with.message;
-      expect_same_frames(with.frames, in_process);
-      ASSERT_EQ(with.telemetry.size(), rows.size());
-      EXPECT_EQ(std::memcmp(with.telemetry.data(), rows.data(),
-                            rows.size() * sizeof(lidar::TelemetryRow)),
-                0);
+      for (const bool from_memory : {true, false}) {
+        SCOPED_TRACE(exe + (from_memory ? ", from the child's memory" : ", memory file"));
+        IsolationOptions o = options_for(exe);
+        o.read_child_memory = from_memory;
+        const FlashDecodeResult with = xcal::pipelines::decode_flash_isolated(h5, csv, o);
+        ASSERT_TRUE(with.ok()) << with.message;
+        EXPECT_EQ(with.from_child_memory, from_memory && child_memory_readable());
+        expect_same_frames(with.frames, in_process);
+        ASSERT_EQ(with.telemetry.size(), rows.size());
+        EXPECT_EQ(std::memcmp(with.telemetry.data(), rows.data(),
+                              rows.size() * sizeof(lidar::TelemetryRow)),
+                  0);
 
-      const FlashDecodeResult without =
-          xcal::pipelines::decode_flash_isolated(h5, std::nullopt, options_for(exe));
-      ASSERT_TRUE(without.ok()) << exe << ": " << without.message;
-      expect_same_frames(without.frames, in_process);
-      EXPECT_TRUE(without.telemetry.empty());
+        const FlashDecodeResult without =
+            xcal::pipelines::decode_flash_isolated(h5, std::nullopt, o);
+        ASSERT_TRUE(without.ok()) << without.message;
+        expect_same_frames(without.frames, in_process);
+        EXPECT_TRUE(without.telemetry.empty());
+      }
     }
   }
   // An empty file (no frames) is data too.
