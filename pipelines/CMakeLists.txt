@@ -6,6 +6,7 @@ target_sources(xcal_pipelines PRIVATE
     cli_checks.cpp
     flash_scan.cpp
     limb_scan.cpp
+    limb_track.cpp
     isolated_decode.cpp
     ola_scan.cpp
     report_json.cpp

@@ -46,6 +46,9 @@ struct PartSamples {
   std::vector<float> incidence_deg, model_range_m, residual_m;
   std::vector<int> n_valid, n_predicted;  // per frame
   std::vector<char> centre_hit;           // per frame: 1 hit, 0 miss, -1 unknown
+  // Per frame, where the window's centre line of sight meets the body (NaN off it): the ground
+  // track, body-fixed longitude and latitude (A frame, planetocentric) and the incidence there.
+  std::vector<float> centre_lon_deg, centre_lat_deg, centre_incidence_deg;
 };
 
 LimbParts decode_parts(const RunContext& ctx, const lidar::ScanConfig& scan) {
@@ -131,6 +134,21 @@ double bisect_crossing(const RunContext& ctx, const lidar::World& world,
   return 0.5 * (a + b);
 }
 
+// Frame f's ground-track point: the centre line of sight's hit `r` (kValid) as longitude,
+// latitude and incidence (the hit facet's normal against the line of sight in A).
+void ground_track_point(const lidar::World& world, const lidar::InstrumentGeometry& geom, double t,
+                        const Eigen::Vector3d& los_L, const lidar::RangeResult& r, PartSamples* s,
+                        std::size_t f) {
+  const Eigen::Vector3d& p = r.point_A;
+  const Eigen::Matrix3d R_A_from_L = lidar::R_N_from_A(world, t).transpose() *
+                                     world.spacecraft.attitude.R_N_from_S(t) * geom.R_S_from_L;
+  const double c = std::abs(r.normal_A.dot(R_A_from_L * los_L));
+  s->centre_lon_deg[f] = static_cast<float>(std::atan2(p.y(), p.x()) / kDeg);
+  s->centre_lat_deg[f] =
+      static_cast<float>(std::asin(std::clamp(p.z() / p.norm(), -1.0, 1.0)) / kDeg);
+  s->centre_incidence_deg[f] = static_cast<float>(std::acos(std::min(1.0, c)) / kDeg);
+}
+
 // Traces every pixel sample of a part with the campaign's geometry (the residual less the
 // cross-calibration's bias correction) and every frame's centre line of sight.
 PartSamples trace_part(const RunContext& ctx, const lidar::InstrumentConfig& inst,
@@ -207,10 +225,14 @@ PartSamples trace_part(const RunContext& ctx, const lidar::InstrumentConfig& ins
     lc[f] = lidar::telemetry_los_L(frames, f, inst);
   }
   const auto rc = lidar::compute_ranges(world, geom, *ctx.scene, tc, lc, no_partials(ctx.model));
+  s.centre_lon_deg.assign(nf, NAN);
+  s.centre_lat_deg.assign(nf, NAN);
+  s.centre_incidence_deg.assign(nf, NAN);
   for (std::size_t f = 0; f < nf; ++f) {
     s.centre_hit[f] = rc[f].status == ShotStatus::kValid    ? 1
                       : rc[f].status == ShotStatus::kOffDtm ? 0
                                                             : -1;
+    if (s.centre_hit[f] == 1) ground_track_point(world, geom, tc[f], lc[f], rc[f], &s, f);
   }
   return s;
 }
@@ -590,6 +612,9 @@ void tabulate_limb(const LimbScanSettings& settings, const LimbParts& in,
       fw.n_valid.push_back(s.n_valid[f]);
       fw.n_predicted.push_back(s.n_predicted[f]);
       fw.centre_hit.push_back(s.centre_hit[f]);
+      fw.centre_lon_deg.push_back(s.centre_lon_deg[f]);
+      fw.centre_lat_deg.push_back(s.centre_lat_deg[f]);
+      fw.centre_incidence_deg.push_back(s.centre_incidence_deg[f]);
       double isum = 0.0;
       for (std::size_t q = 0; q < ppf; ++q) {
         const std::size_t i = f * ppf + q;

@@ -14,6 +14,7 @@
 
 #include "dtm/mesh_io.hpp"
 #include "lidar/io_util.hpp"
+#include "pipelines/limb_track.hpp"
 
 namespace xcal::pipelines {
 
@@ -239,17 +240,28 @@ json write_scan_outputs(const RunContext& ctx, const OlaScanResult& r) {
 namespace {
 
 // A limb-crossing scan's tables: its frames, its crossings and a decimated pixel sample.
-json write_limb_outputs(const std::string& dir, const LimbAnalysis& a) {
+json write_limb_outputs(const std::string& dir, const LimbAnalysis& a, const RunContext& ctx) {
   json tables = json::object();
   const LimbFrameRows& f = a.frame_rows;
   write_csv(dir + "/limb_frames.csv",
-            "t_tdb_s,file,width,gain,n_valid,n_predicted,centre_hit,mean_intensity_dn",
+            "t_tdb_s,file,width,gain,n_valid,n_predicted,centre_hit,mean_intensity_dn,"
+            "centre_lon_deg,centre_lat_deg,centre_incidence_deg",
             f.t_tdb_s.size(), [&](fmt::memory_buffer& o, std::size_t i) {
-              csv_append(o, "{:.16g},{},{},{},{},{},{},{:.10g}", f.t_tdb_s[i], f.part[i],
+              csv_append(o, "{:.16g},{},{},{},{},{},{},{:.10g},", f.t_tdb_s[i], f.part[i],
                          f.width[i], f.gain[i], f.n_valid[i], f.n_predicted[i], f.centre_hit[i],
                          f.mean_intensity_dn[i]);
+              // Off the body: empty fields, as NaN is written elsewhere in the tables.
+              if (std::isfinite(f.centre_lon_deg[i])) {
+                csv_append(o, "{:.8g},{:.8g},{:.6g}", f.centre_lon_deg[i], f.centre_lat_deg[i],
+                           f.centre_incidence_deg[i]);
+              } else {
+                csv_append(o, ",,");
+              }
             });
   tables["limb_frames"] = "limb_frames.csv";
+  write_global_hillshade(dir, *ctx.scene, ctx.settings.limb.track_map_cell_deg);
+  tables["limb_hillshade"] = "limb_hillshade.png";
+  tables["limb_map"] = "limb_map.json";
   const LimbPixelRows& p = a.pixel_rows;
   write_csv(dir + "/limb_pixels.csv",
             "t_tdb_s,incidence_deg,model_range_m,residual_m,intensity_dn,gain,predicted_hit,"
@@ -276,7 +288,7 @@ json write_limb_outputs(const std::string& dir, const LimbAnalysis& a) {
 json write_scan_outputs(const RunContext& ctx, const FlashScanResult& r) {
   StageTimer timer(ctx, "outputs");
   const std::string dir = scan_dir(ctx, r.header.id);
-  if (r.limb) return write_limb_outputs(dir, *r.limb);
+  if (r.limb) return write_limb_outputs(dir, *r.limb, ctx);
   json tables = json::object();
   const FlashFrameRows& f = r.frame_rows;
   write_csv(dir + "/prefit.csv", "t_tdb_s,frame,range_m,residual_m,intensity_dn,jump",

@@ -202,6 +202,8 @@ struct AgcSettling {
 struct LimbFrameRows {
   std::vector<double> t_tdb_s, mean_intensity_dn;
   std::vector<int> part, width, gain, n_valid, n_predicted, centre_hit;
+  /// The window centre's ground track (NaN where it is off the body).
+  std::vector<double> centre_lon_deg, centre_lat_deg, centre_incidence_deg;
 };
 
 /// limb_pixels.csv (decimated): the samples the figures draw.

@@ -139,6 +139,9 @@ struct LimbScanSettings {
   double agc_quiet_s = 5.0;
   std::size_t min_pixel_returns = 100;  ///< returns on the body; fewer: failed
   std::size_t max_pixel_rows = 200000;
+  /// The ground-track figure's background: the DTM's hillshade on a global longitude-latitude
+  /// grid of this cell (0.5 deg: 720 x 360 radial rays, a tenth of a second).
+  double track_map_cell_deg = 0.5;
   registration::LimbPointingOptions pointing;
   std::vector<std::string> validate() const;
 };

@@ -2180,6 +2180,57 @@ def fig_limb_gain(ctx, scan):
     return data, "%s: gain and returns against time" % scan_label(scan), cap
 
 
+def fig_limb_track(ctx, scan):
+    """The window centre's ground track over the global hillshade, coloured by incidence."""
+    import numpy as np
+
+    t = limb_frames_table(ctx, scan)
+    if "centre_lon_deg" not in t:
+        raise Unavailable("limb_frames.csv has no ground track (an older xcal wrote it)")
+    lon, lat, inc = t["centre_lon_deg"], t["centre_lat_deg"], t["centre_incidence_deg"]
+    on = np.isfinite(lon) & np.isfinite(lat) & np.isfinite(inc)
+    if not on.any():
+        raise Unavailable("the window centre never meets the body in the model")
+    plt = mpl()
+    fig, ax = plt.subplots(figsize=(10, 6.2))
+    fig.subplots_adjust(left=0.08, right=0.95, top=0.9, bottom=0.1)
+    note = ""
+    hs = table_path(ctx.out_dir, scan, "limb_hillshade", "limb_hillshade.png")
+    mp = table_path(ctx.out_dir, scan, "limb_map", "limb_map.json")
+    if hs and mp:
+        try:
+            with open(mp) as f:
+                m = json.load(f)
+            ext = [num(m.get(k)) for k in ("lon_min_deg", "lon_max_deg", "lat_min_deg",
+                                           "lat_max_deg")]
+            if None in ext:
+                raise ValueError("limb_map.json lacks an extent key")
+            import matplotlib.image as mpimg
+
+            img = mpimg.imread(hs)
+            ax.imshow(img, cmap="gray", extent=ext, origin="upper", interpolation="bilinear",
+                      vmin=0, vmax=1 if img.dtype.kind == "f" else 255, aspect="auto", zorder=0)
+        except Exception as ex:  # a bad hillshade loses the background, not the figure
+            note = " Hillshade not shown: %s." % ex
+    else:
+        note = " No hillshade was written for this scan."
+    sc = ax.scatter(lon[on], lat[on], c=inc[on], s=6, cmap="viridis", vmin=0, vmax=90,
+                    zorder=2, edgecolors="none")
+    fig.colorbar(sc, ax=ax, pad=0.01).set_label("incidence at the window centre (deg)")
+    # The track and a margin of a fifth of its extent (at least 10 deg), within the globe.
+    pad_lon = max(10.0, 0.2 * np.ptp(lon[on])), max(10.0, 0.2 * np.ptp(lat[on]))
+    ax.set_xlim(max(-180, lon[on].min() - pad_lon[0]), min(180, lon[on].max() + pad_lon[0]))
+    ax.set_ylim(max(-90, lat[on].min() - pad_lon[1]), min(90, lat[on].max() + pad_lon[1]))
+    ax.set_xlabel("longitude (deg, body-fixed)")
+    ax.set_ylabel("latitude (deg)")
+    ax.set_title("%s: ground track of the window centre" % scan_label(scan))
+    data = finish(fig, ctx.figures_dir, "%s_limb_track.png" % safe_name(scan.get("id")))
+    cap = ("Where the window centre of %s meets the body in the model (%d of %d frames; the "
+           "others look past the limb), over the DTM's hillshade, coloured by the incidence "
+           "angle there.%s" % (esc(scan_label(scan)), int(on.sum()), len(lon), note))
+    return data, "%s: ground track" % scan_label(scan), cap
+
+
 def limb_tables_html(s):
     """The limb-crossing numbers of a scan: crossings, pointing, rates, gain states."""
     lm = s.get("limb") or {}
@@ -2229,6 +2280,8 @@ def section_limb(ctx, s, out):
     out.append(figure(ctx, fig_limb_crossings, "Returns across each limb", sid, "limb_crossings",
                       s))
     out.append(figure(ctx, fig_limb_gain, "Gain and returns against time", sid, "limb_gain", s))
+    out.append(figure(ctx, fig_limb_track, "Ground track over the hillshade", sid, "limb_track",
+                      s))
     out.append("</section>")
     ctx.contribution = None
     _CSV_CACHE.clear()

@@ -44,6 +44,7 @@ set(XCAL_PIPELINES_TESTS
     pipelines/isolated_decode_test.cpp
     pipelines/isolated_run_test.cpp
     pipelines/limb_run_test.cpp
+    pipelines/limb_track_test.cpp
     pipelines/report_json_test.cpp
     pipelines/run_bad_input_test.cpp
     pipelines/run_test.cpp

@@ -10,7 +10,9 @@
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
+#include <sstream>
 #include <string>
+#include <vector>
 
 #include "tests/pipelines/shell_command.hpp"
 
@@ -93,6 +95,35 @@ TEST(LimbRun, FindsEveryCrossingAndTheFalseReturnRateOnLimbQuick) {
     }
     // Residuals grow with incidence (the range walk), and the law says so.
     EXPECT_GT(s["range_walk"]["coefficient"].get<double>(), 0.0);
+    // The ground track: a point exactly where the centre line of sight meets the body, on the
+    // hillshade's globe, at an incidence of at most 90 deg.
+    std::ifstream frames(root / "run" / "scans" / id / "limb_frames.csv");
+    std::string line;
+    std::getline(frames, line);
+    EXPECT_NE(line.find(",centre_hit,mean_intensity_dn,centre_lon_deg,centre_lat_deg,"
+                        "centre_incidence_deg"),
+              std::string::npos)
+        << line;
+    std::size_t hits = 0, points = 0;
+    while (std::getline(frames, line)) {
+      std::vector<std::string> f;
+      std::stringstream ss(line);
+      for (std::string x; std::getline(ss, x, ',');) f.push_back(x);
+      while (f.size() < 11) f.push_back("");  // trailing empty fields
+      const bool hit = f[6] == "1";
+      hits += hit;
+      if (f[8].empty()) continue;
+      ++points;
+      EXPECT_TRUE(hit) << line;
+      EXPECT_LE(std::abs(std::stod(f[8])), 180.0) << line;
+      EXPECT_LE(std::abs(std::stod(f[9])), 90.0) << line;
+      EXPECT_GE(std::stod(f[10]), 0.0) << line;
+      EXPECT_LE(std::stod(f[10]), 90.0) << line;
+    }
+    EXPECT_EQ(points, hits);
+    EXPECT_GT(hits, 0u);
+    EXPECT_TRUE(fs::exists(root / "run" / "scans" / id / "limb_hillshade.png"));
+    EXPECT_TRUE(fs::exists(root / "run" / "scans" / id / "limb_map.json"));
     // Every pixel sample is counted once.
     std::size_t rejected = 0;
     for (const auto& [reason, n] : s["rejected"].items()) rejected += n.get<std::size_t>();
