@@ -447,37 +447,32 @@ TEST(IsolatedDecodeFaults, CrashingAbortingAndBabblingChildrenEndWithTheirReason
   EXPECT_TRUE(r.ok()) << r.message;
 }
 
-TEST(IsolatedDecodeFaults, HangingChildIsKilledAtTheTimeLimit) {
+// The child of fault `kind` must be killed at a 1.5 s limit: a timed-out scan, no frames kept,
+// killed neither early nor late.
+void expect_killed_at_the_time_limit(const std::string& kind) {
   Scratch dir;
   const std::string h5 = (dir / "gnc1_1.h5").string();
   lidar::write_flash_frames(h5, random_frames(2, 4, 3, 3), 4);
   IsolationOptions o = options_for(faults_exe());
   o.time_limit_s = 1.5;
   const auto t0 = std::chrono::steady_clock::now();
-  const FlashDecodeResult r = decode_with_fault("hang", h5, o);
-  const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  EXPECT_EQ(r.status, DecodeStatus::kTimedOut);
-  EXPECT_EQ(r.message, h5 + ": decoder timed out after 1.5 s");
-  EXPECT_GE(s, 1.5);
-  EXPECT_LT(s, 1.5 + 5.0) << "killed late";
-}
-
-// The parent reads the output as soon as the child says it is complete, while the child ends;
-// a child that then does not end is still a hang, its output not taken.
-TEST(IsolatedDecodeFaults, ChildThatLingersAfterItsOutputIsKilledAtTheTimeLimit) {
-  Scratch dir;
-  const std::string h5 = (dir / "gnc1_1.h5").string();
-  lidar::write_flash_frames(h5, random_frames(2, 4, 3, 3), 4);
-  IsolationOptions o = options_for(faults_exe());
-  o.time_limit_s = 1.5;
-  const auto t0 = std::chrono::steady_clock::now();
-  const FlashDecodeResult r = decode_with_fault("linger", h5, o);
+  const FlashDecodeResult r = decode_with_fault(kind, h5, o);
   const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   EXPECT_EQ(r.status, DecodeStatus::kTimedOut);
   EXPECT_EQ(r.message, h5 + ": decoder timed out after 1.5 s");
   EXPECT_TRUE(r.frames.t_emit_tdb_s.empty()) << "a timed-out child's output was kept";
   EXPECT_GE(s, 1.5);
   EXPECT_LT(s, 1.5 + 5.0) << "killed late";
+}
+
+TEST(IsolatedDecodeFaults, HangingChildIsKilledAtTheTimeLimit) {
+  expect_killed_at_the_time_limit("hang");
+}
+
+// The parent reads the output as soon as the child says it is complete, while the child ends;
+// a child that then does not end is still a hang, its output not taken.
+TEST(IsolatedDecodeFaults, ChildThatLingersAfterItsOutputIsKilledAtTheTimeLimit) {
+  expect_killed_at_the_time_limit("linger");
 }
 
 TEST(IsolatedDecodeFaults, UnboundedAllocationEndsAtTheMemoryLimit) {
