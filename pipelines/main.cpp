@@ -132,6 +132,14 @@ CLI::App* add_run_command(CLI::App& app, RunCommand* c) {
   run_cmd->add_flag(
       "--no-figures", [&run](std::int64_t) { run.figures = false; },
       "skip the matplotlib figures (report.html has tables only)");
+  static const std::map<std::string, xcal::pipelines::TableSet> kTableSets = {
+      {"all", xcal::pipelines::TableSet::kAll}, {"summary", xcal::pipelines::TableSet::kSummary}};
+  run_cmd
+      ->add_option("--tables", run.settings.outputs.tables,
+                   "per-scan tables: all (every table in full, clouds as PLY) | summary (each "
+                   "CSV cut to the rows the figures read, no PLY; docs/formats.md)")
+      ->transform(CLI::CheckedTransformer(kTableSets, CLI::ignore_case))
+      ->default_str("all");
   c->decoder_memory_mb = run.decoder.memory_limit_bytes >> 20;
   run_cmd
       ->add_option("--decoder-memory-mb", c->decoder_memory_mb,

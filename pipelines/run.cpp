@@ -313,6 +313,10 @@ json build_report(const RunOptions& options, const RunContext& ctx,
   report["warnings"] = summary.warnings;
   report["errors"] = summary.errors;
   report["model"] = {{"aberration", "relativistic"}, {"tolerance_s", ctx.model.tolerance_s}};
+  // Which tables were written (each scan's "tables" names its files).
+  const OutputSettings& outputs = options.settings.outputs;
+  report["tables"] = {{"set", outputs.tables == TableSet::kSummary ? "summary" : "all"},
+                      {"summary_max_rows", outputs.summary_max_rows}};
   if (!truth.is_null()) {
     report["truth_comparison"] =
         truth_comparison_json(truth, report["instruments"], report["scans"]);

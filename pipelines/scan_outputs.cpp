@@ -14,6 +14,7 @@
 
 #include "dtm/mesh_io.hpp"
 #include "lidar/io_util.hpp"
+#include "pipelines/csv_fields.hpp"
 
 namespace xcal::pipelines {
 
@@ -25,8 +26,9 @@ constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 // Rows are formatted into a buffer flushed to the file past this size.
 constexpr std::size_t kFlushBytes = 1u << 20;
 
-// A CSV row is formatted into a buffer with fmt ("{:.10g}" is printf's %.10g, what an ostream
-// at setprecision(10) writes): iostream formatting cost ~1 s per flash scan's 0.5 M rows.
+// A CSV row is formatted into a buffer: the per-shot tables' numbers with fixed decimals by
+// their unit at integer speed (csv_fields.hpp), the small tables' with fmt ("{:.10g}" is
+// printf's %.10g).
 using CsvRow = std::function<void(fmt::memory_buffer&, std::size_t)>;
 
 template <typename... Args>
@@ -34,13 +36,28 @@ void csv_append(fmt::memory_buffer& b, fmt::format_string<Args...> f, Args&&... 
   fmt::format_to(std::back_inserter(b), f, std::forward<Args>(args)...);
 }
 
-void write_csv(const std::string& path, const std::string& header, std::size_t rows,
-               const CsvRow& row) {
+// The rows a CSV of `rows` data rows keeps: all of them, or with --tables summary every k-th
+// (OutputSettings::summary_max_rows).
+std::size_t kept_row_stride(const OutputSettings& o, std::size_t rows) {
+  if (o.tables != TableSet::kSummary || rows <= o.summary_max_rows) return 1;
+  return (rows + o.summary_max_rows - 1) / o.summary_max_rows;
+}
+
+// Writes the header and the kept rows; the time goes to the "outputs" stage (only the writing:
+// the hillshade's ray tracing is a stage of its own).
+void write_csv(const RunContext& ctx, const std::string& path, const std::string& header,
+               std::size_t rows, const CsvRow& row) {
+  StageTimer timer(ctx, "outputs");
+  const std::size_t stride = kept_row_stride(ctx.settings.outputs, rows);
   lidar::write_file_atomically(path, [&](std::ostream& out) {
     fmt::memory_buffer b;
+    if (stride > 1) {
+      // scripts/report.py reads this line for the table's full size (its captions).
+      csv_append(b, "# --tables summary: every {}-th of {} rows\n", stride, rows);
+    }
     b.append(header);
     b.push_back('\n');
-    for (std::size_t i = 0; i < rows; ++i) {
+    for (std::size_t i = 0; i < rows; i += stride) {
       row(b, i);
       b.push_back('\n');
       if (b.size() > kFlushBytes) {
@@ -52,8 +69,9 @@ void write_csv(const std::string& path, const std::string& header, std::size_t r
   });
 }
 
-void write_bins_csv(const std::string& path, const std::vector<registration::BinStat>& bins) {
-  write_csv(path, "lo,hi,n,median,mean,sd,p05,p95", bins.size(),
+void write_bins_csv(const RunContext& ctx, const std::string& path,
+                    const std::vector<registration::BinStat>& bins) {
+  write_csv(ctx, path, "lo,hi,n,median,mean,sd,p05,p95", bins.size(),
             [&](fmt::memory_buffer& o, std::size_t i) {
               const auto& b = bins[i];
               csv_append(o, "{:.10g},{:.10g},{},{:.10g},{:.10g},{:.10g},{:.10g},{:.10g}", b.lo,
@@ -169,6 +187,7 @@ void write_hillshade(const std::string& dir, const MapFrame& map,
                      const std::vector<Eigen::Vector2d>& en, const RunContext& ctx, json* tables) {
   if (en.empty()) return;
   const MapGrid g = map_grid(en, ctx.settings.hillshade);
+  StageTimer timer(ctx, "hillshade");
   const cv::Mat img =
       shade(height_map(map, g, *ctx.scene, ctx.settings.hillshade.origin_height_m), g.cell);
   const std::string png = dir + "/hillshade.png";
@@ -196,15 +215,23 @@ void write_registered(const std::string& dir, const RegistrationCheck& reg, cons
   const MapFrame map = map_frame_for(points_A);
   std::vector<Eigen::Vector2d> en(points_A.size());
   for (std::size_t i = 0; i < points_A.size(); ++i) en[i] = map.to_map(points_A[i]);
-  write_csv(dir + "/registered.csv", "x_A_m,y_A_m,z_A_m,map_e_m,map_n_m,point_to_plane_m",
+  write_csv(ctx, dir + "/registered.csv", "x_A_m,y_A_m,z_A_m,map_e_m,map_n_m,point_to_plane_m",
             points_A.size(), [&](fmt::memory_buffer& o, std::size_t i) {
-              csv_append(o, "{:.12g},{:.12g},{:.12g},{:.8g},{:.8g},{:.8g}", points_A[i].x(),
-                         points_A[i].y(), points_A[i].z(), en[i].x(), en[i].y(), p2p[i]);
+              CsvFields(o)
+                  .fixed(points_A[i].x(), kMetreDecimals)
+                  .fixed(points_A[i].y(), kMetreDecimals)
+                  .fixed(points_A[i].z(), kMetreDecimals)
+                  .fixed(en[i].x(), kMetreDecimals)
+                  .fixed(en[i].y(), kMetreDecimals)
+                  .fixed(p2p[i], kMetreDecimals);
             });
-  std::vector<float> scalar(p2p.begin(), p2p.end());
-  dtm::write_point_cloud_ply(dir + "/registered.ply", points_A, &scalar, "point_to_plane_m");
   (*tables)["registered_csv"] = "registered.csv";
-  (*tables)["registered_ply"] = "registered.ply";
+  if (ctx.settings.outputs.tables == TableSet::kAll) {  // for CloudCompare and the like only
+    StageTimer timer(ctx, "outputs");
+    std::vector<float> scalar(p2p.begin(), p2p.end());
+    dtm::write_point_cloud_ply(dir + "/registered.ply", points_A, &scalar, "point_to_plane_m");
+    (*tables)["registered_ply"] = "registered.ply";
+  }
   write_hillshade(dir, map, en, ctx, tables);
 }
 
@@ -217,21 +244,24 @@ std::string scan_dir(const RunContext& ctx, const std::string& id) {
 }  // namespace
 
 json write_scan_outputs(const RunContext& ctx, const OlaScanResult& r) {
-  StageTimer timer(ctx, "outputs");
   const std::string dir = scan_dir(ctx, r.header.id);
   json tables = json::object();
   const OlaPrefitRows& p = r.prefit_rows;
-  write_csv(dir + "/prefit.csv",
+  write_csv(ctx, dir + "/prefit.csv",
             "t_tdb_s,frame,range_m,residual_m,intensity_dn,jump,residual_corrected_m",
             p.t_tdb_s.size(), [&](fmt::memory_buffer& o, std::size_t i) {
-              csv_append(o, "{:.16g},{},{:.10g},{:.10g},{:.10g},0,", p.t_tdb_s[i], p.record[i],
-                         p.range_m[i], p.residual_m[i], p.intensity_dn[i]);
-              if (std::isfinite(p.residual_corrected_m[i]))
-                csv_append(o, "{:.10g}", p.residual_corrected_m[i]);
+              CsvFields(o)
+                  .fixed(p.t_tdb_s[i], kEpochDecimals)
+                  .integer(p.record[i])
+                  .fixed(p.range_m[i], kMetreDecimals)
+                  .fixed(p.residual_m[i], kMetreDecimals)
+                  .fixed(p.intensity_dn[i], kDnDecimals)
+                  .integer(0)
+                  .fixed_or_empty(p.residual_corrected_m[i], kMetreDecimals);
             });
   tables["prefit"] = "prefit.csv";
   if (r.header.registration) write_registered(dir, *r.header.registration, ctx, &tables);
-  write_bins_csv(dir + "/range_bins.csv", r.header.bins.range);
+  write_bins_csv(ctx, dir + "/range_bins.csv", r.header.bins.range);
   tables["range_bins"] = "range_bins.csv";
   return tables;
 }
@@ -239,10 +269,10 @@ json write_scan_outputs(const RunContext& ctx, const OlaScanResult& r) {
 namespace {
 
 // A limb-crossing scan's tables: its frames, its crossings and a decimated pixel sample.
-json write_limb_outputs(const std::string& dir, const LimbAnalysis& a) {
+json write_limb_outputs(const RunContext& ctx, const std::string& dir, const LimbAnalysis& a) {
   json tables = json::object();
   const LimbFrameRows& f = a.frame_rows;
-  write_csv(dir + "/limb_frames.csv",
+  write_csv(ctx, dir + "/limb_frames.csv",
             "t_tdb_s,file,width,gain,n_valid,n_predicted,centre_hit,mean_intensity_dn",
             f.t_tdb_s.size(), [&](fmt::memory_buffer& o, std::size_t i) {
               csv_append(o, "{:.16g},{},{},{},{},{},{},{:.10g}", f.t_tdb_s[i], f.part[i],
@@ -251,16 +281,22 @@ json write_limb_outputs(const std::string& dir, const LimbAnalysis& a) {
             });
   tables["limb_frames"] = "limb_frames.csv";
   const LimbPixelRows& p = a.pixel_rows;
-  write_csv(dir + "/limb_pixels.csv",
+  write_csv(ctx, dir + "/limb_pixels.csv",
             "t_tdb_s,incidence_deg,model_range_m,residual_m,intensity_dn,gain,predicted_hit,"
             "observed_return",
             p.t_tdb_s.size(), [&](fmt::memory_buffer& o, std::size_t k) {
-              csv_append(o, "{:.16g},{:.7g},{:.10g},{:.7g},{:.10g},{},{},{}", p.t_tdb_s[k],
-                         p.incidence_deg[k], p.model_range_m[k], p.residual_m[k], p.intensity_dn[k],
-                         p.gain[k], p.predicted_hit[k], p.observed_return[k]);
+              CsvFields(o)
+                  .fixed(p.t_tdb_s[k], kEpochDecimals)
+                  .fixed(p.incidence_deg[k], kDegreeDecimals)
+                  .fixed(p.model_range_m[k], kMetreDecimals)
+                  .fixed(p.residual_m[k], kMetreDecimals)
+                  .fixed(p.intensity_dn[k], kDnDecimals)
+                  .integer(p.gain[k])
+                  .integer(p.predicted_hit[k])
+                  .integer(p.observed_return[k]);
             });
   tables["limb_pixels"] = "limb_pixels.csv";
-  write_csv(dir + "/limb_crossings.csv",
+  write_csv(ctx, dir + "/limb_crossings.csv",
             "kind,t_predicted_tdb_s,t_observed_tdb_s,sigma_s,pointing_offset_mdeg,frames_used",
             a.crossings.size(), [&](fmt::memory_buffer& o, std::size_t k) {
               const LimbCrossing& c = a.crossings[k];
@@ -274,31 +310,42 @@ json write_limb_outputs(const std::string& dir, const LimbAnalysis& a) {
 }  // namespace
 
 json write_scan_outputs(const RunContext& ctx, const FlashScanResult& r) {
-  StageTimer timer(ctx, "outputs");
   const std::string dir = scan_dir(ctx, r.header.id);
-  if (r.limb) return write_limb_outputs(dir, *r.limb);
+  if (r.limb) return write_limb_outputs(ctx, dir, *r.limb);
   json tables = json::object();
   const FlashFrameRows& f = r.frame_rows;
-  write_csv(dir + "/prefit.csv", "t_tdb_s,frame,range_m,residual_m,intensity_dn,jump",
+  write_csv(ctx, dir + "/prefit.csv", "t_tdb_s,frame,range_m,residual_m,intensity_dn,jump",
             f.t_tdb_s.size(), [&](fmt::memory_buffer& o, std::size_t i) {
-              csv_append(o, "{:.16g},{},{:.10g},{:.10g},{:.10g},{}", f.t_tdb_s[i], i,
-                         f.channel_m[i], f.residual_m[i], f.intensity_dn[i], int(f.jump[i]));
+              CsvFields(o)
+                  .fixed(f.t_tdb_s[i], kEpochDecimals)
+                  .integer(static_cast<long long>(i))
+                  .fixed(f.channel_m[i], kMetreDecimals)
+                  .fixed(f.residual_m[i], kMetreDecimals)
+                  .fixed(f.intensity_dn[i], kDnDecimals)
+                  .integer(int(f.jump[i]));
             });
   tables["prefit"] = "prefit.csv";
   const FlashPixelRows& p = r.pixel_rows;
-  write_csv(dir + "/pixels.csv",
+  write_csv(ctx, dir + "/pixels.csv",
             "t_tdb_s,frame,row,col,range_m,intensity_dn,prefit_residual_m,postfit_residual_m,"
             "jump,status",
             p.t_tdb_s.size(), [&](fmt::memory_buffer& o, std::size_t k) {
-              csv_append(o, "{:.16g},{},{},{},{:.10g},{:.10g},{:.10g},{:.10g},{},{}", p.t_tdb_s[k],
-                         p.frame[k], p.row[k], p.col[k], p.range_m[k], p.intensity_dn[k],
-                         p.prefit_residual_m[k], p.postfit_residual_m[k], int(p.jump[k]),
-                         lidar::shot_status_name(p.status[k]));
+              CsvFields(o)
+                  .fixed(p.t_tdb_s[k], kEpochDecimals)
+                  .integer(p.frame[k])
+                  .integer(p.row[k])
+                  .integer(p.col[k])
+                  .fixed(p.range_m[k], kMetreDecimals)
+                  .fixed(p.intensity_dn[k], kDnDecimals)
+                  .fixed(p.prefit_residual_m[k], kMetreDecimals)
+                  .fixed(p.postfit_residual_m[k], kMetreDecimals)
+                  .integer(int(p.jump[k]))
+                  .text(lidar::shot_status_name(p.status[k]));
             });
   tables["pixels"] = "pixels.csv";
   if (r.header.registration) write_registered(dir, *r.header.registration, ctx, &tables);
-  write_bins_csv(dir + "/intensity_bins.csv", r.header.bins.intensity);
-  write_bins_csv(dir + "/range_bins.csv", r.header.bins.range);
+  write_bins_csv(ctx, dir + "/intensity_bins.csv", r.header.bins.intensity);
+  write_bins_csv(ctx, dir + "/range_bins.csv", r.header.bins.range);
   tables["intensity_bins"] = "intensity_bins.csv";
   tables["range_bins"] = "range_bins.csv";
   return tables;

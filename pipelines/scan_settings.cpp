@@ -104,12 +104,19 @@ std::vector<std::string> HillshadeSettings::validate() const {
   return e;
 }
 
+std::vector<std::string> OutputSettings::validate() const {
+  std::vector<std::string> e;
+  require_at_least<std::size_t>(&e, "summary_max_rows", summary_max_rows, 1);
+  return e;
+}
+
 std::vector<std::string> ScanSettings::validate() const {
   std::vector<std::string> e;
   append_prefixed(&e, "ola.", ola.validate());
   append_prefixed(&e, "flash.", flash.validate());
   append_prefixed(&e, "limb.", limb.validate());
   append_prefixed(&e, "hillshade.", hillshade.validate());
+  append_prefixed(&e, "outputs.", outputs.validate());
   return e;
 }
 

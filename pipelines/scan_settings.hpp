@@ -156,12 +156,30 @@ struct HillshadeSettings {
   std::vector<std::string> validate() const;
 };
 
+/// Which per-scan tables `xcal run` writes (`--tables`, docs/formats.md "Outputs of xcal run").
+enum class TableSet {
+  kAll,      ///< every table in full and the clouds as PLY too
+  kSummary,  ///< every CSV cut to the rows the report's figures read; no PLY
+};
+
+/// The per-scan tables under OUT/scans/<id>/.
+struct OutputSettings {
+  TableSet tables = TableSet::kAll;
+  /// With TableSet::kSummary a CSV of more data rows keeps every k-th row from the first,
+  /// k = ceil(rows / summary_max_rows), and says so in a `#` line above its header: the rows
+  /// scripts/report.py reads of the full table (its MAX_READ_ROWS), so the figures and their
+  /// captions are the same as with every table in full.
+  std::size_t summary_max_rows = 50000;
+  std::vector<std::string> validate() const;
+};
+
 struct ScanSettings {
   OlaScanSettings ola;
   FlashScanSettings flash;
   LimbScanSettings limb;
   HillshadeSettings hillshade;
-  /// prefixed "ola.", "flash.", "limb.", "hillshade."
+  OutputSettings outputs;
+  /// prefixed "ola.", "flash.", "limb.", "hillshade.", "outputs."
   std::vector<std::string> validate() const;
 };
 

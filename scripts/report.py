@@ -265,6 +265,9 @@ def read_csv(path, text_columns=(), max_rows=MAX_READ_ROWS):
     return v
 
 
+_SUMMARY_ROWS = re.compile(rb"#\s*--tables summary: every (\d+)-th of (\d+) rows")
+
+
 def _read_csv(path, text_columns, max_rows=None):
     """Reads the bytes once; finds the rows with numpy (newlines, comment and empty lines, every
     k-th row) and parses only the rows kept, as bytes (no decoding, no line splitting in Python
@@ -275,14 +278,19 @@ def _read_csv(path, text_columns, max_rows=None):
         raise Unavailable("table %s is missing" % os.path.basename(path))
     with open(path, "rb") as f:
         raw = f.read()
-    # The header is the first non-comment line.
+    # The header is the first non-comment line. A table that `xcal run --tables summary` cut
+    # says above it which rows it kept (every k-th of n, the rows read here of the full table).
     pos = 0
     header = None
+    written_step, written_total = 1, None
     while pos < len(raw):
         end = raw.find(b"\n", pos)
         end = len(raw) if end < 0 else end
         ln = raw[pos:end].strip()
         pos = end + 1
+        m = _SUMMARY_ROWS.match(ln)
+        if m:
+            written_step, written_total = int(m.group(1)), int(m.group(2))
         if ln and not ln.startswith(b"#"):
             header = [h.strip() for h in ln.decode("utf-8", "replace").split(",")]
             break
@@ -317,8 +325,8 @@ def _read_csv(path, text_columns, max_rows=None):
     else:
         body = b"\n".join([raw[a:b] for a, b in zip(starts.tolist(), ends.tolist())])
     out = _parse_csv_body(path, body, header, text_columns)
-    out["_rows_total"] = rows_total
-    out["_step"] = step
+    out["_rows_total"] = rows_total if written_total is None else written_total
+    out["_step"] = step * written_step
     return out
 
 
@@ -2589,6 +2597,14 @@ def self_test():
         tab = _read_csv(p, (), 300)
         check(tab["a"].tolist() == list(range(0, 1000, 4)) and tab["_step"] == 4 and
               tab["_rows_total"] == 1000, "every k-th row")
+        # A table cut by `xcal run --tables summary` (every 4th of 1000 rows written): the same
+        # rows, and the full table's size, as reading the whole table.
+        with open(p, "w") as f:
+            f.write("# --tables summary: every 4-th of 1000 rows\na,b\n" +
+                    "".join("%d,%d\n" % (i, 2 * i) for i in range(0, 1000, 4)))
+        cut = _read_csv(p, (), 300)
+        check(cut["a"].tolist() == tab["a"].tolist() and cut["_step"] == 4 and
+              cut["_rows_total"] == 1000, "a summary table reads as the full one")
     for e in errors:
         print("report.py --self-test: FAILED: %s" % e, file=sys.stderr)
     if not errors:

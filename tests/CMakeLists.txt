@@ -41,6 +41,7 @@ set(XCAL_REGISTRATION_TESTS
     registration/statistics_test.cpp)
 set(XCAL_PIPELINES_TESTS
     pipelines/cli_checks_test.cpp
+    pipelines/csv_fields_test.cpp
     pipelines/isolated_decode_test.cpp
     pipelines/isolated_run_test.cpp
     pipelines/limb_run_test.cpp

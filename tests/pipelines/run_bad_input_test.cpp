@@ -14,7 +14,9 @@
 //  (e) every report.json is strict JSON (no NaN/Infinity tokens), no `*.tmp*` file left in OUT;
 //  (f) nothing is written outside OUT: the campaign folder, the working directory, TMPDIR and
 //      the test's own folder are unchanged by a run.
-// Five `xcal run`s in all (the one of (a) stops at the campaign file).
+//  (g) `--tables summary` writes the tables of `--tables all` but the PLY clouds, each cut to the
+//      rows the figures read, and the same report.json.
+// Seven `xcal run`s in all (the one of (a) stops at the campaign file).
 #include <fcntl.h>
 #include <sys/file.h>
 #include <sys/stat.h>
@@ -422,6 +424,88 @@ TEST_F(RunBadInput, ResultsDoNotDependOnTheThreadCount) {
     ++compared;
   }
   EXPECT_GT(compared, 0u);
+}
+
+
+// Data lines (neither empty nor a '#' comment) of a CSV, the header first.
+std::vector<std::string> csv_lines(const fs::path& path) {
+  std::ifstream in(path);
+  std::vector<std::string> lines;
+  std::string line;
+  while (std::getline(in, line)) {
+    if (!line.empty() && line[0] != '#') lines.push_back(line);
+  }
+  return lines;
+}
+
+// `--tables summary` (docs/formats.md, "Which tables"): the files of `--tables all` but the PLY
+// clouds; a table of at most 50 000 rows byte for byte the same, a longer one every k-th row of
+// the full table, k = ceil(rows / 50 000), from the first, said in a '#' line; report.json the
+// same but for its "tables" (top level, and each scan's registered_ply).
+TEST_F(RunBadInput, SummaryTablesAreTheRowsTheFiguresReadAndTheReportIsTheSame) {
+  constexpr std::size_t kSummaryMaxRows = 50000;  // OutputSettings::summary_max_rows
+  const Command all = run("all", "--threads 2");
+  ASSERT_EQ(all.status, 0) << all.all();
+  const Command summary = run("summary", "--threads 2 --tables summary");
+  ASSERT_EQ(summary.status, 0) << summary.all();
+  json ra = report("all"), rs = report("summary");
+  ASSERT_FALSE(ra.is_discarded());
+  ASSERT_FALSE(rs.is_discarded());
+  EXPECT_EQ(ra["tables"]["set"], "all");
+  EXPECT_EQ(rs["tables"]["set"], "summary");
+  EXPECT_EQ(rs["tables"]["summary_max_rows"], kSummaryMaxRows);
+  std::size_t plys = 0;
+  for (auto& s : ra["scans"]) {
+    if (s["tables"].is_object() && s["tables"].contains("registered_ply")) {
+      ++plys;
+      s["tables"].erase("registered_ply");
+    }
+  }
+  EXPECT_GT(plys, 0u);
+  for (auto* r : {&ra, &rs}) {
+    r->erase("stages_s");
+    r->erase("tables");
+  }
+  EXPECT_TRUE(ra == rs) << "report.json differs between --tables all and summary:\n"
+                        << json::diff(ra, rs).dump(1).substr(0, 4000);
+
+  std::set<std::string> expected, written;
+  for (const auto& e : fs::recursive_directory_iterator(root_ / "all" / "scans")) {
+    if (e.is_regular_file() && e.path().extension() != ".ply")
+      expected.insert(fs::relative(e.path(), root_ / "all").string());
+  }
+  for (const auto& e : fs::recursive_directory_iterator(root_ / "summary" / "scans")) {
+    if (e.is_regular_file()) written.insert(fs::relative(e.path(), root_ / "summary").string());
+  }
+  EXPECT_EQ(written, expected);
+  std::size_t cut = 0, same = 0;
+  for (const auto& rel : expected) {
+    if (fs::path(rel).extension() != ".csv" || !written.count(rel)) continue;
+    const fs::path full = root_ / "all" / rel, part = root_ / "summary" / rel;
+    const std::vector<std::string> lines = csv_lines(full);
+    ASSERT_FALSE(lines.empty()) << rel;
+    const std::size_t rows = lines.size() - 1;
+    if (rows <= kSummaryMaxRows) {
+      EXPECT_TRUE(slurp(full) == slurp(part)) << rel << " differs though it has " << rows
+                                              << " rows";
+      ++same;
+      continue;
+    }
+    const std::size_t k = (rows + kSummaryMaxRows - 1) / kSummaryMaxRows;
+    std::vector<std::string> every_kth{lines[0]};
+    for (std::size_t i = 0; i < rows; i += k) every_kth.push_back(lines[1 + i]);
+    const std::vector<std::string> got = csv_lines(part);
+    EXPECT_LE(got.size() - 1, kSummaryMaxRows) << rel;
+    EXPECT_TRUE(got == every_kth) << rel << ": not every " << k << "-th of " << rows << " rows";
+    std::string first;
+    std::getline(std::ifstream(part), first);
+    EXPECT_EQ(first, "# --tables summary: every " + std::to_string(k) + "-th of " +
+                         std::to_string(rows) + " rows")
+        << rel;
+    ++cut;
+  }
+  EXPECT_GT(same, 0u);
+  EXPECT_GT(cut, 0u) << "no table of the quick campaign was long enough to be cut";
 }
 
 }  // namespace
