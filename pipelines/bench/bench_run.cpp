@@ -12,6 +12,14 @@
 // XCAL_BENCH_RUN_TIMEOUT_S (1800), XCAL_BENCH_SKIP_ORBITAL_B=1 (quick only),
 // XCAL_BENCH_SKIP_LIMB_CROSSING=1 (no limb-crossing run). quick is also run with --threads 1
 // and 2 (threads_1_s, threads_2_s: the thread scaling).
+// The floor, in the same run (pipelines/bench/raw_campaign_pass.hpp): per campaign the time to
+// read and decode its files and one raw Embree pass (rtcIntersect1M streams, all threads) over
+// every shot with a return; orbital_b_vs_raw_pass is the whole `xcal run` (report.html
+// included) over that pass, pipeline_vs_raw_pass the run without the figures (report.json's
+// total_before_report), quick_vs_raw_pass and quick_pipeline_vs_raw_pass the same on quick.
+// quick_outputs_mb_s, orbital_b_outputs_mb_s: the bytes of the run's per-scan tables and clouds
+// over its "outputs" stage (the writing only; summed over scans that run concurrently, so a
+// lower bound on the rate); outputs_mb_s is orbital-b's when it ran, else quick's.
 // A simulation or run that fails or times out is said so; no number is made up for it.
 // Last line: `bench run: orbital_b_s=S peak_gb=G quick_s=Q ...`.
 // Results and their history: docs/performance.md.
@@ -35,6 +43,8 @@
 #include <thread>
 #include <utility>
 #include <vector>
+
+#include "pipelines/bench/raw_campaign_pass.hpp"
 
 namespace {
 
@@ -223,6 +233,7 @@ struct RunResult {
   bool ok = false;      ///< exit 0 and report.json read
   std::string message;  ///< why not
   ChildRun child;
+  fs::path out;  ///< the run's output folder
   std::vector<std::pair<std::string, double>> stages_s;
   int scans = 0, scans_ok = 0;
   std::vector<std::string> failed;  ///< "ID: reason"
@@ -241,6 +252,7 @@ RunResult run_xcal(const Campaign& c, const std::string& threads = "") {
   }
   const std::string name = c.preset + (threads.empty() ? "" : "-threads-" + threads);
   const fs::path out = cache_dir() / "runs" / name;
+  r.out = out;
   std::error_code ec;
   fs::remove_all(out, ec);
   fs::create_directories(out.parent_path(), ec);
@@ -317,6 +329,61 @@ void BM_XcalRun(benchmark::State& state, std::string preset) {
   }
 }
 
+double stage_s(const RunResult& r, const std::string& stage) {
+  for (const auto& [name, s] : r.stages_s) {
+    if (name == stage) return s;
+  }
+  return 0.0;
+}
+
+// Bytes of the per-scan tables and clouds (CSV, PLY) under OUT/scans.
+std::uintmax_t table_bytes(const fs::path& out) {
+  std::uintmax_t n = 0;
+  std::error_code ec;
+  for (const auto& e : fs::recursive_directory_iterator(out / "scans", ec)) {
+    const auto ext = e.path().extension();
+    if (e.is_regular_file(ec) && (ext == ".csv" || ext == ".ply")) n += e.file_size(ec);
+  }
+  return n;
+}
+
+std::map<std::string, xcal::pipelines::RawCampaignPass> g_raw;
+
+// The raw pass of a preset's campaign (after its runs, so that both read warm files).
+void measure_raw_pass(const std::string& preset) {
+  const Campaign& c = g_campaigns[preset];
+  if (!c.ok) return;
+  std::printf("raw pass: %s ...\n", preset.c_str());
+  std::fflush(stdout);
+  const auto p = xcal::pipelines::raw_campaign_pass(c.toml.string());
+  g_raw[preset] = p;
+  if (!p.ok) {
+    std::printf("raw pass: %s: NOT MEASURED: %s\n", preset.c_str(), p.message.c_str());
+    return;
+  }
+  std::printf(
+      "raw pass: %s: %zu shots, %zu rays (%zu hits), read+decode %.2f s, trace %.2f s "
+      "(%.1f M rays/s), scene build %.2f s\n",
+      preset.c_str(), p.shots, p.rays, p.hits, p.read_decode_s, p.trace_s,
+      p.trace_s > 0 ? p.rays / p.trace_s / 1e6 : 0.0, p.scene_build_s);
+}
+
+// key=value of a ratio of run seconds over the raw pass, "none" when either is missing.
+std::string ratio_key(const std::string& key, const std::string& preset, bool pipeline_only) {
+  const auto r = g_results.find(preset);
+  const auto p = g_raw.find(preset);
+  std::string v = "none";
+  if (r != g_results.end() && r->second.ok && p != g_raw.end() && p->second.ok &&
+      p->second.trace_s > 0) {
+    const double run_s =
+        pipeline_only ? stage_s(r->second, "total_before_report") : r->second.child.wall_s;
+    char buf[32];
+    std::snprintf(buf, sizeof buf, "%.1f", run_s / p->second.trace_s);
+    if (run_s > 0) v = buf;
+  }
+  return " " + key + "=" + v;
+}
+
 void print_stages(const std::string& preset) {
   const auto it = g_results.find(preset);
   if (it == g_results.end() || !it->second.attempted) return;
@@ -385,6 +452,8 @@ int main(int argc, char** argv) {
   print_stages("quick");
   print_stages("orbital-b");
   print_stages("limb-crossing");
+  measure_raw_pass("quick");
+  if (want_orbital) measure_raw_pass("orbital-b");
 
   // The last line: numbers only for what was measured.
   auto number = [](const std::string& preset, bool time) -> std::string {
@@ -416,6 +485,37 @@ int main(int argc, char** argv) {
     std::snprintf(buf, sizeof buf, " orbital_b_simulate_s=%.1f", ocamp.simulate_s);
     note += buf;
   }
+  // The floor and the ratios over it (issue 19: orbital_b_vs_raw_pass <= 4).
+  note += ratio_key("orbital_b_vs_raw_pass", "orbital-b", false);
+  note += ratio_key("pipeline_vs_raw_pass", "orbital-b", true);
+  note += ratio_key("quick_vs_raw_pass", "quick", false);
+  note += ratio_key("quick_pipeline_vs_raw_pass", "quick", true);
+  for (const std::string preset : {"quick", "orbital-b"}) {
+    const auto p = g_raw.find(preset);
+    if (p == g_raw.end() || !p->second.ok) continue;
+    const std::string k = preset == "quick" ? "quick" : "orbital_b";
+    char buf[160];
+    std::snprintf(buf, sizeof buf, " %s_raw_pass_s=%.2f %s_read_decode_s=%.2f %s_rays=%zu",
+                  k.c_str(), p->second.trace_s, k.c_str(), p->second.read_decode_s, k.c_str(),
+                  p->second.rays);
+    note += buf;
+  }
+  // The tables' write rate: outputs_mb_s is orbital-b's when it ran, else quick's.
+  std::string outputs_rate;
+  for (const std::string preset : {"quick", "orbital-b"}) {
+    const auto r = g_results.find(preset);
+    if (r == g_results.end() || !r->second.ok) continue;
+    const double out_s = stage_s(r->second, "outputs");
+    const double mb = table_bytes(r->second.out) / 1e6;
+    const std::string k = preset == "quick" ? "quick" : "orbital_b";
+    char buf[128];
+    std::snprintf(buf, sizeof buf, " %s_outputs_mb=%.1f %s_outputs_mb_s=%.0f", k.c_str(), mb,
+                  k.c_str(), out_s > 0 ? mb / out_s : 0.0);
+    note += buf;
+    std::snprintf(buf, sizeof buf, "%.0f", out_s > 0 ? mb / out_s : 0.0);
+    outputs_rate = buf;
+  }
+  if (!outputs_rate.empty()) note += " outputs_mb_s=" + outputs_rate;
   // The limb-crossing checkout's bar: 60 s (docs/performance.md, "Limb-crossing runs").
   std::printf(
       "bench run: orbital_b_s=%s peak_gb=%s quick_s=%s quick_peak_gb=%s "
