@@ -1,17 +1,19 @@
 // The floor of a campaign's run, measured on the same machine in the same run as `xcal run`
 // (bench run): the time to read and decode every scan's files (OLA Level 2 records, flash HDF5
-// frames) and one raw Embree pass over every shot with a return (OLA records and flash pixel
-// returns: the shots the prefit traces), each shot's first ray as plain Embree use traces it,
-// rtcIntersect1M streams on every thread. It is not xcal's code path: a peer must not call what
-// it is measured against (raw_embree_ray.hpp). The ray: from the instrument at emission along
-// the boresight-corrected, aberrated line of sight, the body posed at emission plus the measured
-// one-way light time (the model's first cast; the model then iterates, the floor does not).
+// frames; as many scans at once as threads) and one raw Embree pass over every shot with a return
+// (OLA records and flash pixel returns: the shots the prefit traces), each shot's first ray as
+// plain Embree use traces it, rtcIntersect1M streams on every thread. It is not xcal's code path: a
+// peer must not call what it is measured against (raw_embree_ray.hpp). The ray: from the instrument
+// at emission along the boresight-corrected, aberrated line of sight, the body posed at emission
+// plus the measured one-way light time (the model's first cast; the model then iterates, the floor
+// does not).
 #pragma once
 
 #include <embree3/rtcore.h>
 #include <tbb/blocked_range.h>
 #include <tbb/parallel_for.h>
 #include <tbb/parallel_reduce.h>
+#include <tbb/task_arena.h>
 
 #include <Eigen/Core>
 #include <Eigen/Geometry>
@@ -41,7 +43,7 @@ struct RawCampaignPass {
   std::size_t shots = 0;       ///< decoded shots (every OLA record, every flash pixel sample)
   std::size_t rays = 0;        ///< shots with a return: one ray each
   std::size_t hits = 0;        ///< rays that hit a mesh
-  double read_decode_s = 0.0;  ///< reading and decoding the scans' files, one thread per file
+  double read_decode_s = 0.0;  ///< reading and decoding the scans' files, a scan per thread
   double trace_s = 0.0;        ///< the rays through Embree (all threads)
   double scene_build_s = 0.0;  ///< the Embree scenes of the campaign's DTMs (not in trace_s)
 };
@@ -208,14 +210,25 @@ inline RawCampaignPass raw_campaign_pass(const std::string& toml) {
     auto t0 = Clock::now();
     scene = raw_campaign_scene(device, campaign, &centre_A);
     pass.scene_build_s = seconds_since(t0);
-    for (const auto& scan : campaign.scans) {
+    // As many scans at once as there are threads (xcal decodes the scans of a pass
+    // concurrently too; flash_frames.hpp serialises the HDF5 calls), then their rays.
+    const std::size_t group =
+        static_cast<std::size_t>(std::max(1, tbb::this_task_arena::max_concurrency()));
+    const std::vector<lidar::ScanConfig>& scans = campaign.scans;
+    for (std::size_t first = 0; first < scans.size(); first += group) {
+      const std::size_t last = std::min(scans.size(), first + group);
+      std::vector<ScanShots> shots(last - first);
       t0 = Clock::now();
-      const ScanShots s = read_scan(campaign, scan);
+      tbb::parallel_for(first, last,
+                        [&](std::size_t k) { shots[k - first] = read_scan(campaign, scans[k]); });
       pass.read_decode_s += seconds_since(t0);
-      pass.shots += s.shots;
-      const lidar::InstrumentGeometry geom =
-          lidar::instrument_geometry(campaign.instrument(scan.instrument));
-      for (const auto& table : s.tables) trace_table(scene, world, geom, table, centre_A, &pass);
+      for (std::size_t k = first; k < last; ++k) {
+        pass.shots += shots[k - first].shots;
+        const lidar::InstrumentGeometry geom =
+            lidar::instrument_geometry(campaign.instrument(scans[k].instrument));
+        for (const auto& table : shots[k - first].tables)
+          trace_table(scene, world, geom, table, centre_A, &pass);
+      }
     }
     pass.ok = true;
   } catch (const std::exception& e) {
