@@ -149,68 +149,6 @@ void ground_track_point(const lidar::World& world, const lidar::InstrumentGeomet
   s->centre_incidence_deg[f] = static_cast<float>(std::acos(std::min(1.0, c)) / kDeg);
 }
 
-// The surface's normal across each hit pixel's footprint (A frame; NaN where a sub-ray misses or
-// the pixel is not a hit): the plane through the DTM hits of four sub-rays at
-// +-footprint_subray_offset_px (a quarter pixel: the footprint's centre half),
-// from the spacecraft's position at the pixel's hit (light time within a footprint: nothing).
-// The range walk is the range spread across the footprint, so its incidence is the
-// footprint's, not that of the one DTM facet the centre ray meets (20 cm facets with
-// centimetre noise scatter the incidence, which flattens the fitted law: docs/registration.md,
-// "Range walk").
-std::vector<Eigen::Vector3d> footprint_normals_A(const RunContext& ctx, const lidar::World& world,
-                                                 const lidar::InstrumentGeometry& geom,
-                                                 const lidar::InstrumentConfig& inst,
-                                                 const lidar::FlashFrames& frames, std::size_t f0,
-                                                 std::size_t f1,
-                                                 const std::vector<lidar::RangeResult>& rr) {
-  const std::size_t ppf = frames.pixels_per_frame();
-  const double h = ctx.settings.limb.footprint_subray_offset_px;
-  const double offsets[4][2] = {{-h, -h}, {h, -h}, {-h, h}, {h, h}};
-  std::vector<Eigen::Vector3d> origins, dirs;
-  std::vector<std::size_t> owner;
-  for (std::size_t f = f0; f < f1; ++f) {
-    const double tf = frames.t_emit_tdb_s[f];
-    std::optional<Eigen::Matrix3d> R_A_from_L;
-    const auto& o = frames.window_origin_px[f];
-    for (std::size_t p = 0; p < ppf; ++p) {
-      const std::size_t k = (f - f0) * ppf + p;
-      const lidar::RangeResult& m = rr[k];
-      if (m.status != ShotStatus::kValid) continue;
-      if (!R_A_from_L) {
-        R_A_from_L = lidar::R_N_from_A(world, tf).transpose() *
-                     world.spacecraft.attitude.R_N_from_S(tf) * geom.R_S_from_L;
-      }
-      const int row = static_cast<int>(p) / frames.width, col = static_cast<int>(p) % frames.width;
-      const Eigen::Vector3d centre_A =
-          *R_A_from_L * lidar::flash_los_L(o[0] + col, o[1] + row, inst.principal_point_px.x(),
-                                           inst.principal_point_px.y(), inst.ifov_rad);
-      const Eigen::Vector3d sc_A = m.point_A - m.range_m * centre_A;
-      for (const auto& d : offsets) {
-        origins.push_back(sc_A);
-        dirs.push_back(
-            (*R_A_from_L * lidar::flash_los_L(o[0] + col + d[0], o[1] + row + d[1],
-                                              inst.principal_point_px.x(),
-                                              inst.principal_point_px.y(), inst.ifov_rad))
-                .normalized());
-      }
-      owner.push_back(k);
-    }
-  }
-  std::vector<lidar::SurfaceHit> hits;
-  std::vector<char> flags;
-  ctx.scene->intersect_many(origins, dirs, &hits, &flags);
-  std::vector<Eigen::Vector3d> n(rr.size(), Eigen::Vector3d::Constant(kNaN));
-  for (std::size_t j = 0; j < owner.size(); ++j) {
-    const std::size_t q = 4 * j;
-    if (!(flags[q] && flags[q + 1] && flags[q + 2] && flags[q + 3])) continue;
-    const Eigen::Vector3d a = hits[q + 3].point_A - hits[q].point_A;
-    const Eigen::Vector3d b = hits[q + 2].point_A - hits[q + 1].point_A;
-    const Eigen::Vector3d c = a.cross(b);
-    if (c.norm() > 0.0) n[owner[j]] = c.normalized();
-  }
-  return n;
-}
-
 // Traces every pixel sample of a part with the campaign's geometry (the residual less the
 // cross-calibration's bias correction) and every frame's centre line of sight.
 PartSamples trace_part(const RunContext& ctx, const lidar::InstrumentConfig& inst,
@@ -251,8 +189,6 @@ PartSamples trace_part(const RunContext& ctx, const lidar::InstrumentConfig& ins
     }
     const auto rr =
         lidar::compute_ranges(world, geom, *ctx.scene, t, los, guess, no_partials(ctx.model));
-    const std::vector<Eigen::Vector3d> n_fp_A =
-        footprint_normals_A(ctx, world, geom, inst, frames, f0, f1, rr);
     tbb::parallel_for(f0, f1, [&](std::size_t f) {
       const double tf = frames.t_emit_tdb_s[f];
       // Only where the model hit the body (the attitude then covers the epoch).
@@ -270,8 +206,7 @@ PartSamples trace_part(const RunContext& ctx, const lidar::InstrumentConfig& ins
             R_A_from_L = lidar::R_N_from_A(world, tf).transpose() *
                          world.spacecraft.attitude.R_N_from_S(tf) * geom.R_S_from_L;
           }
-          const Eigen::Vector3d& n_A = n_fp_A[k].allFinite() ? n_fp_A[k] : m.normal_A;
-          const double c = std::abs(n_A.dot(*R_A_from_L * los[k]));
+          const double c = std::abs(m.normal_A.dot(*R_A_from_L * los[k]));
           s.incidence_deg[i] = static_cast<float>(std::acos(std::min(1.0, c)) / kDeg);
           s.model_range_m[i] = static_cast<float>(m.range_m);
           if (seen) s.residual_m[i] = static_cast<float>(rho - m.range_m - bias_correction_m);

@@ -89,10 +89,6 @@ std::vector<std::string> LimbScanSettings::validate() const {
   require_positive(&e, "agc_quiet_s", agc_quiet_s);
   require_at_least<std::size_t>(&e, "min_pixel_returns", min_pixel_returns, 1);
   require_at_least<std::size_t>(&e, "max_pixel_rows", max_pixel_rows, 1);
-  if (!(footprint_subray_offset_px > 0.0 && footprint_subray_offset_px <= 0.5)) {
-    e.push_back(fmt::format("footprint_subray_offset_px = {}: must be in (0, 0.5]",
-                            footprint_subray_offset_px));
-  }
   if (!(track_map_cell_deg > 0.0 && track_map_cell_deg <= 10.0)) {
     e.push_back(fmt::format("track_map_cell_deg = {}: must be in (0, 10]", track_map_cell_deg));
   }

@@ -142,9 +142,6 @@ struct LimbScanSettings {
   /// The ground-track figure's background: the DTM's hillshade on a global longitude-latitude
   /// grid of this cell (0.5 deg: 720 x 360 radial rays, a tenth of a second).
   double track_map_cell_deg = 0.5;
-  /// The incidence of a pixel's footprint (the range walk's): the plane through the DTM hits of
-  /// four sub-rays at (+-h, +-h) pixels from the pixel's centre, h this.
-  double footprint_subray_offset_px = 0.25;
   registration::LimbPointingOptions pointing;
   std::vector<std::string> validate() const;
 };
