@@ -474,6 +474,351 @@ class BaselineSmoother {
   std::vector<std::size_t> fit_;
 };
 
+void throw_if_invalid(const RangeJumpOptions& options) {
+  const std::vector<std::string> problems = options.validate();
+  if (problems.empty()) return;
+  std::string all = "RangeJumpOptions:";
+  for (const std::string& p : problems) all += " " + p + ";";
+  throw std::invalid_argument(all);
+}
+
+// The frames with data (finite t and residual), in order; throws when the sizes differ or the
+// finite t decrease somewhere.
+std::vector<std::size_t> frames_with_data(const std::vector<double>& t,
+                                          const std::vector<double>& y) {
+  if (t.size() != y.size()) {
+    throw std::invalid_argument(
+        fmt::format("detect_range_jumps: t has {} frames, residuals {}", t.size(), y.size()));
+  }
+  std::vector<std::size_t> data;
+  for (std::size_t i = 0; i < y.size(); ++i) {
+    if (std::isfinite(t[i]) && std::isfinite(y[i])) data.push_back(i);
+  }
+  double previous_t = -std::numeric_limits<double>::infinity();
+  for (std::size_t i = 0; i < t.size(); ++i) {
+    if (!std::isfinite(t[i])) continue;
+    if (t[i] < previous_t) {
+      throw std::invalid_argument(fmt::format(
+          "detect_range_jumps: t[{}] = {:.17g}: the finite t must be non-decreasing", i, t[i]));
+    }
+    previous_t = t[i];
+  }
+  return data;
+}
+
+// y - baseline on the frames with data.
+std::vector<double> offsets_from(const std::vector<double>& y, const std::vector<std::size_t>& data,
+                                 const std::vector<double>& baseline) {
+  std::vector<double> d(data.size());
+  for (std::size_t k = 0; k < data.size(); ++k) d[k] = y[data[k]] - baseline[data[k]];
+  return d;
+}
+
+struct FirstClassification {
+  std::vector<double> d;  // offsets of the frames with data
+  Classification c;
+  int rounds = 0;
+};
+
+// Step 1: the mixture on the low-quantile baseline's offsets; failing that, on SG(y)'s (the
+// jumps are then short, and the quantile baseline's lag behind the terrain hid them).
+FirstClassification first_classification(const std::vector<double>& t, const std::vector<double>& y,
+                                         const std::vector<std::size_t>& data,
+                                         const RangeJumpOptions& options) {
+  FirstClassification f;
+  f.d =
+      offsets_from(y, data, running_quantile(y, data, options.init_window, options.init_quantile));
+  f.c = classify(f.d, options);
+  f.rounds = 1;
+  if (!f.c.found) {
+    f.d = offsets_from(y, data, savitzky_golay_baseline(t, y, {}, options.baseline));
+    f.c = classify(f.d, options);
+    f.rounds = 2;
+  }
+  return f;
+}
+
+// The frames' states of one round: the chain's posteriors and the per-run check's verdicts.
+struct FrameStates {
+  std::vector<double> posterior;  // P(jump | all level offsets), per frame with data
+  std::vector<char> state;        // jump frames after the per-run check
+  std::vector<char> rejected;     // frames of the runs the per-run check dropped
+  std::size_t runs = 0, rejected_runs = 0;
+  std::vector<double> run_count, run_mean;  // kept runs: edge frames and their mean gap offset
+};
+
+// Step 2's state, over the frames with data (index k by position among them). Two baselines:
+// "level" through y - size on the confident jump frames (it follows the terrain under a run of
+// any length: the states' offsets d come from it), and "gap" through the frames that are not
+// jumps only (under a run, the local polynomial through the frames beside it: the mixture's size
+// and acceptance come from its offsets next to fitted frames, which no run can have lifted; the
+// level baseline would return the size it was given).
+struct Rounds {
+  Rounds(const std::vector<double>& t, const std::vector<double>& y,
+         const std::vector<std::size_t>& data, FirstClassification first,
+         const RangeJumpOptions& options)
+      : n(data.size()),
+        td(at_frames(t, data)),
+        yd(at_frames(y, data)),
+        smoother(td, options.baseline),
+        segment_start(n, 0),
+        d(std::move(first.d)),
+        d_gap(d),
+        distance(n, 0),
+        c(std::move(first.c)),
+        b(options.run_end_probability),
+        rounds(first.rounds) {
+    for (const auto& segment : smoother.segments()) segment_start[segment.first] = 1;
+    // Start: the chain's stationary jump share equal to the mixture's weight, a / (a + b) = pi.
+    a = std::clamp(c.mixture.pi * b / (1.0 - c.mixture.pi), 1.0 / static_cast<double>(n),
+                   kMaxRunStartProbability);
+  }
+  Rounds(const Rounds&) = delete;  // the smoother refers to td
+  Rounds& operator=(const Rounds&) = delete;
+
+  static std::vector<double> at_frames(const std::vector<double>& v,
+                                       const std::vector<std::size_t>& data) {
+    std::vector<double> out(data.size());
+    for (std::size_t k = 0; k < data.size(); ++k) out[k] = v[data[k]];
+    return out;
+  }
+
+  std::size_t n;
+  std::vector<double> td, yd;
+  BaselineSmoother smoother;
+  std::vector<char> segment_start;
+  std::vector<double> d;      // level offsets
+  std::vector<double> d_gap;  // gap offsets
+  // distance[k]: frames (by position, within k's segment) to the nearest frame fitted by the gap
+  // baseline; n when its segment has none. 0 before the first gap baseline: the first offsets
+  // (low-quantile baseline) extrapolate nowhere.
+  std::vector<std::size_t> distance;
+  Classification c;
+  double b;      // P(jump -> baseline), fixed
+  double a = 0;  // P(baseline -> jump), by Baum-Welch
+  FrameStates frames;
+  std::vector<double> near;  // gap offsets within edge_frames of a fitted frame
+  int rounds;
+  bool settled = false;
+};
+
+// The per-run check: a run's mean gap offset over the frames within edge_frames of its ends and
+// of a fitted frame must be the jump state's mean. Inside a long run the level offsets are about
+// y - size by construction and would pass any run. A run with no such frame (at the start or end
+// of a segment) shows no step to check and is kept.
+void check_runs(const Rounds& r, const RangeJumpOptions& options, FrameStates* f) {
+  const Mixture& m = r.c.mixture;
+  for (const auto& [first, last] : runs_of(f->state, r.segment_start)) {
+    const std::size_t edge = std::min(options.edge_frames, last - first);
+    double sum = 0.0, count = 0.0;
+    for (std::size_t k = first; k < last; ++k) {
+      if ((k < first + edge || k + edge >= last) && r.distance[k] <= options.edge_frames) {
+        sum += r.d_gap[k];
+        count += 1.0;
+      }
+    }
+    if (count == 0.0) {
+      ++f->runs;
+      continue;
+    }
+    const double mean = sum / count;
+    const double tolerance =
+        options.run_size_tolerance_sigma *
+        std::sqrt(m.s * m.s / count + options.run_size_spread_m * options.run_size_spread_m);
+    if (std::abs(mean - m.mu1) > std::min(tolerance, std::abs(mean - m.mu0))) {
+      for (std::size_t k = first; k < last; ++k) {
+        f->state[k] = 0;
+        f->rejected[k] = 1;
+      }
+      ++f->rejected_runs;
+    } else {
+      ++f->runs;
+      f->run_count.push_back(count);
+      f->run_mean.push_back(mean);
+    }
+  }
+}
+
+// The chain's E step on the level offsets with the current mixture's states (r->a re-estimated),
+// then the per-run check.
+FrameStates classify_frames(Rounds* r, const RangeJumpOptions& options) {
+  const Mixture& m = r->c.mixture;
+  const ChainFit chain = forward_backward(r->d, m.mu0, m.mu1 - m.mu0, m.s, r->a, r->b);
+  FrameStates f;
+  f.posterior = chain.posterior;
+  r->a = std::clamp(chain.a, 1.0 / static_cast<double>(r->n), kMaxRunStartProbability);
+  f.state.assign(r->n, 0);
+  for (std::size_t k = 0; k < r->n; ++k) f.state[k] = f.posterior[k] > options.posterior_threshold;
+  f.rejected.assign(r->n, 0);
+  check_runs(*r, options, &f);
+  return f;
+}
+
+// The frames each baseline leaves out, and the level baseline's input.
+struct Exclusions {
+  std::vector<char> gap, level;
+  std::vector<double> level_input;  // y less the size on the confident jump frames
+};
+
+Exclusions baseline_exclusions(const Rounds& r, const RangeJumpOptions& options) {
+  const Mixture& m = r.c.mixture;
+  const std::vector<double>& p = r.frames.posterior;
+  const std::vector<char>& rejected = r.frames.rejected;
+  const double lo = options.baseline_exclusion_posterior;
+  Exclusions e;
+  e.gap.assign(r.n, 0);
+  e.level.assign(r.n, 0);
+  e.level_input.assign(r.n, 0.0);
+  for (std::size_t k = 0; k < r.n; ++k) {
+    const bool outlying = std::abs(r.d[k] - m.mu0) > options.baseline_outlier_sigma * m.s &&
+                          std::abs(r.d[k] - m.mu1) > options.baseline_outlier_sigma * m.s;
+    // A missed jump frame inside a fit lifts the baseline under its neighbours (h0 x 2.9 m =
+    // 0.13 m): the gap baseline leaves out every frame that may be a jump, the level
+    // baseline the ambiguous ones.
+    e.gap[k] = p[k] > lo || outlying || rejected[k];
+    e.level[k] = (p[k] > lo && p[k] < 1.0 - lo) || outlying || rejected[k];
+    e.level_input[k] = r.yd[k] - (p[k] >= 1.0 - lo && !rejected[k] ? m.mu1 - m.mu0 : 0.0);
+  }
+  return e;
+}
+
+// Both baselines refitted, the offsets from them; a segment left without fitted frames keeps
+// its previous offsets.
+void refit_offsets(const Exclusions& e, Rounds* r) {
+  const std::vector<double> gap = r->smoother.smooth(r->yd, e.gap);
+  const std::vector<double> level = r->smoother.smooth(e.level_input, e.level);
+  for (std::size_t k = 0; k < r->n; ++k) {
+    if (std::isfinite(gap[k])) r->d_gap[k] = r->yd[k] - gap[k];
+    if (std::isfinite(level[k])) r->d[k] = r->yd[k] - level[k];
+  }
+}
+
+// Frames (by position, within each segment) to the nearest frame the gap baseline fitted; n
+// where the segment has none.
+std::vector<std::size_t> distance_to_fitted(
+    const std::vector<std::pair<std::size_t, std::size_t>>& segments,
+    const std::vector<char>& exclude_gap) {
+  const std::size_t n = exclude_gap.size();
+  std::vector<std::size_t> distance(n, n);
+  for (const auto& [begin, end] : segments) {
+    for (std::size_t k = begin, last = n; k < end; ++k) {
+      if (!exclude_gap[k]) last = k;
+      if (last < n) distance[k] = k - last;
+    }
+    for (std::size_t k = end, next = n; k-- > begin;) {
+      if (!exclude_gap[k]) next = k;
+      if (next < n) distance[k] = std::min(distance[k], next - k);
+    }
+  }
+  return distance;
+}
+
+// The gap offsets the mixture is refitted on: within edge_frames of a fitted frame (farther
+// ones are extrapolations across a long run), neither rejected runs nor outlying frames (they
+// are neither state).
+std::vector<double> offsets_near_fitted(const Rounds& r, const std::vector<char>& exclude_gap,
+                                        const RangeJumpOptions& options) {
+  std::vector<double> near;
+  const double lo = options.baseline_exclusion_posterior;
+  for (std::size_t k = 0; k < r.n; ++k) {
+    const bool neither = r.frames.rejected[k] || (exclude_gap[k] && r.frames.posterior[k] <= lo);
+    if (r.distance[k] <= options.edge_frames && !neither) near.push_back(r.d_gap[k]);
+  }
+  return near;
+}
+
+// Step 2: rounds of frame classification and baseline refits until the baseline exclusions no
+// longer change, max_rounds pass, or the refitted mixture is no longer accepted.
+void run_rounds(const RangeJumpOptions& options, Rounds* r) {
+  std::vector<char> previous_gap, previous_level;
+  for (int round = 0; round < options.max_rounds; ++round) {
+    r->frames = classify_frames(r, options);
+    const Exclusions e = baseline_exclusions(*r, options);
+    if (e.gap == previous_gap && e.level == previous_level) {
+      r->settled = true;
+      break;
+    }
+    previous_gap = e.gap;
+    previous_level = e.level;
+    ++r->rounds;
+    refit_offsets(e, r);
+    r->distance = distance_to_fitted(r->smoother.segments(), e.gap);
+    r->near = offsets_near_fitted(*r, e.gap, options);
+    Classification next = classify(r->near, options, &r->c.mixture);
+    r->c = std::move(next);
+    if (!r->c.found) break;
+  }
+  if (r->c.found) r->frames = classify_frames(r, options);
+}
+
+// The size's variance from the scatter of the kept runs' edge means (a cluster sandwich, runs as
+// clusters): the frames of one run edge share the gap baseline's error where it extrapolates
+// into the run, so it bounds the size's error from below when a few long runs carry it. 0 with
+// fewer than two runs.
+double run_cluster_variance(const FrameStates& f, double mu1) {
+  if (f.run_count.size() < 2) return 0.0;
+  double total = 0.0, ss = 0.0;
+  for (double w : f.run_count) total += w;
+  for (std::size_t r = 0; r < f.run_count.size(); ++r) {
+    const double e = f.run_count[r] * (f.run_mean[r] - mu1);
+    ss += e * e;
+  }
+  const double clusters = static_cast<double>(f.run_count.size());
+  return ss / (total * total) * clusters / (clusters - 1.0);
+}
+
+// Step 3: the result from the rounds' final states.
+void package_rounds(const Rounds& r, const std::vector<std::size_t>& data,
+                    const RangeJumpOptions& options, RangeJumpResult* out) {
+  const std::size_t n = r.n;
+  for (std::size_t k = 0; k < n; ++k) out->offset_m[data[k]] = r.d[k];
+  out->rounds = r.rounds;
+  const std::string rounds_note =
+      r.settled ? fmt::format("{} rounds", r.rounds)
+                : fmt::format("baseline exclusions still changing after {} rounds (max_rounds)",
+                              r.rounds);
+  out->status = "ok";
+  std::size_t n_state = 0;
+  for (char v : r.frames.state) n_state += v;
+  if (!r.c.found || n_state < options.min_jump_frames) {
+    out->noise_sd_m = mean_sd(r.d).sd;
+    out->message = (r.c.found ? fmt::format("no jumps: {} frames after the per-run check, fewer "
+                                            "than {}",
+                                            n_state, options.min_jump_frames)
+                              : r.c.message) +
+                   "; " + rounds_note;
+    return;
+  }
+  std::vector<double> jump_offsets;
+  for (std::size_t k = 0; k < n; ++k) {
+    if (r.frames.state[k]) {
+      out->is_jump[data[k]] = 1;
+      out->frames.push_back(data[k]);
+      jump_offsets.push_back(r.d[k]);
+    }
+  }
+  const Mixture& m = r.c.mixture;
+  out->count = out->frames.size();
+  out->fraction = static_cast<double>(out->count) / static_cast<double>(n);
+  // The mixture means, not the hard-classified means: a threshold truncates both components
+  // and would bias the size away from the baseline (by 0.3 m at 0.8 m jitter).
+  out->size_m = m.mu1 - m.mu0;
+  const double mixture_se = size_standard_error(r.near, m);
+  out->size_sigma_m =
+      std::sqrt(std::max(mixture_se * mixture_se, run_cluster_variance(r.frames, m.mu1)));
+  out->jump_sd_m = mean_sd(jump_offsets).sd;
+  out->noise_sd_m = m.s;
+  out->bic_improvement = r.c.bic_improvement;
+  out->run_start_probability = r.a;
+  out->runs = r.frames.runs;
+  out->rejected_runs = r.frames.rejected_runs;
+  out->message = fmt::format(
+      "{} jump frames ({:.2f} %) in {} runs ({} rejected by the size check), size {:.3f} +- "
+      "{:.3f} m, noise SD {:.3f} m, BIC improvement {:.1f}; {}",
+      out->count, 100.0 * out->fraction, out->runs, out->rejected_runs, out->size_m,
+      out->size_sigma_m, m.s, r.c.bic_improvement, rounds_note);
+}
+
 }  // namespace
 
 std::vector<std::string> RangeJumpOptions::validate() const {
@@ -544,33 +889,12 @@ std::vector<std::string> RangeJumpOptions::validate() const {
 RangeJumpResult detect_range_jumps(const std::vector<double>& t,
                                    const std::vector<double>& frame_residual_m,
                                    const RangeJumpOptions& options) {
-  const std::vector<std::string> problems = options.validate();
-  if (!problems.empty()) {
-    std::string all = "RangeJumpOptions:";
-    for (const std::string& p : problems) all += " " + p + ";";
-    throw std::invalid_argument(all);
-  }
+  throw_if_invalid(options);
   const std::vector<double>& y = frame_residual_m;
-  if (t.size() != y.size()) {
-    throw std::invalid_argument(
-        fmt::format("detect_range_jumps: t has {} frames, residuals {}", t.size(), y.size()));
-  }
+  const std::vector<std::size_t> data = frames_with_data(t, y);
   RangeJumpResult out;
   out.is_jump.assign(y.size(), 0);
   out.offset_m.assign(y.size(), kNaN);
-  std::vector<std::size_t> data;
-  for (std::size_t i = 0; i < y.size(); ++i) {
-    if (std::isfinite(t[i]) && std::isfinite(y[i])) data.push_back(i);
-  }
-  double previous_t = -std::numeric_limits<double>::infinity();
-  for (std::size_t i = 0; i < t.size(); ++i) {
-    if (!std::isfinite(t[i])) continue;
-    if (t[i] < previous_t) {
-      throw std::invalid_argument(fmt::format(
-          "detect_range_jumps: t[{}] = {:.17g}: the finite t must be non-decreasing", i, t[i]));
-    }
-    previous_t = t[i];
-  }
   const std::size_t min_frames = std::max(kMinFramesWithData, 2 * options.min_jump_frames);
   if (data.size() < min_frames) {
     out.status = "failed";
@@ -578,218 +902,18 @@ RangeJumpResult detect_range_jumps(const std::vector<double>& t,
         fmt::format("{} frames with data: at least {} are needed", data.size(), min_frames);
     return out;
   }
-  // 1. First classification on the low-quantile baseline; failing that, on SG(y) (the jumps
-  // are then short, and the quantile baseline's lag behind the terrain hid them).
-  std::vector<double> d(data.size());
-  auto offsets_from = [&](const std::vector<double>& baseline) {
-    for (std::size_t k = 0; k < data.size(); ++k) d[k] = y[data[k]] - baseline[data[k]];
-  };
-  offsets_from(running_quantile(y, data, options.init_window, options.init_quantile));
-  Classification c = classify(d, options);
-  out.rounds = 1;
-  if (!c.found) {
-    offsets_from(savitzky_golay_baseline(t, y, {}, options.baseline));
-    c = classify(d, options);
-    out.rounds = 2;
-  }
-  if (!c.found) {
-    for (std::size_t k = 0; k < data.size(); ++k) out.offset_m[data[k]] = d[k];
+  FirstClassification first = first_classification(t, y, data, options);  // 1.
+  if (!first.c.found) {
+    for (std::size_t k = 0; k < data.size(); ++k) out.offset_m[data[k]] = first.d[k];
+    out.rounds = first.rounds;
     out.status = "ok";
-    out.noise_sd_m = mean_sd(d).sd;
-    out.message = c.message + "; first classification";
+    out.noise_sd_m = mean_sd(first.d).sd;
+    out.message = first.c.message + "; first classification";
     return out;
   }
-
-  // 2. Rounds on the frames with data.
-  const std::size_t n = data.size();
-  std::vector<double> td(n), yd(n);
-  for (std::size_t k = 0; k < n; ++k) {
-    td[k] = t[data[k]];
-    yd[k] = y[data[k]];
-  }
-  // Two baselines: "level" through y - size on the confident jump frames (it follows the
-  // terrain under a run of any length: the states' offsets d come from it), and "gap" through
-  // the frames that are not jumps only (under a run, the local polynomial through the frames
-  // beside it: the mixture's size and acceptance come from its offsets next to fitted frames,
-  // which no run can have lifted; the level baseline would return the size it was given).
-  BaselineSmoother smoother(td, options.baseline);
-  std::vector<char> segment_start(n, 0);
-  for (const auto& segment : smoother.segments()) segment_start[segment.first] = 1;
-  // distance[k]: frames (by position, within k's segment) to the nearest frame fitted by the gap
-  // baseline; n when its segment has none. 0 before the first gap baseline: the first offsets
-  // (low-quantile baseline) extrapolate nowhere.
-  std::vector<std::size_t> distance(n, 0);
-  std::vector<double> d_gap = d;
-  const double b = options.run_end_probability;
-  // Start: the chain's stationary jump share equal to the mixture's weight, a / (a + b) = pi.
-  double a = std::clamp(c.mixture.pi * b / (1.0 - c.mixture.pi), 1.0 / static_cast<double>(n),
-                        kMaxRunStartProbability);
-  std::vector<double> p, v(n);
-  std::vector<char> state(n, 0), rejected(n, 0), exclude_gap(n, 0), exclude_level(n, 0);
-  std::vector<char> previous_gap, previous_level;
-  std::size_t n_runs = 0, n_rejected = 0;
-  std::vector<double> run_count, run_mean;  // kept runs: edge frames and their mean gap offset
-  // The chain's E step on the level offsets with the current mixture's states, then the
-  // per-run check: a run's mean offset must be the jump state's mean.
-  auto classify_frames = [&]() {
-    const Mixture& m = c.mixture;
-    const ChainFit chain = forward_backward(d, m.mu0, m.mu1 - m.mu0, m.s, a, b);
-    p = chain.posterior;
-    a = std::clamp(chain.a, 1.0 / static_cast<double>(n), kMaxRunStartProbability);
-    for (std::size_t k = 0; k < n; ++k) state[k] = p[k] > options.posterior_threshold;
-    std::fill(rejected.begin(), rejected.end(), 0);
-    n_runs = n_rejected = 0;
-    run_count.clear();
-    run_mean.clear();
-    for (const auto& [first, last] : runs_of(state, segment_start)) {
-      // The run's frames within edge_frames of its ends and of a fitted frame, on the gap
-      // offsets: inside a long run the level offsets are about y - size by construction and
-      // would pass any run. A run with no such frame (at the start or end of a segment) shows
-      // no step to check and is kept.
-      const std::size_t edge = std::min(options.edge_frames, last - first);
-      double sum = 0.0, count = 0.0;
-      for (std::size_t k = first; k < last; ++k) {
-        if ((k < first + edge || k + edge >= last) && distance[k] <= options.edge_frames) {
-          sum += d_gap[k];
-          count += 1.0;
-        }
-      }
-      if (count == 0.0) {
-        ++n_runs;
-        continue;
-      }
-      const double mean = sum / count;
-      const double tolerance =
-          options.run_size_tolerance_sigma *
-          std::sqrt(m.s * m.s / count + options.run_size_spread_m * options.run_size_spread_m);
-      if (std::abs(mean - m.mu1) > std::min(tolerance, std::abs(mean - m.mu0))) {
-        for (std::size_t k = first; k < last; ++k) {
-          state[k] = 0;
-          rejected[k] = 1;
-        }
-        ++n_rejected;
-      } else {
-        ++n_runs;
-        run_count.push_back(count);
-        run_mean.push_back(mean);
-      }
-    }
-  };
-  std::vector<double> near;  // gap offsets within edge_frames of a fitted frame
-  bool settled = false;
-  for (int round = 0; round < options.max_rounds; ++round) {
-    classify_frames();
-    const Mixture& m = c.mixture;
-    const double lo = options.baseline_exclusion_posterior;
-    for (std::size_t k = 0; k < n; ++k) {
-      const bool outlying = std::abs(d[k] - m.mu0) > options.baseline_outlier_sigma * m.s &&
-                            std::abs(d[k] - m.mu1) > options.baseline_outlier_sigma * m.s;
-      // A missed jump frame inside a fit lifts the baseline under its neighbours (h0 x 2.9 m =
-      // 0.13 m): the gap baseline leaves out every frame that may be a jump, the level
-      // baseline the ambiguous ones.
-      exclude_gap[k] = p[k] > lo || outlying || rejected[k];
-      exclude_level[k] = (p[k] > lo && p[k] < 1.0 - lo) || outlying || rejected[k];
-      v[k] = yd[k] - (p[k] >= 1.0 - lo && !rejected[k] ? m.mu1 - m.mu0 : 0.0);
-    }
-    if (exclude_gap == previous_gap && exclude_level == previous_level) {
-      settled = true;
-      break;
-    }
-    previous_gap = exclude_gap;
-    previous_level = exclude_level;
-    ++out.rounds;
-    const std::vector<double> gap = smoother.smooth(yd, exclude_gap);
-    const std::vector<double> level = smoother.smooth(v, exclude_level);
-    // A segment left without fitted frames keeps its previous offsets.
-    for (std::size_t k = 0; k < n; ++k) {
-      if (std::isfinite(gap[k])) d_gap[k] = yd[k] - gap[k];
-      if (std::isfinite(level[k])) d[k] = yd[k] - level[k];
-    }
-    // Gap offsets farther than edge_frames (by position) from a fitted frame are extrapolations
-    // across a long run: left out of the mixture.
-    std::fill(distance.begin(), distance.end(), n);
-    for (const auto& [begin, end] : smoother.segments()) {
-      for (std::size_t k = begin, last = n; k < end; ++k) {
-        if (!exclude_gap[k]) last = k;
-        if (last < n) distance[k] = k - last;
-      }
-      for (std::size_t k = end, next = n; k-- > begin;) {
-        if (!exclude_gap[k]) next = k;
-        if (next < n) distance[k] = std::min(distance[k], next - k);
-      }
-    }
-    near.clear();
-    for (std::size_t k = 0; k < n; ++k) {
-      // Rejected runs and outlying frames are neither state.
-      const bool neither = rejected[k] || (exclude_gap[k] && p[k] <= lo);
-      if (distance[k] <= options.edge_frames && !neither) near.push_back(d_gap[k]);
-    }
-    Classification next = classify(near, options, &c.mixture);
-    const bool found = next.found;
-    c = std::move(next);
-    if (!found) break;
-  }
-  if (c.found) classify_frames();
-
-  // 3. The result.
-  for (std::size_t k = 0; k < n; ++k) out.offset_m[data[k]] = d[k];
-  const std::string rounds_note =
-      settled ? fmt::format("{} rounds", out.rounds)
-              : fmt::format("baseline exclusions still changing after {} rounds (max_rounds)",
-                            out.rounds);
-  out.status = "ok";
-  std::size_t n_state = 0;
-  for (char v : state) n_state += v;
-  if (!c.found || n_state < options.min_jump_frames) {
-    out.noise_sd_m = mean_sd(d).sd;
-    out.message = (c.found ? fmt::format("no jumps: {} frames after the per-run check, fewer "
-                                         "than {}",
-                                         n_state, options.min_jump_frames)
-                           : c.message) +
-                  "; " + rounds_note;
-    return out;
-  }
-  std::vector<double> jump_offsets;
-  for (std::size_t k = 0; k < n; ++k) {
-    if (state[k]) {
-      out.is_jump[data[k]] = 1;
-      out.frames.push_back(data[k]);
-      jump_offsets.push_back(d[k]);
-    }
-  }
-  const Mixture& m = c.mixture;
-  out.count = out.frames.size();
-  out.fraction = static_cast<double>(out.count) / static_cast<double>(n);
-  // The mixture means, not the hard-classified means: a threshold truncates both components
-  // and would bias the size away from the baseline (by 0.3 m at 0.8 m jitter).
-  out.size_m = m.mu1 - m.mu0;
-  // The frames of one run edge share the gap baseline's error where it extrapolates into the
-  // run: the scatter of the runs' edge means (a cluster sandwich, runs as clusters) bounds the
-  // size's error from below when a few long runs carry it.
-  double cluster_var = 0.0;
-  if (run_count.size() >= 2) {
-    double total = 0.0, ss = 0.0;
-    for (double w : run_count) total += w;
-    for (std::size_t r = 0; r < run_count.size(); ++r) {
-      const double e = run_count[r] * (run_mean[r] - m.mu1);
-      ss += e * e;
-    }
-    const double clusters = static_cast<double>(run_count.size());
-    cluster_var = ss / (total * total) * clusters / (clusters - 1.0);
-  }
-  const double mixture_se = size_standard_error(near, m);
-  out.size_sigma_m = std::sqrt(std::max(mixture_se * mixture_se, cluster_var));
-  out.jump_sd_m = mean_sd(jump_offsets).sd;
-  out.noise_sd_m = m.s;
-  out.bic_improvement = c.bic_improvement;
-  out.run_start_probability = a;
-  out.runs = n_runs;
-  out.rejected_runs = n_rejected;
-  out.message = fmt::format(
-      "{} jump frames ({:.2f} %) in {} runs ({} rejected by the size check), size {:.3f} +- "
-      "{:.3f} m, noise SD {:.3f} m, BIC improvement {:.1f}; {}",
-      out.count, 100.0 * out.fraction, n_runs, n_rejected, out.size_m, out.size_sigma_m, m.s,
-      c.bic_improvement, rounds_note);
+  Rounds rounds(t, y, data, std::move(first), options);
+  run_rounds(options, &rounds);                 // 2.
+  package_rounds(rounds, data, options, &out);  // 3.
   return out;
 }
 
