@@ -495,6 +495,185 @@ struct TracedRay {
   SurfaceHit surface_hit;
 };
 
+// What a shot's legs cost: surface casts and light-time iterations (RangeResult's counts).
+struct LegWork {
+  int casts = 0;
+  int iterations = 0;
+};
+
+// The photon line of the down leg's iteration k in the A frame, with the body posed at tau (the
+// first ray at k = 0). False when the body's ephemeris does not cover tau.
+inline bool down_ray(const Shot& shot, const FirstRay& first, int k, double tau, BodyPose* pose,
+                     Eigen::Vector3d* origin_A, Eigen::Vector3d* direction_A) {
+  if (k == 0) {
+    *pose = first.pose;
+    *origin_A = first.origin_A;
+    *direction_A = first.direction_A;
+    return true;
+  }
+  if (!shot.body.covers(tau)) return false;
+  *pose = shot.pose(tau);
+  *origin_A = shot.to_A(*pose, shot.r_L);
+  *direction_A = pose->T_A_from_N * shot.u;
+  return true;
+}
+
+// The surface along the ray into *hit: the first ray's cast when traced ahead, else the plane of
+// the previous hit's facet while the ray stays on it, else a new cast. False on a miss.
+inline bool cast_down(const SurfaceIntersector& surface, const Eigen::Vector3d& origin_A,
+                      const Eigen::Vector3d& direction_A, const TracedRay* traced, bool have_hit,
+                      SurfaceHit* hit, LegWork* work) {
+  SurfaceHit next;
+  if (traced != nullptr) {
+    ++work->casts;
+    if (!traced->hit) return false;
+    next = traced->surface_hit;
+  } else {
+    const bool on_facet =
+        have_hit && surface.intersect_facet(origin_A, direction_A, hit->mesh, hit->facet, &next);
+    if (!on_facet) {
+      ++work->casts;
+      if (!surface.intersect(origin_A, direction_A, &next)) return false;
+    }
+  }
+  *hit = next;
+  return true;
+}
+
+// Newton's step on the down leg's map from tau (newton_converged); on success *tau_d, and the
+// pose and hit moved to it. The map's slope at the hit: the facet's material point moves at p_dot
+// along the fixed photon line, d tau_next / d tau = (n . p_dot) / (c n . u) (n in N axes; the
+// scale cancels).
+inline bool newton_down(const Batch& batch, const Shot& shot, double tau, double tau_next,
+                        BodyPose* pose, SurfaceHit* hit, double* tau_d) {
+  const Eigen::Vector3d n_N = pose->T_A_from_N.transpose() * hit->normal_A;
+  const double nu = n_N.dot(shot.u);
+  if (!(std::abs(nu) > 1e-3)) return false;
+  const double step = tau_next - tau;
+  const Eigen::Vector3d x_N = shot.r_L + (kC * tau_next) * shot.u;
+  const Eigen::Vector3d V_b = shot.body.velocity(tau);
+  const Eigen::Vector3d p_dot = V_b + shot.spin.omega_N(tau).cross(x_N - pose->D_b);
+  const double slope = n_N.dot(p_dot) / (kC * nu);
+  if (!newton_converged(step, slope, batch.options.tolerance_s)) return false;
+  const double delta = step / (1.0 - slope);
+  *tau_d = tau + delta;
+  // The pose at tau_d: the body moved by V_b delta (sub-micrometre); its turn over delta,
+  // ~1e-14 rad, is below rounding. The facet and its normal are the same (A frame).
+  pose->D_b += V_b * delta;
+  hit->point_A = shot.to_A(*pose, shot.r_L + (kC * *tau_d) * shot.u);
+  hit->distance_m = *tau_d / batch.sigma_over_c;
+  return true;
+}
+
+// The down leg's solution: tau_d, the hit facet at the intercept and the body's pose there.
+struct DownLeg {
+  ShotStatus status = ShotStatus::kNotConverged;
+  double tau_d = kNaN;
+  SurfaceHit hit;
+  BodyPose pose;
+};
+
+// Down leg (eqs. 5-7) from the first ray: the fixed point of tau -> sigma s_A(tau) / c.
+inline DownLeg down_leg(const Batch& batch, const Shot& shot, const SurfaceIntersector& surface,
+                        const FirstRay& first, const TracedRay* traced, LegWork* work) {
+  const ModelOptions& options = batch.options;
+  DownLeg leg;
+  double tau = first.tau;
+  bool have_hit = false;
+  for (int k = 0; k < options.max_iterations; ++k) {
+    ++work->iterations;
+    Eigen::Vector3d origin_A, direction_A;
+    if (!down_ray(shot, first, k, tau, &leg.pose, &origin_A, &direction_A)) {
+      leg.status = ShotStatus::kOutsideEphemeris;
+      return leg;
+    }
+    if (!cast_down(surface, origin_A, direction_A, k == 0 ? traced : nullptr, have_hit, &leg.hit,
+                   work)) {
+      leg.status = ShotStatus::kOffDtm;
+      return leg;
+    }
+    have_hit = true;
+    const double tau_next = leg.hit.distance_m * batch.sigma_over_c;
+    if (std::abs(tau_next - tau) < options.tolerance_s) {
+      leg.tau_d = tau_next;
+      break;
+    }
+    if (newton_down(batch, shot, tau, tau_next, &leg.pose, &leg.hit, &leg.tau_d)) break;
+    tau = tau_next;
+  }
+  if (std::isfinite(leg.tau_d)) leg.status = ShotStatus::kValid;
+  return leg;
+}
+
+// The up leg's solution: tau_u and the lidar's position L_d at t_e + tau_d + tau_u.
+struct UpLeg {
+  ShotStatus status = ShotStatus::kNotConverged;
+  double tau_u = kNaN;
+  Eigen::Vector3d L_d;
+};
+
+// Up leg (eq. 9): c tau_u = |L(t_e + tau_d + tau_u) - S|, contracting by |V_L| / c ~ 1e-4.
+// The lever arm's turn comes from t_e's attitude and its rate (Shot::lever_arm_N): no second
+// attitude evaluation.
+inline UpLeg up_leg(const Shot& shot, const Eigen::Vector3d& S, double tau_d,
+                    const ModelOptions& options, LegWork* work) {
+  UpLeg leg;
+  double tau_u = tau_d;
+  for (int k = 0; k < options.max_iterations; ++k) {
+    ++work->iterations;
+    const double T = tau_d + tau_u;
+    if (!shot.covers_all(T)) {
+      leg.status = ShotStatus::kOutsideEphemeris;
+      return leg;
+    }
+    leg.L_d = shot.lidar_position(T);
+    const double dist = (leg.L_d - S).norm();
+    const double tau_next = dist * kInvC;
+    const double step = tau_next - tau_u;
+    if (std::abs(step) < options.tolerance_s) {
+      leg.tau_u = tau_next;
+      break;
+    }
+    // Slope of the map: d |L(T) - S| / c d tau_u = w . V_L / c, w the unit vector S -> L_d.
+    const Eigen::Vector3d V = shot.lidar_velocity(T);
+    const double slope = (leg.L_d - S).dot(V) / (dist * kC);
+    if (newton_converged(step, slope, options.tolerance_s)) {
+      const double delta = step / (1.0 - slope);
+      leg.tau_u = tau_u + delta;
+      leg.L_d += V * delta;  // L at t_e + tau_d + tau_u, so that |L_d - S| = c tau_u
+      break;
+    }
+    tau_u = tau_next;
+  }
+  if (std::isfinite(leg.tau_u)) leg.status = ShotStatus::kValid;
+  return leg;
+}
+
+// Eqs. 10-11 (docs/conventions.md): rho = c/2 (tau_d + tau_u + delta_clock) + b_L, with the hit
+// and, when asked for, the boresight partials.
+inline RangeResult valid_range(const Batch& batch, const Shot& shot, const DownLeg& down,
+                               const Eigen::Vector3d& S, const UpLeg& up, const LegWork& work) {
+  const InstrumentGeometry& instrument = batch.instrument;
+  const double rtlt = down.tau_d + up.tau_u;
+  RangeResult r;
+  r.status = ShotStatus::kValid;
+  r.tau_down_s = down.tau_d;
+  r.tau_up_s = up.tau_u;
+  r.range_m =
+      0.5 * kC * (rtlt + instrument.clock.delta_s(shot.t_e, rtlt)) + instrument.range_bias_m;
+  r.point_A = down.hit.point_A;
+  r.normal_A = down.hit.normal_A;
+  r.mesh = down.hit.mesh;
+  r.facet = down.hit.facet;
+  r.casts = work.casts;
+  r.iterations = work.iterations;
+  r.d_range_d_bias = 1.0;
+  if (batch.options.compute_partials) {
+    boresight_partials(shot, S, up.L_d, down.pose, down.hit.normal_A, down.tau_d, up.tau_u, &r);
+  }
+  return r;
+}
+
 // The ray-traced model of one shot from its first ray (the body covers first.tau), whose cast
 // is `traced` when traced ahead, else done here. Any first guess converges to the same fixed
 // point; a good one (the previous shot of a scan, or the measured range) saves an iteration and,
@@ -502,129 +681,17 @@ struct TracedRay {
 // is used; a new cast only when the ray leaves it.
 RangeResult range_of_shot(const Batch& batch, const Shot& shot, const SurfaceIntersector& surface,
                           const FirstRay& first, const TracedRay* traced) {
-  const ModelOptions& options = batch.options;
-  double tau = first.tau;
-  int casts = 0;
-  int iterations = 0;
-  double tau_d = kNaN;
-  SurfaceHit hit;
-  bool have_hit = false;
-  BodyPose pose;
-  for (int k = 0; k < options.max_iterations; ++k) {
-    ++iterations;
-    Eigen::Vector3d origin_A, direction_A;
-    if (k == 0) {
-      pose = first.pose;
-      origin_A = first.origin_A;
-      direction_A = first.direction_A;
-    } else {
-      if (!shot.body.covers(tau)) return rejected(ShotStatus::kOutsideEphemeris, casts, iterations);
-      pose = shot.pose(tau);
-      origin_A = shot.to_A(pose, shot.r_L);
-      direction_A = pose.T_A_from_N * shot.u;
-    }
-    SurfaceHit next;
-    if (k == 0 && traced != nullptr) {
-      ++casts;
-      if (!traced->hit) return rejected(ShotStatus::kOffDtm, casts, iterations);
-      next = traced->surface_hit;
-    } else {
-      const bool on_facet =
-          have_hit && surface.intersect_facet(origin_A, direction_A, hit.mesh, hit.facet, &next);
-      if (!on_facet) {
-        ++casts;
-        if (!surface.intersect(origin_A, direction_A, &next)) {
-          return rejected(ShotStatus::kOffDtm, casts, iterations);
-        }
-      }
-    }
-    hit = next;
-    have_hit = true;
-    const double tau_next = hit.distance_m * batch.sigma_over_c;
-    const double step = tau_next - tau;
-    if (std::abs(step) < options.tolerance_s) {
-      tau_d = tau_next;
-      break;
-    }
-    // The map's slope at the hit: the facet's material point moves at p_dot along the fixed
-    // photon line, d tau_next / d tau = (n . p_dot) / (c n . u) (n in N axes; the scale cancels).
-    const Eigen::Vector3d n_N = pose.T_A_from_N.transpose() * hit.normal_A;
-    const double nu = n_N.dot(shot.u);
-    if (std::abs(nu) > 1e-3) {
-      const Eigen::Vector3d x_N = shot.r_L + (kC * tau_next) * shot.u;
-      const Eigen::Vector3d V_b = shot.body.velocity(tau);
-      const Eigen::Vector3d p_dot = V_b + shot.spin.omega_N(tau).cross(x_N - pose.D_b);
-      const double slope = n_N.dot(p_dot) / (kC * nu);
-      if (newton_converged(step, slope, options.tolerance_s)) {
-        const double delta = step / (1.0 - slope);
-        tau_d = tau + delta;
-        // The pose at tau_d: the body moved by V_b delta (sub-micrometre); its turn over delta,
-        // ~1e-14 rad, is below rounding. The facet and its normal are the same (A frame).
-        pose.D_b += V_b * delta;
-        hit.point_A = shot.to_A(pose, shot.r_L + (kC * tau_d) * shot.u);
-        hit.distance_m = tau_d / batch.sigma_over_c;
-        break;
-      }
-    }
-    tau = tau_next;
-  }
-  if (!std::isfinite(tau_d)) return rejected(ShotStatus::kNotConverged, casts, iterations);
-
+  LegWork work;
+  const DownLeg down = down_leg(batch, shot, surface, first, traced, &work);
+  if (down.status != ShotStatus::kValid) return rejected(down.status, work.casts, work.iterations);
   // The intercept S(t_i) on the photon line (eq. 8), body-relative at t_e.
-  const Eigen::Vector3d S = shot.r_L + (kC * tau_d) * shot.u;
-
-  // Up leg (eq. 9): c tau_u = |L(t_e + tau_d + tau_u) - S|, contracting by |V_L| / c ~ 1e-4.
-  // The lever arm's turn comes from t_e's attitude and its rate (Shot::lever_arm_N): no second
-  // attitude evaluation.
-  double tau_u = tau_d;
-  double tau_up = kNaN;
-  Eigen::Vector3d L_d;
-  for (int k = 0; k < options.max_iterations; ++k) {
-    ++iterations;
-    const double T = tau_d + tau_u;
-    if (!shot.covers_all(T)) return rejected(ShotStatus::kOutsideEphemeris, casts, iterations);
-    L_d = shot.lidar_position(T);
-    const double dist = (L_d - S).norm();
-    const double tau_next = dist * kInvC;
-    const double step = tau_next - tau_u;
-    if (std::abs(step) < options.tolerance_s) {
-      tau_up = tau_next;
-      break;
-    }
-    // Slope of the map: d |L(T) - S| / c d tau_u = w . V_L / c, w the unit vector S -> L_d.
-    const Eigen::Vector3d V = shot.lidar_velocity(T);
-    const double slope = (L_d - S).dot(V) / (dist * kC);
-    if (newton_converged(step, slope, options.tolerance_s)) {
-      const double delta = step / (1.0 - slope);
-      tau_up = tau_u + delta;
-      L_d += V * delta;  // L at t_e + tau_d + tau_up, so that |L_d - S| = c tau_up
-      break;
-    }
-    tau_u = tau_next;
+  const Eigen::Vector3d S = shot.r_L + (kC * down.tau_d) * shot.u;
+  const UpLeg up = up_leg(shot, S, down.tau_d, batch.options, &work);
+  if (up.status != ShotStatus::kValid) return rejected(up.status, work.casts, work.iterations);
+  if (!shot.covers_all(down.tau_d + up.tau_u)) {
+    return rejected(ShotStatus::kOutsideEphemeris, work.casts, work.iterations);
   }
-  if (!std::isfinite(tau_up)) return rejected(ShotStatus::kNotConverged, casts, iterations);
-  const double rtlt = tau_d + tau_up;
-  if (!shot.covers_all(rtlt)) return rejected(ShotStatus::kOutsideEphemeris, casts, iterations);
-
-  // Eqs. 10-11 (docs/conventions.md): rho = c/2 (tau_d + tau_u + delta_clock) + b_L.
-  const InstrumentGeometry& instrument = batch.instrument;
-  RangeResult r;
-  r.status = ShotStatus::kValid;
-  r.tau_down_s = tau_d;
-  r.tau_up_s = tau_up;
-  r.range_m =
-      0.5 * kC * (rtlt + instrument.clock.delta_s(shot.t_e, rtlt)) + instrument.range_bias_m;
-  r.point_A = hit.point_A;
-  r.normal_A = hit.normal_A;
-  r.mesh = hit.mesh;
-  r.facet = hit.facet;
-  r.casts = casts;
-  r.iterations = iterations;
-  r.d_range_d_bias = 1.0;
-  if (options.compute_partials) {
-    boresight_partials(shot, S, L_d, pose, hit.normal_A, tau_d, tau_up, &r);
-  }
-  return r;
+  return valid_range(batch, shot, down, S, up, work);
 }
 
 // A shot's set-up and its first ray from a first guess for tau_d (NaN: none) into *shot and
