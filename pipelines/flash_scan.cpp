@@ -479,9 +479,7 @@ FlashScanResult process_flash_scan(const RunContext& ctx, const lidar::ScanConfi
                                    std::vector<std::string>* warnings) {
   const FlashScanSettings& settings = ctx.settings.flash;
   FlashScanResult r;
-  r.header.id = scan.id;
-  r.header.instrument = instrument.name;
-  r.header.flash = true;
+  r.header = scan_header(scan.id, instrument.name, true);
   const FlashData d = decode_scan(ctx, scan, instrument, &r, warnings);
   prefit_telemetry(ctx, instrument, d, &r);
   const std::size_t n_frames_prefit = static_cast<std::size_t>(

@@ -621,9 +621,7 @@ FlashScanResult process_limb_scan(const RunContext& ctx, const lidar::ScanConfig
                                   std::vector<std::string>* warnings) {
   const LimbScanSettings& settings = ctx.settings.limb;
   FlashScanResult r;
-  r.header.id = scan.id;
-  r.header.instrument = instrument.name;
-  r.header.flash = true;
+  r.header = scan_header(scan.id, instrument.name, true);
   const LimbParts in = decode_parts(ctx, scan);
   r.channel_note = "per-pixel residuals of the returns on the body (limb-crossing scan)";
   LimbAnalysis a;

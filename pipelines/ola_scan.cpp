@@ -291,8 +291,7 @@ OlaScanResult process_ola_scan(const RunContext& ctx, const lidar::ScanConfig& s
   const OlaScanSettings& settings = ctx.settings.ola;
   const lidar::InstrumentGeometry geom = lidar::instrument_geometry(instrument);
   OlaScanResult r;
-  r.header.id = scan.id;
-  r.header.instrument = instrument.name;
+  r.header = scan_header(scan.id, instrument.name, false);
   r.reference_bias_m = geom.range_bias_m;
   r.reference_boresight_mdeg = instrument.boresight_mdeg;
 

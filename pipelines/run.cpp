@@ -104,9 +104,7 @@ struct ScanOutcome {
 template <typename Result>
 Result failed_result(const lidar::ScanConfig& scan, bool flash, const std::string& reason) {
   Result r;
-  r.header.id = scan.id;
-  r.header.instrument = scan.instrument;
-  r.header.flash = flash;
+  r.header = scan_header(scan.id, scan.instrument, flash);
   r.header.reason = reason;
   return r;
 }

@@ -75,6 +75,16 @@ struct ScanHeader {
   ResidualBins bins;
 };
 
+/// A scan's header before any stage ran: its identity only (not ok, no reason yet).
+inline ScanHeader scan_header(const std::string& scan_id, const std::string& instrument,
+                              bool flash) {
+  ScanHeader h;
+  h.id = scan_id;
+  h.instrument = instrument;
+  h.flash = flash;
+  return h;
+}
+
 /// An OLA cloud kept for the registration targets of the flash scans it brackets.
 struct OlaCloud {
   double t_begin_s = 0.0, t_end_s = 0.0;
