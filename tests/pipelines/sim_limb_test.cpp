@@ -7,7 +7,6 @@
 // from the written frames; the same seed gives the same bytes, on any number of threads.
 #include <gtest/gtest.h>
 #include <tbb/global_control.h>
-#include <unistd.h>
 
 #include <algorithm>
 #include <cmath>
@@ -25,6 +24,7 @@
 #include "pipelines/sim_world.hpp"
 #include "pipelines/simulate.hpp"
 #include "tests/pipelines/shell_command.hpp"
+#include "tests/pipelines/simulated_campaign.hpp"
 
 namespace xcal::pipelines {
 namespace {
@@ -58,32 +58,9 @@ std::string read_text(const std::string& path) {
   return std::string(std::istreambuf_iterator<char>(in), {});
 }
 
-class SimulateLimbQuick : public ::testing::Test {
+class SimulateLimbQuick : public testing::SimulatedCampaignTest<SimulateLimbQuick> {
  protected:
-  static void SetUpTestSuite() {
-    dir_ =
-        new std::string(::testing::TempDir() + "/xcal_sim_limb_test_" + std::to_string(::getpid()));
-    fs::remove_all(*dir_);
-    SimulateOptions options;
-    options.preset = "limb-quick";
-    options.seed = 1;
-    options.out_dir = *dir_;
-    options.progress = false;
-    truth_ = new std::shared_ptr<SimulationTruth>();
-    summary_ = new SimulateSummary(simulate_campaign(options, truth_));
-    std::ifstream in(summary_->truth_path);
-    truth_json_ = new json(json::parse(in));
-    campaign_ = new lidar::Campaign(lidar::load_campaign(summary_->campaign_path));
-  }
-  static void TearDownTestSuite() {
-    fs::remove_all(*dir_);
-    delete campaign_;
-    delete truth_json_;
-    delete summary_;
-    delete truth_;
-    delete dir_;
-  }
-  static const SimulationTruth& truth() { return **truth_; }
+  static void SetUpTestSuite() { simulate("limb-quick", "xcal_sim_limb_test"); }
   static const lidar::InstrumentGeometry& geometry(const std::string& name) {
     return name == "GNC-1" ? truth().instruments.gnc1_truth : truth().instruments.gnc2_truth;
   }
@@ -96,17 +73,7 @@ class SimulateLimbQuick : public ::testing::Test {
     });
     return out;
   }
-  static std::string* dir_;
-  static std::shared_ptr<SimulationTruth>* truth_;
-  static SimulateSummary* summary_;
-  static json* truth_json_;
-  static lidar::Campaign* campaign_;
 };
-std::string* SimulateLimbQuick::dir_ = nullptr;
-std::shared_ptr<SimulationTruth>* SimulateLimbQuick::truth_ = nullptr;
-SimulateSummary* SimulateLimbQuick::summary_ = nullptr;
-json* SimulateLimbQuick::truth_json_ = nullptr;
-lidar::Campaign* SimulateLimbQuick::campaign_ = nullptr;
 
 TEST(SimulateLimbPresets, AreListedAndAccepted) {
   const auto& names = simulate_presets();

@@ -7,7 +7,6 @@
 #include "pipelines/simulate.hpp"
 
 #include <gtest/gtest.h>
-#include <unistd.h>
 
 #include <algorithm>
 #include <cmath>
@@ -30,11 +29,11 @@
 #include "lidar/world.hpp"
 #include "pipelines/sim_world.hpp"
 #include "registration/statistics.hpp"
+#include "tests/pipelines/simulated_campaign.hpp"
 
 namespace xcal::pipelines {
 namespace {
 
-namespace fs = std::filesystem;
 using nlohmann::json;
 
 // The documented GNC pixel noise (docs/simulate.md), written out independently of the code.
@@ -43,55 +42,16 @@ double documented_pixel_sd_m(double dn) {
   return 0.7 * std::exp((400.0 - dn) / 206.0);
 }
 
-class SimulateQuick : public ::testing::Test {
+class SimulateQuick : public testing::SimulatedCampaignTest<SimulateQuick> {
  protected:
-  static void SetUpTestSuite() {
-    dir_ =
-        new std::string(::testing::TempDir() + "/xcal_simulate_test_" + std::to_string(::getpid()));
-    fs::remove_all(*dir_);
-    SimulateOptions options;
-    options.preset = "quick";
-    options.seed = 1;
-    options.out_dir = *dir_;
-    options.progress = false;
-    truth_ = new std::shared_ptr<SimulationTruth>();
-    summary_ = new SimulateSummary(simulate_campaign(options, truth_));
-    std::ifstream in(summary_->truth_path);
-    truth_json_ = new json(json::parse(in));
-    campaign_ = new lidar::Campaign(lidar::load_campaign(summary_->campaign_path));
-  }
-  static void TearDownTestSuite() {
-    fs::remove_all(*dir_);
-    delete campaign_;
-    delete truth_json_;
-    delete summary_;
-    delete truth_;
-    delete dir_;
-  }
-  static const SimulationTruth& truth() { return **truth_; }
-  static const lidar::ScanConfig& scan(const std::string& id) {
-    for (const auto& s : campaign_->scans)
-      if (s.id == id) return s;
-    throw std::out_of_range(id);
-  }
+  static void SetUpTestSuite() { simulate("quick", "xcal_simulate_test"); }
   static lidar::InstrumentGeometry truth_geometry(const std::string& instrument) {
     const SimInstruments& i = truth().instruments;
     if (instrument == "GNC-1") return i.gnc1_truth;
     if (instrument == "GNC-2") return i.gnc2_truth;
     return i.ola_truth;
   }
-
-  static std::string* dir_;
-  static std::shared_ptr<SimulationTruth>* truth_;
-  static SimulateSummary* summary_;
-  static json* truth_json_;
-  static lidar::Campaign* campaign_;
 };
-std::string* SimulateQuick::dir_ = nullptr;
-std::shared_ptr<SimulationTruth>* SimulateQuick::truth_ = nullptr;
-SimulateSummary* SimulateQuick::summary_ = nullptr;
-json* SimulateQuick::truth_json_ = nullptr;
-lidar::Campaign* SimulateQuick::campaign_ = nullptr;
 
 TEST_F(SimulateQuick, WritesTruthJsonWithTheSpecKeys) {
   ASSERT_TRUE(summary_->ok) << summary_->message;
@@ -468,50 +428,10 @@ TEST_F(SimulateQuick, OlaRangesHaveThreeCentimetreNoiseAndConsistentArchiveGeome
 // ----------------------------------------------------------------------------------------------
 // The hard preset.
 
-class SimulateHard : public ::testing::Test {
+class SimulateHard : public testing::SimulatedCampaignTest<SimulateHard> {
  protected:
-  static void SetUpTestSuite() {
-    dir_ = new std::string(::testing::TempDir() + "/xcal_simulate_hard_test_" +
-                           std::to_string(::getpid()));
-    fs::remove_all(*dir_);
-    SimulateOptions options;
-    options.preset = "hard";
-    options.seed = 1;
-    options.out_dir = *dir_;
-    options.progress = false;
-    truth_ = new std::shared_ptr<SimulationTruth>();
-    summary_ = new SimulateSummary(simulate_campaign(options, truth_));
-    std::ifstream in(summary_->truth_path);
-    truth_json_ = new json(json::parse(in));
-    campaign_ = new lidar::Campaign(lidar::load_campaign(summary_->campaign_path));
-  }
-  static void TearDownTestSuite() {
-    fs::remove_all(*dir_);
-    delete campaign_;
-    delete truth_json_;
-    delete summary_;
-    delete truth_;
-    delete dir_;
-  }
-  static const SimulationTruth& truth() { return **truth_; }
-  static const json& tj() { return *truth_json_; }
-  static const lidar::ScanConfig& scan(const std::string& id) {
-    for (const auto& s : campaign_->scans)
-      if (s.id == id) return s;
-    throw std::out_of_range(id);
-  }
-
-  static std::string* dir_;
-  static std::shared_ptr<SimulationTruth>* truth_;
-  static SimulateSummary* summary_;
-  static json* truth_json_;
-  static lidar::Campaign* campaign_;
+  static void SetUpTestSuite() { simulate("hard", "xcal_simulate_hard_test"); }
 };
-std::string* SimulateHard::dir_ = nullptr;
-std::shared_ptr<SimulationTruth>* SimulateHard::truth_ = nullptr;
-SimulateSummary* SimulateHard::summary_ = nullptr;
-json* SimulateHard::truth_json_ = nullptr;
-lidar::Campaign* SimulateHard::campaign_ = nullptr;
 
 TEST_F(SimulateHard, TruthHasTheHardDiagnostics) {
   ASSERT_TRUE(summary_->ok) << summary_->message;
