@@ -308,6 +308,271 @@ double frame_outlier_em(const std::vector<double>& mean, const std::vector<doubl
   return eps;
 }
 
+void throw_if_invalid(const GroupedLsqProblem& problem, const GroupedLsqOptions& options) {
+  const auto errors = options.validate();
+  if (!errors.empty()) {
+    std::string all;
+    for (const auto& e : errors) all += (all.empty() ? "" : "; ") + e;
+    throw std::invalid_argument("GroupedLsqOptions: " + all);
+  }
+  const std::size_t n = static_cast<std::size_t>(problem.r.size());
+  if (static_cast<std::size_t>(problem.J.rows()) != n ||
+      (!problem.group.empty() && problem.group.size() != n) ||
+      (!problem.noise_class.empty() && problem.noise_class.size() != n)) {
+    throw std::invalid_argument("solve_grouped_lsq: J, r, group and noise_class sizes differ");
+  }
+}
+
+// The observations' groups (each observation its own when none are given) and noise classes as
+// dense indices.
+struct Grouping {
+  std::vector<int> group_of;  // per observation
+  int num_groups = 0;
+  std::vector<std::vector<std::size_t>> members;  // per group, in input order
+  std::vector<int> class_of;                      // per observation
+  std::size_t num_classes = 0;
+};
+
+Grouping grouping_of(const GroupedLsqProblem& problem, std::vector<int>* group_ids) {
+  const std::size_t n = static_cast<std::size_t>(problem.r.size());
+  Grouping g;
+  g.group_of.resize(n);
+  if (problem.group.empty()) {
+    for (std::size_t i = 0; i < n; ++i) g.group_of[i] = static_cast<int>(i);
+    group_ids->clear();
+  } else {
+    g.group_of = dense_ids(problem.group, n, group_ids);
+  }
+  g.num_groups = problem.group.empty() ? static_cast<int>(n) : static_cast<int>(group_ids->size());
+  g.members.resize(static_cast<std::size_t>(g.num_groups));
+  for (std::size_t i = 0; i < n; ++i)
+    g.members[static_cast<std::size_t>(g.group_of[i])].push_back(i);
+  std::vector<int> class_ids;
+  g.class_of = dense_ids(problem.noise_class, n, &class_ids);
+  g.num_classes = class_ids.size();
+  return g;
+}
+
+// The noise model and the weights that the passes re-estimate.
+struct NoiseModel {
+  std::vector<double> sigma_c;        // per class SD
+  double sigma_g2 = 0.0;              // group variance
+  std::vector<double> frame_q;        // per group P(outlying group)
+  double frame_eps = kFrameEpsStart;  // fraction of outlying groups
+  NearSideMixture mix;
+  Eigen::VectorXd w;  // per observation weight
+};
+
+// Start: class SDs from the raw residual spread, no group variance, unit weights.
+NoiseModel initial_noise(const GroupedLsqProblem& problem, const Grouping& g) {
+  const std::size_t n = static_cast<std::size_t>(problem.r.size());
+  NoiseModel m;
+  m.sigma_c.assign(g.num_classes, 1.0);
+  std::vector<std::vector<double>> by_class(g.num_classes);
+  for (std::size_t i = 0; i < n; ++i)
+    by_class[static_cast<std::size_t>(g.class_of[i])].push_back(problem.r[i]);
+  for (std::size_t c = 0; c < g.num_classes; ++c) {
+    m.sigma_c[c] = std::max(1e-9, mad_sd_in_place(by_class[c]));
+  }
+  m.frame_q.assign(static_cast<std::size_t>(g.num_groups), 0.0);
+  m.w = Eigen::VectorXd::Ones(static_cast<Eigen::Index>(n));
+  return m;
+}
+
+// The GLS normal equations info x = rhs, each group's covariance inverted by Sherman-Morrison;
+// gamma per group (0 without the group term).
+void normal_equations(const GroupedLsqProblem& problem, const Grouping& grouping,
+                      const NoiseModel& noise, bool grouped, double kappa2, Eigen::MatrixXd* info,
+                      Eigen::VectorXd* rhs, std::vector<double>* gamma) {
+  const int p = static_cast<int>(problem.J.cols());
+  info->setZero();
+  *rhs = Eigen::VectorXd::Zero(p);
+  for (int g = 0; g < grouping.num_groups; ++g) {
+    double a = 0.0, s_r = 0.0;
+    Eigen::VectorXd s_J = Eigen::VectorXd::Zero(p);
+    for (std::size_t i : grouping.members[static_cast<std::size_t>(g)]) {
+      if (noise.w[i] <= 0.0) continue;
+      const double s = noise.sigma_c[static_cast<std::size_t>(grouping.class_of[i])];
+      const double inv_d = noise.w[i] / (s * s);
+      const auto Ji = problem.J.row(static_cast<Eigen::Index>(i)).transpose();
+      info->noalias() += inv_d * Ji * Ji.transpose();
+      rhs->noalias() += inv_d * problem.r[i] * Ji;
+      a += inv_d;
+      s_J += inv_d * Ji;
+      s_r += inv_d * problem.r[i];
+    }
+    // The group's covariance is the posterior mix of the clean and the outlying offset's
+    // (the EM M step: the expected complete-data information), i.e. a mix of the two gammas.
+    double gam = 0.0;
+    if (grouped) {
+      const double q = noise.frame_q[static_cast<std::size_t>(g)];
+      const double s2_out = kappa2 * noise.sigma_g2;
+      gam =
+          (1.0 - q) * noise.sigma_g2 / (1.0 + noise.sigma_g2 * a) + q * s2_out / (1.0 + s2_out * a);
+    }
+    (*gamma)[static_cast<std::size_t>(g)] = gam;
+    if (gam > 0.0) {
+      info->noalias() -= gam * s_J * s_J.transpose();
+      rhs->noalias() -= gam * s_r * s_J;
+    }
+  }
+}
+
+// Why the information is degenerate, with its weakest combination of parameters.
+std::string degenerate_message(const Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd>& eig,
+                               const GroupedLsqProblem& problem, double lmin, double lmax) {
+  const int p = static_cast<int>(problem.J.cols());
+  std::ostringstream msg;
+  msg << "the data do not constrain every parameter (information eigenvalues " << lmin << " .. "
+      << lmax << ")";
+  int weakest = 0;
+  eig.eigenvalues().minCoeff(&weakest);
+  msg << "; weakest combination:";
+  for (int k = 0; k < p; ++k) {
+    msg << " "
+        << (k < static_cast<int>(problem.parameter_names.size())
+                ? problem.parameter_names[static_cast<std::size_t>(k)]
+                : "p" + std::to_string(k))
+        << "=" << eig.eigenvectors()(k, weakest);
+  }
+  return msg.str();
+}
+
+// Per group the weighted mean residual and its noise variance (0 for a group without weight).
+struct GroupMeans {
+  std::vector<double> mean, var;
+};
+
+// The group offsets (BLUP, gamma_g times the weighted residual sum) into *offset.
+GroupMeans group_offsets(const Grouping& grouping, const NoiseModel& noise,
+                         const std::vector<double>& gamma, const Eigen::VectorXd& e,
+                         std::vector<double>* offset) {
+  const std::size_t num_groups = static_cast<std::size_t>(grouping.num_groups);
+  GroupMeans out;
+  out.mean.assign(num_groups, 0.0);
+  out.var.assign(num_groups, 0.0);
+  for (std::size_t g = 0; g < num_groups; ++g) {
+    double a = 0.0, s_e = 0.0;
+    for (std::size_t i : grouping.members[g]) {
+      if (noise.w[i] <= 0.0) continue;
+      const double s = noise.sigma_c[static_cast<std::size_t>(grouping.class_of[i])];
+      const double inv_d = noise.w[i] / (s * s);
+      a += inv_d;
+      s_e += inv_d * e[i];
+    }
+    (*offset)[g] = gamma[g] * s_e;
+    out.mean[g] = a > 0.0 ? s_e / a : 0.0;
+    out.var[g] = a > 0.0 ? 1.0 / a : 0.0;
+  }
+  return out;
+}
+
+// The pixel-level residuals less their group's offset, standardised by the offset's leverage.
+std::vector<double> standardised_residuals(const Grouping& grouping, const NoiseModel& noise,
+                                           const std::vector<double>& gamma,
+                                           const std::vector<double>& offset,
+                                           const Eigen::VectorXd& e, bool grouped) {
+  const std::size_t n = grouping.group_of.size();
+  std::vector<double> u(n);
+  for (std::size_t i = 0; i < n; ++i) {
+    const std::size_t g = static_cast<std::size_t>(grouping.group_of[i]);
+    const double s = noise.sigma_c[static_cast<std::size_t>(grouping.class_of[i])];
+    // Leverage of the group offset on this observation: d offset / d e_i = gamma / d_i.
+    const double h = grouped ? std::min(0.95, gamma[g] * noise.w[i] / (s * s)) : 0.0;
+    u[i] = (e[i] - offset[g]) / std::sqrt(1.0 - h);
+  }
+  return u;
+}
+
+// Each class's SD from its residuals u: the MAD of |u|, or with the near-side component (after
+// the first pass) from its far side, where the near-side outliers do not reach: the upper
+// quartile q of the class's residuals satisfies (1 - f) (1 - Phi(q / s)) = 1/4, so s = q /
+// Phi^-1(1 - 1 / (4 (1 - f))). An order statistic of a fixed set moves continuously with the
+// residuals (a median of the u > 0 subset jumps as points cross zero and kept the passes
+// cycling), and the core's width cannot be traded for atoms near zero (a clean-posterior-weighted
+// scale let the core shrink and the component grow on leave-one-out refits, inflating the
+// jackknife tenfold).
+void update_class_sd(const std::vector<double>& u, const Grouping& grouping,
+                     const GroupedLsqOptions& options, int iter, NoiseModel* noise) {
+  std::vector<std::vector<double>> u_by_class(grouping.num_classes);
+  std::vector<std::vector<double>> signed_by_class(grouping.num_classes);
+  for (std::size_t i = 0; i < u.size(); ++i) {
+    const std::size_t c = static_cast<std::size_t>(grouping.class_of[i]);
+    u_by_class[c].push_back(std::abs(u[i]));
+    if (options.near_side_outliers) signed_by_class[c].push_back(u[i]);
+  }
+  for (std::size_t c = 0; c < grouping.num_classes; ++c) {
+    if (u_by_class[c].empty()) continue;
+    const double far = options.near_side_outliers && iter > 1
+                           ? far_side_sd(signed_by_class[c], noise->mix.f())
+                           : std::numeric_limits<double>::quiet_NaN();
+    noise->sigma_c[c] =
+        std::max(1e-9, std::isfinite(far) ? far : kMadToSd * median_in_place(u_by_class[c]));
+  }
+}
+
+// Moment estimate of the group variance from the weighted group means (robust: median of the
+// squared means minus their noise share, scaled to a Gaussian variance); unchanged when no group
+// has two observations.
+void update_group_variance(const Grouping& grouping, const GroupMeans& means, NoiseModel* noise) {
+  std::vector<double> excess;
+  std::vector<double> abs_mean;
+  for (std::size_t g = 0; g < static_cast<std::size_t>(grouping.num_groups); ++g) {
+    if (grouping.members[g].size() < 2) continue;
+    abs_mean.push_back(std::abs(means.mean[g]));
+    excess.push_back(means.var[g]);
+  }
+  if (abs_mean.empty()) return;
+  const double total = std::pow(kMadToSd * median_of(abs_mean), 2);
+  noise->sigma_g2 = std::max(0.0, total - median_of(excess));
+}
+
+// The weights: Huber's on z = u / s, times the clean posterior with the near-side component
+// (refitted here first).
+void reweight(const std::vector<double>& u, const Grouping& grouping,
+              const GroupedLsqOptions& options, NoiseModel* noise) {
+  PosteriorTable table;
+  if (options.near_side_outliers) {
+    near_side_em(u, grouping.class_of, noise->sigma_c, &noise->mix);
+    table = posterior_table(noise->mix, noise->sigma_c);
+  }
+  for (std::size_t i = 0; i < u.size(); ++i) {
+    const std::size_t c = static_cast<std::size_t>(grouping.class_of[i]);
+    const double z = u[i] / noise->sigma_c[c];
+    noise->w[i] = std::abs(z) <= options.huber_k ? 1.0 : options.huber_k / std::abs(z);
+    if (options.near_side_outliers) {
+      noise->w[i] *= 1.0 - table.outlier_posterior(c, z);
+    }
+  }
+}
+
+// The noise model, the final weights and offsets and the message into *result.
+void summarise(const GroupedLsqProblem& problem, const GroupedLsqOptions& options,
+               const Grouping& grouping, const NoiseModel& noise, bool frame_robust,
+               std::vector<double> offset, GroupedLsqResult* result) {
+  result->sigma_group_m = std::sqrt(noise.sigma_g2);
+  result->sigma_class_m = noise.sigma_c;
+  if (options.near_side_outliers) {
+    result->outlier_fraction = noise.mix.f();
+    result->outlier_mean_m = noise.mix.mean_m();
+  }
+  if (frame_robust) {
+    result->frame_outlier_fraction = noise.frame_eps;
+    result->group_outlier_posterior = noise.frame_q;
+    for (double q : noise.frame_q) result->num_outlier_groups += q > kOutlyingPosterior;
+  }
+  result->weights = noise.w;
+  if (!problem.group.empty()) result->group_offset_m = std::move(offset);
+  std::ostringstream msg;
+  msg << lsq_status_name(result->status) << " after " << result->iterations << " iterations; "
+      << problem.r.size() << " observations";
+  if (!problem.group.empty()) {
+    msg << " in " << grouping.num_groups << " groups, group SD " << result->sigma_group_m << " m";
+    if (frame_robust) msg << ", " << result->num_outlier_groups << " outlying groups";
+  }
+  result->message = msg.str();
+}
+
 }  // namespace
 
 const char* lsq_status_name(LsqStatus status) {
@@ -345,20 +610,9 @@ std::vector<std::string> GroupedLsqOptions::validate() const {
 
 GroupedLsqResult solve_grouped_lsq(const GroupedLsqProblem& problem,
                                    const GroupedLsqOptions& options) {
-  const auto errors = options.validate();
-  if (!errors.empty()) {
-    std::string all;
-    for (const auto& e : errors) all += (all.empty() ? "" : "; ") + e;
-    throw std::invalid_argument("GroupedLsqOptions: " + all);
-  }
+  throw_if_invalid(problem, options);
   const std::size_t n = static_cast<std::size_t>(problem.r.size());
   const int p = static_cast<int>(problem.J.cols());
-  if (static_cast<std::size_t>(problem.J.rows()) != n ||
-      (!problem.group.empty() && problem.group.size() != n) ||
-      (!problem.noise_class.empty() && problem.noise_class.size() != n)) {
-    throw std::invalid_argument("solve_grouped_lsq: J, r, group and noise_class sizes differ");
-  }
-
   GroupedLsqResult result;
   result.x = Eigen::VectorXd::Zero(p);
   result.covariance = Eigen::MatrixXd::Zero(p, p);
@@ -371,98 +625,26 @@ GroupedLsqResult solve_grouped_lsq(const GroupedLsqProblem& problem,
         "only " + std::to_string(n) + " observations for " + std::to_string(p) + " parameters";
     return result;
   }
-
-  // Groups: each observation its own group when none are given.
-  std::vector<int> group_of(n);
-  if (problem.group.empty()) {
-    for (std::size_t i = 0; i < n; ++i) group_of[i] = static_cast<int>(i);
-    result.group_ids.clear();
-  } else {
-    group_of = dense_ids(problem.group, n, &result.group_ids);
-  }
-  const int num_groups =
-      problem.group.empty() ? static_cast<int>(n) : static_cast<int>(result.group_ids.size());
-  std::vector<std::vector<std::size_t>> members(static_cast<std::size_t>(num_groups));
-  for (std::size_t i = 0; i < n; ++i) members[static_cast<std::size_t>(group_of[i])].push_back(i);
-  std::vector<int> class_ids;
-  const std::vector<int> class_of = dense_ids(problem.noise_class, n, &class_ids);
-  const std::size_t num_classes = class_ids.size();
-
+  const Grouping grouping = grouping_of(problem, &result.group_ids);
   const bool grouped = !problem.group.empty() && options.estimate_group_variance;
-  // Start: class SDs from the raw residual spread, no group variance, unit weights.
-  std::vector<double> sigma_c(num_classes, 1.0);
-  {
-    std::vector<std::vector<double>> by_class(num_classes);
-    for (std::size_t i = 0; i < n; ++i)
-      by_class[static_cast<std::size_t>(class_of[i])].push_back(problem.r[i]);
-    for (std::size_t c = 0; c < num_classes; ++c) {
-      sigma_c[c] = std::max(1e-9, mad_sd_in_place(by_class[c]));
-    }
-  }
-  double sigma_g2 = 0.0;
   const bool frame_robust = grouped && options.frame_outliers;
   const double kappa2 = options.frame_outlier_scale * options.frame_outlier_scale;
-  std::vector<double> frame_q(static_cast<std::size_t>(num_groups), 0.0);  // P(outlying group)
-  double frame_eps = kFrameEpsStart;
-  NearSideMixture mix;
-  Eigen::VectorXd w = Eigen::VectorXd::Ones(static_cast<Eigen::Index>(n));
+  NoiseModel noise = initial_noise(problem, grouping);
   Eigen::VectorXd x = Eigen::VectorXd::Zero(p);
   Eigen::MatrixXd info(p, p);
-  std::vector<double> gamma(static_cast<std::size_t>(num_groups), 0.0);
-  std::vector<double> offset(static_cast<std::size_t>(num_groups), 0.0);
+  Eigen::VectorXd rhs;
+  std::vector<double> gamma(static_cast<std::size_t>(grouping.num_groups), 0.0);
+  std::vector<double> offset(static_cast<std::size_t>(grouping.num_groups), 0.0);
   Eigen::VectorXd e(static_cast<Eigen::Index>(n));
-
   result.status = LsqStatus::kMaxIterations;
   for (int iter = 1; iter <= options.max_iterations; ++iter) {
-    info.setZero();
-    Eigen::VectorXd rhs = Eigen::VectorXd::Zero(p);
-    for (int g = 0; g < num_groups; ++g) {
-      double a = 0.0, s_r = 0.0;
-      Eigen::VectorXd s_J = Eigen::VectorXd::Zero(p);
-      for (std::size_t i : members[static_cast<std::size_t>(g)]) {
-        if (w[i] <= 0.0) continue;
-        const double s = sigma_c[static_cast<std::size_t>(class_of[i])];
-        const double inv_d = w[i] / (s * s);
-        const auto Ji = problem.J.row(static_cast<Eigen::Index>(i)).transpose();
-        info.noalias() += inv_d * Ji * Ji.transpose();
-        rhs.noalias() += inv_d * problem.r[i] * Ji;
-        a += inv_d;
-        s_J += inv_d * Ji;
-        s_r += inv_d * problem.r[i];
-      }
-      // The group's covariance is the posterior mix of the clean and the outlying offset's
-      // (the EM M step: the expected complete-data information), i.e. a mix of the two gammas.
-      double gam = 0.0;
-      if (grouped) {
-        const double q = frame_q[static_cast<std::size_t>(g)];
-        const double s2_out = kappa2 * sigma_g2;
-        gam = (1.0 - q) * sigma_g2 / (1.0 + sigma_g2 * a) + q * s2_out / (1.0 + s2_out * a);
-      }
-      gamma[static_cast<std::size_t>(g)] = gam;
-      if (gam > 0.0) {
-        info.noalias() -= gam * s_J * s_J.transpose();
-        rhs.noalias() -= gam * s_r * s_J;
-      }
-    }
+    normal_equations(problem, grouping, noise, grouped, kappa2, &info, &rhs, &gamma);
     Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> eig(info);
     const double lmax = eig.eigenvalues().maxCoeff();
     const double lmin = eig.eigenvalues().minCoeff();
     if (!(lmax > 0.0) || !(lmin > lmax / options.weak_condition)) {
       result.status = LsqStatus::kDegenerate;
-      std::ostringstream msg;
-      msg << "the data do not constrain every parameter (information eigenvalues " << lmin << " .. "
-          << lmax << ")";
-      int weakest = 0;
-      eig.eigenvalues().minCoeff(&weakest);
-      msg << "; weakest combination:";
-      for (int k = 0; k < p; ++k) {
-        msg << " "
-            << (k < static_cast<int>(problem.parameter_names.size())
-                    ? problem.parameter_names[static_cast<std::size_t>(k)]
-                    : "p" + std::to_string(k))
-            << "=" << eig.eigenvectors()(k, weakest);
-      }
-      result.message = msg.str();
+      result.message = degenerate_message(eig, problem, lmin, lmax);
       result.iterations = iter;
       return result;
     }
@@ -476,112 +658,27 @@ GroupedLsqResult solve_grouped_lsq(const GroupedLsqProblem& problem,
     x = x_new;
     result.covariance = cov;
     result.iterations = iter;
-
-    // Residuals, group offsets (BLUP), standardised pixel-level residuals.
+    // The noise model from the residuals: group offsets, class SDs, group variance, the
+    // outlying groups, the weights.
     e = problem.r - problem.J * x;
-    std::vector<double> group_mean(static_cast<std::size_t>(num_groups), 0.0);
-    std::vector<double> group_var(static_cast<std::size_t>(num_groups), 0.0);
-    for (int g = 0; g < num_groups; ++g) {
-      double a = 0.0, s_e = 0.0;
-      for (std::size_t i : members[static_cast<std::size_t>(g)]) {
-        if (w[i] <= 0.0) continue;
-        const double s = sigma_c[static_cast<std::size_t>(class_of[i])];
-        const double inv_d = w[i] / (s * s);
-        a += inv_d;
-        s_e += inv_d * e[i];
-      }
-      offset[static_cast<std::size_t>(g)] = gamma[static_cast<std::size_t>(g)] * s_e;
-      group_mean[static_cast<std::size_t>(g)] = a > 0.0 ? s_e / a : 0.0;
-      group_var[static_cast<std::size_t>(g)] = a > 0.0 ? 1.0 / a : 0.0;
+    const GroupMeans means = group_offsets(grouping, noise, gamma, e, &offset);
+    const std::vector<double> u =
+        standardised_residuals(grouping, noise, gamma, offset, e, grouped);
+    update_class_sd(u, grouping, options, iter, &noise);
+    if (grouped) update_group_variance(grouping, means, &noise);
+    if (frame_robust && noise.sigma_g2 > 0.0) {
+      noise.frame_eps = frame_outlier_em(means.mean, means.var, grouping.members, noise.sigma_g2,
+                                         kappa2, noise.frame_eps, &noise.frame_q);
     }
-    std::vector<std::vector<double>> u_by_class(num_classes);
-    // With the near-side component, each class's SD is read from its far side, where the
-    // near-side outliers do not reach: the upper quartile q of the class's residuals satisfies
-    // (1 - f) (1 - Phi(q / s)) = 1/4, so s = q / Phi^-1(1 - 1 / (4 (1 - f))). An order statistic
-    // of a fixed set moves continuously with the residuals (a median of the u > 0 subset jumps as
-    // points cross zero and kept the passes cycling), and the core's width cannot be traded for
-    // atoms near zero (a clean-posterior-weighted scale let the core shrink and the component
-    // grow on leave-one-out refits, inflating the jackknife tenfold).
-    std::vector<std::vector<double>> signed_by_class(num_classes);
-    std::vector<double> u(n);
-    for (std::size_t i = 0; i < n; ++i) {
-      const std::size_t g = static_cast<std::size_t>(group_of[i]);
-      const double s = sigma_c[static_cast<std::size_t>(class_of[i])];
-      // Leverage of the group offset on this observation: d offset / d e_i = gamma / d_i.
-      const double h = grouped ? std::min(0.95, gamma[g] * w[i] / (s * s)) : 0.0;
-      u[i] = (e[i] - offset[g]) / std::sqrt(1.0 - h);
-      u_by_class[static_cast<std::size_t>(class_of[i])].push_back(std::abs(u[i]));
-      if (options.near_side_outliers)
-        signed_by_class[static_cast<std::size_t>(class_of[i])].push_back(u[i]);
-    }
-    for (std::size_t c = 0; c < num_classes; ++c) {
-      if (u_by_class[c].empty()) continue;
-      const double far = options.near_side_outliers && iter > 1
-                             ? far_side_sd(signed_by_class[c], mix.f())
-                             : std::numeric_limits<double>::quiet_NaN();
-      sigma_c[c] =
-          std::max(1e-9, std::isfinite(far) ? far : kMadToSd * median_in_place(u_by_class[c]));
-    }
-    if (grouped) {
-      // Moment estimate of the group variance from the weighted group means (robust: median of
-      // the squared means minus their noise share, scaled to a Gaussian variance).
-      std::vector<double> excess;
-      std::vector<double> abs_mean;
-      for (int g = 0; g < num_groups; ++g) {
-        if (members[static_cast<std::size_t>(g)].size() < 2) continue;
-        abs_mean.push_back(std::abs(group_mean[static_cast<std::size_t>(g)]));
-        excess.push_back(group_var[static_cast<std::size_t>(g)]);
-      }
-      if (!abs_mean.empty()) {
-        const double total = std::pow(kMadToSd * median_of(abs_mean), 2);
-        sigma_g2 = std::max(0.0, total - median_of(excess));
-      }
-    }
-    if (frame_robust && sigma_g2 > 0.0) {
-      frame_eps =
-          frame_outlier_em(group_mean, group_var, members, sigma_g2, kappa2, frame_eps, &frame_q);
-    }
-    PosteriorTable table;
-    if (options.near_side_outliers) {
-      near_side_em(u, class_of, sigma_c, &mix);
-      table = posterior_table(mix, sigma_c);
-    }
-    for (std::size_t i = 0; i < n; ++i) {
-      const std::size_t c = static_cast<std::size_t>(class_of[i]);
-      const double z = u[i] / sigma_c[c];
-      w[i] = std::abs(z) <= options.huber_k ? 1.0 : options.huber_k / std::abs(z);
-      if (options.near_side_outliers) {
-        w[i] *= 1.0 - table.outlier_posterior(c, z);
-      }
-    }
+    reweight(u, grouping, options, &noise);
     if (iter >= 4 && max_step < options.tolerance) {
       result.status = LsqStatus::kConverged;
       break;
     }
   }
   result.x = x;
-  result.sigma_group_m = std::sqrt(sigma_g2);
-  result.sigma_class_m = sigma_c;
-  if (options.near_side_outliers) {
-    result.outlier_fraction = mix.f();
-    result.outlier_mean_m = mix.mean_m();
-  }
-  if (frame_robust) {
-    result.frame_outlier_fraction = frame_eps;
-    result.group_outlier_posterior = frame_q;
-    for (double q : frame_q) result.num_outlier_groups += q > kOutlyingPosterior;
-  }
-  result.weights = w;
   result.postfit_m = e;
-  if (!problem.group.empty()) result.group_offset_m = offset;
-  std::ostringstream msg;
-  msg << lsq_status_name(result.status) << " after " << result.iterations << " iterations; " << n
-      << " observations";
-  if (!problem.group.empty()) {
-    msg << " in " << num_groups << " groups, group SD " << result.sigma_group_m << " m";
-    if (frame_robust) msg << ", " << result.num_outlier_groups << " outlying groups";
-  }
-  result.message = msg.str();
+  summarise(problem, options, grouping, noise, frame_robust, std::move(offset), &result);
   return result;
 }
 
