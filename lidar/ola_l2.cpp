@@ -605,13 +605,11 @@ std::size_t OlaScan::memory_bytes() const {
   return bytes;
 }
 
-OlaScan read_ola_scan(const std::vector<std::string>& l2_paths,
-                      const InstrumentConfig& instrument) {
-  OlaScan scan;
-  scan.shots.instrument = instrument.name;
-  scan.shots.kind = InstrumentKind::kScanning;
+namespace {
 
-  // Pass 1: labels and sizes, so that the table is allocated once.
+// Pass 1 of read_ola_scan: each file's span of shots (its labels checked where present), so that
+// the table is allocated once. Returns the file sizes.
+std::vector<std::uint64_t> span_files(const std::vector<std::string>& l2_paths, OlaScan* scan) {
   std::vector<std::uint64_t> sizes;
   std::size_t total = 0;
   for (const std::string& path : l2_paths) {
@@ -633,10 +631,16 @@ OlaScan read_ola_scan(const std::vector<std::string>& l2_paths,
       throw InputError(path, "", "more than 2^32 records in one scan");
     }
     sizes.push_back(size);
-    scan.files.push_back(std::move(span));
+    scan->files.push_back(std::move(span));
   }
+  return sizes;
+}
 
-  ShotTable& s = scan.shots;
+// The shot table sized for every span (a truncated file's partial record is one more shot).
+void allocate_shots(OlaScan* scan) {
+  const OlaFileSpan* last = scan->files.empty() ? nullptr : &scan->files.back();
+  const std::size_t total = last ? last->first_shot + last->records + (last->truncated ? 1 : 0) : 0;
+  ShotTable& s = scan->shots;
   s.t_emit_tdb_s.resize(total);
   s.range_m.resize(total);
   s.los_L.resize(total);
@@ -644,94 +648,106 @@ OlaScan read_ola_scan(const std::vector<std::string>& l2_paths,
   s.index.resize(total);
   s.pixel.assign(total, 0);
   s.status.resize(total);
-  scan.spot_B_m.resize(total);
+  scan->spot_B_m.resize(total);
+}
 
-  // Pass 2: decode, one chunk read at a time, the records of a chunk in parallel. Every shot
-  // is written by exactly one task from its own bytes: independent of the thread count.
-  std::vector<std::uint8_t> buffer;
-  for (std::size_t f = 0; f < scan.files.size(); ++f) {
-    const OlaFileSpan& span = scan.files[f];
-    FileDescriptor fd(span.path);
-    if (fd.get() < 0) throw InputError(span.path, "", "cannot open (vanished?)");
-    for (std::size_t first = 0; first < span.records; first += kRecordsPerChunk) {
-      const std::size_t count = std::min(kRecordsPerChunk, span.records - first);
-      buffer.resize(count * kOlaRecordBytes);
-      if (!read_exact(fd.get(), buffer.data(), buffer.size(), first * kOlaRecordBytes)) {
-        throw InputError(span.path, "record " + std::to_string(first),
-                         "read error (file shrank while reading?)");
-      }
-      const std::size_t shot0 = span.first_shot + first;
-      tbb::parallel_for(
-          tbb::blocked_range<std::size_t>(0, count, 2048),
-          [&](const tbb::blocked_range<std::size_t>& block) {
-            for (std::size_t i = block.begin(); i != block.end(); ++i) {
-              const std::uint8_t* rec = buffer.data() + i * kOlaRecordBytes;
-              const std::size_t k = shot0 + i;
-              const double et = load_f64(rec + kEt);
-              const std::int16_t flag = load_i16(rec + kFlagStatus);
-              const double range_mm = load_f64(rec + kRange);
-              const double az_mrad = load_f64(rec + kAzimuth);
-              const double el_mrad = load_f64(rec + kElevation);
-              const bool angles_ok = std::isfinite(az_mrad) && std::isfinite(el_mrad);
-              ShotStatus status = ShotStatus::kBadValue;
-              switch (flag) {
-                case 0:
-                case 1:
-                case 100:
-                case 101:
-                  status = (std::isfinite(range_mm) && range_mm > 0.0 && angles_ok)
-                               ? ShotStatus::kValid
-                               : ShotStatus::kBadValue;
-                  break;
-                case 2:
-                case 102:
-                  status = ShotStatus::kNoReturn;
-                  break;
-                case 3:
-                case 103:
-                  status = ShotStatus::kMissing;
-                  break;
-                default:
-                  status = ShotStatus::kBadValue;
-              }
-              if (!std::isfinite(et)) status = ShotStatus::kBadValue;
-              const bool no_range = flag == 2 || flag == 102 || flag == 3 || flag == 103;
-              s.t_emit_tdb_s[k] = et;
-              s.range_m[k] = no_range ? kNaN : range_mm * 1e-3;
-              s.los_L[k] = angles_ok ? scanning_los_L(az_mrad * 1e-3, el_mrad * 1e-3)
-                                     : Eigen::Vector3d::Constant(kNaN);
-              s.intensity_dn[k] = static_cast<float>(load_f64(rec + kIntensityTrr));
-              s.index[k] = static_cast<std::uint32_t>(k);
-              s.status[k] = status;
-              scan.spot_B_m[k] = Eigen::Vector3f(static_cast<float>(load_f64(rec + kX)),
-                                                 static_cast<float>(load_f64(rec + kY)),
-                                                 static_cast<float>(load_f64(rec + kZ)));
-            }
-          });
-    }
-    if (span.truncated) {
-      const std::size_t k = span.first_shot + span.records;
-      const std::uint64_t byte = static_cast<std::uint64_t>(span.records) * kOlaRecordBytes;
-      s.t_emit_tdb_s[k] = kNaN;
-      s.range_m[k] = kNaN;
-      s.los_L[k] = Eigen::Vector3d::Constant(kNaN);
-      s.intensity_dn[k] = kNaNf;
-      s.index[k] = static_cast<std::uint32_t>(k);
-      s.status[k] = ShotStatus::kTruncated;
-      scan.spot_B_m[k] = Eigen::Vector3f::Constant(kNaNf);
-      scan.warnings.push_back(span.path + ": partial record of " + std::to_string(sizes[f] - byte) +
-                              " bytes at byte " + std::to_string(byte) +
-                              " (0-based) kept as a truncated shot");
-    }
+// A record's status from its flag (docs/formats.md: 0/1/100/101 a return, 2/102 none, 3/103
+// missing), its range and angles and its epoch.
+ShotStatus ola_shot_status(std::int16_t flag, double range_mm, bool angles_ok, double et) {
+  ShotStatus status = ShotStatus::kBadValue;
+  switch (flag) {
+    case 0:
+    case 1:
+    case 100:
+    case 101:
+      status = (std::isfinite(range_mm) && range_mm > 0.0 && angles_ok) ? ShotStatus::kValid
+                                                                        : ShotStatus::kBadValue;
+      break;
+    case 2:
+    case 102:
+      status = ShotStatus::kNoReturn;
+      break;
+    case 3:
+    case 103:
+      status = ShotStatus::kMissing;
+      break;
+    default:
+      status = ShotStatus::kBadValue;
   }
+  if (!std::isfinite(et)) status = ShotStatus::kBadValue;
+  return status;
+}
 
-  // et must not decrease, within a file and across the files in list order.
+// One record's bytes into shot k.
+void decode_shot(const std::uint8_t* rec, std::size_t k, OlaScan* scan) {
+  ShotTable& s = scan->shots;
+  const double et = load_f64(rec + kEt);
+  const std::int16_t flag = load_i16(rec + kFlagStatus);
+  const double range_mm = load_f64(rec + kRange);
+  const double az_mrad = load_f64(rec + kAzimuth);
+  const double el_mrad = load_f64(rec + kElevation);
+  const bool angles_ok = std::isfinite(az_mrad) && std::isfinite(el_mrad);
+  const bool no_range = flag == 2 || flag == 102 || flag == 3 || flag == 103;
+  s.t_emit_tdb_s[k] = et;
+  s.range_m[k] = no_range ? kNaN : range_mm * 1e-3;
+  s.los_L[k] =
+      angles_ok ? scanning_los_L(az_mrad * 1e-3, el_mrad * 1e-3) : Eigen::Vector3d::Constant(kNaN);
+  s.intensity_dn[k] = static_cast<float>(load_f64(rec + kIntensityTrr));
+  s.index[k] = static_cast<std::uint32_t>(k);
+  s.status[k] = ola_shot_status(flag, range_mm, angles_ok, et);
+  scan->spot_B_m[k] = Eigen::Vector3f(static_cast<float>(load_f64(rec + kX)),
+                                      static_cast<float>(load_f64(rec + kY)),
+                                      static_cast<float>(load_f64(rec + kZ)));
+}
+
+// Pass 2 for one file: one chunk read at a time, the records of a chunk in parallel. Every shot
+// is written by exactly one task from its own bytes: independent of the thread count.
+void decode_file(const OlaFileSpan& span, std::vector<std::uint8_t>* buffer, OlaScan* scan) {
+  FileDescriptor fd(span.path);
+  if (fd.get() < 0) throw InputError(span.path, "", "cannot open (vanished?)");
+  for (std::size_t first = 0; first < span.records; first += kRecordsPerChunk) {
+    const std::size_t count = std::min(kRecordsPerChunk, span.records - first);
+    buffer->resize(count * kOlaRecordBytes);
+    if (!read_exact(fd.get(), buffer->data(), buffer->size(), first * kOlaRecordBytes)) {
+      throw InputError(span.path, "record " + std::to_string(first),
+                       "read error (file shrank while reading?)");
+    }
+    const std::size_t shot0 = span.first_shot + first;
+    const std::uint8_t* bytes = buffer->data();
+    tbb::parallel_for(tbb::blocked_range<std::size_t>(0, count, 2048),
+                      [&](const tbb::blocked_range<std::size_t>& block) {
+                        for (std::size_t i = block.begin(); i != block.end(); ++i) {
+                          decode_shot(bytes + i * kOlaRecordBytes, shot0 + i, scan);
+                        }
+                      });
+  }
+}
+
+// The partial record after a file's last complete one, kept as a kTruncated shot, and warned.
+void mark_truncated(const OlaFileSpan& span, std::uint64_t size, OlaScan* scan) {
+  ShotTable& s = scan->shots;
+  const std::size_t k = span.first_shot + span.records;
+  const std::uint64_t byte = static_cast<std::uint64_t>(span.records) * kOlaRecordBytes;
+  s.t_emit_tdb_s[k] = kNaN;
+  s.range_m[k] = kNaN;
+  s.los_L[k] = Eigen::Vector3d::Constant(kNaN);
+  s.intensity_dn[k] = kNaNf;
+  s.index[k] = static_cast<std::uint32_t>(k);
+  s.status[k] = ShotStatus::kTruncated;
+  scan->spot_B_m[k] = Eigen::Vector3f::Constant(kNaNf);
+  scan->warnings.push_back(span.path + ": partial record of " + std::to_string(size - byte) +
+                           " bytes at byte " + std::to_string(byte) +
+                           " (0-based) kept as a truncated shot");
+}
+
+// et must not decrease, within a file and across the files in list order.
+void check_et_order(const OlaScan& scan) {
   double last_et = -std::numeric_limits<double>::infinity();
   std::size_t last_file = 0, last_record = 0;
   for (std::size_t f = 0; f < scan.files.size(); ++f) {
     const OlaFileSpan& span = scan.files[f];
     for (std::size_t r = 0; r < span.records; ++r) {
-      const double et = s.t_emit_tdb_s[span.first_shot + r];
+      const double et = scan.shots.t_emit_tdb_s[span.first_shot + r];
       if (!std::isfinite(et)) continue;
       if (et < last_et) {
         char buf[256];
@@ -745,6 +761,23 @@ OlaScan read_ola_scan(const std::vector<std::string>& l2_paths,
       last_record = r;
     }
   }
+}
+
+}  // namespace
+
+OlaScan read_ola_scan(const std::vector<std::string>& l2_paths,
+                      const InstrumentConfig& instrument) {
+  OlaScan scan;
+  scan.shots.instrument = instrument.name;
+  scan.shots.kind = InstrumentKind::kScanning;
+  const std::vector<std::uint64_t> sizes = span_files(l2_paths, &scan);  // pass 1
+  allocate_shots(&scan);
+  std::vector<std::uint8_t> buffer;
+  for (std::size_t f = 0; f < scan.files.size(); ++f) {  // pass 2
+    decode_file(scan.files[f], &buffer, &scan);
+    if (scan.files[f].truncated) mark_truncated(scan.files[f], sizes[f], &scan);
+  }
+  check_et_order(scan);
   return scan;
 }
 
