@@ -35,7 +35,6 @@ constexpr double kCrossingStepS = 0.05;       // coarse search step of the centr
 constexpr double kCrossingToleranceS = 1e-5;  // bisection to this
 constexpr std::size_t kRaysPerChunk = 65536;  // rays traced per compute_ranges call
 
-
 const lidar::InstrumentGeometry& truth_geometry(const SimulationTruth& t, const std::string& n) {
   return n == "GNC-1" ? t.instruments.gnc1_truth : t.instruments.gnc2_truth;
 }
@@ -352,130 +351,159 @@ struct LimbTallies {
   std::size_t clean_n = 0;
 };
 
-// One frame: pixels from the traced rays (res, rays_per_pixel per pixel, centre first), noise,
-// returns; then the AGC's decision for the next frame.
-void simulate_limb_frame(const LimbFrameContext& ctx, const lidar::RangeResult* res,
-                         std::uint64_t frame_seed, std::size_t k, bool agc_on,
-                         lidar::FlashFrames* frames, AgcState* agc, LimbScanTruth* lt,
-                         LimbInstrumentTruth* it, LimbTallies* tally) {
-  const LimbSettings& l = ctx.l;
-  const FlashNoiseModel& nm = ctx.nm;
-  const int S = ctx.size, n = l.subrays_per_axis, nn = n * n;
-  const double t = frames->t_emit_tdb_s[k];
-  std::mt19937_64 fg(frame_seed);
-  const double frame_factor = std::exp(nm.frame_variation * normal(fg));
-  const double jitter = nm.jitter_sd_m * normal(fg);
-  const int gain = frames->gain[k];
-  const double gain_factor = std::pow(10.0, (gain - l.gain_ref) * l.gain_db_per_step / 10.0);
-  const Eigen::Vector3d L_A = lidar_origin_A(ctx.truth.truth_world, ctx.geom, t);
-  const double cx = ctx.config.principal_point_px.x(), cy = ctx.config.principal_point_px.y();
+// One pixel's random numbers, drawn in this order whatever happens, so pixels stay independent.
+struct PixelDraws {
+  double n_int, n_range, u_out, u_exp, u_false, u_frange, u_fdn;
+};
+
+PixelDraws draw_pixel(std::mt19937_64& fg) {
+  PixelDraws d;
+  d.n_int = normal(fg);
+  d.n_range = normal(fg);
+  d.u_out = uniform01(fg);
+  d.u_exp = uniform01(fg);
+  d.u_false = uniform01(fg);
+  d.u_frange = uniform01(fg);
+  d.u_fdn = uniform01(fg);
+  return d;
+}
+
+// What one frame shares across its pixels: its draws, gain and the lidar's position.
+struct FrameState {
+  double t = 0.0;
+  double frame_factor = 1.0, jitter_m = 0.0, gain_factor = 1.0;
+  Eigen::Vector3d L_A;
+};
+
+// The frame's returns, for the AGC and the channel's noise.
+struct FrameReturns {
   int n_ret = 0, n_sat = 0;
   std::vector<double> dns;
-  double ch_sum = 0.0;
+  double ch_sum = 0.0;  // pixel noise + outlier of the returns above the intensity threshold
   int ch_n = 0;
-  for (int r = 0; r < S; ++r)
-    for (int c = 0; c < S; ++c) {
-      const double u = ctx.origin + c, v = ctx.origin + r;
-      // Every number of the pixel drawn whatever happens, so pixels stay independent.
-      const double n_int = normal(fg), n_range = normal(fg), u_out = uniform01(fg),
-                   u_exp = uniform01(fg), u_false = uniform01(fg), u_frange = uniform01(fg),
-                   u_fdn = uniform01(fg);
-      const lidar::RangeResult* px =
-          res + (static_cast<std::size_t>(r) * S + c) * ctx.rays_per_pixel;
-      const std::size_t at = (k * S + r) * S + c;
-      if (px[0].status != lidar::ShotStatus::kValid) {
-        ++lt->off_body_samples;
-        if (u_false < l.false_return_rate) {
-          const double range =
-              l.false_range_min_m + (l.false_range_max_m - l.false_range_min_m) * u_frange;
-          const double dn = nm.min_detect_dn + (l.false_dn_max - nm.min_detect_dn) * u_fdn;
-          frames->range_m[at] = static_cast<float>(range);
-          frames->intensity_dn[at] = static_cast<std::uint16_t>(std::lround(dn));
-          dns.push_back(frames->intensity_dn[at]);
-          ++n_ret;
-          ++lt->false_returns;
-        }
-        continue;
-      }
-      // The footprint: the sub-rays' mean range, range spread and Lambertian cosines.
-      double sum_r = 0.0, r_lo = 1e300, r_hi = -1e300, cos_sum = 0.0;
-      int hits = 0;
-      for (int j = 1; j <= nn; ++j) {
-        const lidar::RangeResult& s = px[j];
-        if (s.status != lidar::ShotStatus::kValid) continue;
-        const Eigen::Vector3d dir = (s.point_A - L_A).normalized();
-        cos_sum += std::max(0.0, -dir.dot(s.normal_A));
-        sum_r += s.range_m;
-        r_lo = std::min(r_lo, s.range_m);
-        r_hi = std::max(r_hi, s.range_m);
-        ++hits;
-      }
-      const Eigen::Vector3d dir_c = (px[0].point_A - L_A).normalized();
-      if (hits == 0) {  // the centre hits where no sub-ray does (a sliver): the centre alone
-        cos_sum = nn * std::max(0.0, -dir_c.dot(px[0].normal_A));
-        sum_r = r_lo = r_hi = px[0].range_m;
-        hits = 1;
-      }
-      const double mean = sum_r / hits;
-      const double walk = std::min(l.walk_per_spread * (r_hi - r_lo), l.walk_cap_m);
-      // Incidence on the footprint's plane (through the four corner sub-rays), where all hit.
-      double incidence = kNaN;
-      const lidar::RangeResult &c00 = px[1], &c11 = px[nn], &c10 = px[1 + (n - 1) * n],
-                               &c01 = px[n];
-      if (hits == nn && n >= 2) {
-        Eigen::Vector3d normal_fp =
-            (c11.point_A - c00.point_A).cross(c10.point_A - c01.point_A).normalized();
-        incidence = std::acos(std::min(1.0, std::abs(normal_fp.dot(dir_c))));
-      }
-      const double du = u - cx, dv = v - cy;
-      const double beam =
-          std::exp(-(du * du + dv * dv) / (2.0 * l.beam_sigma_px * l.beam_sigma_px));
-      const double intensity = l.intensity_ref_dn * gain_factor * beam * (cos_sum / nn) *
-                               (l.range_ref_m / mean) * (l.range_ref_m / mean) * frame_factor *
-                               std::exp(nm.pixel_variation * n_int);
-      if (intensity < nm.min_detect_dn) continue;
-      const bool saturated = intensity >= nm.max_dn;
-      const auto dn = static_cast<std::uint16_t>(std::lround(std::min(intensity, nm.max_dn)));
-      const double pixel_noise = nm.pixel_sd_m(dn) * n_range;
-      const double outlier =
-          u_out < nm.outlier_fraction ? nm.outlier_mean_m * std::log1p(-u_exp) : 0.0;
-      frames->range_m[at] = static_cast<float>(mean + walk + jitter + pixel_noise + outlier);
-      frames->intensity_dn[at] = dn;
-      dns.push_back(dn);
-      ++n_ret;
-      ++lt->returns;
-      if (saturated) ++n_sat;
-      tally->clean_sum += mean;
-      ++tally->clean_n;
-      tally->clean_lo = std::min(tally->clean_lo, mean);
-      tally->clean_hi = std::max(tally->clean_hi, mean);
-      if (dn >= ctx.config.intensity_threshold_dn) ch_sum += pixel_noise + outlier, ++ch_n;
-      if (std::isfinite(incidence)) {
-        const double deg = incidence / kDegToRad;
-        lt->incidence_max_deg = std::max(lt->incidence_max_deg, deg);
-        const int b = std::min(kWalkBins - 1, static_cast<int>(deg / 10.0));
-        const double x = mean * ctx.config.ifov_rad * std::tan(incidence);
-        it->sum_xw[b] += x * walk;
-        it->sum_xx[b] += x * x;
-        it->sum_w[b] += walk;
-        it->sum_x[b] += x;
-        it->bins[b].n += 1;
-      }
-    }
-  tally->channel_noise.push_back(ch_n > 0 ? jitter + ch_sum / ch_n : kNaN);
-  tally->jitter.push_back(jitter);
-  if (!agc_on) return;
-  // The AGC: after a settling time since the last change, more gain when few pixels return or
-  // the returns are dim, less when they saturate or are bright.
+};
+
+// A pixel off the body: a false return (uniform range and DN) with false_return_rate.
+void false_return(const LimbFrameContext& ctx, const PixelDraws& d, std::size_t at,
+                  lidar::FlashFrames* frames, FrameReturns* fr, LimbScanTruth* lt) {
+  const LimbSettings& l = ctx.l;
+  ++lt->off_body_samples;
+  if (!(d.u_false < l.false_return_rate)) return;
+  const double range =
+      l.false_range_min_m + (l.false_range_max_m - l.false_range_min_m) * d.u_frange;
+  const double dn = ctx.nm.min_detect_dn + (l.false_dn_max - ctx.nm.min_detect_dn) * d.u_fdn;
+  frames->range_m[at] = static_cast<float>(range);
+  frames->intensity_dn[at] = static_cast<std::uint16_t>(std::lround(dn));
+  fr->dns.push_back(frames->intensity_dn[at]);
+  ++fr->n_ret;
+  ++lt->false_returns;
+}
+
+// A pixel's footprint on the body from its sub-rays: mean range, walk (from the range spread),
+// Lambertian cosines and the incidence on the plane through the four corner sub-rays (NaN
+// unless all hit).
+struct Footprint {
+  double mean_m = 0.0, walk_m = 0.0, cos_sum = 0.0, incidence_rad = kNaN;
+};
+
+Footprint footprint_of(const LimbFrameContext& ctx, const lidar::RangeResult* px,
+                       const Eigen::Vector3d& L_A) {
+  const int n = ctx.l.subrays_per_axis, nn = n * n;
+  double sum_r = 0.0, r_lo = 1e300, r_hi = -1e300, cos_sum = 0.0;
+  int hits = 0;
+  for (int j = 1; j <= nn; ++j) {
+    const lidar::RangeResult& s = px[j];
+    if (s.status != lidar::ShotStatus::kValid) continue;
+    const Eigen::Vector3d dir = (s.point_A - L_A).normalized();
+    cos_sum += std::max(0.0, -dir.dot(s.normal_A));
+    sum_r += s.range_m;
+    r_lo = std::min(r_lo, s.range_m);
+    r_hi = std::max(r_hi, s.range_m);
+    ++hits;
+  }
+  const Eigen::Vector3d dir_c = (px[0].point_A - L_A).normalized();
+  if (hits == 0) {  // the centre hits where no sub-ray does (a sliver): the centre alone
+    cos_sum = nn * std::max(0.0, -dir_c.dot(px[0].normal_A));
+    sum_r = r_lo = r_hi = px[0].range_m;
+    hits = 1;
+  }
+  Footprint f;
+  f.mean_m = sum_r / hits;
+  f.walk_m = std::min(ctx.l.walk_per_spread * (r_hi - r_lo), ctx.l.walk_cap_m);
+  f.cos_sum = cos_sum;
+  const lidar::RangeResult &c00 = px[1], &c11 = px[nn], &c10 = px[1 + (n - 1) * n], &c01 = px[n];
+  if (hits == nn && n >= 2) {
+    Eigen::Vector3d normal_fp =
+        (c11.point_A - c00.point_A).cross(c10.point_A - c01.point_A).normalized();
+    f.incidence_rad = std::acos(std::min(1.0, std::abs(normal_fp.dot(dir_c))));
+  }
+  return f;
+}
+
+// The walk-vs-incidence sums of the instrument's truth (x = footprint length across).
+void tally_walk(const LimbFrameContext& ctx, const Footprint& fp, LimbScanTruth* lt,
+                LimbInstrumentTruth* it) {
+  const double deg = fp.incidence_rad / kDegToRad;
+  lt->incidence_max_deg = std::max(lt->incidence_max_deg, deg);
+  const int b = std::min(kWalkBins - 1, static_cast<int>(deg / 10.0));
+  const double x = fp.mean_m * ctx.config.ifov_rad * std::tan(fp.incidence_rad);
+  it->sum_xw[b] += x * fp.walk_m;
+  it->sum_xx[b] += x * x;
+  it->sum_w[b] += fp.walk_m;
+  it->sum_x[b] += x;
+  it->bins[b].n += 1;
+}
+
+// A pixel on the body: its intensity (gain, beam, Lambert, range, frame and pixel variation)
+// and, when detected, its range (mean, walk, jitter, pixel noise, outlier) and the tallies.
+void body_return(const LimbFrameContext& ctx, const FrameState& fs, const PixelDraws& d,
+                 const Footprint& fp, double u, double v, std::size_t at,
+                 lidar::FlashFrames* frames, FrameReturns* fr, LimbScanTruth* lt,
+                 LimbInstrumentTruth* it, LimbTallies* tally) {
+  const LimbSettings& l = ctx.l;
+  const FlashNoiseModel& nm = ctx.nm;
+  const int nn = l.subrays_per_axis * l.subrays_per_axis;
+  const double mean = fp.mean_m;
+  const double du = u - ctx.config.principal_point_px.x(),
+               dv = v - ctx.config.principal_point_px.y();
+  const double beam = std::exp(-(du * du + dv * dv) / (2.0 * l.beam_sigma_px * l.beam_sigma_px));
+  const double intensity = l.intensity_ref_dn * fs.gain_factor * beam * (fp.cos_sum / nn) *
+                           (l.range_ref_m / mean) * (l.range_ref_m / mean) * fs.frame_factor *
+                           std::exp(nm.pixel_variation * d.n_int);
+  if (intensity < nm.min_detect_dn) return;
+  const bool saturated = intensity >= nm.max_dn;
+  const auto dn = static_cast<std::uint16_t>(std::lround(std::min(intensity, nm.max_dn)));
+  const double pixel_noise = nm.pixel_sd_m(dn) * d.n_range;
+  const double outlier =
+      d.u_out < nm.outlier_fraction ? nm.outlier_mean_m * std::log1p(-d.u_exp) : 0.0;
+  frames->range_m[at] = static_cast<float>(mean + fp.walk_m + fs.jitter_m + pixel_noise + outlier);
+  frames->intensity_dn[at] = dn;
+  fr->dns.push_back(dn);
+  ++fr->n_ret;
+  ++lt->returns;
+  if (saturated) ++fr->n_sat;
+  tally->clean_sum += mean;
+  ++tally->clean_n;
+  tally->clean_lo = std::min(tally->clean_lo, mean);
+  tally->clean_hi = std::max(tally->clean_hi, mean);
+  if (dn >= ctx.config.intensity_threshold_dn) fr->ch_sum += pixel_noise + outlier, ++fr->ch_n;
+  if (std::isfinite(fp.incidence_rad)) tally_walk(ctx, fp, lt, it);
+}
+
+// The AGC: after a settling time since the last change, more gain when few pixels return or
+// the returns are dim, less when they saturate or are bright.
+void agc_step(const LimbFrameContext& ctx, std::size_t k, double t, FrameReturns* fr,
+              lidar::FlashFrames* frames, AgcState* agc, LimbScanTruth* lt) {
+  const LimbSettings& l = ctx.l;
   if (t - agc->t_change < l.agc_settle_s) return;
-  const double median = lower_median(&dns);
-  const int N = S * S;
+  const double median = lower_median(&fr->dns);
+  const int N = ctx.size * ctx.size;
   int next = agc->gain;
   std::string why;
-  if (n_ret < l.agc_min_return_fraction * N || median < l.agc_low_median_dn) {
+  if (fr->n_ret < l.agc_min_return_fraction * N || median < l.agc_low_median_dn) {
     next = std::min(l.max_gain, agc->gain + l.agc_up_step);
     why = "few or dim returns";
-  } else if (n_sat > l.agc_max_saturated_fraction * N || median > l.agc_high_median_dn) {
+  } else if (fr->n_sat > l.agc_max_saturated_fraction * N || median > l.agc_high_median_dn) {
     next = std::max(0, agc->gain - l.agc_down_step);
     why = "saturated or bright returns";
   }
@@ -490,117 +518,148 @@ void simulate_limb_frame(const LimbFrameContext& ctx, const lidar::RangeResult* 
   }
 }
 
-}  // namespace
-
-LimbWrittenScan simulate_limb_scan(SimulationTruth* truth, const ScanPlan& scan,
-                                   const std::string& out_dir) {
-  const SimPreset& preset = truth->preset;
-  const LimbSettings& l = preset.limb;
-  const LimbTimeline tl = limb_timeline(l);
-  const lidar::InstrumentConfig& config = config_of(*truth, scan.instrument);
-  const lidar::InstrumentGeometry& geom = truth_geometry(*truth, scan.instrument);
-  if (!truth->limb) truth->limb = std::make_shared<LimbTruth>();
-  LimbInstrumentTruth& it = scan.instrument == "GNC-1" ? truth->limb->gnc1 : truth->limb->gnc2;
-  if (it.bins.empty()) {
-    it.bins.resize(kWalkBins);
-    for (int b = 0; b < kWalkBins; ++b) {
-      it.bins[b].incidence_deg_min = 10.0 * b;
-      it.bins[b].incidence_deg_max = 10.0 * (b + 1);
-    }
-    it.sum_xw.assign(kWalkBins, 0.0);
-    it.sum_xx.assign(kWalkBins, 0.0);
-    it.sum_w.assign(kWalkBins, 0.0);
-    it.sum_x.assign(kWalkBins, 0.0);
-  }
-  const std::uint64_t scan_seed = mix(truth->seed, 0x11B, scan.index);
-  LimbScanTruth lt;
-  lt.id = scan.id;
-  lt.instrument = scan.instrument;
-  LimbTallies tally;
-  AgcState agc;
-  const int n = l.subrays_per_axis;
-  LimbWrittenScan w;
-  w.config.id = scan.id;
-  w.config.instrument = scan.instrument;
-  w.config.activity = lidar::ScanActivity::kLimbCrossing;
-  std::vector<std::string> paths(2);
-  double t_first = kNaN, t_last = kNaN;
-  for (int part = 0; part < 2; ++part) {
-    LimbFrameContext ctx{*truth, l, config, geom, noise_of(*truth, scan.instrument)};
-    ctx.size = part == 0 ? l.full_px : l.window_px;
-    ctx.origin = window_origin(config, ctx.size);
-    ctx.rays_per_pixel = 1 + n * n;
-    lidar::FlashFrames frames;
-    frames.instrument = scan.instrument;
-    frames.height = frames.width = ctx.size;
-    frames.t_emit_tdb_s = limb_frame_epochs(l, scan, part);
-    const std::size_t N = frames.num_frames(), P = frames.pixels_per_frame();
-    frames.range_m.assign(N * P, std::numeric_limits<float>::quiet_NaN());
-    frames.intensity_dn.assign(N * P, 0);
-    frames.window_origin_px.assign(N, {ctx.origin, ctx.origin});
-    frames.gain.assign(N, 0);
-    frames.doe_mode.assign(N, static_cast<std::uint8_t>(preset.flash_frames.doe_mode));
-    if (part == 0) t_first = frames.t_emit_tdb_s.front();
-    t_last = frames.t_emit_tdb_s.back();
-    // A change decided after the last full frame takes effect on the first window frame.
-    if (!lt.gain_changes.empty() && std::isnan(lt.gain_changes.back().t_tdb_s)) {
-      lt.gain_changes.back().t_tdb_s = frames.t_emit_tdb_s.front();
-      agc.t_change = frames.t_emit_tdb_s.front();
-    }
-    const std::size_t rays_per_frame = P * ctx.rays_per_pixel;
-    const std::size_t chunk = std::max<std::size_t>(1, kRaysPerChunk / rays_per_frame);
-    std::vector<double> times;
-    std::vector<Eigen::Vector3d> los;
-    for (std::size_t k0 = 0; k0 < N; k0 += chunk) {
-      const std::size_t k1 = std::min(N, k0 + chunk);
-      times.clear();
-      los.clear();
-      for (std::size_t k = k0; k < k1; ++k)
-        for (int r = 0; r < ctx.size; ++r)
-          for (int c = 0; c < ctx.size; ++c) {
-            const double u = ctx.origin + c, v = ctx.origin + r;
-            auto add = [&](double uu, double vv) {
-              times.push_back(frames.t_emit_tdb_s[k]);
-              los.push_back(lidar::flash_los_L(uu, vv, config.principal_point_px.x(),
-                                               config.principal_point_px.y(), config.ifov_rad));
-            };
-            add(u, v);
-            for (int i = 0; i < n; ++i)  // sub-ray (i, j): index 1 + i n + j
-              for (int j = 0; j < n; ++j) add(u + (i + 0.5) / n - 0.5, v + (j + 0.5) / n - 0.5);
-          }
-      const std::vector<lidar::RangeResult> res =
-          lidar::compute_ranges(truth->truth_world, geom, *truth->truth_scene, times, los);
-      for (std::size_t k = k0; k < k1; ++k) {
-        const double tau = frames.t_emit_tdb_s[k] - scan.t_begin_tdb_s;
-        const bool agc_on = tau < tl.agc_end_s;
-        if (!agc_on && agc.gain != l.fixed_gain) {  // the reconfiguration
-          lt.gain_changes.push_back(
-              {frames.t_emit_tdb_s[k], agc.gain, l.fixed_gain, "reconfiguration"});
-          agc.gain = l.fixed_gain;
-          agc.t_change = frames.t_emit_tdb_s[k];
-        }
-        frames.gain[k] = static_cast<std::int16_t>(agc.gain);
-        simulate_limb_frame(ctx, res.data() + (k - k0) * rays_per_frame,
-                            mix(scan_seed, static_cast<std::uint64_t>(part), k), k, agc_on, &frames,
-                            &agc, &lt, &it, &tally);
+// One frame: pixels from the traced rays (res, rays_per_pixel per pixel, centre first), noise,
+// returns; then the AGC's decision for the next frame.
+void simulate_limb_frame(const LimbFrameContext& ctx, const lidar::RangeResult* res,
+                         std::uint64_t frame_seed, std::size_t k, bool agc_on,
+                         lidar::FlashFrames* frames, AgcState* agc, LimbScanTruth* lt,
+                         LimbInstrumentTruth* it, LimbTallies* tally) {
+  const LimbSettings& l = ctx.l;
+  const int S = ctx.size;
+  std::mt19937_64 fg(frame_seed);
+  FrameState fs;
+  fs.t = frames->t_emit_tdb_s[k];
+  fs.frame_factor = std::exp(ctx.nm.frame_variation * normal(fg));
+  fs.jitter_m = ctx.nm.jitter_sd_m * normal(fg);
+  fs.gain_factor = std::pow(10.0, (frames->gain[k] - l.gain_ref) * l.gain_db_per_step / 10.0);
+  fs.L_A = lidar_origin_A(ctx.truth.truth_world, ctx.geom, fs.t);
+  FrameReturns fr;
+  for (int r = 0; r < S; ++r)
+    for (int c = 0; c < S; ++c) {
+      const PixelDraws d = draw_pixel(fg);
+      const lidar::RangeResult* px =
+          res + (static_cast<std::size_t>(r) * S + c) * ctx.rays_per_pixel;
+      const std::size_t at = (k * S + r) * S + c;
+      if (px[0].status != lidar::ShotStatus::kValid) {
+        false_return(ctx, d, at, frames, &fr, lt);
+        continue;
       }
+      body_return(ctx, fs, d, footprint_of(ctx, px, fs.L_A), ctx.origin + c, ctx.origin + r, at,
+                  frames, &fr, lt, it, tally);
     }
-    const char* suffix = part == 0 ? "_full.h5" : "_win.h5";
-    paths[part] = out_dir + "/lidar/" + scan.stem + suffix;
-    lidar::write_flash_frames(paths[part], frames, preset.flash_frames.deflate_level);
-    std::error_code ec;
-    const auto bytes = std::filesystem::file_size(paths[part], ec);
-    w.bytes += ec ? 0 : bytes;
-    w.frames += N;
-    lt.files.push_back("lidar/" + scan.stem + suffix);
-    lt.file_frames.push_back(static_cast<int>(N));
-    lt.file_window_px.push_back(ctx.size);
-  }
-  // The 40x40 file first: the reader merges the parts in epoch order whatever the list's order.
-  w.config.frames_paths = {paths[1], paths[0]};
-  lt.crossings = limb_crossings(*truth, scan, t_first, t_last);
+  tally->channel_noise.push_back(fr.ch_n > 0 ? fs.jitter_m + fr.ch_sum / fr.ch_n : kNaN);
+  tally->jitter.push_back(fs.jitter_m);
+  if (agc_on) agc_step(ctx, k, fs.t, &fr, frames, agc, lt);
+}
 
-  ScanTruth& st = w.truth;
+// The instrument's walk-vs-incidence bins, on its first scan.
+void init_walk_bins(LimbInstrumentTruth* it) {
+  if (!it->bins.empty()) return;
+  it->bins.resize(kWalkBins);
+  for (int b = 0; b < kWalkBins; ++b) {
+    it->bins[b].incidence_deg_min = 10.0 * b;
+    it->bins[b].incidence_deg_max = 10.0 * (b + 1);
+  }
+  it->sum_xw.assign(kWalkBins, 0.0);
+  it->sum_xx.assign(kWalkBins, 0.0);
+  it->sum_w.assign(kWalkBins, 0.0);
+  it->sum_x.assign(kWalkBins, 0.0);
+}
+
+// A part's frames before any pixel: epochs, window, no returns, gain 0.
+lidar::FlashFrames empty_part_frames(const SimPreset& preset, const ScanPlan& scan, int part,
+                                     const LimbFrameContext& ctx) {
+  lidar::FlashFrames frames;
+  frames.instrument = scan.instrument;
+  frames.height = frames.width = ctx.size;
+  frames.t_emit_tdb_s = limb_frame_epochs(preset.limb, scan, part);
+  const std::size_t N = frames.num_frames(), P = frames.pixels_per_frame();
+  frames.range_m.assign(N * P, std::numeric_limits<float>::quiet_NaN());
+  frames.intensity_dn.assign(N * P, 0);
+  frames.window_origin_px.assign(N, {ctx.origin, ctx.origin});
+  frames.gain.assign(N, 0);
+  frames.doe_mode.assign(N, static_cast<std::uint8_t>(preset.flash_frames.doe_mode));
+  return frames;
+}
+
+// The rays of frames [k0, k1): per pixel its centre, then the sub-rays (i, j) at index 1 + i n +
+// j.
+void chunk_rays(const LimbFrameContext& ctx, const lidar::FlashFrames& frames, std::size_t k0,
+                std::size_t k1, std::vector<double>* times, std::vector<Eigen::Vector3d>* los) {
+  const lidar::InstrumentConfig& config = ctx.config;
+  const int n = ctx.l.subrays_per_axis;
+  times->clear();
+  los->clear();
+  for (std::size_t k = k0; k < k1; ++k)
+    for (int r = 0; r < ctx.size; ++r)
+      for (int c = 0; c < ctx.size; ++c) {
+        const double u = ctx.origin + c, v = ctx.origin + r;
+        auto add = [&](double uu, double vv) {
+          times->push_back(frames.t_emit_tdb_s[k]);
+          los->push_back(lidar::flash_los_L(uu, vv, config.principal_point_px.x(),
+                                            config.principal_point_px.y(), config.ifov_rad));
+        };
+        add(u, v);
+        for (int i = 0; i < n; ++i)
+          for (int j = 0; j < n; ++j) add(u + (i + 0.5) / n - 0.5, v + (j + 0.5) / n - 0.5);
+      }
+}
+
+// What a scan's frames share while they are simulated.
+struct LimbScanState {
+  AgcState agc;
+  LimbScanTruth lt;
+  LimbTallies tally;
+};
+
+// Every frame of one part in time order: the rays traced a chunk of frames at a time, then each
+// frame's gain (the reconfiguration to the fixed gain once the AGC phase ends) and pixels.
+void simulate_part(SimulationTruth* truth, const ScanPlan& scan, int part,
+                   const LimbFrameContext& ctx, std::uint64_t scan_seed, lidar::FlashFrames* frames,
+                   LimbInstrumentTruth* it, LimbScanState* state) {
+  const LimbSettings& l = ctx.l;
+  const LimbTimeline tl = limb_timeline(l);
+  AgcState& agc = state->agc;
+  LimbScanTruth& lt = state->lt;
+  // A change decided after the last full frame takes effect on the first window frame.
+  if (!lt.gain_changes.empty() && std::isnan(lt.gain_changes.back().t_tdb_s)) {
+    lt.gain_changes.back().t_tdb_s = frames->t_emit_tdb_s.front();
+    agc.t_change = frames->t_emit_tdb_s.front();
+  }
+  const std::size_t N = frames->num_frames();
+  const std::size_t rays_per_frame = frames->pixels_per_frame() * ctx.rays_per_pixel;
+  const std::size_t chunk = std::max<std::size_t>(1, kRaysPerChunk / rays_per_frame);
+  std::vector<double> times;
+  std::vector<Eigen::Vector3d> los;
+  for (std::size_t k0 = 0; k0 < N; k0 += chunk) {
+    const std::size_t k1 = std::min(N, k0 + chunk);
+    chunk_rays(ctx, *frames, k0, k1, &times, &los);
+    const std::vector<lidar::RangeResult> res =
+        lidar::compute_ranges(truth->truth_world, ctx.geom, *truth->truth_scene, times, los);
+    for (std::size_t k = k0; k < k1; ++k) {
+      const double tau = frames->t_emit_tdb_s[k] - scan.t_begin_tdb_s;
+      const bool agc_on = tau < tl.agc_end_s;
+      if (!agc_on && agc.gain != l.fixed_gain) {  // the reconfiguration
+        lt.gain_changes.push_back(
+            {frames->t_emit_tdb_s[k], agc.gain, l.fixed_gain, "reconfiguration"});
+        agc.gain = l.fixed_gain;
+        agc.t_change = frames->t_emit_tdb_s[k];
+      }
+      frames->gain[k] = static_cast<std::int16_t>(agc.gain);
+      simulate_limb_frame(ctx, res.data() + (k - k0) * rays_per_frame,
+                          mix(scan_seed, static_cast<std::uint64_t>(part), k), k, agc_on, frames,
+                          &agc, &lt, it, &state->tally);
+    }
+  }
+}
+
+// The scan's entry of truth.json's scans from its tallies.
+ScanTruth limb_scan_truth(const SimulationTruth& truth, const ScanPlan& scan,
+                          const LimbWrittenScan& w, const LimbScanState& state, double t_first,
+                          double t_last) {
+  const LimbScanTruth& lt = state.lt;
+  const LimbTallies& tally = state.tally;
+  ScanTruth st;
   st.id = scan.id;
   st.instrument = scan.instrument;
   st.flash = true;
@@ -614,8 +673,56 @@ LimbWrittenScan simulate_limb_scan(SimulationTruth* truth, const ScanPlan& scan,
   st.mean_range_m = tally.clean_n ? tally.clean_sum / tally.clean_n : kNaN;
   st.min_range_m = tally.clean_n ? tally.clean_lo : kNaN;
   st.max_range_m = tally.clean_n ? tally.clean_hi : kNaN;
-  st.outlier_fraction = noise_of(*truth, scan.instrument).outlier_fraction;
-  truth->limb->scans.push_back(std::move(lt));
+  st.outlier_fraction = noise_of(truth, scan.instrument).outlier_fraction;
+  return st;
+}
+
+}  // namespace
+
+LimbWrittenScan simulate_limb_scan(SimulationTruth* truth, const ScanPlan& scan,
+                                   const std::string& out_dir) {
+  const SimPreset& preset = truth->preset;
+  const LimbSettings& l = preset.limb;
+  const lidar::InstrumentConfig& config = config_of(*truth, scan.instrument);
+  const lidar::InstrumentGeometry& geom = truth_geometry(*truth, scan.instrument);
+  if (!truth->limb) truth->limb = std::make_shared<LimbTruth>();
+  LimbInstrumentTruth& it = scan.instrument == "GNC-1" ? truth->limb->gnc1 : truth->limb->gnc2;
+  init_walk_bins(&it);
+  const std::uint64_t scan_seed = mix(truth->seed, 0x11B, scan.index);
+  LimbScanState state;
+  state.lt.id = scan.id;
+  state.lt.instrument = scan.instrument;
+  LimbWrittenScan w;
+  w.config.id = scan.id;
+  w.config.instrument = scan.instrument;
+  w.config.activity = lidar::ScanActivity::kLimbCrossing;
+  std::vector<std::string> paths(2);
+  double t_first = kNaN, t_last = kNaN;
+  for (int part = 0; part < 2; ++part) {  // the full frames, then the window's
+    LimbFrameContext ctx{*truth, l, config, geom, noise_of(*truth, scan.instrument)};
+    ctx.size = part == 0 ? l.full_px : l.window_px;
+    ctx.origin = window_origin(config, ctx.size);
+    ctx.rays_per_pixel = 1 + l.subrays_per_axis * l.subrays_per_axis;
+    lidar::FlashFrames frames = empty_part_frames(preset, scan, part, ctx);
+    if (part == 0) t_first = frames.t_emit_tdb_s.front();
+    t_last = frames.t_emit_tdb_s.back();
+    simulate_part(truth, scan, part, ctx, scan_seed, &frames, &it, &state);
+    const char* suffix = part == 0 ? "_full.h5" : "_win.h5";
+    paths[part] = out_dir + "/lidar/" + scan.stem + suffix;
+    lidar::write_flash_frames(paths[part], frames, preset.flash_frames.deflate_level);
+    std::error_code ec;
+    const auto bytes = std::filesystem::file_size(paths[part], ec);
+    w.bytes += ec ? 0 : bytes;
+    w.frames += frames.num_frames();
+    state.lt.files.push_back("lidar/" + scan.stem + suffix);
+    state.lt.file_frames.push_back(static_cast<int>(frames.num_frames()));
+    state.lt.file_window_px.push_back(ctx.size);
+  }
+  // The 40x40 file first: the reader merges the parts in epoch order whatever the list's order.
+  w.config.frames_paths = {paths[1], paths[0]};
+  state.lt.crossings = limb_crossings(*truth, scan, t_first, t_last);
+  w.truth = limb_scan_truth(*truth, scan, w, state, t_first, t_last);
+  truth->limb->scans.push_back(std::move(state.lt));
   return w;
 }
 
