@@ -16,6 +16,7 @@
 
 #include "lidar/errors.hpp"
 #include "lidar/frames.hpp"
+#include "tests/lidar/temp_dir.hpp"
 
 namespace xcal::lidar {
 namespace {
@@ -24,21 +25,7 @@ namespace fs = std::filesystem;
 constexpr float kNaNf = std::numeric_limits<float>::quiet_NaN();
 constexpr double kLosTol = 1e-15;  // unit vectors: a few ulps
 
-class TempDir {
- public:
-  TempDir() {
-    const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
-    path_ = fs::temp_directory_path() /
-            ("xcal_flash_" + std::string(info->name()) + "_" + std::to_string(::getpid()));
-    fs::remove_all(path_);
-    fs::create_directories(path_);
-  }
-  ~TempDir() { fs::remove_all(path_); }
-  std::string file(const std::string& name) const { return (path_ / name).string(); }
-
- private:
-  fs::path path_;
-};
+using testing::TempDir;
 
 /// Seeded frames with returns on a sub-grid, a few NaNs, a moving window origin.
 FlashFrames make_frames(std::size_t n, int h, int w, unsigned seed) {

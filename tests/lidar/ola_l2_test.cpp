@@ -16,6 +16,7 @@
 #include <sstream>
 
 #include "lidar/errors.hpp"
+#include "tests/lidar/temp_dir.hpp"
 
 namespace xcal::lidar {
 namespace {
@@ -24,21 +25,7 @@ namespace fs = std::filesystem;
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 constexpr double kLosTol = 1e-15;
 
-class TempDir {
- public:
-  TempDir() {
-    const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
-    path_ = fs::temp_directory_path() /
-            ("xcal_ola_" + std::string(info->name()) + "_" + std::to_string(::getpid()));
-    fs::remove_all(path_);
-    fs::create_directories(path_);
-  }
-  ~TempDir() { fs::remove_all(path_); }
-  std::string file(const std::string& name) const { return (path_ / name).string(); }
-
- private:
-  fs::path path_;
-};
+using testing::TempDir;
 
 OlaRecord sample_record(std::size_t i, std::mt19937_64& rng) {
   std::uniform_real_distribution<double> u(-1.0, 1.0);
