@@ -412,9 +412,11 @@ std::vector<DskPlateModel> split_dsk_segments(DskPlateModel model, std::int64_t 
   return out;
 }
 
-void write_dsk(const std::string& path, const std::vector<DskPlateModel>& segments,
-               const DskWriteOptions& options) {
-  throw_if_invalid("DskWriteOptions", options.validate());
+namespace {
+
+// The segments' checks (plates, vertices, a type 2 segment's limits); returns the double words
+// of the file's double area.
+std::int64_t check_segments(const std::vector<DskPlateModel>& segments) {
   if (segments.empty()) throw std::invalid_argument("write_dsk: no segments");
   std::int64_t double_words = 0;
   for (std::size_t s = 0; s < segments.size(); ++s) {
@@ -436,6 +438,151 @@ void write_dsk(const std::string& path, const std::vector<DskPlateModel>& segmen
   if (double_words > std::numeric_limits<std::int32_t>::max())
     throw std::invalid_argument(
         "write_dsk: double addresses overflow 32 bits; write fewer segments");
+  return double_words;
+}
+
+// Where the next segment goes in the DLA chain and the double area.
+struct SegmentChain {
+  std::int64_t descriptor = kDlaHeaderSize + 1;  // integer address of the next DLA descriptor
+  std::int64_t previous = -1;                    // of the last one written
+  std::int64_t double_base = 0;
+};
+
+// The type 2 integer component: the fixed integers, the plates (1-based corners), the voxel
+// index, no vertex-plate lists, the coarse voxels.
+void put_type2_integers(const DskPlateModel& m, const DskSpatialIndex& index,
+                        AreaWriter* integers) {
+  const std::int64_t nv = static_cast<std::int64_t>(m.vertices_m.size());
+  const std::int64_t np = static_cast<std::int64_t>(m.plates.size());
+  const std::int32_t head[kType2FixedIntegers] = {
+      static_cast<std::int32_t>(nv),
+      static_cast<std::int32_t>(np),
+      static_cast<std::int32_t>(static_cast<std::int64_t>(index.grid_extent[0]) *
+                                index.grid_extent[1] * index.grid_extent[2]),
+      index.grid_extent[0],
+      index.grid_extent[1],
+      index.grid_extent[2],
+      index.coarse_scale,
+      static_cast<std::int32_t>(index.voxel_pointers.size()),
+      static_cast<std::int32_t>(index.voxel_plates.size()),
+      0};  // no vertex-plate list (the toolkit's dskmi2 without MAKVTL)
+  integers->put(head, kType2FixedIntegers);
+  std::vector<std::int32_t> corners(3 * std::min<std::int64_t>(np, 1 << 16));
+  for (std::int64_t first = 0; first < np; first += 1 << 16) {
+    const std::int64_t n = std::min<std::int64_t>(np - first, 1 << 16);
+    for (std::int64_t p = 0; p < n; ++p)
+      for (int c = 0; c < 3; ++c)
+        corners[3 * p + c] = static_cast<std::int32_t>(m.plates[first + p][c] + 1);
+    integers->put(corners.data(), 3 * n);
+  }
+  integers->put(index.voxel_pointers);
+  integers->put(index.voxel_plates);
+  const std::vector<std::int32_t> no_vertex_lists(nv, -1);
+  integers->put(no_vertex_lists);
+  integers->put(index.coarse_pointers);
+}
+
+// The type 2 double component: the DSK descriptor (latitudinal, the radii the plates span), the
+// index doubles, the vertices (km).
+void put_type2_doubles(const DskPlateModel& m, const std::vector<Eigen::Vector3d>& km,
+                       const DskSpatialIndex& index, const DskWriteOptions& options,
+                       AreaWriter* doubles) {
+  double r_min = std::numeric_limits<double>::infinity(), r_max = 0.0;
+  for (const auto& p : m.plates) {
+    r_min = std::min(r_min, distance_to_origin(km[p[0]], km[p[1]], km[p[2]]));
+    for (int c = 0; c < 3; ++c) r_max = std::max(r_max, km[p[c]].norm());
+  }
+  double dsk[kDskDescriptorSize] = {};
+  dsk[0] = m.surface_id;
+  dsk[1] = m.center_id;
+  dsk[2] = options.data_class;
+  dsk[3] = kDataType;
+  dsk[4] = m.frame_id;
+  dsk[5] = kLatitudinal;  // 10 coordinate parameters follow, unused (zero) for latitudinal
+  dsk[16] = -kPi;
+  dsk[17] = kPi;
+  dsk[18] = -kPi / 2;
+  dsk[19] = kPi / 2;
+  dsk[20] = r_min;
+  dsk[21] = r_max;
+  dsk[22] = options.start_et;
+  dsk[23] = options.stop_et;
+  doubles->put(dsk, kDskDescriptorSize);
+  doubles->put(index.vertex_bounds_km.data(), 6);
+  doubles->put(index.voxel_origin_km.data(), 3);
+  doubles->put_one(index.voxel_size_km);
+  static_assert(sizeof(Eigen::Vector3d) == 3 * sizeof(double));
+  doubles->put(km[0].data(), 3 * km.size());
+}
+
+// Segment s: its DLA descriptor (linked to the previous and, unless last, the next), then its
+// integer and double components.
+void put_segment(const DskPlateModel& m, std::size_t s, bool last, const DskWriteOptions& options,
+                 SegmentChain* chain, AreaWriter* integers, AreaWriter* doubles) {
+  const std::int64_t nv = static_cast<std::int64_t>(m.vertices_m.size());
+  const std::int64_t np = static_cast<std::int64_t>(m.plates.size());
+  std::vector<Eigen::Vector3d> km(nv);
+  for (std::int64_t v = 0; v < nv; ++v)
+    for (int k = 0; k < 3; ++k) km[v][k] = km_for_metres(m.vertices_m[v][k]);
+  const DskSpatialIndex index = make_dsk_index(km, m.plates, options.index);
+  const std::int64_t int_size = kType2FixedIntegers + 3 * np +
+                                static_cast<std::int64_t>(index.voxel_pointers.size()) +
+                                static_cast<std::int64_t>(index.voxel_plates.size()) + nv +
+                                static_cast<std::int64_t>(index.coarse_pointers.size());
+  const std::int64_t double_size = kDskDescriptorSize + kType2FixedDoubles + 3 * nv;
+  const std::int64_t descriptor = chain->descriptor;
+  const std::int64_t next = !last ? descriptor + kDlaDescriptorSize + int_size : -1;
+  if (descriptor + kDlaDescriptorSize + int_size > std::numeric_limits<std::int32_t>::max())
+    throw std::invalid_argument("write_dsk: integer addresses overflow 32 bits at segment " +
+                                std::to_string(s));
+  const std::int32_t dla[kDlaDescriptorSize] = {
+      static_cast<std::int32_t>(chain->previous),
+      static_cast<std::int32_t>(next),
+      static_cast<std::int32_t>(descriptor + kDlaDescriptorSize - 1),
+      static_cast<std::int32_t>(int_size),
+      static_cast<std::int32_t>(chain->double_base),
+      static_cast<std::int32_t>(double_size),
+      0,
+      0};
+  integers->put(dla, kDlaDescriptorSize);
+  put_type2_integers(m, index, integers);
+  put_type2_doubles(m, km, index, options, doubles);
+  chain->previous = descriptor;
+  chain->descriptor = descriptor + kDlaDescriptorSize + int_size;
+  chain->double_base += double_size;
+}
+
+// The directory record (one cluster of doubles, one of integers) and the file record (ID word,
+// internal name, binary format, FTP string).
+void put_file_and_directory_records(std::fstream* out, const DskWriteOptions& options, bool swap,
+                                    std::int64_t double_words, std::int64_t double_records,
+                                    std::int64_t integer_words, std::int64_t integer_records) {
+  std::int32_t dir[kIntegersPerRecord] = {};
+  dir[4] = 1;
+  dir[5] = static_cast<std::int32_t>(double_words);
+  dir[6] = 1;
+  dir[7] = static_cast<std::int32_t>(integer_words);
+  dir[8] = 2;  // the first cluster holds doubles, the next (positive count) integers
+  dir[9] = static_cast<std::int32_t>(double_records);
+  dir[10] = static_cast<std::int32_t>(integer_records);
+  AreaWriter directory(out, kRecordBytes, swap);
+  directory.put(dir, kIntegersPerRecord);
+  unsigned char record[kRecordBytes] = {};
+  std::memcpy(record, "DAS/DSK ", 8);
+  for (std::size_t k = 0; k < 60; ++k)
+    record[8 + k] = k < options.internal_name.size() ? options.internal_name[k] : ' ';
+  std::memcpy(record + 84, options.big_endian ? "BIG-IEEE" : "LTL-IEEE", 8);
+  std::memcpy(record + kFtpOffset, kFtp, sizeof kFtp - 1);
+  out->seekp(0);
+  out->write(reinterpret_cast<const char*>(record), kRecordBytes);
+}
+
+}  // namespace
+
+void write_dsk(const std::string& path, const std::vector<DskPlateModel>& segments,
+               const DskWriteOptions& options) {
+  throw_if_invalid("DskWriteOptions", options.validate());
+  const std::int64_t double_words = check_segments(segments);
   const std::int64_t double_records = records_for(double_words, kDoublesPerRecord);
   const std::int64_t double_first_byte = 2 * kRecordBytes;
   const std::int64_t integer_first_byte = double_first_byte + double_records * kRecordBytes;
@@ -450,128 +597,21 @@ void write_dsk(const std::string& path, const std::vector<DskPlateModel>& segmen
     integers.put_one(kDlaFormatVersion);
     integers.put_one(static_cast<std::int32_t>(kDlaHeaderSize + 1));
     integers.put_one(std::int32_t{0});  // the last descriptor: patched below
-    std::int64_t descriptor = kDlaHeaderSize + 1, previous = -1, double_base = 0;
+    SegmentChain chain;
     for (std::size_t s = 0; s < segments.size(); ++s) {
-      const DskPlateModel& m = segments[s];
-      const std::int64_t nv = static_cast<std::int64_t>(m.vertices_m.size());
-      const std::int64_t np = static_cast<std::int64_t>(m.plates.size());
-      std::vector<Eigen::Vector3d> km(nv);
-      for (std::int64_t v = 0; v < nv; ++v)
-        for (int k = 0; k < 3; ++k) km[v][k] = km_for_metres(m.vertices_m[v][k]);
-      DskSpatialIndex index = make_dsk_index(km, m.plates, options.index);
-      const std::int64_t int_size = kType2FixedIntegers + 3 * np +
-                                    static_cast<std::int64_t>(index.voxel_pointers.size()) +
-                                    static_cast<std::int64_t>(index.voxel_plates.size()) + nv +
-                                    static_cast<std::int64_t>(index.coarse_pointers.size());
-      const std::int64_t double_size = kDskDescriptorSize + kType2FixedDoubles + 3 * nv;
-      const std::int64_t next =
-          s + 1 < segments.size() ? descriptor + kDlaDescriptorSize + int_size : -1;
-      if (descriptor + kDlaDescriptorSize + int_size > std::numeric_limits<std::int32_t>::max())
-        throw std::invalid_argument("write_dsk: integer addresses overflow 32 bits at segment " +
-                                    std::to_string(s));
-      const std::int32_t dla[kDlaDescriptorSize] = {
-          static_cast<std::int32_t>(previous),
-          static_cast<std::int32_t>(next),
-          static_cast<std::int32_t>(descriptor + kDlaDescriptorSize - 1),
-          static_cast<std::int32_t>(int_size),
-          static_cast<std::int32_t>(double_base),
-          static_cast<std::int32_t>(double_size),
-          0,
-          0};
-      integers.put(dla, kDlaDescriptorSize);
-      // Integer component.
-      const std::int32_t head[kType2FixedIntegers] = {
-          static_cast<std::int32_t>(nv),
-          static_cast<std::int32_t>(np),
-          static_cast<std::int32_t>(static_cast<std::int64_t>(index.grid_extent[0]) *
-                                    index.grid_extent[1] * index.grid_extent[2]),
-          index.grid_extent[0],
-          index.grid_extent[1],
-          index.grid_extent[2],
-          index.coarse_scale,
-          static_cast<std::int32_t>(index.voxel_pointers.size()),
-          static_cast<std::int32_t>(index.voxel_plates.size()),
-          0};  // no vertex-plate list (the toolkit's dskmi2 without MAKVTL)
-      integers.put(head, kType2FixedIntegers);
-      {
-        std::vector<std::int32_t> corners(3 * std::min<std::int64_t>(np, 1 << 16));
-        for (std::int64_t first = 0; first < np; first += 1 << 16) {
-          const std::int64_t n = std::min<std::int64_t>(np - first, 1 << 16);
-          for (std::int64_t p = 0; p < n; ++p)
-            for (int c = 0; c < 3; ++c)
-              corners[3 * p + c] = static_cast<std::int32_t>(m.plates[first + p][c] + 1);
-          integers.put(corners.data(), 3 * n);
-        }
-      }
-      integers.put(index.voxel_pointers);
-      integers.put(index.voxel_plates);
-      {
-        const std::vector<std::int32_t> no_vertex_lists(nv, -1);
-        integers.put(no_vertex_lists);
-      }
-      integers.put(index.coarse_pointers);
-      // Double component: the DSK descriptor, the index doubles, the vertices.
-      double r_min = std::numeric_limits<double>::infinity(), r_max = 0.0;
-      for (const auto& p : m.plates) {
-        r_min = std::min(r_min, distance_to_origin(km[p[0]], km[p[1]], km[p[2]]));
-        for (int c = 0; c < 3; ++c) r_max = std::max(r_max, km[p[c]].norm());
-      }
-      double dsk[kDskDescriptorSize] = {};
-      dsk[0] = m.surface_id;
-      dsk[1] = m.center_id;
-      dsk[2] = options.data_class;
-      dsk[3] = kDataType;
-      dsk[4] = m.frame_id;
-      dsk[5] = kLatitudinal;  // 10 coordinate parameters follow, unused (zero) for latitudinal
-      dsk[16] = -kPi;
-      dsk[17] = kPi;
-      dsk[18] = -kPi / 2;
-      dsk[19] = kPi / 2;
-      dsk[20] = r_min;
-      dsk[21] = r_max;
-      dsk[22] = options.start_et;
-      dsk[23] = options.stop_et;
-      doubles.put(dsk, kDskDescriptorSize);
-      doubles.put(index.vertex_bounds_km.data(), 6);
-      doubles.put(index.voxel_origin_km.data(), 3);
-      doubles.put_one(index.voxel_size_km);
-      static_assert(sizeof(Eigen::Vector3d) == 3 * sizeof(double));
-      doubles.put(km[0].data(), 3 * nv);
-      previous = descriptor;
-      descriptor += kDlaDescriptorSize + int_size;
-      double_base += double_size;
+      put_segment(segments[s], s, s + 1 == segments.size(), options, &chain, &integers, &doubles);
     }
     const std::int64_t integer_words = (integers.next_byte() - integer_first_byte) / 4;
     const std::int64_t integer_records = records_for(integer_words, kIntegersPerRecord);
     // Zero the unused ends of the last double and integer records.
-    {
-      const std::vector<double> zeros(kDoublesPerRecord, 0.0);
-      doubles.put(zeros.data(), double_records * kDoublesPerRecord - double_words);
-      const std::vector<std::int32_t> izeros(kIntegersPerRecord, 0);
-      integers.put(izeros.data(), integer_records * kIntegersPerRecord - integer_words);
-    }
+    const std::vector<double> zeros(kDoublesPerRecord, 0.0);
+    doubles.put(zeros.data(), double_records * kDoublesPerRecord - double_words);
+    const std::vector<std::int32_t> izeros(kIntegersPerRecord, 0);
+    integers.put(izeros.data(), integer_records * kIntegersPerRecord - integer_words);
     AreaWriter last(&out, integer_first_byte + 8, swap);
-    last.put_one(static_cast<std::int32_t>(previous));
-    // The directory record.
-    std::int32_t dir[kIntegersPerRecord] = {};
-    dir[4] = 1;
-    dir[5] = static_cast<std::int32_t>(double_words);
-    dir[6] = 1;
-    dir[7] = static_cast<std::int32_t>(integer_words);
-    dir[8] = 2;  // the first cluster holds doubles, the next (positive count) integers
-    dir[9] = static_cast<std::int32_t>(double_records);
-    dir[10] = static_cast<std::int32_t>(integer_records);
-    AreaWriter directory(&out, kRecordBytes, swap);
-    directory.put(dir, kIntegersPerRecord);
-    // The file record.
-    unsigned char record[kRecordBytes] = {};
-    std::memcpy(record, "DAS/DSK ", 8);
-    for (std::size_t k = 0; k < 60; ++k)
-      record[8 + k] = k < options.internal_name.size() ? options.internal_name[k] : ' ';
-    std::memcpy(record + 84, options.big_endian ? "BIG-IEEE" : "LTL-IEEE", 8);
-    std::memcpy(record + kFtpOffset, kFtp, sizeof kFtp - 1);
-    out.seekp(0);
-    out.write(reinterpret_cast<const char*>(record), kRecordBytes);
+    last.put_one(static_cast<std::int32_t>(chain.previous));
+    put_file_and_directory_records(&out, options, swap, double_words, double_records, integer_words,
+                                   integer_records);
     out.flush();
     if (!out) throw InputError(path, "", "writing the DSK file failed (disk full?)");
     out.close();
