@@ -283,26 +283,29 @@ LimbBin make_bin(double lo, double hi, std::vector<double>& values, double sum_x
   return b;
 }
 
-// Residual bins by incidence and by range (with the requirement per range bin), the range-walk
-// law on the incidence bins, and the gain states.
-void bin_residuals(const LimbScanSettings& settings, const lidar::InstrumentConfig& inst,
-                   const LimbParts& in, const std::vector<PartSamples>& samples, FlashScanResult* r,
-                   LimbAnalysis* a) {
-  const int ni =
-      static_cast<int>(std::ceil(settings.incidence_max_deg / settings.incidence_bin_deg - 1e-9));
-  std::vector<std::vector<double>> by_inc(ni);
-  std::vector<double> walk_x(ni, 0.0);
-  double rmin = 1e300, rmax = -1e300, rsum = 0.0;
+// The residuals and model ranges of every sample, gathered by incidence bin and by gain state.
+struct ResidualSets {
+  std::vector<std::vector<double>> by_inc;  // per incidence bin
+  std::vector<double> walk_x;               // per incidence bin: sum of range ifov tan(incidence)
+  double rmin = 1e300, rmax = -1e300, rsum = 0.0;  // model ranges
   std::size_t rn = 0;
   std::vector<double> all;
   std::map<int, std::vector<double>> by_gain;
-  std::map<int, LimbGainState> gains;
+  std::map<int, LimbGainState> gains;  // intensity and valid-pixel sums until gain_states
+};
+
+ResidualSets collect_residuals(const LimbScanSettings& settings,
+                               const lidar::InstrumentConfig& inst, const LimbParts& in,
+                               const std::vector<PartSamples>& samples, int ni) {
+  ResidualSets sets;
+  sets.by_inc.resize(ni);
+  sets.walk_x.assign(ni, 0.0);
   for (std::size_t p = 0; p < in.frames.size(); ++p) {
     const auto& fr = in.frames[p];
     const auto& s = samples[p];
     const std::size_t ppf = fr.pixels_per_frame();
     for (std::size_t f = 0; f < fr.num_frames(); ++f) {
-      auto [it, fresh] = gains.try_emplace(fr.gain[f]);
+      auto [it, fresh] = sets.gains.try_emplace(fr.gain[f]);
       LimbGainState& g = it->second;
       if (fresh) {
         g.gain = fr.gain[f];
@@ -314,63 +317,74 @@ void bin_residuals(const LimbScanSettings& settings, const lidar::InstrumentConf
       for (std::size_t q = 0; q < ppf; ++q) {
         const std::size_t i = f * ppf + q;
         if (std::isfinite(s.model_range_m[i])) {
-          rmin = std::min<double>(rmin, s.model_range_m[i]);
-          rmax = std::max<double>(rmax, s.model_range_m[i]);
-          rsum += s.model_range_m[i];
-          ++rn;
+          sets.rmin = std::min<double>(sets.rmin, s.model_range_m[i]);
+          sets.rmax = std::max<double>(sets.rmax, s.model_range_m[i]);
+          sets.rsum += s.model_range_m[i];
+          ++sets.rn;
         }
         if (lidar::is_valid_return(fr.range_m[i])) g.mean_intensity_dn += fr.intensity_dn[i];
         if (!std::isfinite(s.residual_m[i])) continue;
         const double res = s.residual_m[i], inc = s.incidence_deg[i];
-        all.push_back(res);
-        by_gain[g.gain].push_back(res);
+        sets.all.push_back(res);
+        sets.by_gain[g.gain].push_back(res);
         const int b = static_cast<int>(inc / settings.incidence_bin_deg);
         if (b < ni) {
-          by_inc[b].push_back(res);
-          walk_x[b] += s.model_range_m[i] * inst.ifov_rad * std::tan(inc * kDeg);
+          sets.by_inc[b].push_back(res);
+          sets.walk_x[b] += s.model_range_m[i] * inst.ifov_rad * std::tan(inc * kDeg);
         }
       }
     }
   }
-  if (rn) r->header.range = {rmin, rmax, rsum / static_cast<double>(rn)};
+  return sets;
+}
+
+// The incidence bins and the range-walk law fitted on their medians.
+void incidence_bins(const LimbScanSettings& settings, int ni, ResidualSets* sets, LimbAnalysis* a) {
   std::vector<double> x, y, sy;
   for (int b = 0; b < ni; ++b) {
     a->incidence_bins.push_back(
         make_bin(b * settings.incidence_bin_deg,
                  std::min(settings.incidence_max_deg, (b + 1) * settings.incidence_bin_deg),
-                 by_inc[b], walk_x[b]));
+                 sets->by_inc[b], sets->walk_x[b]));
     x.push_back(a->incidence_bins.back().mean_x);
     y.push_back(a->incidence_bins.back().median_m);
     sy.push_back(a->incidence_bins.back().median_sigma_m);
   }
   a->range_walk = registration::fit_range_walk(x, y, sy);
-  // Range bins: whole multiples of range_bin_m over the span of the residuals' model ranges.
-  if (rn) {
-    const double w = settings.range_bin_m;
-    const double lo = std::floor(rmin / w) * w;
-    const int nr = std::max(1, static_cast<int>(std::ceil((rmax - lo) / w - 1e-9)));
-    std::vector<std::vector<double>> by_range(nr);
-    std::vector<double> sum_range(nr, 0.0);
-    for (std::size_t p = 0; p < in.frames.size(); ++p) {
-      const auto& s = samples[p];
-      for (std::size_t i = 0; i < s.residual_m.size(); ++i) {
-        if (!std::isfinite(s.residual_m[i])) continue;
-        const int b = std::clamp(static_cast<int>((s.model_range_m[i] - lo) / w), 0, nr - 1);
-        by_range[b].push_back(s.residual_m[i]);
-        sum_range[b] += s.model_range_m[i];
-      }
-    }
-    for (int b = 0; b < nr; ++b) {
-      LimbBin bin = make_bin(lo + b * w, lo + (b + 1) * w, by_range[b], sum_range[b]);
-      if (bin.n) {
-        bin.requirement = registration::check_requirement(bin.median_m, bin.robust_sd_m, bin.mean_x,
-                                                          inst.requirement);
-      }
-      a->range_bins.push_back(std::move(bin));
+}
+
+// Range bins: whole multiples of range_bin_m over the span of the residuals' model ranges, each
+// with its requirement check.
+void range_bins(const LimbScanSettings& settings, const lidar::InstrumentConfig& inst,
+                const std::vector<PartSamples>& samples, const ResidualSets& sets,
+                LimbAnalysis* a) {
+  const double w = settings.range_bin_m;
+  const double lo = std::floor(sets.rmin / w) * w;
+  const int nr = std::max(1, static_cast<int>(std::ceil((sets.rmax - lo) / w - 1e-9)));
+  std::vector<std::vector<double>> by_range(nr);
+  std::vector<double> sum_range(nr, 0.0);
+  for (const auto& s : samples) {
+    for (std::size_t i = 0; i < s.residual_m.size(); ++i) {
+      if (!std::isfinite(s.residual_m[i])) continue;
+      const int b = std::clamp(static_cast<int>((s.model_range_m[i] - lo) / w), 0, nr - 1);
+      by_range[b].push_back(s.residual_m[i]);
+      sum_range[b] += s.model_range_m[i];
     }
   }
-  for (auto& [gain, g] : gains) {
-    std::vector<double>& v = by_gain[gain];
+  for (int b = 0; b < nr; ++b) {
+    LimbBin bin = make_bin(lo + b * w, lo + (b + 1) * w, by_range[b], sum_range[b]);
+    if (bin.n) {
+      bin.requirement = registration::check_requirement(bin.median_m, bin.robust_sd_m, bin.mean_x,
+                                                        inst.requirement);
+    }
+    a->range_bins.push_back(std::move(bin));
+  }
+}
+
+// Per gain state: mean intensity and valid pixels, the residuals' median and robust SD.
+void gain_states(ResidualSets* sets, LimbAnalysis* a) {
+  for (auto& [gain, g] : sets->gains) {
+    std::vector<double>& v = sets->by_gain[gain];
     const double n_returns = g.mean_valid_pixels;
     g.mean_intensity_dn = n_returns > 0 ? g.mean_intensity_dn / n_returns : kNaN;
     g.mean_valid_pixels /= static_cast<double>(g.n_frames);
@@ -381,10 +395,24 @@ void bin_residuals(const LimbScanSettings& settings, const lidar::InstrumentConf
     }
     a->gain_states.push_back(g);
   }
-  if (!all.empty()) {
-    r->header.prefit = registration::mean_sd(all);
-    const double median = registration::median_of(all);
-    const double sd = registration::mad_sd_in_place(all);
+}
+
+// Residual bins by incidence and by range (with the requirement per range bin), the range-walk
+// law on the incidence bins, and the gain states.
+void bin_residuals(const LimbScanSettings& settings, const lidar::InstrumentConfig& inst,
+                   const LimbParts& in, const std::vector<PartSamples>& samples, FlashScanResult* r,
+                   LimbAnalysis* a) {
+  const int ni =
+      static_cast<int>(std::ceil(settings.incidence_max_deg / settings.incidence_bin_deg - 1e-9));
+  ResidualSets sets = collect_residuals(settings, inst, in, samples, ni);
+  if (sets.rn) r->header.range = {sets.rmin, sets.rmax, sets.rsum / static_cast<double>(sets.rn)};
+  incidence_bins(settings, ni, &sets, a);
+  if (sets.rn) range_bins(settings, inst, samples, sets, a);
+  gain_states(&sets, a);
+  if (!sets.all.empty()) {
+    r->header.prefit = registration::mean_sd(sets.all);
+    const double median = registration::median_of(sets.all);
+    const double sd = registration::mad_sd_in_place(sets.all);
     r->header.requirement =
         registration::check_requirement(median, sd, r->header.range.mean_m, inst.requirement);
   }
@@ -613,6 +641,33 @@ void tabulate_limb(const LimbScanSettings& settings, const LimbParts& in,
   }
 }
 
+// Every part's pixel samples traced (trace_part).
+std::vector<PartSamples> trace_parts(const RunContext& ctx, const std::string& scan_id,
+                                     const lidar::InstrumentConfig& instrument,
+                                     const lidar::InstrumentGeometry& geom,
+                                     double bias_correction_m, const LimbParts& in) {
+  StageTimer timer(ctx, "limb_trace");
+  std::size_t n = 0;
+  for (const auto& fr : in.frames) n += fr.range_m.size();
+  ctx.progress.say(
+      fmt::format("{}: ray tracing {} pixel samples of {} files", scan_id, n, in.frames.size()));
+  std::vector<PartSamples> samples;
+  for (const auto& fr : in.frames) {
+    samples.push_back(trace_part(ctx, instrument, geom, bias_correction_m, fr));
+  }
+  return samples;
+}
+
+// The scan's frame count and epoch span over its parts (in time order).
+void frame_span(const LimbParts& in, FlashScanResult* r) {
+  for (const auto& fr : in.frames) {
+    if (r->n_frames == 0)
+      r->header.t_begin_s = fr.t_emit_tdb_s.empty() ? kNaN : fr.t_emit_tdb_s.front();
+    r->n_frames += fr.num_frames();
+    if (!fr.t_emit_tdb_s.empty()) r->header.t_end_s = fr.t_emit_tdb_s.back();
+  }
+}
+
 }  // namespace
 
 FlashScanResult process_limb_scan(const RunContext& ctx, const lidar::ScanConfig& scan,
@@ -640,23 +695,9 @@ FlashScanResult process_limb_scan(const RunContext& ctx, const lidar::ScanConfig
   }
   const double bias_correction_m =
       has_xcal ? calibration.range_bias_m - instrument.range_bias_m : 0.0;
-  std::vector<PartSamples> samples;
-  {
-    StageTimer timer(ctx, "limb_trace");
-    std::size_t n = 0;
-    for (const auto& fr : in.frames) n += fr.range_m.size();
-    ctx.progress.say(
-        fmt::format("{}: ray tracing {} pixel samples of {} files", scan.id, n, in.frames.size()));
-    for (const auto& fr : in.frames) {
-      samples.push_back(trace_part(ctx, instrument, geom, bias_correction_m, fr));
-    }
-  }
-  for (const auto& fr : in.frames) {
-    if (r.n_frames == 0)
-      r.header.t_begin_s = fr.t_emit_tdb_s.empty() ? kNaN : fr.t_emit_tdb_s.front();
-    r.n_frames += fr.num_frames();
-    if (!fr.t_emit_tdb_s.empty()) r.header.t_end_s = fr.t_emit_tdb_s.back();
-  }
+  const std::vector<PartSamples> samples =
+      trace_parts(ctx, scan.id, instrument, geom, bias_correction_m, in);
+  frame_span(in, &r);
   count_samples(settings, in, samples, &r, &a);
   if (r.header.counts.n_used < settings.min_pixel_returns) {
     r.limb = std::move(a);
