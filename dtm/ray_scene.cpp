@@ -464,10 +464,10 @@ struct RayScene::Impl {
   }
 };
 
-RayScene::RayScene(std::vector<TriangleMesh> meshes, const RaySceneOptions& options)
-    : impl_(std::make_unique<Impl>()) {
-  const auto errors = options.validate();
-  if (!errors.empty()) throw std::invalid_argument("RaySceneOptions: " + errors.front());
+namespace {
+
+// Each mesh non-empty, with finite vertices, 32-bit vertex indices and facets that index them.
+void check_meshes(const std::vector<TriangleMesh>& meshes) {
   if (meshes.empty()) throw std::invalid_argument("RayScene: no mesh");
   for (std::size_t m = 0; m < meshes.size(); ++m) {
     const TriangleMesh& mesh = meshes[m];
@@ -484,6 +484,113 @@ RayScene::RayScene(std::vector<TriangleMesh> meshes, const RaySceneOptions& opti
           throw std::invalid_argument(name + ": facet index " + std::to_string(c) +
                                       " out of range");
   }
+}
+
+// The mesh's bounds: the box centre, the radius about it and the 13-direction k-DOP.
+void bound_mesh(const TriangleMesh& mesh, MeshScene* ms) {
+  Eigen::AlignedBox3d box;
+  for (const auto& v : mesh.vertices_m) box.extend(v);
+  ms->centre_m = box.center();
+  const auto& dop_dirs = kDopDirections();
+  ms->dop_lo_m.fill(std::numeric_limits<double>::infinity());
+  ms->dop_hi_m.fill(-std::numeric_limits<double>::infinity());
+  for (const auto& v : mesh.vertices_m) {
+    const Eigen::Vector3d rel = v - ms->centre_m;
+    ms->radius_m = std::max(ms->radius_m, rel.norm());
+    for (int i = 0; i < 13; ++i) {
+      const double along = dop_dirs[i].dot(rel);
+      ms->dop_lo_m[i] = std::min(ms->dop_lo_m[i], along);
+      ms->dop_hi_m[i] = std::max(ms->dop_hi_m[i], along);
+    }
+  }
+}
+
+// Embree's float vertices, relative to the centre; the vertex -> facets compressed rows; the
+// facet records when the mesh is small enough to copy (RaySceneOptions::facet_copy_max_facets).
+void mesh_tables(const TriangleMesh& mesh, const RaySceneOptions& options, MeshScene* ms) {
+  const std::size_t nv = mesh.vertices_m.size();
+  ms->vertices_f.resize(3 * nv + 1);  // +1: the last vertex is read with a 16-byte load
+  tbb::parallel_for(tbb::blocked_range<std::size_t>(0, nv, 1 << 16),
+                    [&](const tbb::blocked_range<std::size_t>& r) {
+                      for (std::size_t i = r.begin(); i < r.end(); ++i) {
+                        const Eigen::Vector3d rel = mesh.vertices_m[i] - ms->centre_m;
+                        for (int k = 0; k < 3; ++k)
+                          ms->vertices_f[3 * i + k] = static_cast<float>(rel[k]);
+                      }
+                    });
+  ms->vertex_facet_begin.assign(nv + 1, 0);
+  for (const auto& f : mesh.facets)
+    for (std::uint32_t c : f) ++ms->vertex_facet_begin[c + 1];
+  for (std::size_t i = 0; i < nv; ++i) ms->vertex_facet_begin[i + 1] += ms->vertex_facet_begin[i];
+  ms->vertex_facets.resize(3 * mesh.facets.size());
+  std::vector<std::uint32_t> fill(ms->vertex_facet_begin.begin(), ms->vertex_facet_begin.end() - 1);
+  for (std::size_t f = 0; f < mesh.facets.size(); ++f)
+    for (std::uint32_t c : mesh.facets[f])
+      ms->vertex_facets[fill[c]++] = static_cast<std::uint32_t>(f);
+  if (mesh.facets.size() > options.facet_copy_max_facets) return;
+  ms->records.resize(mesh.facets.size());
+  tbb::parallel_for(tbb::blocked_range<std::size_t>(0, mesh.facets.size(), 1 << 16),
+                    [&](const tbb::blocked_range<std::size_t>& r) {
+                      for (std::size_t f = r.begin(); f < r.end(); ++f) {
+                        const auto& tri = mesh.facets[f];
+                        FacetRecord& rec = ms->records[f];
+                        rec.a_m = mesh.vertices_m[tri[0]];
+                        rec.e1_m = mesh.vertices_m[tri[1]] - rec.a_m;
+                        rec.e2_m = mesh.vertices_m[tri[2]] - rec.a_m;
+                        rec.unit_normal = unit_normal_from_edges(rec.e1_m, rec.e2_m);
+                      }
+                    });
+}
+
+// The mesh's Embree scene on its shared float vertices and facet array.
+void build_embree_scene(RTCDevice device, const TriangleMesh& mesh, const RaySceneOptions& options,
+                        MeshScene* ms) {
+  ms->scene = rtcNewScene(device);
+  // No RTC_SCENE_FLAG_ROBUST: Embree's exactness is not what the answer rests on. The double
+  // refinement and its neighbour search correct a float hit on the wrong facet, and a ray
+  // that slips through an edge or vertex (which the robust flag did not prevent either)
+  // misses or meets a back face, and is recovered. Without the flag Embree uses its fast
+  // BVH8/Triangle4 kernels instead of the robust Triangle4v ones: faster rays, with the same
+  // hit flags, facets and bits as with the flag on random Bennu rays (docs/performance.md).
+  int flags = RTC_SCENE_FLAG_CONTEXT_FILTER_FUNCTION;
+  if (mesh.facets.size() > options.compact_above_facets) flags |= RTC_SCENE_FLAG_COMPACT;
+  rtcSetSceneFlags(ms->scene, static_cast<RTCSceneFlags>(flags));
+  // MEDIUM, not HIGH: spatial splits (HIGH; Embree 3 uses them only without the robust and
+  // compact flags) build markedly slower and trace no faster on DTMs (docs/performance.md):
+  // DTM facets are compact, near-equilateral triangles, which split clipping gains little on.
+  rtcSetSceneBuildQuality(ms->scene, RTC_BUILD_QUALITY_MEDIUM);
+  RTCGeometry geom = rtcNewGeometry(device, RTC_GEOMETRY_TYPE_TRIANGLE);
+  rtcSetSharedGeometryBuffer(geom, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT3,
+                             ms->vertices_f.data(), 0, 3 * sizeof(float), mesh.vertices_m.size());
+  // The mesh's own facet array is the index buffer (std::array<uint32_t, 3> is packed).
+  static_assert(sizeof(std::array<std::uint32_t, 3>) == 3 * sizeof(std::uint32_t));
+  rtcSetSharedGeometryBuffer(geom, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3, mesh.facets.data(),
+                             0, 3 * sizeof(std::uint32_t), mesh.facets.size());
+  // Prefetch of what the refinement reads first, at every candidate hit of a single ray (see
+  // prefetch_candidate), as a context filter: ray streams are refined after Embree returns
+  // the whole stream and prefetch in their own loop instead. The filter is the same with and
+  // without records so that Embree runs the same code: with a filter it can report the other
+  // of two tied candidates.
+  if (!ms->records.empty()) {
+    rtcSetGeometryUserData(geom, ms->records.data());
+    ms->prefetch = prefetch_candidate<FacetRecord>;
+  } else {
+    rtcSetGeometryUserData(geom, const_cast<std::array<std::uint32_t, 3>*>(mesh.facets.data()));
+    ms->prefetch = prefetch_candidate<std::array<std::uint32_t, 3>>;
+  }
+  rtcCommitGeometry(geom);
+  rtcAttachGeometry(ms->scene, geom);
+  rtcReleaseGeometry(geom);
+  rtcCommitScene(ms->scene);
+}
+
+}  // namespace
+
+RayScene::RayScene(std::vector<TriangleMesh> meshes, const RaySceneOptions& options)
+    : impl_(std::make_unique<Impl>()) {
+  const auto errors = options.validate();
+  if (!errors.empty()) throw std::invalid_argument("RaySceneOptions: " + errors.front());
+  check_meshes(meshes);
   Impl& im = *impl_;
   im.options = options;
   im.meshes = std::move(meshes);
@@ -491,96 +598,9 @@ RayScene::RayScene(std::vector<TriangleMesh> meshes, const RaySceneOptions& opti
   if (im.device == nullptr) throw std::runtime_error("RayScene: rtcNewDevice failed");
   im.scenes.resize(im.meshes.size());
   for (std::size_t m = 0; m < im.meshes.size(); ++m) {
-    const TriangleMesh& mesh = im.meshes[m];
-    MeshScene& ms = im.scenes[m];
-    Eigen::AlignedBox3d box;
-    for (const auto& v : mesh.vertices_m) box.extend(v);
-    ms.centre_m = box.center();
-    const auto& dop_dirs = kDopDirections();
-    ms.dop_lo_m.fill(std::numeric_limits<double>::infinity());
-    ms.dop_hi_m.fill(-std::numeric_limits<double>::infinity());
-    for (const auto& v : mesh.vertices_m) {
-      const Eigen::Vector3d rel = v - ms.centre_m;
-      ms.radius_m = std::max(ms.radius_m, rel.norm());
-      for (int i = 0; i < 13; ++i) {
-        const double along = dop_dirs[i].dot(rel);
-        ms.dop_lo_m[i] = std::min(ms.dop_lo_m[i], along);
-        ms.dop_hi_m[i] = std::max(ms.dop_hi_m[i], along);
-      }
-    }
-    const std::size_t nv = mesh.vertices_m.size();
-    ms.vertices_f.resize(3 * nv + 1);  // +1: the last vertex is read with a 16-byte load
-    tbb::parallel_for(tbb::blocked_range<std::size_t>(0, nv, 1 << 16),
-                      [&](const tbb::blocked_range<std::size_t>& r) {
-                        for (std::size_t i = r.begin(); i < r.end(); ++i) {
-                          const Eigen::Vector3d rel = mesh.vertices_m[i] - ms.centre_m;
-                          for (int k = 0; k < 3; ++k)
-                            ms.vertices_f[3 * i + k] = static_cast<float>(rel[k]);
-                        }
-                      });
-    // Vertex -> facets, compressed rows.
-    ms.vertex_facet_begin.assign(nv + 1, 0);
-    for (const auto& f : mesh.facets)
-      for (std::uint32_t c : f) ++ms.vertex_facet_begin[c + 1];
-    for (std::size_t i = 0; i < nv; ++i) ms.vertex_facet_begin[i + 1] += ms.vertex_facet_begin[i];
-    ms.vertex_facets.resize(3 * mesh.facets.size());
-    std::vector<std::uint32_t> fill(ms.vertex_facet_begin.begin(), ms.vertex_facet_begin.end() - 1);
-    for (std::size_t f = 0; f < mesh.facets.size(); ++f)
-      for (std::uint32_t c : mesh.facets[f])
-        ms.vertex_facets[fill[c]++] = static_cast<std::uint32_t>(f);
-
-    if (mesh.facets.size() <= options.facet_copy_max_facets) {
-      ms.records.resize(mesh.facets.size());
-      tbb::parallel_for(tbb::blocked_range<std::size_t>(0, mesh.facets.size(), 1 << 16),
-                        [&](const tbb::blocked_range<std::size_t>& r) {
-                          for (std::size_t f = r.begin(); f < r.end(); ++f) {
-                            const auto& tri = mesh.facets[f];
-                            FacetRecord& rec = ms.records[f];
-                            rec.a_m = mesh.vertices_m[tri[0]];
-                            rec.e1_m = mesh.vertices_m[tri[1]] - rec.a_m;
-                            rec.e2_m = mesh.vertices_m[tri[2]] - rec.a_m;
-                            rec.unit_normal = unit_normal_from_edges(rec.e1_m, rec.e2_m);
-                          }
-                        });
-    }
-
-    ms.scene = rtcNewScene(im.device);
-    // No RTC_SCENE_FLAG_ROBUST: Embree's exactness is not what the answer rests on. The double
-    // refinement and its neighbour search correct a float hit on the wrong facet, and a ray
-    // that slips through an edge or vertex (which the robust flag did not prevent either)
-    // misses or meets a back face, and is recovered. Without the flag Embree uses its fast
-    // BVH8/Triangle4 kernels instead of the robust Triangle4v ones: faster rays, with the same
-    // hit flags, facets and bits as with the flag on random Bennu rays (docs/performance.md).
-    int flags = RTC_SCENE_FLAG_CONTEXT_FILTER_FUNCTION;
-    if (mesh.facets.size() > options.compact_above_facets) flags |= RTC_SCENE_FLAG_COMPACT;
-    rtcSetSceneFlags(ms.scene, static_cast<RTCSceneFlags>(flags));
-    // MEDIUM, not HIGH: spatial splits (HIGH; Embree 3 uses them only without the robust and
-    // compact flags) build markedly slower and trace no faster on DTMs (docs/performance.md):
-    // DTM facets are compact, near-equilateral triangles, which split clipping gains little on.
-    rtcSetSceneBuildQuality(ms.scene, RTC_BUILD_QUALITY_MEDIUM);
-    RTCGeometry geom = rtcNewGeometry(im.device, RTC_GEOMETRY_TYPE_TRIANGLE);
-    rtcSetSharedGeometryBuffer(geom, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT3,
-                               ms.vertices_f.data(), 0, 3 * sizeof(float), nv);
-    // The mesh's own facet array is the index buffer (std::array<uint32_t, 3> is packed).
-    static_assert(sizeof(std::array<std::uint32_t, 3>) == 3 * sizeof(std::uint32_t));
-    rtcSetSharedGeometryBuffer(geom, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3, mesh.facets.data(),
-                               0, 3 * sizeof(std::uint32_t), mesh.facets.size());
-    // Prefetch of what the refinement reads first, at every candidate hit of a single ray (see
-    // prefetch_candidate), as a context filter: ray streams are refined after Embree returns
-    // the whole stream and prefetch in their own loop instead. The filter is the same with and
-    // without records so that Embree runs the same code: with a filter it can report the other
-    // of two tied candidates.
-    if (!ms.records.empty()) {
-      rtcSetGeometryUserData(geom, ms.records.data());
-      ms.prefetch = prefetch_candidate<FacetRecord>;
-    } else {
-      rtcSetGeometryUserData(geom, const_cast<std::array<std::uint32_t, 3>*>(mesh.facets.data()));
-      ms.prefetch = prefetch_candidate<std::array<std::uint32_t, 3>>;
-    }
-    rtcCommitGeometry(geom);
-    rtcAttachGeometry(ms.scene, geom);
-    rtcReleaseGeometry(geom);
-    rtcCommitScene(ms.scene);
+    bound_mesh(im.meshes[m], &im.scenes[m]);
+    mesh_tables(im.meshes[m], options, &im.scenes[m]);
+    build_embree_scene(im.device, im.meshes[m], options, &im.scenes[m]);
     im.check_device("building the scene");
   }
 }
