@@ -155,6 +155,104 @@ struct Classification {
   std::string message;
 };
 
+// The jump sizes EM starts from: with `warm` its size alone; else expected_jump_m and the mean
+// offset from the median m0 of the offsets beyond seed_threshold_sigma robust SDs (when at
+// least min_jump_frames), on the expected side and, two-sided, on the other too.
+std::vector<double> seed_jumps(const std::vector<double>& d, double m0, double s_robust,
+                               const RangeJumpOptions& options, const Mixture* warm) {
+  if (warm != nullptr) return {warm->mu1 - warm->mu0};
+  const double sign = options.expected_jump_m > 0.0 ? 1.0 : -1.0;
+  std::vector<double> seeds = {options.expected_jump_m};
+  auto data_seed = [&](double side) {
+    double sum = 0.0;
+    std::size_t count = 0;
+    for (double v : d) {
+      if (side * (v - m0) > options.seed_threshold_sigma * s_robust) {
+        sum += v - m0;
+        ++count;
+      }
+    }
+    if (count >= options.min_jump_frames) seeds.push_back(sum / static_cast<double>(count));
+  };
+  data_seed(sign);
+  if (options.two_sided) {
+    seeds.push_back(-options.expected_jump_m);
+    data_seed(-sign);
+  }
+  return seeds;
+}
+
+// The mixture EM starts from for one seed: the baseline at m0, the jump state at m0 + jump, the
+// robust SD, and as prior weight the share of offsets past the midpoint (at least
+// min_jump_frames); with `warm` its mixture.
+Mixture seed_mixture(const std::vector<double>& d, double m0, double s_robust, double jump,
+                     const RangeJumpOptions& options, const Mixture* warm) {
+  Mixture seed;
+  if (warm != nullptr) {
+    seed.mu0 = warm->mu0;
+    seed.mu1 = warm->mu1;
+    seed.s = warm->s;
+    seed.pi = warm->pi;
+    return seed;
+  }
+  const double n = static_cast<double>(d.size());
+  seed.mu0 = m0;
+  seed.mu1 = m0 + jump;
+  seed.s = s_robust;
+  std::size_t beyond = 0;
+  for (double v : d) beyond += (jump > 0 ? v - m0 > 0.5 * jump : v - m0 < 0.5 * jump);
+  seed.pi = std::clamp(
+      std::max(static_cast<double>(beyond), static_cast<double>(options.min_jump_frames)) / n,
+      1.0 / n, 0.5);
+  return seed;
+}
+
+// Why a fitted mixture is not accepted (empty when it is): collapsed, still moving, on the
+// wrong side, too little separation, too few frames, too many mirrored, too little BIC gain.
+std::string rejection_of(const std::vector<double>& d, const Mixture& fit, double improvement,
+                         const RangeJumpOptions& options) {
+  const double sign = options.expected_jump_m > 0.0 ? 1.0 : -1.0;
+  std::size_t n_jump = 0;
+  for (double p : fit.posterior) n_jump += p > options.posterior_threshold;
+  const double separation = fit.mu1 - fit.mu0;
+  // Jumps are one-sided, noise tails are not: the frames as far from mu0 on the other side
+  // estimate how many of the classified frames are tail noise (a heavy-tailed series without
+  // jumps fills both sides alike; with jumps the mirror holds a few per cent of them).
+  const double side = separation >= 0.0 ? 1.0 : -1.0;
+  double reach = std::numeric_limits<double>::infinity();
+  for (std::size_t i = 0; i < d.size(); ++i) {
+    if (fit.posterior[i] > options.posterior_threshold) {
+      reach = std::min(reach, side * (d[i] - fit.mu0));
+    }
+  }
+  std::size_t n_mirror = 0;
+  for (double v : d) n_mirror += -side * (v - fit.mu0) >= reach;
+  if (fit.collapsed) return "the jump component lost its weight or sank into the baseline";
+  if (!fit.converged) {
+    return fmt::format("EM still moving after {} iterations", options.max_em_iterations);
+  }
+  if (!options.two_sided && separation * sign <= 0.0) {
+    return fmt::format("the second component sits on the other side ({:.3f} m)", separation);
+  }
+  if (std::abs(separation) < options.min_separation_sigma * fit.s) {
+    return fmt::format("separation {:.3f} m < {} x noise SD {:.3f} m", separation,
+                       options.min_separation_sigma, fit.s);
+  }
+  if (n_jump < options.min_jump_frames) {
+    return fmt::format("{} frames classified, fewer than {}", n_jump, options.min_jump_frames);
+  }
+  if (static_cast<double>(n_mirror) >
+      (1.0 - options.min_excess_over_mirror) * static_cast<double>(n_jump)) {
+    return fmt::format(
+        "{} frames classified but {} as far on the other side: heavy-tailed noise, not jumps",
+        n_jump, n_mirror);
+  }
+  if (!(improvement > options.min_bic_improvement)) {
+    return fmt::format("BIC improvement {:.1f} <= {}", improvement, options.min_bic_improvement);
+  }
+  return "";
+}
+
 // Fits the mixture from each seed; keeps the accepted fit of highest likelihood. With `warm`
 // (a round's previous fit, on offsets that moved little) EM starts from it alone.
 Classification classify(const std::vector<double>& d, const RangeJumpOptions& options,
@@ -169,87 +267,13 @@ Classification classify(const std::vector<double>& d, const RangeJumpOptions& op
     out.message = "no jumps: the frame offsets are all equal";
     return out;
   }
-  const double sign = options.expected_jump_m > 0.0 ? 1.0 : -1.0;
-  std::vector<double> seeds = {options.expected_jump_m};
-  auto data_seed = [&](double side) {
-    double sum = 0.0;
-    std::size_t count = 0;
-    for (double v : d) {
-      if (side * (v - m0) > options.seed_threshold_sigma * s_robust) {
-        sum += v - m0;
-        ++count;
-      }
-    }
-    if (count >= options.min_jump_frames) seeds.push_back(sum / static_cast<double>(count));
-  };
-  if (warm != nullptr) {
-    seeds = {warm->mu1 - warm->mu0};
-  } else {
-    data_seed(sign);
-    if (options.two_sided) {
-      seeds.push_back(-options.expected_jump_m);
-      data_seed(-sign);
-    }
-  }
   const double bic_one = -2.0 * single_gaussian_log_likelihood(d) + 2.0 * std::log(n);
   double best_ll = -std::numeric_limits<double>::infinity();
   std::string best_reject;
-  for (double jump : seeds) {
-    Mixture seed;
-    seed.mu0 = m0;
-    seed.mu1 = m0 + jump;
-    seed.s = s_robust;
-    // Prior weight: the share of offsets past the midpoint, at least min_jump_frames.
-    std::size_t beyond = 0;
-    for (double v : d) beyond += (jump > 0 ? v - m0 > 0.5 * jump : v - m0 < 0.5 * jump);
-    seed.pi = std::clamp(
-        std::max(static_cast<double>(beyond), static_cast<double>(options.min_jump_frames)) / n,
-        1.0 / n, 0.5);
-    if (warm != nullptr) {
-      seed.mu0 = warm->mu0;
-      seed.mu1 = warm->mu1;
-      seed.s = warm->s;
-      seed.pi = warm->pi;
-    }
-    const Mixture fit = fit_mixture(d, seed, options);
-    std::string reject;
-    std::size_t n_jump = 0;
-    for (double p : fit.posterior) n_jump += p > options.posterior_threshold;
-    const double separation = fit.mu1 - fit.mu0;
-    // Jumps are one-sided, noise tails are not: the frames as far from mu0 on the other side
-    // estimate how many of the classified frames are tail noise (a heavy-tailed series without
-    // jumps fills both sides alike; with jumps the mirror holds a few per cent of them).
-    const double side = separation >= 0.0 ? 1.0 : -1.0;
-    double reach = std::numeric_limits<double>::infinity();
-    for (std::size_t i = 0; i < d.size(); ++i) {
-      if (fit.posterior[i] > options.posterior_threshold) {
-        reach = std::min(reach, side * (d[i] - fit.mu0));
-      }
-    }
-    std::size_t n_mirror = 0;
-    for (double v : d) n_mirror += -side * (v - fit.mu0) >= reach;
-    const double bic_two = -2.0 * fit.log_likelihood + 4.0 * std::log(n);
-    const double improvement = bic_one - bic_two;
-    if (fit.collapsed) {
-      reject = "the jump component lost its weight or sank into the baseline";
-    } else if (!fit.converged) {
-      reject = fmt::format("EM still moving after {} iterations", options.max_em_iterations);
-    } else if (!options.two_sided && separation * sign <= 0.0) {
-      reject = fmt::format("the second component sits on the other side ({:.3f} m)", separation);
-    } else if (std::abs(separation) < options.min_separation_sigma * fit.s) {
-      reject = fmt::format("separation {:.3f} m < {} x noise SD {:.3f} m", separation,
-                           options.min_separation_sigma, fit.s);
-    } else if (n_jump < options.min_jump_frames) {
-      reject = fmt::format("{} frames classified, fewer than {}", n_jump, options.min_jump_frames);
-    } else if (static_cast<double>(n_mirror) >
-               (1.0 - options.min_excess_over_mirror) * static_cast<double>(n_jump)) {
-      reject = fmt::format(
-          "{} frames classified but {} as far on the other side: heavy-tailed noise, not jumps",
-          n_jump, n_mirror);
-    } else if (!(improvement > options.min_bic_improvement)) {
-      reject =
-          fmt::format("BIC improvement {:.1f} <= {}", improvement, options.min_bic_improvement);
-    }
+  for (double jump : seed_jumps(d, m0, s_robust, options, warm)) {
+    const Mixture fit = fit_mixture(d, seed_mixture(d, m0, s_robust, jump, options, warm), options);
+    const double improvement = bic_one - (-2.0 * fit.log_likelihood + 4.0 * std::log(n));
+    const std::string reject = rejection_of(d, fit, improvement, options);
     if (!reject.empty()) {
       if (best_reject.empty()) best_reject = fmt::format("seed {:+.2f} m: {}", jump, reject);
       continue;
