@@ -338,8 +338,7 @@ std::vector<std::string> read_spice(const Reader& r, const toml::table& t,
     const toml::array& files = *list.as_array();
     if (files.empty()) r.fail("spice.kernels", &list, "must name at least one kernel");
     for (std::size_t i = 0; i < files.size(); ++i) {
-      paths.push_back(
-          r.as_existing_path(files[i], "spice.kernels[" + std::to_string(i) + "]"));
+      paths.push_back(r.as_existing_path(files[i], "spice.kernels[" + std::to_string(i) + "]"));
     }
   } else {
     r.fail("spice.kernels", &list,
@@ -434,23 +433,23 @@ BodyRotationModel read_pck_rotation(const Reader& r, const toml::node& node,
     const double err = (T_B_from_N(m, et) - R).cwiseAbs().maxCoeff();
     if (!(err <= kPckAgreement_rad)) {
       r.fail(key, &node,
-             "the PCK constants of " + b + " do not reproduce the frame's rotation (" +
-                 fmt17(err) + " at ET " + fmt17(et) + "): not a body-fixed frame xcal evaluates");
+             "the PCK constants of " + b + " do not reproduce the frame's rotation (" + fmt17(err) +
+                 " at ET " + fmt17(et) + "): not a body-fixed frame xcal evaluates");
     }
   }
   return m;
 }
 
 // The S frame: a frame whose rotation to J2000 reads CK pointing.
-std::string read_spacecraft_frame(const Reader& r, const toml::node& node,
-                                  const std::string& key) {
+std::string read_spacecraft_frame(const Reader& r, const toml::node& node, const std::string& key) {
   const spice::KernelSet& k = *r.kernels();
   const spice::KernelSet::FrameInfo f = read_frame(r, node, key);
   const std::vector<spice::KernelSet::FrameInfo> cks = k.ck_frames_below(f.name);
   if (cks.empty()) {
-    r.fail(key, &node,
-           "\"" + f.name + "\" is " + frame_class_name(f.frame_class) +
-               " frame with no CK frame below it: the spacecraft's attitude comes from CK pointing");
+    r.fail(
+        key, &node,
+        "\"" + f.name + "\" is " + frame_class_name(f.frame_class) +
+            " frame with no CK frame below it: the spacecraft's attitude comes from CK pointing");
   }
   bool have_pointing = false;
   for (const spice::CkSegment& seg : k.ck_segments())
@@ -635,9 +634,9 @@ const std::vector<std::string> kFlashOnlyKeys = {"array_px", "principal_point_px
 
 InstrumentConfig read_instrument(const Reader& r, const toml::table& t, const std::string& p,
                                  const SpacecraftConfig& spacecraft) {
-  std::vector<std::string> allowed = {"name",         "kind",           "mount_q_L_to_S",
-                                      "lever_arm_m",  "range_bias_m",   "boresight_mdeg",
-                                      "clock",        "requirement",    "spice_frame"};
+  std::vector<std::string> allowed = {"name",        "kind",         "mount_q_L_to_S",
+                                      "lever_arm_m", "range_bias_m", "boresight_mdeg",
+                                      "clock",       "requirement",  "spice_frame"};
   allowed.insert(allowed.end(), kFlashOnlyKeys.begin(), kFlashOnlyKeys.end());
   r.check_keys(t, p, allowed);
   r.check_exclusive(t, p, {"mount_q_L_to_S"}, "spice_frame");
@@ -764,7 +763,8 @@ ScanConfig read_scan(const Reader& r, const toml::table& t, const std::string& p
       s.frames_paths.push_back(r.as_existing_path(files[i], key));
       for (std::size_t j = 0; j < i; ++j) {
         if (s.frames_paths[j] == s.frames_paths[i])
-          r.fail(key, &files[i], "names the same file as " + p + ".frames[" + std::to_string(j) + "]");
+          r.fail(key, &files[i],
+                 "names the same file as " + p + ".frames[" + std::to_string(j) + "]");
       }
     }
   } else {
@@ -912,21 +912,17 @@ double ifov_mrad_for(double ifov_rad) {
   return guess;
 }
 
-}  // namespace
+// A TOML array of paths relative to the campaign's folder: [a, b, ...].
+std::string path_array(const std::vector<std::string>& paths, const fs::path& folder) {
+  std::string text = "[";
+  for (std::size_t k = 0; k < paths.size(); ++k)
+    text += (k ? ", " : "") + relative_path(paths[k], folder);
+  return text + "]";
+}
 
-void write_campaign(const std::string& path, const Campaign& campaign) {
-  const fs::path folder = fs::absolute(fs::path(path)).parent_path().lexically_normal();
-  std::ostringstream out;
-  out << "# xcal campaign (written by xcal; see docs/formats.md)\n\n";
-  out << "[campaign]\nname = " << toml_string(campaign.name) << "\n\n";
-  if (!campaign.spice_kernels.empty()) {
-    out << "[spice]\nkernels = [";
-    for (std::size_t k = 0; k < campaign.spice_kernels.size(); ++k)
-      out << (k ? ", " : "") << relative_path(campaign.spice_kernels[k], folder);
-    out << "]\n\n";
-  }
-  const BodyConfig& b = campaign.body;
-  out << "[body]\n" << "name = " << toml_string(b.name) << "\n";
+void write_body(const BodyConfig& b, const fs::path& folder, std::ostream& out) {
+  out << "[body]\n"
+      << "name = " << toml_string(b.name) << "\n";
   if (b.spice_id) {
     out << "spice_id = " << *b.spice_id << "\n";
   } else {
@@ -960,7 +956,9 @@ void write_campaign(const std::string& path, const Campaign& campaign) {
     if (!is_dsk_path(d.path)) out << "units = " << toml_string(d.units) << "\n";
     out << "\n";
   }
-  const SpacecraftConfig& sc = campaign.spacecraft;
+}
+
+void write_spacecraft(const SpacecraftConfig& sc, const fs::path& folder, std::ostream& out) {
   out << "[spacecraft]\n";
   if (sc.spice_id) {
     out << "spice_id = " << *sc.spice_id << "\n";
@@ -973,62 +971,70 @@ void write_campaign(const std::string& path, const Campaign& campaign) {
     out << "attitude = " << relative_path(sc.attitude_path, folder) << "\n";
   }
   // Written only when stated, so campaigns without it keep their text.
-  if (campaign.spacecraft.attitude_sigma_urad != 0.0)
-    out << "attitude_sigma_urad = " << toml_float(campaign.spacecraft.attitude_sigma_urad) << "\n";
+  if (sc.attitude_sigma_urad != 0.0)
+    out << "attitude_sigma_urad = " << toml_float(sc.attitude_sigma_urad) << "\n";
   out << "\n";
-  for (const InstrumentConfig& i : campaign.instruments) {
-    const bool flash = i.kind == InstrumentKind::kFlash;
-    out << "[[instrument]]\n"
-        << "name = " << toml_string(i.name) << "\n"
-        << "kind = " << (flash ? "\"flash\"" : "\"scanning\"") << "\n";
-    if (i.spice_frame) {
-      out << "spice_frame = " << toml_string(*i.spice_frame) << "\n";
-    } else {
-      out << "mount_q_L_to_S = " << toml_vector(i.mount_q_L_to_S) << "\n";
-    }
-    out << "lever_arm_m = " << toml_vector(i.lever_arm_m) << "\n"
-        << "range_bias_m = " << toml_float(i.range_bias_m) << "\n"
-        << "boresight_mdeg = " << toml_vector(i.boresight_mdeg) << "\n"
-        << "clock = { a = " << toml_float(i.clock.a) << ", b = " << toml_float(i.clock.b)
-        << ", c = " << toml_float(i.clock.c) << ", t_ref = " << toml_float(i.clock.t_ref_s)
-        << " }\n"
-        << "requirement = { fixed_m = " << toml_float(i.requirement.fixed_m)
-        << ", fraction_of_range = " << toml_float(i.requirement.fraction_of_range)
-        << ", sigma = " << toml_float(i.requirement.sigma) << " }\n";
-    if (flash) {
-      out << "array_px = [" << i.array_width_px << ", " << i.array_height_px << "]\n"
-          << "principal_point_px = " << toml_vector(i.principal_point_px) << "\n"
-          << "ifov_mrad = " << toml_float(ifov_mrad_for(i.ifov_rad)) << "\n"
-          << "intensity_threshold_dn = " << toml_float(i.intensity_threshold_dn) << "\n";
-    }
-    out << "\n";
+}
+
+void write_instrument(const InstrumentConfig& i, std::ostream& out) {
+  const bool flash = i.kind == InstrumentKind::kFlash;
+  out << "[[instrument]]\n"
+      << "name = " << toml_string(i.name) << "\n"
+      << "kind = " << (flash ? "\"flash\"" : "\"scanning\"") << "\n";
+  if (i.spice_frame) {
+    out << "spice_frame = " << toml_string(*i.spice_frame) << "\n";
+  } else {
+    out << "mount_q_L_to_S = " << toml_vector(i.mount_q_L_to_S) << "\n";
   }
-  for (const ScanConfig& s : campaign.scans) {
-    out << "[[scan]]\n"
-        << "id = " << toml_string(s.id) << "\n"
-        << "instrument = " << toml_string(s.instrument) << "\n";
-    if (!s.l2_paths.empty()) {
-      out << "l2 = [";
-      for (std::size_t k = 0; k < s.l2_paths.size(); ++k) {
-        out << (k ? ", " : "") << relative_path(s.l2_paths[k], folder);
-      }
-      out << "]\n";
-    }
-    if (s.activity != ScanActivity::kCrossCalibration)
-      out << "activity = " << toml_string(scan_activity_name(s.activity)) << "\n";
-    if (s.frames_paths.size() == 1) {
-      out << "frames = " << relative_path(s.frames_paths.front(), folder) << "\n";
-    } else if (!s.frames_paths.empty()) {
-      out << "frames = [";
-      for (std::size_t k = 0; k < s.frames_paths.size(); ++k)
-        out << (k ? ", " : "") << relative_path(s.frames_paths[k], folder);
-      out << "]\n";
-    }
-    if (s.telemetry_path) {
-      out << "telemetry = " << relative_path(*s.telemetry_path, folder) << "\n";
-    }
-    out << "\n";
+  out << "lever_arm_m = " << toml_vector(i.lever_arm_m) << "\n"
+      << "range_bias_m = " << toml_float(i.range_bias_m) << "\n"
+      << "boresight_mdeg = " << toml_vector(i.boresight_mdeg) << "\n"
+      << "clock = { a = " << toml_float(i.clock.a) << ", b = " << toml_float(i.clock.b)
+      << ", c = " << toml_float(i.clock.c) << ", t_ref = " << toml_float(i.clock.t_ref_s) << " }\n"
+      << "requirement = { fixed_m = " << toml_float(i.requirement.fixed_m)
+      << ", fraction_of_range = " << toml_float(i.requirement.fraction_of_range)
+      << ", sigma = " << toml_float(i.requirement.sigma) << " }\n";
+  if (flash) {
+    out << "array_px = [" << i.array_width_px << ", " << i.array_height_px << "]\n"
+        << "principal_point_px = " << toml_vector(i.principal_point_px) << "\n"
+        << "ifov_mrad = " << toml_float(ifov_mrad_for(i.ifov_rad)) << "\n"
+        << "intensity_threshold_dn = " << toml_float(i.intensity_threshold_dn) << "\n";
   }
+  out << "\n";
+}
+
+void write_scan(const ScanConfig& s, const fs::path& folder, std::ostream& out) {
+  out << "[[scan]]\n"
+      << "id = " << toml_string(s.id) << "\n"
+      << "instrument = " << toml_string(s.instrument) << "\n";
+  if (!s.l2_paths.empty()) out << "l2 = " << path_array(s.l2_paths, folder) << "\n";
+  if (s.activity != ScanActivity::kCrossCalibration)
+    out << "activity = " << toml_string(scan_activity_name(s.activity)) << "\n";
+  if (s.frames_paths.size() == 1) {
+    out << "frames = " << relative_path(s.frames_paths.front(), folder) << "\n";
+  } else if (!s.frames_paths.empty()) {
+    out << "frames = " << path_array(s.frames_paths, folder) << "\n";
+  }
+  if (s.telemetry_path) {
+    out << "telemetry = " << relative_path(*s.telemetry_path, folder) << "\n";
+  }
+  out << "\n";
+}
+
+}  // namespace
+
+void write_campaign(const std::string& path, const Campaign& campaign) {
+  const fs::path folder = fs::absolute(fs::path(path)).parent_path().lexically_normal();
+  std::ostringstream out;
+  out << "# xcal campaign (written by xcal; see docs/formats.md)\n\n";
+  out << "[campaign]\nname = " << toml_string(campaign.name) << "\n\n";
+  if (!campaign.spice_kernels.empty()) {
+    out << "[spice]\nkernels = " << path_array(campaign.spice_kernels, folder) << "\n\n";
+  }
+  write_body(campaign.body, folder, out);
+  write_spacecraft(campaign.spacecraft, folder, out);
+  for (const InstrumentConfig& i : campaign.instruments) write_instrument(i, out);
+  for (const ScanConfig& s : campaign.scans) write_scan(s, folder, out);
   const std::string text = out.str();
   write_file_atomically(path, [&](std::ostream& o) { o << text; });
 }
