@@ -747,123 +747,148 @@ void finish_limb_truth(SimulationTruth* truth) {
   }
 }
 
-void add_limb_json(const SimulationTruth& t, nlohmann::json* out) {
+namespace {
+
+// A finite number, else JSON null.
+nlohmann::json finite_or_null(double v) {
+  return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json();
+}
+
+// truth.json instruments.<name>: the range-walk, AGC and intensity laws with their settings, and
+// the walk bins fitted on the simulated pixels.
+void add_limb_instrument_json(const SimulationTruth& t, const char* name,
+                              const LimbInstrumentTruth& it, nlohmann::json* ins_out) {
   using nlohmann::json;
-  if (!t.limb) return;
-  json& j = *out;
   const LimbSettings& l = t.preset.limb;
-  auto num = [](double v) { return std::isfinite(v) ? json(v) : json(); };
-  for (const char* name : {"GNC-1", "GNC-2"}) {
-    const LimbInstrumentTruth& it = std::string(name) == "GNC-1" ? t.limb->gnc1 : t.limb->gnc2;
-    json bins = json::array();
-    for (const RangeWalkBin& b : it.bins)
-      bins.push_back({{"incidence_deg_min", b.incidence_deg_min},
-                      {"incidence_deg_max", b.incidence_deg_max},
-                      {"n", b.n},
-                      {"mean_walk_m", b.n ? num(b.mean_walk_m) : json()},
-                      {"mean_range_ifov_tan_incidence_m", b.n ? num(b.mean_x_m) : json()},
-                      {"k", b.n ? num(b.k) : json()}});
-    json& ins = j["instruments"][name];
-    ins["range_walk"] = {
-        {"law",
-         "measured range = mean of the n x n sub-ray ranges over the pixel's footprint + walk, "
-         "walk_m = walk_per_spread x (max - min of the sub-ray ranges), capped at walk_cap_m; "
-         "on a plane this is walk_m = k range_m ifov_rad tan(incidence), k fitted here on the "
-         "simulated pixels with incidence < 70 deg (incidence on the plane through the corner "
-         "sub-rays' hits; bins of 10 deg give k per bin)"},
-        {"subrays_per_pixel", l.subrays_per_axis * l.subrays_per_axis},
-        {"walk_per_spread", l.walk_per_spread},
-        {"walk_cap_m", l.walk_cap_m},
-        {"ifov_rad", config_of(t, name).ifov_rad},
-        {"k", num(it.k_fit)},
-        {"n_fit", it.n_fit},
-        {"bins", bins}};
-    ins["agc"] = {
-        {"law",
-         "after each frame with the AGC on, unless less than settle_s has passed since the "
-         "frame that first used the current gain: gain + up_step (at most max_gain) when fewer "
-         "than min_return_fraction of the window's pixels return or the returns' lower median "
-         "DN is below low_median_dn; else gain - down_step (at least 0) when more than "
-         "max_saturated_fraction of the pixels saturate (DN = max_dn) or the median is above "
-         "high_median_dn; the new gain applies from the next frame. Starts at gain 0; at the "
-         "reconfiguration the gain is set to fixed_gain and the AGC is off"},
-        {"start_gain", 0},
-        {"up_step", l.agc_up_step},
-        {"down_step", l.agc_down_step},
-        {"settle_s", l.agc_settle_s},
-        {"min_return_fraction", l.agc_min_return_fraction},
-        {"low_median_dn", l.agc_low_median_dn},
-        {"high_median_dn", l.agc_high_median_dn},
-        {"max_saturated_fraction", l.agc_max_saturated_fraction},
-        {"max_dn", noise_of(t, name).max_dn},
-        {"max_gain", l.max_gain},
-        {"fixed_gain", l.fixed_gain}};
-    ins["intensity"] = {
-        {"law",
-         "I_dn = ref_dn x 10^((gain - gain_ref) x db_per_step / 10) x beam x (sum over the "
-         "sub-rays that hit of max(0, cos incidence on their facet)) / n^2 x (range_ref_m / "
-         "range)^2 x lognormal(pixel) x lognormal(frame); beam = exp(-r^2 / (2 "
-         "beam_sigma_px^2)), r from the principal point; no return where I_dn < min_detect_dn; "
-         "clipped (saturated) at max_dn"},
-        {"ref_dn", l.intensity_ref_dn},
-        {"gain_ref", l.gain_ref},
-        {"db_per_step", l.gain_db_per_step},
-        {"range_ref_m", l.range_ref_m},
-        {"beam_sigma_px", l.beam_sigma_px},
-        {"min_detect_dn", noise_of(t, name).min_detect_dn},
-        {"pixel_log_sd", noise_of(t, name).pixel_variation},
-        {"frame_log_sd", noise_of(t, name).frame_variation}};
-    ins["false_return_rate"] = l.false_return_rate;
-  }
-  for (const LimbScanTruth& s : t.limb->scans) {
-    json& o = j["scans"][s.id];
-    o["activity"] = "limb-crossing";
-    json crossings = json::array();
-    for (const LimbCrossing& c : s.crossings)
-      crossings.push_back({{"kind", c.kind}, {"t_tdb_s", c.t_tdb_s}});
-    o["crossings"] = crossings;
-    o["false_return_rate"] = l.false_return_rate;
-    o["off_body_samples"] = s.off_body_samples;
-    o["false_returns"] = s.false_returns;
-    o["false_return_rate_realised"] =
-        s.off_body_samples ? num(static_cast<double>(s.false_returns) / s.off_body_samples)
-                           : json();
-    o["incidence_max_deg"] = s.incidence_max_deg;
-    json files = json::array();
-    for (std::size_t f = 0; f < s.files.size(); ++f)
-      files.push_back(
-          {{"path", s.files[f]}, {"frames", s.file_frames[f]}, {"window_px", s.file_window_px[f]}});
-    o["files"] = files;
-    json changes = json::array();
-    for (const auto& g : s.gain_changes)
-      changes.push_back(
-          {{"t_tdb_s", num(g.t_tdb_s)}, {"from", g.from}, {"to", g.to}, {"why", g.why}});
-    o["gain_changes"] = changes;
-  }
+  json& ins = *ins_out;
+  json bins = json::array();
+  for (const RangeWalkBin& b : it.bins)
+    bins.push_back({{"incidence_deg_min", b.incidence_deg_min},
+                    {"incidence_deg_max", b.incidence_deg_max},
+                    {"n", b.n},
+                    {"mean_walk_m", b.n ? finite_or_null(b.mean_walk_m) : json()},
+                    {"mean_range_ifov_tan_incidence_m", b.n ? finite_or_null(b.mean_x_m) : json()},
+                    {"k", b.n ? finite_or_null(b.k) : json()}});
+  ins["range_walk"] = {
+      {"law",
+       "measured range = mean of the n x n sub-ray ranges over the pixel's footprint + walk, "
+       "walk_m = walk_per_spread x (max - min of the sub-ray ranges), capped at walk_cap_m; "
+       "on a plane this is walk_m = k range_m ifov_rad tan(incidence), k fitted here on the "
+       "simulated pixels with incidence < 70 deg (incidence on the plane through the corner "
+       "sub-rays' hits; bins of 10 deg give k per bin)"},
+      {"subrays_per_pixel", l.subrays_per_axis * l.subrays_per_axis},
+      {"walk_per_spread", l.walk_per_spread},
+      {"walk_cap_m", l.walk_cap_m},
+      {"ifov_rad", config_of(t, name).ifov_rad},
+      {"k", finite_or_null(it.k_fit)},
+      {"n_fit", it.n_fit},
+      {"bins", bins}};
+  ins["agc"] = {
+      {"law",
+       "after each frame with the AGC on, unless less than settle_s has passed since the "
+       "frame that first used the current gain: gain + up_step (at most max_gain) when fewer "
+       "than min_return_fraction of the window's pixels return or the returns' lower median "
+       "DN is below low_median_dn; else gain - down_step (at least 0) when more than "
+       "max_saturated_fraction of the pixels saturate (DN = max_dn) or the median is above "
+       "high_median_dn; the new gain applies from the next frame. Starts at gain 0; at the "
+       "reconfiguration the gain is set to fixed_gain and the AGC is off"},
+      {"start_gain", 0},
+      {"up_step", l.agc_up_step},
+      {"down_step", l.agc_down_step},
+      {"settle_s", l.agc_settle_s},
+      {"min_return_fraction", l.agc_min_return_fraction},
+      {"low_median_dn", l.agc_low_median_dn},
+      {"high_median_dn", l.agc_high_median_dn},
+      {"max_saturated_fraction", l.agc_max_saturated_fraction},
+      {"max_dn", noise_of(t, name).max_dn},
+      {"max_gain", l.max_gain},
+      {"fixed_gain", l.fixed_gain}};
+  ins["intensity"] = {
+      {"law",
+       "I_dn = ref_dn x 10^((gain - gain_ref) x db_per_step / 10) x beam x (sum over the "
+       "sub-rays that hit of max(0, cos incidence on their facet)) / n^2 x (range_ref_m / "
+       "range)^2 x lognormal(pixel) x lognormal(frame); beam = exp(-r^2 / (2 "
+       "beam_sigma_px^2)), r from the principal point; no return where I_dn < min_detect_dn; "
+       "clipped (saturated) at max_dn"},
+      {"ref_dn", l.intensity_ref_dn},
+      {"gain_ref", l.gain_ref},
+      {"db_per_step", l.gain_db_per_step},
+      {"range_ref_m", l.range_ref_m},
+      {"beam_sigma_px", l.beam_sigma_px},
+      {"min_detect_dn", noise_of(t, name).min_detect_dn},
+      {"pixel_log_sd", noise_of(t, name).pixel_variation},
+      {"frame_log_sd", noise_of(t, name).frame_variation}};
+  ins["false_return_rate"] = l.false_return_rate;
+}
+
+// truth.json scans.<id> of a limb scan: its crossings, false returns, files and gain changes.
+void add_limb_scan_json(const LimbScanTruth& s, const LimbSettings& l, nlohmann::json* o_out) {
+  using nlohmann::json;
+  json& o = *o_out;
+  o["activity"] = "limb-crossing";
+  json crossings = json::array();
+  for (const LimbCrossing& c : s.crossings)
+    crossings.push_back({{"kind", c.kind}, {"t_tdb_s", c.t_tdb_s}});
+  o["crossings"] = crossings;
+  o["false_return_rate"] = l.false_return_rate;
+  o["off_body_samples"] = s.off_body_samples;
+  o["false_returns"] = s.false_returns;
+  o["false_return_rate_realised"] =
+      s.off_body_samples ? finite_or_null(static_cast<double>(s.false_returns) / s.off_body_samples)
+                         : json();
+  o["incidence_max_deg"] = s.incidence_max_deg;
+  json files = json::array();
+  for (std::size_t f = 0; f < s.files.size(); ++f)
+    files.push_back(
+        {{"path", s.files[f]}, {"frames", s.file_frames[f]}, {"window_px", s.file_window_px[f]}});
+  o["files"] = files;
+  json changes = json::array();
+  for (const auto& g : s.gain_changes)
+    changes.push_back(
+        {{"t_tdb_s", finite_or_null(g.t_tdb_s)}, {"from", g.from}, {"to", g.to}, {"why", g.why}});
+  o["gain_changes"] = changes;
+}
+
+// truth.json limb_profile: the attitude sequence of a limb scan and its settings.
+nlohmann::json limb_profile_json(const LimbSettings& l) {
+  using nlohmann::json;
   json slews = json::array();
   for (const LimbSlew& s : l.slews)
     slews.push_back({{"from_deg", s.from_deg},
                      {"to_deg", s.to_deg},
                      {"duration_s", s.duration_s},
                      {"axis_deg", s.axis_deg}});
-  j["limb_profile"] = {
-      {"sequence",
-       "nadir full frames (AGC from gain 0), nadir windows (AGC on), reconfiguration to the "
-       "fixed gain, hold, slews about the spacecraft axis (cos axis_deg, sin axis_deg, 0) in S "
-       "(angle(tau) = from + (to - from) (1 - cos(pi tau / duration)) / 2; attitude = nadir "
-       "attitude turned by that rotation; dwell between slews), end hold"},
-      {"nadir_full_s", l.nadir_full_s},
-      {"full_rate_hz", l.full_rate_hz},
-      {"full_px", l.full_px},
-      {"nadir_window_s", l.nadir_window_s},
-      {"window_rate_hz", l.window_rate_hz},
-      {"window_px", l.window_px},
-      {"hold_s", l.hold_s},
-      {"dwell_s", l.dwell_s},
-      {"end_hold_s", l.end_hold_s},
-      {"slews", slews},
-      {"false_range_m", {l.false_range_min_m, l.false_range_max_m}},
-      {"false_dn_max", l.false_dn_max}};
+  return {{"sequence",
+           "nadir full frames (AGC from gain 0), nadir windows (AGC on), reconfiguration to the "
+           "fixed gain, hold, slews about the spacecraft axis (cos axis_deg, sin axis_deg, 0) in S "
+           "(angle(tau) = from + (to - from) (1 - cos(pi tau / duration)) / 2; attitude = nadir "
+           "attitude turned by that rotation; dwell between slews), end hold"},
+          {"nadir_full_s", l.nadir_full_s},
+          {"full_rate_hz", l.full_rate_hz},
+          {"full_px", l.full_px},
+          {"nadir_window_s", l.nadir_window_s},
+          {"window_rate_hz", l.window_rate_hz},
+          {"window_px", l.window_px},
+          {"hold_s", l.hold_s},
+          {"dwell_s", l.dwell_s},
+          {"end_hold_s", l.end_hold_s},
+          {"slews", slews},
+          {"false_range_m", {l.false_range_min_m, l.false_range_max_m}},
+          {"false_dn_max", l.false_dn_max}};
+}
+
+}  // namespace
+
+void add_limb_json(const SimulationTruth& t, nlohmann::json* out) {
+  if (!t.limb) return;
+  nlohmann::json& j = *out;
+  for (const char* name : {"GNC-1", "GNC-2"}) {
+    const LimbInstrumentTruth& it = std::string(name) == "GNC-1" ? t.limb->gnc1 : t.limb->gnc2;
+    add_limb_instrument_json(t, name, it, &j["instruments"][name]);
+  }
+  for (const LimbScanTruth& s : t.limb->scans)
+    add_limb_scan_json(s, t.preset.limb, &j["scans"][s.id]);
+  j["limb_profile"] = limb_profile_json(t.preset.limb);
 }
 
 }  // namespace xcal::pipelines
