@@ -37,7 +37,20 @@ constexpr double kBennuRate_deg_day = 2010.489449;
 // Analytic surfaces (A frame, metres). The "facets" are tiles of the surface, so that
 // intersect_facet reports when the ray leaves its tile and the model has to cast again.
 
-class SphereSurface : public SurfaceIntersector {
+// An analytic surface cut into numbered tiles (its "facets"): a ray stays on a facet while its
+// hit stays in the same tile.
+class TiledSurface : public SurfaceIntersector {
+ public:
+  bool intersect_facet(const Eigen::Vector3d& o, const Eigen::Vector3d& d, int mesh,
+                       std::uint32_t facet, SurfaceHit* hit) const override {
+    SurfaceHit h;
+    if (!intersect(o, d, &h) || h.mesh != mesh || h.facet != facet) return false;
+    *hit = h;
+    return true;
+  }
+};
+
+class SphereSurface : public TiledSurface {
  public:
   SphereSurface(double radius_m, double tile_m) : radius_(radius_m), tile_(tile_m) {}
   bool intersect(const Eigen::Vector3d& o, const Eigen::Vector3d& d,
@@ -56,13 +69,6 @@ class SphereSurface : public SurfaceIntersector {
     hit->facet = tile_of(hit->point_A);
     return true;
   }
-  bool intersect_facet(const Eigen::Vector3d& o, const Eigen::Vector3d& d, int mesh,
-                       std::uint32_t facet, SurfaceHit* hit) const override {
-    SurfaceHit h;
-    if (!intersect(o, d, &h) || h.mesh != mesh || h.facet != facet) return false;
-    *hit = h;
-    return true;
-  }
   double distance_to_surface(const Eigen::Vector3d& x_A) const {
     return std::abs(x_A.norm() - radius_);
   }
@@ -79,7 +85,7 @@ class SphereSurface : public SurfaceIntersector {
   double tile_;
 };
 
-class PlaneSurface : public SurfaceIntersector {
+class PlaneSurface : public TiledSurface {
  public:
   /// The plane n . X = offset (n unit, outward), tiled in squares of tile_m.
   PlaneSurface(const Eigen::Vector3d& normal_A, double offset_m, double tile_m)
@@ -98,13 +104,6 @@ class PlaneSurface : public SurfaceIntersector {
     hit->normal_A = n_;
     hit->mesh = 0;
     hit->facet = tile_of(hit->point_A);
-    return true;
-  }
-  bool intersect_facet(const Eigen::Vector3d& o, const Eigen::Vector3d& d, int mesh,
-                       std::uint32_t facet, SurfaceHit* hit) const override {
-    SurfaceHit h;
-    if (!intersect(o, d, &h) || h.mesh != mesh || h.facet != facet) return false;
-    *hit = h;
     return true;
   }
   double distance_to_surface(const Eigen::Vector3d& x_A) const {
