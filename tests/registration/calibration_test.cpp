@@ -266,13 +266,16 @@ TEST(GroupedLsq, TheFrameMixtureLeavesCleanProblemsAlone) {
   }
 }
 
-TEST(GroupedLsq, SigmasStayHonestWithMissedJumpFramesOverSeeds) {
-  // RMS of error / sigma over seeds, each problem with 10 missed +2.9 m frames.
-  const int trials = 30;
+// Each parameter's RMS over `trials` seeds of (estimate - truth) / sigma, for the problems
+// make(t) gives, lies in [kMinRmsZ, kMaxRmsZ]: the RMS of 30 unit normals lies in 0.73-1.25 at
+// 95 %, widened for the error of the fitted noise model itself.
+constexpr double kMinRmsZ = 0.65, kMaxRmsZ = 1.45;
+
+template <typename Make>
+void expect_honest_sigmas(int trials, Make make, const std::string& label) {
   double sum_sq[3] = {0, 0, 0};
   for (int t = 0; t < trials; ++t) {
-    Synthetic s = make_flash_like(300 + static_cast<std::uint64_t>(t), 500, 0.45, 0.0);
-    inject_frame_offsets(&s.problem, 500, 10, 2.9, t);
+    const Synthetic s = make(t);
     const GroupedLsqResult res = solve_grouped_lsq(s.problem);
     for (int k = 0; k < 3; ++k) {
       const double z = (res.x[k] - s.truth[k]) / sigma_of(res, k);
@@ -281,32 +284,34 @@ TEST(GroupedLsq, SigmasStayHonestWithMissedJumpFramesOverSeeds) {
   }
   for (int k = 0; k < 3; ++k) {
     const double rms = std::sqrt(sum_sq[k] / trials);
-    std::cout << "parameter " << k << ": RMS z " << rms << "\n";
-    EXPECT_GT(rms, 0.65) << "parameter " << k;
-    EXPECT_LT(rms, 1.45) << "parameter " << k;
+    std::cout << label << "parameter " << k << ": RMS z " << rms << "\n";
+    EXPECT_GT(rms, kMinRmsZ) << "parameter " << k;
+    EXPECT_LT(rms, kMaxRmsZ) << "parameter " << k;
   }
+}
+
+TEST(GroupedLsq, SigmasStayHonestWithMissedJumpFramesOverSeeds) {
+  // RMS of error / sigma over seeds, each problem with 10 missed +2.9 m frames.
+  expect_honest_sigmas(
+      30,
+      [](int t) {
+        Synthetic s = make_flash_like(300 + static_cast<std::uint64_t>(t), 500, 0.45, 0.0);
+        inject_frame_offsets(&s.problem, 500, 10, 2.9, t);
+        return s;
+      },
+      "");
 }
 
 TEST(GroupedLsq, SigmasStayHonestUnderHeavyTailedFrameJitter) {
   // Student-t (4 dof) frame jitter: its tails are frames the mixture calls outlying; the sigmas
   // must still match the scatter over seeds.
-  const int trials = 30;
-  double sum_sq[3] = {0, 0, 0};
-  for (int t = 0; t < trials; ++t) {
-    const Synthetic s =
-        make_flash_like(500 + static_cast<std::uint64_t>(t), 500, 0.45, 0.0, /*jitter_dof=*/4.0);
-    const GroupedLsqResult res = solve_grouped_lsq(s.problem);
-    for (int k = 0; k < 3; ++k) {
-      const double z = (res.x[k] - s.truth[k]) / sigma_of(res, k);
-      sum_sq[k] += z * z;
-    }
-  }
-  for (int k = 0; k < 3; ++k) {
-    const double rms = std::sqrt(sum_sq[k] / trials);
-    std::cout << "t4 jitter, parameter " << k << ": RMS z " << rms << "\n";
-    EXPECT_GT(rms, 0.65) << "parameter " << k;
-    EXPECT_LT(rms, 1.45) << "parameter " << k;
-  }
+  expect_honest_sigmas(
+      30,
+      [](int t) {
+        return make_flash_like(500 + static_cast<std::uint64_t>(t), 500, 0.45, 0.0,
+                               /*jitter_dof=*/4.0);
+      },
+      "t4 jitter, ");
 }
 
 TEST(GroupedLsq, IgnoringTheGroupsUnderestimatesTheBiasSigma) {
