@@ -40,4 +40,15 @@ inline std::string seed_dir_requested() {
   return dir ? std::string(dir) : std::string();
 }
 
+/// For LLVMFuzzerInitialize: when scripts/fuzz.sh asks for the seed corpus, creates the folder,
+/// writes it with make_seeds(folder) and exits; otherwise returns (fuzzing goes on).
+template <typename MakeSeeds>
+void make_seeds_if_requested(MakeSeeds make_seeds) {
+  const std::string seeds = seed_dir_requested();
+  if (seeds.empty()) return;
+  std::filesystem::create_directories(seeds);
+  make_seeds(seeds);
+  std::exit(0);
+}
+
 }  // namespace xcal::fuzz

@@ -43,12 +43,7 @@ void make_seeds(const std::string& dir) {
 }  // namespace
 
 extern "C" int LLVMFuzzerInitialize(int*, char***) {
-  const std::string seeds = xcal::fuzz::seed_dir_requested();
-  if (!seeds.empty()) {
-    std::filesystem::create_directories(seeds);
-    make_seeds(seeds);
-    std::exit(0);
-  }
+  xcal::fuzz::make_seeds_if_requested(make_seeds);
   return 0;
 }
 
