@@ -35,16 +35,6 @@ constexpr double kCrossingStepS = 0.05;       // coarse search step of the centr
 constexpr double kCrossingToleranceS = 1e-5;  // bisection to this
 constexpr std::size_t kRaysPerChunk = 65536;  // rays traced per compute_ranges call
 
-const lidar::InstrumentGeometry& truth_geometry(const SimulationTruth& t, const std::string& n) {
-  return n == "GNC-1" ? t.instruments.gnc1_truth : t.instruments.gnc2_truth;
-}
-const lidar::InstrumentConfig& config_of(const SimulationTruth& t, const std::string& n) {
-  return n == "GNC-1" ? t.instruments.gnc1 : t.instruments.gnc2;
-}
-const FlashNoiseModel& noise_of(const SimulationTruth& t, const std::string& n) {
-  return n == "GNC-1" ? t.instruments.gnc1_noise : t.instruments.gnc2_noise;
-}
-
 // The lidar's origin in the A frame at t (no light time: used for directions and incidence only,
 // where the microseconds of light time move nothing that matters).
 Eigen::Vector3d lidar_origin_A(const lidar::World& w, const lidar::InstrumentGeometry& g,
@@ -80,18 +70,6 @@ Eigen::Vector3d slew_rotation(const LimbSettings& l, const LimbTimeline& tl, dou
 
 int window_origin(const lidar::InstrumentConfig& c, int size) {
   return (c.array_width_px - size) / 2;
-}
-
-// SD (ddof 0) of the finite values; NaN without any.
-double sd_ddof0(const std::vector<double>& v) {
-  double sum = 0.0, n = 0.0;
-  for (double x : v)
-    if (std::isfinite(x)) sum += x, n += 1.0;
-  if (n == 0.0) return kNaN;
-  double ss = 0.0;
-  for (double x : v)
-    if (std::isfinite(x)) ss += (x - sum / n) * (x - sum / n);
-  return std::sqrt(ss / n);
 }
 
 // Lower median of the returns' DN (0 without returns).

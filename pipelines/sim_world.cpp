@@ -2,6 +2,7 @@
 #include "pipelines/sim_world.hpp"
 
 #include <cmath>
+#include <limits>
 #include <stdexcept>
 
 #include "lidar/frames.hpp"
@@ -202,6 +203,34 @@ Eigen::Vector4d nadir_attitude_q(const Eigen::Vector3d& r_sc_body_N,
   R_N_from_S.col(1) = y;
   R_N_from_S.col(2) = z;
   return lidar::wxyz_from_rotation(R_N_from_S);
+}
+
+const lidar::InstrumentGeometry& truth_geometry(const SimulationTruth& t, const std::string& n) {
+  if (n == "OLA") return t.instruments.ola_truth;
+  if (n == "GNC-1") return t.instruments.gnc1_truth;
+  return t.instruments.gnc2_truth;
+}
+
+const lidar::InstrumentConfig& config_of(const SimulationTruth& t, const std::string& n) {
+  if (n == "OLA") return t.instruments.ola;
+  if (n == "GNC-1") return t.instruments.gnc1;
+  return t.instruments.gnc2;
+}
+
+const FlashNoiseModel& noise_of(const SimulationTruth& t, const std::string& n) {
+  return n == "GNC-1" ? t.instruments.gnc1_noise : t.instruments.gnc2_noise;
+}
+
+double sd_ddof0(const std::vector<double>& v) {
+  double sum = 0.0, n = 0.0;
+  for (double x : v)
+    if (std::isfinite(x)) sum += x, n += 1.0;
+  if (n == 0.0) return std::numeric_limits<double>::quiet_NaN();
+  const double mean = sum / n;
+  double ss = 0.0;
+  for (double x : v)
+    if (std::isfinite(x)) ss += (x - mean) * (x - mean);
+  return std::sqrt(ss / n);
 }
 
 }  // namespace xcal::pipelines

@@ -363,6 +363,15 @@ struct SimulationTruth {
   std::shared_ptr<LimbTruth> limb;  ///< limb presets only
 };
 
+/// An instrument's truth geometry, configuration (as the campaign states it) and flash noise
+/// model, by name: "OLA" (not for the noise), "GNC-1", anything else GNC-2.
+const lidar::InstrumentGeometry& truth_geometry(const SimulationTruth& t, const std::string& n);
+const lidar::InstrumentConfig& config_of(const SimulationTruth& t, const std::string& n);
+const FlashNoiseModel& noise_of(const SimulationTruth& t, const std::string& n);
+
+/// SD (ddof 0) of the finite values; NaN without any.
+double sd_ddof0(const std::vector<double>& v);
+
 // Geometry helpers (exposed for tests).
 /// Bennu's SSB state (N, Sun at the SSB) on its Kepler orbit at t_tdb_s.
 lidar::StateSample bennu_heliocentric_state(double t_tdb_s);

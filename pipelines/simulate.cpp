@@ -158,18 +158,6 @@ void sclk_of(double t_tdb_s, std::string* met, double* ticks) {
   *ticks = s * 65536.0 + frac;
 }
 
-double sd_ddof0(const std::vector<double>& v) {
-  double sum = 0.0, n = 0.0;
-  for (double x : v)
-    if (std::isfinite(x)) sum += x, n += 1.0;
-  if (n == 0.0) return kNaN;
-  const double mean = sum / n;
-  double ss = 0.0;
-  for (double x : v)
-    if (std::isfinite(x)) ss += (x - mean) * (x - mean);
-  return std::sqrt(ss / n);
-}
-
 std::uint64_t file_bytes(const std::string& path) {
   std::error_code ec;
   const auto n = fs::file_size(path, ec);
@@ -483,20 +471,6 @@ Tables build_world(SimulationTruth* truth) {
   draw_instruments(&truth->instruments, preset.instruments, span.t0, g);
   draw_flash_noise(truth);
   return tables;
-}
-
-const lidar::InstrumentGeometry& truth_geometry(const SimulationTruth& t, const std::string& n) {
-  if (n == "OLA") return t.instruments.ola_truth;
-  if (n == "GNC-1") return t.instruments.gnc1_truth;
-  return t.instruments.gnc2_truth;
-}
-const lidar::InstrumentConfig& config_of(const SimulationTruth& t, const std::string& n) {
-  if (n == "OLA") return t.instruments.ola;
-  if (n == "GNC-1") return t.instruments.gnc1;
-  return t.instruments.gnc2;
-}
-const FlashNoiseModel& noise_of(const SimulationTruth& t, const std::string& n) {
-  return n == "GNC-1" ? t.instruments.gnc1_noise : t.instruments.gnc2_noise;
 }
 
 // ----------------------------------------------------------------------------------------------
