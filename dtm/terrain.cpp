@@ -141,6 +141,23 @@ std::vector<std::string> TerrainOptions::validate() const {
   return p;
 }
 
+// One engine and its distributions for the whole construction: the normal distribution keeps
+// state between draws, so the steps share these objects (the same numbers as one loop).
+struct Terrain::Draws {
+  explicit Draws(std::uint64_t seed) : rng(splitmix64(seed ^ 0x7E44A1ULL)) {}
+  std::mt19937_64 rng;
+  std::uniform_real_distribution<double> u01{0.0, 1.0};
+  std::normal_distribution<double> n01{0.0, 1.0};
+  double uniform() { return u01(rng); }
+  Eigen::Vector3d random_dir() {
+    Eigen::Vector3d v;
+    do {
+      v = Eigen::Vector3d(n01(rng), n01(rng), n01(rng));
+    } while (v.norm() < 1e-6);
+    return v.normalized();
+  }
+};
+
 Terrain::Terrain(const TerrainOptions& options) : options_(options) {
   const std::vector<std::string> problems = options.validate();
   if (!problems.empty()) {
@@ -148,30 +165,31 @@ Terrain::Terrain(const TerrainOptions& options) : options_(options) {
     for (const auto& s : problems) m += " " + s + ";";
     throw std::invalid_argument(m);
   }
-  std::mt19937_64 rng(splitmix64(options.seed ^ 0x7E44A1ULL));
-  std::uniform_real_distribution<double> u01(0.0, 1.0);
-  std::normal_distribution<double> n01(0.0, 1.0);
-  auto random_dir = [&]() {
-    Eigen::Vector3d v;
-    do {
-      v = Eigen::Vector3d(n01(rng), n01(rng), n01(rng));
-    } while (v.norm() < 1e-6);
-    return v.normalized();
-  };
+  Draws draws(options.seed);
+  draw_waves(&draws);
+  draw_octaves(&draws);
+  draw_boulders(&draws);
+  index_boulders();
+  offset_m_ = mean_radius_offset_m();
+}
 
-  // Low-order irregularity: a cosine has RMS amplitude / sqrt(2) over the sphere (for a
-  // wavelength short against the sphere), so amplitudes sqrt(2 / K) * rms give the total RMS.
-  const int K = options.irregularity_terms;
+// Low-order irregularity: a cosine has RMS amplitude / sqrt(2) over the sphere (for a
+// wavelength short against the sphere), so amplitudes sqrt(2 / K) * rms give the total RMS.
+void Terrain::draw_waves(Draws* draws) {
+  const int K = options_.irregularity_terms;
   for (int k = 0; k < K; ++k) {
     Wave w;
-    const double cycles = 0.3 + 1.3 * u01(rng);
-    w.k = random_dir() * (2.0 * kPi * cycles);
-    w.amplitude_m = options.irregularity_rms_m * std::sqrt(2.0 / K) * (0.5 + u01(rng)) / 1.0;
-    w.phase_rad = 2.0 * kPi * u01(rng);
+    const double cycles = 0.3 + 1.3 * draws->uniform();
+    w.k = draws->random_dir() * (2.0 * kPi * cycles);
+    w.amplitude_m =
+        options_.irregularity_rms_m * std::sqrt(2.0 / K) * (0.5 + draws->uniform()) / 1.0;
+    w.phase_rad = 2.0 * kPi * draws->uniform();
     waves_.push_back(w);
   }
+}
 
-  // Roughness octaves, each normalised by the gradient noise's own RMS (measured once).
+// Roughness octaves, each normalised by the gradient noise's own RMS (measured once).
+void Terrain::draw_octaves(Draws* draws) {
   double noise_ms = 0.0;
   {
     std::mt19937_64 r2(12345);
@@ -184,42 +202,49 @@ Terrain::Terrain(const TerrainOptions& options) : options_(options) {
     noise_ms /= n;
   }
   const double noise_rms = std::sqrt(noise_ms);
-  for (double L = options.roughness_max_wavelength_m;
-       L >= options.roughness_min_wavelength_m * (1.0 - 1e-9); L *= 0.5) {
+  for (double L = options_.roughness_max_wavelength_m;
+       L >= options_.roughness_min_wavelength_m * (1.0 - 1e-9); L *= 0.5) {
     Octave o;
     o.inv_wavelength_per_m = 1.0 / L;
-    o.amplitude_m = options.roughness_rms_1m_m * std::pow(L, options.roughness_hurst) / noise_rms;
-    o.shift = Eigen::Vector3d(1000.0 * u01(rng), 1000.0 * u01(rng), 1000.0 * u01(rng));
-    o.salt = splitmix64(options.seed + 0x51ED27ULL * (octaves_.size() + 1));
+    o.amplitude_m = options_.roughness_rms_1m_m * std::pow(L, options_.roughness_hurst) / noise_rms;
+    o.shift = Eigen::Vector3d(1000.0 * draws->uniform(), 1000.0 * draws->uniform(),
+                              1000.0 * draws->uniform());
+    o.salt = splitmix64(options_.seed + 0x51ED27ULL * (octaves_.size() + 1));
     octaves_.push_back(o);
   }
+}
 
-  // Boulders: truncated power law by inverse CDF, largest and smallest diameters inclusive.
-  const double a = options.boulder_size_exponent;
-  const double n_min = std::pow(options.boulder_min_diameter_m, -a);
-  const double n_max = std::pow(options.boulder_max_diameter_m, -a);
+// Boulders: truncated power law by inverse CDF, largest and smallest diameters inclusive; then
+// the placed ones.
+void Terrain::draw_boulders(Draws* draws) {
+  const double a = options_.boulder_size_exponent;
+  const double n_min = std::pow(options_.boulder_min_diameter_m, -a);
+  const double n_max = std::pow(options_.boulder_max_diameter_m, -a);
   const auto count =
-      static_cast<std::size_t>(std::llround(options.boulders_above_1m * (n_min - n_max)));
+      static_cast<std::size_t>(std::llround(options_.boulders_above_1m * (n_min - n_max)));
   boulders_.reserve(count);
   for (std::size_t b = 0; b < count; ++b) {
     Boulder bd;
-    bd.dir_A = random_dir();
-    const double D = std::pow(n_min - u01(rng) * (n_min - n_max), -1.0 / a);
+    bd.dir_A = draws->random_dir();
+    const double D = std::pow(n_min - draws->uniform() * (n_min - n_max), -1.0 / a);
     bd.radius_m = 0.5 * D;
     const double ratio =
-        options.boulder_height_ratio_min +
-        (options.boulder_height_ratio_max - options.boulder_height_ratio_min) * u01(rng);
+        options_.boulder_height_ratio_min +
+        (options_.boulder_height_ratio_max - options_.boulder_height_ratio_min) * draws->uniform();
     bd.height_m = ratio * D;
     boulders_.push_back(bd);
   }
-  for (Boulder b : options.placed_boulders) {
+  for (Boulder b : options_.placed_boulders) {
     b.dir_A.normalize();
     boulders_.push_back(b);
   }
-  // Index: every boulder in every 3D cell that its sphere of influence (|q - b| < R on the
-  // reference sphere of radius mean_radius_m) touches and that meets the reference sphere.
+}
+
+// Index: every boulder in every 3D cell that its sphere of influence (|q - b| < R on the
+// reference sphere of radius mean_radius_m) touches and that meets the reference sphere.
+void Terrain::index_boulders() {
   std::vector<std::pair<std::uint64_t, std::uint32_t>> entries;
-  const double r_ref = options.mean_radius_m;
+  const double r_ref = options_.mean_radius_m;
   const double half_diag = 0.5 * std::sqrt(3.0) * kBoulderCell_m;
   for (std::uint32_t b = 0; b < boulders_.size(); ++b) {
     const Eigen::Vector3d c = boulders_[b].dir_A * r_ref;
@@ -243,8 +268,10 @@ Terrain::Terrain(const TerrainOptions& options) : options_(options) {
     cell_keys_.push_back(e.first);
     cell_boulders_.push_back(e.second);
   }
+}
 
-  // Mean-radius offset from a fixed Fibonacci sample.
+// Mean-radius offset from a fixed Fibonacci sample (before the offset is applied).
+double Terrain::mean_radius_offset_m() const {
   const int n = 20000;
   std::vector<double> r(n);
   tbb::parallel_for(tbb::blocked_range<int>(0, n), [&](const tbb::blocked_range<int>& range) {
@@ -256,7 +283,7 @@ Terrain::Terrain(const TerrainOptions& options) : options_(options) {
   });
   double sum = 0.0;
   for (double v : r) sum += v;  // sequential: the same bits whatever the thread count
-  offset_m_ = options.mean_radius_m - sum / n;
+  return options_.mean_radius_m - sum / n;
 }
 
 double Terrain::raw_base_m(const Eigen::Vector3d& d) const {

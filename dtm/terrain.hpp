@@ -81,6 +81,14 @@ class Terrain {
   const std::vector<Boulder>& boulders() const { return boulders_; }
 
  private:
+  // The construction's steps, in the order they draw from the generator.
+  struct Draws;  // the seeded engine and its distributions (terrain.cpp)
+  void draw_waves(Draws* draws);
+  void draw_octaves(Draws* draws);
+  void draw_boulders(Draws* draws);
+  void index_boulders();
+  double mean_radius_offset_m() const;
+
   double raw_base_m(const Eigen::Vector3d& d) const;
   double boulder_height_m(const Eigen::Vector3d& d, double base_m) const;
   double roughness_m(const Eigen::Vector3d& d) const;
