@@ -120,11 +120,9 @@ std::vector<std::string> CalibrationIcpOptions::validate() const {
   return errors;
 }
 
-CalibrationIcpResult calibration_icp(const lidar::World& world,
-                                     const lidar::InstrumentGeometry& apriori,
-                                     const lidar::ModelOptions& model,
-                                     const CalibrationIcpRows& rows, const VoxelPlaneMap& target,
-                                     const CalibrationIcpOptions& options) {
+namespace {
+
+void check_inputs(const CalibrationIcpRows& rows, const CalibrationIcpOptions& options) {
   const std::vector<std::string> errors = options.validate();
   if (!errors.empty()) {
     std::string all;
@@ -142,273 +140,416 @@ CalibrationIcpResult calibration_icp(const lidar::World& world,
         fmt::format("calibration_icp: {} rows but {} group ids (must be equal, or none)", n,
                     rows.group.size()));
   }
-  // Dense group indices (in the order of the sorted ids).
-  std::vector<std::uint32_t> group_index(rows.group.size());
-  std::size_t num_groups = 0;
-  if (!rows.group.empty()) {
-    std::vector<std::uint32_t> ids = rows.group;
-    std::sort(ids.begin(), ids.end());
-    ids.erase(std::unique(ids.begin(), ids.end()), ids.end());
-    num_groups = ids.size();
-    for (std::size_t i = 0; i < n; ++i) {
-      group_index[i] = static_cast<std::uint32_t>(
-          std::lower_bound(ids.begin(), ids.end(), rows.group[i]) - ids.begin());
-    }
-  }
-  CalibrationIcpResult result;
-  result.points_A.assign(n, Eigen::Vector3d::Constant(kNaN));
-  result.point_to_plane_m.assign(n, kNaN);
+}
 
-  // The parameters' scale for the solve: angles times the mean range are metres at the surface,
-  // so that the 3x3 normal matrix is well conditioned and its eigenvalues compare.
+/// The exact projection of the rows at given parameters (eqs. 10-11).
+struct Projector {
+  const lidar::World& world;
+  const lidar::InstrumentGeometry& apriori;
+  const lidar::ModelOptions& model;
+  const CalibrationIcpRows& rows;
+  std::vector<Eigen::Vector3d> operator()(const Eigen::Vector3d& theta) const {
+    return project(world, apriori, model, rows, theta);
+  }
+};
+
+/// What the iterations share: the fixed scale and cut, the last exact projection and the
+/// partials, the current points and, per pixel, its pair and the pair's linearisation.
+struct IcpState {
+  std::size_t n = 0;
+  /// The parameters' scale for the solve: angles times the mean range are metres at the
+  /// surface, so that the 3x3 normal matrix is well conditioned and its eigenvalues compare.
+  Eigen::Vector3d scale = Eigen::Vector3d::Ones();
+  double cut_m = 0.0;                      ///< point-to-plane cut of the pairs
+  std::vector<std::uint32_t> group_index;  ///< dense group per row (empty: no groups)
+  std::size_t num_groups = 0;
+  Eigen::Vector3d theta = Eigen::Vector3d::Zero();            ///< current (bias, dx, dy)
+  Eigen::Vector3d theta_projected = Eigen::Vector3d::Zero();  ///< at the last exact projection
+  std::vector<Eigen::Vector3d> projected;                     ///< points at theta_projected
+  std::vector<Eigen::Vector3d> points;                        ///< points at theta
+  std::vector<Eigen::Matrix3d> jacobian;  ///< d point / d theta (columns bias, dx, dy)
+  std::vector<std::uint32_t> pair;        ///< plane per row, kNoPlane without
+  std::vector<double> r0;                 ///< n . (p - c) / |n . u| at the iteration's parameters
+  std::vector<double> los_factor;         ///< 1 / |n . u|
+  std::vector<Eigen::Vector3d> a;         ///< n^T dp/dtheta / |n . u|, scaled columns
+  std::vector<Normal3> partial;           ///< per chunk
+  int num_projections = 0;
+};
+
+/// Dense group indices (in the order of the sorted ids); returns the number of groups.
+std::size_t dense_groups(const std::vector<std::uint32_t>& group,
+                         std::vector<std::uint32_t>* index) {
+  index->assign(group.size(), 0);
+  if (group.empty()) return 0;
+  std::vector<std::uint32_t> ids = group;
+  std::sort(ids.begin(), ids.end());
+  ids.erase(std::unique(ids.begin(), ids.end()), ids.end());
+  for (std::size_t i = 0; i < group.size(); ++i) {
+    (*index)[i] = static_cast<std::uint32_t>(std::lower_bound(ids.begin(), ids.end(), group[i]) -
+                                             ids.begin());
+  }
+  return ids.size();
+}
+
+/// (1, mean range, mean range): see IcpState::scale.
+Eigen::Vector3d solve_scale(const std::vector<double>& range_m) {
   double range_sum = 0.0;
   std::size_t range_n = 0;
-  for (double r : rows.range_m) {
+  for (double r : range_m) {
     if (std::isfinite(r) && r > 0.0) {
       range_sum += r;
       ++range_n;
     }
   }
   const double range_scale_m = range_n ? range_sum / static_cast<double>(range_n) : 1.0;
-  const Eigen::Vector3d scale(1.0, range_scale_m, range_scale_m);
+  return Eigen::Vector3d(1.0, range_scale_m, range_scale_m);
+}
 
-  Eigen::Vector3d theta(apriori.range_bias_m, apriori.boresight_rad.x(), apriori.boresight_rad.y());
-  std::vector<Eigen::Vector3d> projected = project(world, apriori, model, rows, theta);
-  std::vector<Eigen::Vector3d> points = projected;
-  Eigen::Vector3d theta_projected = theta;
-  result.num_projections = 4;  // the start and the three partials
-  // d point / d theta per row (columns bias, dx, dy), by forward differences at the start.
-  std::vector<Eigen::Matrix3d> jacobian(n, Eigen::Matrix3d::Constant(kNaN));
-  {
-    const Eigen::Vector3d steps(options.bias_step_m, options.boresight_step_rad,
-                                options.boresight_step_rad);
-    for (int k = 0; k < 3; ++k) {
-      Eigen::Vector3d theta_k = theta;
-      theta_k(k) += steps(k);
-      const std::vector<Eigen::Vector3d> moved = project(world, apriori, model, rows, theta_k);
-      for (std::size_t i = 0; i < n; ++i) {
-        jacobian[i].col(k) = (moved[i] - projected[i]) / steps(k);
-      }
-    }
-  }
-
+/// The start: the rows projected at the a-priori parameters and their partials by forward
+/// differences there (four exact projections).
+IcpState start_state(const Projector& project_at, const CalibrationIcpRows& rows,
+                     const VoxelPlaneMap& target, const CalibrationIcpOptions& options) {
+  IcpState st;
+  st.n = rows.t_tdb_s.size();
+  st.num_groups = dense_groups(rows.group, &st.group_index);
+  st.scale = solve_scale(rows.range_m);
   // Every sample within one cell along the view direction is in the 27 cells around a point,
   // so with the cut at most that the cut is symmetric above and below the surface (a wider one
   // would reach 2 cells on one side and 1 on the other: a biased median).
-  const double cut_m = std::min(options.max_correspondence_m, target.cell_along_m());
-  const std::size_t num_chunks = (n + kChunk - 1) / kChunk;
-  std::vector<std::uint32_t> pair(n, VoxelPlaneMap::kNoPlane);
-  std::vector<double> r0(n, kNaN);          // n . (p - c) / |n . u| at the iteration's parameters
-  std::vector<double> los_factor(n, kNaN);  // 1 / |n . u|
-  std::vector<Eigen::Vector3d> a(n);        // n^T dp/dtheta, scaled columns
-  std::vector<Normal3> partial(num_chunks);
-  std::vector<double> abs_r;
-  abs_r.reserve(n);
-
-  // Pairs and linearisation at the current points; returns the number of pairs.
-  auto search = [&]() {
-    std::vector<std::size_t> counts(num_chunks, 0);
-    for_each_chunk(n, [&](std::size_t c, std::size_t begin, std::size_t end) {
-      std::size_t count = 0;
-      for (std::size_t i = begin; i < end; ++i) {
-        pair[i] = VoxelPlaneMap::kNoPlane;
-        r0[i] = kNaN;
-        if (!points[i].allFinite() || !jacobian[i].allFinite()) continue;
-        // The sample nearest the pixel's line of sight through its point (d point / d bias is
-        // that line, backwards): the noise moves the point along it, not along the normal.
-        const VoxelPlaneMap::Match m =
-            target.under(points[i], jacobian[i].col(0).normalized(), cut_m);
-        if (m.plane == VoxelPlaneMap::kNoPlane) continue;
-        const VoxelPlane& plane = target.planes()[m.plane];
-        // |n . u|: d point / d bias is the line of sight backwards (unit), so the pixel's noise
-        // along the normal is its range noise times this. Dividing by it makes the residual
-        // the line-of-sight one, of the same noise for every pixel (the L1 fit and its single
-        // scale then weight steep facets, where the boresight shows, as they deserve).
-        const double cos_incidence = std::abs(plane.normal_A.dot(jacobian[i].col(0)));
-        if (cos_incidence < options.min_cos_incidence) continue;
-        pair[i] = m.plane;
-        los_factor[i] = 1.0 / cos_incidence;
-        r0[i] = plane.normal_A.dot(points[i] - plane.centroid_A) * los_factor[i];
-        a[i] = (jacobian[i].transpose() * plane.normal_A).cwiseQuotient(scale) * los_factor[i];
-        ++count;
-      }
-      counts[c] = count;
-    });
-    std::size_t total = 0;
-    for (std::size_t c : counts) total += c;
-    return total;
-  };
-  // Normal equations of the residuals r0 + a . x (x the scaled step) with the L1 weights, or
-  // (sandwich) A = sum psi' a a^T and B = sum psi^2 a a^T at scale s.
-  auto accumulate = [&](const Eigen::Vector3d& x, bool sandwich, double s) {
-    for_each_chunk(n, [&](std::size_t c, std::size_t begin, std::size_t end) {
-      Normal3 part;
-      for (std::size_t i = begin; i < end; ++i) {
-        if (pair[i] == VoxelPlaneMap::kNoPlane) continue;
-        const double r = r0[i] + a[i].dot(x);
-        const double floor_r = std::max(std::abs(r), options.weight_floor_m);
-        if (sandwich) {
-          const double psi = r / floor_r;
-          part.H += (kTwoPhi0 / s) * a[i] * a[i].transpose();
-          part.B += psi * psi * a[i] * a[i].transpose();
-        } else {
-          const double w = 1.0 / floor_r;
-          part.H += w * a[i] * a[i].transpose();
-          part.g += w * r * a[i];
-          part.B += a[i] * a[i].transpose();
-        }
-        ++part.count;
-      }
-      partial[c] = part;
-    });
-    Normal3 total;
-    for (const Normal3& part : partial) {  // chunk order: thread-count independent
-      total.H += part.H;
-      total.g += part.g;
-      total.B += part.B;
-      total.count += part.count;
+  st.cut_m = std::min(options.max_correspondence_m, target.cell_along_m());
+  const lidar::InstrumentGeometry& apriori = project_at.apriori;
+  st.theta =
+      Eigen::Vector3d(apriori.range_bias_m, apriori.boresight_rad.x(), apriori.boresight_rad.y());
+  st.projected = project_at(st.theta);
+  st.points = st.projected;
+  st.theta_projected = st.theta;
+  st.num_projections = 4;  // the start and the three partials
+  st.jacobian.assign(st.n, Eigen::Matrix3d::Constant(kNaN));
+  const Eigen::Vector3d steps(options.bias_step_m, options.boresight_step_rad,
+                              options.boresight_step_rad);
+  for (int k = 0; k < 3; ++k) {
+    Eigen::Vector3d theta_k = st.theta;
+    theta_k(k) += steps(k);
+    const std::vector<Eigen::Vector3d> moved = project_at(theta_k);
+    for (std::size_t i = 0; i < st.n; ++i) {
+      st.jacobian[i].col(k) = (moved[i] - st.projected[i]) / steps(k);
     }
-    return total;
-  };
-  auto relative_information = [](const Eigen::Matrix3d& H) {
-    Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(0.5 * (H + H.transpose()));
-    const double max_ev = eig.eigenvalues().maxCoeff();
-    return max_ev > 0.0 ? eig.eigenvalues().minCoeff() / max_ev : 0.0;
-  };
+  }
+  const std::size_t num_chunks = (st.n + kChunk - 1) / kChunk;
+  st.pair.assign(st.n, VoxelPlaneMap::kNoPlane);
+  st.r0.assign(st.n, kNaN);
+  st.los_factor.assign(st.n, kNaN);
+  st.a.resize(st.n);
+  st.partial.resize(num_chunks);
+  return st;
+}
 
+/// Places every pixel at st->theta: an exact re-projection once the parameters are far from the
+/// last one, in between the linearisation, whose neglected term rho |d theta|^2 / 2 is 0.08 mm
+/// at 0.5 mrad and 650 m.
+void place_points(const Projector& project_at, const CalibrationIcpOptions& options, IcpState* st) {
+  const Eigen::Vector3d moved = st->theta - st->theta_projected;
+  if (std::abs(moved(0)) > options.reproject_bias_m ||
+      moved.tail<2>().cwiseAbs().maxCoeff() > options.reproject_rad) {
+    st->projected = project_at(st->theta);
+    st->theta_projected = st->theta;
+    ++st->num_projections;
+  }
+  const Eigen::Vector3d offset = st->theta - st->theta_projected;
+  for_each_chunk(st->n, [&](std::size_t, std::size_t begin, std::size_t end) {
+    for (std::size_t i = begin; i < end; ++i) {
+      st->points[i] = st->projected[i] + st->jacobian[i] * offset;
+    }
+  });
+}
+
+/// Pairs and linearisation at the current points; returns the number of pairs.
+std::size_t find_pairs(const VoxelPlaneMap& target, const CalibrationIcpOptions& options,
+                       IcpState* st) {
+  std::vector<std::size_t> counts(st->partial.size(), 0);
+  for_each_chunk(st->n, [&](std::size_t c, std::size_t begin, std::size_t end) {
+    std::size_t count = 0;
+    for (std::size_t i = begin; i < end; ++i) {
+      st->pair[i] = VoxelPlaneMap::kNoPlane;
+      st->r0[i] = kNaN;
+      const Eigen::Vector3d& p = st->points[i];
+      const Eigen::Matrix3d& J = st->jacobian[i];
+      if (!p.allFinite() || !J.allFinite()) continue;
+      // The sample nearest the pixel's line of sight through its point (d point / d bias is
+      // that line, backwards): the noise moves the point along it, not along the normal.
+      const VoxelPlaneMap::Match m = target.under(p, J.col(0).normalized(), st->cut_m);
+      if (m.plane == VoxelPlaneMap::kNoPlane) continue;
+      const VoxelPlane& plane = target.planes()[m.plane];
+      // |n . u|: d point / d bias is the line of sight backwards (unit), so the pixel's noise
+      // along the normal is its range noise times this. Dividing by it makes the residual
+      // the line-of-sight one, of the same noise for every pixel (the L1 fit and its single
+      // scale then weight steep facets, where the boresight shows, as they deserve).
+      const double cos_incidence = std::abs(plane.normal_A.dot(J.col(0)));
+      if (cos_incidence < options.min_cos_incidence) continue;
+      st->pair[i] = m.plane;
+      st->los_factor[i] = 1.0 / cos_incidence;
+      st->r0[i] = plane.normal_A.dot(p - plane.centroid_A) * st->los_factor[i];
+      st->a[i] = (J.transpose() * plane.normal_A).cwiseQuotient(st->scale) * st->los_factor[i];
+      ++count;
+    }
+    counts[c] = count;
+  });
+  std::size_t total = 0;
+  for (std::size_t c : counts) total += c;
+  return total;
+}
+
+/// Sums the chunks' parts in chunk order (thread-count independent).
+Normal3 sum_partials(const std::vector<Normal3>& partial) {
+  Normal3 total;
+  for (const Normal3& part : partial) {
+    total.H += part.H;
+    total.g += part.g;
+    total.B += part.B;
+    total.count += part.count;
+  }
+  return total;
+}
+
+/// The IRLS normal equations of the residuals r0 + a . x (x the scaled step) with the L1
+/// weights w = 1 / max(|r|, floor): H = sum w a a^T, g = sum w r a, B = sum a a^T.
+Normal3 l1_normal_equations(const Eigen::Vector3d& x, const CalibrationIcpOptions& options,
+                            IcpState* st) {
+  for_each_chunk(st->n, [&](std::size_t c, std::size_t begin, std::size_t end) {
+    Normal3 part;
+    for (std::size_t i = begin; i < end; ++i) {
+      if (st->pair[i] == VoxelPlaneMap::kNoPlane) continue;
+      const Eigen::Vector3d& a = st->a[i];
+      const double r = st->r0[i] + a.dot(x);
+      const double w = 1.0 / std::max(std::abs(r), options.weight_floor_m);
+      part.H += w * a * a.transpose();
+      part.g += w * r * a;
+      part.B += a * a.transpose();
+      ++part.count;
+    }
+    st->partial[c] = part;
+  });
+  return sum_partials(st->partial);
+}
+
+/// The L1 sandwich's sums at the pairs' residuals r0 and scale s: A = sum (2 phi(0) / s) a a^T
+/// (in H), B = sum psi^2 a a^T with psi = r / max(|r|, floor).
+Normal3 l1_sandwich(double s, const CalibrationIcpOptions& options, IcpState* st) {
+  for_each_chunk(st->n, [&](std::size_t c, std::size_t begin, std::size_t end) {
+    Normal3 part;
+    for (std::size_t i = begin; i < end; ++i) {
+      if (st->pair[i] == VoxelPlaneMap::kNoPlane) continue;
+      const Eigen::Vector3d& a = st->a[i];
+      const double r = st->r0[i];
+      const double psi = r / std::max(std::abs(r), options.weight_floor_m);
+      part.H += (kTwoPhi0 / s) * a * a.transpose();
+      part.B += psi * psi * a * a.transpose();
+      ++part.count;
+    }
+    st->partial[c] = part;
+  });
+  return sum_partials(st->partial);
+}
+
+/// Smallest over largest eigenvalue of the (symmetrised) normal matrix.
+double relative_information(const Eigen::Matrix3d& H) {
+  Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(0.5 * (H + H.transpose()));
+  const double max_ev = eig.eigenvalues().maxCoeff();
+  return max_ev > 0.0 ? eig.eigenvalues().minCoeff() / max_ev : 0.0;
+}
+
+/// Absolute residuals |r0| of the paired rows, in row order.
+std::vector<double> abs_residuals(const IcpState& st) {
+  std::vector<double> abs_r;
+  abs_r.reserve(st.n);
+  for (std::size_t i = 0; i < st.n; ++i) {
+    if (st.pair[i] != VoxelPlaneMap::kNoPlane) abs_r.push_back(std::abs(st.r0[i]));
+  }
+  return abs_r;
+}
+
+struct IrlsStep {
+  Eigen::Vector3d x = Eigen::Vector3d::Zero();      ///< scaled step
+  Eigen::Vector3d sigma = Eigen::Vector3d::Zero();  ///< formal, (pi/2) s^2 (J^T J)^-1, unscaled
+  bool degenerate = false;
+  double relative_information = 1.0;  ///< of the last pass's H
+};
+
+/// reweighting_passes IRLS solves with the pairs and Jacobian fixed; the formal sigma from the
+/// first pass (the iteration's robust scale).
+IrlsStep irls_step(const CalibrationIcpOptions& options, IcpState* st) {
+  IrlsStep out;
+  for (int pass = 0; pass < options.reweighting_passes; ++pass) {
+    const Normal3 ne = l1_normal_equations(out.x, options, st);
+    if (pass == 0) {
+      std::vector<double> abs_r = abs_residuals(*st);
+      const double s = kMadToSd * median_in_place(abs_r);
+      const Eigen::Matrix3d cov = (0.5 * lidar::kPi * s * s) * ne.B.inverse();
+      out.sigma = cov.diagonal().cwiseMax(0.0).cwiseSqrt().cwiseQuotient(st->scale);
+    }
+    out.relative_information = relative_information(ne.H);
+    if (out.relative_information < options.degenerate_ratio) {
+      out.degenerate = true;
+      return out;
+    }
+    out.x -= ne.H.ldlt().solve(ne.g);
+  }
+  return out;
+}
+
+/// Every parameter's step below the larger of its tolerance and step_sigma_fraction of its
+/// formal sigma.
+bool step_converged(const Eigen::Vector3d& step, const Eigen::Vector3d& sigma,
+                    const CalibrationIcpOptions& options) {
+  const Eigen::Vector3d tol =
+      Eigen::Vector3d(options.bias_tol_m, options.boresight_tol_rad, options.boresight_tol_rad)
+          .cwiseMax(options.step_sigma_fraction * sigma);
+  return (step.cwiseAbs().array() < tol.array()).all();
+}
+
+/// The final points (exact), their point-to-plane distances and the counts into `result`;
+/// returns the paired rows' absolute line-of-sight residuals.
+std::vector<double> record_final_pairs(const IcpState& st, CalibrationIcpResult* result) {
+  std::vector<double> abs_r;
+  for (std::size_t i = 0; i < st.n; ++i) {
+    result->points_A[i] = st.points[i];
+    if (st.points[i].allFinite()) ++result->num_projected;
+    if (st.pair[i] == VoxelPlaneMap::kNoPlane) continue;
+    result->point_to_plane_m[i] = st.r0[i] / st.los_factor[i];
+    abs_r.push_back(std::abs(st.r0[i]));
+  }
+  return abs_r;
+}
+
+/// The covariances at the final pairs and scale s: the L1 sandwich (covariance_formal) and,
+/// with groups, the cluster-robust one (covariance); the sigmas.
+void record_covariance(double s, const CalibrationIcpOptions& options, IcpState* st,
+                       CalibrationIcpResult* result) {
+  const Normal3 sums = l1_sandwich(s, options, st);
+  const Eigen::Matrix3d A_inv = sums.H.inverse();
+  const Eigen::Matrix3d unscale = st->scale.cwiseInverse().asDiagonal();
+  result->covariance_formal = unscale * (A_inv * sums.B * A_inv) * unscale;
+  result->covariance = result->covariance_formal;
+  if (st->num_groups > 0) {
+    // Cluster-robust sandwich: B over the groups' summed scores, so that an error shared by a
+    // group's rows (a frame's range jitter) counts once per group, not once per row.
+    std::vector<Eigen::Vector3d> score(st->num_groups, Eigen::Vector3d::Zero());
+    for (std::size_t i = 0; i < st->n; ++i) {
+      if (st->pair[i] == VoxelPlaneMap::kNoPlane) continue;
+      const double psi = st->r0[i] / std::max(std::abs(st->r0[i]), options.weight_floor_m);
+      score[st->group_index[i]] += psi * st->a[i];
+    }
+    Eigen::Matrix3d B = Eigen::Matrix3d::Zero();
+    for (const Eigen::Vector3d& g : score) B += g * g.transpose();
+    result->covariance = unscale * (A_inv * B * A_inv) * unscale;
+  }
+  result->range_bias_sigma_m = std::sqrt(result->covariance(0, 0));
+  result->boresight_sigma_rad = {std::sqrt(result->covariance(1, 1)),
+                                 std::sqrt(result->covariance(2, 2))};
+}
+
+/// How the iterations ended.
+struct Ending {
   bool converged = false;
   bool degenerate = false;
   double min_relative_information = 1.0;
+};
+
+/// The status and the message.
+void record_status(const Ending& ending, std::size_t n, const CalibrationIcpOptions& options,
+                   CalibrationIcpResult* result) {
+  const std::string summary = fmt::format(
+      "{} of {} pixels paired, median |point-to-plane| {:.3f} m, line-of-sight scale {:.3f} m; "
+      "bias {:+.4f} +- "
+      "{:.4f} m, boresight [{:+.3f} +- {:.3f}, {:+.3f} +- {:.3f}] mdeg",
+      result->num_correspondences, n, result->median_abs_point_to_plane_m, result->residual_scale_m,
+      result->range_bias_m, result->range_bias_sigma_m, result->boresight_rad.x() * kRadToMdeg,
+      result->boresight_sigma_rad.x() * kRadToMdeg, result->boresight_rad.y() * kRadToMdeg,
+      result->boresight_sigma_rad.y() * kRadToMdeg);
+  if (ending.degenerate) {
+    result->status = CalibrationIcpStatus::kDegenerate;
+    result->message = fmt::format(
+        "degenerate after {} iterations: the terrain and the viewing geometry do not separate "
+        "bias and boresight (relative information {:.1e} < {:.1e}); {}",
+        result->iterations, ending.min_relative_information, options.degenerate_ratio, summary);
+  } else if (ending.converged) {
+    result->status = CalibrationIcpStatus::kConverged;
+    result->message = fmt::format("converged after {} iterations: {}", result->iterations, summary);
+  } else {
+    result->status = CalibrationIcpStatus::kMaxIterations;
+    result->message = fmt::format(
+        "not converged after {} iterations (last step above {} m / {} rad and {} of a sigma): {}",
+        result->iterations, options.bias_tol_m, options.boresight_tol_rad,
+        options.step_sigma_fraction, summary);
+  }
+}
+
+}  // namespace
+
+CalibrationIcpResult calibration_icp(const lidar::World& world,
+                                     const lidar::InstrumentGeometry& apriori,
+                                     const lidar::ModelOptions& model,
+                                     const CalibrationIcpRows& rows, const VoxelPlaneMap& target,
+                                     const CalibrationIcpOptions& options) {
+  check_inputs(rows, options);
+  const Projector project_at{world, apriori, model, rows};
+  IcpState st = start_state(project_at, rows, target, options);
+  const std::size_t n = st.n;
+  CalibrationIcpResult result;
+  result.points_A.assign(n, Eigen::Vector3d::Constant(kNaN));
+  result.point_to_plane_m.assign(n, kNaN);
+
+  // The iterations: place the points, pair them, IRLS in the pairs, until the step is small.
+  Ending ending;
   for (int iteration = 0; iteration < options.max_iterations; ++iteration) {
-    // Exact re-projection once the parameters are far from the last one; in between the
-    // linearisation, whose neglected term rho |d theta|^2 / 2 is 0.08 mm at 0.5 mrad and 650 m.
-    const Eigen::Vector3d moved = theta - theta_projected;
-    if (std::abs(moved(0)) > options.reproject_bias_m ||
-        moved.tail<2>().cwiseAbs().maxCoeff() > options.reproject_rad) {
-      projected = project(world, apriori, model, rows, theta);
-      theta_projected = theta;
-      ++result.num_projections;
-    }
-    const Eigen::Vector3d offset = theta - theta_projected;
-    for_each_chunk(n, [&](std::size_t, std::size_t begin, std::size_t end) {
-      for (std::size_t i = begin; i < end; ++i) points[i] = projected[i] + jacobian[i] * offset;
-    });
+    place_points(project_at, options, &st);
     result.iterations = iteration + 1;
-    result.num_correspondences = search();
+    result.num_correspondences = find_pairs(target, options, &st);
     if (result.num_correspondences < options.min_correspondences) break;
-    Eigen::Vector3d x = Eigen::Vector3d::Zero();
-    Eigen::Vector3d sigma = Eigen::Vector3d::Zero();  // formal, (pi/2) s^2 (J^T J)^-1, unscaled
-    for (int pass = 0; pass < options.reweighting_passes; ++pass) {
-      const Normal3 ne = accumulate(x, false, 1.0);
-      if (pass == 0) {
-        abs_r.clear();
-        for (std::size_t i = 0; i < n; ++i) {
-          if (pair[i] != VoxelPlaneMap::kNoPlane) abs_r.push_back(std::abs(r0[i]));
-        }
-        const double s = kMadToSd * median_in_place(abs_r);
-        const Eigen::Matrix3d cov = (0.5 * lidar::kPi * s * s) * ne.B.inverse();
-        sigma = cov.diagonal().cwiseMax(0.0).cwiseSqrt().cwiseQuotient(scale);
-      }
-      min_relative_information = relative_information(ne.H);
-      if (min_relative_information < options.degenerate_ratio) {
-        degenerate = true;
-        break;
-      }
-      x -= ne.H.ldlt().solve(ne.g);
+    const IrlsStep step = irls_step(options, &st);
+    ending.min_relative_information = step.relative_information;
+    if (step.degenerate) {
+      ending.degenerate = true;
+      break;
     }
-    if (degenerate) break;
-    const Eigen::Vector3d step = x.cwiseQuotient(scale);
-    theta += step;
-    const Eigen::Vector3d tol =
-        Eigen::Vector3d(options.bias_tol_m, options.boresight_tol_rad, options.boresight_tol_rad)
-            .cwiseMax(options.step_sigma_fraction * sigma);
-    if ((step.cwiseAbs().array() < tol.array()).all()) {
-      converged = true;
+    const Eigen::Vector3d dtheta = step.x.cwiseQuotient(st.scale);
+    st.theta += dtheta;
+    if (step_converged(dtheta, step.sigma, options)) {
+      ending.converged = true;
       break;
     }
   }
 
   // The final state: points, pairs, residuals and the covariance at the final parameters,
   // exactly re-projected.
-  points = project(world, apriori, model, rows, theta);
-  ++result.num_projections;
-  result.num_correspondences = search();
-  result.range_bias_m = theta(0);
-  result.boresight_rad = theta.tail<2>();
-  abs_r.clear();
-  for (std::size_t i = 0; i < n; ++i) {
-    result.points_A[i] = points[i];
-    if (points[i].allFinite()) ++result.num_projected;
-    if (pair[i] == VoxelPlaneMap::kNoPlane) continue;
-    result.point_to_plane_m[i] = r0[i] / los_factor[i];
-    abs_r.push_back(std::abs(r0[i]));
-  }
+  st.points = project_at(st.theta);
+  ++st.num_projections;
+  result.num_projections = st.num_projections;
+  result.num_correspondences = find_pairs(target, options, &st);
+  result.range_bias_m = st.theta(0);
+  result.boresight_rad = st.theta.tail<2>();
+  std::vector<double> abs_r = record_final_pairs(st, &result);
   if (result.num_correspondences < options.min_correspondences) {
     result.status = CalibrationIcpStatus::kTooFewPoints;
     result.message = fmt::format(
         "too few points: {} of {} pixels paired with a plane within {} m after {} iterations "
         "(need {}); check the target's extent and the a-priori geometry",
-        result.num_correspondences, n, cut_m, result.iterations, options.min_correspondences);
+        result.num_correspondences, n, st.cut_m, result.iterations, options.min_correspondences);
     return result;
   }
   const double mad = median_in_place(abs_r);  // line-of-sight residuals
   {
     std::vector<double> abs_p2p;
     for (std::size_t i = 0; i < n; ++i) {
-      if (pair[i] != VoxelPlaneMap::kNoPlane)
+      if (st.pair[i] != VoxelPlaneMap::kNoPlane)
         abs_p2p.push_back(std::abs(result.point_to_plane_m[i]));
     }
     result.median_abs_point_to_plane_m = median_in_place(abs_p2p);
   }
   // A perfect fit (s = 0) would make psi' infinite: keep s above a small fraction of the floor.
-  const double s = std::max(kMadToSd * mad, 1e-6 * options.weight_floor_m);
-  result.residual_scale_m = s;
-  const Normal3 sums = accumulate(Eigen::Vector3d::Zero(), true, s);
-  const Eigen::Matrix3d A_inv = sums.H.inverse();
-  const Eigen::Matrix3d unscale = scale.cwiseInverse().asDiagonal();
-  result.covariance_formal = unscale * (A_inv * sums.B * A_inv) * unscale;
-  result.covariance = result.covariance_formal;
-  if (!rows.group.empty()) {
-    // Cluster-robust sandwich: B over the groups' summed scores, so that an error shared by a
-    // group's rows (a frame's range jitter) counts once per group, not once per row.
-    std::vector<Eigen::Vector3d> score(num_groups, Eigen::Vector3d::Zero());
-    for (std::size_t i = 0; i < n; ++i) {
-      if (pair[i] == VoxelPlaneMap::kNoPlane) continue;
-      const double psi = r0[i] / std::max(std::abs(r0[i]), options.weight_floor_m);
-      score[group_index[i]] += psi * a[i];
-    }
-    Eigen::Matrix3d B = Eigen::Matrix3d::Zero();
-    for (const Eigen::Vector3d& g : score) B += g * g.transpose();
-    result.covariance = unscale * (A_inv * B * A_inv) * unscale;
-  }
-  result.range_bias_sigma_m = std::sqrt(result.covariance(0, 0));
-  result.boresight_sigma_rad = {std::sqrt(result.covariance(1, 1)),
-                                std::sqrt(result.covariance(2, 2))};
-
-  const std::string summary = fmt::format(
-      "{} of {} pixels paired, median |point-to-plane| {:.3f} m, line-of-sight scale {:.3f} m; "
-      "bias {:+.4f} +- "
-      "{:.4f} m, boresight [{:+.3f} +- {:.3f}, {:+.3f} +- {:.3f}] mdeg",
-      result.num_correspondences, n, result.median_abs_point_to_plane_m, s, result.range_bias_m,
-      result.range_bias_sigma_m, result.boresight_rad.x() * kRadToMdeg,
-      result.boresight_sigma_rad.x() * kRadToMdeg, result.boresight_rad.y() * kRadToMdeg,
-      result.boresight_sigma_rad.y() * kRadToMdeg);
-  if (degenerate) {
-    result.status = CalibrationIcpStatus::kDegenerate;
-    result.message = fmt::format(
-        "degenerate after {} iterations: the terrain and the viewing geometry do not separate "
-        "bias and boresight (relative information {:.1e} < {:.1e}); {}",
-        result.iterations, min_relative_information, options.degenerate_ratio, summary);
-  } else if (converged) {
-    result.status = CalibrationIcpStatus::kConverged;
-    result.message = fmt::format("converged after {} iterations: {}", result.iterations, summary);
-  } else {
-    result.status = CalibrationIcpStatus::kMaxIterations;
-    result.message = fmt::format(
-        "not converged after {} iterations (last step above {} m / {} rad and {} of a sigma): {}",
-        result.iterations, options.bias_tol_m, options.boresight_tol_rad,
-        options.step_sigma_fraction, summary);
-  }
+  result.residual_scale_m = std::max(kMadToSd * mad, 1e-6 * options.weight_floor_m);
+  record_covariance(result.residual_scale_m, options, &st, &result);
+  record_status(ending, n, options, &result);
   return result;
 }
 

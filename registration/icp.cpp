@@ -371,291 +371,292 @@ std::vector<std::size_t> spatial_order(const std::vector<Eigen::Vector3d>& point
   return order;
 }
 
-}  // namespace
+/// The scan about its centroid and the alignment's state. The scan is centred on its own
+/// centroid (scan frame): p~ = p - c_s. The state is R and m = R c_s + t - c_t, the aligned
+/// centroid in the centred target frame, so that the left update about the aligned centroid is
+/// simply R <- exp(w) R, m <- m + dt.
+struct AlignState {
+  std::size_t n = 0;
+  Eigen::Vector3d c_scan = Eigen::Vector3d::Zero();
+  std::vector<Eigen::Vector3d> p_centred;
+  /// Rotations are scaled by the scan's RMS radius L, so that all six unknowns are metres of
+  /// displacement: conditioning of the solve and the weak-direction test both use this.
+  double L = 1.0;
+  std::vector<std::size_t> order;  ///< spatial_order of p_centred
+  Eigen::Matrix3d R = Eigen::Matrix3d::Identity();
+  Eigen::Vector3d m = Eigen::Vector3d::Zero();
+  Eigen::Matrix3d R0 = Eigen::Matrix3d::Identity();  ///< the initial guess (the prior's centre)
+  Eigen::Vector3d m0 = Eigen::Vector3d::Zero();
+  std::vector<std::size_t> pair;  ///< target index per point, kNoIndex without
+  std::vector<double> r;          ///< residual per paired point
+  std::vector<Partial> partial;   ///< per chunk
+  std::vector<double> abs_r;      ///< scratch for the scale
+  /// The prior's information in the scaled unknowns [dt; L w] (zero where there is no prior).
+  Vector6d prior_info = Vector6d::Zero();
+  bool with_prior = false;
+  RobustFunction base{Estimator::kL1, 0.0, 0.0, 0.0};  ///< the estimator, without its scale
+  double k = 0.0;                                      ///< its tuning constant (units of s)
+};
 
-IcpResult align(const std::vector<Eigen::Vector3d>& scan_points_A, const PlaneTarget& target,
-                const Eigen::Isometry3d& T_target_from_scan_initial, const IcpOptions& options) {
-  const std::vector<std::string> errors = options.validate();
-  if (!errors.empty()) throw std::invalid_argument("IcpOptions: " + join(errors, "; "));
-
-  const std::size_t n = scan_points_A.size();
-  IcpResult result;
-  result.T_target_from_scan = T_target_from_scan_initial;
-  result.residuals_m.assign(n, kNaN);
-
-  // Scan centred on its own centroid (scan frame): p~ = p - c_s. The state is R and
-  // m = R c_s + t - c_t, the aligned centroid in the centred target frame, so that the
-  // left update about the aligned centroid is simply R <- exp(w) R, m <- m + dt.
+/// The number of finite scan points and their centroid.
+std::size_t finite_centroid(const std::vector<Eigen::Vector3d>& points, Eigen::Vector3d* c) {
   Eigen::Vector3d sum = Eigen::Vector3d::Zero();
   std::size_t num_finite = 0;
-  for (const Eigen::Vector3d& p : scan_points_A) {
+  for (const Eigen::Vector3d& p : points) {
     if (finite(p)) {
       sum += p;
       ++num_finite;
     }
   }
-  if (num_finite < options.min_correspondences || target.empty()) {
-    result.termination = Termination::kTooFewPoints;
-    result.message = fmt::format(
-        "too few points: {} finite scan points and {} target points (need at least {} pairs)",
-        num_finite, target.size(), options.min_correspondences);
-    return result;
-  }
-  const Eigen::Vector3d c_scan = sum / static_cast<double>(num_finite);
-  std::vector<Eigen::Vector3d> p_centred(n);
+  *c = num_finite ? Eigen::Vector3d(sum / static_cast<double>(num_finite)) : sum;
+  return num_finite;
+}
+
+/// The state at the initial guess: the centred scan, its scale L and order, the prior.
+AlignState start_state(const std::vector<Eigen::Vector3d>& scan_points_A, const PlaneTarget& target,
+                       const Eigen::Isometry3d& T_initial, const Eigen::Vector3d& c_scan,
+                       std::size_t num_finite, const IcpOptions& options) {
+  AlignState st;
+  st.n = scan_points_A.size();
+  st.c_scan = c_scan;
+  st.p_centred.resize(st.n);
   double sum_r2 = 0.0;
-  for (std::size_t i = 0; i < n; ++i) {
-    p_centred[i] = scan_points_A[i] - c_scan;
-    if (finite(p_centred[i])) sum_r2 += p_centred[i].squaredNorm();
+  for (std::size_t i = 0; i < st.n; ++i) {
+    st.p_centred[i] = scan_points_A[i] - c_scan;
+    if (finite(st.p_centred[i])) sum_r2 += st.p_centred[i].squaredNorm();
   }
-  // Rotations are scaled by the scan's RMS radius L, so that all six unknowns are metres of
-  // displacement: conditioning of the solve and the weak-direction test both use this.
-  const double L = std::max(std::sqrt(sum_r2 / static_cast<double>(num_finite)), 1e-3);
-
-  const std::vector<std::size_t> order = spatial_order(p_centred);
-
-  Eigen::Matrix3d R = T_target_from_scan_initial.linear();
-  Eigen::Vector3d m = T_target_from_scan_initial * c_scan - target.centroid_A();
-
-  const RobustFunction base{options.estimator, options.weight_floor_m, 0.0, 0.0};
-  const double k = options.tuning_k > 0.0 ? options.tuning_k : default_tuning_k(options.estimator);
-  const std::size_t num_chunks = (n + kChunk - 1) / kChunk;
-  std::vector<std::size_t> pair(n, PlaneTarget::kNoIndex);
-  std::vector<double> r(n, kNaN);
-  std::vector<Partial> partial(num_chunks);
-  std::vector<double> abs_r;
-  abs_r.reserve(n);
-
-  const auto& normals = target.normals_A();
-  auto search = [&]() {
-    std::vector<std::size_t> counts(num_chunks, 0);
-    for_each_chunk(n, [&](std::size_t c, std::size_t begin, std::size_t end) {
-      std::size_t count = 0;
-      for (std::size_t o = begin; o < end; ++o) {
-        const std::size_t i = order[o];
-        pair[i] = PlaneTarget::kNoIndex;
-        if (!finite(p_centred[i])) continue;
-        const PlaneTarget::Neighbour nn = target.nearest_centred(R * p_centred[i] + m);
-        if (nn.index != PlaneTarget::kNoIndex && nn.distance_m <= options.max_correspondence_m) {
-          pair[i] = nn.index;
-          ++count;
-        }
-      }
-      counts[c] = count;
-    });
-    std::size_t total = 0;
-    for (std::size_t c : counts) total += c;
-    return total;
-  };
-  // Residuals r = n . (R p~ + m - q~) of the current pairs, and the scale s.
-  auto residuals = [&]() {
-    for_each_chunk(n, [&](std::size_t, std::size_t begin, std::size_t end) {
-      for (std::size_t o = begin; o < end; ++o) {
-        const std::size_t i = order[o];
-        const std::size_t j = pair[i];
-        r[i] = j == PlaneTarget::kNoIndex
-                   ? kNaN
-                   : normals[j].dot(R * p_centred[i] + m - target.point_centred(j));
-      }
-    });
-    abs_r.clear();
-    for (std::size_t i = 0; i < n; ++i) {
-      if (pair[i] != PlaneTarget::kNoIndex) abs_r.push_back(std::abs(r[i]));
-    }
-    const double mad = median_in_place(abs_r);
-    const double s = options.scale_m > 0.0 ? options.scale_m : kMadToSd * mad;
-    // A perfect fit (s = 0) would make u infinite: keep the scale above the L1 floor's tiny
-    // fraction so that weights stay finite and the result stays exact.
-    RobustFunction f = base;
-    f.s_m = std::max(s, 1e-6 * options.weight_floor_m);
-    f.ks_m = k * f.s_m;
-    return std::make_pair(f, mad);
-  };
-  // Chunked normal equations in the scaled unknowns x = [dt; L w]: J = [n, (a x n) / L],
-  // a = R p~ (the point about the aligned centroid); H = sum w J J^T, g = sum w J r.
-  auto accumulate = [&](const RobustFunction& f, bool sandwich) {
-    for_each_chunk(n, [&](std::size_t c, std::size_t begin, std::size_t end) {
-      Partial part;
-      for (std::size_t o = begin; o < end; ++o) {
-        const std::size_t i = order[o];
-        const std::size_t j = pair[i];
-        if (j == PlaneTarget::kNoIndex) continue;
-        Vector6d J;
-        J.head<3>() = normals[j];
-        J.tail<3>() = (R * p_centred[i]).cross(normals[j]) / L;
-        const double w = sandwich ? f.psi_prime(r[i]) : f.weight(r[i]);
-        part.H.selfadjointView<Eigen::Upper>().rankUpdate(J, w);
-        if (sandwich) {
-          const double psi = f.psi(r[i]);
-          part.B.selfadjointView<Eigen::Upper>().rankUpdate(J, psi * psi);
-        } else {
-          part.g += w * r[i] * J;
-        }
-        ++part.count;
-      }
-      partial[c] = part;
-    });
-    Partial total;
-    for (const Partial& part : partial) {  // fixed order: thread-count independent
-      total.H += part.H;
-      total.g += part.g;
-      total.B += part.B;
-      total.count += part.count;
-    }
-    total.H = total.H.selfadjointView<Eigen::Upper>();
-    total.B = total.B.selfadjointView<Eigen::Upper>();
-    return total;
-  };
-
-  // The prior's information in the scaled unknowns [dt; L w] (zero where there is no prior).
-  Vector6d prior_info = Vector6d::Zero();
+  st.L = std::max(std::sqrt(sum_r2 / static_cast<double>(num_finite)), 1e-3);
+  st.order = spatial_order(st.p_centred);
+  st.R = T_initial.linear();
+  st.m = T_initial * c_scan - target.centroid_A();
+  st.R0 = st.R;
+  st.m0 = st.m;
+  st.base = RobustFunction{options.estimator, options.weight_floor_m, 0.0, 0.0};
+  st.k = options.tuning_k > 0.0 ? options.tuning_k : default_tuning_k(options.estimator);
+  const std::size_t num_chunks = (st.n + kChunk - 1) / kChunk;
+  st.pair.assign(st.n, PlaneTarget::kNoIndex);
+  st.r.assign(st.n, kNaN);
+  st.partial.resize(num_chunks);
+  st.abs_r.reserve(st.n);
   if (options.prior_sigma_translation_m > 0.0) {
-    prior_info.head<3>().setConstant(
+    st.prior_info.head<3>().setConstant(
         1.0 / (options.prior_sigma_translation_m * options.prior_sigma_translation_m));
   }
   if (options.prior_sigma_rotation_rad > 0.0) {
-    const double s_scaled = L * options.prior_sigma_rotation_rad;
-    prior_info.tail<3>().setConstant(1.0 / (s_scaled * s_scaled));
+    const double s_scaled = st.L * options.prior_sigma_rotation_rad;
+    st.prior_info.tail<3>().setConstant(1.0 / (s_scaled * s_scaled));
   }
-  const bool with_prior = prior_info.maxCoeff() > 0.0;
-  // The data's information at the current pairs (the sandwich A B^-1 A, scaled unknowns).
-  auto data_information = [&](const RobustFunction& f) {
-    const Partial sums = accumulate(f, true);
-    const Matrix6d info = sums.H * pseudo_inverse(sums.B, 1e-12) * sums.H;
-    return Matrix6d(0.5 * (info + info.transpose()));
-  };
-  // The state's departure from the initial guess in the scaled unknowns (the prior's residual).
-  const Eigen::Matrix3d R0 = R;
-  const Eigen::Vector3d m0 = m;
-  auto departure = [&]() {
-    Vector6d d;
-    d.head<3>() = m - m0;
-    const Eigen::AngleAxisd aa(R * R0.transpose());
-    d.tail<3>() = L * aa.angle() * aa.axis();
-    return d;
-  };
+  st.with_prior = st.prior_info.maxCoeff() > 0.0;
+  return st;
+}
 
-  bool converged = false;
-  bool too_few = false;
-  for (int iteration = 0; iteration < options.max_iterations; ++iteration) {
-    result.num_correspondences = search();
-    result.iterations = iteration + 1;
-    if (result.num_correspondences < options.min_correspondences) {
-      too_few = true;
-      break;
-    }
-    // The prior enters the IRLS system in the system's own units: the IRLS matrix is the data
-    // information times k = tr(H) / tr(information) (for L1, about (pi/2) s^2 E[w]).
-    double k_prior = 0.0;
-    if (with_prior) {
-      const RobustFunction f = residuals().first;
-      const double tr_info = data_information(f).trace();
-      const double tr_h = accumulate(f, false).H.trace();
-      k_prior = tr_info > 0.0 ? tr_h / tr_info : 0.0;
-    }
-    Eigen::Vector3d step_t = Eigen::Vector3d::Zero();
-    double step_w = 0.0;
-    for (int pass = 0; pass < options.reweighting_passes; ++pass) {
-      const RobustFunction f = residuals().first;
-      Partial total = accumulate(f, false);
-      // MAP with the Gaussian prior about the initial guess: a direction the data see less
-      // well than the prior stays within the prior instead of wandering on a biased pull.
-      if (with_prior) {
-        total.H += k_prior * Matrix6d(prior_info.asDiagonal());
-        total.g += k_prior * prior_info.cwiseProduct(departure());
+/// Nearest target sample of every point at the current transform, within the cut; returns the
+/// number of pairs.
+std::size_t search_pairs(const PlaneTarget& target, const IcpOptions& options, AlignState* st) {
+  std::vector<std::size_t> counts(st->partial.size(), 0);
+  for_each_chunk(st->n, [&](std::size_t c, std::size_t begin, std::size_t end) {
+    std::size_t count = 0;
+    for (std::size_t o = begin; o < end; ++o) {
+      const std::size_t i = st->order[o];
+      st->pair[i] = PlaneTarget::kNoIndex;
+      if (!finite(st->p_centred[i])) continue;
+      const PlaneTarget::Neighbour nn = target.nearest_centred(st->R * st->p_centred[i] + st->m);
+      if (nn.index != PlaneTarget::kNoIndex && nn.distance_m <= options.max_correspondence_m) {
+        st->pair[i] = nn.index;
+        ++count;
       }
-      // Solve H x = -g on the observable subspace only: an unobservable direction (a flat
-      // plane's in-plane translation) stays at the initial guess instead of drifting.
-      Eigen::SelfAdjointEigenSolver<Matrix6d> eig(total.H);
-      const double max_ev = eig.eigenvalues().maxCoeff();
-      if (!(max_ev > 0.0)) break;
-      Vector6d x = Vector6d::Zero();
-      for (int e = 0; e < 6; ++e) {
-        const double ev = eig.eigenvalues()(e);
-        if (ev > options.degenerate_ratio * max_ev) {
-          const Vector6d v = eig.eigenvectors().col(e);
-          x -= v * (v.dot(total.g) / ev);
-        }
+    }
+    counts[c] = count;
+  });
+  std::size_t total = 0;
+  for (std::size_t c : counts) total += c;
+  return total;
+}
+
+/// Residuals r = n . (R p~ + m - q~) of the current pairs; returns the robust function at the
+/// scale s and the median |r|.
+std::pair<RobustFunction, double> update_residuals(const PlaneTarget& target,
+                                                   const IcpOptions& options, AlignState* st) {
+  const auto& normals = target.normals_A();
+  for_each_chunk(st->n, [&](std::size_t, std::size_t begin, std::size_t end) {
+    for (std::size_t o = begin; o < end; ++o) {
+      const std::size_t i = st->order[o];
+      const std::size_t j = st->pair[i];
+      st->r[i] = j == PlaneTarget::kNoIndex
+                     ? kNaN
+                     : normals[j].dot(st->R * st->p_centred[i] + st->m - target.point_centred(j));
+    }
+  });
+  st->abs_r.clear();
+  for (std::size_t i = 0; i < st->n; ++i) {
+    if (st->pair[i] != PlaneTarget::kNoIndex) st->abs_r.push_back(std::abs(st->r[i]));
+  }
+  const double mad = median_in_place(st->abs_r);
+  const double s = options.scale_m > 0.0 ? options.scale_m : kMadToSd * mad;
+  // A perfect fit (s = 0) would make u infinite: keep the scale above the L1 floor's tiny
+  // fraction so that weights stay finite and the result stays exact.
+  RobustFunction f = st->base;
+  f.s_m = std::max(s, 1e-6 * options.weight_floor_m);
+  f.ks_m = st->k * f.s_m;
+  return std::make_pair(f, mad);
+}
+
+/// Chunked normal equations in the scaled unknowns x = [dt; L w]: J = [n, (a x n) / L],
+/// a = R p~ (the point about the aligned centroid); H = sum w J J^T, g = sum w J r, or
+/// (sandwich) A = sum psi' J J^T in H and B = sum psi^2 J J^T.
+Partial accumulate(const PlaneTarget& target, const RobustFunction& f, bool sandwich,
+                   AlignState* st) {
+  const auto& normals = target.normals_A();
+  for_each_chunk(st->n, [&](std::size_t c, std::size_t begin, std::size_t end) {
+    Partial part;
+    for (std::size_t o = begin; o < end; ++o) {
+      const std::size_t i = st->order[o];
+      const std::size_t j = st->pair[i];
+      if (j == PlaneTarget::kNoIndex) continue;
+      Vector6d J;
+      J.head<3>() = normals[j];
+      J.tail<3>() = (st->R * st->p_centred[i]).cross(normals[j]) / st->L;
+      const double r = st->r[i];
+      const double w = sandwich ? f.psi_prime(r) : f.weight(r);
+      part.H.selfadjointView<Eigen::Upper>().rankUpdate(J, w);
+      if (sandwich) {
+        const double psi = f.psi(r);
+        part.B.selfadjointView<Eigen::Upper>().rankUpdate(J, psi * psi);
+      } else {
+        part.g += w * r * J;
       }
-      const Eigen::Vector3d dt = x.head<3>();
-      const Eigen::Vector3d w = x.tail<3>() / L;
-      // Exponential map: a proper rotation whatever the step.
-      const double angle = w.norm();
-      const Eigen::Matrix3d dR = angle > 0.0
-                                     ? Eigen::AngleAxisd(angle, w / angle).toRotationMatrix()
-                                     : Eigen::Matrix3d::Identity();
-      R = dR * R;
-      m += dt;
-      step_t += dt;
-      step_w += angle;
+      ++part.count;
     }
-    if (step_t.norm() < options.translation_tol_m && step_w < options.rotation_tol_rad) {
-      converged = true;
-      break;
+    st->partial[c] = part;
+  });
+  Partial total;
+  for (const Partial& part : st->partial) {  // fixed order: thread-count independent
+    total.H += part.H;
+    total.g += part.g;
+    total.B += part.B;
+    total.count += part.count;
+  }
+  total.H = total.H.selfadjointView<Eigen::Upper>();
+  total.B = total.B.selfadjointView<Eigen::Upper>();
+  return total;
+}
+
+/// The data's information at the current pairs (the sandwich A B^-1 A, scaled unknowns).
+Matrix6d data_information(const PlaneTarget& target, const RobustFunction& f, AlignState* st) {
+  const Partial sums = accumulate(target, f, true, st);
+  const Matrix6d info = sums.H * pseudo_inverse(sums.B, 1e-12) * sums.H;
+  return Matrix6d(0.5 * (info + info.transpose()));
+}
+
+/// The state's departure from the initial guess in the scaled unknowns (the prior's residual).
+Vector6d departure(const AlignState& st) {
+  Vector6d d;
+  d.head<3>() = st.m - st.m0;
+  const Eigen::AngleAxisd aa(st.R * st.R0.transpose());
+  d.tail<3>() = st.L * aa.angle() * aa.axis();
+  return d;
+}
+
+/// The prior's weight in the IRLS system's own units: the IRLS matrix is the data information
+/// times k = tr(H) / tr(information) (for L1, about (pi/2) s^2 E[w]); 0 without a prior.
+double prior_weight(const PlaneTarget& target, const IcpOptions& options, AlignState* st) {
+  if (!st->with_prior) return 0.0;
+  const RobustFunction f = update_residuals(target, options, st).first;
+  const double tr_info = data_information(target, f, st).trace();
+  const double tr_h = accumulate(target, f, false, st).H.trace();
+  return tr_info > 0.0 ? tr_h / tr_info : 0.0;
+}
+
+/// The motion of one iteration's IRLS passes.
+struct IrlsMotion {
+  Eigen::Vector3d translation_m = Eigen::Vector3d::Zero();
+  double rotation_rad = 0.0;
+};
+
+/// reweighting_passes IRLS solves with the pairs fixed, each applied to (R, m).
+IrlsMotion irls_passes(const PlaneTarget& target, const IcpOptions& options, double k_prior,
+                       AlignState* st) {
+  IrlsMotion motion;
+  for (int pass = 0; pass < options.reweighting_passes; ++pass) {
+    const RobustFunction f = update_residuals(target, options, st).first;
+    Partial total = accumulate(target, f, false, st);
+    // MAP with the Gaussian prior about the initial guess: a direction the data see less
+    // well than the prior stays within the prior instead of wandering on a biased pull.
+    if (st->with_prior) {
+      total.H += k_prior * Matrix6d(st->prior_info.asDiagonal());
+      total.g += k_prior * st->prior_info.cwiseProduct(departure(*st));
     }
+    // Solve H x = -g on the observable subspace only: an unobservable direction (a flat
+    // plane's in-plane translation) stays at the initial guess instead of drifting.
+    Eigen::SelfAdjointEigenSolver<Matrix6d> eig(total.H);
+    const double max_ev = eig.eigenvalues().maxCoeff();
+    if (!(max_ev > 0.0)) break;
+    Vector6d x = Vector6d::Zero();
+    for (int e = 0; e < 6; ++e) {
+      const double ev = eig.eigenvalues()(e);
+      if (ev > options.degenerate_ratio * max_ev) {
+        const Vector6d v = eig.eigenvectors().col(e);
+        x -= v * (v.dot(total.g) / ev);
+      }
+    }
+    const Eigen::Vector3d dt = x.head<3>();
+    const Eigen::Vector3d w = x.tail<3>() / st->L;
+    // Exponential map: a proper rotation whatever the step.
+    const double angle = w.norm();
+    const Eigen::Matrix3d dR = angle > 0.0 ? Eigen::AngleAxisd(angle, w / angle).toRotationMatrix()
+                                           : Eigen::Matrix3d::Identity();
+    st->R = dR * st->R;
+    st->m += dt;
+    motion.translation_m += dt;
+    motion.rotation_rad += angle;
   }
+  return motion;
+}
 
-  // Final state: pairs, residuals and statistics at the final transform.
-  Eigen::Quaterniond q(R);
-  q.normalize();
-  R = q.toRotationMatrix();
-  result.T_target_from_scan.linear() = R;
-  result.T_target_from_scan.translation() = m + target.centroid_A() - R * c_scan;
-  result.scan_centroid_target_m = m + target.centroid_A();
-  if (!too_few) result.num_correspondences = search();
-  if (result.num_correspondences < options.min_correspondences) {
-    result.termination = Termination::kTooFewPoints;
-    result.message = fmt::format(
-        "too few points: {} of {} scan points paired within {} m of the target after {} "
-        "iterations (need {}); check the initial transform and the target's extent",
-        result.num_correspondences, n, options.max_correspondence_m, result.iterations,
-        options.min_correspondences);
-    return result;
-  }
-  const auto [f, mad] = residuals();
-  result.residual_scale_m = f.s_m;
-  result.median_abs_point_to_plane_m = mad;
-  for (std::size_t i = 0; i < n; ++i) {
-    if (pair[i] == PlaneTarget::kNoIndex) continue;
-    result.residuals_m[i] = r[i];
-    if (r[i] > 0.0) ++result.num_above;
-    if (r[i] < 0.0) ++result.num_below;
-  }
+/// The covariance and information at the final pairs (scaled unknowns in, A units out); returns
+/// the scaled information. Sandwich covariance of an M-estimator: C = A^-1 B A^-1, A = sum
+/// psi'(r) J J^T, B = sum psi(r)^2 J J^T; information = A B^-1 A; with a prior the posterior.
+Matrix6d record_covariance(const PlaneTarget& target, const RobustFunction& f,
+                           const IcpOptions& options, AlignState* st, IcpResult* result) {
+  const Matrix6d info_scaled = data_information(target, f, st);
+  const Matrix6d cov_scaled =
+      st->with_prior ? pseudo_inverse(info_scaled + Matrix6d(st->prior_info.asDiagonal()), 1e-15)
+                     : pseudo_inverse(info_scaled, options.degenerate_ratio);
+  Vector6d unscale;  // x = S^-1 x_scaled with S = diag(1, 1, 1, L, L, L)
+  unscale << 1.0, 1.0, 1.0, 1.0 / st->L, 1.0 / st->L, 1.0 / st->L;
+  result->covariance = unscale.asDiagonal() * cov_scaled * unscale.asDiagonal();
+  result->information =
+      unscale.cwiseInverse().asDiagonal() * info_scaled * unscale.cwiseInverse().asDiagonal();
+  return info_scaled;
+}
 
-  // Sandwich covariance of an M-estimator in the scaled unknowns:
-  // C = A^-1 B A^-1, A = sum psi'(r) J J^T, B = sum psi(r)^2 J J^T; information = A B^-1 A.
-  const Matrix6d info_scaled = data_information(f);
+/// The weak directions into `result` (vectors, ratios, held flags) and in words; returns
+/// whether the problem is degenerate.
+bool record_weak_directions(const Matrix6d& info_scaled, const IcpOptions& options,
+                            const AlignState& st, IcpResult* result,
+                            std::vector<std::string>* weak_words) {
   Eigen::SelfAdjointEigenSolver<Matrix6d> eig(info_scaled);
   const double max_ev = eig.eigenvalues().maxCoeff();
-  // With a prior: the posterior covariance (data and prior information).
-  const Matrix6d cov_scaled =
-      with_prior ? pseudo_inverse(info_scaled + Matrix6d(prior_info.asDiagonal()), 1e-15)
-                 : pseudo_inverse(info_scaled, options.degenerate_ratio);
-  Vector6d unscale;  // x = S^-1 x_scaled with S = diag(1, 1, 1, L, L, L)
-  unscale << 1.0, 1.0, 1.0, 1.0 / L, 1.0 / L, 1.0 / L;
-  result.covariance = unscale.asDiagonal() * cov_scaled * unscale.asDiagonal();
-  result.information =
-      unscale.cwiseInverse().asDiagonal() * info_scaled * unscale.cwiseInverse().asDiagonal();
-
+  Vector6d unscale;
+  unscale << 1.0, 1.0, 1.0, 1.0 / st.L, 1.0 / st.L, 1.0 / st.L;
   bool degenerate = !(max_ev > 0.0);
-  std::vector<std::string> weak_words;
   auto add_weak = [&](const Vector6d& v_scaled, double ratio, bool is_held,
                       const std::string& words) {
     // Sign convention: the largest component positive, so that reports read the same.
     Eigen::Index largest = 0;
     v_scaled.cwiseAbs().maxCoeff(&largest);
     const Vector6d v_s = v_scaled(largest) < 0.0 ? Vector6d(-v_scaled) : v_scaled;
-    result.weak_directions.push_back((unscale.asDiagonal() * v_s).normalized());
-    result.weak_ratios.push_back(std::max(ratio, 0.0));
-    result.weak_held.push_back(is_held);
-    weak_words.push_back(describe_direction(v_s.normalized()) + " " + words);
+    result->weak_directions.push_back((unscale.asDiagonal() * v_s).normalized());
+    result->weak_ratios.push_back(std::max(ratio, 0.0));
+    result->weak_held.push_back(is_held);
+    weak_words->push_back(describe_direction(v_s.normalized()) + " " + words);
   };
-  if (with_prior && max_ev > 0.0) {
+  if (st.with_prior && max_ev > 0.0) {
     // The directions the prior dominates: the generalised eigenproblem I v = lambda P v, i.e.
     // the eigenvectors w of P^-1/2 I P^-1/2 (v = P^-1/2 w): lambda < 1 where the data's
     // information is below the prior's. (Eigenvectors of I alone mix the well-seen height with
     // a trace of the tightly known rotation and would all read as held.)
-    const Vector6d p_floor = prior_info.cwiseMax(1e-12 * prior_info.maxCoeff());
+    const Vector6d p_floor = st.prior_info.cwiseMax(1e-12 * st.prior_info.maxCoeff());
     const Vector6d p_inv_sqrt = p_floor.cwiseSqrt().cwiseInverse();
     const Matrix6d M = p_inv_sqrt.asDiagonal() * info_scaled * p_inv_sqrt.asDiagonal();
     Eigen::SelfAdjointEigenSolver<Matrix6d> geig(0.5 * (M + M.transpose()));
@@ -679,29 +680,109 @@ IcpResult align(const std::vector<Eigen::Vector3d>& scan_points_A, const PlaneTa
                            std::max(ratio, 0.0)));
     }
   }
+  return degenerate;
+}
 
+/// The termination and the message.
+void record_termination(bool degenerate, bool converged, double mad, const RobustFunction& f,
+                        const std::vector<std::string>& weak_words, std::size_t n,
+                        const IcpOptions& options, IcpResult* result) {
   const std::string summary = fmt::format(
       "{} of {} points paired within {} m, median |point-to-plane| {:.3f} m, scale {:.3f} m "
       "({}), {} above / {} below the surface",
-      result.num_correspondences, n, options.max_correspondence_m, mad, f.s_m,
-      estimator_name(options.estimator), result.num_above, result.num_below);
+      result->num_correspondences, n, options.max_correspondence_m, mad, f.s_m,
+      estimator_name(options.estimator), result->num_above, result->num_below);
   const std::string weak = weak_words.empty() ? "" : "; " + join(weak_words, "; ");
   if (degenerate) {
-    result.termination = Termination::kDegenerate;
-    result.message = fmt::format(
+    result->termination = Termination::kDegenerate;
+    result->message = fmt::format(
         "degenerate after {} iterations: the terrain does not constrain every direction (those "
         "listed stay at the initial guess, their covariance is not meaningful); {}{}",
-        result.iterations, summary, weak);
+        result->iterations, summary, weak);
   } else if (converged) {
-    result.termination = Termination::kConverged;
-    result.message =
-        fmt::format("converged after {} iterations: {}{}", result.iterations, summary, weak);
+    result->termination = Termination::kConverged;
+    result->message =
+        fmt::format("converged after {} iterations: {}{}", result->iterations, summary, weak);
   } else {
-    result.termination = Termination::kMaxIterations;
-    result.message = fmt::format(
+    result->termination = Termination::kMaxIterations;
+    result->message = fmt::format(
         "not converged after {} iterations (last step above {} m / {} rad): {}{}",
-        result.iterations, options.translation_tol_m, options.rotation_tol_rad, summary, weak);
+        result->iterations, options.translation_tol_m, options.rotation_tol_rad, summary, weak);
   }
+}
+
+}  // namespace
+
+IcpResult align(const std::vector<Eigen::Vector3d>& scan_points_A, const PlaneTarget& target,
+                const Eigen::Isometry3d& T_target_from_scan_initial, const IcpOptions& options) {
+  const std::vector<std::string> errors = options.validate();
+  if (!errors.empty()) throw std::invalid_argument("IcpOptions: " + join(errors, "; "));
+
+  const std::size_t n = scan_points_A.size();
+  IcpResult result;
+  result.T_target_from_scan = T_target_from_scan_initial;
+  result.residuals_m.assign(n, kNaN);
+  Eigen::Vector3d c_scan;
+  const std::size_t num_finite = finite_centroid(scan_points_A, &c_scan);
+  if (num_finite < options.min_correspondences || target.empty()) {
+    result.termination = Termination::kTooFewPoints;
+    result.message = fmt::format(
+        "too few points: {} finite scan points and {} target points (need at least {} pairs)",
+        num_finite, target.size(), options.min_correspondences);
+    return result;
+  }
+  AlignState st =
+      start_state(scan_points_A, target, T_target_from_scan_initial, c_scan, num_finite, options);
+
+  // The iterations: pairs, then IRLS passes with the pairs fixed, until the motion is small.
+  bool converged = false;
+  bool too_few = false;
+  for (int iteration = 0; iteration < options.max_iterations; ++iteration) {
+    result.num_correspondences = search_pairs(target, options, &st);
+    result.iterations = iteration + 1;
+    if (result.num_correspondences < options.min_correspondences) {
+      too_few = true;
+      break;
+    }
+    const double k_prior = prior_weight(target, options, &st);
+    const IrlsMotion motion = irls_passes(target, options, k_prior, &st);
+    if (motion.translation_m.norm() < options.translation_tol_m &&
+        motion.rotation_rad < options.rotation_tol_rad) {
+      converged = true;
+      break;
+    }
+  }
+
+  // Final state: pairs, residuals and statistics at the final transform.
+  Eigen::Quaterniond q(st.R);
+  q.normalize();
+  st.R = q.toRotationMatrix();
+  result.T_target_from_scan.linear() = st.R;
+  result.T_target_from_scan.translation() = st.m + target.centroid_A() - st.R * c_scan;
+  result.scan_centroid_target_m = st.m + target.centroid_A();
+  if (!too_few) result.num_correspondences = search_pairs(target, options, &st);
+  if (result.num_correspondences < options.min_correspondences) {
+    result.termination = Termination::kTooFewPoints;
+    result.message = fmt::format(
+        "too few points: {} of {} scan points paired within {} m of the target after {} "
+        "iterations (need {}); check the initial transform and the target's extent",
+        result.num_correspondences, n, options.max_correspondence_m, result.iterations,
+        options.min_correspondences);
+    return result;
+  }
+  const auto [f, mad] = update_residuals(target, options, &st);
+  result.residual_scale_m = f.s_m;
+  result.median_abs_point_to_plane_m = mad;
+  for (std::size_t i = 0; i < n; ++i) {
+    if (st.pair[i] == PlaneTarget::kNoIndex) continue;
+    result.residuals_m[i] = st.r[i];
+    if (st.r[i] > 0.0) ++result.num_above;
+    if (st.r[i] < 0.0) ++result.num_below;
+  }
+  const Matrix6d info_scaled = record_covariance(target, f, options, &st, &result);
+  std::vector<std::string> weak_words;
+  const bool degenerate = record_weak_directions(info_scaled, options, st, &result, &weak_words);
+  record_termination(degenerate, converged, mad, f, weak_words, n, options, &result);
   return result;
 }
 
