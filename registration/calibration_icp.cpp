@@ -48,6 +48,34 @@ struct Normal3 {
   std::size_t count = 0;
 };
 
+/// The robust function of a phase: the L1 (IRLS weight 1 / max(|r|, floor)) or Tukey's
+/// biweight at c = biweight_k s (w = (1 - u^2)^2, u = r / c, zero beyond c).
+struct RobustWeight {
+  bool biweight = false;
+  double floor_m = 0.02;  ///< L1 weight floor
+  double c_m = 0.0;       ///< biweight: the rejection point c
+
+  double weight(double r) const {
+    if (!biweight) return 1.0 / std::max(std::abs(r), floor_m);
+    const double u = r / c_m;
+    const double v = 1.0 - u * u;
+    return v > 0.0 ? v * v : 0.0;
+  }
+  /// psi(r) = w(r) r: the L1's sign(r) (floored), the biweight's r (1 - u^2)^2.
+  double psi(double r) const {
+    if (!biweight) return r / std::max(std::abs(r), floor_m);
+    return weight(r) * r;
+  }
+  /// d psi / d r; for the L1 the Gaussian expectation 2 phi(0) / s of the derivative of sign(r)
+  /// (the usual L1 asymptotics, s the residual scale), for the biweight (1 - u^2)(1 - 5 u^2).
+  double psi_prime(double r, double s) const {
+    if (!biweight) return kTwoPhi0 / s;
+    const double u = r / c_m;
+    const double u2 = u * u;
+    return u2 < 1.0 ? (1.0 - u2) * (1.0 - 5.0 * u2) : 0.0;
+  }
+};
+
 lidar::InstrumentGeometry with_parameters(const lidar::InstrumentGeometry& apriori,
                                           const Eigen::Vector3d& theta) {
   lidar::InstrumentGeometry g = apriori;
@@ -106,6 +134,10 @@ std::vector<std::string> CalibrationIcpOptions::validate() const {
   positive("boresight_step_rad", boresight_step_rad);
   if (max_iterations < 1) {
     errors.push_back(fmt::format("max_iterations = {}: must be >= 1", max_iterations));
+  }
+  positive("biweight_k", biweight_k);
+  if (biweight_iterations < 0) {
+    errors.push_back(fmt::format("biweight_iterations = {}: must be >= 0", biweight_iterations));
   }
   if (reweighting_passes < 1) {
     errors.push_back(fmt::format("reweighting_passes = {}: must be >= 1", reweighting_passes));
@@ -174,6 +206,7 @@ struct IcpState {
   std::vector<Eigen::Vector3d> a;         ///< n^T dp/dtheta / |n . u|, scaled columns
   std::vector<Normal3> partial;           ///< per chunk
   int num_projections = 0;
+  RobustWeight weight;  ///< of the current phase
 };
 
 /// Dense group indices (in the order of the sorted ids); returns the number of groups.
@@ -241,6 +274,7 @@ IcpState start_state(const Projector& project_at, const CalibrationIcpRows& rows
   st.los_factor.assign(st.n, kNaN);
   st.a.resize(st.n);
   st.partial.resize(num_chunks);
+  st.weight.floor_m = options.weight_floor_m;
   return st;
 }
 
@@ -311,17 +345,17 @@ Normal3 sum_partials(const std::vector<Normal3>& partial) {
   return total;
 }
 
-/// The IRLS normal equations of the residuals r0 + a . x (x the scaled step) with the L1
-/// weights w = 1 / max(|r|, floor): H = sum w a a^T, g = sum w r a, B = sum a a^T.
-Normal3 l1_normal_equations(const Eigen::Vector3d& x, const CalibrationIcpOptions& options,
-                            IcpState* st) {
+/// The IRLS normal equations of the residuals r0 + a . x (x the scaled step) with the phase's
+/// weights w(r): H = sum w a a^T, g = sum w r a, B = sum a a^T.
+Normal3 irls_normal_equations(const Eigen::Vector3d& x, IcpState* st) {
+  const RobustWeight& f = st->weight;
   for_each_chunk(st->n, [&](std::size_t c, std::size_t begin, std::size_t end) {
     Normal3 part;
     for (std::size_t i = begin; i < end; ++i) {
       if (st->pair[i] == VoxelPlaneMap::kNoPlane) continue;
       const Eigen::Vector3d& a = st->a[i];
       const double r = st->r0[i] + a.dot(x);
-      const double w = 1.0 / std::max(std::abs(r), options.weight_floor_m);
+      const double w = f.weight(r);
       part.H += w * a * a.transpose();
       part.g += w * r * a;
       part.B += a * a.transpose();
@@ -332,17 +366,18 @@ Normal3 l1_normal_equations(const Eigen::Vector3d& x, const CalibrationIcpOption
   return sum_partials(st->partial);
 }
 
-/// The L1 sandwich's sums at the pairs' residuals r0 and scale s: A = sum (2 phi(0) / s) a a^T
-/// (in H), B = sum psi^2 a a^T with psi = r / max(|r|, floor).
-Normal3 l1_sandwich(double s, const CalibrationIcpOptions& options, IcpState* st) {
+/// The M-estimator sandwich's sums at the pairs' residuals r0 (s the L1's residual scale):
+/// A = sum psi'(r) a a^T (in H), B = sum psi(r)^2 a a^T.
+Normal3 sandwich_sums(double s, IcpState* st) {
+  const RobustWeight& f = st->weight;
   for_each_chunk(st->n, [&](std::size_t c, std::size_t begin, std::size_t end) {
     Normal3 part;
     for (std::size_t i = begin; i < end; ++i) {
       if (st->pair[i] == VoxelPlaneMap::kNoPlane) continue;
       const Eigen::Vector3d& a = st->a[i];
       const double r = st->r0[i];
-      const double psi = r / std::max(std::abs(r), options.weight_floor_m);
-      part.H += (kTwoPhi0 / s) * a * a.transpose();
+      const double psi = f.psi(r);
+      part.H += f.psi_prime(r, s) * a * a.transpose();
       part.B += psi * psi * a * a.transpose();
       ++part.count;
     }
@@ -380,7 +415,7 @@ struct IrlsStep {
 IrlsStep irls_step(const CalibrationIcpOptions& options, IcpState* st) {
   IrlsStep out;
   for (int pass = 0; pass < options.reweighting_passes; ++pass) {
-    const Normal3 ne = l1_normal_equations(out.x, options, st);
+    const Normal3 ne = irls_normal_equations(out.x, st);
     if (pass == 0) {
       std::vector<double> abs_r = abs_residuals(*st);
       const double s = kMadToSd * median_in_place(abs_r);
@@ -423,9 +458,8 @@ std::vector<double> record_final_pairs(const IcpState& st, CalibrationIcpResult*
 
 /// The covariances at the final pairs and scale s: the L1 sandwich (covariance_formal) and,
 /// with groups, the cluster-robust one (covariance); the sigmas.
-void record_covariance(double s, const CalibrationIcpOptions& options, IcpState* st,
-                       CalibrationIcpResult* result) {
-  const Normal3 sums = l1_sandwich(s, options, st);
+void record_covariance(double s, IcpState* st, CalibrationIcpResult* result) {
+  const Normal3 sums = sandwich_sums(s, st);
   const Eigen::Matrix3d A_inv = sums.H.inverse();
   const Eigen::Matrix3d unscale = st->scale.cwiseInverse().asDiagonal();
   result->covariance_formal = unscale * (A_inv * sums.B * A_inv) * unscale;
@@ -436,8 +470,7 @@ void record_covariance(double s, const CalibrationIcpOptions& options, IcpState*
     std::vector<Eigen::Vector3d> score(st->num_groups, Eigen::Vector3d::Zero());
     for (std::size_t i = 0; i < st->n; ++i) {
       if (st->pair[i] == VoxelPlaneMap::kNoPlane) continue;
-      const double psi = st->r0[i] / std::max(std::abs(st->r0[i]), options.weight_floor_m);
-      score[st->group_index[i]] += psi * st->a[i];
+      score[st->group_index[i]] += st->weight.psi(st->r0[i]) * st->a[i];
     }
     Eigen::Matrix3d B = Eigen::Matrix3d::Zero();
     for (const Eigen::Vector3d& g : score) B += g * g.transpose();
@@ -452,8 +485,46 @@ void record_covariance(double s, const CalibrationIcpOptions& options, IcpState*
 struct Ending {
   bool converged = false;
   bool degenerate = false;
+  bool too_few = false;
   double min_relative_information = 1.0;
 };
+
+/// One phase's iterations (at most max_iterations searches, counted in result->iterations):
+/// place the points, pair them, IRLS in the pairs, until the step is small. The biweight phase
+/// fixes its rejection point at its first search: biweight_k times the robust scale of the
+/// line-of-sight residuals there (at the L1 answer), so that its objective does not move.
+Ending iterate(const Projector& project_at, const VoxelPlaneMap& target,
+               const CalibrationIcpOptions& options, int max_iterations, IcpState* st,
+               CalibrationIcpResult* result) {
+  Ending ending;
+  for (int iteration = 0; iteration < max_iterations; ++iteration) {
+    place_points(project_at, options, st);
+    ++result->iterations;
+    result->num_correspondences = find_pairs(target, options, st);
+    if (result->num_correspondences < options.min_correspondences) {
+      ending.too_few = true;
+      break;
+    }
+    if (st->weight.biweight && !(st->weight.c_m > 0.0)) {
+      std::vector<double> abs_r = abs_residuals(*st);
+      const double s = std::max(kMadToSd * median_in_place(abs_r), 1e-6 * options.weight_floor_m);
+      st->weight.c_m = options.biweight_k * s;
+    }
+    const IrlsStep step = irls_step(options, st);
+    ending.min_relative_information = step.relative_information;
+    if (step.degenerate) {
+      ending.degenerate = true;
+      break;
+    }
+    const Eigen::Vector3d dtheta = step.x.cwiseQuotient(st->scale);
+    st->theta += dtheta;
+    if (step_converged(dtheta, step.sigma, options)) {
+      ending.converged = true;
+      break;
+    }
+  }
+  return ending;
+}
 
 /// The status and the message.
 void record_status(const Ending& ending, std::size_t n, const CalibrationIcpOptions& options,
@@ -466,20 +537,28 @@ void record_status(const Ending& ending, std::size_t n, const CalibrationIcpOpti
       result->range_bias_m, result->range_bias_sigma_m, result->boresight_rad.x() * kRadToMdeg,
       result->boresight_sigma_rad.x() * kRadToMdeg, result->boresight_rad.y() * kRadToMdeg,
       result->boresight_sigma_rad.y() * kRadToMdeg);
+  const std::string phases = result->biweight_iterations > 0
+                                 ? fmt::format(" ({} L1, {} biweight at {:.3f} m)",
+                                               result->iterations - result->biweight_iterations,
+                                               result->biweight_iterations, result->biweight_c_m)
+                                 : std::string();
   if (ending.degenerate) {
     result->status = CalibrationIcpStatus::kDegenerate;
     result->message = fmt::format(
-        "degenerate after {} iterations: the terrain and the viewing geometry do not separate "
+        "degenerate after {} iterations{}: the terrain and the viewing geometry do not separate "
         "bias and boresight (relative information {:.1e} < {:.1e}); {}",
-        result->iterations, ending.min_relative_information, options.degenerate_ratio, summary);
+        result->iterations, phases, ending.min_relative_information, options.degenerate_ratio,
+        summary);
   } else if (ending.converged) {
     result->status = CalibrationIcpStatus::kConverged;
-    result->message = fmt::format("converged after {} iterations: {}", result->iterations, summary);
+    result->message =
+        fmt::format("converged after {} iterations{}: {}", result->iterations, phases, summary);
   } else {
     result->status = CalibrationIcpStatus::kMaxIterations;
     result->message = fmt::format(
-        "not converged after {} iterations (last step above {} m / {} rad and {} of a sigma): {}",
-        result->iterations, options.bias_tol_m, options.boresight_tol_rad,
+        "not converged after {} iterations{} (last step above {} m / {} rad and {} of a sigma): "
+        "{}",
+        result->iterations, phases, options.bias_tol_m, options.boresight_tol_rad,
         options.step_sigma_fraction, summary);
   }
 }
@@ -499,25 +578,14 @@ CalibrationIcpResult calibration_icp(const lidar::World& world,
   result.points_A.assign(n, Eigen::Vector3d::Constant(kNaN));
   result.point_to_plane_m.assign(n, kNaN);
 
-  // The iterations: place the points, pair them, IRLS in the pairs, until the step is small.
-  Ending ending;
-  for (int iteration = 0; iteration < options.max_iterations; ++iteration) {
-    place_points(project_at, options, &st);
-    result.iterations = iteration + 1;
-    result.num_correspondences = find_pairs(target, options, &st);
-    if (result.num_correspondences < options.min_correspondences) break;
-    const IrlsStep step = irls_step(options, &st);
-    ending.min_relative_information = step.relative_information;
-    if (step.degenerate) {
-      ending.degenerate = true;
-      break;
-    }
-    const Eigen::Vector3d dtheta = step.x.cwiseQuotient(st.scale);
-    st.theta += dtheta;
-    if (step_converged(dtheta, step.sigma, options)) {
-      ending.converged = true;
-      break;
-    }
+  // The L1 iterations, then (from their answer) the biweight's.
+  Ending ending = iterate(project_at, target, options, options.max_iterations, &st, &result);
+  if (!ending.degenerate && !ending.too_few && options.biweight_iterations > 0) {
+    const int l1_iterations = result.iterations;
+    st.weight.biweight = true;
+    ending = iterate(project_at, target, options, options.biweight_iterations, &st, &result);
+    result.biweight_iterations = result.iterations - l1_iterations;
+    result.biweight_c_m = st.weight.c_m;
   }
 
   // The final state: points, pairs, residuals and the covariance at the final parameters,
@@ -548,7 +616,7 @@ CalibrationIcpResult calibration_icp(const lidar::World& world,
   }
   // A perfect fit (s = 0) would make psi' infinite: keep s above a small fraction of the floor.
   result.residual_scale_m = std::max(kMadToSd * mad, 1e-6 * options.weight_floor_m);
-  record_covariance(result.residual_scale_m, options, &st, &result);
+  record_covariance(result.residual_scale_m, &st, &result);
   record_status(ending, n, options, &result);
   return result;
 }

@@ -33,8 +33,18 @@ struct CalibrationIcpOptions {
   /// pixels' noise being along the line of sight); a pair seen more obliquely than this cosine
   /// (78 deg) is left out: its division would amplify the plane's own errors. In (0, 1).
   double min_cos_incidence = 0.2;
-  int max_iterations = 30;     ///< correspondence searches; >= 1
+  int max_iterations = 30;     ///< correspondence searches of the L1 phase; >= 1
   int reweighting_passes = 8;  ///< IRLS solves per search (pairs and Jacobian fixed); >= 1
+  /// After the L1 iterations end (converged or at max_iterations), up to biweight_iterations
+  /// more searches with Tukey's biweight, w = (1 - u^2)^2 for |u| < 1 (0 beyond), u = r / c,
+  /// c = biweight_k s, s = 1.4826 MAD of the line-of-sight residuals at the L1 answer (held
+  /// fixed). The L1's psi = sign(r) counts every residual alike, so a one-sided contamination
+  /// (near-side returns metres short of the surface) moves its median by about eps / (2 f(0));
+  /// the biweight gives nothing to residuals beyond c and little near it. 3: rejection beyond
+  /// 3 sigma, and on Gaussian noise 0.91 of the L1's sigma (its efficiency 0.77 against the
+  /// L1's 0.64; docs/registration.md). 0 iterations: the L1 answer. > 0; >= 0.
+  double biweight_k = 3.0;
+  int biweight_iterations = 10;
   /// Converged when one iteration changes each parameter by less than its tolerance or by less
   /// than step_sigma_fraction of its current formal sigma, whichever is larger (0.1 mm and
   /// 0.1 urad: a hundredth of a flash scan's sigmas). The fraction ends the limit cycle of
@@ -85,9 +95,10 @@ struct CalibrationIcpResult {
   double range_bias_m = std::numeric_limits<double>::quiet_NaN();
   Eigen::Vector2d boresight_rad =
       Eigen::Vector2d::Constant(std::numeric_limits<double>::quiet_NaN());
-  /// Covariance of (bias m, dx rad, dy rad): the L1 sandwich A^-1 B A^-1 with the robust residual
-  /// scale (docs/registration.md), B summed over the rows' groups when they are given (else
-  /// equal to covariance_formal); the sigmas are its diagonal's roots.
+  /// Covariance of (bias m, dx rad, dy rad): the M-estimator sandwich A^-1 B A^-1 of the last
+  /// phase's robust function (the biweight's, or the L1's with the robust residual scale;
+  /// docs/registration.md), B summed over the rows' groups when they are given (else equal to
+  /// covariance_formal); the sigmas are its diagonal's roots.
   Eigen::Matrix3d covariance = Eigen::Matrix3d::Constant(std::numeric_limits<double>::quiet_NaN());
   /// The same with every row independent (B summed over rows).
   Eigen::Matrix3d covariance_formal =
@@ -95,7 +106,9 @@ struct CalibrationIcpResult {
   double range_bias_sigma_m = std::numeric_limits<double>::quiet_NaN();
   Eigen::Vector2d boresight_sigma_rad =
       Eigen::Vector2d::Constant(std::numeric_limits<double>::quiet_NaN());
-  int iterations = 0;                   ///< correspondence searches (+ IRLS solves) done
+  int iterations = 0;           ///< correspondence searches (+ IRLS solves) done
+  int biweight_iterations = 0;  ///< of which in the biweight phase
+  double biweight_c_m = std::numeric_limits<double>::quiet_NaN();  ///< its rejection point c
   int num_projections = 0;              ///< exact projections of every row (eqs. 10-11)
   std::size_t num_correspondences = 0;  ///< pairs at the final parameters
   std::size_t num_projected = 0;        ///< rows projected (valid) at the final parameters

@@ -91,8 +91,9 @@ struct Strip {
 };
 
 // 6 x 6 pixels per frame at 10 Hz, 3.3 mrad pitch; ranges ray-traced at the truth plus
-// Gaussian pixel noise of noise_m.
-Strip make_strip(const Height& h, std::uint64_t seed, double noise_m) {
+// Gaussian pixel noise of noise_m, except a fraction near_side of near-side returns whose
+// ranges are 1-2.5 m short instead (uniform; the flash simulator's model of them).
+Strip make_strip(const Height& h, std::uint64_t seed, double noise_m, double near_side = 0.0) {
   Strip s;
   const lidar::World world = make_world();
   lidar::InstrumentGeometry truth;
@@ -118,7 +119,12 @@ Strip make_strip(const Height& h, std::uint64_t seed, double noise_m) {
   ranges_only.compute_partials = false;
   const auto traced =
       lidar::compute_ranges(world, truth, scene, s.rows.t_tdb_s, s.rows.los_L, ranges_only);
-  for (const auto& t : traced) s.rows.range_m.push_back(t.range_m + pixel(rng));
+  std::uniform_real_distribution<double> u01(0.0, 1.0);
+  for (const auto& t : traced) {
+    double e = pixel(rng);
+    if (near_side > 0.0 && u01(rng) < near_side) e = -(1.0 + 1.5 * u01(rng));
+    s.rows.range_m.push_back(t.range_m + e);
+  }
   dtm::VoxelDtmOptions voxel;
   voxel.voxel_m = 0.10;
   const Eigen::AlignedBox3d roi(Eigen::Vector3d(-25, -15, kTileHeight_m - 30),
@@ -149,6 +155,22 @@ double l1_bias_sigma(double noise_m, std::size_t n) {
   return std::sqrt(lidar::kPi / 2) * noise_m / std::sqrt(static_cast<double>(n));
 }
 
+// The biweight's asymptotic SD over the L1's on Gaussian noise, sqrt(E psi^2) / E psi' over
+// sqrt(pi / 2), psi(z) = z (1 - (z / k)^2)^2 for |z| < k (z in SDs), by the trapezoid rule.
+double biweight_over_l1_sigma(double k) {
+  constexpr int kSteps = 20000;
+  double psi2 = 0.0, dpsi = 0.0;
+  for (int i = 0; i <= kSteps; ++i) {
+    const double z = -k + 2.0 * k * i / kSteps;
+    const double u2 = (z / k) * (z / k);
+    const double w = (i == 0 || i == kSteps ? 0.5 : 1.0) * (2.0 * k / kSteps) *
+                     std::exp(-0.5 * z * z) / std::sqrt(2.0 * lidar::kPi);
+    psi2 += w * z * z * (1.0 - u2) * (1.0 - u2) * (1.0 - u2) * (1.0 - u2);
+    dpsi += w * (1.0 - u2) * (1.0 - 5.0 * u2);
+  }
+  return std::sqrt(psi2) / dpsi / std::sqrt(lidar::kPi / 2.0);
+}
+
 TEST(CalibrationIcp, RecoversBiasAndBoresightOverATiltedRidge) {
   const Strip s = make_strip(tilted_ridge, 7, 0.5);
   const VoxelPlaneMap map(s.target);
@@ -162,25 +184,58 @@ TEST(CalibrationIcp, RecoversBiasAndBoresightOverATiltedRidge) {
   EXPECT_GT(r.range_bias_sigma_m, 0.9 * bias_floor) << r.message;
 }
 
-TEST(CalibrationIcp, SigmasOverALevelPlaneAreTheClosedFormOnes) {
-  const Strip s = make_strip(level_plane, 9, 0.5);
-  const VoxelPlaneMap map(s.target);
-  const CalibrationIcpResult r = calibration_icp(make_world(), lidar::InstrumentGeometry{},
-                                                 lidar::ModelOptions{}, s.rows, map);
+void expect_closed_form_sigmas(const Strip& s, const CalibrationIcpResult& r, double factor) {
   // On a level plane 700 m below, r = h - rho cos(alpha + d): the bias enters one-to-one, an
   // angle through rho alpha of the pixel's offset alpha across that angle's axis (rows for dx,
   // columns for dy: alpha = (k - 2.5) x 3.27 mrad, k = 0..5), uncorrelated by symmetry. The
-  // L1 covariance is (pi/2) sigma^2 (J^T J)^-1 (docs/registration.md).
+  // L1 covariance is (pi/2) sigma^2 (J^T J)^-1 (docs/registration.md); another M-estimator's
+  // is that times factor^2, its asymptotic variance over the L1's.
   const std::size_t n = s.rows.range_m.size();
   const double pitch = 4 * 0.818e-3;
   const double alpha_rms = pitch * std::sqrt((0.25 + 2.25 + 6.25) / 3.0);
   const double angle_sigma = l1_bias_sigma(0.5, n) / (kAltitude_m * alpha_rms) * kRadToMdeg;
   expect_recovers_truth(s, r, 1.1 * l1_bias_sigma(0.5, n), Eigen::Vector2d::Constant(60.0));
-  EXPECT_NEAR(r.range_bias_sigma_m / l1_bias_sigma(0.5, n), 1.0, 0.1) << r.message;
+  EXPECT_NEAR(r.range_bias_sigma_m / (factor * l1_bias_sigma(0.5, n)), 1.0, 0.1) << r.message;
   for (int k = 0; k < 2; ++k) {
-    EXPECT_NEAR(r.boresight_sigma_rad[k] * kRadToMdeg / angle_sigma, 1.0, 0.1) << r.message;
+    EXPECT_NEAR(r.boresight_sigma_rad[k] * kRadToMdeg / (factor * angle_sigma), 1.0, 0.1)
+        << r.message;
   }
   EXPECT_NEAR(r.residual_scale_m, 0.5, 0.02) << r.message;
+}
+
+TEST(CalibrationIcp, SigmasOverALevelPlaneAreTheClosedFormOnes) {
+  const Strip s = make_strip(level_plane, 9, 0.5);
+  const VoxelPlaneMap map(s.target);
+  for (const bool biweight : {true, false}) {
+    CalibrationIcpOptions options;
+    if (!biweight) options.biweight_iterations = 0;
+    const CalibrationIcpResult r = calibration_icp(make_world(), lidar::InstrumentGeometry{},
+                                                   lidar::ModelOptions{}, s.rows, map, options);
+    EXPECT_EQ(r.biweight_iterations > 0, biweight) << r.message;
+    // The biweight's sigmas are the L1's times its relative asymptotic SD (0.91 at k = 3).
+    expect_closed_form_sigmas(
+        s, r, biweight ? biweight_over_l1_sigma(CalibrationIcpOptions{}.biweight_k) : 1.0);
+  }
+}
+
+TEST(CalibrationIcp, BiweightResistsNearSideReturnsThatPullTheL1) {
+  // 4 % of the pixels 1-2.5 m short: the L1 median moves by about -0.05 SD (F(m) = (0.5 -
+  // 0.04) / 0.96), -26 mm, 9 of its sigmas; the biweight at 3 SD (1.5 m) ignores most of them.
+  const Strip s = make_strip(tilted_ridge, 11, 0.5, 0.04);
+  const VoxelPlaneMap map(s.target);
+  CalibrationIcpOptions l1_only;
+  l1_only.biweight_iterations = 0;
+  const CalibrationIcpResult l1 = calibration_icp(make_world(), lidar::InstrumentGeometry{},
+                                                  lidar::ModelOptions{}, s.rows, map, l1_only);
+  const CalibrationIcpResult r = calibration_icp(make_world(), lidar::InstrumentGeometry{},
+                                                 lidar::ModelOptions{}, s.rows, map);
+  ASSERT_TRUE(l1.ok()) << l1.message;
+  EXPECT_LT(l1.range_bias_m - s.bias_m, -5.0 * l1.range_bias_sigma_m) << l1.message;
+  const double bias_floor = l1_bias_sigma(0.5, s.rows.range_m.size());
+  expect_recovers_truth(s, r, 2.0 * bias_floor, Eigen::Vector2d(1.5, 1.5));
+  EXPECT_GT(r.biweight_iterations, 0) << r.message;
+  EXPECT_LT(std::abs(r.range_bias_m - s.bias_m), 0.5 * std::abs(l1.range_bias_m - s.bias_m))
+      << r.message << "\nL1: " << l1.message;
 }
 
 TEST(CalibrationIcp, ResultIsBitwiseIdenticalWithOneAndTwoThreads) {
@@ -217,12 +272,16 @@ TEST(CalibrationIcpOptions, ValidateNamesEveryBrokenRule) {
   o.max_iterations = 0;
   o.min_correspondences = 2;
   o.degenerate_ratio = 1.0;
+  o.biweight_k = -1.0;
+  o.biweight_iterations = -1;
   const auto e = o.validate();
-  ASSERT_EQ(e.size(), 4u);
+  ASSERT_EQ(e.size(), 6u);
   EXPECT_NE(e[0].find("weight_floor_m = 0"), std::string::npos) << e[0];
   EXPECT_NE(e[1].find("max_iterations = 0"), std::string::npos) << e[1];
-  EXPECT_NE(e[2].find("min_correspondences = 2"), std::string::npos) << e[2];
-  EXPECT_NE(e[3].find("degenerate_ratio = 1"), std::string::npos) << e[3];
+  EXPECT_NE(e[2].find("biweight_k = -1"), std::string::npos) << e[2];
+  EXPECT_NE(e[3].find("biweight_iterations = -1"), std::string::npos) << e[3];
+  EXPECT_NE(e[4].find("min_correspondences = 2"), std::string::npos) << e[4];
+  EXPECT_NE(e[5].find("degenerate_ratio = 1"), std::string::npos) << e[5];
   CalibrationIcpRows rows;
   rows.t_tdb_s = {kT0};
   EXPECT_THROW(calibration_icp(make_world(), {}, {}, rows, VoxelPlaneMap(dtm::VoxelDtm{}), {}),
