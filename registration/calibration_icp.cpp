@@ -311,9 +311,13 @@ std::size_t find_pairs(const VoxelPlaneMap& target, const CalibrationIcpOptions&
       if (!p.allFinite() || !J.allFinite()) continue;
       // The sample nearest the pixel's line of sight through its point (d point / d bias is
       // that line, backwards): the noise moves the point along it, not along the normal.
-      const VoxelPlaneMap::Match m = target.under(p, J.col(0).normalized(), st->cut_m);
+      const Eigen::Vector3d u = J.col(0).normalized();
+      const VoxelPlaneMap::Match m = options.use_cell_planes
+                                         ? target.cell_plane_under(p, u, st->cut_m)
+                                         : target.under(p, u, st->cut_m);
       if (m.plane == VoxelPlaneMap::kNoPlane) continue;
-      const VoxelPlane& plane = target.planes()[m.plane];
+      const VoxelPlane& plane =
+          options.use_cell_planes ? target.cell_planes()[m.plane] : target.planes()[m.plane];
       // |n . u|: d point / d bias is the line of sight backwards (unit), so the pixel's noise
       // along the normal is its range noise times this. Dividing by it makes the residual
       // the line-of-sight one, of the same noise for every pixel (the L1 fit and its single
@@ -497,6 +501,9 @@ Ending iterate(const Projector& project_at, const VoxelPlaneMap& target,
                const CalibrationIcpOptions& options, int max_iterations, IcpState* st,
                CalibrationIcpResult* result) {
   Ending ending;
+  // The biweight phase's relaxation: halved at every step that reverses the previous one.
+  double relaxation = 1.0;
+  Eigen::Vector3d previous_x = Eigen::Vector3d::Zero();
   for (int iteration = 0; iteration < max_iterations; ++iteration) {
     place_points(project_at, options, st);
     ++result->iterations;
@@ -516,7 +523,14 @@ Ending iterate(const Projector& project_at, const VoxelPlaneMap& target,
       ending.degenerate = true;
       break;
     }
-    const Eigen::Vector3d dtheta = step.x.cwiseQuotient(st->scale);
+    // A redescending function's solve can overshoot into a 2-cycle with the re-pairing (on the
+    // quick preset's GNC-2 strip dx swung by +-1 mdeg, half a sigma, every search): a step
+    // against the previous one (scaled, i.e. metres at the surface) halves the relaxation,
+    // which ends such a cycle at its midpoint. The L1 phase keeps full steps.
+    if (st->weight.biweight && previous_x.dot(step.x) < 0.0) relaxation *= 0.5;
+    const Eigen::Vector3d x = relaxation * step.x;
+    previous_x = x;
+    const Eigen::Vector3d dtheta = x.cwiseQuotient(st->scale);
     st->theta += dtheta;
     if (step_converged(dtheta, step.sigma, options)) {
       ending.converged = true;

@@ -33,6 +33,11 @@ struct CalibrationIcpOptions {
   /// pixels' noise being along the line of sight); a pair seen more obliquely than this cosine
   /// (78 deg) is left out: its division would amplify the plane's own errors. In (0, 1).
   double min_cos_incidence = 0.2;
+  /// Pairs from the map's cell planes (VoxelPlaneMap::cell_plane_under: a key lookup of the
+  /// point's column, planes fitted once per target) instead of the sample nearest the line of
+  /// sight among the ~100 of the 27 cells (under()). The answers agree within a small fraction
+  /// of a sigma (docs/registration.md, "Cell planes"); the searches are several times cheaper.
+  bool use_cell_planes = true;
   int max_iterations = 30;     ///< correspondence searches of the L1 phase; >= 1
   int reweighting_passes = 8;  ///< IRLS solves per search (pairs and Jacobian fixed); >= 1
   /// After the L1 iterations end (converged or at max_iterations), up to biweight_iterations

@@ -141,6 +141,21 @@ VoxelPlaneMap::VoxelPlaneMap(const dtm::VoxelDtm& target, const VoxelPlaneMapOpt
   cell_begin_.push_back(static_cast<std::uint32_t>(n));
   member_planes_.resize(n);
   for (std::size_t m = 0; m < n; ++m) member_planes_[m] = planes_[members_[m]];
+  // Each cell's plane: the mean of its samples (on the surface to the voxelisation's accuracy)
+  // and the normalised sum of their normals (the facets' area-weighted mean orientation; a
+  // least-squares normal of a few samples in a 0.3 m patch is noisier).
+  cell_planes_.resize(cell_keys_.size());
+  for (std::size_t c = 0; c < cell_keys_.size(); ++c) {
+    Eigen::Vector3d sum_point = Eigen::Vector3d::Zero(), sum_normal = Eigen::Vector3d::Zero();
+    for (std::uint32_t m = cell_begin_[c]; m < cell_begin_[c + 1]; ++m) {
+      sum_point += member_planes_[m].centroid_A;
+      sum_normal += member_planes_[m].normal_A;
+    }
+    cell_planes_[c].centroid_A =
+        sum_point / static_cast<double>(cell_begin_[c + 1] - cell_begin_[c]);
+    cell_planes_[c].normal_A =
+        sum_normal.norm() > 0.0 ? Eigen::Vector3d(sum_normal.normalized()) : view;
+  }
   // The dense layout over the cells' index box, when it is small enough.
   Eigen::Matrix<std::int64_t, 3, 1> lo, hi;
   for (int a = 0; a < 3; ++a) lo(a) = hi(a) = unpack(cell_keys_.front(), a);
@@ -158,6 +173,7 @@ VoxelPlaneMap::VoxelPlaneMap(const dtm::VoxelDtm& target, const VoxelPlaneMapOpt
     dense_size_ = size;
     const std::int64_t num_dense = size(0) * size(1) * size(2);
     dense_begin_.assign(static_cast<std::size_t>(num_dense) + 1, static_cast<std::uint32_t>(n));
+    dense_cell_.assign(static_cast<std::size_t>(num_dense), kNoPlane);
     // Keys sort by (z, y, x), as the dense index does: fill each cell's start backwards so that
     // an empty cell starts where the next non-empty one does.
     std::size_t c = cell_keys_.size();
@@ -170,6 +186,7 @@ VoxelPlaneMap::VoxelPlaneMap(const dtm::VoxelDtm& target, const VoxelPlaneMapOpt
             size(0) * ((unpack(key, 1) - lo(1)) + size(1) * (unpack(key, 2) - lo(2)));
         if (dk == d) {
           next = cell_begin_[c - 1];
+          dense_cell_[static_cast<std::size_t>(d)] = static_cast<std::uint32_t>(c - 1);
           --c;
         }
       }
@@ -192,6 +209,19 @@ VoxelPlaneMap::VoxelPlaneMap(const dtm::VoxelDtm& target, const VoxelPlaneMapOpt
 VoxelPlaneMap::Match VoxelPlaneMap::under(const Eigen::Vector3d& point_A,
                                           double max_normal_m) const {
   return under(point_A, Eigen::Vector3d::Zero(), max_normal_m);
+}
+
+std::uint32_t VoxelPlaneMap::cell_index(const Eigen::Matrix<std::int64_t, 3, 1>& cell) const {
+  if (dense_) {
+    const Eigen::Matrix<std::int64_t, 3, 1> c = cell - dense_lo_;
+    for (int a = 0; a < 3; ++a) {
+      if (c(a) < 0 || c(a) >= dense_size_(a)) return kNoPlane;
+    }
+    return dense_cell_[static_cast<std::size_t>(c(0) +
+                                                dense_size_(0) * (c(1) + dense_size_(1) * c(2)))];
+  }
+  std::uint64_t key = 0;
+  return pack(cell, &key) ? find(key) : kNoPlane;
 }
 
 template <class Visit>
@@ -248,6 +278,43 @@ VoxelPlaneMap::Match VoxelPlaneMap::under(const Eigen::Vector3d& point_A,
       }
     }
   });
+  if (best.plane != kNoPlane) best.distance_m = std::sqrt(best_d2);
+  return best;
+}
+
+VoxelPlaneMap::Match VoxelPlaneMap::cell_plane_under(const Eigen::Vector3d& point_A,
+                                                     const Eigen::Vector3d& axis_A,
+                                                     double max_normal_m) const {
+  Match best;
+  Eigen::Matrix<std::int64_t, 3, 1> cell;
+  if (cell_planes_.empty() || !cell_of(point_A, &cell)) return best;
+  double best_d2 = std::numeric_limits<double>::infinity();
+  auto consider = [&](const Eigen::Matrix<std::int64_t, 3, 1>& at) {
+    const std::uint32_t c = cell_index(at);
+    if (c == kNoPlane) return;
+    const VoxelPlane& plane = cell_planes_[c];
+    const Eigen::Vector3d d = point_A - plane.centroid_A;
+    if (std::abs(plane.normal_A.dot(d)) > max_normal_m) return;
+    const double along = axis_A.dot(d);
+    const double d2 = std::max(0.0, d.squaredNorm() - along * along);
+    if (d2 < best_d2 || (d2 == best_d2 && c < best.plane)) {
+      best_d2 = d2;
+      best.plane = c;
+    }
+  };
+  // The point's column first: the surface under a point displaced along the view by its noise
+  // is in its cell or the one beside it along the view (the cells are 3 m long).
+  for (std::int64_t dz = -1; dz <= 1; ++dz)
+    consider(cell + Eigen::Matrix<std::int64_t, 3, 1>(0, 0, dz));
+  if (best.plane == kNoPlane) {
+    for (std::int64_t dz = -1; dz <= 1; ++dz) {
+      for (std::int64_t dy = -1; dy <= 1; ++dy) {
+        for (std::int64_t dx = -1; dx <= 1; ++dx) {
+          if (dx != 0 || dy != 0) consider(cell + Eigen::Matrix<std::int64_t, 3, 1>(dx, dy, dz));
+        }
+      }
+    }
+  }
   if (best.plane != kNoPlane) best.distance_m = std::sqrt(best_d2);
   return best;
 }

@@ -68,6 +68,14 @@ class VoxelPlaneMap {
   /// point whose error lies along that line (a pixel's range noise: axis = its line of sight).
   Match under(const Eigen::Vector3d& point_A, const Eigen::Vector3d& axis_A,
               double max_normal_m) const;
+  /// The same question answered by the cells' planes (cell_planes(), kiss-icp style): among the
+  /// cells of the point's column along the view direction (its cell and the two beside it along
+  /// the view), or when none of them has a plane within max_normal_m of the point, the 27 cells
+  /// around it, the cell plane whose centroid is nearest the line through point_A along
+  /// axis_A (ties: the lower cell). A key lookup and three planes instead of ~100 samples.
+  /// Match::plane indexes cell_planes().
+  Match cell_plane_under(const Eigen::Vector3d& point_A, const Eigen::Vector3d& axis_A,
+                         double max_normal_m) const;
   /// Signed distance n . (point_A - q) to the tangent plane of sample `plane` (positive outside).
   double point_to_plane_m(const Eigen::Vector3d& point_A, std::uint32_t plane) const {
     const VoxelPlane& p = planes_[plane];
@@ -75,6 +83,9 @@ class VoxelPlaneMap {
   }
 
   const std::vector<VoxelPlane>& planes() const { return planes_; }
+  /// Per cell (in key order), the plane of its samples, fitted once when the map is built: the
+  /// mean of their points and the normalised sum of their normals (docs/registration.md).
+  const std::vector<VoxelPlane>& cell_planes() const { return cell_planes_; }
   std::size_t size() const { return planes_.size(); }
   bool empty() const { return planes_.empty(); }
   std::size_t num_cells() const { return cell_keys_.size(); }
@@ -88,6 +99,8 @@ class VoxelPlaneMap {
  private:
   bool cell_of(const Eigen::Vector3d& point_A, Eigen::Matrix<std::int64_t, 3, 1>* cell) const;
   std::uint32_t find(std::uint64_t key) const;
+  /// The index of the cell at integer indices `cell`, kNoPlane when it holds no sample.
+  std::uint32_t cell_index(const Eigen::Matrix<std::int64_t, 3, 1>& cell) const;
   /// Calls visit(begin, end) for the member ranges of the 27 cells around `cell` (three rows of
   /// three cells along the first axis each when the layout is dense, else cell by cell).
   template <class Visit>
@@ -105,6 +118,7 @@ class VoxelPlaneMap {
   std::vector<std::uint32_t> members_;
   // The planes in members_' order: a query reads each cell's planes sequentially.
   std::vector<VoxelPlane> member_planes_;
+  std::vector<VoxelPlane> cell_planes_;  // per cell: see cell_planes()
   // Dense layout (when the cells' index box holds at most kMaxDenseCells cells): dense_begin_[d]
   // is the first member of dense cell d = (ix - lo0) + nx (iy - lo1) + nx ny (iz - lo2), in
   // members_' order (the keys sort by z, y, x: the same order), so the three cells of a row
@@ -113,6 +127,7 @@ class VoxelPlaneMap {
   Eigen::Matrix<std::int64_t, 3, 1> dense_lo_ = Eigen::Matrix<std::int64_t, 3, 1>::Zero();
   Eigen::Matrix<std::int64_t, 3, 1> dense_size_ = Eigen::Matrix<std::int64_t, 3, 1>::Zero();
   std::vector<std::uint32_t> dense_begin_;
+  std::vector<std::uint32_t> dense_cell_;  // dense cell d -> cell index, kNoPlane when empty
   // Open addressing, linear probing: slot_keys_[slot] (kEmpty when free) -> cell index.
   std::vector<std::uint64_t> slot_keys_;
   std::vector<std::uint32_t> slot_cells_;

@@ -362,6 +362,13 @@ struct CalibOutcome {
   double pcl_tree_s = 0, pcl_align_s = 0, pcl_align_cpu_s = 0;
   int pcl_iterations = 0;
   std::string pcl_status;
+  /// The same ICP with the L1 alone (no biweight phase) and with the pairs from the samples
+  /// instead of the cells' planes: errors, time, and the largest difference of the three
+  /// parameters from the default's in the default's sigmas.
+  double l1_bias_err_mm = 0, l1_boresight_err_mdeg = 0, l1_s = 0;
+  double samples_bias_err_mm = 0, samples_boresight_err_mdeg = 0, samples_s = 0;
+  double samples_diff_sigmas = 0;
+  int samples_iterations = 0;
 };
 CalibOutcome g_calib;
 
@@ -387,6 +394,30 @@ void BM_CalibrationIcp(benchmark::State& state) {
     g_calib.icp_bias_sigma_mm = 1e3 * r.range_bias_sigma_m;
     g_calib.icp_boresight_sigma_mdeg = (r.boresight_sigma_rad * kRadToMdeg).norm();
     benchmark::DoNotOptimize(r.range_bias_m);
+    // The variants, after the timed default.
+    const auto variant = [&](const reg::CalibrationIcpOptions& options, double* bias_err_mm,
+                             double* boresight_err_mdeg, double* wall_s) {
+      const auto tv = std::chrono::steady_clock::now();
+      reg::CalibrationIcpResult v = reg::calibration_icp(
+          s.world, lidar::InstrumentGeometry{}, lidar::ModelOptions{}, s.rows, map, options);
+      *wall_s = seconds_since(tv);
+      *bias_err_mm = 1e3 * std::abs(v.range_bias_m - kTrueBias_m);
+      *boresight_err_mdeg = (v.boresight_rad * kRadToMdeg - kTrueBoresight_mdeg).norm();
+      return v;
+    };
+    reg::CalibrationIcpOptions l1_only;
+    l1_only.biweight_iterations = 0;
+    variant(l1_only, &g_calib.l1_bias_err_mm, &g_calib.l1_boresight_err_mdeg, &g_calib.l1_s);
+    reg::CalibrationIcpOptions samples;
+    samples.use_cell_planes = false;
+    const reg::CalibrationIcpResult v =
+        variant(samples, &g_calib.samples_bias_err_mm, &g_calib.samples_boresight_err_mdeg,
+                &g_calib.samples_s);
+    g_calib.samples_iterations = v.iterations;
+    g_calib.samples_diff_sigmas =
+        std::max({std::abs(v.range_bias_m - r.range_bias_m) / r.range_bias_sigma_m,
+                  std::abs(v.boresight_rad.x() - r.boresight_rad.x()) / r.boresight_sigma_rad.x(),
+                  std::abs(v.boresight_rad.y() - r.boresight_rad.y()) / r.boresight_sigma_rad.y()});
     // Where its time goes: one exact projection of every pixel (eqs. 10-11) on its own.
     const double c1 = cpu_s();
     t0 = std::chrono::steady_clock::now();
@@ -571,6 +602,13 @@ std::string calibration_summary(double pcl_align_s, double pcl_align_cpu_s) {
               "calib_icp", g.icp_s, g.icp_cpu_s, g.icp_iterations, g.icp_bias_err_mm,
               g.icp_bias_sigma_mm, g.icp_boresight_err_mdeg, g.icp_boresight_sigma_mdeg,
               g.icp_status.c_str(), g.icp_projections);
+  std::printf("%-10s %8.3f %8s %6s %12.2f %10s %16.3f %14s (L1 alone, no biweight phase)\n",
+              "calib_l1", g.l1_s, "", "", g.l1_bias_err_mm, "", g.l1_boresight_err_mdeg, "");
+  std::printf(
+      "%-10s %8.3f %8s %6d %12.2f %10s %16.3f %14s (pairs from the samples, not the cell "
+      "planes: %.2f sigma from calib_icp)\n",
+      "calib_smp", g.samples_s, "", g.samples_iterations, g.samples_bias_err_mm, "",
+      g.samples_boresight_err_mdeg, "", g.samples_diff_sigmas);
   std::printf("%-10s %8.3f %8.3f %6s (one exact projection of every pixel)\n", "projection",
               g.projection_s, g.projection_cpu_s, "");
   std::printf("%-10s %8.3f %8s %6s %12.2f %10.2f %16.3f %14.3f %s\n", "gls", g.gls_s, "", "",
@@ -587,11 +625,16 @@ std::string calibration_summary(double pcl_align_s, double pcl_align_cpu_s) {
       " gls_bias_sigma_mm={:.2f} calib_icp_iterations={} calib_icp_projections={}"
       " calib_projection_cpu_s={:.3f} calib_icp_without_projections_cpu_s={:.3f}"
       " calib_icp_without_projections_cpu_vs_pcl={:.2f} pcl_calib_align_s={:.3f}"
-      " pcl_calib_align_cpu_s={:.3f}",
+      " pcl_calib_align_cpu_s={:.3f} calib_icp_with_map_vs_pcl={:.2f}"
+      " calib_icp_l1_bias_err_mm={:.2f} calib_icp_l1_boresight_err_mdeg={:.3f}"
+      " calib_icp_samples_s={:.3f} calib_icp_samples_bias_err_mm={:.2f}"
+      " calib_icp_samples_boresight_err_mdeg={:.3f} calib_icp_samples_diff_sigmas={:.3f}",
       g.icp_s, g.icp_cpu_s, pcl_align_s / g.icp_s, pcl_align_cpu_s / g.icp_cpu_s, g.map_s,
       g.icp_bias_err_mm, g.icp_boresight_err_mdeg, g.gls_bias_err_mm, g.gls_boresight_err_mdeg,
       g.icp_bias_sigma_mm, g.gls_bias_sigma_mm, g.icp_iterations, g.icp_projections,
-      g.projection_cpu_s, rest_cpu_s, pcl_align_cpu_s / rest_cpu_s, pcl_align_s, pcl_align_cpu_s);
+      g.projection_cpu_s, rest_cpu_s, pcl_align_cpu_s / rest_cpu_s, pcl_align_s, pcl_align_cpu_s,
+      pcl_align_s / (g.icp_s + g.map_s), g.l1_bias_err_mm, g.l1_boresight_err_mdeg, g.samples_s,
+      g.samples_bias_err_mm, g.samples_boresight_err_mdeg, g.samples_diff_sigmas);
 }
 
 }  // namespace

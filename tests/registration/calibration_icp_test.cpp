@@ -238,6 +238,32 @@ TEST(CalibrationIcp, BiweightResistsNearSideReturnsThatPullTheL1) {
       << r.message << "\nL1: " << l1.message;
 }
 
+TEST(CalibrationIcp, CellPlanesGiveTheSamplesAnswerWithinAFractionOfASigma) {
+  // The pairs from the cells' planes (fitted once per map) against the pairs from the sample
+  // nearest each line of sight, on the ridge: the same estimate within 0.3 of its sigmas.
+  const Strip s = make_strip(tilted_ridge, 13, 0.5, 0.02);
+  const VoxelPlaneMap map(s.target);
+  CalibrationIcpOptions samples;
+  samples.use_cell_planes = false;
+  const CalibrationIcpResult cells = calibration_icp(make_world(), lidar::InstrumentGeometry{},
+                                                     lidar::ModelOptions{}, s.rows, map);
+  const CalibrationIcpResult ref = calibration_icp(make_world(), lidar::InstrumentGeometry{},
+                                                   lidar::ModelOptions{}, s.rows, map, samples);
+  ASSERT_TRUE(cells.ok() && ref.ok()) << cells.message << "\n" << ref.message;
+  EXPECT_LT(std::abs(cells.range_bias_m - ref.range_bias_m), 0.3 * ref.range_bias_sigma_m)
+      << cells.message << "\n"
+      << ref.message;
+  for (int k = 0; k < 2; ++k) {
+    EXPECT_LT(std::abs(cells.boresight_rad[k] - ref.boresight_rad[k]),
+              0.3 * ref.boresight_sigma_rad[k])
+        << k << ": " << cells.message << "\n"
+        << ref.message;
+    EXPECT_NEAR(cells.boresight_sigma_rad[k] / ref.boresight_sigma_rad[k], 1.0, 0.1) << k;
+  }
+  EXPECT_NEAR(cells.range_bias_sigma_m / ref.range_bias_sigma_m, 1.0, 0.1);
+  EXPECT_GT(cells.num_correspondences, 0.99 * ref.num_correspondences);
+}
+
 TEST(CalibrationIcp, ResultIsBitwiseIdenticalWithOneAndTwoThreads) {
   const Strip s = make_strip(tilted_ridge, 11, 0.5);
   const VoxelPlaneMap map(s.target);
