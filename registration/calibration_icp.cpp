@@ -200,11 +200,14 @@ struct IcpState {
   std::vector<Eigen::Vector3d> projected;                     ///< points at theta_projected
   std::vector<Eigen::Vector3d> points;                        ///< points at theta
   std::vector<Eigen::Matrix3d> jacobian;  ///< d point / d theta (columns bias, dx, dy)
-  std::vector<std::uint32_t> pair;        ///< plane per row, kNoPlane without
-  std::vector<double> r0;                 ///< n . (p - c) / |n . u| at the iteration's parameters
-  std::vector<double> los_factor;         ///< 1 / |n . u|
-  std::vector<Eigen::Vector3d> a;         ///< n^T dp/dtheta / |n . u|, scaled columns
-  std::vector<Normal3> partial;           ///< per chunk
+  /// Per row: the unit line of sight backwards (d point / d bias normalised), NaN when the
+  /// partials are not finite (the row is never paired).
+  std::vector<Eigen::Vector3d> los_A;
+  std::vector<std::uint32_t> pair;  ///< plane per row, kNoPlane without
+  std::vector<double> r0;           ///< n . (p - c) / |n . u| at the iteration's parameters
+  std::vector<double> los_factor;   ///< 1 / |n . u|
+  std::vector<Eigen::Vector3d> a;   ///< n^T dp/dtheta / |n . u|, scaled columns
+  std::vector<Normal3> partial;     ///< per chunk
   int num_projections = 0;
   RobustWeight weight;  ///< of the current phase
 };
@@ -268,6 +271,10 @@ IcpState start_state(const Projector& project_at, const CalibrationIcpRows& rows
       st.jacobian[i].col(k) = (moved[i] - st.projected[i]) / steps(k);
     }
   }
+  st.los_A.assign(st.n, Eigen::Vector3d::Constant(kNaN));
+  for (std::size_t i = 0; i < st.n; ++i) {
+    if (st.jacobian[i].allFinite()) st.los_A[i] = st.jacobian[i].col(0).normalized();
+  }
   const std::size_t num_chunks = (st.n + kChunk - 1) / kChunk;
   st.pair.assign(st.n, VoxelPlaneMap::kNoPlane);
   st.r0.assign(st.n, kNaN);
@@ -308,10 +315,10 @@ std::size_t find_pairs(const VoxelPlaneMap& target, const CalibrationIcpOptions&
       st->r0[i] = kNaN;
       const Eigen::Vector3d& p = st->points[i];
       const Eigen::Matrix3d& J = st->jacobian[i];
-      if (!p.allFinite() || !J.allFinite()) continue;
+      const Eigen::Vector3d& u = st->los_A[i];
+      if (!p.allFinite() || !u.allFinite()) continue;
       // The sample nearest the pixel's line of sight through its point (d point / d bias is
       // that line, backwards): the noise moves the point along it, not along the normal.
-      const Eigen::Vector3d u = J.col(0).normalized();
       const VoxelPlaneMap::Match m = options.use_cell_planes
                                          ? target.cell_plane_under(p, u, st->cut_m)
                                          : target.under(p, u, st->cut_m);
@@ -350,22 +357,45 @@ Normal3 sum_partials(const std::vector<Normal3>& partial) {
 }
 
 /// The IRLS normal equations of the residuals r0 + a . x (x the scaled step) with the phase's
-/// weights w(r): H = sum w a a^T, g = sum w r a, B = sum a a^T.
-Normal3 irls_normal_equations(const Eigen::Vector3d& x, IcpState* st) {
+/// weights w(r): H = sum w a a^T, g = sum w r a and, when with_B (the first pass's formal
+/// sigma), B = sum a a^T. The symmetric matrices' upper triangles are summed in scalars (the
+/// passes are most of the fit's time once the pairs are cell-plane lookups).
+Normal3 irls_normal_equations(const Eigen::Vector3d& x, bool with_B, IcpState* st) {
   const RobustWeight& f = st->weight;
   for_each_chunk(st->n, [&](std::size_t c, std::size_t begin, std::size_t end) {
-    Normal3 part;
+    double h00 = 0, h01 = 0, h02 = 0, h11 = 0, h12 = 0, h22 = 0, g0 = 0, g1 = 0, g2 = 0;
+    double b00 = 0, b01 = 0, b02 = 0, b11 = 0, b12 = 0, b22 = 0;
+    std::size_t count = 0;
     for (std::size_t i = begin; i < end; ++i) {
       if (st->pair[i] == VoxelPlaneMap::kNoPlane) continue;
       const Eigen::Vector3d& a = st->a[i];
       const double r = st->r0[i] + a.dot(x);
       const double w = f.weight(r);
-      part.H += w * a * a.transpose();
-      part.g += w * r * a;
-      part.B += a * a.transpose();
-      ++part.count;
+      const double wa0 = w * a(0), wa1 = w * a(1), wa2 = w * a(2);
+      h00 += wa0 * a(0);
+      h01 += wa0 * a(1);
+      h02 += wa0 * a(2);
+      h11 += wa1 * a(1);
+      h12 += wa1 * a(2);
+      h22 += wa2 * a(2);
+      g0 += wa0 * r;
+      g1 += wa1 * r;
+      g2 += wa2 * r;
+      if (with_B) {
+        b00 += a(0) * a(0);
+        b01 += a(0) * a(1);
+        b02 += a(0) * a(2);
+        b11 += a(1) * a(1);
+        b12 += a(1) * a(2);
+        b22 += a(2) * a(2);
+      }
+      ++count;
     }
-    st->partial[c] = part;
+    Normal3& part = st->partial[c];
+    part.H << h00, h01, h02, h01, h11, h12, h02, h12, h22;
+    part.g << g0, g1, g2;
+    part.B << b00, b01, b02, b01, b11, b12, b02, b12, b22;
+    part.count = count;
   });
   return sum_partials(st->partial);
 }
@@ -419,7 +449,7 @@ struct IrlsStep {
 IrlsStep irls_step(const CalibrationIcpOptions& options, IcpState* st) {
   IrlsStep out;
   for (int pass = 0; pass < options.reweighting_passes; ++pass) {
-    const Normal3 ne = irls_normal_equations(out.x, st);
+    const Normal3 ne = irls_normal_equations(out.x, pass == 0, st);
     if (pass == 0) {
       std::vector<double> abs_r = abs_residuals(*st);
       const double s = kMadToSd * median_in_place(abs_r);
