@@ -4,9 +4,11 @@
 // iteration places every pixel at the current parameters (the point-cloud projection model,
 // eqs. 10-11, lidar::project_ranges: exactly when the parameters have moved by more than
 // reproject_*, else by its per-pixel linearisation, and exactly at the end), pairs each point
-// with the target sample nearest its line of sight in a VoxelPlaneMap, and solves the IRLS L1
-// point-to-plane problem in the three parameters. A second estimate beside the line-of-sight
-// GLS (registration/flash_calibration.hpp) from the same pixels.
+// with the plane under it along its line of sight in a VoxelPlaneMap (its column's cell planes,
+// or the nearest sample), and solves the IRLS L1 point-to-plane problem in the three
+// parameters, then a few iterations more with Tukey's biweight from the L1 answer (resistant to
+// one-sided contamination). A second estimate beside the line-of-sight GLS
+// (registration/flash_calibration.hpp) from the same pixels.
 #pragma once
 
 #include <Eigen/Core>

@@ -5,8 +5,10 @@
 // view direction of a nadir-pointed instrument): a narrow reach across, where the answer is one
 // of the nearest samples, and a long one along, where a flash pixel's metre-level noise lies.
 // The answer is the sample "under" the point: the one whose tangent plane's foot of the point is
-// nearest, among those within a normal distance. Built once per target; const queries are
-// thread-safe. Rules and the choice of the sizes: docs/registration.md.
+// nearest, among those within a normal distance; or, cheaper, the plane fitted to a cell's
+// samples when the map is built, looked up in the point's column (cell_plane_under). Built once
+// per target; const queries are thread-safe. Rules and the choice of the sizes:
+// docs/registration.md.
 #pragma once
 
 #include <Eigen/Core>
