@@ -189,25 +189,7 @@ RTCScene raw_scene(RTCDevice device, const dtm::TriangleMesh& mesh, const Eigen:
   RTCScene scene = rtcNewScene(device);
   rtcSetSceneFlags(scene, flags);
   rtcSetSceneBuildQuality(scene, RTC_BUILD_QUALITY_MEDIUM);
-  RTCGeometry geom = rtcNewGeometry(device, RTC_GEOMETRY_TYPE_TRIANGLE);
-  auto* vb = static_cast<float*>(rtcSetNewGeometryBuffer(geom, RTC_BUFFER_TYPE_VERTEX, 0,
-                                                         RTC_FORMAT_FLOAT3, 3 * sizeof(float),
-                                                         mesh.vertices_m.size()));
-  for (std::size_t i = 0; i < mesh.vertices_m.size(); ++i) {
-    const Eigen::Vector3d r = mesh.vertices_m[i] - centre;
-    vb[3 * i] = static_cast<float>(r.x());
-    vb[3 * i + 1] = static_cast<float>(r.y());
-    vb[3 * i + 2] = static_cast<float>(r.z());
-  }
-  auto* ib = static_cast<std::uint32_t*>(
-      rtcSetNewGeometryBuffer(geom, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3,
-                              3 * sizeof(std::uint32_t), mesh.facets.size()));
-  for (std::size_t f = 0; f < mesh.facets.size(); ++f) {
-    for (int k = 0; k < 3; ++k) ib[3 * f + k] = mesh.facets[f][k];
-  }
-  rtcCommitGeometry(geom);
-  rtcAttachGeometry(scene, geom);
-  rtcReleaseGeometry(geom);
+  pipelines::attach_raw_mesh(device, scene, mesh, centre);
   rtcCommitScene(scene);
   return scene;
 }

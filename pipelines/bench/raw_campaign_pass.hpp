@@ -33,6 +33,7 @@
 #include "lidar/frames.hpp"
 #include "lidar/ola_l2.hpp"
 #include "lidar/world.hpp"
+#include "pipelines/bench/raw_embree_ray.hpp"
 
 namespace xcal::pipelines {
 
@@ -74,27 +75,7 @@ inline RTCScene raw_campaign_scene(RTCDevice device, const lidar::Campaign& camp
       box.isEmpty() ? Eigen::Vector3d(Eigen::Vector3d::Zero()) : Eigen::Vector3d(box.center());
   RTCScene scene = rtcNewScene(device);
   rtcSetSceneBuildQuality(scene, RTC_BUILD_QUALITY_MEDIUM);
-  for (const auto& mesh : meshes) {
-    RTCGeometry geom = rtcNewGeometry(device, RTC_GEOMETRY_TYPE_TRIANGLE);
-    auto* vb = static_cast<float*>(rtcSetNewGeometryBuffer(geom, RTC_BUFFER_TYPE_VERTEX, 0,
-                                                           RTC_FORMAT_FLOAT3, 3 * sizeof(float),
-                                                           mesh.vertices_m.size()));
-    for (std::size_t i = 0; i < mesh.vertices_m.size(); ++i) {
-      const Eigen::Vector3d r = mesh.vertices_m[i] - *centre_A;
-      vb[3 * i] = static_cast<float>(r.x());
-      vb[3 * i + 1] = static_cast<float>(r.y());
-      vb[3 * i + 2] = static_cast<float>(r.z());
-    }
-    auto* ib = static_cast<std::uint32_t*>(
-        rtcSetNewGeometryBuffer(geom, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3,
-                                3 * sizeof(std::uint32_t), mesh.facets.size()));
-    for (std::size_t f = 0; f < mesh.facets.size(); ++f) {
-      for (int k = 0; k < 3; ++k) ib[3 * f + k] = mesh.facets[f][k];
-    }
-    rtcCommitGeometry(geom);
-    rtcAttachGeometry(scene, geom);
-    rtcReleaseGeometry(geom);
-  }
+  for (const auto& mesh : meshes) attach_raw_mesh(device, scene, mesh, *centre_A);
   rtcCommitScene(scene);
   return scene;
 }
@@ -138,20 +119,7 @@ inline void fill_ray(const lidar::World& world, const lidar::InstrumentGeometry&
       world.body.T_A_from_B * (T_B_N * r_L - world.body.cf_offset_B_m) / world.body.shape_scale -
       centre_A;
   const Eigen::Vector3d dir_A = world.body.T_A_from_B * (T_B_N * u_N);
-  rh->ray.org_x = static_cast<float>(origin_A.x());
-  rh->ray.org_y = static_cast<float>(origin_A.y());
-  rh->ray.org_z = static_cast<float>(origin_A.z());
-  rh->ray.dir_x = static_cast<float>(dir_A.x());
-  rh->ray.dir_y = static_cast<float>(dir_A.y());
-  rh->ray.dir_z = static_cast<float>(dir_A.z());
-  rh->ray.tnear = 0.0f;
-  rh->ray.tfar = std::numeric_limits<float>::infinity();
-  rh->ray.time = 0.0f;
-  rh->ray.mask = 0xFFFFFFFFu;
-  rh->ray.id = 0;
-  rh->ray.flags = 0;
-  rh->hit.geomID = RTC_INVALID_GEOMETRY_ID;
-  rh->hit.instID[0] = RTC_INVALID_GEOMETRY_ID;
+  fill_raw_ray(origin_A, dir_A, rh);
 }
 
 // The table's rays with a return, filled ahead (not timed: xcal's model computes its geometry
