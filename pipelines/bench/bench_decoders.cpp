@@ -6,9 +6,9 @@
 // Quote the load average with any number (the first call in a process first-touches its whole
 // shot table, which a shared VM makes slow: the flash_repeat_* keys time warm memory). The
 // isolated decoder's cost: flash_s and flash_isolated_s are medians of the first call in fresh
-// processes (this program re-run with --cold-flash), in-process and isolated in turn, and
-// isolation_overhead = flash_isolated_s / flash_s - 1 (wall; *_cpu the same in CPU seconds).
-// Results and their history: docs/performance.md.
+// processes (this program re-run with --cold-flash; kColdPairs pairs), in-process and isolated in
+// turn, and isolation_overhead = flash_isolated_s / flash_s - 1 (wall; *_cpu the same in CPU
+// seconds). Results and their history: docs/performance.md.
 #include <benchmark/benchmark.h>
 #include <sys/resource.h>
 #include <tbb/global_control.h>
@@ -297,6 +297,9 @@ int cold_flash_main(const std::string& mode, const std::string& path) {
 struct Cold {
   double wall_s = 0, cpu_s = 0;
 };
+// Cold pairs measured: single decodes of this VM scatter by 2x now and then (another guest, the
+// host), on either side; 21 pairs keep a few such from moving the medians (9 did not).
+constexpr int kColdPairs = 21;
 // The cold decode of `path` in a fresh copy of this program.
 Cold cold_flash(const std::string& mode, const std::string& path) {
   const std::string command =
@@ -373,7 +376,7 @@ int main(int argc, char** argv) {
   // Cold pairs, in-process and isolated in turn (the load of a shared machine drifts; a pair
   // sees about the same), each in a fresh process: the cost `xcal run` sees for a scan.
   std::vector<double> cold_s, cold_isolated_s, cold_cpu_s, cold_isolated_cpu_s;
-  const int pairs = xcal_exe().empty() ? 0 : 9;
+  const int pairs = xcal_exe().empty() ? 0 : kColdPairs;
   for (int pair = 0; pair < pairs; ++pair) {
     const Cold a = cold_flash("in-process", g_flash);
     const Cold b = cold_flash("isolated", g_flash);
