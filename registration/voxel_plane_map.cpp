@@ -92,6 +92,17 @@ VoxelPlaneMap::VoxelPlaneMap(const dtm::VoxelDtm& target, const VoxelPlaneMapOpt
   cell_across_m_ = options.cell_across_m;
   cell_along_m_ = options.cell_along_m;
   if (n == 0) return;
+  const Eigen::Vector3d view = set_frame(target, options);
+  index_samples(target, view);
+  fit_cell_planes(view);
+  build_dense_index();
+  build_hash();
+}
+
+// Checks the samples and sets the map's frame; returns its view axis.
+Eigen::Vector3d VoxelPlaneMap::set_frame(const dtm::VoxelDtm& target,
+                                         const VoxelPlaneMapOptions& options) {
+  const std::size_t n = target.points_A.size();
   Eigen::Vector3d sum_p = Eigen::Vector3d::Zero(), sum_n = Eigen::Vector3d::Zero();
   for (std::size_t i = 0; i < n; ++i) {
     if (!target.points_A[i].allFinite() || !target.normals_A[i].allFinite()) {
@@ -115,6 +126,12 @@ VoxelPlaneMap::VoxelPlaneMap(const dtm::VoxelDtm& target, const VoxelPlaneMapOpt
   axes_.col(1) = view.cross(e1);
   axes_.col(2) = view;
 
+  return view;
+}
+
+// Each sample's plane and cell key; the cells in key order with their member ranges.
+void VoxelPlaneMap::index_samples(const dtm::VoxelDtm& target, const Eigen::Vector3d& view) {
+  const std::size_t n = target.points_A.size();
   planes_.resize(n);
   std::vector<std::pair<std::uint64_t, std::uint32_t>> keyed(n);
   for (std::size_t i = 0; i < n; ++i) {
@@ -141,6 +158,9 @@ VoxelPlaneMap::VoxelPlaneMap(const dtm::VoxelDtm& target, const VoxelPlaneMapOpt
   cell_begin_.push_back(static_cast<std::uint32_t>(n));
   member_planes_.resize(n);
   for (std::size_t m = 0; m < n; ++m) member_planes_[m] = planes_[members_[m]];
+}
+
+void VoxelPlaneMap::fit_cell_planes(const Eigen::Vector3d& view) {
   // Each cell's plane: the mean of its samples (on the surface to the voxelisation's accuracy)
   // and the normalised sum of their normals (the facets' area-weighted mean orientation; a
   // least-squares normal of a few samples in a 0.3 m patch is noisier).
@@ -156,6 +176,10 @@ VoxelPlaneMap::VoxelPlaneMap(const dtm::VoxelDtm& target, const VoxelPlaneMapOpt
     cell_planes_[c].normal_A =
         sum_normal.norm() > 0.0 ? Eigen::Vector3d(sum_normal.normalized()) : view;
   }
+}
+
+void VoxelPlaneMap::build_dense_index() {
+  const std::size_t n = members_.size();
   // The dense layout over the cells' index box, when it is small enough.
   Eigen::Matrix<std::int64_t, 3, 1> lo, hi;
   for (int a = 0; a < 3; ++a) lo(a) = hi(a) = unpack(cell_keys_.front(), a);
@@ -193,6 +217,9 @@ VoxelPlaneMap::VoxelPlaneMap(const dtm::VoxelDtm& target, const VoxelPlaneMapOpt
       dense_begin_[static_cast<std::size_t>(d)] = next;
     }
   }
+}
+
+void VoxelPlaneMap::build_hash() {
   std::size_t capacity = 16;
   while (capacity < 2 * cell_keys_.size()) capacity *= 2;
   slot_keys_.assign(capacity, kEmpty);

@@ -99,6 +99,12 @@ class VoxelPlaneMap {
   bool dense() const { return dense_; }
 
  private:
+  // The constructor's steps, in order.
+  Eigen::Vector3d set_frame(const dtm::VoxelDtm& target, const VoxelPlaneMapOptions& options);
+  void index_samples(const dtm::VoxelDtm& target, const Eigen::Vector3d& view);
+  void fit_cell_planes(const Eigen::Vector3d& view);
+  void build_dense_index();
+  void build_hash();
   bool cell_of(const Eigen::Vector3d& point_A, Eigen::Matrix<std::int64_t, 3, 1>* cell) const;
   std::uint32_t find(std::uint64_t key) const;
   /// The index of the cell at integer indices `cell`, kNoPlane when it holds no sample.
