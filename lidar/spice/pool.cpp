@@ -110,6 +110,94 @@ int month_from_name(const std::string& name) {
   return 0;
 }
 
+// The tokens of the text's data sections (between \begindata and \begintext).
+std::vector<Token> data_tokens(const std::string& text, const std::string& source) {
+  std::vector<Token> tokens;
+  bool in_data = false;
+  std::istringstream lines(text);
+  std::string line;
+  int line_no = 0;
+  while (std::getline(lines, line)) {
+    ++line_no;
+    if (!line.empty() && line.back() == '\r') line.pop_back();
+    const std::string t = trim(line);
+    if (t == "\\begindata") {
+      in_data = true;
+      continue;
+    }
+    if (t == "\\begintext") {
+      in_data = false;
+      continue;
+    }
+    if (in_data) tokenize_line(line, line_no, source, &tokens);
+  }
+  return tokens;
+}
+
+std::string where(int line) { return "line " + std::to_string(line); }
+
+// The value tokens of variable `name` from tokens[*i] on (one value, or a parenthesised list);
+// *i is left after them.
+std::vector<const Token*> value_tokens(const std::vector<Token>& tokens, std::size_t* i,
+                                       const Token& name, const std::string& source) {
+  std::vector<const Token*> values;
+  if (*i < tokens.size() && tokens[*i].kind == Token::kOpen) {
+    ++*i;
+    while (*i < tokens.size() && tokens[*i].kind != Token::kClose) {
+      if (tokens[*i].kind != Token::kWord && tokens[*i].kind != Token::kString) {
+        throw InputError(source, where(tokens[*i].line),
+                         "unexpected '" + tokens[*i].text + "' in the values of " + name.text);
+      }
+      values.push_back(&tokens[(*i)++]);
+    }
+    if (*i >= tokens.size()) {
+      throw InputError(source, where(name.line),
+                       "the values of " + name.text + " have no closing ')'");
+    }
+    ++*i;
+  } else if (*i < tokens.size() &&
+             (tokens[*i].kind == Token::kWord || tokens[*i].kind == Token::kString)) {
+    values.push_back(&tokens[(*i)++]);
+  } else {
+    throw InputError(source, where(name.line), "variable " + name.text + " has no value");
+  }
+  if (values.empty()) {
+    throw InputError(source, where(name.line), "variable " + name.text + " has no values");
+  }
+  return values;
+}
+
+// The variable the values give: all strings or all numbers (@dates as ET seconds).
+PoolVariable parse_values(const std::vector<const Token*>& values, const Token& name,
+                          const std::string& source) {
+  PoolVariable parsed;
+  parsed.is_string = values.front()->kind == Token::kString;
+  parsed.file = source;
+  parsed.line = name.line;
+  for (const Token* v : values) {
+    if ((v->kind == Token::kString) != parsed.is_string) {
+      throw InputError(source, where(v->line),
+                       "variable " + name.text + " mixes strings and numbers");
+    }
+    if (parsed.is_string) {
+      parsed.strings.push_back(v->text);
+      continue;
+    }
+    double number = 0.0;
+    if (!v->text.empty() && v->text[0] == '@') {
+      if (!parse_pool_date(v->text.substr(1), &number)) {
+        throw InputError(source, where(v->line),
+                         "bad date '" + v->text + "' in the values of " + name.text);
+      }
+    } else if (!parse_number(v->text, &number)) {
+      throw InputError(source, where(v->line),
+                       "'" + v->text + "' in the values of " + name.text + " is not a number");
+    }
+    parsed.numbers.push_back(number);
+  }
+  return parsed;
+}
+
 }  // namespace
 
 long long days_from_2000(long long y, int m, int d) {
@@ -193,26 +281,7 @@ void KernelPool::load_file(const std::string& path) {
 }
 
 void KernelPool::load_text(const std::string& text, const std::string& source) {
-  std::vector<Token> tokens;
-  bool in_data = false;
-  std::istringstream lines(text);
-  std::string line;
-  int line_no = 0;
-  while (std::getline(lines, line)) {
-    ++line_no;
-    if (!line.empty() && line.back() == '\r') line.pop_back();
-    const std::string t = trim(line);
-    if (t == "\\begindata") {
-      in_data = true;
-      continue;
-    }
-    if (t == "\\begintext") {
-      in_data = false;
-      continue;
-    }
-    if (in_data) tokenize_line(line, line_no, source, &tokens);
-  }
-  auto where = [](int l) { return "line " + std::to_string(l); };
+  const std::vector<Token> tokens = data_tokens(text, source);
   std::size_t i = 0;
   while (i < tokens.size()) {
     const Token& name = tokens[i];
@@ -227,55 +296,7 @@ void KernelPool::load_text(const std::string& text, const std::string& source) {
     }
     const bool append = tokens[i + 1].kind == Token::kPlusEquals;
     i += 2;
-    std::vector<const Token*> values;
-    if (i < tokens.size() && tokens[i].kind == Token::kOpen) {
-      ++i;
-      while (i < tokens.size() && tokens[i].kind != Token::kClose) {
-        if (tokens[i].kind != Token::kWord && tokens[i].kind != Token::kString) {
-          throw InputError(source, where(tokens[i].line),
-                           "unexpected '" + tokens[i].text + "' in the values of " + name.text);
-        }
-        values.push_back(&tokens[i++]);
-      }
-      if (i >= tokens.size()) {
-        throw InputError(source, where(name.line),
-                         "the values of " + name.text + " have no closing ')'");
-      }
-      ++i;
-    } else if (i < tokens.size() &&
-               (tokens[i].kind == Token::kWord || tokens[i].kind == Token::kString)) {
-      values.push_back(&tokens[i++]);
-    } else {
-      throw InputError(source, where(name.line), "variable " + name.text + " has no value");
-    }
-    if (values.empty()) {
-      throw InputError(source, where(name.line), "variable " + name.text + " has no values");
-    }
-    PoolVariable parsed;
-    parsed.is_string = values.front()->kind == Token::kString;
-    parsed.file = source;
-    parsed.line = name.line;
-    for (const Token* v : values) {
-      if ((v->kind == Token::kString) != parsed.is_string) {
-        throw InputError(source, where(v->line),
-                         "variable " + name.text + " mixes strings and numbers");
-      }
-      if (parsed.is_string) {
-        parsed.strings.push_back(v->text);
-        continue;
-      }
-      double number = 0.0;
-      if (!v->text.empty() && v->text[0] == '@') {
-        if (!parse_pool_date(v->text.substr(1), &number)) {
-          throw InputError(source, where(v->line),
-                           "bad date '" + v->text + "' in the values of " + name.text);
-        }
-      } else if (!parse_number(v->text, &number)) {
-        throw InputError(source, where(v->line),
-                         "'" + v->text + "' in the values of " + name.text + " is not a number");
-      }
-      parsed.numbers.push_back(number);
-    }
+    PoolVariable parsed = parse_values(value_tokens(tokens, &i, name, source), name, source);
     auto it = variables_.find(name.text);
     if (append && it != variables_.end()) {
       PoolVariable& old = it->second;
