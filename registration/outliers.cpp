@@ -55,15 +55,10 @@ std::vector<std::string> OutlierOptions::validate() const {
   return errors;
 }
 
-OutlierResult remove_outliers(const std::vector<Eigen::Vector3d>& points_A,
-                              const PlaneTarget& target, const OutlierOptions& options) {
-  return remove_outliers(points_A, target, options,
-                         std::vector<double>(points_A.size(), options.max_distance_to_terrain_m));
-}
+namespace {
 
-OutlierResult remove_outliers(const std::vector<Eigen::Vector3d>& points_A,
-                              const PlaneTarget& target, const OutlierOptions& options,
-                              const std::vector<double>& max_distance_m) {
+void check_inputs(const std::vector<Eigen::Vector3d>& points_A, const OutlierOptions& options,
+                  const std::vector<double>& max_distance_m) {
   if (max_distance_m.size() != points_A.size()) {
     throw std::invalid_argument(fmt::format("remove_outliers: {} points but {} gates",
                                             points_A.size(), max_distance_m.size()));
@@ -80,30 +75,36 @@ OutlierResult remove_outliers(const std::vector<Eigen::Vector3d>& points_A,
     for (const std::string& e : errors) text += (text.empty() ? "" : "; ") + e;
     throw std::invalid_argument("OutlierOptions: " + text);
   }
-  const std::size_t n = points_A.size();
-  OutlierResult result;
-  result.status.assign(n, lidar::ShotStatus::kValid);
+}
 
-  // Step 1: farther than max_distance_to_terrain_m from every target point (an empty target
-  // is far from everything).
+// Step 1: farther than max_distance_to_terrain_m from every target point (an empty target
+// is far from everything).
+void mark_far(const std::vector<Eigen::Vector3d>& points_A, const PlaneTarget& target,
+              const std::vector<double>& max_distance_m, OutlierResult* result) {
+  const std::size_t n = points_A.size();
   for_each_chunk(n, [&](std::size_t begin, std::size_t end) {
     for (std::size_t i = begin; i < end; ++i) {
       if (!points_A[i].allFinite()) {
-        result.status[i] = lidar::ShotStatus::kBadValue;
+        result->status[i] = lidar::ShotStatus::kBadValue;
         continue;
       }
       const PlaneTarget::Neighbour nn = target.nearest(points_A[i]);
       if (nn.index == PlaneTarget::kNoIndex || nn.distance_m > max_distance_m[i]) {
-        result.status[i] = lidar::ShotStatus::kOutlier5m;
+        result->status[i] = lidar::ShotStatus::kOutlier5m;
       }
     }
   });
+}
 
-  // Step 2: statistical filter on the survivors.
+// Step 2: the statistical filter on the survivors (mean distance to their k nearest neighbours
+// beyond mean + statistical_sigma SD of those means).
+void mark_statistical(const std::vector<Eigen::Vector3d>& points_A, const OutlierOptions& options,
+                      OutlierResult* result) {
+  const std::size_t n = points_A.size();
   std::vector<std::size_t> survivors;
   survivors.reserve(n);
   for (std::size_t i = 0; i < n; ++i) {
-    if (result.status[i] == lidar::ShotStatus::kValid) survivors.push_back(i);
+    if (result->status[i] == lidar::ShotStatus::kValid) survivors.push_back(i);
   }
   const std::size_t m = survivors.size();
   const std::size_t k = std::min<std::size_t>(options.statistical_k, m > 0 ? m - 1 : 0);
@@ -138,30 +139,51 @@ OutlierResult remove_outliers(const std::vector<Eigen::Vector3d>& points_A,
     double ss = 0.0;
     for (double d : mean_distance) ss += (d - mean) * (d - mean);
     const double sd = std::sqrt(ss / static_cast<double>(m - 1));
-    result.statistical_threshold_m = mean + options.statistical_sigma * sd;
+    result->statistical_threshold_m = mean + options.statistical_sigma * sd;
     for (std::size_t j = 0; j < m; ++j) {
-      if (mean_distance[j] > result.statistical_threshold_m) {
-        result.status[survivors[j]] = lidar::ShotStatus::kStatistical;
+      if (mean_distance[j] > result->statistical_threshold_m) {
+        result->status[survivors[j]] = lidar::ShotStatus::kStatistical;
       }
     }
   }
+}
 
-  for (lidar::ShotStatus s : result.status) {
+void tally(OutlierResult* result) {
+  for (lidar::ShotStatus s : result->status) {
     switch (s) {
       case lidar::ShotStatus::kValid:
-        ++result.num_kept;
+        ++result->num_kept;
         break;
       case lidar::ShotStatus::kOutlier5m:
-        ++result.num_far;
+        ++result->num_far;
         break;
       case lidar::ShotStatus::kStatistical:
-        ++result.num_statistical;
+        ++result->num_statistical;
         break;
       default:
-        ++result.num_bad;
+        ++result->num_bad;
         break;
     }
   }
+}
+
+}  // namespace
+
+OutlierResult remove_outliers(const std::vector<Eigen::Vector3d>& points_A,
+                              const PlaneTarget& target, const OutlierOptions& options) {
+  return remove_outliers(points_A, target, options,
+                         std::vector<double>(points_A.size(), options.max_distance_to_terrain_m));
+}
+
+OutlierResult remove_outliers(const std::vector<Eigen::Vector3d>& points_A,
+                              const PlaneTarget& target, const OutlierOptions& options,
+                              const std::vector<double>& max_distance_m) {
+  check_inputs(points_A, options, max_distance_m);
+  OutlierResult result;
+  result.status.assign(points_A.size(), lidar::ShotStatus::kValid);
+  mark_far(points_A, target, max_distance_m, &result);
+  mark_statistical(points_A, options, &result);
+  tally(&result);
   return result;
 }
 
