@@ -103,49 +103,58 @@ double posterior_from_log_odds(double z) {
   return z > 0.0 ? 1.0 / (1.0 + std::exp(-z)) : std::exp(z) / (1.0 + std::exp(z));
 }
 
-// EM for the atom weights on per-class histograms of z = u / s (kTableStep bins, each bin at
-// the mean of its members, the ends catching the rest): a step costs classes x bins x atoms
-// multiply-adds, the kernels computed once per call. Warm-started from the previous pass's
-// weights; run to convergence (kNearSideEmTolerance) or kNearSideEmSteps.
-void near_side_em(const std::vector<double>& u, const std::vector<int>& class_of,
-                  const std::vector<double>& sigma_c, NearSideMixture* mix) {
-  const std::size_t num_classes = sigma_c.size();
-  std::vector<double> count(num_classes * kTableBins, 0.0), sum_z(num_classes * kTableBins, 0.0);
+// Per class, the histogram of z = u / s on kTableBins bins (counts and sums of z), and the
+// deepest near-side residual.
+struct ZHistogram {
+  std::vector<double> count, sum_z;
   double extent_m = 0.0;
+};
+ZHistogram z_histogram(const std::vector<double>& u, const std::vector<int>& class_of,
+                       const std::vector<double>& sigma_c) {
+  const std::size_t num_classes = sigma_c.size();
+  ZHistogram h{std::vector<double>(num_classes * kTableBins, 0.0),
+               std::vector<double>(num_classes * kTableBins, 0.0), 0.0};
   for (std::size_t i = 0; i < u.size(); ++i) {
     const std::size_t c = static_cast<std::size_t>(class_of[i]);
     const double z = u[i] / sigma_c[c];
     const int b =
         std::clamp(static_cast<int>(std::floor((z - kTableLo) / kTableStep)), 0, kTableBins - 1);
-    count[c * kTableBins + static_cast<std::size_t>(b)] += 1.0;
-    sum_z[c * kTableBins + static_cast<std::size_t>(b)] += z;
-    extent_m = std::max(extent_m, -u[i]);
+    h.count[c * kTableBins + static_cast<std::size_t>(b)] += 1.0;
+    h.sum_z[c * kTableBins + static_cast<std::size_t>(b)] += z;
+    h.extent_m = std::max(h.extent_m, -u[i]);
   }
-  const double n = static_cast<double>(std::max<std::size_t>(1, u.size()));
-  if (mix->pi.empty()) {
-    double s_min = std::numeric_limits<double>::infinity();
-    for (double s : sigma_c) s_min = std::min(s_min, s);
-    mix->dx_m = std::max(kAtomSpacingPerSd * s_min, extent_m / kMaxAtoms);
-    const int k_atoms = std::clamp(static_cast<int>(std::ceil(extent_m / mix->dx_m)), 1, kMaxAtoms);
-    mix->pi.assign(static_cast<std::size_t>(k_atoms), kFirstOutlierFraction / k_atoms);
-  }
-  const std::size_t k_atoms = mix->pi.size();
-  // Kernel rows: a_0 (clean) and a_k (atom k) relative to their largest, per occupied bin.
-  struct Row {
-    double count;
-    std::vector<double> a;  // [0] clean, [k + 1] atom k
-  };
-  std::vector<Row> rows;
-  for (std::size_t c = 0; c < num_classes; ++c) {
+  return h;
+}
+
+// The first pass's atoms: spaced kAtomSpacingPerSd of the smallest SD (or wider, to span the
+// extent with kMaxAtoms), kFirstOutlierFraction shared among them.
+void initial_atoms(const std::vector<double>& sigma_c, double extent_m, NearSideMixture* mix) {
+  double s_min = std::numeric_limits<double>::infinity();
+  for (double s : sigma_c) s_min = std::min(s_min, s);
+  mix->dx_m = std::max(kAtomSpacingPerSd * s_min, extent_m / kMaxAtoms);
+  const int k_atoms = std::clamp(static_cast<int>(std::ceil(extent_m / mix->dx_m)), 1, kMaxAtoms);
+  mix->pi.assign(static_cast<std::size_t>(k_atoms), kFirstOutlierFraction / k_atoms);
+}
+
+// Kernel rows: a_0 (clean) and a_k (atom k) relative to their largest, per occupied bin.
+struct KernelRow {
+  double count;
+  std::vector<double> a;  // [0] clean, [k + 1] atom k
+};
+std::vector<KernelRow> kernel_rows(const ZHistogram& h, const std::vector<double>& sigma_c,
+                                   const NearSideMixture& mix) {
+  const std::size_t k_atoms = mix.pi.size();
+  std::vector<KernelRow> rows;
+  for (std::size_t c = 0; c < sigma_c.size(); ++c) {
     const double s = sigma_c[c];
     for (std::size_t b = 0; b < kTableBins; ++b) {
-      const double k = count[c * kTableBins + b];
+      const double k = h.count[c * kTableBins + b];
       if (k == 0.0) continue;
-      const double e = s * sum_z[c * kTableBins + b] / k;
-      Row row{k, std::vector<double>(k_atoms + 1)};
+      const double e = s * h.sum_z[c * kTableBins + b] / k;
+      KernelRow row{k, std::vector<double>(k_atoms + 1)};
       double m = 0.0;  // log a_0 = 0
       for (std::size_t j = 0; j < k_atoms; ++j) {
-        const double x = static_cast<double>(j + 1) * mix->dx_m;
+        const double x = static_cast<double>(j + 1) * mix.dx_m;
         row.a[j + 1] = -(2.0 * e * x + x * x) / (2.0 * s * s);
         m = std::max(m, row.a[j + 1]);
       }
@@ -154,35 +163,53 @@ void near_side_em(const std::vector<double>& u, const std::vector<int>& class_of
       rows.push_back(std::move(row));
     }
   }
-  // One EM step pi -> *next; returns the log-likelihood at pi (up to a constant).
-  auto em_step = [&](const std::vector<double>& pi, std::vector<double>* next) {
-    double f_in = 0.0;
-    for (double v : pi) f_in += v;
-    const double clean = 1.0 - f_in;
-    next->assign(k_atoms, 0.0);
-    double ll = 0.0;
-    for (const Row& row : rows) {
-      double d = clean * row.a[0];
-      for (std::size_t j = 0; j < k_atoms; ++j) d += pi[j] * row.a[j + 1];
-      if (!(d > 0.0)) continue;
-      ll += row.count * std::log(d);
-      const double scale = row.count / (d * n);
-      for (std::size_t j = 0; j < k_atoms; ++j) (*next)[j] += pi[j] * row.a[j + 1] * scale;
-    }
-    double f = 0.0;
-    for (double v : *next) f += v;
-    if (f > kMaxOutlierFraction) {
-      for (double& v : *next) v *= kMaxOutlierFraction / f;
-    }
-    return ll;
-  };
+  return rows;
+}
+
+// One EM step pi -> *next over n observations; returns the log-likelihood at pi (up to a
+// constant).
+double em_step(const std::vector<KernelRow>& rows, double n, const std::vector<double>& pi,
+               std::vector<double>* next) {
+  const std::size_t k_atoms = pi.size();
+  double f_in = 0.0;
+  for (double v : pi) f_in += v;
+  const double clean = 1.0 - f_in;
+  next->assign(k_atoms, 0.0);
+  double ll = 0.0;
+  for (const KernelRow& row : rows) {
+    double d = clean * row.a[0];
+    for (std::size_t j = 0; j < k_atoms; ++j) d += pi[j] * row.a[j + 1];
+    if (!(d > 0.0)) continue;
+    ll += row.count * std::log(d);
+    const double scale = row.count / (d * n);
+    for (std::size_t j = 0; j < k_atoms; ++j) (*next)[j] += pi[j] * row.a[j + 1] * scale;
+  }
+  double f = 0.0;
+  for (double v : *next) f += v;
+  if (f > kMaxOutlierFraction) {
+    for (double& v : *next) v *= kMaxOutlierFraction / f;
+  }
+  return ll;
+}
+
+// EM for the atom weights on per-class histograms of z = u / s (kTableStep bins, each bin at
+// the mean of its members, the ends catching the rest): a step costs classes x bins x atoms
+// multiply-adds, the kernels computed once per call. Warm-started from the previous pass's
+// weights; run to convergence (kNearSideEmTolerance) or kNearSideEmSteps.
+void near_side_em(const std::vector<double>& u, const std::vector<int>& class_of,
+                  const std::vector<double>& sigma_c, NearSideMixture* mix) {
+  const ZHistogram h = z_histogram(u, class_of, sigma_c);
+  const double n = static_cast<double>(std::max<std::size_t>(1, u.size()));
+  if (mix->pi.empty()) initial_atoms(sigma_c, h.extent_m, mix);
+  const std::size_t k_atoms = mix->pi.size();
+  const std::vector<KernelRow> rows = kernel_rows(h, sigma_c, *mix);
   // The grid NPMLE's EM crawls along the likelihood's flat directions; SQUAREM (Varadhan and
   // Roland 2008, scheme S3: two EM steps, a squared extrapolation, one EM step from there,
   // kept only when the likelihood did not fall) speeds it up without changing its fixed point.
   std::vector<double> p1, p2, p3, extrapolated(k_atoms);
   for (int step = 0; step < kNearSideEmSteps; ++step) {
-    const double ll0 = em_step(mix->pi, &p1);
-    em_step(p1, &p2);
+    const double ll0 = em_step(rows, n, mix->pi, &p1);
+    em_step(rows, n, p1, &p2);
     double rr = 0.0, vv = 0.0;
     for (std::size_t j = 0; j < k_atoms; ++j) {
       const double r = p1[j] - mix->pi[j], v = p2[j] - p1[j] - r;
@@ -201,7 +228,7 @@ void near_side_em(const std::vector<double>& u, const std::vector<int>& class_of
       if (f > kMaxOutlierFraction) {
         for (double& v : extrapolated) v *= kMaxOutlierFraction / f;
       }
-      if (em_step(extrapolated, &p3) >= ll0) accepted = p3;
+      if (em_step(rows, n, extrapolated, &p3) >= ll0) accepted = p3;
     }
     double moved = 0.0;
     for (std::size_t j = 0; j < k_atoms; ++j)
