@@ -3,8 +3,6 @@
 // bitwise the same for any thread count.
 #include "dtm/voxel_dtm.hpp"
 
-#include "lidar/errors.hpp"
-
 #include <tbb/blocked_range.h>
 #include <tbb/parallel_for.h>
 #include <tbb/parallel_sort.h>
@@ -12,6 +10,8 @@
 #include <algorithm>
 #include <cmath>
 #include <stdexcept>
+
+#include "lidar/errors.hpp"
 
 namespace xcal::dtm {
 namespace {
@@ -151,79 +151,85 @@ std::vector<std::uint32_t> FacetGrid::facets_near(const Eigen::AlignedBox3d& roi
 }
 
 namespace {
-VoxelDtm voxelize_facets(const TriangleMesh& mesh, const std::vector<std::uint32_t>* candidates,
-                         const Eigen::AlignedBox3d& roi_A, const VoxelDtmOptions& options) {
-  lidar::throw_if_invalid("VoxelDtmOptions", options.validate());
-  if (roi_A.isEmpty()) throw std::invalid_argument("voxelize_mesh: empty region of interest");
-  std::uint64_t unused;
-  if (!voxel_key(roi_A.min(), options.voxel_m, &unused) ||
-      !voxel_key(roi_A.max(), options.voxel_m, &unused))
-    throw std::invalid_argument(
-        "voxelize_mesh: region of interest outside the voxel key range "
-        "(+-2^20 voxels per axis)");
+
+// Facet f's area-weighted samples in each voxel of the ROI (appended to *out, in key order): the
+// centroids of n^2 similar sub-triangles, n from the facet's longest edge and samples_per_voxel.
+// *samples is scratch space.
+void facet_partials(const TriangleMesh& mesh, std::size_t f, const Eigen::AlignedBox3d& roi_A,
+                    const VoxelDtmOptions& options,
+                    std::vector<std::pair<std::uint64_t, Eigen::Vector3d>>* samples,
+                    std::vector<Partial>* out) {
   const double voxel_m = options.voxel_m;
+  const auto& tri = mesh.facets[f];
+  const Eigen::Vector3d& a = mesh.vertices_m[tri[0]];
+  const Eigen::Vector3d& bb = mesh.vertices_m[tri[1]];
+  const Eigen::Vector3d& c = mesh.vertices_m[tri[2]];
+  Eigen::AlignedBox3d box(a);
+  box.extend(bb);
+  box.extend(c);
+  if (!box.intersects(roi_A)) return;
+  const Eigen::Vector3d e1 = bb - a, e2 = c - a;
+  const Eigen::Vector3d cross = e1.cross(e2);
+  const double area = 0.5 * cross.norm();
+  if (!(area > 0.0)) return;  // degenerate: no area, no normal
+  const Eigen::Vector3d normal = cross.normalized();
+  const double longest = std::max({e1.norm(), e2.norm(), (c - bb).norm()});
+  const double nd = std::ceil(longest * options.samples_per_voxel / voxel_m);
+  if (nd > options.max_subdivisions)
+    throw std::invalid_argument("voxelize_mesh: facet " + std::to_string(f) + " needs " +
+                                std::to_string(nd) + " subdivisions per edge (max_subdivisions " +
+                                std::to_string(options.max_subdivisions) +
+                                "); is the mesh in metres?");
+  const int n = std::max(1, static_cast<int>(nd));
+  samples->clear();
+  // n^2 similar sub-triangles: n(n+1)/2 upright, n(n-1)/2 inverted; centroids in barycentric
+  // coordinates ((i + 1/3) / n, (j + 1/3) / n) and ((i + 2/3) / n, (j + 2/3) / n).
+  for (int i = 0; i < n; ++i) {
+    for (int j = 0; i + j < n; ++j) {
+      for (int inverted = 0; inverted < 2; ++inverted) {
+        if (inverted && i + j > n - 2) continue;
+        const double off = inverted ? 2.0 / 3.0 : 1.0 / 3.0;
+        const double u = (i + off) / n, v = (j + off) / n;
+        const Eigen::Vector3d p = a + u * e1 + v * e2;
+        if (!roi_A.contains(p)) continue;
+        std::uint64_t key;
+        if (!voxel_key(p, voxel_m, &key)) continue;
+        samples->emplace_back(key, p);
+      }
+    }
+  }
+  if (samples->empty()) return;
+  std::stable_sort(samples->begin(), samples->end(),
+                   [](const auto& x, const auto& y) { return x.first < y.first; });
+  const double w = area / (static_cast<double>(n) * n);
+  for (std::size_t s = 0; s < samples->size();) {
+    Partial part{(*samples)[s].first, static_cast<std::uint32_t>(f), Eigen::Vector3d::Zero(),
+                 Eigen::Vector3d::Zero(), 0.0};
+    std::size_t count = 0;
+    for (; s < samples->size() && (*samples)[s].first == part.key; ++s, ++count)
+      part.sum_wp += (*samples)[s].second;
+    part.sum_wp *= w;
+    part.sum_w = w * count;
+    part.sum_wn = part.sum_w * normal;
+    out->push_back(part);
+  }
+}
+
+// Every candidate facet's partials, in blocks of a fixed size (so that their order never
+// depends on the threads), then sorted by (key, facet).
+std::vector<Partial> all_partials(const TriangleMesh& mesh,
+                                  const std::vector<std::uint32_t>* candidates,
+                                  const Eigen::AlignedBox3d& roi_A,
+                                  const VoxelDtmOptions& options) {
   const std::size_t nf = candidates ? candidates->size() : mesh.facets.size();
-  constexpr std::size_t kBlock = 2048;  // fixed, so the partials' order never depends on threads
+  constexpr std::size_t kBlock = 2048;
   const std::size_t num_blocks = (nf + kBlock - 1) / kBlock;
   std::vector<std::vector<Partial>> block_partials(num_blocks);
   tbb::parallel_for(std::size_t{0}, num_blocks, [&](std::size_t b) {
     std::vector<std::pair<std::uint64_t, Eigen::Vector3d>> samples;
-    std::vector<Partial>& out = block_partials[b];
     for (std::size_t q = b * kBlock; q < std::min(nf, (b + 1) * kBlock); ++q) {
-      const std::size_t f = candidates ? (*candidates)[q] : q;
-      const auto& tri = mesh.facets[f];
-      const Eigen::Vector3d& a = mesh.vertices_m[tri[0]];
-      const Eigen::Vector3d& bb = mesh.vertices_m[tri[1]];
-      const Eigen::Vector3d& c = mesh.vertices_m[tri[2]];
-      Eigen::AlignedBox3d box(a);
-      box.extend(bb);
-      box.extend(c);
-      if (!box.intersects(roi_A)) continue;
-      const Eigen::Vector3d e1 = bb - a, e2 = c - a;
-      const Eigen::Vector3d cross = e1.cross(e2);
-      const double area = 0.5 * cross.norm();
-      if (!(area > 0.0)) continue;  // degenerate: no area, no normal
-      const Eigen::Vector3d normal = cross.normalized();
-      const double longest = std::max({e1.norm(), e2.norm(), (c - bb).norm()});
-      const double nd = std::ceil(longest * options.samples_per_voxel / voxel_m);
-      if (nd > options.max_subdivisions)
-        throw std::invalid_argument(
-            "voxelize_mesh: facet " + std::to_string(f) + " needs " + std::to_string(nd) +
-            " subdivisions per edge (max_subdivisions " + std::to_string(options.max_subdivisions) +
-            "); is the mesh in metres?");
-      const int n = std::max(1, static_cast<int>(nd));
-      samples.clear();
-      // n^2 similar sub-triangles: n(n+1)/2 upright, n(n-1)/2 inverted; centroids in barycentric
-      // coordinates ((i + 1/3) / n, (j + 1/3) / n) and ((i + 2/3) / n, (j + 2/3) / n).
-      for (int i = 0; i < n; ++i) {
-        for (int j = 0; i + j < n; ++j) {
-          for (int inverted = 0; inverted < 2; ++inverted) {
-            if (inverted && i + j > n - 2) continue;
-            const double off = inverted ? 2.0 / 3.0 : 1.0 / 3.0;
-            const double u = (i + off) / n, v = (j + off) / n;
-            const Eigen::Vector3d p = a + u * e1 + v * e2;
-            if (!roi_A.contains(p)) continue;
-            std::uint64_t key;
-            if (!voxel_key(p, voxel_m, &key)) continue;
-            samples.emplace_back(key, p);
-          }
-        }
-      }
-      if (samples.empty()) continue;
-      std::stable_sort(samples.begin(), samples.end(),
-                       [](const auto& x, const auto& y) { return x.first < y.first; });
-      const double w = area / (static_cast<double>(n) * n);
-      for (std::size_t s = 0; s < samples.size();) {
-        Partial part{samples[s].first, static_cast<std::uint32_t>(f), Eigen::Vector3d::Zero(),
-                     Eigen::Vector3d::Zero(), 0.0};
-        std::size_t count = 0;
-        for (; s < samples.size() && samples[s].first == part.key; ++s, ++count)
-          part.sum_wp += samples[s].second;
-        part.sum_wp *= w;
-        part.sum_w = w * count;
-        part.sum_wn = part.sum_w * normal;
-        out.push_back(part);
-      }
+      facet_partials(mesh, candidates ? (*candidates)[q] : q, roi_A, options, &samples,
+                     &block_partials[b]);
     }
   });
   std::size_t total = 0;
@@ -238,8 +244,22 @@ VoxelDtm voxelize_facets(const TriangleMesh& mesh, const std::vector<std::uint32
   tbb::parallel_sort(partials.begin(), partials.end(), [](const Partial& x, const Partial& y) {
     return x.key < y.key || (x.key == y.key && x.facet < y.facet);
   });
+  return partials;
+}
+
+VoxelDtm voxelize_facets(const TriangleMesh& mesh, const std::vector<std::uint32_t>* candidates,
+                         const Eigen::AlignedBox3d& roi_A, const VoxelDtmOptions& options) {
+  lidar::throw_if_invalid("VoxelDtmOptions", options.validate());
+  if (roi_A.isEmpty()) throw std::invalid_argument("voxelize_mesh: empty region of interest");
+  std::uint64_t unused;
+  if (!voxel_key(roi_A.min(), options.voxel_m, &unused) ||
+      !voxel_key(roi_A.max(), options.voxel_m, &unused))
+    throw std::invalid_argument(
+        "voxelize_mesh: region of interest outside the voxel key range "
+        "(+-2^20 voxels per axis)");
+  const std::vector<Partial> partials = all_partials(mesh, candidates, roi_A, options);
   VoxelDtm dtm;
-  dtm.voxel_m = voxel_m;
+  dtm.voxel_m = options.voxel_m;
   for (std::size_t s = 0; s < partials.size();) {
     const std::uint64_t key = partials[s].key;
     Eigen::Vector3d sum_wp = Eigen::Vector3d::Zero(), sum_wn = Eigen::Vector3d::Zero();
