@@ -30,68 +30,47 @@ constexpr std::size_t kFramesPerShotChunk = 64;
 
 bool is_valid_return(float range_m) { return std::isfinite(range_m) && range_m > 0.0f; }
 
-ShotTable flash_to_shots(const FlashFrames& frames, const InstrumentConfig& instrument) {
-  const std::vector<std::string> errors = frames.validate();
-  if (!errors.empty()) {
-    throw std::invalid_argument("flash_to_shots: invalid frames: " + errors.front());
-  }
-  ShotTable shots;
-  shots.instrument = instrument.name.empty() ? frames.instrument : instrument.name;
-  shots.kind = InstrumentKind::kFlash;
+namespace {
+
+// The distinct window origins in order of first appearance and each frame's origin number
+// (serially, so the numbering and the table do not depend on the thread count; a window
+// usually keeps its origin, hence the first test).
+std::vector<std::array<std::int32_t, 2>> number_origins(const FlashFrames& frames,
+                                                        std::vector<std::uint32_t>* origin_id) {
   const std::size_t n = frames.num_frames();
+  origin_id->resize(n);
+  std::vector<std::array<std::int32_t, 2>> origins;
+  std::unordered_map<std::uint64_t, std::uint32_t> id_of;
+  for (std::size_t k = 0; k < n; ++k) {
+    const auto& origin = frames.window_origin_px[k];
+    if (k > 0 && origin == frames.window_origin_px[k - 1]) {
+      (*origin_id)[k] = (*origin_id)[k - 1];
+      continue;
+    }
+    const std::uint64_t key = (std::uint64_t{static_cast<std::uint32_t>(origin[0])} << 32) |
+                              static_cast<std::uint32_t>(origin[1]);
+    const auto [it, inserted] = id_of.emplace(key, static_cast<std::uint32_t>(origins.size()));
+    if (inserted) origins.push_back(origin);
+    (*origin_id)[k] = it->second;
+  }
+  return origins;
+}
+
+// The shared line-of-sight table, H x W entries per origin: flash_los_L's own results, so every
+// shot's line of sight is bit-identical to calling it per shot.
+void fill_los_table(const FlashFrames& frames, const InstrumentConfig& instrument,
+                    const std::vector<std::array<std::int32_t, 2>>& origins, ShotTable* shots) {
   const std::size_t per_frame = frames.pixels_per_frame();
-  const std::size_t total = n * per_frame;
-  // One allocation per column, advised into huge pages before the resize first touches it:
-  // the page faults of a fresh table, not the arithmetic, are the cost of this function (see
-  // advise_huge_pages), hence also the shared line-of-sight layout (4 bytes a shot, not 24).
-  shots.reserve(total, LosLayout::kShared);
-  shots.t_emit_tdb_s.resize(total);
-  shots.range_m.resize(total);
-  shots.los_id.resize(total);
-  shots.intensity_dn.resize(total);
-  shots.index.resize(total);
-  shots.pixel.resize(total);
-  shots.status.resize(total);
   const int h = frames.height;
   const int w = frames.width;
   const double cx = instrument.principal_point_px.x();
   const double cy = instrument.principal_point_px.y();
   const double ifov = instrument.ifov_rad;
-
-  // The line of sight of a pixel depends on the window origin alone: number the distinct
-  // origins in order of first appearance (serially, so the numbering and the table do not
-  // depend on the thread count; a window usually keeps its origin, hence the first test).
-  std::vector<std::uint32_t> origin_id(n);
-  std::vector<std::array<std::int32_t, 2>> origins;
-  {
-    std::unordered_map<std::uint64_t, std::uint32_t> id_of;
-    for (std::size_t k = 0; k < n; ++k) {
-      const auto& origin = frames.window_origin_px[k];
-      if (k > 0 && origin == frames.window_origin_px[k - 1]) {
-        origin_id[k] = origin_id[k - 1];
-        continue;
-      }
-      const std::uint64_t key = (std::uint64_t{static_cast<std::uint32_t>(origin[0])} << 32) |
-                                static_cast<std::uint32_t>(origin[1]);
-      const auto [it, inserted] = id_of.emplace(key, static_cast<std::uint32_t>(origins.size()));
-      if (inserted) origins.push_back(origin);
-      origin_id[k] = it->second;
-    }
-  }
-  // los_id is 32-bit: at most one table entry per shot, so only a table of more than 2^32
-  // shots with as many distinct pixels could overflow it (the reader refuses 2^28 samples).
-  if (origins.size() * per_frame > std::numeric_limits<std::uint32_t>::max()) {
-    throw std::invalid_argument("flash_to_shots: " + std::to_string(origins.size()) +
-                                " window origins x " + std::to_string(per_frame) +
-                                " pixels: more than 2^32 lines of sight");
-  }
-  // The shared table, H x W entries per origin: flash_los_L's own results, so every shot's
-  // line of sight is bit-identical to calling it per shot.
-  shots.los_table_L.resize(origins.size() * per_frame);
+  shots->los_table_L.resize(origins.size() * per_frame);
   tbb::parallel_for(tbb::blocked_range<std::size_t>(0, origins.size()),
                     [&](const tbb::blocked_range<std::size_t>& ids) {
                       for (std::size_t id = ids.begin(); id != ids.end(); ++id) {
-                        Eigen::Vector3d* table = shots.los_table_L.data() + id * per_frame;
+                        Eigen::Vector3d* table = shots->los_table_L.data() + id * per_frame;
                         for (int r = 0; r < h; ++r) {
                           for (int c = 0; c < w; ++c) {
                             table[static_cast<std::size_t>(r) * w + c] =
@@ -101,9 +80,15 @@ ShotTable flash_to_shots(const FlashFrames& frames, const InstrumentConfig& inst
                         }
                       }
                     });
+}
 
-  // Fixed chunks of frames (simple_partitioner: the split depends on n only). Each shot is
-  // written by one task: the table does not depend on the thread count.
+// Every pixel sample as a shot, in fixed chunks of frames (simple_partitioner: the split depends
+// on n only). Each shot is written by one task: the table does not depend on the thread count.
+void fill_shots(const FlashFrames& frames, const std::vector<std::uint32_t>& origin_id,
+                ShotTable* out) {
+  ShotTable& shots = *out;
+  const std::size_t n = frames.num_frames();
+  const std::size_t per_frame = frames.pixels_per_frame();
   tbb::parallel_for(
       tbb::blocked_range<std::size_t>(0, n, kFramesPerShotChunk),
       [&](const tbb::blocked_range<std::size_t>& chunk) {
@@ -136,6 +121,43 @@ ShotTable flash_to_shots(const FlashFrames& frames, const InstrumentConfig& inst
         }
       },
       tbb::simple_partitioner());
+}
+
+}  // namespace
+
+ShotTable flash_to_shots(const FlashFrames& frames, const InstrumentConfig& instrument) {
+  const std::vector<std::string> errors = frames.validate();
+  if (!errors.empty()) {
+    throw std::invalid_argument("flash_to_shots: invalid frames: " + errors.front());
+  }
+  ShotTable shots;
+  shots.instrument = instrument.name.empty() ? frames.instrument : instrument.name;
+  shots.kind = InstrumentKind::kFlash;
+  const std::size_t n = frames.num_frames();
+  const std::size_t per_frame = frames.pixels_per_frame();
+  const std::size_t total = n * per_frame;
+  // One allocation per column, advised into huge pages before the resize first touches it:
+  // the page faults of a fresh table, not the arithmetic, are the cost of this function (see
+  // advise_huge_pages), hence also the shared line-of-sight layout (4 bytes a shot, not 24).
+  shots.reserve(total, LosLayout::kShared);
+  shots.t_emit_tdb_s.resize(total);
+  shots.range_m.resize(total);
+  shots.los_id.resize(total);
+  shots.intensity_dn.resize(total);
+  shots.index.resize(total);
+  shots.pixel.resize(total);
+  shots.status.resize(total);
+  std::vector<std::uint32_t> origin_id;
+  const std::vector<std::array<std::int32_t, 2>> origins = number_origins(frames, &origin_id);
+  // los_id is 32-bit: at most one table entry per shot, so only a table of more than 2^32
+  // shots with as many distinct pixels could overflow it (the reader refuses 2^28 samples).
+  if (origins.size() * per_frame > std::numeric_limits<std::uint32_t>::max()) {
+    throw std::invalid_argument("flash_to_shots: " + std::to_string(origins.size()) +
+                                " window origins x " + std::to_string(per_frame) +
+                                " pixels: more than 2^32 lines of sight");
+  }
+  fill_los_table(frames, instrument, origins, &shots);
+  fill_shots(frames, origin_id, &shots);
   return shots;
 }
 
