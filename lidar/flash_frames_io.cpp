@@ -327,22 +327,21 @@ std::vector<std::string> FlashFrames::validate() const {
   return errors;
 }
 
-FlashFrames read_flash_frames(const std::string& path) {
-  std::error_code ec;
-  if (!std::filesystem::is_regular_file(path, ec)) {
-    throw InputError(path, "", "no such file");
-  }
-  std::lock_guard<std::mutex> lock(hdf5_mutex());
-  silence_hdf5_errors();
+namespace {
+
+// The file open for reading (hdf5_mutex held), its HDF5 signature checked first.
+Hid open_flash_file(const std::string& path) {
   const htri_t is_hdf5 = H5Fis_hdf5(path.c_str());
   if (is_hdf5 <= 0) throw InputError(path, "byte 0", "not an HDF5 file (no HDF5 signature)");
   Hid file(H5Fopen(path.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT), H5Fclose);
   if (!file.valid()) {
     throw InputError(path, "", "cannot open as HDF5 (truncated or damaged file)");
   }
-  const hid_t f = file.get();
+  return file;
+}
 
-  FlashFrames out;
+// The root attributes: format and version checked, the instrument into *out.
+void read_root_attributes(const std::string& path, hid_t f, FlashFrames* out) {
   const std::string format = read_string_attribute(path, f, "format");
   if (format != kFormat) {
     throw InputError(path, "attribute format",
@@ -353,27 +352,34 @@ FlashFrames read_flash_frames(const std::string& path) {
     throw InputError(path, "attribute version",
                      "is " + std::to_string(version) + ", this reader knows version 1");
   }
-  out.instrument = read_string_attribute(path, f, "instrument");
+  out->instrument = read_string_attribute(path, f, "instrument");
+}
 
-  OpenDataset t = open_dataset(path, f, "t_emit_tdb_s", H5T_FLOAT, 1);
-  const hsize_t n = t.dims[0];
-  OpenDataset range = open_dataset(path, f, "range_m", H5T_FLOAT, 3);
-  OpenDataset intensity = open_dataset(path, f, "intensity_dn", H5T_INTEGER, 3);
-  OpenDataset origin = open_dataset(path, f, "window_origin_px", H5T_INTEGER, 2);
-  OpenDataset gain = open_dataset(path, f, "gain", H5T_INTEGER, 1);
-  OpenDataset doe = open_dataset(path, f, "doe_mode", H5T_INTEGER, 1);
+struct FlashDatasets {
+  OpenDataset t, range, intensity, origin, gain, doe;
+};
 
-  const hsize_t h = range.dims[1];
-  const hsize_t w = range.dims[2];
+// The six datasets open, their classes and ranks checked, their shapes against each other and
+// the reader's limits before anything is allocated.
+FlashDatasets open_flash_datasets(const std::string& path, hid_t f) {
+  FlashDatasets d{open_dataset(path, f, "t_emit_tdb_s", H5T_FLOAT, 1),
+                  open_dataset(path, f, "range_m", H5T_FLOAT, 3),
+                  open_dataset(path, f, "intensity_dn", H5T_INTEGER, 3),
+                  open_dataset(path, f, "window_origin_px", H5T_INTEGER, 2),
+                  open_dataset(path, f, "gain", H5T_INTEGER, 1),
+                  open_dataset(path, f, "doe_mode", H5T_INTEGER, 1)};
+  const hsize_t n = d.t.dims[0];
+  const hsize_t h = d.range.dims[1];
+  const hsize_t w = d.range.dims[2];
   if (n > kMaxFrames) {
     throw InputError(
         path, dataset_where("t_emit_tdb_s"),
         std::to_string(n) + " frames exceed the reader's limit of " + std::to_string(kMaxFrames));
   }
-  if (range.dims[0] != n) {
+  if (d.range.dims[0] != n) {
     throw InputError(path, dataset_where("range_m"),
-                     "shape " + shape_string(range.dims) + " does not match " + std::to_string(n) +
-                         " frames of /t_emit_tdb_s");
+                     "shape " + shape_string(d.range.dims) + " does not match " +
+                         std::to_string(n) + " frames of /t_emit_tdb_s");
   }
   if (h < 1 || w < 1 || h > kMaxPixelsPerFrame || w > kMaxPixelsPerFrame ||
       h * w > kMaxPixelsPerFrame) {
@@ -383,7 +389,7 @@ FlashFrames read_flash_frames(const std::string& path) {
   }
   if (n > kMaxPixelSamples / (h * w)) {
     throw InputError(path, dataset_where("range_m"),
-                     "shape " + shape_string(range.dims) + " exceeds the reader's limit of " +
+                     "shape " + shape_string(d.range.dims) + " exceeds the reader's limit of " +
                          std::to_string(kMaxPixelSamples) + " pixel samples");
   }
   const auto expect_shape = [&](const OpenDataset& ds, const char* name,
@@ -394,40 +400,65 @@ FlashFrames read_flash_frames(const std::string& path) {
                            " (" + meaning + ")");
     }
   };
-  expect_shape(intensity, "intensity_dn", {n, h, w}, "as /range_m");
-  expect_shape(origin, "window_origin_px", {n, 2}, "frames x (u0, v0)");
-  expect_shape(gain, "gain", {n}, "one per frame");
-  expect_shape(doe, "doe_mode", {n}, "one per frame");
+  expect_shape(d.intensity, "intensity_dn", {n, h, w}, "as /range_m");
+  expect_shape(d.origin, "window_origin_px", {n, 2}, "frames x (u0, v0)");
+  expect_shape(d.gain, "gain", {n}, "one per frame");
+  expect_shape(d.doe, "doe_mode", {n}, "one per frame");
+  return d;
+}
 
-  out.height = static_cast<int>(h);
-  out.width = static_cast<int>(w);
-  // The epochs first, and checked at once: a file with bad epochs is refused before the reader
-  // allocates and reads its pixels (up to 1.5 GB).
-  read_dataset(path, "t_emit_tdb_s", t, H5T_NATIVE_DOUBLE, out.t_emit_tdb_s);
-  for (hsize_t k = 0; k < n; ++k) {
-    const double tk = out.t_emit_tdb_s[k];
+// The epochs, checked at once: a file with bad epochs is refused before the reader allocates
+// and reads its pixels (up to 1.5 GB).
+void read_epochs(const std::string& path, OpenDataset& t, FlashFrames* out) {
+  read_dataset(path, "t_emit_tdb_s", t, H5T_NATIVE_DOUBLE, out->t_emit_tdb_s);
+  for (std::size_t k = 0; k < out->t_emit_tdb_s.size(); ++k) {
+    const double tk = out->t_emit_tdb_s[k];
     if (!std::isfinite(tk)) {
       throw InputError(path, dataset_where("t_emit_tdb_s"),
                        "frame " + std::to_string(k) + ": epoch is not finite");
     }
-    if (k > 0 && !(tk > out.t_emit_tdb_s[k - 1])) {
+    if (k > 0 && !(tk > out->t_emit_tdb_s[k - 1])) {
       char buf[160];
       std::snprintf(buf, sizeof buf, "frame %llu: epoch %.17g is not after frame %llu's %.17g",
                     static_cast<unsigned long long>(k), tk, static_cast<unsigned long long>(k - 1),
-                    out.t_emit_tdb_s[k - 1]);
+                    out->t_emit_tdb_s[k - 1]);
       throw InputError(path, dataset_where("t_emit_tdb_s"), buf);
     }
   }
-  read_dataset(path, "range_m", range, H5T_NATIVE_FLOAT, out.range_m);
-  read_dataset(path, "intensity_dn", intensity, H5T_NATIVE_UINT16, out.intensity_dn);
+}
+
+// The pixels and the per-frame arrays.
+void read_frame_arrays(const std::string& path, FlashDatasets& d, FlashFrames* out) {
+  const hsize_t n = d.t.dims[0];
+  read_dataset(path, "range_m", d.range, H5T_NATIVE_FLOAT, out->range_m);
+  read_dataset(path, "intensity_dn", d.intensity, H5T_NATIVE_UINT16, out->intensity_dn);
   std::vector<std::int32_t> origin_flat;
-  read_dataset(path, "window_origin_px", origin, H5T_NATIVE_INT32, origin_flat);
-  read_dataset(path, "gain", gain, H5T_NATIVE_INT16, out.gain);
-  read_dataset(path, "doe_mode", doe, H5T_NATIVE_UINT8, out.doe_mode);
-  out.window_origin_px.resize(n);
+  read_dataset(path, "window_origin_px", d.origin, H5T_NATIVE_INT32, origin_flat);
+  read_dataset(path, "gain", d.gain, H5T_NATIVE_INT16, out->gain);
+  read_dataset(path, "doe_mode", d.doe, H5T_NATIVE_UINT8, out->doe_mode);
+  out->window_origin_px.resize(n);
   for (hsize_t k = 0; k < n; ++k) {
-    out.window_origin_px[k] = {origin_flat[2 * k], origin_flat[2 * k + 1]};
+    out->window_origin_px[k] = {origin_flat[2 * k], origin_flat[2 * k + 1]};
   }
+}
+
+}  // namespace
+
+FlashFrames read_flash_frames(const std::string& path) {
+  std::error_code ec;
+  if (!std::filesystem::is_regular_file(path, ec)) {
+    throw InputError(path, "", "no such file");
+  }
+  std::lock_guard<std::mutex> lock(hdf5_mutex());
+  silence_hdf5_errors();
+  const Hid file = open_flash_file(path);
+  FlashFrames out;
+  read_root_attributes(path, file.get(), &out);
+  FlashDatasets d = open_flash_datasets(path, file.get());
+  out.height = static_cast<int>(d.range.dims[1]);
+  out.width = static_cast<int>(d.range.dims[2]);
+  read_epochs(path, d.t, &out);
+  read_frame_arrays(path, d, &out);
   return out;
 }
 
@@ -535,8 +566,8 @@ std::vector<std::size_t> order_flash_parts(const std::vector<FlashFrames>& parts
       throw InputError(paths[k], "dataset /t_emit_tdb_s",
                        "overlaps in time with " + paths[order[i - 1]] +
                            " of the same scan (its frames start at " +
-                           std::to_string(p.t_emit_tdb_s.front()) + " s, before that file ends at " +
-                           std::to_string(end_s) + " s)");
+                           std::to_string(p.t_emit_tdb_s.front()) +
+                           " s, before that file ends at " + std::to_string(end_s) + " s)");
     }
     end_s = p.t_emit_tdb_s.back();
   }
