@@ -9,13 +9,18 @@
 
 #include <fcntl.h>
 #include <gtest/gtest.h>
+#include <linux/filter.h>
+#include <linux/seccomp.h>
 #include <signal.h>
+#include <sys/prctl.h>
+#include <sys/syscall.h>
 #include <sys/uio.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
 #include <chrono>
 #include <cmath>
+#include <cstddef>
 #include <cstdint>
 #include <cstdlib>
 #include <cstring>
@@ -216,6 +221,54 @@ TEST(IsolatedDecode, ReturnsTheInProcessFramesAndTelemetryBitForBit) {
       xcal::pipelines::decode_flash_isolated(empty, std::nullopt, options_for(xcal_exe()));
   ASSERT_TRUE(e.ok()) << e.message;
   EXPECT_EQ(e.frames.num_frames(), 0u);
+}
+
+// Makes process_vm_readv fail with EPERM in this process and its children (a seccomp filter, as
+// a container's profile may install one); false when the kernel refuses the filter.
+bool deny_process_vm_readv() {
+  sock_filter filter[] = {
+      BPF_STMT(BPF_LD | BPF_W | BPF_ABS, offsetof(seccomp_data, nr)),
+      BPF_JUMP(BPF_JMP | BPF_JEQ | BPF_K, __NR_process_vm_readv, 0, 1),
+      BPF_STMT(BPF_RET | BPF_K, SECCOMP_RET_ERRNO | (EPERM & SECCOMP_RET_DATA)),
+      BPF_STMT(BPF_RET | BPF_K, SECCOMP_RET_ALLOW),
+  };
+  sock_fprog program{static_cast<unsigned short>(sizeof filter / sizeof filter[0]), filter};
+  return ::prctl(PR_SET_NO_NEW_PRIVS, 1, 0, 0, 0) == 0 &&
+         ::prctl(PR_SET_SECCOMP, SECCOMP_MODE_FILTER, &program) == 0;
+}
+
+// Where the system refuses the copy out of the child's memory, the parent asks the waiting
+// child for the full framing through the memory file: the same frames, not from its memory. Run
+// in a forked copy of this test (the filter cannot be taken off), which reports by exit status.
+TEST(IsolatedDecode, RefusedMemoryReadFallsBackToTheMemoryFile) {
+  Scratch dir;
+  const std::string h5 = (dir / "gnc1_1.h5").string();
+  const lidar::FlashFrames frames = random_frames(11, 30, 6, 5);
+  lidar::write_flash_frames(h5, frames, 4);
+  const lidar::FlashFrames in_process = lidar::read_flash_frames(h5);
+  const IsolationOptions o = options_for(lean_decoder_exe());
+  const pid_t pid = ::fork();
+  ASSERT_GE(pid, 0);
+  if (pid == 0) {
+    if (!deny_process_vm_readv()) ::_exit(3);
+    const FlashDecodeResult r = xcal::pipelines::decode_flash_isolated(h5, std::nullopt, o);
+    if (!r.ok()) ::_exit(4);
+    if (r.from_child_memory) ::_exit(5);
+    const bool same = r.frames.range_m.size() == in_process.range_m.size() &&
+                      std::memcmp(r.frames.range_m.data(), in_process.range_m.data(),
+                                  in_process.range_m.size() * sizeof(float)) == 0 &&
+                      r.frames.t_emit_tdb_s == in_process.t_emit_tdb_s &&
+                      r.frames.intensity_dn == in_process.intensity_dn &&
+                      r.frames.gain == in_process.gain;
+    ::_exit(same ? 0 : 6);
+  }
+  int status = 0;
+  ASSERT_EQ(::waitpid(pid, &status, 0), pid);
+  ASSERT_TRUE(WIFEXITED(status)) << "the forked test died (status " << status << ")";
+  if (WEXITSTATUS(status) == 3) GTEST_SKIP() << "this kernel refuses a seccomp filter";
+  EXPECT_EQ(WEXITSTATUS(status), 0)
+      << "4: the decode failed, 5: the arrays came from the child's memory though refused, 6: "
+         "other frames";
 }
 
 TEST(IsolatedDecode, RefusedFileComesBackAsTheReadersOwnInputError) {
