@@ -52,9 +52,9 @@ constexpr std::uint32_t kKindInternal = 3;
 // The frames' head with the addresses of their arrays in the child's memory instead of the
 // arrays, for the parent to copy them out (process_vm_readv) while the child waits.
 constexpr std::uint32_t kKindFramesInMemory = 4;
-// The parent's word to a child that holds its arrays for it (one byte on the child's stdin):
-// not permitted here, write them in full to the memory file (the end of the socket, instead:
-// copied, end now).
+// The parent's word to a child that holds its arrays for it (one byte on the done socket): not
+// permitted here, write them in full to the memory file (the socket's end, instead: copied, end
+// now).
 constexpr char kParentSendInFull = 'F';
 
 // Bounds the parent checks before it allocates anything: those of lidar::read_flash_frames
@@ -171,6 +171,20 @@ Tail tail_of(std::uint64_t bytes_before) {
   std::memcpy(t.magic, kTailMagic, sizeof t.magic);
   t.bytes_before = bytes_before;
   return t;
+}
+
+// The frames' head of kinds 1 and 4.
+FramesBody frames_body_of(const lidar::FlashFrames& frames,
+                          const std::vector<lidar::TelemetryRow>* telemetry) {
+  FramesBody b{};
+  b.n_frames = frames.num_frames();
+  b.n_samples = frames.range_m.size();
+  b.n_telemetry_rows = telemetry ? telemetry->size() : 0;
+  b.height = static_cast<std::uint32_t>(frames.height);
+  b.width = static_cast<std::uint32_t>(frames.width);
+  b.instrument_bytes = static_cast<std::uint32_t>(frames.instrument.size());
+  b.has_telemetry = telemetry ? 1 : 0;
+  return b;
 }
 
 bool write_error(int fd, std::uint32_t kind, const std::string& path, const std::string& where,
@@ -650,18 +664,9 @@ const char* to_string(DecodeStatus status) {
 
 bool write_decoded_flash(int fd, const lidar::FlashFrames& frames,
                          const std::vector<lidar::TelemetryRow>* telemetry) {
-  const std::uint64_t n = frames.num_frames(), s = frames.range_m.size();
-  const FramesLayout l =
-      layout_of(frames.instrument.size(), n, s, telemetry ? telemetry->size() : 0);
   const Head h = head_of(kKindFrames);
-  FramesBody b{};
-  b.n_frames = n;
-  b.n_samples = s;
-  b.n_telemetry_rows = telemetry ? telemetry->size() : 0;
-  b.height = static_cast<std::uint32_t>(frames.height);
-  b.width = static_cast<std::uint32_t>(frames.width);
-  b.instrument_bytes = static_cast<std::uint32_t>(frames.instrument.size());
-  b.has_telemetry = telemetry ? 1 : 0;
+  const FramesBody b = frames_body_of(frames, telemetry);
+  const FramesLayout l = layout_of(b.instrument_bytes, b.n_frames, b.n_samples, b.n_telemetry_rows);
   const Tail t = tail_of(l.tail);
   auto put = [&](std::uint64_t at, const auto& v) {
     return put_at(fd, at, v.data(), v.size() * sizeof(v[0]));
@@ -683,14 +688,7 @@ namespace {
 bool write_frames_in_memory(int fd, const lidar::FlashFrames& frames,
                             const std::vector<lidar::TelemetryRow>* telemetry) {
   const Head h = head_of(kKindFramesInMemory);
-  FramesBody b{};
-  b.n_frames = frames.num_frames();
-  b.n_samples = frames.range_m.size();
-  b.n_telemetry_rows = telemetry ? telemetry->size() : 0;
-  b.height = static_cast<std::uint32_t>(frames.height);
-  b.width = static_cast<std::uint32_t>(frames.width);
-  b.instrument_bytes = static_cast<std::uint32_t>(frames.instrument.size());
-  b.has_telemetry = telemetry ? 1 : 0;
+  const FramesBody b = frames_body_of(frames, telemetry);
   auto at = [](const auto& v) {
     return v.empty() ? std::uint64_t{0} : reinterpret_cast<std::uintptr_t>(v.data());
   };
@@ -703,10 +701,6 @@ bool write_frames_in_memory(int fd, const lidar::FlashFrames& frames,
          put_at(fd, sizeof h, &b, sizeof b) && put_at(fd, sizeof h + sizeof b, &a, sizeof a) &&
          put_at(fd, tail_at, &t, sizeof t);
 }
-
-}  // namespace
-
-namespace {
 
 // The output's record, checked; kind 4 (the arrays held in the child `holder`) only when
 // holder > 0, copied out of it. kNotPermitted: kind 4 could not be copied, nothing else done.
@@ -788,16 +782,17 @@ bool deliver(int out, int done_fd, bool hold_for_read, const lidar::FlashFrames&
   return written;
 }
 
-// The child's work after its limits: decode and write the framing (or the error record) to
-// `out`, then signal_done; returns the decoder's exit status.
+// The child's work after its limits: decode, deliver the frames (or write the error record to
+// `out` and signal_done); returns the decoder's exit status.
 int decode_to(int out, int done_fd, bool hold_for_read, const std::vector<std::string>& paths,
               DecoderHook before_decode) {
   try {
     if (before_decode) before_decode(out, paths);
     // Decoded into this process's own memory (huge pages: lidar::advise_huge_pages and the
-    // allocator settings above), then written to the output by the kernel: on this project's VM
-    // a page fault costs more than the copy, and the memory file's pages mapped here would
-    // come 4 KiB at a time (docs/performance.md, "Isolated flash decoding").
+    // allocator settings above), then copied out by the parent (held) or written to the output
+    // by the kernel: on this project's VM a page fault costs more than the copy, and the memory
+    // file's pages mapped here would come 4 KiB at a time (docs/performance.md, "Isolated flash
+    // decoding").
     const lidar::FlashFrames frames = lidar::read_flash_frames(paths[0]);
     std::vector<lidar::TelemetryRow> rows;
     if (paths.size() == 2) rows = lidar::read_telemetry_csv(paths[1]);
@@ -910,8 +905,8 @@ std::vector<char*> child_environment(std::vector<std::string>* storage) {
 }
 
 // Starts the decoder with stdin /dev/null, stdout `out`, `done` as kChildDoneFd, no other
-// descriptor of ours, default
-// signal dispositions and an empty mask. Returns posix_spawn's error (0: started).
+// descriptor of ours, default signal dispositions and an empty mask. Returns posix_spawn's error
+// (0: started).
 int spawn_decoder(const std::string& exe, std::vector<std::string>& args, std::vector<char*>& envp,
                   int out, int done, pid_t* pid) {
   std::vector<char*> argv;
@@ -997,10 +992,6 @@ std::optional<ChildFailure> child_failure(int status, bool timed_out, bool malfo
   }
   return std::nullopt;
 }
-
-}  // namespace
-
-namespace {
 
 // A running decoder child and this side's descriptors of it.
 struct Child {
