@@ -134,19 +134,28 @@ double bisect_crossing(const RunContext& ctx, const lidar::World& world,
   return 0.5 * (a + b);
 }
 
+// The lidar frame's rotation into the shape frame at epoch t.
+Eigen::Matrix3d R_A_from_L_at(const lidar::World& world, const lidar::InstrumentGeometry& geom,
+                              double t) {
+  return lidar::R_N_from_A(world, t).transpose() * world.spacecraft.attitude.R_N_from_S(t) *
+         geom.R_S_from_L;
+}
+
+// The angle between a surface normal and a line of sight (either sense), degrees.
+float incidence_deg(const Eigen::Vector3d& normal_A, const Eigen::Vector3d& los_A) {
+  return static_cast<float>(std::acos(std::min(1.0, std::abs(normal_A.dot(los_A)))) / kDeg);
+}
+
 // Frame f's ground-track point: the centre line of sight's hit `r` (kValid) as longitude,
 // latitude and incidence (the hit facet's normal against the line of sight in A).
 void ground_track_point(const lidar::World& world, const lidar::InstrumentGeometry& geom, double t,
                         const Eigen::Vector3d& los_L, const lidar::RangeResult& r, PartSamples* s,
                         std::size_t f) {
   const Eigen::Vector3d& p = r.point_A;
-  const Eigen::Matrix3d R_A_from_L = lidar::R_N_from_A(world, t).transpose() *
-                                     world.spacecraft.attitude.R_N_from_S(t) * geom.R_S_from_L;
-  const double c = std::abs(r.normal_A.dot(R_A_from_L * los_L));
   s->centre_lon_deg[f] = static_cast<float>(std::atan2(p.y(), p.x()) / kDeg);
   s->centre_lat_deg[f] =
       static_cast<float>(std::asin(std::clamp(p.z() / p.norm(), -1.0, 1.0)) / kDeg);
-  s->centre_incidence_deg[f] = static_cast<float>(std::acos(std::min(1.0, c)) / kDeg);
+  s->centre_incidence_deg[f] = incidence_deg(r.normal_A, R_A_from_L_at(world, geom, t) * los_L);
 }
 
 // Traces every pixel sample of a part with the campaign's geometry (the residual less the
@@ -202,12 +211,8 @@ PartSamples trace_part(const RunContext& ctx, const lidar::InstrumentConfig& ins
         if (m.status == ShotStatus::kValid) {
           s.sample[i] = Sample::kHit;
           ++s.n_predicted[f];
-          if (!R_A_from_L) {
-            R_A_from_L = lidar::R_N_from_A(world, tf).transpose() *
-                         world.spacecraft.attitude.R_N_from_S(tf) * geom.R_S_from_L;
-          }
-          const double c = std::abs(m.normal_A.dot(*R_A_from_L * los[k]));
-          s.incidence_deg[i] = static_cast<float>(std::acos(std::min(1.0, c)) / kDeg);
+          if (!R_A_from_L) R_A_from_L = R_A_from_L_at(world, geom, tf);
+          s.incidence_deg[i] = incidence_deg(m.normal_A, *R_A_from_L * los[k]);
           s.model_range_m[i] = static_cast<float>(m.range_m);
           if (seen) s.residual_m[i] = static_cast<float>(rho - m.range_m - bias_correction_m);
         } else if (m.status == ShotStatus::kOffDtm) {
