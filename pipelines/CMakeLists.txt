@@ -5,6 +5,7 @@ target_sources(xcal_pipelines PRIVATE
     calibration_product.cpp
     cli_checks.cpp
     flash_scan.cpp
+    hillshade.cpp
     limb_scan.cpp
     limb_track.cpp
     isolated_decode.cpp

@@ -6,11 +6,10 @@
 #include <limits>
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
-#include <opencv2/imgcodecs.hpp>
-#include <stdexcept>
 #include <vector>
 
 #include "lidar/io_util.hpp"
+#include "pipelines/hillshade.hpp"
 
 namespace xcal::pipelines {
 namespace {
@@ -67,8 +66,7 @@ GlobalHillshade global_hillshade(const dtm::RayScene& scene, double cell_deg) {
     if (!std::isfinite(rad)) rad = rmin;
   }
   // Slopes east and north in metres per metre (central differences; longitude wraps, the
-  // poles' rows one-sided), then the shading of the surface normal (-dr/de, -dr/dn, 1).
-  const Eigen::Vector3d light = Eigen::Vector3d(-1, 1, std::sqrt(2.0)).normalized();
+  // poles' rows one-sided), then their shading.
   GlobalHillshade out;
   out.width = w;
   out.height = h;
@@ -84,21 +82,15 @@ GlobalHillshade global_hillshade(const dtm::RayScene& scene, double cell_deg) {
       const double ge =
           (radius.at<double>(r, (c + 1) % w) - radius.at<double>(r, (c + w - 1) % w)) / de_m;
       const double gn = (radius.at<double>(rn, c) - radius.at<double>(rs, c)) / dn_m;
-      const Eigen::Vector3d n = Eigen::Vector3d(-ge, -gn, 1.0).normalized();
-      out.shade[static_cast<std::size_t>(r) * w + c] =
-          static_cast<std::uint8_t>(std::clamp(255.0 * std::max(0.0, n.dot(light)), 0.0, 255.0));
+      out.shade[static_cast<std::size_t>(r) * w + c] = hillshade_shade(ge, gn);
     }
   }
   return out;
 }
 
 void write_global_hillshade(const std::string& dir, const dtm::RayScene& scene, double cell_deg) {
-  GlobalHillshade g = global_hillshade(scene, cell_deg);
-  const cv::Mat img(g.height, g.width, CV_8U, g.shade.data());
-  const std::string png = dir + "/limb_hillshade.png";
-  const std::string tmp = dir + "/limb_hillshade.tmp.png";
-  if (!cv::imwrite(tmp, img)) throw std::runtime_error("cannot write " + tmp);
-  lidar::commit_temporary(tmp, png);
+  const GlobalHillshade g = global_hillshade(scene, cell_deg);
+  write_gray_png(dir + "/limb_hillshade.png", g.width, g.height, g.shade.data());
   const nlohmann::json m = {{"lon_min_deg", -180.0},
                             {"lon_max_deg", 180.0},
                             {"lat_min_deg", -90.0},

@@ -22,9 +22,9 @@ struct GlobalHillshade {
 };
 
 /// Longitudes -180..180 deg left to right, latitudes 90..-90 deg top to bottom, square cells of
-/// cell_deg; 8-bit Lambertian shading (light from the north-west, 45 deg up, as the per-scan
-/// hillshade). Each cell's radius comes from a ray cast from outside the body's largest vertex
-/// radius straight to its centre; a cell without a hit takes the smallest radius found.
+/// cell_deg; shaded by hillshade_shade (pipelines/hillshade.hpp). Each cell's radius comes from a
+/// ray cast from outside the body's largest vertex radius straight to its centre; a cell without a
+/// hit takes the smallest radius found.
 GlobalHillshade global_hillshade(const dtm::RayScene& scene, double cell_deg);
 
 /// Writes global_hillshade as DIR/limb_hillshade.png (through a temporary file) and its extent

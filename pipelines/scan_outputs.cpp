@@ -15,6 +15,7 @@
 #include "dtm/mesh_io.hpp"
 #include "lidar/io_util.hpp"
 #include "pipelines/csv_fields.hpp"
+#include "pipelines/hillshade.hpp"
 #include "pipelines/limb_track.hpp"
 
 namespace xcal::pipelines {
@@ -165,19 +166,15 @@ cv::Mat height_map(const MapFrame& map, const MapGrid& g, const dtm::RayScene& s
   return height;
 }
 
-// Lambertian shading of a height map, light from the north-west at 45 deg elevation.
+// The shading of a height map (hillshade_shade).
 cv::Mat shade(const cv::Mat& height, double cell_m) {
   cv::Mat gx, gy;
   cv::Sobel(height, gx, CV_64F, 1, 0, 3, 1.0 / (8.0 * cell_m));
   cv::Sobel(height, gy, CV_64F, 0, 1, 3, -1.0 / (8.0 * cell_m));  // rows run south
-  const Eigen::Vector3d light = Eigen::Vector3d(-1, 1, std::sqrt(2.0)).normalized();
   cv::Mat out(height.rows, height.cols, CV_8U);
   for (int r = 0; r < height.rows; ++r) {
     for (int c = 0; c < height.cols; ++c) {
-      const Eigen::Vector3d nrm =
-          Eigen::Vector3d(-gx.at<double>(r, c), -gy.at<double>(r, c), 1.0).normalized();
-      out.at<std::uint8_t>(r, c) =
-          static_cast<std::uint8_t>(std::clamp(255.0 * std::max(0.0, nrm.dot(light)), 0.0, 255.0));
+      out.at<std::uint8_t>(r, c) = hillshade_shade(gx.at<double>(r, c), gy.at<double>(r, c));
     }
   }
   return out;
@@ -191,10 +188,7 @@ void write_hillshade(const std::string& dir, const MapFrame& map,
   StageTimer timer(ctx, "hillshade");
   const cv::Mat img =
       shade(height_map(map, g, *ctx.scene, ctx.settings.hillshade.origin_height_m), g.cell);
-  const std::string png = dir + "/hillshade.png";
-  const std::string tmp = dir + "/hillshade.tmp.png";
-  if (!cv::imwrite(tmp, img)) throw std::runtime_error("cannot write " + tmp);
-  lidar::commit_temporary(tmp, png);
+  write_gray_png(dir + "/hillshade.png", img.cols, img.rows, img.ptr<std::uint8_t>());
   json m = {{"e_min_m", g.e0},
             {"e_max_m", g.e0 + g.w * g.cell},
             {"n_min_m", g.n1 - g.h * g.cell},
