@@ -685,6 +685,36 @@ def fig_prefit(ctx, scan):
     return data, "%s: pre-fit residuals against time" % scan_label(scan), cap
 
 
+def hillshade_background(ax, ctx, scan, png, extent_json, extent_keys, **imshow):
+    """Draws a scan's hillshade (png and extent_json: its tables key and default file name; the
+    extent's keys in the json, in imshow's order) under ax. Returns (extent or None, a note for
+    the caption: why no hillshade is shown, or "")."""
+    hs = table_path(ctx.out_dir, scan, *png)
+    mp = table_path(ctx.out_dir, scan, *extent_json)
+    if not (hs and mp):
+        if hs or mp:
+            return None, " Hillshade not shown: %s is missing." % (extent_json[1] if hs else png[1])
+        return None, " No hillshade was written for this scan."
+    try:
+        with open(mp) as f:
+            m = json.load(f)
+        ext = [num(m.get(k)) for k in extent_keys]
+        if None in ext:
+            raise ValueError("%s lacks an extent key" % extent_json[1])
+        import matplotlib.image as mpimg
+
+        img = mpimg.imread(hs)
+        if img.ndim == 2:
+            ax.imshow(img, cmap="gray", extent=ext, origin="upper", interpolation="bilinear",
+                      vmin=0, vmax=1 if img.dtype.kind == "f" else 255, zorder=0, **imshow)
+        else:
+            ax.imshow(img, extent=ext, origin="upper", interpolation="bilinear", zorder=0,
+                      **imshow)
+        return ext, ""
+    except Exception as ex:  # a bad hillshade loses the background, not the figure
+        return None, " Hillshade not shown: %s." % ex
+
+
 def fig_cloud(ctx, scan):
     import numpy as np
 
@@ -702,32 +732,9 @@ def fig_cloud(ctx, scan):
     vlim = float(np.percentile(np.abs(d), 95)) or 1e-3
     fig, ax = plt.subplots(figsize=(8.6, 7.2))
     fig.subplots_adjust(left=0.1, right=0.97, top=0.9, bottom=0.08)
-    note = ""
-    hs = table_path(ctx.out_dir, scan, "hillshade", "hillshade.png")
-    mp = table_path(ctx.out_dir, scan, "map", "map.json")
-    ext = None
-    if hs and mp:
-        try:
-            with open(mp) as f:
-                m = json.load(f)
-            ext = [num(m.get(k)) for k in ("e_min_m", "e_max_m", "n_min_m", "n_max_m")]
-            if None in ext:
-                raise ValueError("map.json lacks an extent key")
-            import matplotlib.image as mpimg
-
-            img = mpimg.imread(hs)
-            if img.ndim == 2:
-                ax.imshow(img, cmap="gray", extent=ext, origin="upper", interpolation="bilinear",
-                          vmin=0, vmax=1 if img.dtype.kind == "f" else 255, zorder=0)
-            else:
-                ax.imshow(img, extent=ext, origin="upper", interpolation="bilinear", zorder=0)
-        except Exception as ex:  # a bad hillshade loses the background, not the figure
-            note = " Hillshade not shown: %s." % ex
-            ext = None
-    elif hs or mp:
-        note = " Hillshade not shown: %s is missing." % ("map.json" if hs else "hillshade.png")
-    else:
-        note = " No hillshade was written for this scan."
+    ext, note = hillshade_background(ax, ctx, scan, ("hillshade", "hillshade.png"),
+                                     ("map", "map.json"),
+                                     ("e_min_m", "e_max_m", "n_min_m", "n_max_m"))
     # Show at least 3:4 of the longer side across, so a narrow footprint keeps its context.
     se, sn = max(np.ptp(e), 1.0) * 1.06, max(np.ptp(n), 1.0) * 1.06
     se, sn = max(se, 0.75 * sn), max(sn, 0.75 * se)
@@ -2202,33 +2209,17 @@ def fig_limb_track(ctx, scan):
     plt = mpl()
     fig, ax = plt.subplots(figsize=(10, 6.2))
     fig.subplots_adjust(left=0.08, right=0.95, top=0.9, bottom=0.1)
-    note = ""
-    hs = table_path(ctx.out_dir, scan, "limb_hillshade", "limb_hillshade.png")
-    mp = table_path(ctx.out_dir, scan, "limb_map", "limb_map.json")
-    if hs and mp:
-        try:
-            with open(mp) as f:
-                m = json.load(f)
-            ext = [num(m.get(k)) for k in ("lon_min_deg", "lon_max_deg", "lat_min_deg",
-                                           "lat_max_deg")]
-            if None in ext:
-                raise ValueError("limb_map.json lacks an extent key")
-            import matplotlib.image as mpimg
-
-            img = mpimg.imread(hs)
-            ax.imshow(img, cmap="gray", extent=ext, origin="upper", interpolation="bilinear",
-                      vmin=0, vmax=1 if img.dtype.kind == "f" else 255, aspect="auto", zorder=0)
-        except Exception as ex:  # a bad hillshade loses the background, not the figure
-            note = " Hillshade not shown: %s." % ex
-    else:
-        note = " No hillshade was written for this scan."
+    _, note = hillshade_background(ax, ctx, scan, ("limb_hillshade", "limb_hillshade.png"),
+                                   ("limb_map", "limb_map.json"),
+                                   ("lon_min_deg", "lon_max_deg", "lat_min_deg", "lat_max_deg"),
+                                   aspect="auto")
     sc = ax.scatter(lon[on], lat[on], c=inc[on], s=6, cmap="viridis", vmin=0, vmax=90,
                     zorder=2, edgecolors="none")
     fig.colorbar(sc, ax=ax, pad=0.01).set_label("incidence at the window centre (deg)")
     # The track and a margin of a fifth of its extent (at least 10 deg), within the globe.
-    pad_lon = max(10.0, 0.2 * np.ptp(lon[on])), max(10.0, 0.2 * np.ptp(lat[on]))
-    ax.set_xlim(max(-180, lon[on].min() - pad_lon[0]), min(180, lon[on].max() + pad_lon[0]))
-    ax.set_ylim(max(-90, lat[on].min() - pad_lon[1]), min(90, lat[on].max() + pad_lon[1]))
+    pad_lon, pad_lat = max(10.0, 0.2 * np.ptp(lon[on])), max(10.0, 0.2 * np.ptp(lat[on]))
+    ax.set_xlim(max(-180, lon[on].min() - pad_lon), min(180, lon[on].max() + pad_lon))
+    ax.set_ylim(max(-90, lat[on].min() - pad_lat), min(90, lat[on].max() + pad_lat))
     ax.set_xlabel("longitude (deg, body-fixed)")
     ax.set_ylabel("latitude (deg)")
     ax.set_title("%s: ground track of the window centre" % scan_label(scan))
