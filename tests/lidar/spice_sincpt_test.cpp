@@ -1,6 +1,7 @@
 // xcal's ray-traced LIDAR model (lidar/measurement_model.hpp) on geometry read from the SPICE
 // test kernels, against the NAIF toolkit's sincpt XCN+S surface intercepts and the LIDAR round
-// trip of the shared reference.json (5 mm: the toolkit's answers carry ~3 mm of epoch rounding).
+// trip of the shared reference.json (5 mm: the toolkit's answers carry ~3 mm of epoch rounding;
+// its up leg has the spacecraft's motion added, see the round-trip test).
 // The world's tables are sampled from the kernels around each epoch; the DSK's plates are the
 // surface (an exact ray-triangle test over every plate).
 #include <gtest/gtest.h>
@@ -142,18 +143,36 @@ TEST(SpiceSincpt, InterceptAndDownLegMatchToolkitXcnS) {
   });
 }
 
-// Disabled: the model's reception leg differs from reference.json's tau_up_s by 1e-11 to
-// 6e-11 s (3-18 mm of light travel; round trip 2-9 mm), beyond the 5 mm bar, while the
-// intercept and the down leg agree to 1e-12 s. In every entry the model's up - down asymmetry
-// is twice the reference's: for a spacecraft and body moving together at V, the legs differ by
-// 2 |D| (u . V) / c^2 (down: |D| / (c - u.V), up: |D| / (c + u.V)), which the model has; the
-// reference's half of it is what an up leg taken as |S(t_i) - P(t_i)| / c (no spacecraft motion
-// during the leg) gives. Re-enable once the reference's up leg is settled.
-TEST(SpiceSincpt, DISABLED_RoundTripRangeMatchesToolkitXcnS) {
+// reference.json's tau_up_s is the geometric distance from the intercept to the spacecraft at
+// the intercept epoch over c (the toolkit's state at t_i, no light time): reconstructed from the
+// kernels it agrees to 1e-17 s. The spec's up leg, |L(t_d) - S(t_i)| = c (t_d - t_i), also has the
+// spacecraft's motion during the leg (2.4 us at ~24 km/s: 3-18 mm of light travel here; without
+// it the co-moving invariance of spec section 3 fails). So the toolkit's leg is checked as it
+// is, and the model's leg and round trip against it with that motion added in closed form:
+// |D + V tau| = c tau for the spacecraft's SSB velocity V, exact for straight-line motion.
+TEST(SpiceSincpt, RoundTripRangeMatchesToolkitXcnSWithTheSpacecraftMovingOnTheUpLeg) {
   XCAL_REQUIRE_SPICE_DATA();
-  for_each_xcn_shot([](const nlohmann::json& e, const RangeResult& r) {
-    EXPECT_NEAR(r.range_m, e["round_trip_range_km"].get<double>() * 1000.0, kToleranceM);
-    EXPECT_NEAR(r.tau_up_s, e["tau_up_s"].get<double>(), kToleranceM / kSpeedOfLight_m_s);
+  const KernelSet& k = test_kernels();
+  for_each_xcn_shot([&](const nlohmann::json& e, const RangeResult& r) {
+    const double et = e["et"];
+    // t_i as one double is rounded by 1e-7 s: the relative vectors move by under 1e-8 m in it.
+    const double t_i = et + r.tau_down_s;
+    const StateResult sc = k.state(-64, 2101955, t_i), body = k.state(2101955, 0, t_i);
+    const RotationResult R_N_from_B = k.rotation("XCAL_BENNU_FIXED", "J2000", t_i);
+    ASSERT_TRUE(sc.ok() && body.ok() && R_N_from_B.ok());
+    const Eigen::Vector3d spoint_B(e["spoint_km"][0].get<double>(), e["spoint_km"][1].get<double>(),
+                                   e["spoint_km"][2].get<double>());
+    const Eigen::Vector3d D = sc.position_m - R_N_from_B.R_to_from * (1000.0 * spoint_B);
+    const double tau_up_ref = e["tau_up_s"].get<double>();
+    EXPECT_NEAR(D.norm() / kSpeedOfLight_m_s, tau_up_ref, 1e-15) << et;  // the toolkit's leg
+    // (c^2 - V^2) tau^2 - 2 (D.V) tau - D^2 = 0, positive root.
+    const Eigen::Vector3d V = body.velocity_m_s + sc.velocity_m_s;
+    const double a = kSpeedOfLight_m_s * kSpeedOfLight_m_s - V.squaredNorm(), h = D.dot(V);
+    const double tau_up = (h + std::sqrt(h * h + a * D.squaredNorm())) / a;
+    EXPECT_GT(std::abs(tau_up - tau_up_ref) * kSpeedOfLight_m_s, 2e-3) << et;  // it matters
+    EXPECT_NEAR(r.tau_up_s, tau_up, 1e-3 / kSpeedOfLight_m_s) << et;
+    const double round_trip_m = 0.5 * kSpeedOfLight_m_s * (e["tau_down_s"].get<double>() + tau_up);
+    EXPECT_NEAR(r.range_m, round_trip_m, kToleranceM) << et;
   });
 }
 
