@@ -10,6 +10,7 @@
 #include <cmath>
 #include <limits>
 
+#include "lidar/aberration.hpp"
 #include "lidar/measurement_model.hpp"
 #include "lidar/spice/kernel_set.hpp"
 #include "tests/lidar/spice_reference.hpp"
@@ -174,6 +175,61 @@ TEST(SpiceSincpt, RoundTripRangeMatchesToolkitXcnSWithTheSpacecraftMovingOnTheUp
     const double round_trip_m = 0.5 * kSpeedOfLight_m_s * (e["tau_down_s"].get<double>() + tau_up);
     EXPECT_NEAR(r.range_m, round_trip_m, kToleranceM) << et;
   });
+}
+
+// The reception cases, NONE and CN+S: the surface point seen from the spacecraft at et along
+// dvec, with light leaving it at et - lt. Solved with xcal's pieces (kernel states and frames,
+// lidar::aberrate, the plates): the apparent direction in N de-aberrated with the spacecraft's
+// SSB velocity (aberrate with -V inverts it to O(v^2 / c^2), 4 um at 700 m), a ray from the
+// spacecraft in the body frame at et - lt (the body moved back by V_b lt), iterated on lt.
+void check_reception_intercepts(const std::string& abcorr) {
+  const KernelSet& k = test_kernels();
+  ASSERT_FALSE(k.dsk_models().empty());
+  const PlateSurface surface(k.dsk_models().front());
+  const bool corrected = abcorr == "CN+S";
+  int n = 0;
+  for (const auto& e : reference()["sincpt"]) {
+    if (e["abcorr"] != abcorr) continue;
+    const double et = e["et"];
+    const StateResult sc = k.state(-64, 2101955, et), body = k.state(2101955, 0, et);
+    const RotationResult R_N_from_L = k.rotation("XCAL_ORX_GNCL1", "J2000", et);
+    ASSERT_TRUE(sc.ok() && body.ok() && R_N_from_L.ok());
+    const Eigen::Vector3d apparent_N =
+        R_N_from_L.R_to_from *
+        Eigen::Vector3d(e["dvec"][0], e["dvec"][1], e["dvec"][2]).normalized();
+    const Eigen::Vector3d V_sc = body.velocity_m_s + sc.velocity_m_s;
+    const Eigen::Vector3d w_N =
+        corrected ? aberrate(apparent_N, -V_sc, lidar::Aberration::kNewtonian) : apparent_N;
+    double lt_s = 0.0;
+    SurfaceHit hit;
+    Eigen::Matrix3d R_B_from_N = Eigen::Matrix3d::Identity();
+    for (int it = 0; it < (corrected ? 6 : 1); ++it) {
+      const RotationResult R = k.rotation("J2000", "XCAL_BENNU_FIXED", et - lt_s);
+      ASSERT_TRUE(R.ok());
+      R_B_from_N = R.R_to_from;
+      const Eigen::Vector3d origin_B = R_B_from_N * (sc.position_m + body.velocity_m_s * lt_s);
+      ASSERT_TRUE(surface.intersect(origin_B, R_B_from_N * w_N, &hit)) << et;
+      if (corrected) lt_s = hit.distance_m / kSpeedOfLight_m_s;
+    }
+    for (int c = 0; c < 3; ++c) {
+      EXPECT_NEAR(hit.point_A[c], e["spoint_km"][c].get<double>() * 1000.0, kToleranceM) << et;
+      // srfvec: the apparent vector (direction dvec, length c lt), body frame at et - lt.
+      const Eigen::Vector3d srfvec_B = R_B_from_N * (apparent_N * hit.distance_m);
+      EXPECT_NEAR(srfvec_B[c], e["srfvec_km"][c].get<double>() * 1000.0, kToleranceM) << et;
+    }
+    ++n;
+  }
+  EXPECT_EQ(n, 6);
+}
+
+TEST(SpiceSincpt, GeometricInterceptMatchesToolkitNone) {
+  XCAL_REQUIRE_SPICE_DATA();
+  check_reception_intercepts("NONE");
+}
+
+TEST(SpiceSincpt, ReceptionInterceptMatchesToolkitCnS) {
+  XCAL_REQUIRE_SPICE_DATA();
+  check_reception_intercepts("CN+S");
 }
 
 }  // namespace
