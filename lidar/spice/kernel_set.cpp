@@ -517,8 +517,16 @@ StateResult KernelSet::relative_km(int target, int observer, double et_t, double
 
 StateResult KernelSet::state(int target, int observer, double et) const {
   StateKm s;
-  StateResult r = relative_km(target, observer, et, et, &s);
-  if (!r.ok()) return r;
+  StateResult r;
+  // The common case, a target whose segment is given relative to the observer in J2000: the
+  // chain has one link (what relative_km would find, without walking it).
+  const int direct = select_segment(target, et);
+  if (direct >= 0 && spk_[direct].center() == observer && spk_[direct].frame() == kJ2000) {
+    s = spk_[direct].state(et);
+  } else {
+    r = relative_km(target, observer, et, et, &s);
+    if (!r.ok()) return r;
+  }
   r.position_m = s.head<3>() * kMetresPerKm;
   r.velocity_m_s = s.tail<3>() * kMetresPerKm;
   r.light_time_s = s.head<3>().norm() * kSecondsPerKmOfLight;
@@ -628,8 +636,19 @@ RotationResult KernelSet::rotation(const std::string& from, const std::string& t
   return rotation(*a, *b, et);
 }
 
-RotationResult KernelSet::rotation(int from, int to, double et) const {
+namespace {
+
+// The result of a rotation and its rate, built in one place (one write of each element).
+RotationResult rotation_result(const Eigen::Matrix3d& R, const Eigen::Matrix3d& dR) {
   RotationResult r;
+  r.R_to_from = R;
+  r.state_transform << R, Eigen::Matrix3d::Zero(), dR, R;
+  return r;
+}
+
+}  // namespace
+
+RotationResult KernelSet::rotation(int from, int to, double et) const {
   if (from != to && from != kJ2000 && to != kJ2000) {
     // Two frames joined by TK links below a common frame (a mount and its spacecraft, two
     // mounts): a constant rotation that needs no CK or PCK data at the epoch, as in SPICE.
@@ -640,37 +659,24 @@ RotationResult KernelSet::rotation(int from, int to, double et) const {
         // from -> common -> to, with X_from_common = M_from_anchor(X) M_from_anchor(common)^T.
         const Eigen::Matrix3d from_common = a.M_from_anchor[0] * a.M_from_anchor[i].transpose();
         const Eigen::Matrix3d to_common = b.M_from_anchor[0] * b.M_from_anchor[j].transpose();
-        r.R_to_from = to_common * from_common.transpose();
-        r.state_transform.setZero();
-        r.state_transform.topLeftCorner<3, 3>() = r.R_to_from;
-        r.state_transform.bottomRightCorner<3, 3>() = r.R_to_from;
-        return r;
+        return rotation_result(to_common * from_common.transpose(), Eigen::Matrix3d::Zero());
       }
     }
   }
-  const Transform a = from_j2000(from, et, 0);
-  const Transform b = a.status == SpiceStatus::kOk ? from_j2000(to, et, 0) : a;
-  if (a.status != SpiceStatus::kOk || b.status != SpiceStatus::kOk) {
-    r.status = a.status != SpiceStatus::kOk ? a.status : b.status;
-    r.message = a.status != SpiceStatus::kOk ? a.message : b.message;
+  auto failed_rotation = [](const Transform& t) {
+    RotationResult r;
+    r.status = t.status;
+    r.message = t.message;
     return r;
-  }
-  Eigen::Matrix3d dR;
-  if (to == kJ2000) {  // the common per-shot question: the products with the identity skipped
-    r.R_to_from = a.M.transpose();
-    dR = a.dM.transpose();
-  } else if (from == kJ2000) {
-    r.R_to_from = b.M;
-    dR = b.dM;
-  } else {
-    r.R_to_from = b.M * a.M.transpose();
-    dR = b.dM * a.M.transpose() + b.M * a.dM.transpose();
-  }
-  r.state_transform.setZero();
-  r.state_transform.topLeftCorner<3, 3>() = r.R_to_from;
-  r.state_transform.bottomRightCorner<3, 3>() = r.R_to_from;
-  r.state_transform.bottomLeftCorner<3, 3>() = dR;
-  return r;
+  };
+  // The common per-shot questions (to or from J2000) evaluate one frame, not two.
+  const Transform a = from == kJ2000 ? Transform() : from_j2000(from, et, 0);
+  if (a.status != SpiceStatus::kOk) return failed_rotation(a);
+  if (to == kJ2000) return rotation_result(a.M.transpose(), a.dM.transpose());
+  const Transform b = from_j2000(to, et, 0);
+  if (b.status != SpiceStatus::kOk) return failed_rotation(b);
+  if (from == kJ2000) return rotation_result(b.M, b.dM);
+  return rotation_result(b.M * a.M.transpose(), b.dM * a.M.transpose() + b.M * a.dM.transpose());
 }
 
 KernelSet::Transform KernelSet::from_j2000(int id, double et, int depth) const {
