@@ -724,8 +724,50 @@ RangeResult compute_range_from(const Batch& batch, Cursor* cursor,
   return range_of_shot(batch, *shot, surface, first, nullptr);
 }
 
+// d point_A / d (b_L, dx, dy) of a converged projection (columns), first-order perturbation of
+// tau_d = N / D, N = (c T)^2 - |A|^2, D = 2 c (c T - A . u), A = L(t_e + T) - r_L, T the RTLT:
+//   bias:      dT = -2 / (c (1 + drift'(t_d))) db, dA = V_Ld dT, du = 0;
+//   boresight: dT = 0, dA = 0, du = J_aberration R_N_from_L d(Rx(dx) Ry(dy) u_L) (as for the
+//              range's partials);
+//   dN = 2 c T c dT - 2 A . dA, dD = 2 c (c dT - dA . u - A . du), dtau_d = (dN - tau_d dD) / D;
+//   S = r_L + c tau_d u: dS = c dtau_d u + c tau_d du;
+//   point_A = T_A_from_N(tau_d) (S - D_b(tau_d)) / sigma - cf_A, the body turning and moving
+//   under S: d point_A = T_A_from_N (dS - p_dot dtau_d) / sigma, p_dot = V_b + omega x (S - D_b).
+Eigen::Matrix3d projection_partials(const Shot& shot, const BodyPose& pose_i,
+                                    const Eigen::Vector3d& A, const Eigen::Vector3d& S, double rtlt,
+                                    double tau_d) {
+  const Batch& batch = *shot.batch;
+  const double ct = kC * rtlt;
+  const double D = 2.0 * kC * (ct - A.dot(shot.u));
+  const Eigen::Vector3d p_dot =
+      shot.body.velocity(tau_d) + shot.spin.omega_N(tau_d).cross(S - pose_i.D_b);
+  auto d_point = [&](double dtau_d, const Eigen::Vector3d& du) -> Eigen::Vector3d {
+    const Eigen::Vector3d dS = (kC * dtau_d) * shot.u + (kC * tau_d) * du;
+    return batch.inv_scale * (pose_i.T_A_from_N * (dS - p_dot * dtau_d));
+  };
+  Eigen::Matrix3d J;
+  {
+    const double dT = -2.0 / (kC * (1.0 + clock_rate(batch.instrument.clock, shot.t_e, rtlt)));
+    const Eigen::Vector3d dA = shot.lidar_velocity(rtlt) * dT;
+    const double dN = 2.0 * ct * kC * dT - 2.0 * A.dot(dA);
+    const double dD = 2.0 * kC * (kC * dT - dA.dot(shot.u));
+    J.col(0) = d_point((dN - tau_d * dD) / D, Eigen::Vector3d::Zero());
+  }
+  const Eigen::Vector3d dlos[2] = {Eigen::Vector3d::UnitX().cross(shot.Ry_los),
+                                   Eigen::Vector3d::UnitY().cross(shot.Ry_los)};
+  for (int k = 0; k < 2; ++k) {
+    const Eigen::Vector3d du =
+        shot.aberration.jacobian_times(shot.R_N_from_S * (batch.R_S_from_L_dx * dlos[k]));
+    const double dD = -2.0 * kC * A.dot(du);
+    J.col(k + 1) = d_point(-tau_d * dD / D, du);
+  }
+  return J;
+}
+
 ProjectionResult project_range_from(const Batch& batch, Cursor* cursor, double t_e,
-                                    const Eigen::Vector3d& los_L, double range_m) {
+                                    const Eigen::Vector3d& los_L, double range_m,
+                                    Eigen::Matrix3d* d_point_A_d_theta = nullptr) {
+  if (d_point_A_d_theta) d_point_A_d_theta->setConstant(kNaN);
   const InstrumentGeometry& instrument = batch.instrument;
   const ModelOptions& options = batch.options;
   if (bad_shot(t_e, los_L) || !std::isfinite(range_m) ||
@@ -780,7 +822,10 @@ ProjectionResult project_range_from(const Batch& batch, Cursor* cursor, double t
   r.status = ShotStatus::kValid;
   r.tau_down_s = tau_d;
   r.iterations = iterations;
-  r.point_A = shot.to_A(shot.pose(tau_d), shot.r_L + (kC * tau_d) * shot.u);
+  const BodyPose pose_i = shot.pose(tau_d);
+  const Eigen::Vector3d S = shot.r_L + (kC * tau_d) * shot.u;
+  r.point_A = shot.to_A(pose_i, S);
+  if (d_point_A_d_theta) *d_point_A_d_theta = projection_partials(shot, pose_i, A, S, rtlt, tau_d);
   return r;
 }
 
@@ -987,6 +1032,27 @@ std::vector<ProjectionResult> project_ranges(const World& world,
   std::vector<ProjectionResult> out(t_emit_tdb_s.size());
   for_each_chunk(out.size(), [&](std::size_t i, Cursor* cursor) {
     out[i] = project_range_from(batch, cursor, t_emit_tdb_s[i], los_L[i], range_m[i]);
+  });
+  return out;
+}
+
+std::vector<ProjectionResult> project_ranges(const World& world,
+                                             const InstrumentGeometry& instrument,
+                                             const std::vector<double>& t_emit_tdb_s,
+                                             const std::vector<Eigen::Vector3d>& los_L,
+                                             const std::vector<double>& range_m,
+                                             std::vector<Eigen::Matrix3d>* d_point_A_d_theta,
+                                             const ModelOptions& options) {
+  require_equal_sizes("project_ranges", t_emit_tdb_s.size(), los_L.size(), range_m.size(),
+                      "ranges");
+  if (!d_point_A_d_theta) throw std::invalid_argument("project_ranges: no partials output");
+  throw_if_invalid(options, world);
+  const Batch batch(world, instrument, options);
+  std::vector<ProjectionResult> out(t_emit_tdb_s.size());
+  d_point_A_d_theta->resize(out.size());
+  for_each_chunk(out.size(), [&](std::size_t i, Cursor* cursor) {
+    out[i] = project_range_from(batch, cursor, t_emit_tdb_s[i], los_L[i], range_m[i],
+                                &(*d_point_A_d_theta)[i]);
   });
   return out;
 }

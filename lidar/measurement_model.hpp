@@ -113,6 +113,17 @@ std::vector<ProjectionResult> project_ranges(const World& world,
                                              const std::vector<Eigen::Vector3d>& los_L,
                                              const std::vector<double>& range_m,
                                              const ModelOptions& options = {});
+/// project_ranges and, per shot, d point_A / d (range_bias_m, boresight dx, dy): the columns in m
+/// per m and m per rad, by first-order perturbation of the converged light-time solution (the
+/// body's turn and motion over the change of tau_d included; docs/models.md); NaN where a shot
+/// is not kValid. std::invalid_argument when d_point_A_d_theta is null.
+std::vector<ProjectionResult> project_ranges(const World& world,
+                                             const InstrumentGeometry& instrument,
+                                             const std::vector<double>& t_emit_tdb_s,
+                                             const std::vector<Eigen::Vector3d>& los_L,
+                                             const std::vector<double>& range_m,
+                                             std::vector<Eigen::Matrix3d>* d_point_A_d_theta,
+                                             const ModelOptions& options = {});
 
 /// Batches over a shot table: a shot whose status is not kValid is not modelled and its result
 /// carries that status (all numbers NaN). compute_ranges takes the measured ranges as guesses

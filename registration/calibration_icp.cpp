@@ -1,4 +1,4 @@
-// Calibration ICP: the projection's partials by finite differences at the a-priori parameters,
+// Calibration ICP: the projection's analytic partials at the a-priori parameters,
 // points moved by them between exact re-projections (a chord Gauss-Newton), pairs from the voxel
 // map along each line of sight, IRLS L1 on the line-of-sight residuals in (bias, dx, dy), sums
 // over fixed chunks added in chunk order (thread-count independent).
@@ -125,13 +125,11 @@ std::vector<std::string> CalibrationIcpOptions::validate() const {
   positive("bias_tol_m", bias_tol_m);
   positive("boresight_tol_rad", boresight_tol_rad);
   positive("step_sigma_fraction", step_sigma_fraction);
-  positive("bias_step_m", bias_step_m);
   positive("reproject_bias_m", reproject_bias_m);
   if (!(min_cos_incidence > 0.0 && min_cos_incidence < 1.0)) {
     errors.push_back(fmt::format("min_cos_incidence = {}: must be in (0, 1)", min_cos_incidence));
   }
   positive("reproject_rad", reproject_rad);
-  positive("boresight_step_rad", boresight_step_rad);
   if (max_iterations < 1) {
     errors.push_back(fmt::format("max_iterations = {}: must be >= 1", max_iterations));
   }
@@ -182,6 +180,18 @@ struct Projector {
   const CalibrationIcpRows& rows;
   std::vector<Eigen::Vector3d> operator()(const Eigen::Vector3d& theta) const {
     return project(world, apriori, model, rows, theta);
+  }
+  /// The same projection with each point's d point / d theta (analytic, lidar::project_ranges).
+  std::vector<Eigen::Vector3d> with_partials(const Eigen::Vector3d& theta,
+                                             std::vector<Eigen::Matrix3d>* jacobian) const {
+    const auto projected =
+        lidar::project_ranges(world, with_parameters(apriori, theta), rows.t_tdb_s, rows.los_L,
+                              rows.range_m, jacobian, model);
+    std::vector<Eigen::Vector3d> points(projected.size(), Eigen::Vector3d::Constant(kNaN));
+    for (std::size_t i = 0; i < projected.size(); ++i) {
+      if (projected[i].status == lidar::ShotStatus::kValid) points[i] = projected[i].point_A;
+    }
+    return points;
   }
 };
 
@@ -241,8 +251,8 @@ Eigen::Vector3d solve_scale(const std::vector<double>& range_m) {
   return Eigen::Vector3d(1.0, range_scale_m, range_scale_m);
 }
 
-/// The start: the rows projected at the a-priori parameters and their partials by forward
-/// differences there (four exact projections).
+/// The start: the rows projected at the a-priori parameters with their analytic partials there
+/// (one exact projection).
 IcpState start_state(const Projector& project_at, const CalibrationIcpRows& rows,
                      const VoxelPlaneMap& target, const CalibrationIcpOptions& options) {
   IcpState st;
@@ -256,21 +266,10 @@ IcpState start_state(const Projector& project_at, const CalibrationIcpRows& rows
   const lidar::InstrumentGeometry& apriori = project_at.apriori;
   st.theta =
       Eigen::Vector3d(apriori.range_bias_m, apriori.boresight_rad.x(), apriori.boresight_rad.y());
-  st.projected = project_at(st.theta);
+  st.projected = project_at.with_partials(st.theta, &st.jacobian);
   st.points = st.projected;
   st.theta_projected = st.theta;
-  st.num_projections = 4;  // the start and the three partials
-  st.jacobian.assign(st.n, Eigen::Matrix3d::Constant(kNaN));
-  const Eigen::Vector3d steps(options.bias_step_m, options.boresight_step_rad,
-                              options.boresight_step_rad);
-  for (int k = 0; k < 3; ++k) {
-    Eigen::Vector3d theta_k = st.theta;
-    theta_k(k) += steps(k);
-    const std::vector<Eigen::Vector3d> moved = project_at(theta_k);
-    for (std::size_t i = 0; i < st.n; ++i) {
-      st.jacobian[i].col(k) = (moved[i] - st.projected[i]) / steps(k);
-    }
-  }
+  st.num_projections = 1;
   st.los_A.assign(st.n, Eigen::Vector3d::Constant(kNaN));
   for (std::size_t i = 0; i < st.n; ++i) {
     if (st.jacobian[i].allFinite()) st.los_A[i] = st.jacobian[i].col(0).normalized();

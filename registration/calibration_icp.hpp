@@ -62,11 +62,6 @@ struct CalibrationIcpOptions {
   double boresight_tol_rad = 1e-7;
   double step_sigma_fraction = 0.1;
   std::size_t min_correspondences = 50;  ///< fewer pairs: kTooFewPoints; >= 3
-  /// Finite-difference steps of the projection's partials (the projection is linear in the bias
-  /// and, over these steps, in the boresight to ~1e-4 relative; the rounding of A-frame points
-  /// is ~1e-13 m). > 0.
-  double bias_step_m = 0.1;
-  double boresight_step_rad = 1e-4;
   /// Between exact re-projections the points move by the partials (the projection is ~11 us a
   /// pixel: re-projecting 50 000 pixels at each of 20 iterations cost 7 s a scan). A pixel is
   /// re-projected when the parameters have moved this far from its last projection (the

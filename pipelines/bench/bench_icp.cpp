@@ -11,12 +11,15 @@
 //    the target is the terrain mesh voxelised at 10 cm, its voxel plane map built once. The GLS
 //    (registration::fit_flash_calibration) fits the same pixels; PCL aligns the same pixels,
 //    projected at the a-priori geometry, to the same target samples with the same cut (2 m) and
-//    iteration cap (30).
+//    iteration cap (30). The ICP is also timed on one thread (PCL's is single-threaded), and
+//    both estimators fit 16 more noise draws of the strip (RMS errors over the draws).
 // Ends with `bench icp: speed_vs_pcl=R error_vs_pcl=E nn_queries_per_s=Q ... calib_icp_s=S
-// calib_icp_vs_pcl=V calib_icp_bias_err_mm=B calib_icp_boresight_err_mdeg=A gls_bias_err_mm=...`.
+// calib_icp_vs_pcl=V calib_icp_bias_err_mm=B calib_icp_boresight_err_mdeg=A gls_bias_err_mm=...
+// calib_icp_1thread_vs_pcl=T ... calib_icp_bias_rms_err_mm=M gls_bias_rms_err_mm=G ...`.
 #include <benchmark/benchmark.h>
 #include <fmt/format.h>
 #include <sys/resource.h>
+#include <tbb/global_control.h>
 #include <time.h>
 
 #include <chrono>
@@ -188,14 +191,33 @@ constexpr double kCalibCut_m = 2.0;  // the calibration ICP's default max_corres
 constexpr double kTerrainHalf_m = 40.0;
 constexpr double kMeshCell_m = 0.25;
 
+constexpr std::uint64_t kNoiseSeed = 2026;  // the strip's own draw (the single-run keys)
+constexpr int kNoiseSeeds = 16;             // the Monte Carlo over noise draws (seeds 1..16)
+
+// The measured ranges: the true ones plus the pixel noise, a fraction of them near-side returns.
+std::vector<double> noisy_ranges(const std::vector<double>& true_range_m, std::uint64_t seed) {
+  std::mt19937_64 rng(seed);
+  std::normal_distribution<double> noise(0.0, kPixelNoise_m);
+  std::uniform_real_distribution<double> u01(0.0, 1.0);
+  std::vector<double> out;
+  out.reserve(true_range_m.size());
+  for (double r : true_range_m) {
+    double e = noise(rng);
+    if (u01(rng) < kNearSideFraction) e = -(1.0 + 1.5 * u01(rng));
+    out.push_back(r + e);
+  }
+  return out;
+}
+
 struct FlashStrip {
   lidar::World world;
   std::unique_ptr<xcal::dtm::RayScene> scene;
   xcal::dtm::VoxelDtm target;
-  reg::CalibrationIcpRows rows;  ///< group = frame
-  reg::FlashFitRows fit_rows;    ///< the same pixels, a-priori model results
-  std::vector<Vec3> apriori_A;   ///< the pixels projected at the a-priori (zero) geometry
-  Vec3 view_A = Vec3::Zero();    ///< mean line of sight
+  reg::CalibrationIcpRows rows;      ///< group = frame
+  reg::FlashFitRows fit_rows;        ///< the same pixels, a-priori model results
+  std::vector<double> true_range_m;  ///< the traced ranges at the truth, before the noise
+  std::vector<Vec3> apriori_A;       ///< the pixels projected at the a-priori (zero) geometry
+  Vec3 view_A = Vec3::Zero();        ///< mean line of sight
   double generate_s = 0.0;
 };
 
@@ -264,14 +286,8 @@ FlashStrip& flash_strip() {
     ranges_only.compute_partials = false;
     const auto traced = lidar::compute_ranges(out.world, truth, *out.scene, out.rows.t_tdb_s,
                                               out.rows.los_L, ranges_only);
-    std::mt19937_64 rng(2026);
-    std::normal_distribution<double> noise(0.0, kPixelNoise_m);
-    std::uniform_real_distribution<double> u01(0.0, 1.0);
-    for (const auto& t : traced) {
-      double e = noise(rng);
-      if (u01(rng) < kNearSideFraction) e = -(1.0 + 1.5 * u01(rng));
-      out.rows.range_m.push_back(t.range_m + e);  // NaN where the ray missed (none here)
-    }
+    out.true_range_m = lidar::model_ranges_m(traced);  // NaN where the ray missed (none here)
+    out.rows.range_m = noisy_ranges(out.true_range_m, kNoiseSeed);
     // The GLS's rows: the same pixels with the a-priori model results (partials on).
     const lidar::InstrumentGeometry apriori;
     reg::FlashFitRows& fr = out.fit_rows;
@@ -351,6 +367,7 @@ BENCHMARK(BM_XcalIcp)->Unit(benchmark::kSecond)->Iterations(1)->UseRealTime();
 
 struct CalibOutcome {
   double map_s = 0, icp_s = 0, icp_cpu_s = 0, gls_s = 0;
+  double icp_1thread_s = 0;  ///< the ICP with one TBB thread, best of three
   /// |estimate - truth|: the bias in mm, the boresight as the norm of the (dx, dy) error in mdeg.
   double icp_bias_err_mm = 0, icp_boresight_err_mdeg = 0, gls_bias_err_mm = 0,
          gls_boresight_err_mdeg = 0;
@@ -405,6 +422,19 @@ void BM_CalibrationIcp(benchmark::State& state) {
       *boresight_err_mdeg = (v.boresight_rad * kRadToMdeg - kTrueBoresight_mdeg).norm();
       return v;
     };
+    // On one thread, as PCL's ICP runs (the result is bitwise the same at any thread count):
+    // best of three, so that the ratio compares the work and not the pool's spinning workers.
+    {
+      const tbb::global_control one(tbb::global_control::max_allowed_parallelism, 1);
+      g_calib.icp_1thread_s = 1e300;
+      for (int k = 0; k < 3; ++k) {
+        const auto t1 = std::chrono::steady_clock::now();
+        const reg::CalibrationIcpResult r1 = reg::calibration_icp(
+            s.world, lidar::InstrumentGeometry{}, lidar::ModelOptions{}, s.rows, map);
+        g_calib.icp_1thread_s = std::min(g_calib.icp_1thread_s, seconds_since(t1));
+        benchmark::DoNotOptimize(r1.range_bias_m);
+      }
+    }
     reg::CalibrationIcpOptions l1_only;
     l1_only.biweight_iterations = 0;
     variant(l1_only, &g_calib.l1_bias_err_mm, &g_calib.l1_boresight_err_mdeg, &g_calib.l1_s);
@@ -586,6 +616,83 @@ void BM_PclCalibStrip(benchmark::State& state) {
 BENCHMARK(BM_PclCalibStrip)->Unit(benchmark::kSecond)->Iterations(1)->UseRealTime();
 #endif
 
+/// The calibration ICP and the GLS over kNoiseSeeds noise draws on the same strip and target:
+/// one draw's error says little at a sigma of a few mm, the RMS over draws does.
+struct NoiseMonteCarlo {
+  int seeds = 0;
+  double icp_bias_rms_mm = 0, gls_bias_rms_mm = 0, icp_bias_mean_mm = 0, gls_bias_mean_mm = 0;
+  double icp_boresight_rms_mdeg = 0, gls_boresight_rms_mdeg = 0;  ///< per axis
+  double icp_bias_rms_z = 0, gls_bias_rms_z = 0, icp_boresight_rms_z = 0, gls_boresight_rms_z = 0;
+  double seconds = 0;
+};
+
+NoiseMonteCarlo noise_monte_carlo() {
+  const FlashStrip& s = flash_strip();
+  const auto t0 = std::chrono::steady_clock::now();
+  reg::VoxelPlaneMapOptions map_options;
+  map_options.view_A = s.view_A;
+  const reg::VoxelPlaneMap map(s.target, map_options);
+  NoiseMonteCarlo mc;
+  const Eigen::Vector2d truth_rad = kTrueBoresight_mdeg / kRadToMdeg;
+  auto add = [](double e, double sigma, double* sum_e2, double* sum_z2) {
+    *sum_e2 += e * e;
+    *sum_z2 += (e / sigma) * (e / sigma);
+  };
+  double ib2 = 0, gb2 = 0, io2 = 0, go2 = 0, ibz = 0, gbz = 0, ioz = 0, goz = 0;
+  for (int seed = 1; seed <= kNoiseSeeds; ++seed) {
+    reg::CalibrationIcpRows rows = s.rows;
+    rows.range_m = noisy_ranges(s.true_range_m, static_cast<std::uint64_t>(seed));
+    reg::FlashFitRows fit_rows = s.fit_rows;
+    fit_rows.range_m = rows.range_m;
+    const reg::CalibrationIcpResult icp = reg::calibration_icp(s.world, lidar::InstrumentGeometry{},
+                                                               lidar::ModelOptions{}, rows, map);
+    const reg::FlashCalibrationResult gls = reg::fit_flash_calibration(
+        s.world, lidar::InstrumentGeometry{}, *s.scene, lidar::ModelOptions{}, fit_rows);
+    const double icp_e = icp.range_bias_m - kTrueBias_m, gls_e = gls.range_bias_m - kTrueBias_m;
+    add(icp_e, icp.range_bias_sigma_m, &ib2, &ibz);
+    add(gls_e, gls.range_bias_sigma_m, &gb2, &gbz);
+    mc.icp_bias_mean_mm += 1e3 * icp_e;
+    mc.gls_bias_mean_mm += 1e3 * gls_e;
+    for (int k = 0; k < 2; ++k) {
+      add(icp.boresight_rad[k] - truth_rad[k], icp.boresight_sigma_rad[k], &io2, &ioz);
+      add(gls.boresight_rad[k] - truth_rad[k], gls.boresight_sigma_rad[k], &go2, &goz);
+    }
+    ++mc.seeds;
+  }
+  const double n = mc.seeds;
+  mc.icp_bias_rms_mm = 1e3 * std::sqrt(ib2 / n);
+  mc.gls_bias_rms_mm = 1e3 * std::sqrt(gb2 / n);
+  mc.icp_bias_mean_mm /= n;
+  mc.gls_bias_mean_mm /= n;
+  mc.icp_boresight_rms_mdeg = kRadToMdeg * std::sqrt(io2 / (2 * n));
+  mc.gls_boresight_rms_mdeg = kRadToMdeg * std::sqrt(go2 / (2 * n));
+  mc.icp_bias_rms_z = std::sqrt(ibz / n);
+  mc.gls_bias_rms_z = std::sqrt(gbz / n);
+  mc.icp_boresight_rms_z = std::sqrt(ioz / (2 * n));
+  mc.gls_boresight_rms_z = std::sqrt(goz / (2 * n));
+  mc.seconds = seconds_since(t0);
+  return mc;
+}
+
+std::string monte_carlo_summary(const NoiseMonteCarlo& mc) {
+  std::printf(
+      "noise Monte Carlo (%d draws, %.1f s): bias RMS error ICP %.2f mm (mean %+.2f, RMS z %.2f), "
+      "GLS %.2f mm (mean %+.2f, RMS z %.2f); boresight RMS error per axis ICP %.3f mdeg (RMS z "
+      "%.2f), GLS %.3f mdeg (RMS z %.2f)\n",
+      mc.seeds, mc.seconds, mc.icp_bias_rms_mm, mc.icp_bias_mean_mm, mc.icp_bias_rms_z,
+      mc.gls_bias_rms_mm, mc.gls_bias_mean_mm, mc.gls_bias_rms_z, mc.icp_boresight_rms_mdeg,
+      mc.icp_boresight_rms_z, mc.gls_boresight_rms_mdeg, mc.gls_boresight_rms_z);
+  return fmt::format(
+      " mc_seeds={} calib_icp_bias_rms_err_mm={:.2f} gls_bias_rms_err_mm={:.2f}"
+      " calib_icp_bias_mean_err_mm={:.2f} gls_bias_mean_err_mm={:.2f}"
+      " calib_icp_boresight_rms_err_mdeg={:.3f} gls_boresight_rms_err_mdeg={:.3f}"
+      " calib_icp_bias_rms_z={:.2f} gls_bias_rms_z={:.2f} calib_icp_boresight_rms_z={:.2f}"
+      " gls_boresight_rms_z={:.2f}",
+      mc.seeds, mc.icp_bias_rms_mm, mc.gls_bias_rms_mm, mc.icp_bias_mean_mm, mc.gls_bias_mean_mm,
+      mc.icp_boresight_rms_mdeg, mc.gls_boresight_rms_mdeg, mc.icp_bias_rms_z, mc.gls_bias_rms_z,
+      mc.icp_boresight_rms_z, mc.gls_boresight_rms_z);
+}
+
 /// The calibration part of the summary: a table and the keys (appended to the bench line).
 std::string calibration_summary(double pcl_align_s, double pcl_align_cpu_s) {
   const CalibOutcome& g = g_calib;
@@ -602,6 +709,8 @@ std::string calibration_summary(double pcl_align_s, double pcl_align_cpu_s) {
               "calib_icp", g.icp_s, g.icp_cpu_s, g.icp_iterations, g.icp_bias_err_mm,
               g.icp_bias_sigma_mm, g.icp_boresight_err_mdeg, g.icp_boresight_sigma_mdeg,
               g.icp_status.c_str(), g.icp_projections);
+  std::printf("%-10s %8.3f %8s %6s (the same on one thread, best of 3)\n", "calib_1thr",
+              g.icp_1thread_s, "", "");
   std::printf("%-10s %8.3f %8s %6s %12.2f %10s %16.3f %14s (L1 alone, no biweight phase)\n",
               "calib_l1", g.l1_s, "", "", g.l1_bias_err_mm, "", g.l1_boresight_err_mdeg, "");
   std::printf(
@@ -628,13 +737,15 @@ std::string calibration_summary(double pcl_align_s, double pcl_align_cpu_s) {
       " pcl_calib_align_cpu_s={:.3f} calib_icp_with_map_vs_pcl={:.2f}"
       " calib_icp_l1_bias_err_mm={:.2f} calib_icp_l1_boresight_err_mdeg={:.3f}"
       " calib_icp_samples_s={:.3f} calib_icp_samples_bias_err_mm={:.2f}"
-      " calib_icp_samples_boresight_err_mdeg={:.3f} calib_icp_samples_diff_sigmas={:.3f}",
+      " calib_icp_samples_boresight_err_mdeg={:.3f} calib_icp_samples_diff_sigmas={:.3f}"
+      " calib_icp_1thread_s={:.3f} calib_icp_1thread_vs_pcl={:.2f}",
       g.icp_s, g.icp_cpu_s, pcl_align_s / g.icp_s, pcl_align_cpu_s / g.icp_cpu_s, g.map_s,
       g.icp_bias_err_mm, g.icp_boresight_err_mdeg, g.gls_bias_err_mm, g.gls_boresight_err_mdeg,
       g.icp_bias_sigma_mm, g.gls_bias_sigma_mm, g.icp_iterations, g.icp_projections,
       g.projection_cpu_s, rest_cpu_s, pcl_align_cpu_s / rest_cpu_s, pcl_align_s, pcl_align_cpu_s,
       pcl_align_s / (g.icp_s + g.map_s), g.l1_bias_err_mm, g.l1_boresight_err_mdeg, g.samples_s,
-      g.samples_bias_err_mm, g.samples_boresight_err_mdeg, g.samples_diff_sigmas);
+      g.samples_bias_err_mm, g.samples_boresight_err_mdeg, g.samples_diff_sigmas, g.icp_1thread_s,
+      pcl_align_cpu_s / g.icp_1thread_s);
 }
 
 }  // namespace
@@ -664,7 +775,8 @@ int main(int argc, char** argv) {
   const double speed_total = (g_pcl.build_s + g_pcl.align_s) / (g_xcal.build_s + g_xcal.align_s);
   const double error_ratio = g_xcal.error_m / g_pcl.error_m;
   const double cpu_ratio = g_pcl.align_cpu_s / g_xcal.align_cpu_s;
-  const std::string calib = calibration_summary(g_calib.pcl_align_s, g_calib.pcl_align_cpu_s);
+  const std::string calib = calibration_summary(g_calib.pcl_align_s, g_calib.pcl_align_cpu_s) +
+                            monte_carlo_summary(noise_monte_carlo());
   std::printf(
       "align time ratio pcl/xcal %.2f (with tree builds %.2f, CPU %.2f); error xcal/pcl %.3f\n",
       speed, speed_total, cpu_ratio, error_ratio);
@@ -679,7 +791,8 @@ int main(int argc, char** argv) {
       "bench icp: speed_vs_pcl=nan error_vs_pcl=nan nn_queries_per_s=%.0f "
       "xcal_align_s=%.3f xcal_error_mm=%.2f peak_rss_mb=%.0f%s (PCL not found)\n",
       g_xcal.nn_per_s, g_xcal.align_s, 1e3 * g_xcal.error_m, peak_mb,
-      calibration_summary(std::nan(""), std::nan("")).c_str());
+      (calibration_summary(std::nan(""), std::nan("")) + monte_carlo_summary(noise_monte_carlo()))
+          .c_str());
 #endif
   return 0;
 }

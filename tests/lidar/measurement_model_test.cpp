@@ -878,5 +878,65 @@ TEST(ComputeRange, BoresightPartialsMatchFiniteDifferences) {
   }
 }
 
+TEST(ProjectRanges, PartialsMatchFiniteDifferencesWithEveryEffectOn) {
+  Scenario s;
+  s.rotation.pole_ra_deg = 86.6388;
+  s.rotation.pole_dec_deg = -65.1086;
+  s.rotation.pm_rate_deg_day = kBennuRate_deg_day;
+  s.T_A_from_B = Ry(0.3) * Rx(-0.2);
+  s.cf_offset_B_m = Eigen::Vector3d(1.5, -0.7, 0.4);
+  s.shape_scale = 1.002;
+  const World w = make_world(s);
+  InstrumentGeometry g = make_instrument();
+  g.boresight_rad = Eigen::Vector2d(3e-3, -2e-3);
+  g.range_bias_m = 0.42;
+  g.clock.a = 1e-9;
+  g.clock.b = 1e-7;
+  g.clock.t_ref_s = s.t0_s - 50.0;
+  const std::vector<Eigen::Vector3d> los = los_fan(12, 43);
+  const std::vector<double> t_e(los.size(), s.t0_s + 2.0);
+  std::vector<double> range_m;
+  for (std::size_t i = 0; i < los.size(); ++i) range_m.push_back(650.0 + 20.0 * i);
+  for (Aberration model : {Aberration::kNewtonian, Aberration::kRelativistic}) {
+    ModelOptions options;
+    options.aberration = model;
+    std::vector<Eigen::Matrix3d> J;
+    const auto at = project_ranges(w, g, t_e, los, range_m, &J, options);
+    const auto plain = project_ranges(w, g, t_e, los, range_m, options);
+    const Eigen::Vector3d steps(1e-3, 1e-6, 1e-6);
+    std::vector<ProjectionResult> plus[3], minus[3];
+    for (int k = 0; k < 3; ++k) {
+      InstrumentGeometry gp = g, gm = g;
+      if (k == 0) {
+        gp.range_bias_m += steps(0);
+        gm.range_bias_m -= steps(0);
+      } else {
+        gp.boresight_rad[k - 1] += steps(k);
+        gm.boresight_rad[k - 1] -= steps(k);
+      }
+      plus[k] = project_ranges(w, gp, t_e, los, range_m, options);
+      minus[k] = project_ranges(w, gm, t_e, los, range_m, options);
+    }
+    for (std::size_t i = 0; i < los.size(); ++i) {
+      ASSERT_EQ(at[i].status, ShotStatus::kValid);
+      // The same points as without the partials.
+      EXPECT_EQ(at[i].point_A, plain[i].point_A);
+      for (int k = 0; k < 3; ++k) {
+        const Eigen::Vector3d fd = (plus[k][i].point_A - minus[k][i].point_A) / (2 * steps(k));
+        // Round-off ~1e-10 m / h, truncation ~h^2: 1e-6 relative sees a dropped v/c term (the
+        // body's motion over the change of tau_d is 8e-5 of the bias column).
+        EXPECT_LT((J[i].col(k) - fd).norm(), 1e-6 * fd.norm() + 2e-4 * (k > 0)) << i << " " << k;
+      }
+      EXPECT_NEAR(J[i].col(0).norm(), 1.0 / s.shape_scale, 1e-3);  // the line of sight back
+      EXPECT_GT(J[i].col(1).norm(), 600.0);                        // ~ range, m per rad
+    }
+  }
+  // Rejected shots: NaN partials.
+  std::vector<Eigen::Matrix3d> J;
+  const auto bad = project_ranges(w, g, {s.t0_s}, {los[0]}, {0.1}, &J);
+  EXPECT_EQ(bad[0].status, ShotStatus::kBadValue);
+  EXPECT_TRUE(J[0].array().isNaN().all());
+}
+
 }  // namespace
 }  // namespace xcal::lidar
