@@ -412,37 +412,48 @@ void normal_equations(const GroupedLsqProblem& problem, const Grouping& grouping
                       const NoiseModel& noise, bool grouped, double kappa2, Eigen::MatrixXd* info,
                       Eigen::VectorXd* rhs, std::vector<double>* gamma) {
   const int p = static_cast<int>(problem.J.cols());
-  info->setZero();
-  *rhs = Eigen::VectorXd::Zero(p);
+  // Each member's weight w / s^2 (0 for a row without weight or group): the information
+  // J^T diag(d) J is then one matrix product (BLAS-3, no per-row p x p outer product).
+  Eigen::VectorXd inv_d = Eigen::VectorXd::Zero(problem.J.rows());
   for (int g = 0; g < grouping.num_groups; ++g) {
-    double a = 0.0, s_r = 0.0;
-    Eigen::VectorXd s_J = Eigen::VectorXd::Zero(p);
     for (std::size_t i : grouping.members[static_cast<std::size_t>(g)]) {
       if (noise.w[i] <= 0.0) continue;
       const double s = noise.sigma_c[static_cast<std::size_t>(grouping.class_of[i])];
-      const double inv_d = noise.w[i] / (s * s);
-      const auto Ji = problem.J.row(static_cast<Eigen::Index>(i)).transpose();
-      info->noalias() += inv_d * Ji * Ji.transpose();
-      rhs->noalias() += inv_d * problem.r[i] * Ji;
-      a += inv_d;
-      s_J += inv_d * Ji;
-      s_r += inv_d * problem.r[i];
+      inv_d[static_cast<Eigen::Index>(i)] = noise.w[i] / (s * s);
     }
+  }
+  const Eigen::MatrixXd J_w = problem.J.array().colwise() * inv_d.array().sqrt();
+  info->setZero();
+  info->selfadjointView<Eigen::Lower>().rankUpdate(J_w.transpose());
+  *rhs = problem.J.transpose() * inv_d.cwiseProduct(problem.r);
+  Eigen::VectorXd s_J(p);
+  for (int g = 0; g < grouping.num_groups; ++g) {
     // The group's covariance is the posterior mix of the clean and the outlying offset's
     // (the EM M step: the expected complete-data information), i.e. a mix of the two gammas.
     double gam = 0.0;
     if (grouped) {
+      double a = 0.0;
+      for (std::size_t i : grouping.members[static_cast<std::size_t>(g)])
+        a += inv_d[static_cast<Eigen::Index>(i)];
       const double q = noise.frame_q[static_cast<std::size_t>(g)];
       const double s2_out = kappa2 * noise.sigma_g2;
       gam =
           (1.0 - q) * noise.sigma_g2 / (1.0 + noise.sigma_g2 * a) + q * s2_out / (1.0 + s2_out * a);
     }
     (*gamma)[static_cast<std::size_t>(g)] = gam;
-    if (gam > 0.0) {
-      info->noalias() -= gam * s_J * s_J.transpose();
-      rhs->noalias() -= gam * s_r * s_J;
+    if (!(gam > 0.0)) continue;
+    double s_r = 0.0;
+    s_J.setZero();
+    for (std::size_t i : grouping.members[static_cast<std::size_t>(g)]) {
+      const double d = inv_d[static_cast<Eigen::Index>(i)];
+      if (d <= 0.0) continue;
+      s_J.noalias() += d * problem.J.row(static_cast<Eigen::Index>(i)).transpose();
+      s_r += d * problem.r[static_cast<Eigen::Index>(i)];
     }
+    info->selfadjointView<Eigen::Lower>().rankUpdate(s_J, -gam);
+    rhs->noalias() -= gam * s_r * s_J;
   }
+  info->triangularView<Eigen::StrictlyUpper>() = info->transpose();
 }
 
 // Why the information is degenerate, with its weakest combination of parameters.

@@ -204,6 +204,10 @@ std::vector<std::string> IcpOptions::validate() const {
   positive("max_correspondence_m", max_correspondence_m);
   positive("translation_tol_m", translation_tol_m);
   positive("rotation_tol_rad", rotation_tol_rad);
+  if (!(step_sigma_fraction >= 0.0) || !std::isfinite(step_sigma_fraction)) {
+    errors.push_back(
+        fmt::format("step_sigma_fraction = {}: must be >= 0 and finite", step_sigma_fraction));
+  }
   if (!(scale_m >= 0.0) || !std::isfinite(scale_m)) {
     errors.push_back(fmt::format("scale_m = {}: must be >= 0 (0: robust estimate)", scale_m));
   }
@@ -571,6 +575,7 @@ double prior_weight(const PlaneTarget& target, const IcpOptions& options, AlignS
 struct IrlsMotion {
   Eigen::Vector3d translation_m = Eigen::Vector3d::Zero();
   double rotation_rad = 0.0;
+  Vector6d step_scaled = Vector6d::Zero();  ///< the passes' steps summed, scaled unknowns
 };
 
 /// reweighting_passes IRLS solves with the pairs fixed, each applied to (R, m).
@@ -609,6 +614,7 @@ IrlsMotion irls_passes(const PlaneTarget& target, const IcpOptions& options, dou
     st->m += dt;
     motion.translation_m += dt;
     motion.rotation_rad += angle;
+    motion.step_scaled += x;
   }
   return motion;
 }
@@ -683,6 +689,21 @@ bool record_weak_directions(const Matrix6d& info_scaled, const IcpOptions& optio
   return degenerate;
 }
 
+/// Whether the iteration's step is below options.step_sigma_fraction of the transform's current
+/// sigma: sqrt(x^T I x) with I the posterior information (data and prior) at the iteration's
+/// pairs, in the scaled unknowns. It ends the limit cycle of pairs changing samples between
+/// iterations, whose steps on a flash strip stay above the absolute tolerances in the directions
+/// held at the prior (sigmas of 0.02 rad) while moving nothing that matters.
+bool step_within_sigma_fraction(const PlaneTarget& target, const IcpOptions& options,
+                                const IrlsMotion& motion, AlignState* st) {
+  if (!(options.step_sigma_fraction > 0.0)) return false;
+  const RobustFunction f = update_residuals(target, options, st).first;
+  Matrix6d info = data_information(target, f, st);
+  if (st->with_prior) info += Matrix6d(st->prior_info.asDiagonal());
+  const double z2 = motion.step_scaled.dot(info * motion.step_scaled);
+  return std::isfinite(z2) && z2 < options.step_sigma_fraction * options.step_sigma_fraction;
+}
+
 /// The termination and the message.
 void record_termination(bool degenerate, bool converged, double mad, const RobustFunction& f,
                         const std::vector<std::string>& weak_words, std::size_t n,
@@ -706,8 +727,10 @@ void record_termination(bool degenerate, bool converged, double mad, const Robus
   } else {
     result->termination = Termination::kMaxIterations;
     result->message = fmt::format(
-        "not converged after {} iterations (last step above {} m / {} rad): {}{}",
-        result->iterations, options.translation_tol_m, options.rotation_tol_rad, summary, weak);
+        "not converged after {} iterations (last step above {} m / {} rad and {} of its "
+        "sigma): {}{}",
+        result->iterations, options.translation_tol_m, options.rotation_tol_rad,
+        options.step_sigma_fraction, summary, weak);
   }
 }
 
@@ -748,6 +771,10 @@ IcpResult align(const std::vector<Eigen::Vector3d>& scan_points_A, const PlaneTa
     const IrlsMotion motion = irls_passes(target, options, k_prior, &st);
     if (motion.translation_m.norm() < options.translation_tol_m &&
         motion.rotation_rad < options.rotation_tol_rad) {
+      converged = true;
+      break;
+    }
+    if (step_within_sigma_fraction(target, options, motion, &st)) {
       converged = true;
       break;
     }

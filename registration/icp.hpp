@@ -91,9 +91,13 @@ struct IcpOptions {
   double tuning_k = 0.0;       ///< k in units of s; 0: default_tuning_k(estimator). >= 0
   int max_iterations = 50;     ///< correspondence searches. >= 1
   int reweighting_passes = 8;  ///< IRLS solves per correspondence search. >= 1
-  double max_correspondence_m = 5.0;     ///< no pair beyond this Euclidean distance. > 0
-  double translation_tol_m = 1e-4;       ///< converged when one iteration moves less. > 0
-  double rotation_tol_rad = 1e-6;        ///< ... and turns less than this. > 0
+  double max_correspondence_m = 5.0;  ///< no pair beyond this Euclidean distance. > 0
+  double translation_tol_m = 1e-4;    ///< converged when one iteration moves less. > 0
+  double rotation_tol_rad = 1e-6;     ///< ... and turns less than this. > 0
+  /// ... or when the iteration's step is below this fraction of the transform's current sigma
+  /// (Mahalanobis, posterior information with the prior): a tenth of a sigma moves nothing that
+  /// matters, and ends the limit cycle of pairs changing samples on a strip. 0: off. >= 0
+  double step_sigma_fraction = 0.1;
   std::size_t min_correspondences = 50;  ///< fewer: kTooFewPoints. >= 6
   /// A direction whose information, relative to the best constrained one, is below this is
   /// reported in weak_directions (rotations scaled by the scan's RMS radius, so that both

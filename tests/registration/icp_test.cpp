@@ -530,5 +530,36 @@ TEST(Icp, NonFinitePointsGetNoCorrespondence) {
   EXPECT_EQ(result.num_correspondences, 1999u) << result.message;
 }
 
+TEST(Icp, AStepBelowATenthOfItsSigmaEndsTheIterationsAndMovesNothingThatMatters) {
+  // A 80 m x 20 m strip with 1.5 m noise and 3 % gross outliers, a pipeline-like prior: with the
+  // rule the ICP stops once an iteration moves the transform by under 0.1 of its sigma; without
+  // it, it runs on to the absolute tolerances. Both end within a fraction of a sigma.
+  const RoughTerrain terrain(41);
+  const PlaneTarget target(make_tile(terrain, 30.0, 30.0));
+  const Scan scan = make_scan(terrain, 10000, 40.0, 10.0, 1.5, 0.03, 10);
+  const Eigen::Isometry3d T_true = make_offset(Vec3(0.1, -0.1, 0.25), Vec3(0.0, 0.0, 0.0));
+  const std::vector<Vec3> points = transform(T_true.inverse(), scan.noisy_A);
+  IcpOptions options;
+  options.prior_sigma_translation_m = 1.0;
+  options.prior_sigma_rotation_rad = 10.0e-3 * M_PI / 180.0;
+  IcpOptions absolute_only = options;
+  absolute_only.step_sigma_fraction = 0.0;
+  const IcpResult with_rule = align(points, target, Eigen::Isometry3d::Identity(), options);
+  const IcpResult without = align(points, target, Eigen::Isometry3d::Identity(), absolute_only);
+  ASSERT_EQ(with_rule.termination, Termination::kConverged) << with_rule.message;
+  ASSERT_EQ(without.termination, Termination::kConverged) << without.message;
+  EXPECT_LT(with_rule.iterations, without.iterations);
+  EXPECT_GE(with_rule.iterations, 2);
+  const Vec3 c = centroid(points);
+  const Vector6d d = pose_error(with_rule.T_target_from_scan, without.T_target_from_scan, c);
+  const double z = std::sqrt(d.dot(without.covariance.ldlt().solve(d)));
+  EXPECT_LT(z, 1.0) << "difference " << d.transpose();
+  EXPECT_GT(d.head<3>().norm(), 0.0);  // they did stop at different places
+  IcpOptions bad;
+  bad.step_sigma_fraction = -0.1;
+  ASSERT_EQ(bad.validate().size(), 1u);
+  EXPECT_NE(bad.validate()[0].find("step_sigma_fraction = -0.1"), std::string::npos);
+}
+
 }  // namespace
 }  // namespace xcal::registration
