@@ -12,7 +12,7 @@
 //    (registration::fit_flash_calibration) fits the same pixels; PCL aligns the same pixels,
 //    projected at the a-priori geometry, to the same target samples with the same cut (2 m) and
 //    iteration cap (30). The ICP is also timed on one thread (PCL's is single-threaded), and
-//    both estimators fit 16 more noise draws of the strip (RMS errors over the draws).
+//    both estimators fit 48 more noise draws of the strip (RMS errors over the draws).
 // Ends with `bench icp: speed_vs_pcl=R error_vs_pcl=E nn_queries_per_s=Q ... calib_icp_s=S
 // calib_icp_vs_pcl=V calib_icp_bias_err_mm=B calib_icp_boresight_err_mdeg=A gls_bias_err_mm=...
 // calib_icp_1thread_vs_pcl=T ... calib_icp_bias_rms_err_mm=M gls_bias_rms_err_mm=G ...`.
@@ -192,7 +192,7 @@ constexpr double kTerrainHalf_m = 40.0;
 constexpr double kMeshCell_m = 0.25;
 
 constexpr std::uint64_t kNoiseSeed = 2026;  // the strip's own draw (the single-run keys)
-constexpr int kNoiseSeeds = 16;             // the Monte Carlo over noise draws (seeds 1..16)
+constexpr int kNoiseSeeds = 48;             // the Monte Carlo over noise draws (seeds 1..48)
 
 // The measured ranges: the true ones plus the pixel noise, a fraction of them near-side returns.
 std::vector<double> noisy_ranges(const std::vector<double>& true_range_m, std::uint64_t seed) {
