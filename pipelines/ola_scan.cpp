@@ -22,10 +22,12 @@ constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 // The scan's shots as the steps need them: the valid decoded shots (t, rho, los), their model
 // results, and the subset inside the residual gate ("used").
 struct OlaShots {
-  lidar::ShotTable table;
-  std::vector<std::size_t> valid;  // indices into table
+  std::size_t num_records = 0;     // the decoded table's size (its columns are not kept)
+  std::vector<std::size_t> valid;  // indices into the decoded table
   std::vector<double> t, rho;      // per valid shot
   std::vector<Eigen::Vector3d> los;
+  std::vector<std::uint32_t> record;         // per valid shot: the record index in the scan
+  std::vector<float> intensity_dn;           // per valid shot
   std::vector<lidar::RangeResult> model;     // per valid shot, a-priori trajectory
   std::vector<std::size_t> used;             // indices into valid
   std::vector<double> residual_m;            // per used shot
@@ -47,23 +49,32 @@ OlaShots decode_ola(const RunContext& ctx, const lidar::ScanConfig& scan,
   lidar::OlaScan ola = lidar::read_ola_scan(scan.l2_paths, instrument);
   for (const auto& w : ola.warnings) warnings->push_back(scan.id + ": " + w);
   OlaShots s;
-  s.table = std::move(ola.shots);
-  r->header.counts.n_shots = s.table.size();
-  for (std::size_t i = 0; i < s.table.size(); ++i) {
-    if (s.table.status[i] == ShotStatus::kValid) {
+  const lidar::ShotTable& table = ola.shots;
+  s.num_records = table.size();
+  r->header.counts.n_shots = table.size();
+  for (std::size_t i = 0; i < table.size(); ++i) {
+    if (table.status[i] == ShotStatus::kValid) {
       s.valid.push_back(i);
     } else {
-      r->header.counts.reject(s.table.status[i]);
+      r->header.counts.reject(table.status[i]);
     }
   }
-  s.t.resize(s.valid.size());
-  s.rho.resize(s.valid.size());
-  s.los.resize(s.valid.size());
-  for (std::size_t k = 0; k < s.valid.size(); ++k) {
-    s.t[k] = s.table.t_emit_tdb_s[s.valid[k]];
-    s.rho[k] = s.table.range_m[s.valid[k]];
-    s.los[k] = s.table.los(s.valid[k]);
+  const std::size_t n = s.valid.size();
+  s.t.resize(n);
+  s.rho.resize(n);
+  s.los.resize(n);
+  s.record.resize(n);
+  s.intensity_dn.resize(n);
+  for (std::size_t k = 0; k < n; ++k) {
+    const std::size_t i = s.valid[k];
+    s.t[k] = table.t_emit_tdb_s[i];
+    s.rho[k] = table.range_m[i];
+    s.los[k] = table.los(i);
+    s.record[k] = table.index[i];
+    s.intensity_dn[k] = table.intensity_dn[i];
   }
+  // The decoded table (about 50 bytes a record, 3.2 M records a scan on orbital-b) goes here:
+  // what the scan needs later is copied above, and two scans run at once.
   return s;
 }
 
@@ -268,10 +279,10 @@ void tabulate(const OlaScanSettings& settings, const OlaShots& s, OlaScanResult*
   for (std::size_t i = 0; i < s.used.size(); i += stride) {
     const std::size_t k = s.used[i];
     rows.t_tdb_s.push_back(s.t[k]);
-    rows.record.push_back(s.table.index[s.valid[k]]);
+    rows.record.push_back(s.record[k]);
     rows.range_m.push_back(s.rho[k]);
     rows.residual_m.push_back(s.residual_m[i]);
-    rows.intensity_dn.push_back(static_cast<double>(s.table.intensity_dn[s.valid[k]]));
+    rows.intensity_dn.push_back(static_cast<double>(s.intensity_dn[k]));
     rows.residual_corrected_m.push_back(s.residual_corrected_m[i]);
   }
   std::vector<double> range_m(s.used.size());
@@ -298,7 +309,7 @@ OlaScanResult process_ola_scan(const RunContext& ctx, const lidar::ScanConfig& s
   OlaShots s = decode_ola(ctx, scan, instrument, &r, warnings);
   if (s.valid.size() < settings.min_valid_shots) {
     return failed(std::move(r), fmt::format("too few valid returns ({} of {} shots)",
-                                            s.valid.size(), s.table.size()));
+                                            s.valid.size(), s.num_records));
   }
   ctx.progress.say(fmt::format("{}: ray tracing {} OLA shots", scan.id, s.valid.size()));
   prefit_ola(ctx, geom, &s, &r);
