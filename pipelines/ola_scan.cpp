@@ -26,12 +26,16 @@ struct OlaShots {
   std::vector<std::size_t> valid;  // indices into the decoded table
   std::vector<double> t, rho;      // per valid shot
   std::vector<Eigen::Vector3d> los;
-  std::vector<std::uint32_t> record;         // per valid shot: the record index in the scan
-  std::vector<float> intensity_dn;           // per valid shot
-  std::vector<lidar::RangeResult> model;     // per valid shot, a-priori trajectory
-  std::vector<std::size_t> used;             // indices into valid
-  std::vector<double> residual_m;            // per used shot
-  std::vector<double> residual_corrected_m;  // per used shot, NaN where not re-traced
+  std::vector<std::uint32_t> record;           // per valid shot: the record index in the scan
+  std::vector<float> intensity_dn;             // per valid shot
+  std::vector<lidar::RangeResult> model;       // per valid shot, a-priori trajectory (until
+                                               // the trajectory fit; then the three below)
+  std::vector<double> used_model_range_m;      // per used shot: the a-priori model range
+  std::vector<Eigen::Vector3d> used_normal_A;  // per used shot: the hit facet's normal
+  int model_mesh = -1;                         // the mesh most valid shots hit
+  std::vector<std::size_t> used;               // indices into valid
+  std::vector<double> residual_m;              // per used shot
+  std::vector<double> residual_corrected_m;    // per used shot, NaN where not re-traced
 };
 
 lidar::ModelOptions ranges_only(const RunContext& ctx) {
@@ -210,6 +214,20 @@ OlaPrecision measure_precision(const RunContext& ctx, const lidar::InstrumentGeo
   return p;
 }
 
+// After the trajectory fit the scan needs of its 128-byte model results only each used shot's
+// range and normal and the dominant mesh: keep those and free the rest (0.4 GB a scan on
+// orbital-b, two scans at once).
+void compact_model(OlaShots* s) {
+  s->model_mesh = dominant_mesh(s->model);
+  s->used_model_range_m.resize(s->used.size());
+  s->used_normal_A.resize(s->used.size());
+  for (std::size_t i = 0; i < s->used.size(); ++i) {
+    s->used_model_range_m[i] = s->model[s->used[i]].range_m;
+    s->used_normal_A[i] = s->model[s->used[i]].normal_A;
+  }
+  std::vector<lidar::RangeResult>().swap(s->model);
+}
+
 // The trajectory-corrected cloud (every k-th used shot, at most max_cloud_points) with the
 // ray-traced facet normals, for the flash scans' registration targets.
 OlaCloud project_cloud(const RunContext& ctx, const lidar::InstrumentGeometry& geom,
@@ -223,7 +241,7 @@ OlaCloud project_cloud(const RunContext& ctx, const lidar::InstrumentGeometry& g
     tc.push_back(s.t[s.used[i]]);
     rc.push_back(s.rho[s.used[i]]);
     lc.push_back(s.los[s.used[i]]);
-    nc.push_back(s.model[s.used[i]].normal_A);
+    nc.push_back(s.used_normal_A[i]);
   }
   const auto proj = lidar::project_ranges(world_c, geom, tc, lc, rc, ctx.model);
   OlaCloud cloud;
@@ -250,7 +268,7 @@ RegistrationCheck check_registration(const RunContext& ctx, const OlaCloud& clou
   StageTimer target_timer(ctx, "registration_target");
   const dtm::VoxelDtm target =
       build_target(ctx,
-                   {dominant_mesh(s.model), bounding_box(c.points_A, settings.check_margin_m),
+                   {s.model_mesh, bounding_box(c.points_A, settings.check_margin_m),
                     settings.check_voxel_m, settings.check_samples_per_voxel},
                    {});
   target_timer.stop();
@@ -286,7 +304,7 @@ void tabulate(const OlaScanSettings& settings, const OlaShots& s, OlaScanResult*
     rows.residual_corrected_m.push_back(s.residual_corrected_m[i]);
   }
   std::vector<double> range_m(s.used.size());
-  for (std::size_t i = 0; i < s.used.size(); ++i) range_m[i] = s.model[s.used[i]].range_m;
+  for (std::size_t i = 0; i < s.used.size(); ++i) range_m[i] = s.used_model_range_m[i];
   std::vector<double> edges;
   const double w = settings.range_bin_m;
   for (double e = std::floor(r->header.range.min_m / w) * w; e <= r->header.range.max_m + w; e += w)
@@ -318,6 +336,7 @@ OlaScanResult process_ola_scan(const RunContext& ctx, const lidar::ScanConfig& s
                                             s.used.size(), s.valid.size()));
   }
   r.trajectory = fit_trajectory(ctx, geom, s, r, scan.id);
+  compact_model(&s);
   add_attitude_error(ctx, geom, r.header, &r.trajectory->anchor);
   if (!r.trajectory->ok()) {
     warnings->push_back(
