@@ -532,20 +532,34 @@ std::vector<double> standardised_residuals(const Grouping& grouping, const Noise
 // jackknife tenfold).
 void update_class_sd(const std::vector<double>& u, const Grouping& grouping,
                      const GroupedLsqOptions& options, int iter, NoiseModel* noise) {
-  std::vector<std::vector<double>> u_by_class(grouping.num_classes);
-  std::vector<std::vector<double>> signed_by_class(grouping.num_classes);
-  for (std::size_t i = 0; i < u.size(); ++i) {
-    const std::size_t c = static_cast<std::size_t>(grouping.class_of[i]);
-    u_by_class[c].push_back(std::abs(u[i]));
-    if (options.near_side_outliers) signed_by_class[c].push_back(u[i]);
+  // Per class its residuals (signed for the far side, absolute for the MAD: the latter only
+  // where the former is not used or not finite), each class's vector sized once.
+  const bool far_side = options.near_side_outliers && iter > 1;
+  std::vector<std::size_t> count(grouping.num_classes, 0);
+  for (int c : grouping.class_of) ++count[static_cast<std::size_t>(c)];
+  std::vector<std::vector<double>> by_class(grouping.num_classes);
+  for (std::size_t c = 0; c < grouping.num_classes; ++c) by_class[c].reserve(count[c]);
+  auto fill = [&](bool absolute) {
+    for (auto& v : by_class) v.clear();
+    for (std::size_t i = 0; i < u.size(); ++i) {
+      by_class[static_cast<std::size_t>(grouping.class_of[i])].push_back(absolute ? std::abs(u[i])
+                                                                                  : u[i]);
+    }
+  };
+  std::vector<double> far(grouping.num_classes, std::numeric_limits<double>::quiet_NaN());
+  if (far_side) {
+    fill(false);
+    for (std::size_t c = 0; c < grouping.num_classes; ++c)
+      if (count[c] > 0) far[c] = far_side_sd(by_class[c], noise->mix.f());
   }
+  bool need_mad = false;
+  for (std::size_t c = 0; c < grouping.num_classes; ++c)
+    need_mad = need_mad || (count[c] > 0 && !std::isfinite(far[c]));
+  if (need_mad) fill(true);
   for (std::size_t c = 0; c < grouping.num_classes; ++c) {
-    if (u_by_class[c].empty()) continue;
-    const double far = options.near_side_outliers && iter > 1
-                           ? far_side_sd(signed_by_class[c], noise->mix.f())
-                           : std::numeric_limits<double>::quiet_NaN();
+    if (count[c] == 0) continue;
     noise->sigma_c[c] =
-        std::max(1e-9, std::isfinite(far) ? far : kMadToSd * median_in_place(u_by_class[c]));
+        std::max(1e-9, std::isfinite(far[c]) ? far[c] : kMadToSd * median_in_place(by_class[c]));
   }
 }
 
