@@ -1019,21 +1019,35 @@ std::vector<RangeResult> compute_ranges(const World& world, const InstrumentGeom
   });
 }
 
+namespace {
+// project_ranges, with each shot's partials into *d_point_A_d_theta unless it is null.
+std::vector<ProjectionResult> projections(const World& world, const InstrumentGeometry& instrument,
+                                          const std::vector<double>& t_emit_tdb_s,
+                                          const std::vector<Eigen::Vector3d>& los_L,
+                                          const std::vector<double>& range_m,
+                                          std::vector<Eigen::Matrix3d>* d_point_A_d_theta,
+                                          const ModelOptions& options) {
+  require_equal_sizes("project_ranges", t_emit_tdb_s.size(), los_L.size(), range_m.size(),
+                      "ranges");
+  throw_if_invalid(options, world);
+  const Batch batch(world, instrument, options);
+  std::vector<ProjectionResult> out(t_emit_tdb_s.size());
+  if (d_point_A_d_theta) d_point_A_d_theta->resize(out.size());
+  for_each_chunk(out.size(), [&](std::size_t i, Cursor* cursor) {
+    out[i] = project_range_from(batch, cursor, t_emit_tdb_s[i], los_L[i], range_m[i],
+                                d_point_A_d_theta ? &(*d_point_A_d_theta)[i] : nullptr);
+  });
+  return out;
+}
+}  // namespace
+
 std::vector<ProjectionResult> project_ranges(const World& world,
                                              const InstrumentGeometry& instrument,
                                              const std::vector<double>& t_emit_tdb_s,
                                              const std::vector<Eigen::Vector3d>& los_L,
                                              const std::vector<double>& range_m,
                                              const ModelOptions& options) {
-  require_equal_sizes("project_ranges", t_emit_tdb_s.size(), los_L.size(), range_m.size(),
-                      "ranges");
-  throw_if_invalid(options, world);
-  const Batch batch(world, instrument, options);
-  std::vector<ProjectionResult> out(t_emit_tdb_s.size());
-  for_each_chunk(out.size(), [&](std::size_t i, Cursor* cursor) {
-    out[i] = project_range_from(batch, cursor, t_emit_tdb_s[i], los_L[i], range_m[i]);
-  });
-  return out;
+  return projections(world, instrument, t_emit_tdb_s, los_L, range_m, nullptr, options);
 }
 
 std::vector<ProjectionResult> project_ranges(const World& world,
@@ -1043,18 +1057,8 @@ std::vector<ProjectionResult> project_ranges(const World& world,
                                              const std::vector<double>& range_m,
                                              std::vector<Eigen::Matrix3d>* d_point_A_d_theta,
                                              const ModelOptions& options) {
-  require_equal_sizes("project_ranges", t_emit_tdb_s.size(), los_L.size(), range_m.size(),
-                      "ranges");
   if (!d_point_A_d_theta) throw std::invalid_argument("project_ranges: no partials output");
-  throw_if_invalid(options, world);
-  const Batch batch(world, instrument, options);
-  std::vector<ProjectionResult> out(t_emit_tdb_s.size());
-  d_point_A_d_theta->resize(out.size());
-  for_each_chunk(out.size(), [&](std::size_t i, Cursor* cursor) {
-    out[i] = project_range_from(batch, cursor, t_emit_tdb_s[i], los_L[i], range_m[i],
-                                &(*d_point_A_d_theta)[i]);
-  });
-  return out;
+  return projections(world, instrument, t_emit_tdb_s, los_L, range_m, d_point_A_d_theta, options);
 }
 
 namespace {

@@ -84,12 +84,18 @@ lidar::InstrumentGeometry with_parameters(const lidar::InstrumentGeometry& aprio
   return g;
 }
 
+// The exact projection of the rows at theta (eqs. 10-11), NaN where a row is not kValid, and,
+// unless jacobian is null, each point's d point / d theta (analytic, lidar::project_ranges).
 std::vector<Eigen::Vector3d> project(const lidar::World& world,
                                      const lidar::InstrumentGeometry& apriori,
                                      const lidar::ModelOptions& model,
-                                     const CalibrationIcpRows& rows, const Eigen::Vector3d& theta) {
-  const auto projected = lidar::project_ranges(world, with_parameters(apriori, theta), rows.t_tdb_s,
-                                               rows.los_L, rows.range_m, model);
+                                     const CalibrationIcpRows& rows, const Eigen::Vector3d& theta,
+                                     std::vector<Eigen::Matrix3d>* jacobian = nullptr) {
+  const lidar::InstrumentGeometry g = with_parameters(apriori, theta);
+  const auto projected =
+      jacobian
+          ? lidar::project_ranges(world, g, rows.t_tdb_s, rows.los_L, rows.range_m, jacobian, model)
+          : lidar::project_ranges(world, g, rows.t_tdb_s, rows.los_L, rows.range_m, model);
   std::vector<Eigen::Vector3d> points(projected.size(), Eigen::Vector3d::Constant(kNaN));
   for (std::size_t i = 0; i < projected.size(); ++i) {
     if (projected[i].status == lidar::ShotStatus::kValid) points[i] = projected[i].point_A;
@@ -181,17 +187,10 @@ struct Projector {
   std::vector<Eigen::Vector3d> operator()(const Eigen::Vector3d& theta) const {
     return project(world, apriori, model, rows, theta);
   }
-  /// The same projection with each point's d point / d theta (analytic, lidar::project_ranges).
+  /// The same projection with each point's d point / d theta.
   std::vector<Eigen::Vector3d> with_partials(const Eigen::Vector3d& theta,
                                              std::vector<Eigen::Matrix3d>* jacobian) const {
-    const auto projected =
-        lidar::project_ranges(world, with_parameters(apriori, theta), rows.t_tdb_s, rows.los_L,
-                              rows.range_m, jacobian, model);
-    std::vector<Eigen::Vector3d> points(projected.size(), Eigen::Vector3d::Constant(kNaN));
-    for (std::size_t i = 0; i < projected.size(); ++i) {
-      if (projected[i].status == lidar::ShotStatus::kValid) points[i] = projected[i].point_A;
-    }
-    return points;
+    return project(world, apriori, model, rows, theta, jacobian);
   }
 };
 
