@@ -517,6 +517,14 @@ FlashScanResult process_flash_scan(const RunContext& ctx, const lidar::ScanConfi
                                             px.points_A.size(), target_voxels));
   }
   calibrate(ctx, instrument, world_c, d, bracket.scan_ids, &px, &r);
+  {
+    // A jackknife that could not be used leaves the formal sigmas alone: say so, not silently.
+    const registration::FlashCalibrationResult& fit = r.calibration->fit;
+    if (ctx.settings.flash.calibration.jackknife && fit.ok() && !fit.jackknife.ok) {
+      warnings->push_back(scan.id + ": the jackknife of the sigmas was not used (" +
+                          fit.jackknife.message + "): the statistical sigmas are the formal ones");
+    }
+  }
   add_shared_errors(ctx, instrument, bracket, &r);
   check_with_icp(ctx, instrument, world_c, d, px, *map, &r, warnings);
   tabulate(settings, d, px, &r);

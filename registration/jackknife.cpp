@@ -13,6 +13,8 @@ namespace xcal::registration {
 std::vector<std::string> JackknifeOptions::validate() const {
   std::vector<std::string> e;
   if (blocks < 4) e.push_back(fmt::format("blocks = {}: must be >= 4", blocks));
+  if (max_fold_iterations < 1)
+    e.push_back(fmt::format("max_fold_iterations = {}: must be >= 1", max_fold_iterations));
   return e;
 }
 
@@ -75,17 +77,19 @@ JackknifeResult jackknife_covariance(const GroupedLsqProblem& problem, const Gro
   const std::size_t nb = starts.size() - 1;
   std::vector<Eigen::VectorXd> x(nb);
   std::vector<char> ok(nb, 0);
-  tbb::parallel_for(tbb::blocked_range<std::size_t>(0, nb, 1),
-                    [&](const tbb::blocked_range<std::size_t>& range) {
-                      for (std::size_t b = range.begin(); b != range.end(); ++b) {
-                        const GroupedLsqResult r =
-                            solve_grouped_lsq(without_rows(problem, starts[b], starts[b + 1]), lsq);
-                        if (solved(r) && r.x.size() == p) {
-                          x[b] = r.x;
-                          ok[b] = 1;
-                        }
-                      }
-                    });
+  GroupedLsqOptions fold = lsq;
+  fold.max_iterations = std::max(lsq.max_iterations, options.max_fold_iterations);
+  tbb::parallel_for(
+      tbb::blocked_range<std::size_t>(0, nb, 1), [&](const tbb::blocked_range<std::size_t>& range) {
+        for (std::size_t b = range.begin(); b != range.end(); ++b) {
+          const GroupedLsqResult r =
+              solve_grouped_lsq(without_rows(problem, starts[b], starts[b + 1]), fold);
+          if (solved(r) && r.x.size() == p) {
+            x[b] = r.x;
+            ok[b] = 1;
+          }
+        }
+      });
   Eigen::VectorXd mean = Eigen::VectorXd::Zero(p);
   for (std::size_t b = 0; b < nb; ++b) {
     if (!ok[b]) continue;

@@ -18,6 +18,13 @@ struct JackknifeOptions {
   /// which the formal covariance, built on independent pixels and frames, cannot see. 10 blocks:
   /// the variance estimate has ~9 degrees of freedom (its SD ~24 %) for ten extra fits. >= 4.
   int blocks = 10;
+  /// The leave-one-out solves' iteration cap (GroupedLsqOptions::max_iterations for the folds):
+  /// a fold stopped at its cap is left out, and with fewer than blocks - 1 converged folds the
+  /// jackknife is not used at all, so the folds get more room than the full solve's 30. Why: on
+  /// the hard preset's scans 2-4 of the 10 folds needed 31-49 iterations; at 30 they were left
+  /// out, the jackknife dropped and the bias sigmas fell to the formal ones (Monte Carlo bias
+  /// RMS z 1.75, max 5.0). >= 1.
+  int max_fold_iterations = 100;
   std::vector<std::string> validate() const;
 };
 

@@ -9,6 +9,8 @@
 #include <random>
 #include <utility>
 
+#include "registration/jackknife.hpp"
+
 namespace xcal::registration {
 namespace {
 
@@ -360,6 +362,35 @@ TEST(GroupedLsq, RejectsInvalidOptionsNamingTheRule) {
   scale.frame_outlier_scale = 1.0;
   ASSERT_EQ(scale.validate().size(), 1u);
   EXPECT_EQ(scale.validate()[0].rfind("frame_outlier_scale = 1", 0), 0u) << scale.validate()[0];
+}
+
+// The folds get their own iteration cap: a fold stopped at its cap is left out, and with two
+// such folds the jackknife is dropped, so folds that need more iterations than the full solve
+// allows must still converge. Here the full solve's cap is 5 (the folds need 10-20).
+TEST(Jackknife, FoldsConvergeBeyondTheFullSolvesIterationCap) {
+  const Synthetic s = make_flash_like(77, 400, 0.3, 0.03);
+  GroupedLsqOptions lsq;
+  lsq.near_side_outliers = true;
+  lsq.max_iterations = 5;
+  const GroupedLsqResult full = solve_grouped_lsq(s.problem, lsq);
+  JackknifeOptions room;  // max_fold_iterations = 100
+  const JackknifeResult ok = jackknife_covariance(s.problem, lsq, room);
+  ASSERT_TRUE(ok.ok) << ok.message;
+  EXPECT_EQ(ok.blocks_used, room.blocks) << ok.message;
+  for (int k = 0; k < 3; ++k) {  // clean-ish data: the jackknife near the formal sigma
+    const double ratio = std::sqrt(ok.covariance(k, k) / full.covariance(k, k));
+    EXPECT_GT(ratio, 0.4) << k;
+    EXPECT_LT(ratio, 2.5) << k;
+  }
+  JackknifeOptions tight;
+  tight.max_fold_iterations = 5;
+  const JackknifeResult dropped = jackknife_covariance(s.problem, lsq, tight);
+  EXPECT_FALSE(dropped.ok) << dropped.message;
+  EXPECT_LT(dropped.blocks_used, tight.blocks - 1) << dropped.message;
+  JackknifeOptions bad;
+  bad.max_fold_iterations = 0;
+  ASSERT_EQ(bad.validate().size(), 1u);
+  EXPECT_NE(bad.validate()[0].find("max_fold_iterations = 0"), std::string::npos);
 }
 
 }  // namespace
