@@ -422,10 +422,19 @@ void normal_equations(const GroupedLsqProblem& problem, const Grouping& grouping
       inv_d[static_cast<Eigen::Index>(i)] = noise.w[i] / (s * s);
     }
   }
-  const Eigen::MatrixXd J_w = problem.J.array().colwise() * inv_d.array().sqrt();
+  // A row without weight stays out as it did when rows were summed one by one: zeroed, so that
+  // a non-finite partial or residual there cannot reach the sums (0 x NaN).
+  Eigen::MatrixXd J_w = problem.J;
+  Eigen::VectorXd d_r = inv_d.cwiseProduct(problem.r);
+  for (Eigen::Index i = 0; i < J_w.rows(); ++i) {
+    if (inv_d[i] > 0.0) continue;
+    J_w.row(i).setZero();
+    d_r[i] = 0.0;
+  }
+  *rhs = J_w.transpose() * d_r;
+  J_w.array().colwise() *= inv_d.array().sqrt();
   info->setZero();
   info->selfadjointView<Eigen::Lower>().rankUpdate(J_w.transpose());
-  *rhs = problem.J.transpose() * inv_d.cwiseProduct(problem.r);
   Eigen::VectorXd s_J(p);
   for (int g = 0; g < grouping.num_groups; ++g) {
     // The group's covariance is the posterior mix of the clean and the outlying offset's
